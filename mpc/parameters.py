@@ -1,0 +1,107 @@
+"""SLMPC configuration: horizons, weights (eq. 33), scaling, bounds (30)-(32), solver, and the
+prediction model's own parameters (deliberately a simpler, nominal description of the vehicle).
+
+Signal scaling (chosen so the paper's weight ranges mean what they meant, Section 4.1): in the
+QP, temperature is in K, power in kW and pressure in MPa (``power_scale_w`` = 1000,
+``pressure_scale_kpa`` = 1000); inputs are fractions. The measured sweeps that back the choice
+are in the README ("Weight scaling").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from plant.configuration import param, section
+
+
+@dataclass(frozen=True)
+class Horizon:
+    prediction_steps: int = param(10, "steps", lo=1, hi=100, source="paper 3.4.2: n_p = 10")
+    control_steps: int = param(2, "steps", lo=1, hi=10, source="paper 3.4.2: control horizon 2")
+    sample_time_s: float = param(1.0, "s", lo=0.1, hi=10, source="paper 3.4.2: T_s = 1 s")
+    discretization: str = param("euler", "-", choices=("euler", "zoh"), source="paper eqs. 3-5 (forward Euler); eq. A9 exact ZOH as an option")
+
+    def __post_init__(self):
+        if self.control_steps > self.prediction_steps:
+            raise ValueError("key 'horizon.control_steps' must not exceed 'horizon.prediction_steps'")
+
+
+@dataclass(frozen=True)
+class Weights:
+    """Eq. (33). K_Tair, K_W and K_dpic are the study's three; the rest are 1 as in the paper."""
+    k_tair: float = param(10.0, "1/K^2", lo=0, hi=1e6, source="K_Tair on (T_air,out,e - T_ref); default mid-range of eq. 37")
+    k_w: float = param(10.0, "1/kW^2", lo=0, hi=1e6, source="K_W on W_total (reference 0)")
+    k_dpic: float = param(100.0, "-", lo=0, hi=1e7, source="K_dpi_c on the clutch move")
+    k_pc: float = param(1.0, "1/MPa^2", lo=0, hi=1e6, source="paper: all other weights 1")
+    k_pe: float = param(1.0, "1/MPa^2", lo=0, hi=1e6, source="paper: all other weights 1")
+    k_pic: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input magnitude)")
+    k_fan: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input magnitude)")
+    k_ags: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input magnitude)")
+    k_dfan: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input rate)")
+    k_dags: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input rate)")
+
+
+@dataclass(frozen=True)
+class Scaling:
+    power_scale_w: float = param(1000.0, "W", lo=1, hi=1e6, source="power in kW inside the QP")
+    pressure_scale_kpa: float = param(1000.0, "kPa", lo=1, hi=1e5, source="pressure in MPa inside the QP")
+    temperature_scale_k: float = param(1.0, "K", lo=0.01, hi=100, source="temperature in K inside the QP")
+
+
+@dataclass(frozen=True)
+class Constraints:
+    evaporator_pressure_min_kpa: float = param(100.0, "kPa", lo=0, hi=5000, source="eq. 31")
+    evaporator_pressure_max_kpa: float = param(1300.0, "kPa", lo=0, hi=5000, source="eq. 31")
+    condenser_pressure_min_kpa: float = param(700.0, "kPa", lo=0, hi=5000, source="eq. 31")
+    condenser_pressure_max_kpa: float = param(3000.0, "kPa", lo=0, hi=5000, source="eq. 31")
+    slack_weight_quadratic: float = param(1e4, "1/MPa^2", lo=0, hi=1e12, source="heavy penalty: soft bounds bind only when the plant forces it")
+    slack_weight_linear: float = param(1e3, "1/MPa", lo=0, hi=1e12, source="exact-penalty term: slack stays 0 while the bound can be met")
+
+    def __post_init__(self):
+        if self.evaporator_pressure_min_kpa >= self.evaporator_pressure_max_kpa:
+            raise ValueError("key 'constraints.evaporator_pressure_min_kpa' must be below 'constraints.evaporator_pressure_max_kpa'")
+        if self.condenser_pressure_min_kpa >= self.condenser_pressure_max_kpa:
+            raise ValueError("key 'constraints.condenser_pressure_min_kpa' must be below 'constraints.condenser_pressure_max_kpa'")
+
+
+@dataclass(frozen=True)
+class Solver:
+    eps_abs: float = param(1e-7, "-", lo=1e-12, hi=1e-1, source="OSQP absolute tolerance")
+    eps_rel: float = param(1e-7, "-", lo=1e-12, hi=1e-1, source="OSQP relative tolerance")
+    max_iter: int = param(4000, "-", lo=10, hi=1000000, source="OSQP iteration cap")
+    polishing: bool = param(True, "-", source="OSQP solution polishing (active-set refinement)")
+    rounding_threshold: float = param(0.5, "-", lo=0, hi=1, source="paper 2.3 / Appendix B: round the relaxed clutch at 0.5")
+
+
+@dataclass(frozen=True)
+class PredictionModel:
+    """Nominal parameters of the 2-state model of eqs. (6)-(9); not the plant's values."""
+    condenser_volume_l: float = param(1.0, "L", lo=0.05, hi=10, source="nominal condenser internal volume")
+    evaporator_volume_l: float = param(1.2, "L", lo=0.05, hi=10, source="nominal evaporator internal volume")
+    condenser_void_fraction: float = param(0.7, "-", lo=0, hi=1, source="mean void fraction gamma_bar (fixed, as in eq. 6)")
+    evaporator_void_fraction: float = param(0.8, "-", lo=0, hi=1, source="mean void fraction gamma_bar (fixed, as in eq. 6)")
+    condenser_wall_heat_capacity_j_per_k: float = param(3600.0, "J/K", lo=0, hi=1e6, source="m_H c_H of eq. 6 (aluminium core)")
+    evaporator_wall_heat_capacity_j_per_k: float = param(2250.0, "J/K", lo=0, hi=1e6, source="m_H c_H of eq. 6")
+    condenser_air_ua_w_per_k: float = param(900.0, "W/K", lo=1, hi=1e5, source="air-side UA at the reference flow (NTU of eq. 6)")
+    condenser_air_reference_flow_m3_per_s: float = param(0.4, "m3/s", lo=0.01, hi=10, source="flow for condenser_air_ua")
+    evaporator_air_ua_w_per_k: float = param(400.0, "W/K", lo=1, hi=1e5, source="air-side UA at the reference flow")
+    evaporator_air_reference_flow_m3_per_s: float = param(0.11, "m3/s", lo=0.01, hi=10, source="flow for evaporator_air_ua")
+    air_side_flow_exponent: float = param(0.8, "-", lo=0, hi=1, source="K_ca Nusselt scaling")
+    compressor_efficiency: float = param(0.7, "-", lo=0.1, hi=1, source="eta_comp of eq. 9")
+    fan_max_total_pressure_pa: float = param(400.0, "Pa", lo=1, hi=5000, source="Delta p_t at full fan speed (fan laws ~ N^2)")
+    fan_efficiency: float = param(0.35, "-", lo=0.05, hi=1, source="eta_fan of eq. 9")
+    frontal_area_m2: float = param(2.2, "m2", lo=0.5, hi=5, source="A_fr of eq. 9")
+    momentum_loss_fraction: float = param(1.0, "-", lo=0, hi=1, source="share of extra cooling-flow ram momentum lost (Delta C_d)")
+    air_density_kg_per_m3: float = param(1.15, "kg/m3", lo=0.5, hi=1.5, source="rho_a at 35 degC")
+    fit_pressure_min_kpa: float = param(150.0, "kPa", lo=40, hi=3000, source="lower end of the property fits")
+    fit_pressure_max_kpa: float = param(3000.0, "kPa", lo=100, hi=3800, source="upper end of the property fits")
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    horizon: Horizon = section(Horizon)
+    weights: Weights = section(Weights)
+    scaling: Scaling = section(Scaling)
+    constraints: Constraints = section(Constraints)
+    solver: Solver = section(Solver)
+    model: PredictionModel = section(PredictionModel)

@@ -1,0 +1,206 @@
+"""Typed, frozen, validated configuration loaded from TOML.
+
+Every parameter is a dataclass field declared with :func:`param`, which records its unit, its
+allowed range (or choices) and a one-line source or reason. :func:`from_mapping` builds a frozen
+dataclass from a parsed TOML table and refuses unknown keys, wrong types and out-of-range values
+with a :class:`ConfigError` naming the file, the dotted key and what is allowed.
+
+The defaults written in the dataclasses *are* the embedded default configuration; the files in
+``configs/`` restate them for reading and editing (a test keeps the two equal).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import tomllib
+import typing
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A configuration file or value is not acceptable; the message names file, key and range."""
+
+
+def param(default: Any, unit: str, *, lo: float | None = None, hi: float | None = None,
+          choices: tuple | None = None, source: str = "", lo_open: bool = False) -> Any:
+    """Declare a configuration field with unit, allowed range and source.
+
+    ``lo``/``hi`` are inclusive bounds (``lo_open`` makes the lower bound exclusive);
+    ``choices`` restricts a string to a fixed set.
+    """
+    meta = {"unit": unit, "lo": lo, "hi": hi, "choices": choices, "source": source,
+            "lo_open": lo_open}
+    if isinstance(default, (list, tuple)):
+        value = tuple(default)
+        return dataclasses.field(default_factory=lambda: value, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def section(cls: type) -> Any:
+    """Declare a nested configuration table whose defaults come from ``cls``."""
+    return dataclasses.field(default_factory=cls, metadata={"section": True})
+
+
+def _allowed_text(meta: dict) -> str:
+    if meta.get("choices"):
+        return "one of " + ", ".join(repr(c) for c in meta["choices"])
+    lo, hi = meta.get("lo"), meta.get("hi")
+    left = "(" if meta.get("lo_open") else "["
+    lo_s = "-inf" if lo is None else f"{lo:g}"
+    hi_s = "inf" if hi is None else f"{hi:g}"
+    return f"a value in {left}{lo_s}, {hi_s}] {meta.get('unit', '')}".rstrip()
+
+
+def _check_scalar(value: Any, kind: type, meta: dict, where: str) -> Any:
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string ({_allowed_text(meta)}), got {value!r}")
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ConfigError(f"{where}: {value!r} is not allowed; expected {_allowed_text(meta)}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where}: expected a number ({_allowed_text(meta)}), got {value!r}")
+    if kind is int and not isinstance(value, int):
+        raise ConfigError(f"{where}: expected an integer ({_allowed_text(meta)}), got {value!r}")
+    value = kind(value)
+    if value != value or value in (float("inf"), float("-inf")):
+        raise ConfigError(f"{where}: {value!r} is not finite; expected {_allowed_text(meta)}")
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+        raise ConfigError(f"{where}: {value!r} is out of range; expected {_allowed_text(meta)}")
+    if hi is not None and value > hi:
+        raise ConfigError(f"{where}: {value!r} is out of range; expected {_allowed_text(meta)}")
+    return value
+
+
+def from_mapping(cls: type, mapping: dict, *, file: str = "<defaults>", prefix: str = "",
+                 base: Any = None) -> Any:
+    """Build a frozen ``cls`` from a TOML table, validating every key against its declaration.
+
+    Keys the table omits keep the values of ``base`` (by default ``cls()``), so a nested table
+    overrides only what it names.
+    """
+    base = cls() if base is None else base
+    if not isinstance(mapping, dict):
+        raise ConfigError(f"{file}: key '{prefix.rstrip('.') or '<root>'}' must be a table")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(mapping) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{file}: unknown key '{prefix}{unknown[0]}'; allowed keys here: {', '.join(sorted(fields))}")
+    values = {}
+    for name, value in mapping.items():
+        f = fields[name]
+        where = f"{file}: key '{prefix}{name}'"
+        kind = hints[name]
+        if f.metadata.get("section"):
+            values[name] = from_mapping(kind, value, file=file, prefix=f"{prefix}{name}.",
+                                        base=getattr(base, name))
+            continue
+        origin = typing.get_origin(kind)
+        if origin is tuple:
+            if not isinstance(value, list):
+                raise ConfigError(f"{where}: expected a list of numbers, got {value!r}")
+            inner = typing.get_args(kind)[0]
+            values[name] = tuple(_check_scalar(v, inner, f.metadata, f"{file}: key '{prefix}{name}[{i}]'")
+                                 for i, v in enumerate(value))
+        else:
+            values[name] = _check_scalar(value, kind, f.metadata, where)
+    try:
+        obj = dataclasses.replace(base, **values)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as exc:  # cross-field checks in __post_init__
+        raise ConfigError(f"{file}: {exc}") from exc
+    return obj
+
+
+def load_toml(path: Path) -> dict:
+    """Parse a TOML file, turning syntax and read errors into :class:`ConfigError`."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: malformed TOML: {exc}") from exc
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read configuration file: {exc.strerror}") from exc
+
+
+def load_section_file(cls: type, path: Path) -> Any:
+    """Load one configuration file into ``cls``; keys it omits keep their defaults."""
+    return from_mapping(cls, load_toml(path), file=str(path))
+
+
+def to_dict(obj: Any) -> dict:
+    """Plain nested dict of a configuration (tuples become lists), suitable for JSON/TOML."""
+    def convert(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: convert(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, tuple):
+            return [convert(x) for x in v]
+        return v
+    return convert(obj)
+
+
+def config_hash(obj: Any) -> str:
+    """Short stable hash (sha256, 16 hex digits) of a resolved configuration."""
+    text = json.dumps(to_dict(obj), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def describe(obj: Any, prefix: str = "") -> list[dict]:
+    """Rows of (key, default, unit, allowed, source) of a configuration, for documentation."""
+    rows = []
+    for f in dataclasses.fields(obj):
+        if f.metadata.get("section"):
+            rows += describe(getattr(obj, f.name), prefix=f"{prefix}{f.name}.")
+        else:
+            rows.append({"key": prefix + f.name, "default": getattr(obj, f.name),
+                         "unit": f.metadata.get("unit", ""), "allowed": _allowed_text(f.metadata),
+                         "source": f.metadata.get("source", "")})
+    return rows
+
+
+def to_toml(obj: Any) -> str:
+    """Render a configuration as TOML with each value's unit and source as a comment."""
+    lines: list[str] = []
+
+    def fmt(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, tuple):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        return repr(v)
+
+    def emit(o, table: str):
+        scalars, subs = [], []
+        for f in dataclasses.fields(o):
+            (subs if f.metadata.get("section") else scalars).append(f)
+        if table and scalars:
+            lines.append(f"\n[{table}]")
+        for f in scalars:
+            m = f.metadata
+            value = getattr(o, f.name)
+            if isinstance(value, bool):
+                allowed = "true or false"
+            elif isinstance(value, str) and not m.get("choices"):
+                allowed = "a string"
+            else:
+                allowed = _allowed_text(m)
+            comment = f"{m.get('unit', '')}; {allowed}; {m.get('source', '')}".strip("; ")
+            lines.append(f"{f.name} = {fmt(getattr(o, f.name))}  # {comment}")
+        for f in subs:
+            emit(getattr(o, f.name), f"{table}.{f.name}" if table else f.name)
+
+    emit(obj, "")
+    return "\n".join(lines).lstrip("\n") + "\n"

@@ -1,0 +1,74 @@
+"""The narrow interface where plant and controller meet.
+
+Each 1-s control step the plant hands a controller :class:`Measurements` - outputs
+y = [T_air,out,e, W_total], states x = [p_c, p_e] and the parameter vector theta of the paper's
+eq. (8) - and the controller answers with :class:`Commands` u = [pi_c, N_hat, X] and a
+:class:`StepStatus`. Nothing else crosses: a controller never reads plant internals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+
+@dataclass(frozen=True, slots=True)
+class Measurements:
+    """What the vehicle's sensors and energy-management model report each control step.
+
+    y (eq. 29): ``evaporator_air_out_k`` (T_air,out,e, sensed), ``total_power_w`` (W_total).
+    x (eq. 27): ``condenser_pressure_kpa`` (p_c), ``evaporator_pressure_kpa`` (p_e).
+    theta (eq. 8): ``refrigerant_flow_kg_per_s`` (m_dot_ref, the flow an engaged compressor
+    would deliver at the present speed and displacement - not 0 with the clutch open),
+    ``evaporator_air_flow_m3_per_s`` (Q_e), ``condenser_air_in_k`` (T_air,in,c),
+    ``evaporator_air_in_k`` (T_air,in,e), ``condenser_inlet_enthalpy_j_per_kg`` (h_in,c),
+    ``vehicle_speed_mps`` (v), ``compressor_inlet_enthalpy_j_per_kg`` (h_in,comp).
+    """
+    time_s: float
+    evaporator_air_out_k: float
+    total_power_w: float
+    condenser_pressure_kpa: float
+    evaporator_pressure_kpa: float
+    refrigerant_flow_kg_per_s: float
+    evaporator_air_flow_m3_per_s: float
+    condenser_air_in_k: float
+    evaporator_air_in_k: float
+    condenser_inlet_enthalpy_j_per_kg: float
+    vehicle_speed_mps: float
+    compressor_inlet_enthalpy_j_per_kg: float
+
+    @property
+    def theta(self) -> tuple[float, ...]:
+        """theta of eq. (8) in the paper's order."""
+        return (self.refrigerant_flow_kg_per_s, self.evaporator_air_flow_m3_per_s,
+                self.condenser_air_in_k, self.evaporator_air_in_k,
+                self.condenser_inlet_enthalpy_j_per_kg, self.vehicle_speed_mps,
+                self.compressor_inlet_enthalpy_j_per_kg)
+
+
+@dataclass(frozen=True, slots=True)
+class Commands:
+    """Actuator commands u (eq. 28): clutch pi_c in {0, 1}, fan N_hat and AGS X in [0, 1]."""
+    clutch_command: int
+    fan_speed_command: float
+    ags_command: float
+
+
+@dataclass(frozen=True, slots=True)
+class StepStatus:
+    """What a controller reports about one step (all zero for rule-based controllers)."""
+    solver_status: str = "none"
+    qp_failed: bool = False
+    slack_kpa: float = 0.0
+    controller_time_s: float = 0.0
+    relaxed_clutch: float = float("nan")
+
+
+class Controller(Protocol):
+    """Measurements in, commands and a status out; ``reset`` before each run."""
+
+    name: str
+
+    def reset(self) -> None: ...
+
+    def step(self, measurements: Measurements) -> tuple[Commands, StepStatus]: ...

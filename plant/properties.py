@@ -1,0 +1,176 @@
+"""Refrigerant and moist-air properties.
+
+Saturation properties come from CoolProp (HEOS backend), tabulated once per fluid on a uniform
+pressure grid so the plant's inner loop interpolates plain Python floats instead of calling
+CoolProp (~3-30 us a call). ``tests/test_properties.py`` checks the tables against CoolProp.
+
+Units: pressure kPa, temperature K, density kg/m3, enthalpy J/kg; derivatives per kPa.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import CoolProp.CoolProp as CP
+import numpy as np
+
+#: Table spacing [kPa]: linear interpolation error in T_sat < 5 mK (tested).
+TABLE_STEP_KPA = 2.0
+#: Lowest tabulated pressure [kPa]; below it the plant reports a non-physical state.
+TABLE_MIN_KPA = 40.0
+#: Highest tabulated pressure as a fraction of the critical pressure (two-phase model limit).
+TABLE_MAX_FRACTION_OF_CRITICAL = 0.95
+#: Grid of the isentropic-compression table (suction x discharge pressure) [kPa].
+ISENTROPIC_SUCTION_GRID_KPA = np.linspace(60.0, 1600.0, 36)
+ISENTROPIC_DISCHARGE_POINTS = 48
+
+SATURATION_FIELDS = ("t_sat_k", "rho_l", "rho_g", "h_l", "h_g",
+                     "dt_sat_dp", "drho_l_dp", "drho_g_dp", "drhoh_l_dp", "drhoh_g_dp",
+                     "cp_l", "cp_g")
+
+
+@dataclass(frozen=True)
+class SaturationState:
+    """Saturated liquid and vapour at one pressure (SI except pressure in kPa)."""
+    t_sat_k: float
+    rho_l: float
+    rho_g: float
+    h_l: float
+    h_g: float
+    dt_sat_dp: float
+    drho_l_dp: float
+    drho_g_dp: float
+    drhoh_l_dp: float
+    drhoh_g_dp: float
+    cp_l: float
+    cp_g: float
+
+
+class RefrigerantTables:
+    """Tabulated saturation and isentropic-compression properties of one refrigerant."""
+
+    def __init__(self, fluid: str):
+        self.fluid = fluid
+        state = CP.AbstractState("HEOS", fluid)
+        self.critical_pressure_kpa = state.p_critical() / 1000.0
+        self.p_min_kpa = TABLE_MIN_KPA
+        top = TABLE_MAX_FRACTION_OF_CRITICAL * self.critical_pressure_kpa
+        n = int((top - self.p_min_kpa) / TABLE_STEP_KPA) + 1
+        self.pressure_kpa = self.p_min_kpa + TABLE_STEP_KPA * np.arange(n)
+        self.p_max_kpa = float(self.pressure_kpa[-1])
+        cols = {k: np.empty(n) for k in SATURATION_FIELDS}
+        for i, p in enumerate(self.pressure_kpa * 1000.0):
+            state.update(CP.PQ_INPUTS, p, 0.0)
+            cols["t_sat_k"][i] = state.T()
+            cols["rho_l"][i] = state.rhomass()
+            cols["h_l"][i] = state.hmass()
+            cols["cp_l"][i] = state.cpmass()
+            state.update(CP.PQ_INPUTS, p, 1.0)
+            cols["rho_g"][i] = state.rhomass()
+            cols["h_g"][i] = state.hmass()
+            cols["cp_g"][i] = state.cpmass()
+        grad = lambda y: np.gradient(y, TABLE_STEP_KPA)  # noqa: E731  (per kPa)
+        cols["dt_sat_dp"] = grad(cols["t_sat_k"])
+        cols["drho_l_dp"] = grad(cols["rho_l"])
+        cols["drho_g_dp"] = grad(cols["rho_g"])
+        cols["drhoh_l_dp"] = grad(cols["rho_l"] * cols["h_l"])
+        cols["drhoh_g_dp"] = grad(cols["rho_g"] * cols["h_g"])
+        self.columns = cols
+        # Row-major list of tuples: one index computation serves all fields in the hot loop.
+        self._rows = [tuple(float(cols[k][i]) for k in SATURATION_FIELDS) for i in range(n)]
+        self._inv_step = 1.0 / TABLE_STEP_KPA
+        self._build_isentropic(state)
+
+    def _build_isentropic(self, state) -> None:
+        """Isentropic enthalpy rise from saturated vapour at p_suction to p_discharge [J/kg]."""
+        suction = ISENTROPIC_SUCTION_GRID_KPA
+        discharge = np.linspace(suction[0], self.p_max_kpa, ISENTROPIC_DISCHARGE_POINTS)
+        rise = np.zeros((len(suction), len(discharge)))
+        for i, ps in enumerate(suction):
+            state.update(CP.PQ_INPUTS, ps * 1000.0, 1.0)
+            s_suc, h_suc = state.smass(), state.hmass()
+            for j, pd in enumerate(discharge):
+                if pd <= ps:
+                    continue
+                state.update(CP.PSmass_INPUTS, pd * 1000.0, s_suc)
+                rise[i, j] = state.hmass() - h_suc
+        self.isentropic_suction_kpa = suction
+        self.isentropic_discharge_kpa = discharge
+        self.isentropic_rise_table = rise
+        self._ise_rows = [list(map(float, r)) for r in rise]
+        self._ise_s0, self._ise_ds = float(suction[0]), float(suction[1] - suction[0])
+        self._ise_d0, self._ise_dd = float(discharge[0]), float(discharge[1] - discharge[0])
+
+    def in_range(self, p_kpa: float) -> bool:
+        return self.p_min_kpa <= p_kpa <= self.p_max_kpa
+
+    def saturation_row(self, p_kpa: float) -> tuple:
+        """Interpolated saturation fields (order of ``SATURATION_FIELDS``) at ``p_kpa``.
+
+        Pressures outside the table are clamped to its ends; callers check :meth:`in_range`.
+        """
+        x = (p_kpa - self.p_min_kpa) * self._inv_step
+        last = len(self._rows) - 2
+        i = int(x)
+        if i < 0:
+            i, x = 0, 0.0
+        elif i > last:
+            i, x = last, float(last + 1)
+        f = x - i
+        a, b = self._rows[i], self._rows[i + 1]
+        g = 1.0 - f
+        return tuple(g * ai + f * bi for ai, bi in zip(a, b))
+
+    def saturation(self, p_kpa: float) -> SaturationState:
+        return SaturationState(*self.saturation_row(p_kpa))
+
+    def isentropic_rise(self, suction_kpa: float, discharge_kpa: float) -> float:
+        """Isentropic enthalpy rise [J/kg] from saturated vapour at ``suction_kpa`` (bilinear)."""
+        if discharge_kpa <= suction_kpa:
+            return 0.0
+        rows = self._ise_rows
+        xi = min(max((suction_kpa - self._ise_s0) / self._ise_ds, 0.0), len(rows) - 1.000001)
+        xj = min(max((discharge_kpa - self._ise_d0) / self._ise_dd, 0.0), len(rows[0]) - 1.000001)
+        i, j = int(xi), int(xj)
+        fi, fj = xi - i, xj - j
+        r0, r1 = rows[i], rows[i + 1]
+        low = r0[j] + fj * (r0[j + 1] - r0[j])
+        high = r1[j] + fj * (r1[j + 1] - r1[j])
+        return max(low + fi * (high - low), 0.0)
+
+
+@lru_cache(maxsize=4)
+def refrigerant_tables(fluid: str) -> RefrigerantTables:
+    """Tables for ``fluid``, built once per process (about 0.1 s)."""
+    return RefrigerantTables(fluid)
+
+
+# --- moist air -------------------------------------------------------------------------------
+
+#: Specific heat of dry air at constant pressure [J/(kg K)], ~300 K.
+AIR_SPECIFIC_HEAT_J_PER_KG_K = 1006.0
+#: Specific gas constant of dry air [J/(kg K)].
+AIR_GAS_CONSTANT_J_PER_KG_K = 287.05
+#: Latent heat of condensation of water near 10 degC [J/kg].
+WATER_LATENT_HEAT_J_PER_KG = 2.47e6
+#: Ratio of molar masses water / dry air.
+WATER_AIR_MOLAR_RATIO = 0.62198
+
+
+def air_density_kg_per_m3(temperature_k: float, pressure_kpa: float) -> float:
+    """Dry-air density from the ideal-gas law."""
+    return pressure_kpa * 1000.0 / (AIR_GAS_CONSTANT_J_PER_KG_K * temperature_k)
+
+
+def water_saturation_pressure_kpa(temperature_k: float) -> float:
+    """Saturation pressure of water over liquid (Magnus-Tetens, Alduchov & Eskridge 1996)."""
+    t_c = temperature_k - 273.15
+    return 0.61094 * math.exp(17.625 * t_c / (t_c + 243.04))
+
+
+def humidity_ratio(temperature_k: float, relative_humidity: float, pressure_kpa: float) -> float:
+    """Humidity ratio [kg water / kg dry air] at a temperature and relative humidity."""
+    pv = relative_humidity * water_saturation_pressure_kpa(temperature_k)
+    return WATER_AIR_MOLAR_RATIO * pv / (pressure_kpa - pv)

@@ -1,0 +1,153 @@
+"""The closed loop: one pure function from (plant, controller, cycle, run length) to a trajectory.
+
+It prints nothing and writes nothing. Each 1-s step k: the plant is measured at vehicle speed
+v_k, the controller returns commands, and the plant integrates one second holding them::
+
+        +-----------+   y, x, theta    +------------+
+        |   plant   | ---------------> | controller |
+        | (physics) | <--------------- | (baseline/ |
+        +-----------+  [pi_c, N, X]    |  SLMPC)    |
+              ^                        +------------+
+              | v(t) from the drive cycle
+
+Metrics follow ``../shared/DESIGN.md``: T_eao RMSE (eq. 36), W_T and its parts, clutch
+changes per minute over the configured run length.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from plant.drive_cycle import DriveCycle
+from plant.interface import Controller
+from plant.vehicle import KELVIN, VehiclePlant
+
+#: Distance to T_ref [K] that counts as "pulled down".
+PULLDOWN_BAND_K = 3.0
+#: Slack [kPa] above which a step counts as using the soft pressure bounds.
+SLACK_USE_THRESHOLD_KPA = 1e-3
+
+
+@dataclass
+class Trajectory:
+    """Every signal of a closed-loop run at 1 Hz, plus run-level facts.
+
+    ``signals`` maps a column name (units in the name) to a numpy array of one value per control
+    step. Commands and measurements are at the step start t = k s; powers and heats are means
+    over [k, k+1); ``evaporator_air_out_c`` and the ``*_end`` states are at t = k+1 s.
+    """
+    signals: dict[str, np.ndarray]
+    reference_c: float
+    run_length_s: float
+    wall_time_s: float
+    stored_energy_start_j: float
+    stored_energy_end_j: float
+    controller_name: str
+    cycle_name: str
+    failure: str = ""
+    extras: dict = field(default_factory=dict)
+
+    def to_frame(self) -> pd.DataFrame:
+        return pd.DataFrame(self.signals)
+
+
+def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
+                run_length_s: float) -> Trajectory:
+    """Simulate ``controller`` driving ``plant`` over the first ``run_length_s`` of ``cycle``.
+
+    Raises :class:`plant.vehicle.NonPhysicalStateError` if the plant leaves its physics.
+    """
+    n = int(round(run_length_s))
+    speeds = cycle.per_second(n)
+    plant.reset()
+    controller.reset()
+    cols = {name: np.empty(n) for name in SIGNALS}
+    status_col = []
+    e_start = plant.stored_energy_j()
+    started = time.perf_counter()
+    for k in range(n):
+        v = speeds[k]
+        m = plant.measure(v)
+        u, st = controller.step(m)
+        rec = plant.advance(u, v)
+        s = plant.state
+        row = (k, v, m.evaporator_air_out_k - KELVIN, rec.evaporator_air_out_k - KELVIN,
+               m.condenser_pressure_kpa, m.evaporator_pressure_kpa, u.clutch_command,
+               u.fan_speed_command, u.ags_command, s[12], s[10], s[11], s[9],
+               rec.compressor_power_w, rec.fan_power_w, rec.drag_power_w,
+               rec.compressor_power_w + rec.fan_power_w + rec.drag_power_w,
+               rec.condenser_heat_w, rec.evaporator_heat_w, rec.refrigerant_work_w,
+               rec.compressor_flow_kg_per_s, rec.valve_flow_kg_per_s,
+               m.refrigerant_flow_kg_per_s, s[5] - KELVIN, m.evaporator_air_in_k - KELVIN,
+               m.condenser_air_in_k - KELVIN, float(st.qp_failed), st.slack_kpa,
+               st.controller_time_s, st.relaxed_clutch)
+        for name, value in zip(SIGNALS, row):
+            cols[name][k] = value
+        status_col.append(st.solver_status)
+    wall = time.perf_counter() - started
+    cols["solver_status"] = np.array(status_col, dtype=object)
+    return Trajectory(signals=cols, reference_c=plant.t_ref - KELVIN, run_length_s=float(n),
+                      wall_time_s=wall, stored_energy_start_j=e_start,
+                      stored_energy_end_j=plant.stored_energy_j(),
+                      controller_name=controller.name, cycle_name=cycle.name)
+
+
+SIGNALS = ("time_s", "vehicle_speed_mps", "evaporator_air_sensed_c", "evaporator_air_out_c",
+           "condenser_pressure_kpa", "evaporator_pressure_kpa", "clutch_command",
+           "fan_speed_command", "ags_command", "clutch_engagement", "fan_speed", "ags_opening",
+           "displacement_fraction", "compressor_power_w", "fan_power_w", "drag_power_w",
+           "total_power_w", "condenser_heat_w", "evaporator_heat_w", "refrigerant_work_w",
+           "compressor_flow_kg_per_s", "valve_flow_kg_per_s", "refrigerant_flow_if_engaged_kg_per_s",
+           "cabin_air_c", "evaporator_air_in_c", "condenser_air_in_c", "qp_failed", "slack_kpa",
+           "controller_time_s", "relaxed_clutch")
+
+
+def metrics(traj: Trajectory) -> dict[str, float]:
+    """Run metrics (DESIGN.md "Metrics"): RMSE, energies, clutch frequency, bookkeeping."""
+    s = traj.signals
+    t_out = s["evaporator_air_out_c"]
+    err = t_out - traj.reference_c
+    rmse = float(np.sqrt(np.mean(err * err)))  # eq. (36), every 1-s sample
+    kj = 1e-3  # 1-s steps: sum of W -> J
+    e_comp = float(np.sum(s["compressor_power_w"])) * kj
+    e_fan = float(np.sum(s["fan_power_w"])) * kj
+    e_drag = float(np.sum(s["drag_power_w"])) * kj
+    clutch = s["clutch_command"]
+    changes = int(np.count_nonzero(np.diff(clutch)))
+    minutes = traj.run_length_s / 60.0
+    inside = np.nonzero(np.abs(err) <= PULLDOWN_BAND_K)[0]
+    pulldown = float(s["time_s"][inside[0]] + 1.0) if inside.size else math.nan
+    q_cond = float(np.sum(s["condenser_heat_w"]))
+    q_evap = float(np.sum(s["evaporator_heat_w"]))
+    w_ref = float(np.sum(s["refrigerant_work_w"]))
+    d_stored = traj.stored_energy_end_j - traj.stored_energy_start_j
+    closure = (q_cond - (q_evap + w_ref - d_stored)) / q_cond if q_cond > 0 else math.nan
+    ctl_ms = s["controller_time_s"] * 1e3
+    slack = s["slack_kpa"]
+    return {
+        "rmse_c": rmse,
+        "energy_total_kj": e_comp + e_fan + e_drag,
+        "energy_compressor_kj": e_comp,
+        "energy_fan_kj": e_fan,
+        "energy_drag_kj": e_drag,
+        "clutch_changes": changes,
+        "clutch_changes_per_min": changes / minutes,
+        "qp_failures": int(np.sum(s["qp_failed"])),
+        "slack_steps": int(np.count_nonzero(slack > SLACK_USE_THRESHOLD_KPA)),
+        "max_slack_kpa": float(np.max(slack)) if slack.size else 0.0,
+        "min_condenser_pressure_kpa": float(np.min(s["condenser_pressure_kpa"])),
+        "max_condenser_pressure_kpa": float(np.max(s["condenser_pressure_kpa"])),
+        "min_evaporator_pressure_kpa": float(np.min(s["evaporator_pressure_kpa"])),
+        "max_evaporator_pressure_kpa": float(np.max(s["evaporator_pressure_kpa"])),
+        "pulldown_time_s": pulldown,
+        "energy_closure_error": closure,
+        "controller_time_median_ms": float(np.median(ctl_ms)),
+        "controller_time_p95_ms": float(np.percentile(ctl_ms, 95)),
+        "wall_time_s": traj.wall_time_s,
+        "run_length_s": traj.run_length_s,
+    }

@@ -1,0 +1,68 @@
+"""Configuration: embedded defaults equal configs/, and bad input is refused with file/key/range."""
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from plant.configuration import ConfigError, config_hash, from_mapping, load_toml
+from study.cli import app
+from study.config import ResolvedConfig, load_config
+
+REPO = Path(__file__).resolve().parents[1]
+runner = CliRunner()
+
+
+def test_configs_folder_restates_the_embedded_defaults():
+    loaded = load_config(REPO / "configs")
+    assert loaded == ResolvedConfig()
+    assert loaded.hash() == ResolvedConfig().hash()
+
+
+def test_nested_override_keeps_other_defaults(tmp_path):
+    (tmp_path / "plant.toml").write_text("[condenser.core]\nwall_mass_kg = 3.0\n")
+    cfg = load_config(tmp_path)
+    assert cfg.plant.condenser.core.wall_mass_kg == 3.0
+    assert cfg.plant.condenser.core.air_side_ua_w_per_k == ResolvedConfig().plant.condenser.core.air_side_ua_w_per_k
+    assert cfg.hash() != ResolvedConfig().hash()
+
+
+@pytest.mark.parametrize("name, text, fragments", [
+    ("plant.toml", "[ambient]\ntemperature_c = 99.0\n",
+     ["plant.toml", "ambient.temperature_c", "[-20, 55] degC"]),
+    ("plant.toml", "[ambient]\ntemprature_c = 30.0\n",
+     ["plant.toml", "unknown key 'ambient.temprature_c'", "temperature_c"]),
+    ("plant.toml", "[ambient\ntemperature_c = 30.0\n", ["plant.toml", "malformed TOML"]),
+    ("plant.toml", "[refrigerant]\nfluid = \"R22\"\n", ["refrigerant.fluid", "'R134a', 'R1234yf'"]),
+    ("plant.toml", "[cabin]\noccupants = 1.5\n", ["cabin.occupants", "expected an integer"]),
+    ("mpc.toml", "[horizon]\ncontrol_steps = 20\n", ["mpc.toml", "horizon.control_steps"]),
+    ("study.toml", "[sampling.k_w]\nlow = 60.0\nhigh = 10.0\n", ["study.toml", "high > low"]),
+    ("study.toml", "scenarios = [\"clutch-only\", \"bogus\"]\n", ["study.toml", "scenarios[1]", "'clutch-only', 'full'"]),
+    ("plants.toml", "x = 1\n", ["plants.toml", "unknown configuration file"]),
+])
+def test_bad_configuration_stops_the_cli_with_exit_2(tmp_path, name, text, fragments):
+    (tmp_path / name).write_text(text)
+    result = runner.invoke(app, ["simulate", "--config", str(tmp_path)])
+    assert result.exit_code == 2
+    for fragment in fragments:
+        assert fragment in result.output
+    with pytest.raises(ConfigError):
+        load_config(tmp_path)
+
+
+def test_missing_config_directory(tmp_path):
+    result = runner.invoke(app, ["simulate", "--config", str(tmp_path / "nope")])
+    assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_hash_is_stable_and_sensitive():
+    a, b = ResolvedConfig(), ResolvedConfig()
+    assert a.hash() == b.hash()
+    assert config_hash({"x": 1}) != config_hash({"x": 2})
+
+
+def test_cross_field_check_names_the_file():
+    from plant.parameters import PlantConfig
+    with pytest.raises(ConfigError, match="f.toml.*baseline.fan_pressure_full_kpa"):
+        from_mapping(PlantConfig, {"baseline": {"fan_pressure_full_kpa": 900.0}}, file="f.toml")

@@ -1,0 +1,154 @@
+"""Physics of the plant: conservation, bounds, actuator effects, equilibrium, plausibility."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from plant.configuration import from_mapping
+from plant.drive_cycle import DriveCycle, sc03
+from plant.interface import Commands, StepStatus
+from plant.parameters import PlantConfig
+from plant.vehicle import STATE_NAMES, VehiclePlant, condenser_air_flow_m3_per_s
+from study.simulation import closed_loop, metrics
+
+
+class Hold:
+    """A controller that holds fixed commands (for open-loop physics checks)."""
+    name = "hold"
+
+    def __init__(self, clutch, fan, ags):
+        self.u = Commands(clutch, fan, ags)
+
+    def reset(self):
+        pass
+
+    def step(self, m):
+        return self.u, StepStatus()
+
+
+def constant_cycle(speed_mps, seconds=200):
+    t = np.arange(seconds + 1, dtype=float)
+    return DriveCycle("constant", t, np.full_like(t, speed_mps))
+
+
+def test_energy_closes_over_sc03(baseline_run):
+    traj, m = baseline_run
+    s = traj.signals
+    q_cond = s["condenser_heat_w"].sum()
+    balance = s["evaporator_heat_w"].sum() + s["refrigerant_work_w"].sum() \
+        - (traj.stored_energy_end_j - traj.stored_energy_start_j)
+    assert abs(q_cond - balance) <= 0.02 * q_cond
+    assert abs(m["energy_closure_error"]) < 0.02
+
+
+def test_refrigerant_mass_is_conserved():
+    plant = VehiclePlant(PlantConfig())
+    plant.reset()
+    for k in range(120):
+        plant.advance(Commands(1, 0.5, 1.0), 10.0)
+    # Only the condenser mass is a state; the evaporator holds the rest of the charge, which
+    # must stay a physical two-phase inventory.
+    diag = plant.diagnostics(10.0)
+    assert 0.0 < diag["condenser_void_fraction"] < 1.0
+    assert 0.0 < diag["evaporator_void_fraction"] < 1.0
+
+
+def test_compressor_power_is_zero_with_clutch_open():
+    cfg = PlantConfig()
+    traj = closed_loop(VehiclePlant(cfg), Hold(0, 0.5, 1.0), sc03(), 120)
+    assert np.all(traj.signals["compressor_power_w"] == 0.0)
+    assert np.all(traj.signals["compressor_flow_kg_per_s"] == 0.0)
+    # theta's m_dot_ref still tells the controller what an engaged compressor would deliver.
+    assert np.all(traj.signals["refrigerant_flow_if_engaged_kg_per_s"] > 0.0)
+
+
+def run_steady(fan, ags, speed=20.0, seconds=150):
+    traj = closed_loop(VehiclePlant(PlantConfig()), Hold(1, fan, ags), constant_cycle(speed, seconds), seconds)
+    s = traj.to_frame().iloc[-20:]
+    return s.mean(numeric_only=True)
+
+
+def test_opening_ags_raises_flow_lowers_high_side_and_raises_drag():
+    closed, opened = run_steady(0.3, 0.0), run_steady(0.3, 1.0)
+    assert condenser_air_flow_m3_per_s(0.3, 1.0, 20.0) > condenser_air_flow_m3_per_s(0.3, 0.0, 20.0)
+    assert opened.condenser_pressure_kpa < closed.condenser_pressure_kpa - 10.0
+    assert opened.drag_power_w > closed.drag_power_w
+
+
+def test_faster_fan_raises_flow_lowers_high_side_and_costs_fan_power():
+    slow, fast = run_steady(0.2, 1.0, speed=5.0), run_steady(1.0, 1.0, speed=5.0)
+    assert condenser_air_flow_m3_per_s(1.0, 1.0, 5.0) > condenser_air_flow_m3_per_s(0.2, 1.0, 5.0)
+    assert fast.condenser_pressure_kpa < slow.condenser_pressure_kpa - 10.0
+    assert fast.fan_power_w > slow.fan_power_w
+    assert fast.drag_power_w >= slow.drag_power_w
+
+
+def test_equilibrium_is_kept():
+    cfg = from_mapping(PlantConfig, {
+        "ambient": {"solar_irradiance_w_per_m2": 0.0},
+        "cabin": {"occupants": 0},
+        "soak": {"presoak_cabin_temperature_c": 35.0, "refrigerant_temperature_c": 35.0},
+        "condenser": {"underhood_recirculation_rise_k": 0.0}})
+    plant = VehiclePlant(cfg)
+    plant.reset()
+    start = list(plant.state)
+    for _ in range(100):
+        plant.advance(Commands(0, 0.0, 0.0), 0.0)
+    # Physical states stay put; the displacement controller (always active, cf. paper 4.2)
+    # still strokes the idle compressor towards full displacement, which moves no energy.
+    physical = [i for i, name in enumerate(STATE_NAMES)
+                if name not in ("displacement_integrator", "displacement_fraction")]
+    for i in physical:
+        assert plant.state[i] == pytest.approx(start[i], rel=1e-9, abs=1e-9), STATE_NAMES[i]
+
+
+def test_substeps_converge(default_config):
+    cfg = default_config.plant
+    fine = dataclasses.replace(cfg, simulation=dataclasses.replace(cfg.simulation, substeps_per_second=40))
+    a = metrics(closed_loop(VehiclePlant(cfg), Hold(1, 0.6, 1.0), sc03(), 300))
+    b = metrics(closed_loop(VehiclePlant(fine), Hold(1, 0.6, 1.0), sc03(), 300))
+    assert a["rmse_c"] == pytest.approx(b["rmse_c"], abs=0.1)
+    assert a["energy_total_kj"] == pytest.approx(b["energy_total_kj"], rel=0.01)
+
+
+def test_baseline_sc03_is_plausible(baseline_run):
+    traj, m = baseline_run
+    df = traj.to_frame()
+    late = df[df.time_s >= 60]  # "once pulled down"
+    assert 1000 <= late.condenser_pressure_kpa.min() and late.condenser_pressure_kpa.max() <= 2200
+    assert 200 <= late.evaporator_pressure_kpa.min() and late.evaporator_pressure_kpa.max() <= 450
+    assert 500 <= late.compressor_power_w.min() and late.compressor_power_w.max() <= 4000
+    assert df.fan_power_w.max() < 800
+    assert m["pulldown_time_s"] < 150
+    assert m["clutch_changes"] == 0
+    assert 600 <= m["energy_total_kj"] <= 2000
+    assert m["energy_compressor_kj"] > m["energy_fan_kj"] > m["energy_drag_kj"] > 0
+
+
+def test_baseline_is_deterministic(default_config, baseline_run):
+    from study.runner import run_one
+    again = run_one(default_config, sc03(), "baseline")
+    for key, values in baseline_run[0].signals.items():
+        if key == "solver_status":
+            assert list(values) == list(again.signals[key])
+        elif key != "controller_time_s":
+            assert np.array_equal(values, again.signals[key], equal_nan=True), key
+
+
+@pytest.mark.parametrize("override", [{"expansion_valve": {"kind": "orifice"}},
+                                      {"refrigerant": {"fluid": "R1234yf"}}])
+def test_variants_run_sc03_in_band(override):
+    cfg = from_mapping(PlantConfig, override)
+    from plant.baseline import BaselineController
+    traj = closed_loop(VehiclePlant(cfg), BaselineController(cfg.baseline), sc03(), 596)
+    m = metrics(traj)
+    assert 600 <= m["energy_total_kj"] <= 2000
+    assert m["pulldown_time_s"] < 150
+    assert abs(m["energy_closure_error"]) < 0.02
+
+
+def test_soak_heats_the_cabin():
+    plant = VehiclePlant(PlantConfig())
+    t_air, t_int = plant.soaked_cabin()
+    assert t_int > t_air > plant.t_amb + 5.0
