@@ -1,10 +1,12 @@
 """SLMPC configuration: horizons, weights (eq. 33), scaling, bounds (30)-(32), solver, and the
 prediction model's own parameters (deliberately a simpler, nominal description of the vehicle).
 
-Signal scaling (chosen so the paper's weight ranges mean what they meant, Section 4.1): in the
-QP, temperature is in K, power in kW and pressure in MPa (``power_scale_w`` = 1000,
-``pressure_scale_kpa`` = 1000); inputs are fractions. The measured sweeps that back the choice
-are in the README ("Weight scaling").
+Signal scaling (chosen so the paper's weight ranges mean what they meant, Section 4.1): inside
+the QP a temperature deviation is counted in units of 5 K, power in units of 2 kW and pressure
+in MPa; inputs and their moves are fractions. With K in K and W in kW (the first choice tried)
+the tracking terms outweighed the clutch move ~100:1 and K_dpic had no effect below ~3000; with
+10 K and 10 kW the compressor never declutched even at K_W = 50. The measured sweeps that back
+5 K / 2 kW are in the README ("Weight scaling").
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ class Horizon:
     control_steps: int = param(2, "steps", lo=1, hi=10, source="paper 3.4.2: control horizon 2")
     sample_time_s: float = param(1.0, "s", lo=0.1, hi=10, source="paper 3.4.2: T_s = 1 s")
     discretization: str = param("euler", "-", choices=("euler", "zoh"), source="paper eqs. 3-5 (forward Euler); eq. A9 exact ZOH as an option")
+    output_bias_correction: bool = param(True, "-", source="offset-free feedback: measured minus modelled y held over the horizon; false = the paper's literal model outputs")
 
     def __post_init__(self):
         if self.control_steps > self.prediction_steps:
@@ -29,11 +32,11 @@ class Horizon:
 @dataclass(frozen=True)
 class Weights:
     """Eq. (33). K_Tair, K_W and K_dpic are the study's three; the rest are 1 as in the paper."""
-    k_tair: float = param(10.0, "1/K^2", lo=0, hi=1e6, source="K_Tair on (T_air,out,e - T_ref); default mid-range of eq. 37")
-    k_w: float = param(10.0, "1/kW^2", lo=0, hi=1e6, source="K_W on W_total (reference 0)")
+    k_tair: float = param(10.0, "-", lo=0, hi=1e6, source="K_Tair on ((T_air,out,e - T_ref) / temperature_scale)^2; default inside eq. 37")
+    k_w: float = param(10.0, "-", lo=0, hi=1e6, source="K_W on (W_total / power_scale)^2 (reference 0)")
     k_dpic: float = param(100.0, "-", lo=0, hi=1e7, source="K_dpi_c on the clutch move")
-    k_pc: float = param(1.0, "1/MPa^2", lo=0, hi=1e6, source="paper: all other weights 1")
-    k_pe: float = param(1.0, "1/MPa^2", lo=0, hi=1e6, source="paper: all other weights 1")
+    k_pc: float = param(1.0, "1/MPa^2", lo=0, hi=1e6, source="paper: all other weights 1 (state reference = the linearization point)")
+    k_pe: float = param(1.0, "1/MPa^2", lo=0, hi=1e6, source="paper: all other weights 1 (state reference = the linearization point)")
     k_pic: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input magnitude)")
     k_fan: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input magnitude)")
     k_ags: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input magnitude)")
@@ -43,9 +46,9 @@ class Weights:
 
 @dataclass(frozen=True)
 class Scaling:
-    power_scale_w: float = param(1000.0, "W", lo=1, hi=1e6, source="power in kW inside the QP")
+    power_scale_w: float = param(2000.0, "W", lo=1, hi=1e6, source="W_total in units of 2 kW inside the QP (measured sweep, README)")
     pressure_scale_kpa: float = param(1000.0, "kPa", lo=1, hi=1e5, source="pressure in MPa inside the QP")
-    temperature_scale_k: float = param(1.0, "K", lo=0.01, hi=100, source="temperature in K inside the QP")
+    temperature_scale_k: float = param(5.0, "K", lo=0.01, hi=100, source="T_air deviation in units of 5 K inside the QP (measured sweep, README)")
 
 
 @dataclass(frozen=True)
@@ -93,8 +96,7 @@ class PredictionModel:
     frontal_area_m2: float = param(2.2, "m2", lo=0.5, hi=5, source="A_fr of eq. 9")
     momentum_loss_fraction: float = param(1.0, "-", lo=0, hi=1, source="share of extra cooling-flow ram momentum lost (Delta C_d)")
     air_density_kg_per_m3: float = param(1.15, "kg/m3", lo=0.5, hi=1.5, source="rho_a at 35 degC")
-    fit_pressure_min_kpa: float = param(150.0, "kPa", lo=40, hi=3000, source="lower end of the property fits")
-    fit_pressure_max_kpa: float = param(3000.0, "kPa", lo=100, hi=3800, source="upper end of the property fits")
+    air_specific_heat_j_per_kg_k: float = param(1006.0, "J/(kg K)", lo=900, hi=1100, source="c_p,air")
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,12 @@ class Compressor:
     clutch_coil_power_w: float = param(40.0, "W", lo=0, hi=200, source="electromagnetic clutch coil, ~3.5 A at 12 V")
     clutch_time_constant_s: float = param(0.3, "s", lo=0.01, hi=5, source="clutch engagement/slip, a few tenths of a second")
     displacement_time_constant_s: float = param(2.0, "s", lo=0.1, hi=30, source="swash-plate angle response through the control valve")
+    high_pressure_cutout_kpa: float = param(3100.0, "kPa", lo=1000, hi=3800, source="high-pressure safety switch opens the clutch (typ. 3.0-3.2 MPa)")
+    high_pressure_reset_kpa: float = param(2500.0, "kPa", lo=500, hi=3800, source="switch closes again below this (hysteresis)")
+
+    def __post_init__(self):
+        if self.high_pressure_reset_kpa >= self.high_pressure_cutout_kpa:
+            raise ValueError("key 'compressor.high_pressure_reset_kpa' must be below 'compressor.high_pressure_cutout_kpa'")
 
 
 @dataclass(frozen=True)

@@ -47,12 +47,12 @@ Q_C_AGS_SPEED = 0.002671
 
 # Indices of the state vector.
 (P_C, M_C, TW_C, P_E, TW_E, T_CAB, T_INT, T_BULB, I_DISP, DISP, FAN, AGS, CLUTCH,
- T_SENSOR, W_CAB) = range(15)
+ T_SENSOR, W_CAB, CUTOUT) = range(16)
 STATE_NAMES = ("condenser_pressure_kpa", "condenser_refrigerant_mass_kg", "condenser_wall_k",
                "evaporator_pressure_kpa", "evaporator_wall_k", "cabin_air_k", "cabin_interior_k",
                "txv_bulb_k", "displacement_integrator", "displacement_fraction",
                "fan_speed", "ags_opening", "clutch_engagement", "evaporator_air_sensor_k",
-               "cabin_humidity_ratio")
+               "cabin_humidity_ratio", "high_pressure_cutout_open")
 
 
 class NonPhysicalStateError(ValueError):
@@ -93,6 +93,7 @@ class StepRecord:
     compressor_flow_kg_per_s: float
     valve_flow_kg_per_s: float
     evaporator_air_out_k: float
+    clutch_applied: float  # the controller's command after the high-pressure switch, at step end
 
 
 class VehiclePlant:
@@ -185,7 +186,7 @@ class VehiclePlant:
         t_cab, t_int = self.soaked_cabin()
         ti_e = self._evaporator_air_in(t_cab)
         self.state = [p0, m_c, t_ref_soak, p0, t_ref_soak, t_cab, t_int, t_ref_soak, 0.0,
-                      c.compressor.min_displacement_fraction, 0.0, 0.0, 0.0, ti_e, self.w_amb]
+                      c.compressor.min_displacement_fraction, 0.0, 0.0, 0.0, ti_e, self.w_amb, 0.0]
         self.time_s = 0.0
 
     def _saturation_pressure_kpa(self, t_k: float) -> float:
@@ -420,7 +421,8 @@ class VehiclePlant:
         fan_cmd = min(max(commands.fan_speed_command, 0.0), 1.0)
         ags_cmd = min(max(commands.ags_command, 0.0), 1.0)
         dc = c.displacement_control
-        d_min = c.compressor.min_displacement_fraction
+        cm = c.compressor
+        d_min = cm.min_displacement_fraction
         sums = [0.0] * 8
         t_out_e = s[T_SENSOR]
         for _ in range(n):
@@ -446,7 +448,12 @@ class VehiclePlant:
             s[FAN] += (fan_cmd - s[FAN]) * self.a_fan
             step = ags_cmd - s[AGS]
             s[AGS] += max(-self.ags_step, min(self.ags_step, step))
-            s[CLUTCH] += (clutch_cmd - s[CLUTCH]) * self.a_clutch
+            # High-pressure safety switch: opens the clutch whatever the controller says.
+            if s[P_C] > cm.high_pressure_cutout_kpa:
+                s[CUTOUT] = 1.0
+            elif s[CUTOUT] and s[P_C] < cm.high_pressure_reset_kpa:
+                s[CUTOUT] = 0.0
+            s[CLUTCH] += (clutch_cmd * (1.0 - s[CUTOUT]) - s[CLUTCH]) * self.a_clutch
             s[T_SENSOR] += (t_out_e - s[T_SENSOR]) * self.a_sensor
             sums[0] += w_comp
             sums[1] += w_fan
@@ -460,5 +467,7 @@ class VehiclePlant:
             raise NonPhysicalStateError(f"non-finite plant state at t = {self.time_s + 1:.0f} s")
         self.time_s += 1.0
         inv = 1.0 / n
+        applied = clutch_cmd * (1.0 - s[CUTOUT])
         return StepRecord(sums[0] * inv, sums[1] * inv, sums[2] * inv, sums[3] * inv,
-                          sums[4] * inv, sums[5] * inv, sums[6] * inv, sums[7] * inv, t_out_e)
+                          sums[4] * inv, sums[5] * inv, sums[6] * inv, sums[7] * inv, t_out_e,
+                          applied)

@@ -85,7 +85,7 @@ def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
                rec.compressor_flow_kg_per_s, rec.valve_flow_kg_per_s,
                m.refrigerant_flow_kg_per_s, s[5] - KELVIN, m.evaporator_air_in_k - KELVIN,
                m.condenser_air_in_k - KELVIN, float(st.qp_failed), st.slack_kpa,
-               st.controller_time_s, st.relaxed_clutch)
+               st.controller_time_s, st.relaxed_clutch, rec.clutch_applied)
         for name, value in zip(SIGNALS, row):
             cols[name][k] = value
         status_col.append(st.solver_status)
@@ -104,7 +104,7 @@ SIGNALS = ("time_s", "vehicle_speed_mps", "evaporator_air_sensed_c", "evaporator
            "total_power_w", "condenser_heat_w", "evaporator_heat_w", "refrigerant_work_w",
            "compressor_flow_kg_per_s", "valve_flow_kg_per_s", "refrigerant_flow_if_engaged_kg_per_s",
            "cabin_air_c", "evaporator_air_in_c", "condenser_air_in_c", "qp_failed", "slack_kpa",
-           "controller_time_s", "relaxed_clutch")
+           "controller_time_s", "relaxed_clutch", "clutch_applied")
 
 
 def metrics(traj: Trajectory) -> dict[str, float]:
@@ -117,8 +117,9 @@ def metrics(traj: Trajectory) -> dict[str, float]:
     e_comp = float(np.sum(s["compressor_power_w"])) * kj
     e_fan = float(np.sum(s["fan_power_w"])) * kj
     e_drag = float(np.sum(s["drag_power_w"])) * kj
-    clutch = s["clutch_command"]
-    changes = int(np.count_nonzero(np.diff(clutch)))
+    # Clutch wear counts the clutch as applied (after the high-pressure switch), step to step.
+    changes = int(np.count_nonzero(np.diff(s["clutch_applied"])))
+    cutouts = int(np.count_nonzero(np.diff(s["clutch_applied"]) < np.diff(s["clutch_command"])))
     minutes = traj.run_length_s / 60.0
     inside = np.nonzero(np.abs(err) <= PULLDOWN_BAND_K)[0]
     pulldown = float(s["time_s"][inside[0]] + 1.0) if inside.size else math.nan
@@ -137,6 +138,7 @@ def metrics(traj: Trajectory) -> dict[str, float]:
         "energy_drag_kj": e_drag,
         "clutch_changes": changes,
         "clutch_changes_per_min": changes / minutes,
+        "high_pressure_cutouts": cutouts,
         "qp_failures": int(np.sum(s["qp_failed"])),
         "slack_steps": int(np.count_nonzero(slack > SLACK_USE_THRESHOLD_KPA)),
         "max_slack_kpa": float(np.max(slack)) if slack.size else 0.0,

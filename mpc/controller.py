@@ -1,0 +1,153 @@
+"""SLMPC controllers behind the common interface (paper Sections 2.1-3.4, Appendix A).
+
+Each step: linearize the prediction model at the measured state and the last applied input
+(eq. 10), discretize (Euler eqs. 3-5, or exact ZOH eq. A9), build the condensed Delta-u QP
+(eqs. 12-26), solve it with OSQP, apply the first move.
+
+Scenarios (3.4.5): ``clutch-only`` commands pi_c while fan and AGS follow the vehicle's baseline
+logic (held over the horizon as known inputs); ``full`` commands all three.
+Clutch: ``relaxed`` solves with pi_c in [0, 1] and rounds at 0.5 (2.3, Appendix B) - the
+applied, rounded value is the next step's u_{k-1}; ``exact`` enumerates the 2^Nc clutch
+patterns over the control horizon, each a convex QP in the continuous inputs, and keeps the
+cheapest.
+
+A failed or inaccurate solve holds the last applied input, is counted and recorded, and never
+stops the run. u_{-1} = clutch engaged, fan and AGS at the baseline logic: the A/C is switched
+on at max at t = 0 (SC03), and the MPC takes over from there.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+
+from mpc.model import PredictionModel
+from mpc.parameters import MPCConfig
+from mpc.qp import SCENARIO_INPUTS, Layout, build_qp, discretize, minimal_slack, objective
+from mpc.solver import OSQPAdapter
+from plant.baseline import baseline_fan_speed
+from plant.interface import Commands, Measurements, StepStatus
+from plant.parameters import BaselineLogic
+
+KELVIN = 273.15
+CLUTCH = 0
+
+
+class SLMPCController:
+    """Successive-linearization MPC for one scenario and clutch treatment."""
+
+    def __init__(self, config: MPCConfig, *, scenario: str, clutch: str, reference_c: float,
+                 refrigerant: str, baseline_logic: BaselineLogic):
+        if scenario not in SCENARIO_INPUTS:
+            raise ValueError(f"unknown scenario {scenario!r}; expected one of {', '.join(SCENARIO_INPUTS)}")
+        if clutch not in ("relaxed", "exact"):
+            raise ValueError(f"unknown clutch treatment {clutch!r}; expected 'relaxed' or 'exact'")
+        self.config = config
+        self.scenario = scenario
+        self.clutch = clutch
+        self.name = f"{scenario}/{clutch}"
+        self.reference_k = reference_c + KELVIN
+        self.baseline_logic = baseline_logic
+        self.model = PredictionModel(config, refrigerant)
+        h = config.horizon
+        self.layout = Layout(SCENARIO_INPUTS[scenario], h.prediction_steps, h.control_steps)
+        self.moves = self.layout.cumulative_moves()
+        self.solver = OSQPAdapter(self.layout, config.solver)
+        self.patterns = list(itertools.product((0.0, 1.0), repeat=h.control_steps))
+        self.reset()
+
+    def reset(self) -> None:
+        self.solver = OSQPAdapter(self.layout, self.config.solver)
+        self.last_applied = None
+        self.last_qp = None
+
+    # --- one step ----------------------------------------------------------------------------
+
+    def operating_point(self, m: Measurements) -> np.ndarray:
+        """u_op: last applied for commanded inputs, this step's baseline logic otherwise."""
+        fan = baseline_fan_speed(self.baseline_logic, m.condenser_pressure_kpa, m.vehicle_speed_mps)
+        baseline = np.array([1.0, fan, self.baseline_logic.ags_open_fraction])
+        if self.last_applied is None:
+            self.last_applied = baseline.copy()
+        u_op = baseline.copy()
+        for k in self.layout.inputs:
+            u_op[k] = self.last_applied[k]
+        return u_op
+
+    def build(self, m: Measurements):
+        """Linearize, discretize and build this step's QP (no solve)."""
+        x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
+        u_op = self.operating_point(m)
+        lin = self.model.evaluate(x_op, u_op, m.theta)
+        h = self.config.horizon
+        a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
+        bias = (0.0, 0.0)
+        if h.output_bias_correction:
+            bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
+        qp = build_qp(self.config, self.layout, lin, x_op, u_op, self.reference_k, a_d, b_d,
+                      drift, self.moves, bias)
+        return qp, u_op
+
+    def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
+        started = time.perf_counter()
+        qp, u_op = self.build(m)
+        self.last_qp = qp
+        self.solver.load(qp)
+        if self.clutch == "relaxed":
+            sol = self.solver.solve()
+            ok, status, z = sol.ok, sol.status, sol.z
+        else:
+            ok, status, z = self._solve_exact(qp, u_op)
+        relaxed = float("nan")
+        if ok:
+            u = u_op.copy()
+            for k in self.layout.inputs:
+                u[k] = min(max(u_op[k] + z[self.layout.move_index(0, k)], 0.0), 1.0)
+            relaxed = u[CLUTCH]
+            u[CLUTCH] = 1.0 if u[CLUTCH] >= self.config.solver.rounding_threshold else 0.0
+            slack = max(z[self.layout.slack[0]], z[self.layout.slack[1]], 0.0) \
+                * self.config.scaling.pressure_scale_kpa
+        else:  # hold the last applied commanded inputs; baseline logic keeps the others
+            u = u_op.copy()
+            slack = 0.0
+        self.last_applied = u
+        elapsed = time.perf_counter() - started
+        return (Commands(int(u[0]), float(u[1]), float(u[2])),
+                StepStatus(solver_status=status, qp_failed=not ok, slack_kpa=float(slack),
+                           controller_time_s=elapsed, relaxed_clutch=relaxed))
+
+    def _solve_exact(self, qp, u_op):
+        """Enumerate clutch patterns over the control horizon; keep the cheapest feasible."""
+        best = None
+        statuses = []
+        for pattern in self.patterns:
+            lo, hi = qp.l.copy(), qp.u.copy()
+            for j, value in enumerate(pattern):
+                r = self.layout.move_index(j, CLUTCH)
+                lo[r] = hi[r] = value - u_op[CLUTCH]
+            self.solver.update_bounds(lo, hi)
+            sol = self.solver.solve()
+            statuses.append(sol.status)
+            if sol.ok and (best is None or sol.objective < best.objective):
+                best = sol
+        if best is None:
+            return False, "|".join(sorted(set(statuses))), None
+        return True, "solved", best.z
+
+    # --- analysis helpers (tests, reports) -------------------------------------------------
+
+    def rounded_objective(self, qp, z) -> float:
+        """Cost of the relaxed solution with its clutch moves rounded (slack re-minimised)."""
+        zr = z.copy()
+        u_op = -qp.l[self.layout.move_index(0, CLUTCH)]  # that row's lower bound is -u_op
+        relaxed_level = rounded_prev = u_op
+        for j in range(self.layout.control_steps):
+            idx = self.layout.move_index(j, CLUTCH)
+            relaxed_level += z[idx]
+            rounded = 1.0 if relaxed_level >= self.config.solver.rounding_threshold else 0.0
+            zr[idx] = rounded - rounded_prev
+            rounded_prev = rounded
+        zr = minimal_slack(qp, self.layout, zr)
+        return objective(qp, zr)

@@ -1,0 +1,127 @@
+"""The prediction model's own property fits (cf. the paper's eq. 7 polynomial T_ref,c(p_c)).
+
+Fitted once per refrigerant from CoolProp over each heat exchanger's pressure bounds (eq. 31):
+condenser fits over [700, 3000] kPa, evaporator fits over [100, 1300] kPa. The paper's eq. (7)
+is a cubic in p_c; over the full bound range a cubic in ln p is markedly more accurate for the
+evaporator, so every fit here is a cubic in ln(p / 1 kPa) (max errors are checked in
+``tests/test_mpc_model.py``). They know nothing of the plant's tables.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import CoolProp.CoolProp as CP
+import numpy as np
+
+FIT_POINTS = 120
+FIT_DEGREE = 3
+
+
+@dataclass(frozen=True)
+class LogPressureCubic:
+    """y(p) = sum_k c_k (ln p)^k with p in kPa; value and dy/dp."""
+    coefficients: tuple[float, ...]  # lowest power first
+
+    @classmethod
+    def fit(cls, p_kpa: np.ndarray, y: np.ndarray) -> "LogPressureCubic":
+        c = np.polynomial.polynomial.polyfit(np.log(p_kpa), y, FIT_DEGREE)
+        return cls(tuple(float(v) for v in c))
+
+    def value_and_slope(self, p_kpa: float) -> tuple[float, float]:
+        c0, c1, c2, c3 = self.coefficients
+        z = math.log(p_kpa)
+        value = c0 + z * (c1 + z * (c2 + z * c3))
+        slope = (c1 + z * (2.0 * c2 + 3.0 * z * c3)) / p_kpa
+        return value, slope
+
+
+@dataclass(frozen=True)
+class IsentropicRiseFit:
+    """Isentropic enthalpy rise [J/kg] from saturated vapour at p_e to p_c.
+
+    dh_s = L (a1 + a2 L + a3 p_e' + a4 L p_e'), L = ln(p_c / p_e), p_e' = p_e / 1000 kPa.
+    """
+    coefficients: tuple[float, float, float, float]
+
+    def value_and_gradient(self, p_c: float, p_e: float) -> tuple[float, float, float]:
+        a1, a2, a3, a4 = self.coefficients
+        if p_c <= p_e:
+            return 0.0, 0.0, 0.0
+        L = math.log(p_c / p_e)
+        pe = p_e / 1000.0
+        value = L * (a1 + a2 * L + a3 * pe + a4 * L * pe)
+        d_dL = a1 + 2.0 * a2 * L + a3 * pe + 2.0 * a4 * L * pe
+        d_dpe_direct = L * (a3 + a4 * L) / 1000.0
+        return value, d_dL / p_c, -d_dL / p_e + d_dpe_direct
+
+
+@dataclass(frozen=True)
+class PropertyFits:
+    """Saturation temperature, liquid enthalpy and pressure capacitance of both exchangers."""
+    condenser_saturation_k: LogPressureCubic
+    condenser_liquid_enthalpy: LogPressureCubic
+    condenser_capacitance: LogPressureCubic   # J/kPa, eq. (6) denominator
+    evaporator_saturation_k: LogPressureCubic
+    evaporator_capacitance: LogPressureCubic
+    evaporator_vapour_density: LogPressureCubic  # saturated vapour, kg/m3 (suction density)
+    isentropic_rise: IsentropicRiseFit
+
+
+def saturation_data(fluid: str, p_kpa: np.ndarray) -> dict[str, np.ndarray]:
+    state = CP.AbstractState("HEOS", fluid)
+    out = {k: np.empty(len(p_kpa)) for k in ("t", "rho_l", "rho_g", "h_l", "h_g", "s_g")}
+    for i, p in enumerate(p_kpa * 1e3):
+        state.update(CP.PQ_INPUTS, p, 0.0)
+        out["t"][i], out["rho_l"][i], out["h_l"][i] = state.T(), state.rhomass(), state.hmass()
+        state.update(CP.PQ_INPUTS, p, 1.0)
+        out["rho_g"][i], out["h_g"][i], out["s_g"][i] = state.rhomass(), state.hmass(), state.smass()
+    return out
+
+
+def capacitance_j_per_kpa(data: dict, p_kpa: np.ndarray, volume_m3: float, void_fraction: float,
+                          wall_heat_capacity_j_per_k: float) -> np.ndarray:
+    """Eq. (6) denominator with a fixed mean void fraction:
+    V[(1-g) d(rho_l h_l)/dp + g d(rho_g h_g)/dp - 1] + m_H c_H dT_wall/dp, wall at T_sat."""
+    d = lambda y: np.gradient(y, p_kpa)  # noqa: E731
+    refrigerant = volume_m3 * ((1.0 - void_fraction) * d(data["rho_l"] * data["h_l"])
+                               + void_fraction * d(data["rho_g"] * data["h_g"]) - 1000.0)
+    return refrigerant + wall_heat_capacity_j_per_k * d(data["t"])
+
+
+def fit_isentropic(fluid: str, pe_range: tuple[float, float], pc_range: tuple[float, float]) -> IsentropicRiseFit:
+    state = CP.AbstractState("HEOS", fluid)
+    rows, target = [], []
+    for pe in np.linspace(max(pe_range[0], 120.0), min(pe_range[1], 900.0), 14):
+        state.update(CP.PQ_INPUTS, pe * 1e3, 1.0)
+        h1, s1 = state.hmass(), state.smass()
+        for pc in np.linspace(pc_range[0], pc_range[1], 18):
+            if pc <= pe * 1.2:
+                continue
+            state.update(CP.PSmass_INPUTS, pc * 1e3, s1)
+            L = math.log(pc / pe)
+            rows.append([L, L * L, L * pe / 1000.0, L * L * pe / 1000.0])
+            target.append(state.hmass() - h1)
+    coef, *_ = np.linalg.lstsq(np.array(rows), np.array(target), rcond=None)
+    return IsentropicRiseFit(tuple(float(c) for c in coef))
+
+
+@lru_cache(maxsize=8)
+def property_fits(fluid: str, condenser_range: tuple[float, float], evaporator_range: tuple[float, float],
+                  condenser_volume_m3: float, condenser_void: float, condenser_wall_j_per_k: float,
+                  evaporator_volume_m3: float, evaporator_void: float, evaporator_wall_j_per_k: float) -> PropertyFits:
+    pc = np.geomspace(*condenser_range, FIT_POINTS)
+    pe = np.geomspace(*evaporator_range, FIT_POINTS)
+    dc, de = saturation_data(fluid, pc), saturation_data(fluid, pe)
+    cap_c = capacitance_j_per_kpa(dc, pc, condenser_volume_m3, condenser_void, condenser_wall_j_per_k)
+    cap_e = capacitance_j_per_kpa(de, pe, evaporator_volume_m3, evaporator_void, evaporator_wall_j_per_k)
+    return PropertyFits(
+        condenser_saturation_k=LogPressureCubic.fit(pc, dc["t"]),
+        condenser_liquid_enthalpy=LogPressureCubic.fit(pc, dc["h_l"]),
+        condenser_capacitance=LogPressureCubic.fit(pc, cap_c),
+        evaporator_saturation_k=LogPressureCubic.fit(pe, de["t"]),
+        evaporator_capacitance=LogPressureCubic.fit(pe, cap_e),
+        evaporator_vapour_density=LogPressureCubic.fit(pe, de["rho_g"]),
+        isentropic_rise=fit_isentropic(fluid, evaporator_range, condenser_range))

@@ -1,0 +1,150 @@
+"""The controller's prediction model: the 2-state semi-analytical A/C model of eqs. (6)-(9).
+
+States x = [p_c, p_e] [kPa] (eq. 27), inputs u = [pi_c, N_hat, X] (eq. 28), outputs
+y = [T_air,out,e [K], W_total [W]] (eq. 29), parameters theta (eq. 8) from the plant each step.
+
+Simpler than the plant on purpose: fixed mean void fractions (no charge migration), walls at
+saturation temperature (lumped into the pressure capacitance), saturated liquid leaving the
+condenser, no displacement controller, no actuator lags. The condenser inlet enthalpy is
+theta_5 as in the paper.
+
+Two choices beyond the paper's text, both measured to matter (README, "Prediction model"):
+the compressor is volumetric - theta_1 is the flow at the measured suction pressure, and the
+model scales it with the suction vapour density, m(p_e) = theta_1 rho_g(p_e) / rho_g(p_e,meas);
+and compressor power uses the isentropic rise of the model's own fit, so it sees the head
+pressure. With theta_1 held fixed instead, extra condenser air shows up as a colder
+evaporator and *more* compressor work, and full control never opens the AGS.
+
+``evaluate`` returns f = dx/dt, g = y and the Jacobians A, B, C, D of eq. (10), all analytic
+(checked against central finite differences in ``tests/test_mpc_model.py``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mpc.fits import PropertyFits, property_fits
+from mpc.parameters import MPCConfig
+
+# Paper eq. (7): Q_c = a N + b v + c v^2 + d X N + e X v [m3/s].
+Q_C_FAN, Q_C_SPEED, Q_C_SPEED_SQ, Q_C_AGS_FAN, Q_C_AGS_SPEED = 0.07722, 0.01057, 4.913e-5, 0.2039, 0.002671
+#: Smallest air flow [m3/s] used in the epsilon-NTU conductance (avoids 0/0 at standstill).
+MIN_AIR_FLOW_M3_PER_S = 1e-6
+
+
+@dataclass(frozen=True)
+class Linearization:
+    """f(x_op, u_op), g(x_op, u_op) and the Jacobians of eq. (10) at one operating point."""
+    f: np.ndarray   # (2,) kPa/s
+    g: np.ndarray   # (2,) [K, W]
+    A: np.ndarray   # (2, 2) d f / d x
+    B: np.ndarray   # (2, 3) d f / d u
+    C: np.ndarray   # (2, 2) d g / d x
+    D: np.ndarray   # (2, 3) d g / d u
+
+
+class PredictionModel:
+    """Eqs. (6)-(9) with the model's own nominal parameters and property fits."""
+
+    def __init__(self, config: MPCConfig, refrigerant: str):
+        m = config.model
+        c = config.constraints
+        self.params = m
+        self.fits: PropertyFits = property_fits(
+            refrigerant,
+            (c.condenser_pressure_min_kpa, c.condenser_pressure_max_kpa),
+            (c.evaporator_pressure_min_kpa, c.evaporator_pressure_max_kpa),
+            m.condenser_volume_l * 1e-3, m.condenser_void_fraction, m.condenser_wall_heat_capacity_j_per_k,
+            m.evaporator_volume_l * 1e-3, m.evaporator_void_fraction, m.evaporator_wall_heat_capacity_j_per_k)
+        self.rho_cp = m.air_density_kg_per_m3 * m.air_specific_heat_j_per_kg_k
+
+    def _conductance(self, flow: float, ua_ref: float, flow_ref: float) -> tuple[float, float]:
+        """G(Q) = rho c_p Q (1 - exp(-NTU)) [W/K] and dG/dQ, NTU = UA(Q) / (rho c_p Q) (eq. 6)."""
+        n = self.params.air_side_flow_exponent
+        q = max(flow, MIN_AIR_FLOW_M3_PER_S)
+        a = self.rho_cp
+        z = ua_ref * (q / flow_ref) ** n / (a * q)
+        e = math.exp(-z)
+        g = a * q * (1.0 - e)
+        dg = a * (1.0 - e) + a * e * (n - 1.0) * z
+        return g, (dg if flow > MIN_AIR_FLOW_M3_PER_S else 0.0)
+
+    def evaluate(self, x, u, theta, measured_evaporator_pressure_kpa: float | None = None) -> Linearization:
+        """Dynamics, outputs and analytic Jacobians at (x, u, theta).
+
+        ``measured_evaporator_pressure_kpa`` is the suction pressure at which theta_1 was
+        measured (default: x's own p_e, i.e. evaluating at the measured state).
+        """
+        p_c, p_e = float(x[0]), float(x[1])
+        pi_c, fan, ags = float(u[0]), float(u[1]), float(u[2])
+        flow_measured, q_e, t_in_c, t_in_e, h_in_c, v, h_in_comp = (float(t) for t in theta)
+        m = self.params
+        fits = self.fits
+        p_meas = p_e if measured_evaporator_pressure_kpa is None else float(measured_evaporator_pressure_kpa)
+        rho_meas, _ = fits.evaporator_vapour_density.value_and_slope(p_meas)
+        rho_suc, drho_suc = fits.evaporator_vapour_density.value_and_slope(p_e)
+        mdot = flow_measured * rho_suc / rho_meas      # volumetric compressor
+        dmdot = flow_measured * drho_suc / rho_meas    # d mdot / d p_e
+
+        # Condenser air flow, eq. (7), and its input sensitivities.
+        q_c = (Q_C_FAN * fan + Q_C_SPEED * v + Q_C_SPEED_SQ * v * v + Q_C_AGS_FAN * ags * fan
+               + Q_C_AGS_SPEED * ags * v)
+        dq_dfan = Q_C_FAN + Q_C_AGS_FAN * ags
+        dq_dags = Q_C_AGS_FAN * fan + Q_C_AGS_SPEED * v
+
+        t_c, dt_c = fits.condenser_saturation_k.value_and_slope(p_c)
+        h_l, dh_l = fits.condenser_liquid_enthalpy.value_and_slope(p_c)
+        cap_c, dcap_c = fits.condenser_capacitance.value_and_slope(p_c)
+        t_e, dt_e = fits.evaporator_saturation_k.value_and_slope(p_e)
+        cap_e, dcap_e = fits.evaporator_capacitance.value_and_slope(p_e)
+        g_c, dg_c = self._conductance(q_c, m.condenser_air_ua_w_per_k, m.condenser_air_reference_flow_m3_per_s)
+        g_e, _ = self._conductance(q_e, m.evaporator_air_ua_w_per_k, m.evaporator_air_reference_flow_m3_per_s)
+
+        # Eq. (6), condenser: air carries heat away, refrigerant brings pi_c m (h_in,c - h_l).
+        num_c = -g_c * (t_c - t_in_c) + pi_c * mdot * (h_in_c - h_l)
+        f1 = num_c / cap_c
+        # Eq. (6), evaporator: air heats the refrigerant, flow brings h_l and removes h_in,comp.
+        num_e = g_e * (t_in_e - t_e) + pi_c * mdot * (h_l - h_in_comp)
+        f2 = num_e / cap_e
+
+        # Eq. (6) outlet air: T_out,e = T_ref,e + (T_in,e - T_ref,e) exp(-NTU_e).
+        exp_ntu_e = 1.0 - g_e / (self.rho_cp * max(q_e, MIN_AIR_FLOW_M3_PER_S))
+        g1 = t_e + (t_in_e - t_e) * exp_ntu_e
+        # Eq. (9): compressor + fan + underhood drag.
+        dh_s, ddh_pc, ddh_pe = fits.isentropic_rise.value_and_gradient(p_c, p_e)
+        eta = m.compressor_efficiency
+        w_comp = pi_c * mdot * dh_s / eta
+        dp_fan = m.fan_max_total_pressure_pa
+        w_fan = q_c * dp_fan * fan * fan / m.fan_efficiency
+        drag_k = m.air_density_kg_per_m3 * v * v * m.momentum_loss_fraction
+        extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
+        w_drag = drag_k * extra_flow  # 1/2 rho A v^3 dC_d with dC_d = 2 k dQ / (A v)
+        g2 = w_comp + w_fan + w_drag
+
+        A = np.array([
+            [(-g_c * dt_c - pi_c * mdot * dh_l) / cap_c - num_c * dcap_c / cap_c ** 2,
+             pi_c * dmdot * (h_in_c - h_l) / cap_c],
+            [pi_c * mdot * dh_l / cap_e,
+             (-g_e * dt_e + pi_c * dmdot * (h_l - h_in_comp)) / cap_e - num_e * dcap_e / cap_e ** 2]])
+        B = np.array([
+            [mdot * (h_in_c - h_l) / cap_c, -dg_c * dq_dfan * (t_c - t_in_c) / cap_c,
+             -dg_c * dq_dags * (t_c - t_in_c) / cap_c],
+            [mdot * (h_l - h_in_comp) / cap_e, 0.0, 0.0]])
+        C = np.array([
+            [0.0, dt_e * (1.0 - exp_ntu_e)],
+            [pi_c * mdot * ddh_pc / eta, pi_c * (mdot * ddh_pe + dmdot * dh_s) / eta]])
+        fan_power_per_fan = (dq_dfan * fan * fan + 2.0 * q_c * fan) * dp_fan / m.fan_efficiency
+        D = np.array([
+            [0.0, 0.0, 0.0],
+            [mdot * dh_s / eta, fan_power_per_fan + drag_k * dq_dfan,
+             dq_dags * dp_fan * fan * fan / m.fan_efficiency + drag_k * dq_dags]])
+        return Linearization(np.array([f1, f2]), np.array([g1, g2]), A, B, C, D)
+
+    def dynamics(self, x, u, theta, measured_evaporator_pressure_kpa=None) -> np.ndarray:
+        return self.evaluate(x, u, theta, measured_evaporator_pressure_kpa).f
+
+    def outputs(self, x, u, theta, measured_evaporator_pressure_kpa=None) -> np.ndarray:
+        return self.evaluate(x, u, theta, measured_evaporator_pressure_kpa).g

@@ -1,0 +1,76 @@
+"""OSQP behind a three-call adapter: set up once on a structural pattern, update in place, solve.
+
+The sparsity of P and A comes from :meth:`mpc.qp.Layout.structural_masks`, so a Jacobian entry
+that happens to be zero never changes the pattern; every solve reads the status and never
+raises (``raise_error=False``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from mpc.parameters import Solver
+from mpc.qp import Layout, QPData
+
+#: OSQP's status value for a solve that met the tolerances.
+OSQP_SOLVED = 1
+
+
+@dataclass(frozen=True)
+class Solution:
+    ok: bool
+    status: str
+    z: np.ndarray
+    objective: float  # 1/2 z'Pz + q'z (without the cost constant)
+
+
+def _pattern(mask: np.ndarray):
+    m = sp.csc_matrix(mask.astype(float))
+    m.sort_indices()
+    cols = np.repeat(np.arange(m.shape[1]), np.diff(m.indptr))
+    return m.indices.copy(), m.indptr.copy(), m.indices.copy(), cols
+
+
+class OSQPAdapter:
+    """One OSQP workspace for one QP layout, reused every step of a run."""
+
+    def __init__(self, layout: Layout, settings: Solver):
+        self.layout = layout
+        self.settings = settings
+        p_mask, a_mask = layout.structural_masks()
+        self._p_indices, self._p_indptr, self._p_rows, self._p_cols = _pattern(p_mask)
+        self._a_indices, self._a_indptr, self._a_rows, self._a_cols = _pattern(a_mask)
+        self._p_shape, self._a_shape = p_mask.shape, a_mask.shape
+        self._solver: osqp.OSQP | None = None
+
+    def _setup(self, qp: QPData) -> None:
+        s = self.settings
+        p = sp.csc_matrix((qp.P[self._p_rows, self._p_cols], self._p_indices, self._p_indptr),
+                          shape=self._p_shape)
+        a = sp.csc_matrix((qp.A[self._a_rows, self._a_cols], self._a_indices, self._a_indptr),
+                          shape=self._a_shape)
+        self._solver = osqp.OSQP()
+        self._solver.setup(p, qp.q, a, qp.l, qp.u, verbose=False, warm_starting=True,
+                           polishing=s.polishing, eps_abs=s.eps_abs, eps_rel=s.eps_rel,
+                           max_iter=s.max_iter)
+
+    def load(self, qp: QPData) -> None:
+        """Put this step's QP into the workspace (set up on the first call, then in place)."""
+        if self._solver is None:
+            self._setup(qp)
+            return
+        self._solver.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.P[self._p_rows, self._p_cols],
+                            Ax=qp.A[self._a_rows, self._a_cols])
+
+    def update_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        self._solver.update(l=lower, u=upper)
+
+    def solve(self) -> Solution:
+        res = self._solver.solve(raise_error=False)
+        ok = res.info.status_val == OSQP_SOLVED and res.x is not None and np.all(np.isfinite(res.x))
+        z = np.array(res.x) if res.x is not None else np.full(self.layout.n_z, np.nan)
+        return Solution(bool(ok), str(res.info.status), z, float(res.info.obj_val))
