@@ -25,7 +25,8 @@ import numpy as np
 
 from mpc.model import PredictionModel
 from mpc.parameters import MPCConfig
-from mpc.qp import SCENARIO_INPUTS, Layout, build_qp, discretize, minimal_slack, objective
+from mpc.qp import (SCENARIO_INPUTS, Layout, QPBuilder, discretize, minimal_slack, objective,
+                    slack_used_kpa)
 from mpc.solver import OSQPAdapter
 from plant.baseline import baseline_fan_speed
 from plant.interface import Commands, Measurements, StepStatus
@@ -53,7 +54,8 @@ class SLMPCController:
         self.model = PredictionModel(config, refrigerant)
         h = config.horizon
         self.layout = Layout(SCENARIO_INPUTS[scenario], h.prediction_steps, h.control_steps)
-        self.moves = self.layout.cumulative_moves()
+        self.builder = QPBuilder(config, self.layout)
+        self.moves = self.builder.moves
         self.solver = OSQPAdapter(self.layout, config.solver)
         self.patterns = list(itertools.product((0.0, 1.0), repeat=h.control_steps))
         self.reset()
@@ -86,8 +88,7 @@ class SLMPCController:
         bias = (0.0, 0.0)
         if h.output_bias_correction:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
-        qp = build_qp(self.config, self.layout, lin, x_op, u_op, self.reference_k, a_d, b_d,
-                      drift, self.moves, bias)
+        qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias)
         return qp, u_op
 
     def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
@@ -107,8 +108,7 @@ class SLMPCController:
                 u[k] = min(max(u_op[k] + z[self.layout.move_index(0, k)], 0.0), 1.0)
             relaxed = u[CLUTCH]
             u[CLUTCH] = 1.0 if u[CLUTCH] >= self.config.solver.rounding_threshold else 0.0
-            slack = max(z[self.layout.slack[0]], z[self.layout.slack[1]], 0.0) \
-                * self.config.scaling.pressure_scale_kpa
+            slack = slack_used_kpa(self.layout, z, self.config.scaling.pressure_scale_kpa)
         else:  # hold the last applied commanded inputs; baseline logic keeps the others
             u = u_op.copy()
             slack = 0.0
@@ -119,7 +119,13 @@ class SLMPCController:
                            controller_time_s=elapsed, relaxed_clutch=relaxed))
 
     def _solve_exact(self, qp, u_op):
-        """Enumerate clutch patterns over the control horizon; keep the cheapest feasible."""
+        """Enumerate clutch patterns over the control horizon; keep the cheapest feasible.
+
+        With the clutch the only commanded input, a fixed pattern leaves only the slacks free,
+        and their optimum is the least feasible slack: each pattern is evaluated in closed form.
+        """
+        if self.layout.inputs == (CLUTCH,):
+            return self._solve_exact_clutch_only(qp, u_op)
         best = None
         statuses = []
         for pattern in self.patterns:
@@ -135,6 +141,23 @@ class SLMPCController:
         if best is None:
             return False, "|".join(sorted(set(statuses))), None
         return True, "solved", best.z
+
+    def _pattern_moves(self, pattern, u_op) -> np.ndarray:
+        z = np.zeros(self.layout.n_z)
+        level = u_op[CLUTCH]
+        for j, value in enumerate(pattern):
+            z[self.layout.move_index(j, CLUTCH)] = value - level
+            level = value
+        return z
+
+    def _solve_exact_clutch_only(self, qp, u_op):
+        best_z, best_cost = None, np.inf
+        for pattern in self.patterns:
+            z = minimal_slack(qp, self.layout, self._pattern_moves(pattern, u_op))
+            cost = objective(qp, z)
+            if cost < best_cost:
+                best_z, best_cost = z, cost
+        return True, "solved", best_z
 
     # --- analysis helpers (tests, reports) -------------------------------------------------
 

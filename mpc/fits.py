@@ -39,6 +39,21 @@ class LogPressureCubic:
 
 
 @dataclass(frozen=True)
+class LogLogCubic:
+    """y(p) = exp(sum_k c_k (ln p)^k): for quantities spanning decades (vapour density)."""
+    log_fit: LogPressureCubic
+
+    @classmethod
+    def fit(cls, p_kpa: np.ndarray, y: np.ndarray) -> "LogLogCubic":
+        return cls(LogPressureCubic.fit(p_kpa, np.log(y)))
+
+    def value_and_slope(self, p_kpa: float) -> tuple[float, float]:
+        log_y, dlog_dp = self.log_fit.value_and_slope(p_kpa)
+        y = math.exp(log_y)
+        return y, y * dlog_dp
+
+
+@dataclass(frozen=True)
 class IsentropicRiseFit:
     """Isentropic enthalpy rise [J/kg] from saturated vapour at p_e to p_c.
 
@@ -66,7 +81,7 @@ class PropertyFits:
     condenser_capacitance: LogPressureCubic   # J/kPa, eq. (6) denominator
     evaporator_saturation_k: LogPressureCubic
     evaporator_capacitance: LogPressureCubic
-    evaporator_vapour_density: LogPressureCubic  # saturated vapour, kg/m3 (suction density)
+    evaporator_vapour_density: LogLogCubic  # saturated vapour, kg/m3 (suction density)
     isentropic_rise: IsentropicRiseFit
 
 
@@ -123,5 +138,5 @@ def property_fits(fluid: str, condenser_range: tuple[float, float], evaporator_r
         condenser_capacitance=LogPressureCubic.fit(pc, cap_c),
         evaporator_saturation_k=LogPressureCubic.fit(pe, de["t"]),
         evaporator_capacitance=LogPressureCubic.fit(pe, cap_e),
-        evaporator_vapour_density=LogPressureCubic.fit(pe, de["rho_g"]),
+        evaporator_vapour_density=LogLogCubic.fit(pe, de["rho_g"]),
         isentropic_rise=fit_isentropic(fluid, evaporator_range, condenser_range))

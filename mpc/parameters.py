@@ -69,8 +69,8 @@ class Constraints:
 
 @dataclass(frozen=True)
 class Solver:
-    eps_abs: float = param(1e-7, "-", lo=1e-12, hi=1e-1, source="OSQP absolute tolerance")
-    eps_rel: float = param(1e-7, "-", lo=1e-12, hi=1e-1, source="OSQP relative tolerance")
+    eps_abs: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP absolute tolerance (polishing refines active solutions further)")
+    eps_rel: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP relative tolerance")
     max_iter: int = param(4000, "-", lo=10, hi=1000000, source="OSQP iteration cap")
     polishing: bool = param(True, "-", source="OSQP solution polishing (active-set refinement)")
     rounding_threshold: float = param(0.5, "-", lo=0, hi=1, source="paper 2.3 / Appendix B: round the relaxed clutch at 0.5")

@@ -1,7 +1,8 @@
 """The QP of eqs. (12)-(26) in Delta-u form, condensed onto the moves, as pure functions.
 
-Decision vector z = [du_0, ..., du_{Nc-1}, s_c, s_e]: the moves of the MPC-commanded inputs
-over the control horizon (Delta u = 0 beyond it), and one slack per pressure bound pair (MPa).
+Decision vector z = [du_0, ..., du_{Nc-1}, s_c-, s_c+, s_e-, s_e+]: the moves of the
+MPC-commanded inputs over the control horizon (Delta u = 0 beyond it), and a slack per pressure
+bound (MPa); each predicted pressure is one two-sided row p_min <= p_i + s- - s+ <= p_max.
 Working in deviations from the linearization point (x_op = x_0, u_op = u_{k-1}) the affine
 term of eq. (A4) becomes the drift d = T_s f(x_op, u_op) (Euler) or Gamma f (exact ZOH, A9):
 
@@ -44,11 +45,13 @@ class Layout:
 
     @property
     def n_z(self) -> int:
-        return self.n_moves + 2
+        return self.n_moves + 4
 
     @property
-    def slack(self) -> tuple[int, int]:
-        return self.n_moves, self.n_moves + 1
+    def slack(self) -> tuple[tuple[int, int], tuple[int, int]]:
+        """((condenser low, high), (evaporator low, high)) slack indices."""
+        n = self.n_moves
+        return (n, n + 1), (n + 2, n + 3)
 
     @property
     def n_input_rows(self) -> int:
@@ -56,7 +59,11 @@ class Layout:
 
     @property
     def n_rows(self) -> int:
-        return self.n_input_rows + 4 * self.prediction_steps + 2
+        return self.n_input_rows + 2 * self.prediction_steps + 4
+
+    def pressure_row(self, step: int, which: int) -> int:
+        """Row of the soft bound on p_{step+1}; which = 0 condenser, 1 evaporator."""
+        return self.n_input_rows + 2 * step + which
 
     def move_index(self, step: int, input_index: int) -> int:
         return step * len(self.inputs) + self.inputs.index(input_index)
@@ -75,20 +82,20 @@ class Layout:
         nm, nz = self.n_moves, self.n_z
         p = np.zeros((nz, nz), dtype=bool)
         p[:nm, :nm] = np.triu(np.ones((nm, nm), dtype=bool))
-        p[nm, nm] = p[nm + 1, nm + 1] = True
+        for i in range(nm, nz):
+            p[i, i] = True
         a = np.zeros((self.n_rows, nz), dtype=bool)
         m = self.cumulative_moves()
         for j in range(self.control_steps):  # input rows: u_j = u_op + sum of moves
             for k in self.inputs:
                 a[self.move_index(j, k), :] = m[j, k] != 0.0
-        r = self.n_input_rows
-        for i in range(self.prediction_steps):  # pressure rows: all moves + own slack
-            for which, s in ((0, nm), (1, nm + 1)):
-                for side in range(2):
-                    row = r + 4 * i + 2 * which + side
-                    a[row, :nm] = True
-                    a[row, s] = True
-        a[-2, nm] = a[-1, nm + 1] = True
+        for i in range(self.prediction_steps):  # pressure rows: all moves + own two slacks
+            for which in range(2):
+                row = self.pressure_row(i, which)
+                a[row, :nm] = True
+                a[row, list(self.slack[which])] = True
+        for r, col in enumerate(range(nm, nz)):  # slack >= 0
+            a[self.n_rows - 4 + r, col] = True
         return p, a
 
 
@@ -105,24 +112,43 @@ def discretize(lin: Linearization, sample_time_s: float, method: str):
     return e[:2, :2], e[:2, 2:5], e[:2, 5]
 
 
+def power_sums(a_d: np.ndarray, n: int) -> np.ndarray:
+    """S_0..S_n with S_k = sum_{j<k} A_d^j (S_0 = 0): the response to a held move."""
+    s = np.zeros((n + 1, 2, 2))
+    a00, a01, a10, a11 = a_d[0, 0], a_d[0, 1], a_d[1, 0], a_d[1, 1]
+    s00 = s01 = s10 = s11 = 0.0
+    for k in range(1, n + 1):  # S_k = I + A S_{k-1}, on floats (faster than 2x2 numpy)
+        s00, s01, s10, s11 = (1.0 + a00 * s00 + a01 * s10, a00 * s01 + a01 * s11,
+                              a10 * s00 + a11 * s10, 1.0 + a10 * s01 + a11 * s11)
+        s[k, 0, 0], s[k, 0, 1], s[k, 1, 0], s[k, 1, 1] = s00, s01, s10, s11
+    return s
+
+
 def predict(a_d, b_d, drift, lin: Linearization, layout: Layout, moves: np.ndarray):
     """Affine maps z -> dx_i and z -> y_i for i = 1..n_p, each as (coefficients | constant).
 
-    Returns X (n_p, 2, n_z + 1) and Y (n_p, 2, n_z + 1).
+    With moves du_m held from step m on (control horizon), the deviation model gives
+    dx_i = sum_m S_{i-m} B_d du_m + S_i d (S as in :func:`power_sums`), and
+    y_i = g + C dx_i + D du_{i-1} (eq. 14). Returns X, Y of shape (n_p, 2, n_z + 1).
     """
-    n_p, nz = layout.prediction_steps, layout.n_z
+    n_p, nz, nc = layout.prediction_steps, layout.n_z, layout.control_steps
+    na = len(layout.inputs)
+    s = power_sums(a_d, n_p)
+    sb = s @ b_d[:, list(layout.inputs)]                      # (n_p+1, 2, na)
+    steps = np.arange(1, n_p + 1)[:, None] - np.arange(nc)[None, :]   # i - m
+    blocks = sb[np.clip(steps, 0, None)]                          # (n_p, nc, 2, na)
     X = np.zeros((n_p, 2, nz + 1))
-    Y = np.zeros((n_p, 2, nz + 1))
-    du = np.zeros((3, nz + 1))
-    x = np.zeros((2, nz + 1))
-    for i in range(n_p):
-        du[:, :nz] = moves[i]
-        x = a_d @ x + b_d @ du
-        x[:, nz] += drift
-        X[i] = x
-        Y[i] = lin.C @ x + lin.D @ du
-        Y[i, :, nz] += lin.g
+    X[:, :, :nc * na] = blocks.transpose(0, 2, 1, 3).reshape(n_p, 2, nc * na)
+    X[:, :, nz] = s[1:] @ drift
+    Y = np.einsum("ab,ibz->iaz", lin.C, X) + np.einsum("ab,ibz->iaz", lin.D, moves_with_constant(moves))
+    Y[:, :, nz] += lin.g
     return X, Y
+
+
+def moves_with_constant(moves: np.ndarray) -> np.ndarray:
+    out = np.zeros((moves.shape[0], moves.shape[1], moves.shape[2] + 1))
+    out[:, :, :-1] = moves
+    return out
 
 
 @dataclass(frozen=True)
@@ -136,90 +162,99 @@ class QPData:
     constant: float
 
 
-def build_qp(config: MPCConfig, layout: Layout, lin: Linearization, x_op, u_op, reference_k: float,
-             a_d, b_d, drift, moves: np.ndarray, output_bias=(0.0, 0.0)) -> QPData:
-    """Cost and constraints of eqs. (20)-(25) for the current operating point.
+class QPBuilder:
+    """Builds the QP of eqs. (20)-(25) each step; the step-invariant parts (weights, move and
+    slack rows, input-bound rows) are laid out once per run."""
 
-    ``output_bias`` (measured minus modelled y at the operating point) is added to every
-    predicted output: the constant-output-disturbance feedback that makes tracking offset-free.
-    """
-    w, sc, cons = config.weights, config.scaling, config.constraints
-    nz, n_p, nc = layout.n_z, layout.prediction_steps, layout.control_steps
-    X, Y = predict(a_d, b_d, drift, lin, layout, moves)
-    Y[:, :, nz] += np.asarray(output_bias, dtype=float)
-    st, sw, sp = sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa
+    def __init__(self, config: MPCConfig, layout: Layout):
+        self.config, self.layout = config, layout
+        w, cons = config.weights, config.constraints
+        n_p, nz, nc = layout.prediction_steps, layout.n_z, layout.control_steps
+        self.moves = layout.cumulative_moves()
+        self.moves_c = moves_with_constant(self.moves)
+        na = len(layout.inputs)
+        magnitude = {0: w.k_pic, 1: w.k_fan, 2: w.k_ags}
+        rate = {0: w.k_dpic, 1: w.k_dfan, 2: w.k_dags}
+        n_rows = 4 * n_p + na * n_p + layout.n_moves + 4
+        self.rows = np.zeros((n_rows, nz + 1))
+        wts = [np.full(n_p, w.k_tair), np.full(n_p, w.k_w), np.full(n_p, w.k_pc), np.full(n_p, w.k_pe)]
+        r = 4 * n_p
+        self.magnitude_rows = []
+        for k in layout.inputs:  # R_u on u_{i-1} = u_op + du_{i-1}, i = 1..n_p
+            self.rows[r:r + n_p, :nz] = self.moves[:, k, :]
+            self.magnitude_rows.append((r, k))
+            wts.append(np.full(n_p, magnitude[k]))
+            r += n_p
+        move_w = np.zeros(layout.n_moves)
+        for j in range(nc):  # R_du on the moves
+            for k in layout.inputs:
+                idx = layout.move_index(j, k)
+                self.rows[r + idx, idx] = 1.0
+                move_w[idx] = rate[k]
+        wts.append(move_w)
+        r += layout.n_moves
+        slack_cols = [c for pair in layout.slack for c in pair]
+        for i, col in enumerate(slack_cols):
+            self.rows[r + i, col] = 1.0
+        wts.append(np.full(4, cons.slack_weight_quadratic))
+        self.weights = np.concatenate(wts)
+        self.linear_slack = np.zeros(nz)
+        self.linear_slack[slack_cols] = cons.slack_weight_linear
+        # Constraint matrix: input-bound rows are constant; pressure rows are filled per step.
+        self.A = np.zeros((layout.n_rows, nz))
+        for j in range(nc):
+            for k in layout.inputs:
+                self.A[layout.move_index(j, k)] = self.moves[j, k]
+        self.pressure_rows = np.array([[layout.pressure_row(i, w) for w in range(2)] for i in range(n_p)])
+        for which, (low, high) in enumerate(layout.slack):
+            self.A[self.pressure_rows[:, which], low] = 1.0    # p + s- - s+ in [p_min, p_max]
+            self.A[self.pressure_rows[:, which], high] = -1.0
+        for r, col in enumerate(slack_cols):
+            self.A[layout.n_rows - 4 + r, col] = 1.0
+        self.input_rows = [(layout.move_index(j, k), k) for j in range(nc) for k in layout.inputs]
+        self.p_min = np.array([cons.condenser_pressure_min_kpa, cons.evaporator_pressure_min_kpa])
+        self.p_max = np.array([cons.condenser_pressure_max_kpa, cons.evaporator_pressure_max_kpa])
 
-    blocks, weights = [], []
-    # Output tracking: temperature to T_ref, power to 0 (eq. 33, Q_y).
-    t_res = Y[:, 0, :] / st
-    t_res[:, nz] -= reference_k / st
-    blocks += [t_res, Y[:, 1, :] / sw]
-    weights += [np.full(n_p, w.k_tair), np.full(n_p, w.k_w)]
-    # State deviation from the trim point (Q_x), pressures in MPa.
-    blocks += [X[:, 0, :] / sp, X[:, 1, :] / sp]
-    weights += [np.full(n_p, w.k_pc), np.full(n_p, w.k_pe)]
-    # Input magnitudes u_{i-1}, i = 1..n_p (R_u, eq. 17 Q'_x), for the commanded inputs.
-    magnitude = {0: w.k_pic, 1: w.k_fan, 2: w.k_ags}
-    for k in layout.inputs:
-        u_res = moves[:, k, :].copy()
-        u_res = np.hstack([u_res, np.full((n_p, 1), float(u_op[k]))])
-        blocks.append(u_res)
-        weights.append(np.full(n_p, magnitude[k]))
-    # Moves (R_du) over the control horizon.
-    rate = {0: w.k_dpic, 1: w.k_dfan, 2: w.k_dags}
-    move_rows = np.zeros((layout.n_moves, nz + 1))
-    move_w = np.zeros(layout.n_moves)
-    for j in range(nc):
-        for k in layout.inputs:
-            idx = layout.move_index(j, k)
-            move_rows[idx, idx] = 1.0
-            move_w[idx] = rate[k]
-    blocks.append(move_rows)
-    weights.append(move_w)
-    # Slack: heavy quadratic penalty (and a linear one below).
-    slack_rows = np.zeros((2, nz + 1))
-    s_c, s_e = layout.slack
-    slack_rows[0, s_c] = slack_rows[1, s_e] = 1.0
-    blocks.append(slack_rows)
-    weights.append(np.full(2, cons.slack_weight_quadratic))
+    def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
+              output_bias=(0.0, 0.0)) -> QPData:
+        """This step's QP. ``output_bias`` (measured minus modelled y) is added to every
+        predicted output: constant-output-disturbance feedback, offset-free tracking."""
+        layout, sc = self.layout, self.config.scaling
+        n_p, nz = layout.prediction_steps, layout.n_z
+        X, Y = predict(a_d, b_d, drift, lin, layout, self.moves)
+        Y[:, :, nz] += np.asarray(output_bias, dtype=float)
+        st, sw, sp = sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa
+        rows = self.rows
+        rows[0:n_p] = Y[:, 0, :] / st
+        rows[0:n_p, nz] -= reference_k / st
+        rows[n_p:2 * n_p] = Y[:, 1, :] / sw
+        rows[2 * n_p:3 * n_p] = X[:, 0, :] / sp
+        rows[3 * n_p:4 * n_p] = X[:, 1, :] / sp
+        for r, k in self.magnitude_rows:
+            rows[r:r + n_p, nz] = float(u_op[k])
+        a_r, b_r = rows[:, :nz], rows[:, nz]
+        wa = a_r * self.weights[:, None]
+        P = 2.0 * (a_r.T @ wa)
+        q = 2.0 * (wa.T @ b_r) + self.linear_slack
+        constant = float(b_r @ (self.weights * b_r))
 
-    rows = np.vstack(blocks)
-    wts = np.concatenate(weights)
-    a_r, b_r = rows[:, :nz], rows[:, nz]
-    wa = a_r * wts[:, None]
-    P = 2.0 * a_r.T @ wa
-    q = 2.0 * wa.T @ b_r
-    q[s_c] += cons.slack_weight_linear
-    q[s_e] += cons.slack_weight_linear
-    constant = float(b_r @ (wts * b_r))
-
-    # Constraints.
-    A = np.zeros((layout.n_rows, nz))
-    lo = np.zeros(layout.n_rows)
-    hi = np.zeros(layout.n_rows)
-    for j in range(nc):  # hard input bounds (30): 0 <= u_op + cumulative move <= 1
-        for k in layout.inputs:
-            r = layout.move_index(j, k)
-            A[r] = moves[j, k]
+        A = self.A.copy()
+        lo = np.zeros(layout.n_rows)
+        hi = np.zeros(layout.n_rows)
+        for r, k in self.input_rows:  # hard input bounds (30): 0 <= u_op + cumulative move <= 1
             lo[r], hi[r] = -float(u_op[k]), 1.0 - float(u_op[k])
-    r0 = layout.n_input_rows
-    bounds = ((cons.condenser_pressure_min_kpa, cons.condenser_pressure_max_kpa),
-              (cons.evaporator_pressure_min_kpa, cons.evaporator_pressure_max_kpa))
-    for i in range(n_p):  # soft pressure bounds (31) on p_{i+1}, in MPa
-        for which in range(2):
-            coef = X[i, which, :nz] / sp
-            const = (X[i, which, nz] + float(x_op[which])) / sp
-            slack = layout.slack[which]
-            low_row, high_row = r0 + 4 * i + 2 * which, r0 + 4 * i + 2 * which + 1
-            A[low_row] = coef
-            A[low_row, slack] = 1.0                     # p + s >= p_min
-            lo[low_row], hi[low_row] = bounds[which][0] / sp - const, np.inf
-            A[high_row] = coef
-            A[high_row, slack] = -1.0                   # p - s <= p_max
-            lo[high_row], hi[high_row] = -np.inf, bounds[which][1] / sp - const
-    A[-2, s_c] = A[-1, s_e] = 1.0
-    lo[-2:], hi[-2:] = 0.0, np.inf
-    return QPData(P, q, A, lo, hi, constant)
+        const = (X[:, :, nz] + np.asarray(x_op, dtype=float)[None, :]) / sp   # (n_p, 2)
+        A[self.pressure_rows, :layout.n_moves] = X[:, :, :layout.n_moves] / sp
+        lo[self.pressure_rows] = self.p_min[None, :] / sp - const      # soft bounds (31), MPa
+        hi[self.pressure_rows] = self.p_max[None, :] / sp - const
+        lo[-4:], hi[-4:] = 0.0, np.inf
+        return QPData(P, q, A, lo, hi, constant)
+
+
+def build_qp(config: MPCConfig, layout: Layout, lin: Linearization, x_op, u_op, reference_k: float,
+             a_d, b_d, drift, moves: np.ndarray | None = None, output_bias=(0.0, 0.0)) -> QPData:
+    """One-off QP build (tests, analysis); controllers keep a :class:`QPBuilder`."""
+    return QPBuilder(config, layout).build(lin, x_op, u_op, reference_k, a_d, b_d, drift, output_bias)
 
 
 def objective(qp: QPData, z: np.ndarray) -> float:
@@ -228,16 +263,18 @@ def objective(qp: QPData, z: np.ndarray) -> float:
 
 
 def minimal_slack(qp: QPData, layout: Layout, z: np.ndarray) -> np.ndarray:
-    """Copy of z with each slack set to the least value its pressure rows need."""
+    """Copy of z with every slack set to the least value its pressure rows need (the optimum
+    for fixed moves: the slack cost is increasing and separable)."""
     z = z.copy()
     nm = layout.n_moves
-    r0 = layout.n_input_rows
-    for which, s in enumerate(layout.slack):
-        need = 0.0
-        for i in range(layout.prediction_steps):
-            low, high = r0 + 4 * i + 2 * which, r0 + 4 * i + 2 * which + 1
-            p_low = qp.A[low, :nm] @ z[:nm]
-            p_high = qp.A[high, :nm] @ z[:nm]
-            need = max(need, qp.l[low] - p_low, p_high - qp.u[high])
-        z[s] = need
+    for which, (low, high) in enumerate(layout.slack):
+        rows = [layout.pressure_row(i, which) for i in range(layout.prediction_steps)]
+        p = qp.A[rows, :nm] @ z[:nm]
+        z[low] = max(0.0, float(np.max(qp.l[rows] - p)))
+        z[high] = max(0.0, float(np.max(p - qp.u[rows])))
     return z
+
+
+def slack_used_kpa(layout: Layout, z: np.ndarray, pressure_scale_kpa: float) -> float:
+    """Largest slack in a solution [kPa]."""
+    return max(0.0, *(float(z[c]) for pair in layout.slack for c in pair)) * pressure_scale_kpa

@@ -26,6 +26,7 @@ class Solution:
     status: str
     z: np.ndarray
     objective: float  # 1/2 z'Pz + q'z (without the cost constant)
+    dual: np.ndarray | None = None  # OSQP's y: P z + q + A' y = 0, y > 0 on active upper bounds
 
 
 def _pattern(mask: np.ndarray):
@@ -73,4 +74,5 @@ class OSQPAdapter:
         res = self._solver.solve(raise_error=False)
         ok = res.info.status_val == OSQP_SOLVED and res.x is not None and np.all(np.isfinite(res.x))
         z = np.array(res.x) if res.x is not None else np.full(self.layout.n_z, np.nan)
-        return Solution(bool(ok), str(res.info.status), z, float(res.info.obj_val))
+        dual = np.array(res.y) if res.y is not None else None
+        return Solution(bool(ok), str(res.info.status), z, float(res.info.obj_val), dual)

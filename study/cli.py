@@ -62,6 +62,8 @@ METRIC_LABELS = [
     ("energy_drag_kj", "  drag [kJ]", "{:.1f}"),
     ("clutch_changes", "clutch changes", "{:d}"),
     ("clutch_changes_per_min", "n_dpic [1/min]", "{:.2f}"),
+    ("clutch_engaged_fraction", "clutch engaged [share of run]", "{:.2f}"),
+    ("high_pressure_cutouts", "high-pressure cut-outs", "{:d}"),
     ("qp_failures", "QP failures", "{:d}"),
     ("slack_steps", "steps using pressure slack", "{:d}"),
     ("max_slack_kpa", "max slack [kPa]", "{:.2f}"),
@@ -176,6 +178,75 @@ def bench(
                      f"p95 {statistics.median(ctl_p95):.3f} ms")
         typer.echo(line)
         sys.stdout.flush()
+
+
+WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=512, help="parallel simulations (joblib)")]
+
+
+@app.command()
+def table2(
+    clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment")] = ClutchTreatment.relaxed,
+    config: ConfigOpt = None,
+    cycle: CycleOpt = None,
+    workers: WorkersOpt = 2,
+    csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None,
+):
+    """Our metrics at the paper's Table 3 weights, beside the paper's Table 2."""
+    from study.analysis import table2 as compute
+    from study.tables import format_table2
+
+    resolved, drive_cycle = load_inputs(config, cycle)
+    frame = compute(resolved, drive_cycle, clutch.value, workers)
+    typer.echo(format_table2(frame, resolved.plant.simulation.run_length_s))
+    if csv is not None:
+        frame.to_csv(csv, index=False)
+
+
+@app.command()
+def sweep(
+    weight: Annotated[str, typer.Option(help="k_tair, k_w or k_dpic")],
+    values: Annotated[str, typer.Option(help="comma list of values")],
+    controller: Annotated[ControllerName, typer.Option()] = ControllerName.clutch_only,
+    clutch: Annotated[ClutchTreatment, typer.Option()] = ClutchTreatment.relaxed,
+    fixed: Annotated[str, typer.Option(help="other weights, e.g. 'k_tair=10,k_w=10,k_dpic=100'")] = "",
+    config: ConfigOpt = None,
+    workers: WorkersOpt = 2,
+):
+    """Sweep one MPC weight and print RMSE, energy and clutch frequency (paper 4.1)."""
+    from study.analysis import run_weight_sets
+
+    if weight not in ("k_tair", "k_w", "k_dpic"):
+        fail(f"--weight {weight!r}: expected k_tair, k_w or k_dpic")
+    if controller == ControllerName.baseline:
+        fail("--controller: a weight sweep needs an MPC controller (clutch-only or full)")
+    try:
+        base = {k: float(v) for k, v in (item.split("=") for item in fixed.split(",") if item)}
+        points = [float(v) for v in values.split(",") if v.strip()]
+    except ValueError:
+        fail(f"--fixed {fixed!r} / --values {values!r}: expected 'name=number,...' and 'number,...'")
+    unknown = set(base) - {"k_tair", "k_w", "k_dpic"}
+    if unknown:
+        fail(f"--fixed: unknown weight {sorted(unknown)[0]!r}; expected k_tair, k_w, k_dpic")
+    resolved, drive_cycle = load_inputs(config, None)
+    jobs = [(controller.value, clutch.value, {**base, weight: v}) for v in points]
+    results = run_weight_sets(resolved, drive_cycle, jobs, workers)
+    typer.echo(f"{controller.value}/{clutch.value}, sweeping {weight} with {base or 'defaults'}")
+    typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}")
+    for v, r in zip(points, results):
+        typer.echo(f"{v:>10g} {r['rmse_c']:>10.2f} {r['energy_total_kj']:>9.1f} {r['clutch_changes_per_min']:>11.2f} "
+                   f"{r['clutch_engaged_fraction']:>8.2f} {r['energy_fan_kj']:>7.1f} {r['energy_drag_kj']:>8.1f}")
+
+
+@app.command()
+def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None):
+    """How far the MPC's prediction model drifts from the plant, one step ahead, on a baseline run."""
+    from study.analysis import mismatch_summary, one_step_mismatch
+
+    resolved, drive_cycle = load_inputs(config, cycle)
+    summary = mismatch_summary(one_step_mismatch(resolved, drive_cycle))
+    typer.echo("one-step (1 s, forward Euler) prediction error of the eq. (6)-(9) model after pull-down:")
+    for key, value in summary.items():
+        typer.echo(f"  {key:<36} {value:10.2f}")
 
 
 def main() -> None:  # pragma: no cover - console entry point

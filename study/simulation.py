@@ -138,6 +138,7 @@ def metrics(traj: Trajectory) -> dict[str, float]:
         "energy_drag_kj": e_drag,
         "clutch_changes": changes,
         "clutch_changes_per_min": changes / minutes,
+        "clutch_engaged_fraction": float(np.mean(s["clutch_applied"])),
         "high_pressure_cutouts": cutouts,
         "qp_failures": int(np.sum(s["qp_failed"])),
         "slack_steps": int(np.count_nonzero(slack > SLACK_USE_THRESHOLD_KPA)),

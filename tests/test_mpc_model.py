@@ -1,0 +1,84 @@
+"""The prediction model: its property fits and its analytic Jacobians (eq. 10)."""
+
+import numpy as np
+import pytest
+
+from mpc.fits import saturation_data
+from mpc.model import PredictionModel
+from mpc.parameters import MPCConfig
+from study.analysis import mismatch_summary, one_step_mismatch
+from plant.drive_cycle import sc03
+
+
+@pytest.fixture(scope="module")
+def model():
+    return PredictionModel(MPCConfig(), "R134a")
+
+
+def random_points(n, seed=3):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        x = np.array([rng.uniform(800, 2800), rng.uniform(150, 900)])
+        u = np.array([rng.uniform(0, 1), rng.uniform(0.05, 1), rng.uniform(0, 1)])
+        theta = np.array([rng.uniform(0.005, 0.08), rng.uniform(0.05, 0.15), rng.uniform(300, 320),
+                          rng.uniform(290, 320), rng.uniform(4.1e5, 4.6e5), rng.uniform(0.5, 30),
+                          rng.uniform(3.95e5, 4.2e5)])
+        p_meas = x[1] * rng.uniform(0.9, 1.1)
+        yield x, u, theta, p_meas
+
+
+def central_difference(fun, z, step):
+    cols = []
+    for i in range(len(z)):
+        dz = np.zeros_like(z)
+        dz[i] = step[i]
+        cols.append((fun(z + dz) - fun(z - dz)) / (2 * step[i]))
+    return np.array(cols).T
+
+
+def assert_close(analytic, numeric):
+    scale = np.max(np.abs(numeric)) + 1e-300
+    for a, n in zip(analytic.ravel(), numeric.ravel()):
+        if abs(n) > 1e-6 * scale:  # entries that are not ~0
+            assert a == pytest.approx(n, rel=1e-5)
+        else:
+            assert abs(a) <= 1e-5 * scale
+
+
+def test_jacobians_match_central_differences(model):
+    for x, u, theta, p_meas in random_points(25):
+        lin = model.evaluate(x, u, theta, p_meas)
+        hx = np.array([1e-3, 1e-3])
+        hu = np.array([1e-6, 1e-6, 1e-6])
+        assert_close(lin.A, central_difference(lambda z: model.dynamics(z, u, theta, p_meas), x, hx))
+        assert_close(lin.B, central_difference(lambda z: model.dynamics(x, z, theta, p_meas), u, hu))
+        assert_close(lin.C, central_difference(lambda z: model.outputs(z, u, theta, p_meas), x, hx))
+        assert_close(lin.D, central_difference(lambda z: model.outputs(x, z, theta, p_meas), u, hu))
+
+
+def test_property_fits_against_coolprop(model):
+    pc = np.geomspace(700, 3000, 37)
+    pe = np.geomspace(100, 1300, 37)
+    dc, de = saturation_data("R134a", pc), saturation_data("R134a", pe)
+    f = model.fits
+    assert max(abs(f.condenser_saturation_k.value_and_slope(p)[0] - t) for p, t in zip(pc, dc["t"])) < 0.05
+    assert max(abs(f.evaporator_saturation_k.value_and_slope(p)[0] - t) for p, t in zip(pe, de["t"])) < 0.05
+    assert max(abs(f.condenser_liquid_enthalpy.value_and_slope(p)[0] - h) for p, h in zip(pc, dc["h_l"])) < 600
+    assert max(abs(f.evaporator_vapour_density.value_and_slope(p)[0] / r - 1) for p, r in zip(pe, de["rho_g"])) < 0.01
+
+
+def test_clutch_cools_and_costs_power(model):
+    x, theta = np.array([1500.0, 300.0]), np.array([0.04, 0.11, 310, 300, 4.4e5, 10, 4.02e5])
+    lin = model.evaluate(x, [1, 0.5, 1], theta)
+    assert lin.B[1, 0] < 0 < lin.B[0, 0]      # engaging lowers p_e and raises p_c
+    assert lin.D[1, 0] > 0                      # and costs power
+    assert lin.B[0, 1] < 0 and lin.B[0, 2] < 0  # fan and AGS lower p_c
+
+
+def test_one_step_mismatch_against_the_plant_is_bounded_and_reported(default_config):
+    summary = mismatch_summary(one_step_mismatch(default_config, sc03()))
+    print("one-step mismatch:", summary)
+    # The model drifts, but by no more than a few typical 1-s pressure steps.
+    assert summary["condenser_pressure_rms_kpa"] < 5 * summary["condenser_pressure_mean_step_kpa"]
+    assert summary["evaporator_pressure_rms_kpa"] < 5 * summary["evaporator_pressure_mean_step_kpa"]
+    assert abs(summary["air_out_bias_k"]) < 10.0

@@ -1,0 +1,196 @@
+"""The QP: independent solve, exact vs relaxed clutch, discretization, structure, fallbacks."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from mpc.controller import SLMPCController
+from mpc.model import Linearization
+from mpc.parameters import MPCConfig
+from mpc.qp import Layout, build_qp, discretize, objective
+from plant.configuration import from_mapping
+from plant.drive_cycle import sc03
+from plant.interface import Measurements
+from plant.parameters import BaselineLogic
+
+
+def controller(scenario="full", clutch="relaxed", config=None, **weights):
+    cfg = config or MPCConfig()
+    if weights:
+        cfg = dataclasses.replace(cfg, weights=dataclasses.replace(cfg.weights, **weights))
+    return SLMPCController(cfg, scenario=scenario, clutch=clutch, reference_c=4.0,
+                           refrigerant="R134a", baseline_logic=BaselineLogic())
+
+
+def random_measurements(rng):
+    return Measurements(
+        time_s=0.0, evaporator_air_out_k=rng.uniform(274, 300), total_power_w=rng.uniform(200, 4000),
+        condenser_pressure_kpa=rng.uniform(900, 2600), evaporator_pressure_kpa=rng.uniform(200, 500),
+        refrigerant_flow_kg_per_s=rng.uniform(0.01, 0.07), evaporator_air_flow_m3_per_s=0.11,
+        condenser_air_in_k=rng.uniform(308, 315), evaporator_air_in_k=rng.uniform(295, 315),
+        condenser_inlet_enthalpy_j_per_kg=rng.uniform(4.2e5, 4.6e5), vehicle_speed_mps=rng.uniform(0, 25),
+        compressor_inlet_enthalpy_j_per_kg=rng.uniform(3.98e5, 4.15e5))
+
+
+def kkt_resolve(qp, z_osqp, y_osqp):
+    """Re-solve the QP densely (numpy) on the active set OSQP reports, then certify optimality.
+
+    Active rows are those within 1e-6 of a bound with a non-negligible multiplier. The dense
+    equality-constrained KKT system gives z and multipliers nu; the solution is optimal for
+    the full QP iff it is primal feasible and nu has the right sign on every active row
+    (nu >= 0 on upper, <= 0 on lower bounds, OSQP's convention P z + q + A' nu = 0).
+    """
+    Az = qp.A @ z_osqp
+    scale = max(1.0, np.max(np.abs(y_osqp)))
+    upper = [i for i in range(len(qp.u)) if np.isfinite(qp.u[i]) and abs(Az[i] - qp.u[i]) < 1e-6 and y_osqp[i] > 1e-9 * scale]
+    lower = [i for i in range(len(qp.l)) if np.isfinite(qp.l[i]) and abs(Az[i] - qp.l[i]) < 1e-6 and y_osqp[i] < -1e-9 * scale
+             and i not in upper]
+    active = upper + lower
+    n, k = len(qp.q), len(active)
+    Aa = qp.A[active]
+    b = np.array([qp.u[i] for i in upper] + [qp.l[i] for i in lower])
+    kkt = np.block([[qp.P, Aa.T], [Aa, np.zeros((k, k))]])
+    sol = np.linalg.solve(kkt, np.concatenate([-qp.q, b]))
+    z, nu = sol[:n], sol[n:]
+    Az = qp.A @ z
+    assert np.all(Az >= qp.l - 1e-7) and np.all(Az <= qp.u + 1e-7), "dense KKT point infeasible"
+    assert np.all(nu[:len(upper)] >= -1e-7 * scale) and np.all(nu[len(upper):] <= 1e-7 * scale), "wrong multiplier sign"
+    return z
+
+
+@pytest.mark.parametrize("scenario", ["clutch-only", "full"])
+def test_qp_solution_matches_an_independent_solve(scenario):
+    rng = np.random.default_rng(7)
+    for _ in range(12):
+        weights = dict(k_tair=rng.uniform(1, 50), k_w=rng.uniform(1, 50), k_dpic=rng.uniform(1, 1000))
+        ctl = controller(scenario, **weights)
+        ctl.last_applied = np.array([rng.integers(0, 2), rng.uniform(0, 1), rng.uniform(0, 1)], dtype=float)
+        m = random_measurements(rng)
+        qp, _ = ctl.build(m)
+        ctl.solver.load(qp)
+        sol = ctl.solver.solve()
+        assert sol.ok, sol.status
+        z_ref = kkt_resolve(qp, sol.z, sol.dual)
+        # Same optimum: objective to 1e-6 relative, moves to 1e-6 absolute (fractions).
+        assert objective(qp, sol.z) == pytest.approx(objective(qp, z_ref), rel=1e-6, abs=1e-6)
+        np.testing.assert_allclose(sol.z[:-2], z_ref[:-2], atol=1e-6)
+
+
+def test_exact_clutch_is_never_worse_than_relaxed_and_rounded():
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        weights = dict(k_tair=rng.uniform(1, 50), k_w=rng.uniform(1, 50), k_dpic=rng.uniform(1, 1000))
+        relaxed, exact = controller("full", "relaxed", **weights), controller("full", "exact", **weights)
+        last = np.array([rng.integers(0, 2), rng.uniform(0, 1), rng.uniform(0, 1)], dtype=float)
+        relaxed.last_applied, exact.last_applied = last.copy(), last.copy()
+        m = random_measurements(rng)
+        qp, u_op = relaxed.build(m)
+        relaxed.solver.load(qp)
+        rounded_cost = relaxed.rounded_objective(qp, relaxed.solver.solve().z)
+        exact.solver.load(qp)
+        ok, _, z = exact._solve_exact(qp, u_op)
+        assert ok
+        assert objective(qp, z) <= rounded_cost + 1e-6 * max(1.0, abs(rounded_cost))
+
+
+def test_zoh_is_exact_and_euler_is_first_order():
+    a = np.array([[-0.2, 0.05], [0.1, -0.5]])
+    b = np.array([[1.0, 0.0, 2.0], [0.0, -1.0, 0.5]])
+    f = np.array([0.3, -0.2])
+    lin = Linearization(f, np.zeros(2), a, b, np.zeros((2, 2)), np.zeros((2, 3)))
+    du = np.array([0.5, 0.2, -0.1])
+    a_d, b_d, d = discretize(lin, 1.0, "zoh")
+    # Closed form for invertible A (eq. A9): x1 = A^-1 (e^A - I)(B du + f).
+    exact = np.linalg.solve(a, (expm(a) - np.eye(2)) @ (b @ du + f))
+    np.testing.assert_allclose(a_d @ np.zeros(2) + b_d @ du + d, exact, rtol=1e-12)
+    a_e, b_e, d_e = discretize(lin, 1e-3, "euler")
+    a_z, b_z, d_z = discretize(lin, 1e-3, "zoh")
+    np.testing.assert_allclose(b_e @ du + d_e, b_z @ du + d_z, rtol=1e-3)
+    np.testing.assert_allclose(a_e, np.eye(2) + 1e-3 * a)
+
+
+def test_sparsity_pattern_is_structural():
+    layout = Layout((0, 1, 2), 10, 2)
+    p_mask, a_mask = layout.structural_masks()
+    ctl = controller("full")
+    rng = np.random.default_rng(5)
+    m = random_measurements(rng)
+    ctl.last_applied = np.array([0.0, 0.0, 0.0])  # pi_c = 0: the power row of C is exactly zero
+    qp, _ = ctl.build(m)
+    assert not np.any(qp.A[~a_mask]) and not np.any(np.triu(qp.P)[~p_mask])
+    ctl.solver.load(qp)
+    assert ctl.solver.solve().ok
+    ctl.last_applied = np.array([1.0, 0.7, 0.4])
+    qp2, _ = ctl.build(m)
+    ctl.solver.load(qp2)  # in-place update on the same pattern
+    assert ctl.solver.solve().ok
+
+
+def run_mpc(scenario, clutch="relaxed", mpc_overrides=None, plant_overrides=None, weights=None, seconds=596):
+    from study.config import ResolvedConfig
+    from study.runner import run_one
+    from plant.parameters import PlantConfig
+    cfg = ResolvedConfig(plant=from_mapping(PlantConfig, plant_overrides or {"simulation": {"run_length_s": seconds}}),
+                         mpc=from_mapping(MPCConfig, mpc_overrides or {}))
+    return run_one(cfg, sc03(), scenario, clutch, weights)
+
+
+@pytest.mark.parametrize("scenario, clutch", [("full", "relaxed"), ("full", "exact"), ("clutch-only", "exact")])
+def test_applied_inputs_respect_hard_bounds(scenario, clutch):
+    df = run_mpc(scenario, clutch, seconds=200).to_frame()
+    assert set(df.clutch_command.unique()) <= {0.0, 1.0}
+    for col in ("fan_speed_command", "ags_command"):
+        assert df[col].between(0.0, 1.0).all()
+    assert df.qp_failed.sum() == 0
+
+
+def test_soft_pressure_bound_yields_only_when_forced_and_is_reported():
+    from study.simulation import metrics
+    free = metrics(run_mpc("full", seconds=200))
+    assert free["slack_steps"] <= 5
+    # A condenser bound the plant cannot meet: slack is used and reported; the QPs stay
+    # feasible (an odd ill-conditioned one may end inaccurate and falls back, as designed).
+    forced = metrics(run_mpc("full", mpc_overrides={"constraints": {"condenser_pressure_max_kpa": 1000.0}}, seconds=200))
+    assert forced["slack_steps"] > 20 and forced["max_slack_kpa"] > 50
+    assert forced["qp_failures"] <= 0.02 * 200
+
+
+def test_failed_solves_hold_the_last_input_and_are_counted():
+    traj = run_mpc("full", mpc_overrides={"solver": {"max_iter": 10, "polishing": False, "eps_abs": 1e-12, "eps_rel": 1e-12}}, seconds=60)
+    df = traj.to_frame()
+    failed = df[df.qp_failed == 1]
+    assert len(failed) > 30  # the run goes on
+    for k in failed.index[failed.index > 0]:
+        assert df.clutch_command[k] == df.clutch_command[k - 1]
+        assert df.ags_command[k] == df.ags_command[k - 1]
+    assert (failed.solver_status != "solved").all()
+
+
+def test_raising_k_dpic_lowers_clutch_frequency():
+    from study.simulation import metrics
+    freq = [metrics(run_mpc("clutch-only", weights={"k_tair": 25, "k_w": 25, "k_dpic": k}))["clutch_changes_per_min"]
+            for k in (1.0, 30.0, 1000.0)]
+    assert freq[0] > freq[1] > freq[2]
+
+
+def test_condensed_prediction_equals_stepping_the_linear_model():
+    from mpc.qp import predict
+    rng = np.random.default_rng(4)
+    ctl = controller("full")
+    for _ in range(5):
+        m = random_measurements(rng)
+        x0 = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
+        u_op = np.array([1.0, rng.uniform(0, 1), rng.uniform(0, 1)])
+        lin = ctl.model.evaluate(x0, u_op, m.theta)
+        a_d, b_d, d = discretize(lin, 1.0, "euler")
+        X, Y = predict(a_d, b_d, d, lin, ctl.layout, ctl.moves)
+        z = rng.uniform(-0.3, 0.3, ctl.layout.n_z)
+        zc = np.append(z, 1.0)
+        dx = np.zeros(2)
+        for i in range(ctl.layout.prediction_steps):
+            du = ctl.moves[i] @ z                     # cumulative move held after Nc
+            dx = a_d @ dx + b_d @ du + d              # deviation form of eq. (A11)
+            np.testing.assert_allclose(X[i] @ zc, dx, rtol=1e-10, atol=1e-9)
+            np.testing.assert_allclose(Y[i] @ zc, lin.g + lin.C @ dx + lin.D @ du, rtol=1e-10, atol=1e-7)
