@@ -249,5 +249,117 @@ def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None):
         typer.echo(f"  {key:<36} {value:10.2f}")
 
 
+class Backend(str, Enum):
+    loky = "loky"
+    dask = "dask"
+
+
+OutOpt = Annotated[Optional[Path], typer.Option("--out", help="study directory (default: outputs/<study name>)")]
+
+
+def study_store(resolved, out: Optional[Path]):
+    from study.store import StudyStore
+    return StudyStore(out if out is not None else Path("outputs") / resolved.study.name)
+
+
+def do_sample(resolved, store) -> None:
+    from study.sampling import draw_samples
+    from study.store import StudyError
+    try:
+        store.bind(resolved)
+        samples = draw_samples(resolved.study.sampling)
+        if store.samples_path.exists():
+            existing = store.read_samples()
+            if existing.drop(columns=[], errors="ignore").equals(samples):
+                typer.echo(f"{store.samples_path}: {len(samples)} samples already drawn (same seed)")
+                return
+            fail(f"{store.samples_path}: holds different samples; refusing to overwrite them")
+        store.write_samples(samples)
+    except StudyError as exc:
+        fail(str(exc))
+    typer.echo(f"wrote {len(samples)} LHS samples to {store.samples_path} "
+               f"(seed {resolved.study.sampling.seed})")
+
+
+@app.command()
+def sample(config: ConfigOpt = None, out: OutOpt = None):
+    """Draw the Latin Hypercube weight samples (eq. 37) into the study directory."""
+    resolved, _ = load_inputs(config, None)
+    do_sample(resolved, study_store(resolved, out))
+
+
+def do_run(resolved, drive_cycle, store, workers, backend, scheduler) -> int:
+    from study.run import run_study
+    from study.store import StudyError
+    started = time.perf_counter()
+    try:
+        rows = run_study(resolved, drive_cycle, store, workers=workers, backend=backend.value,
+                         scheduler=scheduler)
+    except StudyError as exc:
+        fail(str(exc))
+    failed = rows[rows.status != "ok"] if not rows.empty else rows
+    ok = len(rows) - len(failed)
+    typer.echo(f"{store.root}: {ok} tasks ok, {len(failed)} failed "
+               f"({time.perf_counter() - started:.1f} s this run)")
+    for r in failed.itertuples():
+        typer.echo(f"  failed {r.task_id}: {r.error}", err=True)
+    return 1 if len(failed) else 0
+
+
+@app.command()
+def run(
+    config: ConfigOpt = None,
+    cycle: CycleOpt = None,
+    out: OutOpt = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="joblib workers (default from study.toml)")] = None,
+    backend: Annotated[Backend, typer.Option(help="loky (local processes) or dask (an existing cluster)")] = Backend.loky,
+    scheduler: Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://10.0.0.5:8786")] = None,
+):
+    """Run every sample x scenario as a closed loop; resumes a killed study where it stopped."""
+    resolved, drive_cycle = load_inputs(config, cycle)
+    code = do_run(resolved, drive_cycle, study_store(resolved, out), workers or resolved.study.workers,
+                  backend, scheduler)
+    raise typer.Exit(code)
+
+
+def do_report(resolved, store) -> None:
+    from study.report import write_report
+    from study.store import StudyError
+    import pandas as pd
+    started = time.perf_counter()
+    try:
+        path, tables, data = write_report(resolved, store)
+    except StudyError as exc:
+        fail(str(exc))
+    with pd.option_context("display.width", 200, "display.max_columns", 30,
+                           "display.float_format", lambda v: f"{v:.2f}"):
+        for name in ("table1", "table2", "table3", "pareto_hypervolume", "fuel_economy"):
+            typer.echo(f"\n{name}:")
+            typer.echo(tables[name].to_string(index=False))
+    typer.echo(f"\nwrote {path} and CSV tables beside it ({time.perf_counter() - started:.1f} s)")
+
+
+@app.command()
+def report(config: ConfigOpt = None, out: OutOpt = None):
+    """Write the study report (HTML, opens offline) and print its tables."""
+    resolved, _ = load_inputs(config, None)
+    do_report(resolved, study_store(resolved, out))
+
+
+@app.command()
+def study(
+    config: ConfigOpt = None,
+    out: OutOpt = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512)] = None,
+):
+    """The main job: sample, run and report the default study into outputs/<name>/."""
+    resolved, drive_cycle = load_inputs(config, None)
+    store = study_store(resolved, out)
+    do_sample(resolved, store)
+    code = do_run(resolved, drive_cycle, store, workers or resolved.study.workers, Backend.loky, None)
+    do_report(resolved, store)
+    raise typer.Exit(code)
+
+
 def main() -> None:  # pragma: no cover - console entry point
     app()

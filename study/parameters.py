@@ -40,6 +40,8 @@ class StudyConfig:
     workers: int = param(2, "-", lo=1, hi=512, source="joblib workers (this machine has 2 cores)")
     poi_clutch_frequencies_per_min: tuple[float, ...] = param((0.0, 0.2, 1.01, 2.03, 10.7, 16.2), "1/min", lo=0, hi=1000, source="paper Table 2")
     poi_tolerance_per_min: float = param(0.35, "1/min", lo=0, hi=100, source="a run is 'at' a POI frequency within this (about 3 clutch changes in 596 s)")
+    hypervolume_reference_rmse_c: float = param(10.0, "degC", lo=0, hi=100, source="reference point: an RMSE beyond 10 degC is no longer air conditioning")
+    hypervolume_reference_clutch_per_min: float = param(20.0, "1/min", lo=0, hi=1000, source="reference point: above the paper's highest frequency (16.2/min)")
     sampling: Sampling = section(Sampling)
 
     def __post_init__(self):
@@ -56,4 +58,6 @@ class StudyConfig:
         d.pop("workers")
         d.pop("poi_clutch_frequencies_per_min")
         d.pop("poi_tolerance_per_min")
+        d.pop("hypervolume_reference_rmse_c")
+        d.pop("hypervolume_reference_clutch_per_min")
         return d

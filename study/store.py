@@ -1,0 +1,172 @@
+"""The study directory on disk. Every write is atomic (temporary file + rename), so a study
+killed at any moment leaves only whole files and resumes where it stopped.
+
+Layout of ``outputs/<name>/``::
+
+    study.json                  resolved configuration and its hash (guards against mixing)
+    samples.parquet             LHS samples: unit-cube coordinates and scaled weights
+    tasks/<task_id>.parquet     one result row per finished task (its presence = done)
+    timeseries/scenario=<s>/<task_id>.parquet   per-second trajectory (hive-partitioned)
+    results.parquet             all task rows, consolidated after each run
+    report.html, table*.csv     written by ``acstudy report``
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from study.config import ResolvedConfig
+
+
+class StudyError(ValueError):
+    """A study directory is unusable: missing or corrupt files, a configuration mismatch."""
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
+    sink = pa.BufferOutputStream()
+    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), sink)
+    atomic_write_bytes(path, sink.getvalue().to_pybytes())
+
+
+class StudyStore:
+    """Read and write one study directory."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+
+    # paths
+    @property
+    def manifest(self) -> Path:
+        return self.root / "study.json"
+
+    @property
+    def samples_path(self) -> Path:
+        return self.root / "samples.parquet"
+
+    @property
+    def tasks_dir(self) -> Path:
+        return self.root / "tasks"
+
+    @property
+    def timeseries_dir(self) -> Path:
+        return self.root / "timeseries"
+
+    @property
+    def results_path(self) -> Path:
+        return self.root / "results.parquet"
+
+    def task_path(self, task_id: str) -> Path:
+        return self.tasks_dir / f"{task_id}.parquet"
+
+    def timeseries_path(self, scenario: str, task_id: str) -> Path:
+        return self.timeseries_dir / f"scenario={scenario}" / f"{task_id}.parquet"
+
+    # manifest and configuration guard
+    def ensure_writable(self) -> None:
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            probe = self.root / ".write-probe"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as exc:
+            raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
+
+    def bind(self, config: ResolvedConfig) -> None:
+        """Record the configuration, or refuse if the directory holds another one's results."""
+        self.ensure_writable()
+        digest = config.hash()
+        if self.manifest.exists():
+            stored = self.read_manifest()
+            if stored.get("config_hash") != digest:
+                raise StudyError(
+                    f"{self.root}: holds results of configuration {stored.get('config_hash')}, "
+                    f"but the current configuration is {digest}; refusing to mix them. Use another "
+                    "study name (study.toml 'name' or --out) or remove the directory.")
+            return
+        body = {"config_hash": digest, "config": config.as_dict()}
+        atomic_write_bytes(self.manifest, json.dumps(body, indent=2).encode())
+
+    def read_manifest(self) -> dict:
+        try:
+            return json.loads(self.manifest.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise StudyError(f"{self.manifest}: unreadable study manifest ({exc})") from exc
+
+    # samples
+    def write_samples(self, samples: pd.DataFrame) -> None:
+        atomic_write_parquet(self.samples_path, samples)
+
+    def read_samples(self) -> pd.DataFrame:
+        if not self.samples_path.exists():
+            raise StudyError(f"{self.samples_path}: no samples file; run 'acstudy sample' first")
+        try:
+            frame = pd.read_parquet(self.samples_path)
+        except Exception as exc:  # pyarrow raises several types for a damaged file
+            raise StudyError(f"{self.samples_path}: corrupt samples file ({exc})") from exc
+        needed = {"sample_id", "k_tair", "k_w", "k_dpic"}
+        missing = needed - set(frame.columns)
+        if missing:
+            raise StudyError(f"{self.samples_path}: missing columns {sorted(missing)}")
+        return frame
+
+    # tasks
+    def done_task_ids(self) -> set[str]:
+        if not self.tasks_dir.exists():
+            return set()
+        return {p.stem for p in self.tasks_dir.glob("*.parquet")}
+
+    def write_task(self, row: dict, trajectory: pd.DataFrame | None) -> None:
+        """Trajectory first, then the row: a row on disk means the task is complete."""
+        if trajectory is not None:
+            atomic_write_parquet(self.timeseries_path(row["scenario"], row["task_id"]), trajectory)
+        atomic_write_parquet(self.task_path(row["task_id"]), pd.DataFrame([row]))
+
+    def read_task_rows(self) -> pd.DataFrame:
+        paths = sorted(self.tasks_dir.glob("*.parquet")) if self.tasks_dir.exists() else []
+        if not paths:
+            return pd.DataFrame()
+        return pd.concat([pd.read_parquet(p) for p in paths], ignore_index=True)
+
+    def consolidate(self) -> pd.DataFrame:
+        rows = self.read_task_rows()
+        if not rows.empty:
+            atomic_write_parquet(self.results_path, rows)
+        return rows
+
+    def read_results(self) -> pd.DataFrame:
+        if self.results_path.exists():
+            return pd.read_parquet(self.results_path)
+        rows = self.read_task_rows()
+        if rows.empty:
+            raise StudyError(f"{self.root}: no results; run 'acstudy run' first")
+        return rows
+
+    def read_timeseries(self, task_ids: list[str] | None = None) -> pd.DataFrame:
+        """The per-second trajectories as one table (pyarrow dataset, scenario partition)."""
+        import pyarrow.dataset as ds
+        dataset = ds.dataset(self.timeseries_dir, format="parquet", partitioning="hive")
+        flt = ds.field("task_id").isin(task_ids) if task_ids else None
+        return dataset.to_table(filter=flt).to_pandas()
+
