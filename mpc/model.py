@@ -12,8 +12,10 @@ Two choices beyond the paper's text, both measured to matter (README, "Predictio
 the compressor is volumetric - theta_1 is the flow at the measured suction pressure, and the
 model scales it with the suction vapour density, m(p_e) = theta_1 rho_g(p_e) / rho_g(p_e,meas);
 and compressor power uses the isentropic rise of the model's own fit, so it sees the head
-pressure. With theta_1 held fixed instead, extra condenser air shows up as a colder
-evaporator and *more* compressor work, and full control never opens the AGS.
+pressure; and an engaged compressor draws a nominal parasitic power (drag at minimum stroke,
+clutch coil) that declutching saves - the reason declutching can save energy at all. With
+theta_1 held fixed instead, extra condenser air shows up as a colder evaporator and *more*
+compressor work, and full control never opens the AGS.
 
 ``evaluate`` returns f = dx/dt, g = y and the Jacobians A, B, C, D of eq. (10), all analytic
 (checked against central finite differences in ``tests/test_mpc_model.py``).
@@ -116,7 +118,7 @@ class PredictionModel:
         # Eq. (9): compressor + fan + underhood drag.
         dh_s, ddh_pc, ddh_pe = fits.isentropic_rise.value_and_gradient(p_c, p_e)
         eta = m.compressor_efficiency
-        w_comp = pi_c * mdot * dh_s / eta
+        w_comp = pi_c * (mdot * dh_s / eta + m.compressor_parasitic_power_w)
         dp_fan = m.fan_max_total_pressure_pa
         w_fan = q_c * dp_fan * fan * fan / m.fan_efficiency
         drag_k = m.air_density_kg_per_m3 * v * v * m.momentum_loss_fraction
@@ -139,7 +141,7 @@ class PredictionModel:
         fan_power_per_fan = (dq_dfan * fan * fan + 2.0 * q_c * fan) * dp_fan / m.fan_efficiency
         D = np.array([
             [0.0, 0.0, 0.0],
-            [mdot * dh_s / eta, fan_power_per_fan + drag_k * dq_dfan,
+            [mdot * dh_s / eta + m.compressor_parasitic_power_w, fan_power_per_fan + drag_k * dq_dfan,
              dq_dags * dp_fan * fan * fan / m.fan_efficiency + drag_k * dq_dags]])
         return Linearization(np.array([f1, f2]), np.array([g1, g2]), A, B, C, D)
 

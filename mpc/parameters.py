@@ -91,6 +91,7 @@ class PredictionModel:
     evaporator_air_reference_flow_m3_per_s: float = param(0.11, "m3/s", lo=0.01, hi=10, source="flow for evaporator_air_ua")
     air_side_flow_exponent: float = param(0.8, "-", lo=0, hi=1, source="K_ca Nusselt scaling")
     compressor_efficiency: float = param(0.7, "-", lo=0.1, hi=1, source="eta_comp of eq. 9")
+    compressor_parasitic_power_w: float = param(350.0, "W", lo=0, hi=3000, source="engaged-compressor drag at minimum stroke + clutch coil, nominal at ~2000 rpm (beyond eq. 9: why declutching saves energy)")
     fan_max_total_pressure_pa: float = param(400.0, "Pa", lo=1, hi=5000, source="Delta p_t at full fan speed (fan laws ~ N^2)")
     fan_efficiency: float = param(0.35, "-", lo=0.05, hi=1, source="eta_fan of eq. 9")
     frontal_area_m2: float = param(2.2, "m2", lo=0.5, hi=5, source="A_fr of eq. 9")

@@ -333,7 +333,7 @@ def do_report(resolved, store) -> None:
         fail(str(exc))
     with pd.option_context("display.width", 200, "display.max_columns", 30,
                            "display.float_format", lambda v: f"{v:.2f}"):
-        for name in ("table1", "table2", "table3", "pareto_hypervolume", "fuel_economy"):
+        for name in ("table1", "table2", "table2b_usable", "table3", "pareto_hypervolume", "fuel_economy"):
             typer.echo(f"\n{name}:")
             typer.echo(tables[name].to_string(index=False))
     typer.echo(f"\nwrote {path} and CSV tables beside it ({time.perf_counter() - started:.1f} s)")

@@ -30,6 +30,8 @@ LABELS = {"rmse_c": "T_eao RMSE [°C]", "energy_total_kj": "W_T [kJ]",
           "clutch_changes_per_min": "clutch changes [1/min]"}
 #: POIs whose time series the paper shows (Figures 5 and 6).
 TIMESERIES_POIS = (2, 4)
+#: "Usable" runs keep the air-temperature RMSE within this factor of the baseline's (Table 2b).
+USABLE_RMSE_FACTOR = 1.25
 
 
 @dataclass
@@ -38,6 +40,7 @@ class ReportData:
     failed: pd.DataFrame
     baseline: pd.Series
     poi: pd.DataFrame
+    poi_usable: pd.DataFrame   # same rule among runs with RMSE within USABLE_RMSE_FACTOR of baseline
     hypervolume: pd.DataFrame
     reference: tuple[float, float, float]
     fuel: pd.DataFrame
@@ -93,10 +96,12 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
                         "pareto_points": int(non_dominated(group[list(OBJECTIVES)].to_numpy()).sum()) if len(group) else 0,
                         "hypervolume": hypervolume_3d(group[list(OBJECTIVES)].to_numpy(), reference)})
     poi = points_of_interest(mpc, baseline, st.poi_clutch_frequencies_per_min, st.poi_tolerance_per_min)
+    usable = mpc[mpc.rmse_c <= USABLE_RMSE_FACTOR * baseline.rmse_c]
+    poi_usable = points_of_interest(usable, baseline, st.poi_clutch_frequencies_per_min, st.poi_tolerance_per_min)
     fuel_rows = [{"case": "paper: full MPC, best saving", "ac_energy_saving_pct": 37.6,
                   "fuel_l_per_100km": fuel_with_ac_l_per_100km(0.376)}]
     for scenario, group in mpc.groupby("scenario"):
-        usable = group[group.rmse_c <= baseline.rmse_c * 1.25]
+        usable = group[group.rmse_c <= baseline.rmse_c * USABLE_RMSE_FACTOR]
         if len(usable):
             best = usable.loc[usable.energy_total_kj.idxmin()]
             saving = 1 - best.energy_total_kj / baseline.energy_total_kj
@@ -108,7 +113,7 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
                "task_wall_time_sum_s": float(wall.sum()), "task_wall_time_median_s": float(wall.median()),
                "config_hash": config.hash(), "run_length_s": float(baseline.run_length_s),
                "scenarios": ", ".join(st.scenarios), "clutch": ", ".join(st.clutch_treatments)}
-    return ReportData(mpc, failed, baseline, poi, pd.DataFrame(hv_rows), reference,
+    return ReportData(mpc, failed, baseline, poi, poi_usable, pd.DataFrame(hv_rows), reference,
                       pd.DataFrame(fuel_rows), summary)
 
 
@@ -164,7 +169,8 @@ def figure4(data: ReportData) -> list[tuple[str, go.Figure]]:
 def poi_timeseries(data: ReportData, store: StudyStore) -> list[tuple[str, go.Figure]]:
     figures = []
     for poi in TIMESERIES_POIS:
-        picks = data.poi[(data.poi.poi == poi) & data.poi.task_id.notna()] if "task_id" in data.poi else pd.DataFrame()
+        table = data.poi_usable
+        picks = table[(table.poi == poi) & table.task_id.notna()] if "task_id" in table else pd.DataFrame()
         ids = ["baseline"] + list(picks.task_id)
         frames = store.read_timeseries(ids)
         runs = {"baseline": frames[frames.task_id == "baseline"]}
@@ -190,12 +196,12 @@ def table1(data: ReportData) -> pd.DataFrame:
          "energy_drag_kj": b.energy_drag_kj}])
 
 
-def table2(data: ReportData) -> pd.DataFrame:
+def table2(data: ReportData, usable: bool = False) -> pd.DataFrame:
     cols = ["poi", "scenario", "target_per_min", "candidates", "task_id", "rmse_c", "energy_total_kj",
             "clutch_changes_per_min", "energy_vs_baseline_pct", "rmse_vs_baseline_pct", "paper_rmse_c",
             "paper_energy_total_kj", "paper_clutch_changes_per_min", "paper_energy_vs_baseline_pct",
             "paper_rmse_vs_baseline_pct"]
-    return data.poi.reindex(columns=cols)
+    return (data.poi_usable if usable else data.poi).reindex(columns=cols)
 
 
 def table3(data: ReportData) -> pd.DataFrame:
@@ -215,7 +221,8 @@ table.t td,table.t th{padding:3px 8px;border-bottom:1px solid #eee;text-align:ri
 
 def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple[str, dict[str, pd.DataFrame]]:
     data.summary["reference_c"] = config.plant.displacement_control.evaporator_air_reference_c
-    tables = {"table1": table1(data), "table2": table2(data), "table3": table3(data),
+    tables = {"table1": table1(data), "table2": table2(data), "table2b_usable": table2(data, usable=True),
+              "table3": table3(data),
               "pareto_hypervolume": data.hypervolume, "fuel_economy": data.fuel}
     figures = figure4(data) + poi_timeseries(data, store)
     s = data.summary
@@ -246,8 +253,12 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
               f"<p class='note'>At each of the paper's clutch frequencies: the lowest-energy run among those within "
               f"±{tol:.2f} changes/min of it ('candidates' counts them; none means no run that close). "
               "Percentages are against the respective baseline.</p>", _html_table(tables["table2"]),
+              f"<h3>Table 2b: the same rule among usable runs (RMSE within {USABLE_RMSE_FACTOR:.2f} x the baseline's)</h3>",
+              "<p class='note'>The lowest-energy run at a clutch frequency is often one whose compressor stays off "
+              "(no clutch changes, no cooling); this table keeps only runs that still air-condition.</p>",
+              _html_table(tables["table2b_usable"]),
               "<h2>Table 3: weights of the points of interest</h2>", _html_table(tables["table3"])]
-    parts.append("<h2>Time series of two points of interest</h2>")
+    parts.append(f"<h2>Time series of two points of interest (Table 2b's POIs {TIMESERIES_POIS[0]} and {TIMESERIES_POIS[1]})</h2>")
     for name, fig in figures[4:]:
         parts.append(f"<div class='plot' id='{name}'>{fig.to_html(full_html=False, include_plotlyjs=False)}</div>")
     parts += ["<h2>Fuel economy reading</h2>",

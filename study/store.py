@@ -96,6 +96,8 @@ class StudyStore:
     def bind(self, config: ResolvedConfig) -> None:
         """Record the configuration, or refuse if the directory holds another one's results."""
         self.ensure_writable()
+        for stale in self.root.rglob(".*.tmp"):  # half-written files of a killed run
+            stale.unlink(missing_ok=True)
         digest = config.hash()
         if self.manifest.exists():
             stored = self.read_manifest()

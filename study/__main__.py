@@ -1,0 +1,5 @@
+"""``python -m study`` runs the acstudy command line."""
+
+from study.cli import app
+
+app()

@@ -1,0 +1,233 @@
+"""The study pipeline: sampling, parallel and distributed runs, resume after SIGKILL, bad input."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from plant.drive_cycle import sc03
+from study.cli import app
+from study.config import load_config
+from study.parameters import Sampling, WeightRange
+from study.pareto import hypervolume_3d, non_dominated
+from study.run import run_study
+from study.sampling import WEIGHTS, draw_samples
+from study.store import StudyStore
+
+runner = CliRunner()
+METRIC_COLUMNS = ["rmse_c", "energy_total_kj", "energy_compressor_kj", "energy_fan_kj", "energy_drag_kj",
+                  "clutch_changes", "clutch_changes_per_min", "qp_failures", "slack_steps",
+                  "min_condenser_pressure_kpa", "max_evaporator_pressure_kpa", "status", "config_hash"]
+
+
+def small_config(tmp_path, n_samples=3, run_length=60, extra_study=""):
+    cfg = tmp_path / "cfg"
+    cfg.mkdir(exist_ok=True)
+    (cfg / "study.toml").write_text(f'name = "t"\n{extra_study}\n[sampling]\nn_samples = {n_samples}\n')
+    (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length}\n")
+    return cfg
+
+
+def test_lhs_is_stratified_and_seeded():
+    s = Sampling(n_samples=50, seed=3)
+    a, b = draw_samples(s), draw_samples(s)
+    pd.testing.assert_frame_equal(a, b)
+    for w in WEIGHTS:  # one point per stratum in every dimension
+        strata = np.floor(a[f"unit_{w}"] * 50).astype(int)
+        assert sorted(strata) == list(range(50))
+    assert a.k_dpic.between(1, 1000).all() and a.k_tair.between(1, 50).all() and a.k_w.between(1, 50).all()
+    assert not draw_samples(Sampling(n_samples=50, seed=4)).equals(a)
+    log = draw_samples(Sampling(n_samples=50, seed=3, k_dpic=WeightRange(1.0, 1000.0, "log")))
+    np.testing.assert_allclose(np.log10(log.k_dpic), 3 * log.unit_k_dpic)
+
+
+def test_workers_1_and_2_give_identical_rows(tmp_path):
+    config = load_config(small_config(tmp_path))
+    rows = []
+    for workers in (1, 2):
+        store = StudyStore(tmp_path / f"w{workers}")
+        store.bind(config)
+        store.write_samples(draw_samples(config.study.sampling))
+        out = run_study(config, sc03(), store, workers=workers, stream=open(os.devnull, "w"))
+        rows.append(out.sort_values("task_id").reset_index(drop=True))
+    assert len(rows[0]) == 1 + 2 * 3
+    pd.testing.assert_frame_equal(rows[0][["task_id"] + METRIC_COLUMNS], rows[1][["task_id"] + METRIC_COLUMNS])
+    # The trajectories form one Parquet dataset, partitioned by scenario.
+    ts = pd.read_parquet(tmp_path / "w2" / "timeseries")
+    assert set(ts.scenario.astype(str)) == {"baseline", "clutch-only", "full"}
+    assert len(ts) == 7 * 60
+
+
+def test_killed_study_resumes_with_every_task_exactly_once(tmp_path):
+    cfg = small_config(tmp_path, n_samples=8, run_length=596)
+    out = tmp_path / "killed"
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    proc = subprocess.Popen([sys.executable, "-m", "study", "run", "--config", str(cfg), "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((out / "tasks").glob("*.parquet"))) < 3 if (out / "tasks").exists() else True:
+        if proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = {p.stem for p in (out / "tasks").glob("*.parquet")}
+    assert 3 <= len(partial) < 17, "the kill should land mid-run"
+    before = {p.name: p.stat().st_mtime_ns for p in (out / "tasks").glob("*.parquet")}
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    files = list((out / "tasks").glob("*.parquet"))
+    rows = pd.read_parquet(out / "results.parquet")
+    assert len(files) == 17 and rows.task_id.is_unique and len(rows) == 17
+    for name, mtime in before.items():  # finished tasks were not redone
+        assert (out / "tasks" / name).stat().st_mtime_ns == mtime
+    assert not list(out.rglob(".*.tmp"))
+
+
+def test_small_study_runs_on_a_dask_local_cluster(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    cfg = small_config(tmp_path, n_samples=2, run_length=40)
+    out = tmp_path / "dask"
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--backend", "dask",
+                                     "--scheduler", cluster.scheduler_address])
+    assert result.exit_code == 0, result.output
+    rows = pd.read_parquet(out / "results.parquet")
+    assert len(rows) == 5 and (rows.status == "ok").all()
+
+
+def test_unreachable_scheduler_fails_fast(tmp_path):
+    cfg = small_config(tmp_path, n_samples=1, run_length=20)
+    out = tmp_path / "nodask"
+    runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)])
+    started = time.time()
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--backend", "dask",
+                                 "--scheduler", "tcp://127.0.0.1:9"])
+    assert result.exit_code == 2 and "cannot reach the Dask scheduler" in result.output
+    assert time.time() - started < 30
+    assert not (out / "tasks").exists()
+
+
+def test_a_failing_task_is_recorded_and_the_study_goes_on(tmp_path, monkeypatch):
+    import study.run as run_module
+    real = run_module.run_one
+
+    def flaky(config, cycle, controller, clutch="relaxed", weights=None):
+        if controller == "full":
+            raise RuntimeError("synthetic plant failure")
+        return real(config, cycle, controller, clutch, weights)
+
+    monkeypatch.setattr(run_module, "run_one", flaky)
+    cfg = small_config(tmp_path, n_samples=2, run_length=30)
+    out = tmp_path / "flaky"
+    runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)])
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "1"])
+    assert result.exit_code == 1
+    rows = pd.read_parquet(out / "results.parquet")
+    failed = rows[rows.status == "failed"]
+    assert len(failed) == 2 and failed.error.str.contains("synthetic plant failure").all()
+    assert (rows[rows.status == "ok"].scenario != "full").all() and len(rows) == 5
+
+
+def snapshot(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.fixture
+def finished_study(tmp_path):
+    cfg = small_config(tmp_path, n_samples=2, run_length=30)
+    out = tmp_path / "done"
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    assert runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    return cfg, out
+
+
+def test_mismatched_configuration_is_refused_and_results_untouched(tmp_path, finished_study):
+    cfg, out = finished_study
+    before = snapshot(out)
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 31\n")
+    for command in ("run", "sample"):
+        result = runner.invoke(app, [command, "--config", str(cfg), "--out", str(out)])
+        assert result.exit_code == 2 and "refusing to mix" in result.output
+    assert snapshot(out) == before
+
+
+def test_corrupt_or_missing_samples_are_refused(tmp_path, finished_study):
+    cfg, out = finished_study
+    (out / "samples.parquet").write_bytes(b"not parquet at all")
+    before = snapshot(out)
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out)])
+    assert result.exit_code == 2 and "corrupt samples file" in result.output
+    assert snapshot(out) == before
+    fresh = tmp_path / "fresh"
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(fresh)])
+    assert result.exit_code == 2 and "run 'acstudy sample' first" in result.output
+
+
+@pytest.mark.parametrize("study_toml, fragment", [
+    ('[sampling.k_w]\nlow = 60.0\nhigh = 10.0\n', "high > low"),
+    ('[sampling]\nn_samples = 0\n', "sampling.n_samples"),
+    ('scenarios = ["clutch-only", "warp"]\n', "scenarios[1]"),
+])
+def test_bad_study_configuration_exits_2(tmp_path, study_toml, fragment):
+    cfg = tmp_path / "bad"
+    cfg.mkdir()
+    (cfg / "study.toml").write_text(study_toml)
+    for command in ("sample", "run", "study"):
+        result = runner.invoke(app, [command, "--config", str(cfg), "--out", str(tmp_path / "o")])
+        assert result.exit_code == 2 and fragment in result.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_unwritable_output_directory(tmp_path):
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    result = runner.invoke(app, ["sample", "--out", str(blocker / "study")])
+    assert result.exit_code == 2 and "not writable" in result.output
+
+
+def test_pareto_front_and_hypervolume():
+    pts = np.array([[1, 5, 1], [2, 2, 2], [3, 1, 3], [3, 3, 3], [1, 5, 1.5]], dtype=float)
+    assert list(non_dominated(pts)) == [True, True, True, False, False]
+    assert hypervolume_3d(np.array([[1.0, 1.0, 1.0]]), [2, 2, 2]) == pytest.approx(1.0)
+    assert hypervolume_3d(np.array([[0, 0, 1.0], [1, 1, 0]]), [2, 2, 2]) == pytest.approx(5.0)
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform(0, 1, (40, 3))
+    probe = rng.uniform(0, 1, (100000, 3))
+    covered = np.zeros(len(probe), dtype=bool)
+    for p in cloud:
+        covered |= np.all(probe >= p, axis=1)
+    assert hypervolume_3d(cloud, [1, 1, 1]) == pytest.approx(covered.mean(), abs=0.01)
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Chromium is not installed (.ci/run installs it from Debian)")
+def test_report_renders_in_headless_chromium(tmp_path, finished_study):
+    cfg, out = finished_study
+    result = runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "table2" in result.output and (out / "table2.csv").exists()
+    html = (out / "report.html").read_text()
+    assert '<script src="http' not in html  # opens offline
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={tmp_path / 'chromium'}", "--enable-logging=stderr", "--v=0",
+             "--virtual-time-budget=20000", "--dump-dom", (out / "report.html").as_uri()]
+    done = subprocess.run([CHROMIUM, *flags], capture_output=True, text=True, timeout=120)
+    dom = done.stdout
+    assert dom.count('class="plot-container plotly"') >= 6   # Figure 4 (4 views) + 2 POI figures
+    assert dom.count('class="main-svg"') >= 6
+    console = [line for line in done.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
+    assert not [line for line in console if "rror" in line or "Uncaught" in line], console
