@@ -94,3 +94,46 @@ def mismatch_summary(frame: pd.DataFrame, after_s: float = 60.0) -> dict[str, fl
         "air_out_bias_k": float((f.model_air_out_k - f.measured_air_out_k).mean()),
         "power_bias_w": float((f.model_power_w - f.measured_power_w).mean()),
     }
+
+
+class HoldCommands:
+    """A controller holding fixed commands: open-loop operating points of the plant."""
+    name = "hold"
+
+    def __init__(self, clutch: int, fan: float, ags: float):
+        from plant.interface import Commands
+        self.commands = Commands(clutch, fan, ags)
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, measurements):
+        from plant.interface import StepStatus
+        return self.commands, StepStatus()
+
+
+def plant_map(config: ResolvedConfig, speeds_mps, fans, ags_values, settle_s: float = 400.0,
+              average_s: float = 60.0) -> pd.DataFrame:
+    """Steady operating points of the plant at constant speed, clutch engaged, the built-in
+    displacement controller holding T_ref: powers and pressures per (speed, fan, AGS)."""
+    from plant.vehicle import NonPhysicalStateError
+    from study.simulation import closed_loop
+    rows = []
+    n = int(settle_s)
+    for v in speeds_mps:
+        t = np.arange(n + 1, dtype=float)
+        cycle = DriveCycle(f"constant {v} m/s", t, np.full_like(t, float(v)))
+        for fan in fans:
+            for ags in ags_values:
+                row = {"speed_mps": v, "fan": fan, "ags": ags}
+                try:
+                    traj = closed_loop(VehiclePlant(config.plant), HoldCommands(1, fan, ags), cycle, n)
+                    tail = traj.to_frame().iloc[-int(average_s):].mean(numeric_only=True)
+                    row.update({k: float(tail[k]) for k in (
+                        "total_power_w", "compressor_power_w", "fan_power_w", "drag_power_w",
+                        "condenser_pressure_kpa", "evaporator_pressure_kpa", "evaporator_air_out_c",
+                        "displacement_fraction", "clutch_applied")})
+                except NonPhysicalStateError as exc:
+                    row["error"] = str(exc)
+                rows.append(row)
+    return pd.DataFrame(rows)

@@ -237,6 +237,35 @@ def sweep(
                    f"{r['clutch_engaged_fraction']:>8.2f} {r['energy_fan_kj']:>7.1f} {r['energy_drag_kj']:>8.1f}")
 
 
+@app.command("plant-map")
+def plant_map_command(
+    speeds: Annotated[str, typer.Option(help="comma list of vehicle speeds [m/s]")] = "3,10,20",
+    fans: Annotated[str, typer.Option(help="comma list of fan speeds N_hat")] = "0,0.3,0.6,1",
+    ags: Annotated[str, typer.Option(help="comma list of AGS openings X")] = "0,1",
+    config: ConfigOpt = None,
+):
+    """Steady plant operating points (clutch engaged, displacement control holding T_ref)."""
+    from study.analysis import plant_map
+
+    try:
+        lists = [[float(x) for x in text.split(",") if x.strip()] for text in (speeds, fans, ags)]
+    except ValueError:
+        fail("--speeds/--fans/--ags: expected comma lists of numbers")
+    if any(not (0.0 <= x <= 1.0) for x in lists[1] + lists[2]):
+        fail("--fans/--ags: values must lie in [0, 1]")
+    resolved, _ = load_inputs(config, None)
+    frame = plant_map(resolved, *lists)
+    typer.echo(f"{'v m/s':>6} {'N_hat':>6} {'X':>4} {'W_tot W':>8} {'comp W':>7} {'fan W':>6} {'drag W':>7} "
+               f"{'p_c kPa':>8} {'p_e kPa':>8} {'T_eao C':>8} {'clutch':>6}")
+    for r in frame.itertuples():
+        if isinstance(getattr(r, "error", None), str):
+            typer.echo(f"{r.speed_mps:>6g} {r.fan:>6g} {r.ags:>4g}  non-physical: {r.error}")
+            continue
+        typer.echo(f"{r.speed_mps:>6g} {r.fan:>6g} {r.ags:>4g} {r.total_power_w:>8.0f} {r.compressor_power_w:>7.0f} "
+                   f"{r.fan_power_w:>6.0f} {r.drag_power_w:>7.0f} {r.condenser_pressure_kpa:>8.0f} "
+                   f"{r.evaporator_pressure_kpa:>8.0f} {r.evaporator_air_out_c:>8.1f} {r.clutch_applied:>6.2f}")
+
+
 @app.command()
 def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None):
     """How far the MPC's prediction model drifts from the plant, one step ahead, on a baseline run."""

@@ -92,9 +92,12 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
                  st.hypervolume_reference_clutch_per_min)
     hv_rows = []
     for label, group in [("joint", mpc)] + list(mpc.groupby("scenario")):
-        hv_rows.append({"set": label, "runs": len(group),
-                        "pareto_points": int(non_dominated(group[list(OBJECTIVES)].to_numpy()).sum()) if len(group) else 0,
-                        "hypervolume": hypervolume_3d(group[list(OBJECTIVES)].to_numpy(), reference)})
+        pts = group[list(OBJECTIVES)].to_numpy()
+        front = non_dominated(pts) if len(group) else np.zeros(0, dtype=bool)
+        # Identical outcomes (e.g. every run that never declutches) do not dominate each other.
+        hv_rows.append({"set": label, "runs": len(group), "runs_on_front": int(front.sum()),
+                        "distinct_front_points": len(np.unique(pts[front].round(9), axis=0)) if front.any() else 0,
+                        "hypervolume": hypervolume_3d(pts, reference)})
     poi = points_of_interest(mpc, baseline, st.poi_clutch_frequencies_per_min, st.poi_tolerance_per_min)
     usable = mpc[mpc.rmse_c <= USABLE_RMSE_FACTOR * baseline.rmse_c]
     poi_usable = points_of_interest(usable, baseline, st.poi_clutch_frequencies_per_min, st.poi_tolerance_per_min)
@@ -268,12 +271,25 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
     return "\n".join(parts), tables
 
 
+def figure4_page(data: ReportData) -> str:
+    """The four Figure 4 views on one self-contained page, two by two."""
+    cells = []
+    for _, fig in figure4(data):
+        fig.update_layout(height=520, margin=dict(l=50, r=20, t=50, b=40), legend=dict(font=dict(size=10)))
+        cells.append(f"<div>{fig.to_html(full_html=False, include_plotlyjs=False)}</div>")
+    return ("<!doctype html><html><head><meta charset='utf-8'><title>Figure 4</title>"
+            f"<script type='text/javascript'>{get_plotlyjs()}</script><style>body{{margin:0;font-family:sans-serif}}"
+            ".grid{display:grid;grid-template-columns:1fr 1fr;gap:4px}</style></head><body>"
+            f"<div class='grid'>{''.join(cells)}</div></body></html>")
+
+
 def write_report(config: ResolvedConfig, store: StudyStore) -> tuple[Path, dict[str, pd.DataFrame], ReportData]:
     data = analyse(config, store)
     text, tables = render(config, store, data)
     from study.store import atomic_write_bytes
     path = store.root / "report.html"
     atomic_write_bytes(path, text.encode())
+    atomic_write_bytes(store.root / "figure4.html", figure4_page(data).encode())
     for name, frame in tables.items():
         atomic_write_bytes(store.root / f"{name}.csv", frame.to_csv(index=False).encode())
     return path, tables, data
