@@ -1,0 +1,79 @@
+"""The analysis commands: sweep, table2, plant-map, mismatch, config, bench."""
+
+import tomllib
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from study.cli import app
+
+runner = CliRunner()
+
+
+def short_config(tmp_path, seconds=120):
+    cfg = tmp_path / "cfg"
+    cfg.mkdir()
+    (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {seconds}\n")
+    return cfg
+
+
+def test_sweep_prints_one_line_per_value(tmp_path):
+    result = runner.invoke(app, ["sweep", "--weight", "k_dpic", "--values", "1,1000", "--fixed", "k_tair=25,k_w=25",
+                                 "--config", str(short_config(tmp_path, 200)), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    lines = [l for l in result.output.splitlines() if l.strip() and l.split()[0] in ("1", "1000")]
+    assert len(lines) == 2
+    freq = [float(l.split()[3]) for l in lines]
+    assert freq[0] >= freq[1]
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["--weight", "k_x", "--values", "1"], "expected k_tair, k_w or k_dpic"),
+    (["--weight", "k_w", "--values", "one"], "expected 'name=number"),
+    (["--weight", "k_w", "--values", "1", "--fixed", "k_q=3"], "unknown weight 'k_q'"),
+    (["--weight", "k_w", "--values", "1", "--controller", "baseline"], "needs an MPC controller"),
+])
+def test_sweep_rejects_bad_arguments(args, fragment):
+    result = runner.invoke(app, ["sweep", *args])
+    assert result.exit_code == 2 and fragment in result.output
+
+
+def test_table2_runs_the_paper_weight_sets(tmp_path):
+    csv = tmp_path / "t2.csv"
+    result = runner.invoke(app, ["table2", "--config", str(short_config(tmp_path, 60)), "--csv", str(csv)])
+    assert result.exit_code == 0, result.output
+    frame = pd.read_csv(csv)
+    assert len(frame) == 12  # baseline + 6 full + 5 clutch-only weight sets of Table 3
+    assert frame.paper_energy_total_kj.iloc[0] == 1262.8
+    assert "paper (GT-Suite)" in result.output
+
+
+def test_plant_map_shows_the_ags_effect_at_speed():
+    result = runner.invoke(app, ["plant-map", "--speeds", "20", "--fans", "0.3", "--ags", "0,1"])
+    assert result.exit_code == 0, result.output
+    rows = [l.split() for l in result.output.splitlines()[1:] if l.strip()]
+    closed, opened = rows
+    assert float(opened[7]) < float(closed[7])      # lower high side with the AGS open
+    assert float(opened[6]) > float(closed[6])      # at the cost of drag
+    assert runner.invoke(app, ["plant-map", "--fans", "2"]).exit_code == 2
+
+
+def test_mismatch_reports_errors():
+    result = runner.invoke(app, ["mismatch"])
+    assert result.exit_code == 0 and "condenser_pressure_rms_kpa" in result.output
+
+
+def test_config_prints_valid_toml_with_units():
+    result = runner.invoke(app, ["config", "--section", "mpc"])
+    assert result.exit_code == 0
+    parsed = tomllib.loads(result.output)
+    assert parsed["horizon"]["prediction_steps"] == 10
+    assert "prediction_steps = 10  # steps; a value in [1, 100] steps; paper 3.4.2" in result.output
+    assert runner.invoke(app, ["config", "--section", "nope"]).exit_code == 2
+
+
+def test_bench_reports_medians():
+    result = runner.invoke(app, ["bench", "--cases", "baseline", "--repeats", "1"])
+    assert result.exit_code == 0 and "median" in result.output
+    assert runner.invoke(app, ["bench", "--cases", "warp", "--repeats", "1"]).exit_code == 2
