@@ -251,12 +251,6 @@ class QPBuilder:
         return QPData(P, q, A, lo, hi, constant)
 
 
-def build_qp(config: MPCConfig, layout: Layout, lin: Linearization, x_op, u_op, reference_k: float,
-             a_d, b_d, drift, moves: np.ndarray | None = None, output_bias=(0.0, 0.0)) -> QPData:
-    """One-off QP build (tests, analysis); controllers keep a :class:`QPBuilder`."""
-    return QPBuilder(config, layout).build(lin, x_op, u_op, reference_k, a_d, b_d, drift, output_bias)
-
-
 def objective(qp: QPData, z: np.ndarray) -> float:
     """Full cost J(z) = 1/2 z'Pz + q'z + constant (comparable across clutch patterns)."""
     return float(0.5 * z @ qp.P @ z + qp.q @ z + qp.constant)

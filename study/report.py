@@ -85,7 +85,7 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
     pts = mpc[list(OBJECTIVES)].to_numpy()
     mpc["pareto_joint"] = non_dominated(pts) if len(mpc) else []
     mpc["pareto_scenario"] = False
-    for scenario, group in mpc.groupby("scenario"):
+    for _, group in mpc.groupby("scenario"):
         mpc.loc[group.index, "pareto_scenario"] = non_dominated(group[list(OBJECTIVES)].to_numpy())
     st = config.study
     reference = (st.hypervolume_reference_rmse_c, float(baseline.energy_total_kj),
@@ -128,21 +128,39 @@ def _hover(df: pd.DataFrame) -> list[str]:
             for r in df.itertuples()]
 
 
+#: Marker tiers: on the joint front, on the own scenario's front only, on neither.
+TIER_STYLE = {
+    "joint": {"label": " (joint Pareto front)", "size": 9, "symbol": "diamond", "symbol3d": "diamond",
+              "opacity": 1.0, "line": 1},
+    "scenario": {"label": " (own scenario's front)", "size": 7, "symbol": "circle-open", "symbol3d": "circle-open",
+                 "opacity": 1.0, "line": 1},
+    "none": {"label": "", "size": 6, "symbol": "circle", "symbol3d": "circle", "opacity": 0.4, "line": 0},
+}
+
+
+def _tiers(group: pd.DataFrame):
+    joint = group.pareto_joint.astype(bool)
+    own = group.pareto_scenario.astype(bool) & ~joint
+    for tier, mask in (("none", ~joint & ~own), ("scenario", own), ("joint", joint)):
+        if mask.any():
+            yield tier, group[mask]
+
+
 def figure4(data: ReportData) -> list[tuple[str, go.Figure]]:
-    """Figure 4 (a) 3-D and (b)-(d) projections, Pareto front (joint) highlighted."""
+    """Figure 4 (a) 3-D and (b)-(d) projections; joint and per-scenario Pareto fronts highlighted."""
     pairs = [("b", "energy_total_kj", "rmse_c"), ("c", "clutch_changes_per_min", "energy_total_kj"),
              ("d", "clutch_changes_per_min", "rmse_c")]
     out = []
     fig = go.Figure()
     for scenario, group in data.results.groupby("scenario"):
-        for front in (False, True):
-            g = group[group.pareto_joint == front]
+        for tier, g in _tiers(group):
+            style = TIER_STYLE[tier]
             fig.add_trace(go.Scatter3d(
                 x=g.clutch_changes_per_min, y=g.energy_total_kj, z=g.rmse_c, mode="markers",
-                name=f"{scenario}{' (Pareto front)' if front else ''}", text=_hover(g), hoverinfo="text",
-                marker=dict(size=6 if front else 3, color=SCENARIO_COLORS.get(scenario, "gray"),
-                            symbol="diamond" if front else "circle", opacity=1.0 if front else 0.45,
-                            line=dict(width=1, color="black") if front else dict(width=0))))
+                name=f"{scenario}{style['label']}", text=_hover(g), hoverinfo="text",
+                marker=dict(size=style["size"] * 0.6, color=SCENARIO_COLORS.get(scenario, "gray"),
+                            symbol=style["symbol3d"], opacity=style["opacity"],
+                            line=dict(width=style["line"], color="black"))))
     b = data.baseline
     fig.add_trace(go.Scatter3d(x=[b.clutch_changes_per_min], y=[b.energy_total_kj], z=[b.rmse_c],
                                mode="markers", name="baseline", marker=dict(size=7, color="black", symbol="x")))
@@ -153,14 +171,14 @@ def figure4(data: ReportData) -> list[tuple[str, go.Figure]]:
     for tag, x, y in pairs:
         fig = go.Figure()
         for scenario, group in data.results.groupby("scenario"):
-            for front in (False, True):
-                g = group[group.pareto_joint == front]
+            for tier, g in _tiers(group):
+                style = TIER_STYLE[tier]
                 fig.add_trace(go.Scatter(
                     x=g[x], y=g[y], mode="markers", text=_hover(g), hoverinfo="text",
-                    name=f"{scenario}{' (Pareto front)' if front else ''}",
-                    marker=dict(size=9 if front else 6, color=SCENARIO_COLORS.get(scenario, "gray"),
-                                symbol="diamond" if front else "circle", opacity=1.0 if front else 0.45,
-                                line=dict(width=1, color="black") if front else dict(width=0))))
+                    name=f"{scenario}{style['label']}",
+                    marker=dict(size=style["size"], color=SCENARIO_COLORS.get(scenario, "gray"),
+                                symbol=style["symbol"], opacity=style["opacity"],
+                                line=dict(width=style["line"], color="black"))))
         fig.add_trace(go.Scatter(x=[b[x]], y=[b[y]], mode="markers", name="baseline",
                                  marker=dict(size=12, color="black", symbol="x")))
         fig.update_layout(title=f"Figure 4({tag}): {LABELS[y]} vs {LABELS[x]}", xaxis_title=LABELS[x],
@@ -245,7 +263,8 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
     parts += ["<h2>Table 1: baseline</h2>", _html_table(tables["table1"])]
     parts += ["<h2>Figure 4: the trade-off, clutch-only vs full</h2>",
               "<p class='note'>Diamonds: the formal Pareto front (non-dominated over RMSE, energy and clutch "
-              "frequency, both scenarios together). The paper could not identify it.</p>"]
+              "frequency) of both scenarios together; open circles: on their own scenario's front only. "
+              "The paper could not identify either.</p>"]
     for name, fig in figures[:4]:
         parts.append(f"<div class='plot' id='{name}'>{fig.to_html(full_html=False, include_plotlyjs=False)}</div>")
     parts += [f"<h3>Pareto front and hypervolume</h3><p class='note'>Hypervolume dominated up to the reference "

@@ -12,7 +12,6 @@ import time
 import traceback
 from contextlib import contextmanager
 from dataclasses import dataclass
-from pathlib import Path
 
 import pandas as pd
 from joblib import Parallel, delayed, parallel_config

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -49,8 +49,6 @@ class Trajectory:
     stored_energy_end_j: float
     controller_name: str
     cycle_name: str
-    failure: str = ""
-    extras: dict = field(default_factory=dict)
 
     def to_frame(self) -> pd.DataFrame:
         return pd.DataFrame(self.signals)

@@ -1,12 +1,11 @@
 """Configuration: embedded defaults equal configs/, and bad input is refused with file/key/range."""
 
-import json
 from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
-from plant.configuration import ConfigError, config_hash, from_mapping, load_toml
+from plant.configuration import ConfigError, config_hash, from_mapping
 from study.cli import app
 from study.config import ResolvedConfig, load_config
 

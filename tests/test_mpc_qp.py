@@ -9,7 +9,7 @@ from scipy.linalg import expm
 from mpc.controller import SLMPCController
 from mpc.model import Linearization
 from mpc.parameters import MPCConfig
-from mpc.qp import Layout, build_qp, discretize, objective
+from mpc.qp import Layout, discretize, objective
 from plant.configuration import from_mapping
 from plant.drive_cycle import sc03
 from plant.interface import Measurements

@@ -7,24 +7,11 @@ import pytest
 
 from plant.configuration import from_mapping
 from plant.drive_cycle import DriveCycle, sc03
-from plant.interface import Commands, StepStatus
+from plant.interface import Commands
 from plant.parameters import PlantConfig
 from plant.vehicle import STATE_NAMES, VehiclePlant, condenser_air_flow_m3_per_s
+from study.analysis import HoldCommands as Hold
 from study.simulation import closed_loop, metrics
-
-
-class Hold:
-    """A controller that holds fixed commands (for open-loop physics checks)."""
-    name = "hold"
-
-    def __init__(self, clutch, fan, ags):
-        self.u = Commands(clutch, fan, ags)
-
-    def reset(self):
-        pass
-
-    def step(self, m):
-        return self.u, StepStatus()
 
 
 def constant_cycle(speed_mps, seconds=200):
@@ -45,7 +32,7 @@ def test_energy_closes_over_sc03(baseline_run):
 def test_refrigerant_mass_is_conserved():
     plant = VehiclePlant(PlantConfig())
     plant.reset()
-    for k in range(120):
+    for _ in range(120):
         plant.advance(Commands(1, 0.5, 1.0), 10.0)
     # Only the condenser mass is a state; the evaporator holds the rest of the charge, which
     # must stay a physical two-phase inventory.

@@ -73,8 +73,8 @@ def test_killed_study_resumes_with_every_task_exactly_once(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "study", "run", "--config", str(cfg), "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     deadline = time.time() + 120
-    while time.time() < deadline and len(list((out / "tasks").glob("*.parquet"))) < 3 if (out / "tasks").exists() else True:
-        if proc.poll() is not None:
+    while time.time() < deadline and proc.poll() is None:
+        if len(list((out / "tasks").glob("*.parquet"))) >= 3:
             break
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
