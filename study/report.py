@@ -112,7 +112,8 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
                               "ac_energy_saving_pct": 100 * saving,
                               "fuel_l_per_100km": fuel_with_ac_l_per_100km(saving)})
     wall = rows["task_wall_time_s"]
-    summary = {"tasks": len(rows), "ok": len(ok), "failed": len(failed),
+    runs = store.read_run_log()
+    summary = {"tasks": len(rows), "ok": len(ok), "failed": len(failed), "runs": runs,
                "task_wall_time_sum_s": float(wall.sum()), "task_wall_time_median_s": float(wall.median()),
                "config_hash": config.hash(), "run_length_s": float(baseline.run_length_s),
                "scenarios": ", ".join(st.scenarios), "clutch": ", ".join(st.clutch_treatments)}
@@ -258,6 +259,10 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
              f"{s['clutch']}; SC03 run length {s['run_length_s']:.0f} s (clutch frequency = changes / "
              f"{s['run_length_s'] / 60:.3f} min); task wall time sum {s['task_wall_time_sum_s']:.1f} s, median "
              f"{s['task_wall_time_median_s']:.3f} s; configuration hash <code>{s['config_hash']}</code>.</p>"]
+    if s["runs"]:
+        log = pd.DataFrame(s["runs"]).reindex(columns=["finished_at", "wall_time_s", "tasks_run", "failed", "workers", "backend"])
+        parts += [f"<p>Wall time of the {len(log)} 'acstudy run' invocation(s) that produced these results: "
+                  f"{log.wall_time_s.sum():.1f} s in all.</p>", _html_table(log)]
     if len(data.failed):
         parts.append(_html_table(data.failed.reindex(columns=["task_id", "error"])))
     parts += ["<h2>Table 1: baseline</h2>", _html_table(tables["table1"])]

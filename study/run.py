@@ -144,6 +144,7 @@ def run_study(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *, w
     pending = [t for t in tasks if t.task_id not in done]
     digest = config.hash()
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
+    started = time.perf_counter()
     if pending:
         calls = (delayed(execute_task)(config, cycle, t, digest) for t in pending)
         if backend == "dask":
@@ -161,4 +162,7 @@ def run_study(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *, w
                 progress.update(row["status"] == "ok")
     progress.close()
     rows = store.consolidate()
+    store.log_run({"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_time_s": time.perf_counter() - started,
+                   "tasks_run": len(pending), "failed": progress.failed, "workers": workers if backend != "dask" else None,
+                   "backend": backend, "scheduler": scheduler})
     return rows

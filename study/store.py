@@ -77,6 +77,26 @@ class StudyStore:
     def results_path(self) -> Path:
         return self.root / "results.parquet"
 
+    @property
+    def run_log_path(self) -> Path:
+        return self.root / "runs.jsonl"
+
+    def log_run(self, entry: dict) -> None:
+        """Append one line per 'acstudy run' (wall time, tasks run, workers, backend)."""
+        lines = self.run_log_path.read_text() if self.run_log_path.exists() else ""
+        atomic_write_bytes(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
+
+    def read_run_log(self) -> list[dict]:
+        if not self.run_log_path.exists():
+            return []
+        out = []
+        for line in self.run_log_path.read_text().splitlines():
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+        return out
+
     def task_path(self, task_id: str) -> Path:
         return self.tasks_dir / f"{task_id}.parquet"
 
