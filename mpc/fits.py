@@ -13,8 +13,9 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
-import CoolProp.CoolProp as CP
 import numpy as np
+
+from plant.property_cache import cached_arrays
 
 FIT_POINTS = 120
 FIT_DEGREE = 3
@@ -86,14 +87,21 @@ class PropertyFits:
 
 
 def saturation_data(fluid: str, p_kpa: np.ndarray) -> dict[str, np.ndarray]:
-    state = CP.AbstractState("HEOS", fluid)
-    out = {k: np.empty(len(p_kpa)) for k in ("t", "rho_l", "rho_g", "h_l", "h_g", "s_g")}
-    for i, p in enumerate(p_kpa * 1e3):
-        state.update(CP.PQ_INPUTS, p, 0.0)
-        out["t"][i], out["rho_l"][i], out["h_l"][i] = state.T(), state.rhomass(), state.hmass()
-        state.update(CP.PQ_INPUTS, p, 1.0)
-        out["rho_g"][i], out["h_g"][i], out["s_g"][i] = state.rhomass(), state.hmass(), state.smass()
-    return out
+    """Saturated liquid/vapour properties from CoolProp at ``p_kpa`` (cached on disk)."""
+    p_kpa = np.asarray(p_kpa, dtype=float)
+
+    def build():
+        import CoolProp.CoolProp as CP  # imported only when the cache has no entry
+        state = CP.AbstractState("HEOS", fluid)
+        out = {k: np.empty(len(p_kpa)) for k in ("t", "rho_l", "rho_g", "h_l", "h_g", "s_g")}
+        for i, p in enumerate(p_kpa * 1e3):
+            state.update(CP.PQ_INPUTS, p, 0.0)
+            out["t"][i], out["rho_l"][i], out["h_l"][i] = state.T(), state.rhomass(), state.hmass()
+            state.update(CP.PQ_INPUTS, p, 1.0)
+            out["rho_g"][i], out["h_g"][i], out["s_g"][i] = state.rhomass(), state.hmass(), state.smass()
+        return out
+
+    return cached_arrays("saturation-data", {"fluid": fluid, "p_kpa": p_kpa.tolist()}, build)
 
 
 def capacitance_j_per_kpa(data: dict, p_kpa: np.ndarray, volume_m3: float, void_fraction: float,
@@ -106,20 +114,33 @@ def capacitance_j_per_kpa(data: dict, p_kpa: np.ndarray, volume_m3: float, void_
     return refrigerant + wall_heat_capacity_j_per_k * d(data["t"])
 
 
+def isentropic_samples(fluid: str, pe_range: tuple[float, float], pc_range: tuple[float, float]) -> dict[str, np.ndarray]:
+    """(p_e, p_c, isentropic rise) samples from CoolProp over the bound ranges (cached)."""
+    def build():
+        import CoolProp.CoolProp as CP  # imported only when the cache has no entry
+        state = CP.AbstractState("HEOS", fluid)
+        pe_list, pc_list, rise = [], [], []
+        for pe in np.linspace(max(pe_range[0], 120.0), min(pe_range[1], 900.0), 14):
+            state.update(CP.PQ_INPUTS, pe * 1e3, 1.0)
+            h1, s1 = state.hmass(), state.smass()
+            for pc in np.linspace(pc_range[0], pc_range[1], 18):
+                if pc <= pe * 1.2:
+                    continue
+                state.update(CP.PSmass_INPUTS, pc * 1e3, s1)
+                pe_list.append(pe)
+                pc_list.append(pc)
+                rise.append(state.hmass() - h1)
+        return {"p_e": np.array(pe_list), "p_c": np.array(pc_list), "rise": np.array(rise)}
+
+    return cached_arrays("isentropic-samples", {"fluid": fluid, "pe": list(pe_range), "pc": list(pc_range)}, build)
+
+
 def fit_isentropic(fluid: str, pe_range: tuple[float, float], pc_range: tuple[float, float]) -> IsentropicRiseFit:
-    state = CP.AbstractState("HEOS", fluid)
-    rows, target = [], []
-    for pe in np.linspace(max(pe_range[0], 120.0), min(pe_range[1], 900.0), 14):
-        state.update(CP.PQ_INPUTS, pe * 1e3, 1.0)
-        h1, s1 = state.hmass(), state.smass()
-        for pc in np.linspace(pc_range[0], pc_range[1], 18):
-            if pc <= pe * 1.2:
-                continue
-            state.update(CP.PSmass_INPUTS, pc * 1e3, s1)
-            L = math.log(pc / pe)
-            rows.append([L, L * L, L * pe / 1000.0, L * L * pe / 1000.0])
-            target.append(state.hmass() - h1)
-    coef, *_ = np.linalg.lstsq(np.array(rows), np.array(target), rcond=None)
+    data = isentropic_samples(fluid, pe_range, pc_range)
+    L = np.log(data["p_c"] / data["p_e"])
+    pe = data["p_e"] / 1000.0
+    rows = np.column_stack([L, L * L, L * pe, L * L * pe])
+    coef, *_ = np.linalg.lstsq(rows, data["rise"], rcond=None)
     return IsentropicRiseFit(tuple(float(c) for c in coef))
 
 

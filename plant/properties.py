@@ -2,7 +2,9 @@
 
 Saturation properties come from CoolProp (HEOS backend), tabulated once per fluid on a uniform
 pressure grid so the plant's inner loop interpolates plain Python floats instead of calling
-CoolProp (~3-30 us a call). ``tests/test_properties.py`` checks the tables against CoolProp.
+CoolProp (~3-30 us a call). The tables are cached on disk (:mod:`plant.property_cache`), so
+CoolProp is imported only to build them. ``tests/test_properties.py`` checks them against
+CoolProp.
 
 Units: pressure kPa, temperature K, density kg/m3, enthalpy J/kg; derivatives per kPa.
 """
@@ -13,8 +15,9 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
-import CoolProp.CoolProp as CP
 import numpy as np
+
+from plant.property_cache import cached_arrays
 
 #: Table spacing [kPa]: linear interpolation error in T_sat < 5 mK (tested).
 TABLE_STEP_KPA = 2.0
@@ -48,58 +51,71 @@ class SaturationState:
     cp_g: float
 
 
+def build_table_arrays(fluid: str) -> dict[str, np.ndarray]:
+    """Saturation columns on the pressure grid and the isentropic-rise table, from CoolProp."""
+    import CoolProp.CoolProp as CP  # ~2.3 s to import: only when the cache has no entry
+
+    state = CP.AbstractState("HEOS", fluid)
+    critical = state.p_critical() / 1000.0
+    top = TABLE_MAX_FRACTION_OF_CRITICAL * critical
+    n = int((top - TABLE_MIN_KPA) / TABLE_STEP_KPA) + 1
+    pressure = TABLE_MIN_KPA + TABLE_STEP_KPA * np.arange(n)
+    cols = {k: np.empty(n) for k in SATURATION_FIELDS}
+    for i, p in enumerate(pressure * 1000.0):
+        state.update(CP.PQ_INPUTS, p, 0.0)
+        cols["t_sat_k"][i] = state.T()
+        cols["rho_l"][i] = state.rhomass()
+        cols["h_l"][i] = state.hmass()
+        cols["cp_l"][i] = state.cpmass()
+        state.update(CP.PQ_INPUTS, p, 1.0)
+        cols["rho_g"][i] = state.rhomass()
+        cols["h_g"][i] = state.hmass()
+        cols["cp_g"][i] = state.cpmass()
+    grad = lambda y: np.gradient(y, TABLE_STEP_KPA)  # noqa: E731  (per kPa)
+    cols["dt_sat_dp"] = grad(cols["t_sat_k"])
+    cols["drho_l_dp"] = grad(cols["rho_l"])
+    cols["drho_g_dp"] = grad(cols["rho_g"])
+    cols["drhoh_l_dp"] = grad(cols["rho_l"] * cols["h_l"])
+    cols["drhoh_g_dp"] = grad(cols["rho_g"] * cols["h_g"])
+    # Isentropic enthalpy rise from saturated vapour at p_suction to p_discharge [J/kg].
+    suction = ISENTROPIC_SUCTION_GRID_KPA
+    discharge = np.linspace(suction[0], float(pressure[-1]), ISENTROPIC_DISCHARGE_POINTS)
+    rise = np.zeros((len(suction), len(discharge)))
+    for i, ps in enumerate(suction):
+        state.update(CP.PQ_INPUTS, ps * 1000.0, 1.0)
+        s_suc, h_suc = state.smass(), state.hmass()
+        for j, pd in enumerate(discharge):
+            if pd > ps:
+                state.update(CP.PSmass_INPUTS, pd * 1000.0, s_suc)
+                rise[i, j] = state.hmass() - h_suc
+    return {**cols, "pressure_kpa": pressure, "critical_pressure_kpa": np.array(critical),
+            "isentropic_suction_kpa": suction, "isentropic_discharge_kpa": discharge,
+            "isentropic_rise": rise}
+
+
 class RefrigerantTables:
     """Tabulated saturation and isentropic-compression properties of one refrigerant."""
 
     def __init__(self, fluid: str):
         self.fluid = fluid
-        state = CP.AbstractState("HEOS", fluid)
-        self.critical_pressure_kpa = state.p_critical() / 1000.0
-        self.p_min_kpa = TABLE_MIN_KPA
-        top = TABLE_MAX_FRACTION_OF_CRITICAL * self.critical_pressure_kpa
-        n = int((top - self.p_min_kpa) / TABLE_STEP_KPA) + 1
-        self.pressure_kpa = self.p_min_kpa + TABLE_STEP_KPA * np.arange(n)
+        key = {"fluid": fluid, "step": TABLE_STEP_KPA, "min": TABLE_MIN_KPA,
+               "max_fraction": TABLE_MAX_FRACTION_OF_CRITICAL,
+               "suction": ISENTROPIC_SUCTION_GRID_KPA.tolist(), "discharge": ISENTROPIC_DISCHARGE_POINTS}
+        arrays = cached_arrays("refrigerant-tables", key, lambda: build_table_arrays(fluid))
+        self.critical_pressure_kpa = float(arrays["critical_pressure_kpa"])
+        self.pressure_kpa = arrays["pressure_kpa"]
+        self.p_min_kpa = float(self.pressure_kpa[0])
         self.p_max_kpa = float(self.pressure_kpa[-1])
-        cols = {k: np.empty(n) for k in SATURATION_FIELDS}
-        for i, p in enumerate(self.pressure_kpa * 1000.0):
-            state.update(CP.PQ_INPUTS, p, 0.0)
-            cols["t_sat_k"][i] = state.T()
-            cols["rho_l"][i] = state.rhomass()
-            cols["h_l"][i] = state.hmass()
-            cols["cp_l"][i] = state.cpmass()
-            state.update(CP.PQ_INPUTS, p, 1.0)
-            cols["rho_g"][i] = state.rhomass()
-            cols["h_g"][i] = state.hmass()
-            cols["cp_g"][i] = state.cpmass()
-        grad = lambda y: np.gradient(y, TABLE_STEP_KPA)  # noqa: E731  (per kPa)
-        cols["dt_sat_dp"] = grad(cols["t_sat_k"])
-        cols["drho_l_dp"] = grad(cols["rho_l"])
-        cols["drho_g_dp"] = grad(cols["rho_g"])
-        cols["drhoh_l_dp"] = grad(cols["rho_l"] * cols["h_l"])
-        cols["drhoh_g_dp"] = grad(cols["rho_g"] * cols["h_g"])
-        self.columns = cols
+        self.columns = {k: arrays[k] for k in SATURATION_FIELDS}
+        n = len(self.pressure_kpa)
         # Row-major list of tuples: one index computation serves all fields in the hot loop.
-        self._rows = [tuple(float(cols[k][i]) for k in SATURATION_FIELDS) for i in range(n)]
+        self._rows = [tuple(float(self.columns[k][i]) for k in SATURATION_FIELDS) for i in range(n)]
         self._inv_step = 1.0 / TABLE_STEP_KPA
-        self._build_isentropic(state)
-
-    def _build_isentropic(self, state) -> None:
-        """Isentropic enthalpy rise from saturated vapour at p_suction to p_discharge [J/kg]."""
-        suction = ISENTROPIC_SUCTION_GRID_KPA
-        discharge = np.linspace(suction[0], self.p_max_kpa, ISENTROPIC_DISCHARGE_POINTS)
-        rise = np.zeros((len(suction), len(discharge)))
-        for i, ps in enumerate(suction):
-            state.update(CP.PQ_INPUTS, ps * 1000.0, 1.0)
-            s_suc, h_suc = state.smass(), state.hmass()
-            for j, pd in enumerate(discharge):
-                if pd <= ps:
-                    continue
-                state.update(CP.PSmass_INPUTS, pd * 1000.0, s_suc)
-                rise[i, j] = state.hmass() - h_suc
+        suction, discharge = arrays["isentropic_suction_kpa"], arrays["isentropic_discharge_kpa"]
         self.isentropic_suction_kpa = suction
         self.isentropic_discharge_kpa = discharge
-        self.isentropic_rise_table = rise
-        self._ise_rows = [list(map(float, r)) for r in rise]
+        self.isentropic_rise_table = arrays["isentropic_rise"]
+        self._ise_rows = [list(map(float, r)) for r in self.isentropic_rise_table]
         self._ise_s0, self._ise_ds = float(suction[0]), float(suction[1] - suction[0])
         self._ise_d0, self._ise_dd = float(discharge[0]), float(discharge[1] - discharge[0])
 

@@ -1,0 +1,50 @@
+"""The on-disk cache of CoolProp-derived arrays: hits equal rebuilds, damage is repaired."""
+
+import numpy as np
+
+from plant import property_cache
+from plant.properties import RefrigerantTables, build_table_arrays
+
+
+def test_cache_hit_equals_fresh_build_and_skips_the_builder(tmp_path, monkeypatch):
+    monkeypatch.setenv("ACSTUDY_CACHE_DIR", str(tmp_path))
+    calls = []
+
+    def build():
+        calls.append(1)
+        return {"a": np.arange(5.0), "b": np.array(3.0)}
+
+    first = property_cache.cached_arrays("demo", {"k": 1}, build)
+    second = property_cache.cached_arrays("demo", {"k": 1}, build)
+    assert len(calls) == 1
+    np.testing.assert_array_equal(first["a"], second["a"])
+    property_cache.cached_arrays("demo", {"k": 2}, build)  # another key, another entry
+    assert len(calls) == 2
+
+
+def test_damaged_entry_is_rebuilt(tmp_path, monkeypatch):
+    monkeypatch.setenv("ACSTUDY_CACHE_DIR", str(tmp_path))
+    path = property_cache.entry_path("demo", {"k": 1})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(b"garbage")
+    out = property_cache.cached_arrays("demo", {"k": 1}, lambda: {"a": np.ones(2)})
+    np.testing.assert_array_equal(out["a"], np.ones(2))
+    assert np.load(path)["a"].tolist() == [1.0, 1.0]
+
+
+def test_unwritable_cache_only_costs_the_rebuild(tmp_path, monkeypatch):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    monkeypatch.setenv("ACSTUDY_CACHE_DIR", str(blocker / "cache"))
+    out = property_cache.cached_arrays("demo", {"k": 1}, lambda: {"a": np.zeros(3)})
+    assert out["a"].shape == (3,)
+
+
+def test_cached_tables_equal_a_fresh_coolprop_build(tmp_path, monkeypatch):
+    monkeypatch.setenv("ACSTUDY_CACHE_DIR", str(tmp_path))
+    cached = RefrigerantTables("R134a")   # builds and stores
+    again = RefrigerantTables("R134a")    # loads
+    fresh = build_table_arrays("R134a")
+    np.testing.assert_array_equal(again.columns["h_g"], fresh["h_g"])
+    np.testing.assert_array_equal(again.isentropic_rise_table, fresh["isentropic_rise"])
+    assert cached.saturation(500.0) == again.saturation(500.0)
