@@ -10,7 +10,7 @@ from joblib import Parallel, delayed
 from mpc.model import PredictionModel
 from plant.baseline import BaselineController
 from plant.drive_cycle import DriveCycle
-from plant.vehicle import VehiclePlant
+from plant.vehicle import P_C, P_E, VehiclePlant
 from study.config import ResolvedConfig
 from study.paper import BASELINE, POINTS_OF_INTEREST, table3_weight_sets
 from study.runner import run_one
@@ -70,8 +70,8 @@ def one_step_mismatch(config: ResolvedConfig, cycle: DriveCycle) -> pd.DataFrame
         lin = model.evaluate(x, [u.clutch_command, u.fan_speed_command, u.ags_command], m.theta)
         predicted = x + dt * lin.f
         plant.advance(u, speeds[k])
-        rows.append({"time_s": k, "condenser_pressure_kpa": plant.state[0],
-                     "evaporator_pressure_kpa": plant.state[3],
+        rows.append({"time_s": k, "condenser_pressure_kpa": plant.state[P_C],
+                     "evaporator_pressure_kpa": plant.state[P_E],
                      "predicted_condenser_pressure_kpa": predicted[0],
                      "predicted_evaporator_pressure_kpa": predicted[1],
                      "measured_air_out_k": m.evaporator_air_out_k, "model_air_out_k": lin.g[0],

@@ -159,10 +159,10 @@ def bench(
     resolved, cycle = load_inputs(config, None)
     run_one(resolved, cycle, "baseline")  # warm-up: property tables, imports
     for case in [c.strip() for c in cases.split(",") if c.strip()]:
-        controller, _, clutch = case.partition("-exact")
-        if controller not in ("baseline", "clutch-only", "full"):
-            fail(f"--cases: unknown case {case!r}")
+        controller = case.removesuffix("-exact")
         clutch = "exact" if case.endswith("-exact") else "relaxed"
+        if controller not in ("baseline", "clutch-only", "full") or (controller == "baseline" and clutch == "exact"):
+            fail(f"--cases: unknown case {case!r}")
         walls, ctl_med, ctl_p95 = [], [], []
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -299,7 +299,7 @@ def do_sample(resolved, store) -> None:
         samples = draw_samples(resolved.study.sampling)
         if store.samples_path.exists():
             existing = store.read_samples()
-            if existing.drop(columns=[], errors="ignore").equals(samples):
+            if existing.equals(samples):
                 typer.echo(f"{store.samples_path}: {len(samples)} samples already drawn (same seed)")
                 return
             fail(f"{store.samples_path}: holds different samples; refusing to overwrite them")

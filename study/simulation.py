@@ -25,7 +25,7 @@ import pandas as pd
 
 from plant.drive_cycle import DriveCycle
 from plant.interface import Controller
-from plant.vehicle import KELVIN, VehiclePlant
+from plant.vehicle import AGS, CLUTCH, DISP, FAN, KELVIN, T_CAB, VehiclePlant
 
 #: Distance to T_ref [K] that counts as "pulled down".
 PULLDOWN_BAND_K = 3.0
@@ -76,12 +76,12 @@ def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
         s = plant.state
         row = (k, v, m.evaporator_air_out_k - KELVIN, rec.evaporator_air_out_k - KELVIN,
                m.condenser_pressure_kpa, m.evaporator_pressure_kpa, u.clutch_command,
-               u.fan_speed_command, u.ags_command, s[12], s[10], s[11], s[9],
+               u.fan_speed_command, u.ags_command, s[CLUTCH], s[FAN], s[AGS], s[DISP],
                rec.compressor_power_w, rec.fan_power_w, rec.drag_power_w,
                rec.compressor_power_w + rec.fan_power_w + rec.drag_power_w,
                rec.condenser_heat_w, rec.evaporator_heat_w, rec.refrigerant_work_w,
                rec.compressor_flow_kg_per_s, rec.valve_flow_kg_per_s,
-               m.refrigerant_flow_kg_per_s, s[5] - KELVIN, m.evaporator_air_in_k - KELVIN,
+               m.refrigerant_flow_kg_per_s, s[T_CAB] - KELVIN, m.evaporator_air_in_k - KELVIN,
                m.condenser_air_in_k - KELVIN, float(st.qp_failed), st.slack_kpa,
                st.controller_time_s, st.relaxed_clutch, rec.clutch_applied)
         for name, value in zip(SIGNALS, row):

@@ -233,3 +233,14 @@ def test_report_renders_in_headless_chromium(tmp_path, finished_study):
     assert dom.count('class="main-svg"') >= 6
     console = [line for line in done.stderr.splitlines() if "CONSOLE" in line or "Uncaught" in line]
     assert not [line for line in console if "rror" in line or "Uncaught" in line], console
+
+
+def test_plan_covers_every_sample_scenario_and_clutch_treatment(tmp_path):
+    from study.run import plan_tasks
+    cfg = small_config(tmp_path, n_samples=4, extra_study='clutch_treatments = ["relaxed", "exact"]')
+    config = load_config(cfg)
+    tasks = plan_tasks(config, draw_samples(config.study.sampling))
+    assert len(tasks) == 1 + 2 * 2 * 4 and len({t.task_id for t in tasks}) == len(tasks)
+    assert {(t.scenario, t.clutch) for t in tasks[1:]} == {(s, c) for s in ("clutch-only", "full")
+                                                          for c in ("relaxed", "exact")}
+    assert tasks[0].scenario == "baseline"
