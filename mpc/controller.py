@@ -56,7 +56,6 @@ class SLMPCController:
         self.layout = Layout(SCENARIO_INPUTS[scenario], h.prediction_steps, h.control_steps)
         self.builder = QPBuilder(config, self.layout)
         self.moves = self.builder.moves
-        self.solver = OSQPAdapter(self.layout, config.solver)
         self.patterns = list(itertools.product((0.0, 1.0), repeat=h.control_steps))
         self.reset()
 

@@ -30,10 +30,11 @@ class Solution:
 
 
 def _pattern(mask: np.ndarray):
+    """CSC row indices, column pointers and the column of each entry of a boolean mask."""
     m = sp.csc_matrix(mask.astype(float))
     m.sort_indices()
     cols = np.repeat(np.arange(m.shape[1]), np.diff(m.indptr))
-    return m.indices.copy(), m.indptr.copy(), m.indices.copy(), cols
+    return m.indices.copy(), m.indptr.copy(), cols
 
 
 class OSQPAdapter:
@@ -43,16 +44,17 @@ class OSQPAdapter:
         self.layout = layout
         self.settings = settings
         p_mask, a_mask = layout.structural_masks()
-        self._p_indices, self._p_indptr, self._p_rows, self._p_cols = _pattern(p_mask)
-        self._a_indices, self._a_indptr, self._a_rows, self._a_cols = _pattern(a_mask)
+        # CSC row indices double as the rows to gather from the dense matrices.
+        self._p_rows, self._p_indptr, self._p_cols = _pattern(p_mask)
+        self._a_rows, self._a_indptr, self._a_cols = _pattern(a_mask)
         self._p_shape, self._a_shape = p_mask.shape, a_mask.shape
         self._solver: osqp.OSQP | None = None
 
     def _setup(self, qp: QPData) -> None:
         s = self.settings
-        p = sp.csc_matrix((qp.P[self._p_rows, self._p_cols], self._p_indices, self._p_indptr),
+        p = sp.csc_matrix((qp.P[self._p_rows, self._p_cols], self._p_rows, self._p_indptr),
                           shape=self._p_shape)
-        a = sp.csc_matrix((qp.A[self._a_rows, self._a_cols], self._a_indices, self._a_indptr),
+        a = sp.csc_matrix((qp.A[self._a_rows, self._a_cols], self._a_rows, self._a_indptr),
                           shape=self._a_shape)
         self._solver = osqp.OSQP()
         self._solver.setup(p, qp.q, a, qp.l, qp.u, verbose=False, warm_starting=True,

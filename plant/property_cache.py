@@ -10,15 +10,17 @@ cache folder only costs the rebuild.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
-import tempfile
 import zipfile
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
+
+from plant.files import atomic_write_bytes
 
 CACHE_FORMAT = 1
 
@@ -52,12 +54,10 @@ def cached_arrays(name: str, key: dict, build: Callable[[], dict[str, np.ndarray
     except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError):
         pass
     arrays = build()
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
+        atomic_write_bytes(path, buffer.getvalue())
     except OSError:
         pass
     return arrays

@@ -93,7 +93,7 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
     hv_rows = []
     for label, group in [("joint", mpc)] + list(mpc.groupby("scenario")):
         pts = group[list(OBJECTIVES)].to_numpy()
-        front = non_dominated(pts) if len(group) else np.zeros(0, dtype=bool)
+        front = group["pareto_joint" if label == "joint" else "pareto_scenario"].to_numpy(dtype=bool)
         # Identical outcomes (e.g. every run that never declutches) do not dominate each other.
         hv_rows.append({"set": label, "runs": len(group), "runs_on_front": int(front.sum()),
                         "distinct_front_points": len(np.unique(pts[front].round(9), axis=0)) if front.any() else 0,

@@ -116,8 +116,9 @@ def metrics(traj: Trajectory) -> dict[str, float]:
     e_fan = float(np.sum(s["fan_power_w"])) * kj
     e_drag = float(np.sum(s["drag_power_w"])) * kj
     # Clutch wear counts the clutch as applied (after the high-pressure switch), step to step.
-    changes = int(np.count_nonzero(np.diff(s["clutch_applied"])))
-    cutouts = int(np.count_nonzero(np.diff(s["clutch_applied"]) < np.diff(s["clutch_command"])))
+    applied_steps = np.diff(s["clutch_applied"])
+    changes = int(np.count_nonzero(applied_steps))
+    cutouts = int(np.count_nonzero(applied_steps < np.diff(s["clutch_command"])))
     minutes = traj.run_length_s / 60.0
     inside = np.nonzero(np.abs(err) <= PULLDOWN_BAND_K)[0]
     pulldown = float(s["time_s"][inside[0]] + 1.0) if inside.size else math.nan
