@@ -1,8 +1,21 @@
-"""Drive cycles: a speed trace v(t) loaded from CSV, sampled at the 1-s control period."""
+"""Drive cycles: a speed trace v(t) loaded from CSV, sampled at the 1-s control period.
+
+Four EPA schedules ship with acstudy (``plant/data/``, provenance in its README): SC03 (the
+paper's A/C test), UDDS, HWFET and US06. :func:`resolve_cycle` takes a bundled name or a CSV
+path. A cycle carries its own run length (SC03 and US06: the published 596 s, although their
+files run to 600 s; UDDS and HWFET: the file's last time stamp) and a content hash, both part of
+a study's identity.
+
+CSV format: a header row with ``time_s`` and exactly one of ``speed_mph``, ``speed_kph`` or
+``speed_mps``; then one row per sample, time starting at 0 s and strictly increasing (any step;
+the loop reads the speed at each whole second by linear interpolation), speeds finite and >= 0.
+UTF-8 (a byte-order mark is accepted); other columns are ignored.
+"""
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import math
 from dataclasses import dataclass
 from importlib import resources
@@ -21,7 +34,7 @@ class DriveCycleError(ValueError):
     """A drive-cycle file is missing, malformed or physically impossible."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class DriveCycle:
     """Vehicle speed trace.
 
@@ -33,10 +46,50 @@ class DriveCycle:
     name: str
     time_s: np.ndarray
     speed_mps: np.ndarray
+    declared_length_s: float | None = None
 
     @property
     def duration_s(self) -> float:
+        """Time of the last sample [s]."""
         return float(self.time_s[-1])
+
+    @property
+    def length_s(self) -> float:
+        """The cycle's own run length [s]: its declared length, else its last time stamp."""
+        return self.declared_length_s if self.declared_length_s is not None else self.duration_s
+
+    @property
+    def sha256(self) -> str:
+        """Content hash (16 hex digits) of the time and speed samples and the run length."""
+        digest = hashlib.sha256(np.ascontiguousarray(self.time_s, dtype=float).tobytes())
+        digest.update(np.ascontiguousarray(self.speed_mps, dtype=float).tobytes())
+        digest.update(repr(self.length_s).encode())
+        return digest.hexdigest()[:16]
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, DriveCycle) and self.identity() == other.identity()
+
+    def __hash__(self) -> int:
+        return hash(self.sha256)
+
+    def identity(self) -> dict:
+        """What identifies the cycle in a study: name, content hash and run length."""
+        return {"name": self.name, "sha256": self.sha256, "length_s": self.length_s}
+
+    def run_length_s(self, configured_s: float = 0.0) -> float:
+        """Seconds to simulate: ``configured_s``, or the cycle's own length when it is 0.
+
+        Raises:
+            DriveCycleError: if ``configured_s`` runs past the cycle's last sample.
+        """
+        if configured_s == 0.0:
+            return self.length_s
+        if configured_s > self.duration_s:
+            raise DriveCycleError(
+                f"simulation.run_length_s = {configured_s:g} s runs past the end of cycle "
+                f"{self.name} ({self.duration_s:g} s); use at most {self.duration_s:g} s, or 0 "
+                "for the cycle's own length")
+        return configured_s
 
     def speed_at(self, t_s: float) -> float:
         """Speed [m/s] at ``t_s`` by linear interpolation (held at the ends)."""
@@ -56,9 +109,12 @@ def load_drive_cycle(path: str | Path) -> DriveCycle:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_bytes().decode("utf-8-sig")
     except OSError as exc:
         raise DriveCycleError(f"{path}: cannot read drive cycle: {exc.strerror}") from exc
+    except UnicodeDecodeError as exc:
+        raise DriveCycleError(f"{path}: not a UTF-8 text file (byte {exc.start}); expected a CSV "
+                              "with a header 'time_s,speed_mph'") from None
     rows = list(csv.reader(text.splitlines()))
     if not rows:
         raise DriveCycleError(f"{path}: empty file; expected a header 'time_s,speed_mph'")
@@ -69,6 +125,9 @@ def load_drive_cycle(path: str | Path) -> DriveCycle:
     if not speed_cols:
         raise DriveCycleError(f"{path}: missing speed column; expected one of "
                               f"{', '.join(SPEED_COLUMNS)} (header is {header})")
+    if len(speed_cols) > 1 or header.count("time_s") > 1:
+        raise DriveCycleError(f"{path}: ambiguous header {header}; expected one 'time_s' and "
+                              f"exactly one of {', '.join(SPEED_COLUMNS)}")
     ti, si = header.index("time_s"), header.index(speed_cols[0])
     factor = SPEED_COLUMNS[speed_cols[0]]
     times, speeds = [], []
@@ -96,8 +155,45 @@ def load_drive_cycle(path: str | Path) -> DriveCycle:
     return DriveCycle(path.stem, np.array(times), np.array(speeds))
 
 
+@dataclass(frozen=True)
+class BundledCycle:
+    file: str
+    label: str
+    declared_length_s: float | None
+    source: str
+
+
+#: The schedules shipped in ``plant/data/`` (see its README for provenance and cross-checks).
+BUNDLED_CYCLES = {
+    "sc03": BundledCycle("sc03.csv", "SC03", 596.0, "EPA SC03 (40 CFR 86 App. I(h)); 596 s as published summaries and the paper's Table 2 frequencies state"),
+    "udds": BundledCycle("udds.csv", "UDDS", None, "EPA Urban Dynamometer Driving Schedule (FTP-72), 1369 s"),
+    "hwfet": BundledCycle("hwfet.csv", "HWFET", None, "EPA Highway Fuel Economy Test, 765 s"),
+    "us06": BundledCycle("us06.csv", "US06", 596.0, "EPA US06 (SFTP aggressive driving), published length 596 s"),
+}
+
+
+def bundled_cycle(name: str) -> DriveCycle:
+    """A bundled schedule by name (``sc03``, ``udds``, ``hwfet``, ``us06``)."""
+    entry = BUNDLED_CYCLES[name]
+    with resources.as_file(resources.files("plant") / "data" / entry.file) as p:
+        cycle = load_drive_cycle(p)
+    return DriveCycle(entry.label, cycle.time_s, cycle.speed_mps, entry.declared_length_s)
+
+
+def resolve_cycle(spec: str | Path | None) -> DriveCycle:
+    """A bundled cycle by name (case-insensitive), a CSV file by path, or SC03 for None."""
+    if spec is None:
+        return bundled_cycle("sc03")
+    text = str(spec)
+    if text.lower() in BUNDLED_CYCLES:
+        return bundled_cycle(text.lower())
+    path = Path(text)
+    if not path.is_file():
+        raise DriveCycleError(f"--cycle {text!r}: neither a bundled cycle "
+                              f"({', '.join(BUNDLED_CYCLES)}) nor an existing CSV file")
+    return load_drive_cycle(path)
+
+
 def sc03() -> DriveCycle:
     """The EPA SC03 schedule bundled with acstudy (see ``plant/data/README.md``)."""
-    with resources.as_file(resources.files("plant") / "data" / "sc03.csv") as p:
-        cycle = load_drive_cycle(p)
-    return DriveCycle("SC03", cycle.time_s, cycle.speed_mps)
+    return bundled_cycle("sc03")

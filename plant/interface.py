@@ -48,10 +48,15 @@ class Measurements:
 
 @dataclass(frozen=True, slots=True)
 class Commands:
-    """Actuator commands u (eq. 28): clutch pi_c in {0, 1}, fan N_hat and AGS X in [0, 1]."""
+    """Actuator commands u (eq. 28): clutch pi_c in {0, 1}, fan N_hat and AGS X in [0, 1].
+
+    ``displacement_setpoint_offset_k`` shifts the set-point of the compressor's built-in
+    displacement control by that many kelvin (0 for every controller but the set-point peer).
+    """
     clutch_command: int
     fan_speed_command: float
     ags_command: float
+    displacement_setpoint_offset_k: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -188,7 +188,7 @@ class BaselineLogic:
 @dataclass(frozen=True)
 class Simulation:
     substeps_per_second: int = param(10, "1/s", lo=2, hi=1000, source="explicit sub-steps per 1-s control step (stable to ~4)")
-    run_length_s: float = param(596.0, "s", lo=1, hi=1e5, source="SC03 length as published summaries state (the paper's Table 2 divides by 596 s)")
+    run_length_s: float = param(0.0, "s", lo=0, hi=1e5, source="0 = the drive cycle's own length (SC03: the published 596 s, which the paper's Table 2 frequencies divide by); else at most the cycle's last time stamp")
 
 
 @dataclass(frozen=True)

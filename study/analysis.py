@@ -13,30 +13,31 @@ from plant.drive_cycle import DriveCycle
 from plant.vehicle import P_C, P_E, VehiclePlant
 from study.config import ResolvedConfig
 from study.paper import BASELINE, POINTS_OF_INTEREST, table3_weight_sets
-from study.runner import run_one
-from study.simulation import metrics
+from study.runner import run_one, score
 
-SUMMARY_METRICS = ("rmse_c", "energy_total_kj", "clutch_changes_per_min", "energy_compressor_kj",
+SUMMARY_METRICS = ("rmse_c", "rmse_settled_c", "seconds_warm_s", "energy_total_kj",
+                   "clutch_changes_per_min", "energy_compressor_kj",
                    "energy_fan_kj", "energy_drag_kj", "clutch_engaged_fraction", "qp_failures",
                    "slack_steps")
 
 
-def _task(config, cycle, controller, clutch, weights):
-    m = metrics(run_one(config, cycle, controller, clutch, weights))
+def _task(config, controller, clutch, parameters):
+    m = score(config, run_one(config, controller, clutch, parameters))
     return {k: m[k] for k in SUMMARY_METRICS}
 
 
-def run_weight_sets(config: ResolvedConfig, cycle: DriveCycle, jobs: list[tuple[str, str, dict]],
+def run_weight_sets(config: ResolvedConfig, jobs: list[tuple[str, str, dict | None]],
                     workers: int) -> list[dict]:
-    """Metrics of (controller, clutch, weights) jobs, in parallel, in the order given."""
-    return Parallel(n_jobs=workers)(delayed(_task)(config, cycle, c, k, w) for c, k, w in jobs)
+    """Metrics of (controller, clutch, parameters) jobs, in parallel, in the order given."""
+    return Parallel(n_jobs=min(workers, len(jobs)))(
+        delayed(_task)(config, c, k, w) for c, k, w in jobs)
 
 
-def table2(config: ResolvedConfig, cycle: DriveCycle, clutch: str = "relaxed", workers: int = 2) -> pd.DataFrame:
+def table2(config: ResolvedConfig, clutch: str = "relaxed", workers: int = 2) -> pd.DataFrame:
     """Our metrics at the paper's Table 3 weights (both scenarios) beside the paper's Table 2."""
     sets = table3_weight_sets()
     jobs = [("baseline", "relaxed", None)] + [(scenario, clutch, w) for _, scenario, w in sets]
-    results = run_weight_sets(config, cycle, jobs, workers)
+    results = run_weight_sets(config, jobs, workers)
     base = results[0]
     rows = [{"poi": "baseline", "scenario": "baseline", "k_tair": np.nan, "k_w": np.nan,
              "k_dpic": np.nan, **{f"ours_{k}": base[k] for k in SUMMARY_METRICS},
@@ -52,14 +53,14 @@ def table2(config: ResolvedConfig, cycle: DriveCycle, clutch: str = "relaxed", w
     return frame
 
 
-def one_step_mismatch(config: ResolvedConfig, cycle: DriveCycle) -> pd.DataFrame:
+def one_step_mismatch(config: ResolvedConfig) -> pd.DataFrame:
     """Along a baseline run: the prediction model's forward-Euler one-step prediction of
     x_{k+1} = [p_c, p_e] and its outputs y_k against what the plant did (eqs. 3-6)."""
     plant = VehiclePlant(config.plant)
     controller = BaselineController(config.plant.baseline)
     model = PredictionModel(config.mpc, config.plant.refrigerant.fluid)
-    n = int(round(config.plant.simulation.run_length_s))
-    speeds = cycle.per_second(n)
+    n = int(round(config.run_length_s()))
+    speeds = config.cycle.per_second(n)
     plant.reset()
     rows = []
     dt = config.mpc.horizon.sample_time_s

@@ -14,7 +14,8 @@ from typing import Annotated, Optional
 import typer
 
 from plant.configuration import ConfigError, to_toml
-from plant.drive_cycle import DriveCycleError, load_drive_cycle, sc03
+from plant.drive_cycle import BUNDLED_CYCLES, DriveCycleError
+from plant.presets import PRESETS
 from plant.vehicle import NonPhysicalStateError
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -26,8 +27,13 @@ EXIT_BAD_INPUT = 2
 
 class ControllerName(str, Enum):
     baseline = "baseline"
+    thermostat = "thermostat"
+    setpoint = "setpoint"
     clutch_only = "clutch-only"
     full = "full"
+
+
+MPC_CONTROLLERS = (ControllerName.clutch_only, ControllerName.full)
 
 
 class ClutchTreatment(str, Enum):
@@ -40,52 +46,28 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
     raise typer.Exit(code)
 
 
-def load_inputs(config_dir: Optional[Path], cycle_path: Optional[Path]):
+def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
+                cycle: Optional[str] = None):
+    """The resolved configuration (with ``--preset`` and ``--cycle`` applied), or exit 2."""
     from study.config import load_config
     try:
-        config = load_config(config_dir)
-        cycle = load_drive_cycle(cycle_path) if cycle_path else sc03()
+        return load_config(config_dir, preset=preset, cycle=cycle)
     except (ConfigError, DriveCycleError) as exc:
         fail(str(exc))
-    return config, cycle
 
 
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="configuration directory (plant.toml, mpc.toml, study.toml); default: embedded defaults")]
-CycleOpt = Annotated[Optional[Path], typer.Option("--cycle", help="drive-cycle CSV (time_s and speed_mph|speed_kph|speed_mps); default: bundled SC03")]
+CycleOpt = Annotated[Optional[str], typer.Option("--cycle", help=f"drive cycle: a bundled name ({', '.join(BUNDLED_CYCLES)}) or a CSV path (time_s and speed_mph, speed_kph or speed_mps); default: study.toml's, SC03")]
+PresetOpt = Annotated[Optional[str], typer.Option("--preset", help=f"plant preset: {', '.join(PRESETS)}; default: study.toml's presets, 'external'")]
 
 
-METRIC_LABELS = [
-    ("rmse_c", "T_eao RMSE [°C]", "{:.2f}"),
-    ("energy_total_kj", "W_T [kJ]", "{:.1f}"),
-    ("energy_compressor_kj", "  compressor [kJ]", "{:.1f}"),
-    ("energy_fan_kj", "  fan [kJ]", "{:.1f}"),
-    ("energy_drag_kj", "  drag [kJ]", "{:.1f}"),
-    ("clutch_changes", "clutch changes", "{:d}"),
-    ("clutch_changes_per_min", "n_dpic [1/min]", "{:.2f}"),
-    ("clutch_engaged_fraction", "clutch engaged [share of run]", "{:.2f}"),
-    ("high_pressure_cutouts", "high-pressure cut-outs", "{:d}"),
-    ("qp_failures", "QP failures", "{:d}"),
-    ("slack_steps", "steps using pressure slack", "{:d}"),
-    ("max_slack_kpa", "max slack [kPa]", "{:.2f}"),
-    ("min_condenser_pressure_kpa", "p_c min [kPa]", "{:.0f}"),
-    ("max_condenser_pressure_kpa", "p_c max [kPa]", "{:.0f}"),
-    ("min_evaporator_pressure_kpa", "p_e min [kPa]", "{:.0f}"),
-    ("max_evaporator_pressure_kpa", "p_e max [kPa]", "{:.0f}"),
-    ("pulldown_time_s", "within 3 K of T_ref at [s]", "{:.0f}"),
-    ("energy_closure_error", "energy closure error [-]", "{:.2e}"),
-    ("controller_time_median_ms", "controller median [ms/step]", "{:.3f}"),
-    ("controller_time_p95_ms", "controller p95 [ms/step]", "{:.3f}"),
-    ("wall_time_s", "wall time [s]", "{:.3f}"),
-    ("run_length_s", "run length [s]", "{:.0f}"),
-]
-
-
-def format_metrics(m: dict) -> str:
+def format_metrics(m: dict, *, mpc: bool) -> str:
+    """The metrics of one run, a line each (SLMPC-only lines left out for rule-based runs)."""
+    from study.schema import METRICS, MPC_ONLY
     lines = []
-    for key, label, fmt in METRIC_LABELS:
-        value = m[key]
-        text = "nan" if isinstance(value, float) and math.isnan(value) else fmt.format(value)
-        lines.append(f"{label:<30} {text:>12}")
+    for column in METRICS:
+        if column.name in m and (mpc or column.name not in MPC_ONLY):
+            lines.append(f"{column.heading:<38} {column.format(m[column.name]):>12}")
     return "\n".join(lines)
 
 
@@ -93,87 +75,117 @@ def format_metrics(m: dict) -> str:
 def simulate(
     controller: Annotated[ControllerName, typer.Option(help="which controller drives the A/C")] = ControllerName.baseline,
     clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment: relaxed-and-rounded (paper) or exact enumeration")] = ClutchTreatment.relaxed,
-    k_tair: Annotated[Optional[float], typer.Option("--k-tair", min=0.0, help="K_Tair weight (default from mpc.toml)")] = None,
-    k_w: Annotated[Optional[float], typer.Option("--k-w", min=0.0, help="K_W weight")] = None,
-    k_dpic: Annotated[Optional[float], typer.Option("--k-dpic", min=0.0, help="K_dpi_c weight")] = None,
+    k_tair: Annotated[Optional[float], typer.Option("--k-tair", help="SLMPC: K_Tair weight (default from mpc.toml)")] = None,
+    k_w: Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight")] = None,
+    k_dpic: Annotated[Optional[float], typer.Option("--k-dpic", help="SLMPC: K_dpi_c weight")] = None,
+    upper_band: Annotated[Optional[float], typer.Option("--upper-band", help="thermostat: engage above T_ref + this [K] (default 1)")] = None,
+    lower_band: Annotated[Optional[float], typer.Option("--lower-band", help="thermostat: release below T_ref - this [K] (default 0)")] = None,
+    min_on: Annotated[Optional[float], typer.Option("--min-on", help="thermostat: minimum clutch on time [s] (default 0)")] = None,
+    min_off: Annotated[Optional[float], typer.Option("--min-off", help="thermostat: minimum clutch off time [s] (default 0)")] = None,
+    setpoint_offset: Annotated[Optional[float], typer.Option("--setpoint-offset", help="setpoint: shift of the displacement set-point [K] (default 3)")] = None,
     cycle: CycleOpt = None,
+    preset: PresetOpt = None,
     config: ConfigOpt = None,
     out: Annotated[Optional[Path], typer.Option(help="write trajectory.parquet, metrics.json and plot.html here")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the metrics as one JSON object")] = False,
 ):
     """Run one closed-loop drive-cycle simulation and print its metrics."""
-    from study.runner import run_one
-    from study.simulation import metrics
+    from study.runner import FAMILY_PARAMETERS, run_one, score
 
-    resolved, drive_cycle = load_inputs(config, cycle)
-    weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic)) if v is not None}
+    resolved = load_inputs(config, preset, cycle)
+    given = {"k_tair": k_tair, "k_w": k_w, "k_dpic": k_dpic, "upper_band_k": upper_band,
+             "lower_band_k": lower_band, "min_on_s": min_on, "min_off_s": min_off,
+             "setpoint_offset_k": setpoint_offset}
+    option = {"k_tair": "--k-tair", "k_w": "--k-w", "k_dpic": "--k-dpic", "upper_band_k": "--upper-band",
+              "lower_band_k": "--lower-band", "min_on_s": "--min-on", "min_off_s": "--min-off",
+              "setpoint_offset_k": "--setpoint-offset"}
+    parameters = {k: v for k, v in given.items() if v is not None}
+    for name in parameters:
+        if name not in FAMILY_PARAMETERS[controller.value]:
+            fail(f"{option[name]} does not apply to --controller {controller.value}")
     if out is not None:
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             fail(f"{out}: cannot create output directory: {exc.strerror}")
     try:
-        traj = run_one(resolved, drive_cycle, controller.value, clutch.value, weights)
+        traj = run_one(resolved, controller.value, clutch.value, parameters)
+    except ConfigError as exc:
+        message = str(exc)
+        for name, flag in option.items():  # name the option the user typed
+            message = message.replace(f"key '{name}'", flag).replace(name, flag)
+        fail(message)
     except NonPhysicalStateError as exc:
         fail(f"the plant left its physics: {exc}", code=1)
-    m = metrics(traj)
-    m.update(controller=controller.value, clutch=clutch.value if controller != ControllerName.baseline else "-",
-             cycle=drive_cycle.name, config_hash=resolved.hash())
+    m = score(resolved, traj)
+    is_mpc = controller in MPC_CONTROLLERS
+    m.update(controller=controller.value, clutch=clutch.value if is_mpc else "-",
+             parameters=parameters, preset=resolved.preset, cycle=resolved.cycle.name,
+             cycle_sha256=resolved.cycle.sha256, config_hash=resolved.hash())
     if out is not None:
         from study.plots import timeseries_figure, write_html
         traj.to_frame().to_parquet(out / "trajectory.parquet", index=False)
         (out / "metrics.json").write_text(json.dumps(m, indent=2))
         fig = timeseries_figure({controller.value: traj.to_frame()}, traj.reference_c,
-                                f"{controller.value} on {drive_cycle.name}")
+                                f"{controller.value} on {resolved.cycle.name}, preset {resolved.preset}")
         write_html(fig, out / "plot.html")
     if as_json:
         typer.echo(json.dumps(m))
     else:
-        typer.echo(f"{controller.value} on {drive_cycle.name} ({m['run_length_s']:.0f} s), "
-                   f"config {m['config_hash']}")
-        typer.echo(format_metrics(m))
+        typer.echo(f"{controller.value} on {resolved.cycle.name} ({m['run_length_s']:.0f} s), preset "
+                   f"{resolved.preset}, config {m['config_hash']}"
+                   + (f", {parameters}" if parameters else ""))
+        typer.echo(format_metrics(m, mpc=is_mpc))
         if out is not None:
             typer.echo(f"wrote {out}/trajectory.parquet, metrics.json, plot.html")
 
 
 @app.command("config")
-def show_config(config: ConfigOpt = None,
+def show_config(config: ConfigOpt = None, preset: PresetOpt = None,
                 section: Annotated[str, typer.Option(help="plant, mpc or study")] = "plant"):
-    """Print the resolved configuration of one section as TOML (units and sources as comments)."""
-    resolved, _ = load_inputs(config, None)
+    """Print the resolved configuration of one section as TOML (units and sources as comments);
+    the plant section of the preset named (default: the study's first)."""
     if section not in ("plant", "mpc", "study"):
         fail(f"--section {section!r}: expected plant, mpc or study")
+    resolved = load_inputs(config, preset)
     typer.echo(to_toml(getattr(resolved, section)), nl=False)
+
+
+BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "clutch-only-exact", "full-exact")
 
 
 @app.command()
 def bench(
     repeats: Annotated[int, typer.Option(min=1, max=1000, help="timed repetitions per case")] = 7,
-    cases: Annotated[str, typer.Option(help="comma list of: baseline, clutch-only, full, full-exact, clutch-only-exact, step")] = "baseline",
+    cases: Annotated[str, typer.Option(help=f"comma list of: {', '.join(BENCH_CASES)}")] = "baseline",
+    cycle: CycleOpt = None,
+    preset: PresetOpt = None,
     config: ConfigOpt = None,
 ):
-    """Time SC03 closed loops and MPC steps; prints medians (the machine is shared and noisy)."""
+    """Time closed loops and MPC steps; prints medians (the machine is shared and noisy)."""
     from study.runner import run_one
     from study.simulation import metrics
 
-    resolved, cycle = load_inputs(config, None)
-    run_one(resolved, cycle, "baseline")  # warm-up: property tables, imports
-    for case in [c.strip() for c in cases.split(",") if c.strip()]:
+    chosen = [c.strip() for c in cases.split(",") if c.strip()]
+    for case in chosen:
+        if case not in BENCH_CASES:
+            fail(f"--cases: unknown case {case!r}; expected a comma list of {', '.join(BENCH_CASES)}")
+    resolved = load_inputs(config, preset, cycle)
+    run_one(resolved, "baseline")  # warm-up: property tables, imports
+    for case in chosen:
         controller = case.removesuffix("-exact")
         clutch = "exact" if case.endswith("-exact") else "relaxed"
-        if controller not in ("baseline", "clutch-only", "full") or (controller == "baseline" and clutch == "exact"):
-            fail(f"--cases: unknown case {case!r}")
         walls, ctl_med, ctl_p95 = [], [], []
         for _ in range(repeats):
             t0 = time.perf_counter()
-            traj = run_one(resolved, cycle, controller, clutch)
+            traj = run_one(resolved, controller, clutch)
             walls.append(time.perf_counter() - t0)
             m = metrics(traj)
             ctl_med.append(m["controller_time_median_ms"])
             ctl_p95.append(m["controller_time_p95_ms"])
-        line = (f"{case:<20} SC03 closed loop wall: median {statistics.median(walls):.3f} s "
+        line = (f"{case:<20} {resolved.cycle.name} closed loop wall: median {statistics.median(walls):.3f} s "
                 f"(min {min(walls):.3f}, max {max(walls):.3f}, n={repeats})")
-        if controller != "baseline":
+        if controller in ("clutch-only", "full"):
             line += (f"; controller per step: median {statistics.median(ctl_med):.3f} ms, "
                      f"p95 {statistics.median(ctl_p95):.3f} ms")
         typer.echo(line)
@@ -188,6 +200,7 @@ def table2(
     clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment")] = ClutchTreatment.relaxed,
     config: ConfigOpt = None,
     cycle: CycleOpt = None,
+    preset: PresetOpt = None,
     workers: WorkersOpt = 2,
     csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None,
 ):
@@ -195,9 +208,9 @@ def table2(
     from study.analysis import table2 as compute
     from study.tables import format_table2
 
-    resolved, drive_cycle = load_inputs(config, cycle)
-    frame = compute(resolved, drive_cycle, clutch.value, workers)
-    typer.echo(format_table2(frame, resolved.plant.simulation.run_length_s))
+    resolved = load_inputs(config, preset, cycle)
+    frame = compute(resolved, clutch.value, workers)
+    typer.echo(format_table2(frame, resolved))
     if csv is not None:
         frame.to_csv(csv, index=False)
 
@@ -210,6 +223,8 @@ def sweep(
     clutch: Annotated[ClutchTreatment, typer.Option()] = ClutchTreatment.relaxed,
     fixed: Annotated[str, typer.Option(help="other weights, e.g. 'k_tair=10,k_w=10,k_dpic=100'")] = "",
     config: ConfigOpt = None,
+    cycle: CycleOpt = None,
+    preset: PresetOpt = None,
     workers: WorkersOpt = 2,
 ):
     """Sweep one MPC weight and print RMSE, energy and clutch frequency (paper 4.1)."""
@@ -217,7 +232,7 @@ def sweep(
 
     if weight not in ("k_tair", "k_w", "k_dpic"):
         fail(f"--weight {weight!r}: expected k_tair, k_w or k_dpic")
-    if controller == ControllerName.baseline:
+    if controller not in MPC_CONTROLLERS:
         fail("--controller: a weight sweep needs an MPC controller (clutch-only or full)")
     try:
         base = {k: float(v) for k, v in (item.split("=") for item in fixed.split(",") if item)}
@@ -227,14 +242,19 @@ def sweep(
     unknown = set(base) - {"k_tair", "k_w", "k_dpic"}
     if unknown:
         fail(f"--fixed: unknown weight {sorted(unknown)[0]!r}; expected k_tair, k_w, k_dpic")
-    resolved, drive_cycle = load_inputs(config, None)
+    resolved = load_inputs(config, preset, cycle)
     jobs = [(controller.value, clutch.value, {**base, weight: v}) for v in points]
-    results = run_weight_sets(resolved, drive_cycle, jobs, workers)
-    typer.echo(f"{controller.value}/{clutch.value}, sweeping {weight} with {base or 'defaults'}")
-    typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}")
+    try:
+        results = run_weight_sets(resolved, jobs, workers)
+    except ConfigError as exc:
+        fail(str(exc))
+    typer.echo(f"{controller.value}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
+               f"sweeping {weight} with {base or 'defaults'}")
+    typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}")
     for v, r in zip(points, results):
-        typer.echo(f"{v:>10g} {r['rmse_c']:>10.2f} {r['energy_total_kj']:>9.1f} {r['clutch_changes_per_min']:>11.2f} "
-                   f"{r['clutch_engaged_fraction']:>8.2f} {r['energy_fan_kj']:>7.1f} {r['energy_drag_kj']:>8.1f}")
+        typer.echo(f"{v:>10g} {r['rmse_c']:>10.2f} {r['rmse_settled_c']:>8.2f} {r['energy_total_kj']:>9.1f} "
+                   f"{r['clutch_changes_per_min']:>11.2f} {r['clutch_engaged_fraction']:>8.2f} "
+                   f"{r['energy_fan_kj']:>7.1f} {r['energy_drag_kj']:>8.1f}")
 
 
 @app.command("plant-map")
@@ -242,6 +262,7 @@ def plant_map_command(
     speeds: Annotated[str, typer.Option(help="comma list of vehicle speeds [m/s]")] = "3,10,20",
     fans: Annotated[str, typer.Option(help="comma list of fan speeds N_hat")] = "0,0.3,0.6,1",
     ags: Annotated[str, typer.Option(help="comma list of AGS openings X")] = "0,1",
+    preset: PresetOpt = None,
     config: ConfigOpt = None,
 ):
     """Steady plant operating points (clutch engaged, displacement control holding T_ref)."""
@@ -253,7 +274,7 @@ def plant_map_command(
         fail("--speeds/--fans/--ags: expected comma lists of numbers")
     if any(not (0.0 <= x <= 1.0) for x in lists[1] + lists[2]):
         fail("--fans/--ags: values must lie in [0, 1]")
-    resolved, _ = load_inputs(config, None)
+    resolved = load_inputs(config, preset)
     frame = plant_map(resolved, *lists)
     typer.echo(f"{'v m/s':>6} {'N_hat':>6} {'X':>4} {'W_tot W':>8} {'comp W':>7} {'fan W':>6} {'drag W':>7} "
                f"{'p_c kPa':>8} {'p_e kPa':>8} {'T_eao C':>8} {'clutch':>6}")
@@ -267,12 +288,12 @@ def plant_map_command(
 
 
 @app.command()
-def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None):
+def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None):
     """How far the MPC's prediction model drifts from the plant, one step ahead, on a baseline run."""
     from study.analysis import mismatch_summary, one_step_mismatch
 
-    resolved, drive_cycle = load_inputs(config, cycle)
-    summary = mismatch_summary(one_step_mismatch(resolved, drive_cycle))
+    resolved = load_inputs(config, preset, cycle)
+    summary = mismatch_summary(one_step_mismatch(resolved))
     typer.echo("one-step (1 s, forward Euler) prediction error of the eq. (6)-(9) model after pull-down:")
     for key, value in summary.items():
         typer.echo(f"  {key:<36} {value:10.2f}")
@@ -311,18 +332,19 @@ def do_sample(resolved, store) -> None:
 
 
 @app.command()
-def sample(config: ConfigOpt = None, out: OutOpt = None):
+def sample(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
+           out: OutOpt = None):
     """Draw the Latin Hypercube weight samples (eq. 37) into the study directory."""
-    resolved, _ = load_inputs(config, None)
+    resolved = load_inputs(config, preset, cycle)
     do_sample(resolved, study_store(resolved, out))
 
 
-def do_run(resolved, drive_cycle, store, workers, backend, scheduler) -> int:
+def do_run(resolved, store, workers, backend, scheduler) -> int:
     from study.run import run_study
     from study.store import StudyError
     started = time.perf_counter()
     try:
-        rows = run_study(resolved, drive_cycle, store, workers=workers, backend=backend.value,
+        rows = run_study(resolved, store, workers=workers, backend=backend.value,
                          scheduler=scheduler)
     except StudyError as exc:
         fail(str(exc))
@@ -339,14 +361,15 @@ def do_run(resolved, drive_cycle, store, workers, backend, scheduler) -> int:
 def run(
     config: ConfigOpt = None,
     cycle: CycleOpt = None,
+    preset: PresetOpt = None,
     out: OutOpt = None,
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="joblib workers (default from study.toml)")] = None,
     backend: Annotated[Backend, typer.Option(help="loky (local processes) or dask (an existing cluster)")] = Backend.loky,
     scheduler: Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://10.0.0.5:8786")] = None,
 ):
-    """Run every sample x scenario as a closed loop; resumes a killed study where it stopped."""
-    resolved, drive_cycle = load_inputs(config, cycle)
-    code = do_run(resolved, drive_cycle, study_store(resolved, out), workers or resolved.study.workers,
+    """Run every task of the study as a closed loop; resumes a killed study where it stopped."""
+    resolved = load_inputs(config, preset, cycle)
+    code = do_run(resolved, study_store(resolved, out), workers or resolved.study.workers,
                   backend, scheduler)
     raise typer.Exit(code)
 
@@ -362,30 +385,33 @@ def do_report(resolved, store) -> None:
         fail(str(exc))
     with pd.option_context("display.width", 200, "display.max_columns", 30,
                            "display.float_format", lambda v: f"{v:.2f}"):
-        for name in ("table1", "table2", "table2b_usable", "table3", "pareto_hypervolume", "fuel_economy"):
+        for name in tables:
             typer.echo(f"\n{name}:")
             typer.echo(tables[name].to_string(index=False))
     typer.echo(f"\nwrote {path} and CSV tables beside it ({time.perf_counter() - started:.1f} s)")
 
 
 @app.command()
-def report(config: ConfigOpt = None, out: OutOpt = None):
+def report(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
+           out: OutOpt = None):
     """Write the study report (HTML, opens offline) and print its tables."""
-    resolved, _ = load_inputs(config, None)
+    resolved = load_inputs(config, preset, cycle)
     do_report(resolved, study_store(resolved, out))
 
 
 @app.command()
 def study(
     config: ConfigOpt = None,
+    cycle: CycleOpt = None,
+    preset: PresetOpt = None,
     out: OutOpt = None,
-    workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512)] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="parallel simulations (default from study.toml)")] = None,
 ):
     """The main job: sample, run and report the default study into outputs/<name>/."""
-    resolved, drive_cycle = load_inputs(config, None)
+    resolved = load_inputs(config, preset, cycle)
     store = study_store(resolved, out)
     do_sample(resolved, store)
-    code = do_run(resolved, drive_cycle, store, workers or resolved.study.workers, Backend.loky, None)
+    code = do_run(resolved, store, workers or resolved.study.workers, Backend.loky, None)
     do_report(resolved, store)
     raise typer.Exit(code)
 

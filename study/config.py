@@ -1,53 +1,95 @@
-"""The resolved configuration: plant, controller and study sections from a config directory.
+"""The resolved configuration: plant (per preset), controller and study sections from a
+configuration directory, plus the drive cycle.
 
 A configuration directory may hold ``plant.toml``, ``mpc.toml`` and ``study.toml``; each file
 overrides only the keys it names, everything else keeps the embedded defaults (the dataclass
 defaults, restated in the repository's ``configs/``). Any other ``.toml`` file there is an error,
-so a misspelt file name cannot be silently ignored.
+so a misspelt file name cannot be silently ignored. A user's ``plant.toml`` is laid over each
+plant preset the study names (``plant/presets/``), so one file adjusts every preset alike.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mpc.parameters import MPCConfig
-from plant.configuration import ConfigError, config_hash, load_section_file, to_dict
+from plant.configuration import ConfigError, config_hash, from_mapping, load_section_file, load_toml, to_dict
+from plant.drive_cycle import DriveCycle, resolve_cycle, sc03
 from plant.parameters import PlantConfig
+from plant.presets import DEFAULT_PRESET, preset_config
 from study.parameters import StudyConfig
 
-SECTION_FILES = {"plant.toml": ("plant", PlantConfig), "mpc.toml": ("mpc", MPCConfig),
-                 "study.toml": ("study", StudyConfig)}
+SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml")
 
 
 @dataclass(frozen=True)
 class ResolvedConfig:
-    plant: PlantConfig = field(default_factory=PlantConfig)
+    """Everything that defines a study's results.
+
+    ``plants`` maps each preset of ``study.presets`` to its plant configuration; ``plant`` is the
+    first one (what single-run commands simulate).
+    """
+    plants: dict[str, PlantConfig] = field(default_factory=lambda: {DEFAULT_PRESET: PlantConfig()})
     mpc: MPCConfig = field(default_factory=MPCConfig)
     study: StudyConfig = field(default_factory=StudyConfig)
+    cycle: DriveCycle = field(default_factory=sc03)
+
+    @property
+    def plant(self) -> PlantConfig:
+        return self.plants[self.study.presets[0]]
+
+    @property
+    def preset(self) -> str:
+        return self.study.presets[0]
+
+    def run_length_s(self, preset: str | None = None) -> float:
+        """Seconds each run simulates (the cycle's own length unless configured)."""
+        return self.cycle.run_length_s(self.plants[preset or self.preset].simulation.run_length_s)
 
     def as_dict(self) -> dict:
-        return {"plant": to_dict(self.plant), "mpc": to_dict(self.mpc), "study": to_dict(self.study)}
+        return {"plants": {k: to_dict(v) for k, v in self.plants.items()}, "mpc": to_dict(self.mpc),
+                "study": to_dict(self.study), "cycle": self.cycle.identity()}
 
     def hash(self) -> str:
-        """Hash of what determines results: plant and controller configuration plus the
-        study's sampling and scenarios (not the worker count or output name)."""
-        return config_hash({"plant": to_dict(self.plant), "mpc": to_dict(self.mpc),
-                            "study": self.study.result_defining()})
+        """Hash of what determines results: plant (each preset) and controller configuration,
+        the drive cycle's content, the study's sampling, scenarios and peers (not the worker
+        count or output name)."""
+        return config_hash({"plants": {k: to_dict(v) for k, v in self.plants.items()},
+                            "mpc": to_dict(self.mpc), "study": self.study.result_defining(),
+                            "cycle": self.cycle.identity()})
 
 
-def load_config(directory: Path | None) -> ResolvedConfig:
-    """Load a configuration directory (None: the embedded defaults)."""
-    if directory is None:
-        return ResolvedConfig()
-    directory = Path(directory)
-    if not directory.is_dir():
-        raise ConfigError(f"{directory}: configuration directory does not exist")
-    sections = {}
-    for path in sorted(directory.glob("*.toml")):
-        if path.name not in SECTION_FILES:
-            raise ConfigError(f"{path}: unknown configuration file; expected one of "
-                              f"{', '.join(SECTION_FILES)}")
-        name, cls = SECTION_FILES[path.name]
-        sections[name] = load_section_file(cls, path)
-    return ResolvedConfig(**sections)
+def load_config(directory: Path | None, *, preset: str | None = None,
+                cycle: str | None = None) -> ResolvedConfig:
+    """Load a configuration directory (None: the embedded defaults).
+
+    ``preset`` (the ``--preset`` option) replaces the study's preset list with that one;
+    ``cycle`` (``--cycle``) replaces the study's cycle. The cycle and run length are checked here,
+    so a run length past the cycle's end fails before anything runs.
+    """
+    files: dict[str, Path] = {}
+    if directory is not None:
+        directory = Path(directory)
+        if not directory.is_dir():
+            raise ConfigError(f"{directory}: configuration directory does not exist")
+        for path in sorted(directory.glob("*.toml")):
+            if path.name not in SECTION_FILES:
+                raise ConfigError(f"{path}: unknown configuration file; expected one of "
+                                  f"{', '.join(SECTION_FILES)}")
+            files[path.name] = path
+    mpc = load_section_file(MPCConfig, files["mpc.toml"]) if "mpc.toml" in files else MPCConfig()
+    study = load_section_file(StudyConfig, files["study.toml"]) if "study.toml" in files else StudyConfig()
+    if preset is not None:
+        preset_config(preset)  # unknown name -> one-line ConfigError
+        study = dataclasses.replace(study, presets=(preset,))
+    plant_table = load_toml(files["plant.toml"]) if "plant.toml" in files else {}
+    plant_file = str(files.get("plant.toml", "<defaults>"))
+    plants = {name: from_mapping(PlantConfig, plant_table, file=plant_file, base=preset_config(name))
+              for name in study.presets}
+    drive_cycle = resolve_cycle(cycle if cycle is not None else study.cycle)
+    resolved = ResolvedConfig(plants=plants, mpc=mpc, study=study, cycle=drive_cycle)
+    for name in plants:
+        resolved.run_length_s(name)  # DriveCycleError if past the cycle's end
+    return resolved

@@ -1,13 +1,26 @@
-"""Weight-tuning study configuration (paper Section 4.1, eq. 37)."""
+"""Weight-tuning study configuration (paper Section 4.1, eq. 37), its rule-based peers and the
+settled-comfort metric rule."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from plant.configuration import param, section
+import numpy as np
 
-SCENARIOS = ("clutch-only", "full")
+from plant.configuration import param, section
+from plant.presets import DEFAULT_PRESET, PRESETS
+
+#: SLMPC scenarios of the paper (3.4.5): LHS samples of the three weights, per clutch treatment.
+MPC_SCENARIOS = ("clutch-only", "full")
+#: Rule-based peer families, each run over a grid of its own parameters.
+PEER_SCENARIOS = ("thermostat", "setpoint")
+SCENARIOS = MPC_SCENARIOS + PEER_SCENARIOS
 CLUTCH_TREATMENTS = ("relaxed", "exact")
+#: Default settled-comfort rule: scored from this time on [s] (the pull-down from the soaked
+#: cabin fills the first minute whatever the controller: 93 % of the baseline's squared error).
+SETTLED_FROM_S = 60.0
+#: Default comfort band above T_ref [K] for "seconds warm" after pull-down.
+WARM_BAND_K = 2.0
 
 
 @dataclass(frozen=True)
@@ -33,9 +46,49 @@ class Sampling:
 
 
 @dataclass(frozen=True)
+class ThermostatGrid:
+    """Grid of the thermostat peer: every (upper, lower) band pair, fixed minimum times."""
+    upper_band_k: tuple[float, ...] = param((0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0), "K", lo=0, hi=20, source="engage above T_ref + upper; 0.25-4 K spans production thermostat hysteresis (~1-3 K) both ways")
+    lower_band_k: tuple[float, ...] = param((0.0, 0.25, 0.5, 1.0, 2.0, 3.0), "K", lo=0, hi=20, source="release below T_ref - lower")
+    min_on_s: float = param(0.0, "s", lo=0, hi=600, source="minimum clutch on time (0 = none)")
+    min_off_s: float = param(0.0, "s", lo=0, hi=600, source="minimum clutch off time (0 = none)")
+
+    def points(self) -> list[dict[str, float]]:
+        return [{"upper_band_k": up, "lower_band_k": lo, "min_on_s": self.min_on_s,
+                 "min_off_s": self.min_off_s}
+                for up in self.upper_band_k for lo in self.lower_band_k if up + lo > 0]
+
+
+@dataclass(frozen=True)
+class SetpointGrid:
+    """Evenly spaced shifts of the built-in displacement controller's set-point."""
+    offset_min_k: float = param(0.0, "K", lo=-4, hi=12, source="no shift: the baseline")
+    offset_max_k: float = param(9.0, "K", lo=-4, hi=12, source="13 degC air out: well past every comfort budget of the report")
+    points_count: int = param(37, "-", lo=1, hi=1000, source="0.25-K steps over 0-9 K")
+
+    def __post_init__(self):
+        if self.offset_max_k < self.offset_min_k:
+            raise ValueError("key 'peers.setpoint.offset_max_k' must be >= 'offset_min_k'")
+
+    def points(self) -> list[dict[str, float]]:
+        return [{"setpoint_offset_k": float(round(v, 9))}
+                for v in np.linspace(self.offset_min_k, self.offset_max_k, self.points_count)]
+
+
+@dataclass(frozen=True)
+class Peers:
+    thermostat: ThermostatGrid = section(ThermostatGrid)
+    setpoint: SetpointGrid = section(SetpointGrid)
+
+
+@dataclass(frozen=True)
 class StudyConfig:
     name: str = param("default", "-", source="output folder name under outputs/")
-    scenarios: tuple[str, ...] = param(SCENARIOS, "-", choices=SCENARIOS, source="paper 3.4.5")
+    scenarios: tuple[str, ...] = param(SCENARIOS, "-", choices=SCENARIOS, source="paper 3.4.5 (clutch-only, full) and the rule-based peers beside them")
+    presets: tuple[str, ...] = param((DEFAULT_PRESET,), "-", choices=tuple(PRESETS), source="plant presets the study runs on (--preset overrides)")
+    cycle: str = param("sc03", "-", source="drive cycle: a bundled name (sc03, udds, hwfet, us06) or a CSV path (--cycle overrides)")
+    settled_from_s: float = param(SETTLED_FROM_S, "s", lo=0, hi=1e5, source="settled comfort is scored from this fixed time on (the first minute is the pull-down)")
+    warm_band_k: float = param(WARM_BAND_K, "K", lo=0, hi=50, source="'seconds warm' counts settled samples above T_ref + this")
     clutch_treatments: tuple[str, ...] = param(("relaxed",), "-", choices=CLUTCH_TREATMENTS, source="the paper's relaxed-and-rounded clutch; 'exact' enumerates clutch patterns")
     workers: int = param(2, "-", lo=1, hi=512, source="joblib workers (this machine has 2 cores)")
     poi_clutch_frequencies_per_min: tuple[float, ...] = param((0.0, 0.2, 1.01, 2.03, 10.7, 16.2), "1/min", lo=0, hi=1000, source="paper Table 2")
@@ -43,12 +96,15 @@ class StudyConfig:
     hypervolume_reference_rmse_c: float = param(10.0, "degC", lo=0, hi=100, source="reference point: an RMSE beyond 10 degC is no longer air conditioning")
     hypervolume_reference_clutch_per_min: float = param(20.0, "1/min", lo=0, hi=1000, source="reference point: above the paper's highest frequency (16.2/min)")
     sampling: Sampling = section(Sampling)
+    peers: Peers = section(Peers)
 
     def __post_init__(self):
-        if not self.scenarios:
-            raise ValueError("key 'scenarios' must name at least one scenario")
-        if not self.clutch_treatments:
-            raise ValueError("key 'clutch_treatments' must name at least one treatment")
+        for key in ("scenarios", "clutch_treatments", "presets"):
+            values = getattr(self, key)
+            if not values:
+                raise ValueError(f"key '{key}' must name at least one entry")
+            if len(set(values)) != len(values):
+                raise ValueError(f"key '{key}' lists an entry twice: {list(values)}")
 
     def result_defining(self) -> dict:
         """The part of the study configuration that changes results (not name or workers)."""
@@ -56,6 +112,7 @@ class StudyConfig:
         d = to_dict(self)
         d.pop("name")
         d.pop("workers")
+        d.pop("cycle")  # the resolved cycle's content hash stands in the identity instead
         d.pop("poi_clutch_frequencies_per_min")
         d.pop("poi_tolerance_per_min")
         d.pop("hypervolume_reference_rmse_c")

@@ -1,5 +1,5 @@
-"""Running the study: every sample x scenario x clutch treatment (plus the baseline once) is one
-closed-loop task. Workers get configuration values, build their own plant and controller and
+"""Running the study: per plant preset, the baseline, every LHS sample x SLMPC scenario x clutch
+treatment and every grid point of every rule-based peer family is one closed-loop task. Workers get configuration values, build their own plant and controller and
 return a flat row plus the trajectory; the parent writes each result the moment it arrives.
 """
 
@@ -16,13 +16,11 @@ from dataclasses import dataclass
 import pandas as pd
 from joblib import Parallel, delayed, parallel_config
 
-from plant.drive_cycle import DriveCycle
 from study.config import ResolvedConfig
-from study.runner import run_one
-from study.simulation import metrics
+from study.parameters import PEER_SCENARIOS
+from study.runner import PARAMETER_COLUMNS, run_one, score
 from study.store import StudyError, StudyStore
 
-BASELINE_TASK = "baseline"
 #: Seconds to wait for a Dask scheduler before giving up.
 SCHEDULER_TIMEOUT_S = 5.0
 
@@ -30,36 +28,49 @@ SCHEDULER_TIMEOUT_S = 5.0
 @dataclass(frozen=True)
 class Task:
     task_id: str
-    scenario: str          # baseline, clutch-only, full
-    clutch: str            # relaxed, exact ("-" for baseline)
-    sample_id: int         # -1 for the baseline
-    weights: dict
+    preset: str            # plant preset (plant/presets/)
+    scenario: str          # baseline, thermostat, setpoint, clutch-only, full
+    clutch: str            # relaxed, exact for the SLMPC ("-" otherwise)
+    sample_id: int         # LHS sample or peer grid point; -1 for the baseline
+    parameters: dict       # the family's parameters (weights, bands, set-point offset)
+
+
+def peer_points(config: ResolvedConfig, scenario: str) -> list[dict[str, float]]:
+    """The grid of a rule-based peer family (study.toml [peers.<family>])."""
+    return getattr(config.study.peers, scenario).points()
 
 
 def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
-    """The baseline once, then every sample for every scenario and clutch treatment."""
-    tasks = [Task(BASELINE_TASK, "baseline", "-", -1, {})]
-    for scenario in config.study.scenarios:
-        for clutch in config.study.clutch_treatments:
-            for row in samples.itertuples():
-                weights = {"k_tair": float(row.k_tair), "k_w": float(row.k_w), "k_dpic": float(row.k_dpic)}
-                tasks.append(Task(f"{scenario}-{clutch}-{int(row.sample_id):04d}", scenario, clutch,
-                                  int(row.sample_id), weights))
+    """Per preset: the baseline once, every LHS sample for every SLMPC scenario and clutch
+    treatment, every grid point of every peer family."""
+    tasks = []
+    for preset in config.study.presets:
+        tasks.append(Task(f"{preset}.baseline", preset, "baseline", "-", -1, {}))
+        for scenario in config.study.scenarios:
+            if scenario in PEER_SCENARIOS:
+                for i, point in enumerate(peer_points(config, scenario)):
+                    tasks.append(Task(f"{preset}.{scenario}-{i:03d}", preset, scenario, "-", i, point))
+                continue
+            for clutch in config.study.clutch_treatments:
+                for row in samples.itertuples():
+                    weights = {"k_tair": float(row.k_tair), "k_w": float(row.k_w), "k_dpic": float(row.k_dpic)}
+                    tasks.append(Task(f"{preset}.{scenario}-{clutch}-{int(row.sample_id):04d}", preset,
+                                      scenario, clutch, int(row.sample_id), weights))
     return tasks
 
 
-def execute_task(config: ResolvedConfig, cycle: DriveCycle, task: Task, config_hash: str):
+def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
     """Run one task; never raises: a failure becomes a row with its message."""
     started = time.perf_counter()
-    row = {"task_id": task.task_id, "scenario": task.scenario, "clutch": task.clutch,
-           "sample_id": task.sample_id, "k_tair": task.weights.get("k_tair", math.nan),
-           "k_w": task.weights.get("k_w", math.nan), "k_dpic": task.weights.get("k_dpic", math.nan),
+    row = {"task_id": task.task_id, "preset": task.preset, "scenario": task.scenario,
+           "clutch": task.clutch, "sample_id": task.sample_id,
+           **{k: task.parameters.get(k, math.nan) for k in PARAMETER_COLUMNS},
+           "cycle": config.cycle.name, "cycle_sha256": config.cycle.sha256,
            "config_hash": config_hash, "host": socket.gethostname(), "pid": os.getpid()}
     try:
-        controller = "baseline" if task.scenario == "baseline" else task.scenario
-        traj = run_one(config, cycle, controller, task.clutch if task.clutch != "-" else "relaxed",
-                       task.weights or None)
-        row.update(metrics(traj))
+        traj = run_one(config, task.scenario, task.clutch if task.clutch != "-" else "relaxed",
+                       task.parameters, task.preset)
+        row.update(score(config, traj))
         row.update(status="ok", error="")
         frame = traj.to_frame()
         frame.insert(0, "task_id", task.task_id)
@@ -128,7 +139,7 @@ class Progress:
             self.stream.flush()
 
 
-def run_study(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *, workers: int,
+def run_study(config: ResolvedConfig, store: StudyStore, *, workers: int,
               backend: str = "loky", scheduler: str | None = None, stream=None) -> pd.DataFrame:
     """Run every pending task, writing each result as it finishes; returns all result rows."""
     import sys
@@ -146,7 +157,7 @@ def run_study(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *, w
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
     started = time.perf_counter()
     if pending:
-        calls = (delayed(execute_task)(config, cycle, t, digest) for t in pending)
+        calls = (delayed(execute_task)(config, t, digest) for t in pending)
         if backend == "dask":
             if not scheduler:
                 raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")

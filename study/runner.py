@@ -2,42 +2,86 @@
 
 This is what every task of the study executes; it takes configuration values only, builds its
 own objects (no shared mutable state with other workers) and returns a trajectory.
+
+A controller is named by its family (``baseline``, the rule-based peers ``thermostat`` and
+``setpoint``, the SLMPC scenarios ``clutch-only`` and ``full``), a clutch treatment for the
+SLMPC, and a dict of the family's own parameters: the three studied weights for the SLMPC
+(``k_tair``, ``k_w``, ``k_dpic``), ``upper_band_k``, ``lower_band_k``, ``min_on_s``,
+``min_off_s`` for the thermostat, ``setpoint_offset_k`` for the set-point shift. Parameters are
+validated against their declared ranges whatever path they come by.
 """
 
 from __future__ import annotations
 
-from dataclasses import replace
+import dataclasses
 
 from plant.baseline import BaselineController
-from plant.drive_cycle import DriveCycle
+from plant.configuration import ConfigError, from_mapping
+from plant.peers import SetpointController, SetpointSettings, ThermostatController, ThermostatSettings
 from plant.vehicle import VehiclePlant
 from study.config import ResolvedConfig
-from study.simulation import Trajectory, closed_loop
+from study.parameters import MPC_SCENARIOS
+from study.schema import PARAMETERS
+from study.simulation import Trajectory, closed_loop, metrics
 
-CONTROLLERS = ("baseline", "clutch-only", "full")
+CONTROLLERS = ("baseline", "thermostat", "setpoint") + MPC_SCENARIOS
+#: Parameters each family accepts.
+FAMILY_PARAMETERS = {
+    "baseline": (),
+    "thermostat": tuple(f.name for f in dataclasses.fields(ThermostatSettings)),
+    "setpoint": tuple(f.name for f in dataclasses.fields(SetpointSettings)),
+    "clutch-only": ("k_tair", "k_w", "k_dpic"),
+    "full": ("k_tair", "k_w", "k_dpic"),
+}
+#: Every parameter column a study row can carry, in display order.
+PARAMETER_COLUMNS = tuple(c.name for c in PARAMETERS)
 
 
 def make_controller(config: ResolvedConfig, controller: str, clutch: str = "relaxed",
-                    weights: dict[str, float] | None = None):
-    """A controller by name: ``baseline``, ``clutch-only`` or ``full`` (SLMPC)."""
-    if controller == "baseline":
-        return BaselineController(config.plant.baseline)
+                    parameters: dict[str, float] | None = None, preset: str | None = None):
+    """A controller by family name with its parameters (see the module docstring).
+
+    Raises:
+        ConfigError: unknown family or parameter, or a value outside its allowed range.
+    """
     if controller not in CONTROLLERS:
-        raise ValueError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
+        raise ConfigError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
+    parameters = dict(parameters or {})
+    unknown = sorted(set(parameters) - set(FAMILY_PARAMETERS[controller]))
+    if unknown:
+        allowed = ", ".join(FAMILY_PARAMETERS[controller]) or "none"
+        raise ConfigError(f"controller {controller!r}: unknown parameter {unknown[0]!r}; allowed: {allowed}")
+    plant = config.plants[preset or config.preset]
+    if controller == "baseline":
+        return BaselineController(plant.baseline)
+    try:
+        if controller == "thermostat":
+            return ThermostatController(ThermostatSettings(**parameters), plant.baseline,
+                                        plant.displacement_control.evaporator_air_reference_c)
+        if controller == "setpoint":
+            return SetpointController(SetpointSettings(**parameters), plant.baseline)
+    except ValueError as exc:
+        raise ConfigError(f"controller {controller!r}: {exc}") from None
     from mpc.controller import SLMPCController  # mpc is only needed for MPC runs
 
-    mpc_config = config.mpc
-    if weights:
-        mpc_config = replace(mpc_config, weights=replace(mpc_config.weights, **weights))
+    weights = from_mapping(type(config.mpc.weights), parameters, file="MPC weights",
+                           base=config.mpc.weights)
     return SLMPCController(
-        mpc_config, scenario=controller, clutch=clutch,
-        reference_c=config.plant.displacement_control.evaporator_air_reference_c,
-        refrigerant=config.plant.refrigerant.fluid, baseline_logic=config.plant.baseline)
+        dataclasses.replace(config.mpc, weights=weights), scenario=controller, clutch=clutch,
+        reference_c=plant.displacement_control.evaporator_air_reference_c,
+        refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
 
 
-def run_one(config: ResolvedConfig, cycle: DriveCycle, controller: str, clutch: str = "relaxed",
-            weights: dict[str, float] | None = None) -> Trajectory:
-    """Closed loop of one controller on ``cycle`` over the configured run length."""
-    plant = VehiclePlant(config.plant)
-    ctl = make_controller(config, controller, clutch, weights)
-    return closed_loop(plant, ctl, cycle, config.plant.simulation.run_length_s)
+def run_one(config: ResolvedConfig, controller: str, clutch: str = "relaxed",
+            parameters: dict[str, float] | None = None, preset: str | None = None) -> Trajectory:
+    """Closed loop of one controller on the configured cycle and preset, over the run length."""
+    preset = preset or config.preset
+    plant = VehiclePlant(config.plants[preset])
+    ctl = make_controller(config, controller, clutch, parameters, preset)
+    return closed_loop(plant, ctl, config.cycle, config.run_length_s(preset))
+
+
+def score(config: ResolvedConfig, trajectory: Trajectory) -> dict[str, float]:
+    """The run's metrics under the study's settled-comfort rule."""
+    return metrics(trajectory, settled_from_s=config.study.settled_from_s,
+                   warm_band_k=config.study.warm_band_k)

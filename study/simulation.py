@@ -10,8 +10,9 @@ v_k, the controller returns commands, and the plant integrates one second holdin
               ^                        +------------+
               | v(t) from the drive cycle
 
-Metrics follow ``../shared/DESIGN.md``: T_eao RMSE (eq. 36), W_T and its parts, clutch
-changes per minute over the configured run length.
+Metrics follow ``../shared/DESIGN.md``: T_eao RMSE (eq. 36) over the whole run and settled
+(after a fixed pull-down time), W_T and its parts, clutch changes per minute of the run's own
+length, fan/AGS travel and reversals.
 """
 
 from __future__ import annotations
@@ -26,11 +27,15 @@ import pandas as pd
 from plant.drive_cycle import DriveCycle
 from plant.interface import Controller
 from plant.vehicle import AGS, CLUTCH, DISP, FAN, KELVIN, T_CAB, VehiclePlant
+from study.parameters import SETTLED_FROM_S, WARM_BAND_K
 
 #: Distance to T_ref [K] that counts as "pulled down".
 PULLDOWN_BAND_K = 3.0
 #: Slack [kPa] above which a step counts as using the soft pressure bounds.
 SLACK_USE_THRESHOLD_KPA = 1e-3
+#: A command step smaller than this (fraction of full travel) is no movement when counting
+#: direction changes: numerical noise of a converged QP is not an actuator reversal.
+DIRECTION_DEADBAND = 1e-3
 
 
 @dataclass
@@ -58,9 +63,11 @@ def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
                 run_length_s: float) -> Trajectory:
     """Simulate ``controller`` driving ``plant`` over the first ``run_length_s`` of ``cycle``.
 
-    Raises :class:`plant.vehicle.NonPhysicalStateError` if the plant leaves its physics.
+    ``run_length_s`` = 0 runs the cycle's own length. Raises
+    :class:`plant.vehicle.NonPhysicalStateError` if the plant leaves its physics and
+    :class:`plant.drive_cycle.DriveCycleError` for a run length past the cycle's end.
     """
-    n = int(round(run_length_s))
+    n = int(round(cycle.run_length_s(run_length_s)))  # past the cycle's end: DriveCycleError
     speeds = cycle.per_second(n)
     plant.reset()
     controller.reset()
@@ -105,12 +112,28 @@ SIGNALS = ("time_s", "vehicle_speed_mps", "evaporator_air_sensed_c", "evaporator
            "controller_time_s", "relaxed_clutch", "clutch_applied")
 
 
-def metrics(traj: Trajectory) -> dict[str, float]:
-    """Run metrics (DESIGN.md "Metrics"): RMSE, energies, clutch frequency, bookkeeping."""
+def _direction_changes(command: np.ndarray, deadband: float = DIRECTION_DEADBAND) -> int:
+    """Sign reversals of a command's 1-s steps, ignoring steps smaller than ``deadband``."""
+    steps = np.diff(command)
+    signs = np.sign(steps[np.abs(steps) > deadband])
+    return int(np.count_nonzero(signs[1:] != signs[:-1]))
+
+
+def metrics(traj: Trajectory, *, settled_from_s: float = SETTLED_FROM_S,
+            warm_band_k: float = WARM_BAND_K) -> dict[str, float]:
+    """Run metrics (DESIGN.md "Metrics"): RMSE, energies, clutch frequency, bookkeeping.
+
+    Settled comfort: the RMSE and the outlet-air mean/min/max over samples at
+    t >= ``settled_from_s`` (a fixed time, the same for every controller), and the seconds in
+    that window with the outlet air above T_ref + ``warm_band_k``. Actuator smoothness: fan and
+    AGS command travel and direction changes per minute over the run.
+    """
     s = traj.signals
     t_out = s["evaporator_air_out_c"]
     err = t_out - traj.reference_c
     rmse = float(np.sqrt(np.mean(err * err)))  # eq. (36), every 1-s sample
+    settled = s["time_s"] >= settled_from_s
+    settled_err = err[settled]
     kj = 1e-3  # 1-s steps: sum of W -> J
     e_comp = float(np.sum(s["compressor_power_w"])) * kj
     e_fan = float(np.sum(s["fan_power_w"])) * kj
@@ -129,8 +152,15 @@ def metrics(traj: Trajectory) -> dict[str, float]:
     closure = (q_cond - (q_evap + w_ref - d_stored)) / q_cond if q_cond > 0 else math.nan
     ctl_ms = s["controller_time_s"] * 1e3
     slack = s["slack_kpa"]
+    fan, ags = s["fan_speed_command"], s["ags_command"]
+    nan = math.nan
     return {
         "rmse_c": rmse,
+        "rmse_settled_c": float(np.sqrt(np.mean(settled_err ** 2))) if settled_err.size else nan,
+        "seconds_warm_s": float(np.count_nonzero(settled_err > warm_band_k)),
+        "settled_air_mean_c": float(np.mean(t_out[settled])) if settled_err.size else nan,
+        "settled_air_min_c": float(np.min(t_out[settled])) if settled_err.size else nan,
+        "settled_air_max_c": float(np.max(t_out[settled])) if settled_err.size else nan,
         "energy_total_kj": e_comp + e_fan + e_drag,
         "energy_compressor_kj": e_comp,
         "energy_fan_kj": e_fan,
@@ -139,6 +169,10 @@ def metrics(traj: Trajectory) -> dict[str, float]:
         "clutch_changes_per_min": changes / minutes,
         "clutch_engaged_fraction": float(np.mean(s["clutch_applied"])),
         "high_pressure_cutouts": cutouts,
+        "fan_travel": float(np.sum(np.abs(np.diff(fan)))),
+        "fan_reversals_per_min": _direction_changes(fan) / minutes,
+        "ags_travel": float(np.sum(np.abs(np.diff(ags)))),
+        "ags_reversals_per_min": _direction_changes(ags) / minutes,
         "qp_failures": int(np.sum(s["qp_failed"])),
         "slack_steps": int(np.count_nonzero(slack > SLACK_USE_THRESHOLD_KPA)),
         "max_slack_kpa": float(np.max(slack)) if slack.size else 0.0,
@@ -146,6 +180,10 @@ def metrics(traj: Trajectory) -> dict[str, float]:
         "max_condenser_pressure_kpa": float(np.max(s["condenser_pressure_kpa"])),
         "min_evaporator_pressure_kpa": float(np.min(s["evaporator_pressure_kpa"])),
         "max_evaporator_pressure_kpa": float(np.max(s["evaporator_pressure_kpa"])),
+        "settled_min_condenser_pressure_kpa": float(np.min(s["condenser_pressure_kpa"][settled])) if settled_err.size else nan,
+        "settled_max_condenser_pressure_kpa": float(np.max(s["condenser_pressure_kpa"][settled])) if settled_err.size else nan,
+        "settled_min_evaporator_pressure_kpa": float(np.min(s["evaporator_pressure_kpa"][settled])) if settled_err.size else nan,
+        "settled_max_evaporator_pressure_kpa": float(np.max(s["evaporator_pressure_kpa"][settled])) if settled_err.size else nan,
         "pulldown_time_s": pulldown,
         "energy_closure_error": closure,
         "controller_time_median_ms": float(np.median(ctl_ms)),

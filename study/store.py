@@ -6,7 +6,7 @@ Layout of ``outputs/<name>/``::
     study.json                  resolved configuration and its hash (guards against mixing)
     samples.parquet             LHS samples: unit-cube coordinates and scaled weights
     tasks/<task_id>.parquet     one result row per finished task (its presence = done)
-    timeseries/scenario=<s>/<task_id>.parquet   per-second trajectory (hive-partitioned)
+    timeseries/preset=<p>/scenario=<s>/<task_id>.parquet   per-second trajectory (hive-partitioned)
     results.parquet             all task rows, consolidated after each run
     report.html, table*.csv     written by ``acstudy report``
 """
@@ -84,8 +84,8 @@ class StudyStore:
     def task_path(self, task_id: str) -> Path:
         return self.tasks_dir / f"{task_id}.parquet"
 
-    def timeseries_path(self, scenario: str, task_id: str) -> Path:
-        return self.timeseries_dir / f"scenario={scenario}" / f"{task_id}.parquet"
+    def timeseries_path(self, preset: str, scenario: str, task_id: str) -> Path:
+        return self.timeseries_dir / f"preset={preset}" / f"scenario={scenario}" / f"{task_id}.parquet"
 
     # manifest and configuration guard
     def ensure_writable(self) -> None:
@@ -146,7 +146,8 @@ class StudyStore:
     def write_task(self, row: dict, trajectory: pd.DataFrame | None) -> None:
         """Trajectory first, then the row: a row on disk means the task is complete."""
         if trajectory is not None:
-            atomic_write_parquet(self.timeseries_path(row["scenario"], row["task_id"]), trajectory)
+            atomic_write_parquet(self.timeseries_path(row["preset"], row["scenario"], row["task_id"]),
+                                 trajectory)
         atomic_write_parquet(self.task_path(row["task_id"]), pd.DataFrame([row]))
 
     def read_task_rows(self) -> pd.DataFrame:

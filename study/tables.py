@@ -13,10 +13,11 @@ def _num(value, fmt):
     return fmt.format(value)
 
 
-def format_table2(frame: pd.DataFrame, run_length_s: float) -> str:
-    """Table 2 layout: per POI and scenario, ours beside the paper's."""
-    lines = [f"Table 2 at the paper's Table 3 weights - ours (acstudy plant, SC03, clutch changes per "
-             f"minute over {run_length_s:.0f} s) vs paper (GT-Suite)",
+def format_table2(frame: pd.DataFrame, config) -> str:
+    """Table 2 layout: per POI and scenario, ours beside the paper's (SC03, GT-Suite)."""
+    lines = [f"Table 2 at the paper's Table 3 weights - ours (acstudy plant, preset {config.preset}, "
+             f"{config.cycle.name}, clutch changes per minute over {config.run_length_s():.0f} s) "
+             "vs paper (GT-Suite, SC03)",
              f"{'POI':<9}{'scenario':<13}{'K_Tair':>7}{'K_W':>7}{'K_dpic':>8} | "
              f"{'RMSE':>6}{'W_T kJ':>9}{'n/min':>7}{'dE %':>7} | {'RMSE':>6}{'W_T kJ':>9}{'n/min':>7}{'dE %':>7}"]
     for _, r in frame.iterrows():

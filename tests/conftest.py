@@ -17,5 +17,5 @@ def default_config() -> ResolvedConfig:
 
 @pytest.fixture(scope="session")
 def baseline_run(default_config):
-    traj = run_one(default_config, sc03(), "baseline")
+    traj = run_one(default_config, "baseline")
     return traj, metrics(traj)

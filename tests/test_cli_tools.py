@@ -24,7 +24,7 @@ def test_sweep_prints_one_line_per_value(tmp_path):
     assert result.exit_code == 0, result.output
     lines = [l for l in result.output.splitlines() if l.strip() and l.split()[0] in ("1", "1000")]
     assert len(lines) == 2
-    freq = [float(l.split()[3]) for l in lines]
+    freq = [float(l.split()[4]) for l in lines]
     assert freq[0] >= freq[1]
 
 
@@ -46,7 +46,7 @@ def test_table2_runs_the_paper_weight_sets(tmp_path):
     frame = pd.read_csv(csv)
     assert len(frame) == 12  # baseline + 6 full + 5 clutch-only weight sets of Table 3
     assert frame.paper_energy_total_kj.iloc[0] == 1262.8
-    assert "paper (GT-Suite)" in result.output
+    assert "paper (GT-Suite, SC03)" in result.output
 
 
 def test_plant_map_shows_the_ags_effect_at_speed():

@@ -132,9 +132,9 @@ def run_mpc(scenario, clutch="relaxed", mpc_overrides=None, plant_overrides=None
     from study.config import ResolvedConfig
     from study.runner import run_one
     from plant.parameters import PlantConfig
-    cfg = ResolvedConfig(plant=from_mapping(PlantConfig, plant_overrides or {"simulation": {"run_length_s": seconds}}),
-                         mpc=from_mapping(MPCConfig, mpc_overrides or {}))
-    return run_one(cfg, sc03(), scenario, clutch, weights)
+    plant = from_mapping(PlantConfig, plant_overrides or {"simulation": {"run_length_s": seconds}})
+    cfg = ResolvedConfig(plants={"external": plant}, mpc=from_mapping(MPCConfig, mpc_overrides or {}))
+    return run_one(cfg, scenario, clutch, weights)
 
 
 @pytest.mark.parametrize("scenario, clutch", [("full", "relaxed"), ("full", "exact"), ("clutch-only", "exact")])

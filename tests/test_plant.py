@@ -115,7 +115,7 @@ def test_baseline_sc03_is_plausible(baseline_run):
 
 def test_baseline_is_deterministic(default_config, baseline_run):
     from study.runner import run_one
-    again = run_one(default_config, sc03(), "baseline")
+    again = run_one(default_config, "baseline")
     for key, values in baseline_run[0].signals.items():
         if key == "solver_status":
             assert list(values) == list(again.signals[key])

@@ -13,7 +13,6 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from plant.drive_cycle import sc03
 from study.cli import app
 from study.config import load_config
 from study.parameters import Sampling, WeightRange
@@ -28,10 +27,13 @@ METRIC_COLUMNS = ["rmse_c", "energy_total_kj", "energy_compressor_kj", "energy_f
                   "min_condenser_pressure_kpa", "max_evaporator_pressure_kpa", "status", "config_hash"]
 
 
-def small_config(tmp_path, n_samples=3, run_length=60, extra_study=""):
+def small_config(tmp_path, n_samples=3, run_length=60, extra_study="",
+                 scenarios=("clutch-only", "full")):
     cfg = tmp_path / "cfg"
     cfg.mkdir(exist_ok=True)
-    (cfg / "study.toml").write_text(f'name = "t"\n{extra_study}\n[sampling]\nn_samples = {n_samples}\n')
+    listed = ", ".join(f'"{s}"' for s in scenarios)
+    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = [{listed}]\n{extra_study}\n'
+                                    f'[sampling]\nn_samples = {n_samples}\n')
     (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length}\n")
     return cfg
 
@@ -56,7 +58,7 @@ def test_workers_1_and_2_give_identical_rows(tmp_path):
         store = StudyStore(tmp_path / f"w{workers}")
         store.bind(config)
         store.write_samples(draw_samples(config.study.sampling))
-        out = run_study(config, sc03(), store, workers=workers, stream=open(os.devnull, "w"))
+        out = run_study(config, store, workers=workers, stream=open(os.devnull, "w"))
         rows.append(out.sort_values("task_id").reset_index(drop=True))
     assert len(rows[0]) == 1 + 2 * 3
     pd.testing.assert_frame_equal(rows[0][["task_id"] + METRIC_COLUMNS], rows[1][["task_id"] + METRIC_COLUMNS])
@@ -124,10 +126,10 @@ def test_a_failing_task_is_recorded_and_the_study_goes_on(tmp_path, monkeypatch)
     import study.run as run_module
     real = run_module.run_one
 
-    def flaky(config, cycle, controller, clutch="relaxed", weights=None):
+    def flaky(config, controller, clutch="relaxed", parameters=None, preset=None):
         if controller == "full":
             raise RuntimeError("synthetic plant failure")
-        return real(config, cycle, controller, clutch, weights)
+        return real(config, controller, clutch, parameters, preset)
 
     monkeypatch.setattr(run_module, "run_one", flaky)
     cfg = small_config(tmp_path, n_samples=2, run_length=30)
@@ -243,4 +245,4 @@ def test_plan_covers_every_sample_scenario_and_clutch_treatment(tmp_path):
     assert len(tasks) == 1 + 2 * 2 * 4 and len({t.task_id for t in tasks}) == len(tasks)
     assert {(t.scenario, t.clutch) for t in tasks[1:]} == {(s, c) for s in ("clutch-only", "full")
                                                           for c in ("relaxed", "exact")}
-    assert tasks[0].scenario == "baseline"
+    assert tasks[0].scenario == "baseline" and tasks[0].task_id == "external.baseline"

@@ -1,0 +1,91 @@
+"""Every metric and parameter column of a study row, declared once: name, label, unit, format.
+
+The CLI's metric listing, the report's table headers and axis titles, and the CSV headers are
+all derived from these declarations.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    label: str   # human name, paper symbol where there is one
+    unit: str    # "" for dimensionless counts and fractions
+    fmt: str     # format spec for one value
+
+    @property
+    def heading(self) -> str:
+        """Label with unit, e.g. 'T_eao RMSE [°C]'."""
+        return f"{self.label} [{self.unit}]" if self.unit else self.label
+
+    def format(self, value) -> str:
+        if value is None or (isinstance(value, float) and math.isnan(value)):
+            return "–"
+        if self.fmt.endswith("d"):
+            value = int(value)
+        return format(value, self.fmt)
+
+
+METRICS = (
+    Column("rmse_c", "T_eao RMSE, whole run", "°C", ".2f"),
+    Column("rmse_settled_c", "T_eao RMSE, settled", "°C", ".2f"),
+    Column("seconds_warm_s", "settled time above T_ref + band", "s", ".0f"),
+    Column("settled_air_mean_c", "settled T_eao mean", "°C", ".2f"),
+    Column("settled_air_min_c", "settled T_eao min", "°C", ".2f"),
+    Column("settled_air_max_c", "settled T_eao max", "°C", ".2f"),
+    Column("energy_total_kj", "W_T", "kJ", ".1f"),
+    Column("energy_compressor_kj", "compressor energy", "kJ", ".1f"),
+    Column("energy_fan_kj", "fan energy", "kJ", ".1f"),
+    Column("energy_drag_kj", "drag energy", "kJ", ".1f"),
+    Column("clutch_changes", "clutch changes", "", "d"),
+    Column("clutch_changes_per_min", "n_Δπc", "1/min", ".2f"),
+    Column("clutch_engaged_fraction", "clutch engaged, share of run", "", ".2f"),
+    Column("high_pressure_cutouts", "high-pressure cut-outs", "", "d"),
+    Column("fan_travel", "fan command travel", "", ".1f"),
+    Column("fan_reversals_per_min", "fan direction changes", "1/min", ".2f"),
+    Column("ags_travel", "AGS command travel", "", ".1f"),
+    Column("ags_reversals_per_min", "AGS direction changes", "1/min", ".2f"),
+    Column("qp_failures", "QP failures", "", "d"),
+    Column("slack_steps", "steps using pressure slack", "", "d"),
+    Column("max_slack_kpa", "max slack", "kPa", ".2f"),
+    Column("min_condenser_pressure_kpa", "p_c min", "kPa", ".0f"),
+    Column("max_condenser_pressure_kpa", "p_c max", "kPa", ".0f"),
+    Column("min_evaporator_pressure_kpa", "p_e min", "kPa", ".0f"),
+    Column("max_evaporator_pressure_kpa", "p_e max", "kPa", ".0f"),
+    Column("settled_min_condenser_pressure_kpa", "settled p_c min", "kPa", ".0f"),
+    Column("settled_max_condenser_pressure_kpa", "settled p_c max", "kPa", ".0f"),
+    Column("settled_min_evaporator_pressure_kpa", "settled p_e min", "kPa", ".0f"),
+    Column("settled_max_evaporator_pressure_kpa", "settled p_e max", "kPa", ".0f"),
+    Column("pulldown_time_s", "within 3 K of T_ref at", "s", ".0f"),
+    Column("energy_closure_error", "energy closure error", "", ".2e"),
+    Column("controller_time_median_ms", "controller median", "ms/step", ".3f"),
+    Column("controller_time_p95_ms", "controller p95", "ms/step", ".3f"),
+    Column("wall_time_s", "wall time", "s", ".3f"),
+    Column("run_length_s", "run length", "s", ".0f"),
+)
+
+PARAMETERS = (
+    Column("k_tair", "K_Tair", "", ".1f"),
+    Column("k_w", "K_W", "", ".1f"),
+    Column("k_dpic", "K_Δπc", "", ".1f"),
+    Column("upper_band_k", "thermostat upper band", "K", ".2f"),
+    Column("lower_band_k", "thermostat lower band", "K", ".2f"),
+    Column("min_on_s", "thermostat min on", "s", ".0f"),
+    Column("min_off_s", "thermostat min off", "s", ".0f"),
+    Column("setpoint_offset_k", "set-point offset", "K", ".2f"),
+)
+
+COLUMNS = {c.name: c for c in METRICS + PARAMETERS}
+#: Metrics only an SLMPC run has (left out of rule-based controllers' listings).
+MPC_ONLY = ("qp_failures", "slack_steps", "max_slack_kpa", "controller_time_median_ms",
+            "controller_time_p95_ms")
+
+
+def heading(name: str) -> str:
+    """Heading of a declared column (its name if undeclared)."""
+    column = COLUMNS.get(name)
+    return column.heading if column else name
