@@ -383,12 +383,24 @@ def do_report(resolved, store) -> None:
         path, tables, data = write_report(resolved, store)
     except StudyError as exc:
         fail(str(exc))
-    with pd.option_context("display.width", 200, "display.max_columns", 30,
-                           "display.float_format", lambda v: f"{v:.2f}"):
-        for name in tables:
-            typer.echo(f"\n{name}:")
-            typer.echo(tables[name].to_string(index=False))
-    typer.echo(f"\nwrote {path} and CSV tables beside it ({time.perf_counter() - started:.1f} s)")
+    from study.findings import summary_sentences
+    from study.report import equal_comfort_wide
+    for found in data.findings.values():
+        typer.echo(" ".join(summary_sentences(found, resolved.cycle.name)) + "\n")
+    if data.missing or len(data.failed):
+        typer.echo(f"partial study: {len(data.missing)} tasks not run, {len(data.failed)} failed\n")
+    with pd.option_context("display.width", 250, "display.max_columns", 30, "display.max_colwidth", 60,
+                           "display.float_format", lambda v: f"{v:.4g}"):
+        typer.echo("Table 1:\n" + tables["table1"].to_string(index=False))
+        for preset, found in data.findings.items():
+            if found.baseline is None:
+                continue
+            for kind in ("whole", "settled"):
+                typer.echo(f"\nbest energy at equal comfort, preset {preset}, {kind} RMSE:")
+                typer.echo(equal_comfort_wide(found, kind).to_string(index=False))
+        typer.echo("\nPareto front and hypervolume:\n" + tables["pareto_hypervolume"].to_string(index=False))
+    typer.echo(f"\nwrote {path} and CSV tables beside it ({', '.join(tables)}; "
+               f"{time.perf_counter() - started:.1f} s)")
 
 
 @app.command()
