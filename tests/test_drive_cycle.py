@@ -41,3 +41,53 @@ def test_other_units_convert(tmp_path):
     cycle = load_drive_cycle(write(tmp_path, "time_s,speed_kph\n0,0\n1,36\n"))
     assert cycle.speed_at(1.0) == pytest.approx(10.0)
     assert cycle.speed_at(0.5) == pytest.approx(5.0)
+
+
+@pytest.mark.parametrize("name, length, last, distance_mi, max_mph", [
+    ("sc03", 596, 600, 3.5795, 54.8), ("udds", 1369, 1369, 7.451, 56.7),
+    ("hwfet", 765, 765, 10.257, 59.9), ("us06", 596, 600, 8.008, 80.3),
+])
+def test_bundled_cycles_match_their_provenance(name, length, last, distance_mi, max_mph):
+    from plant.drive_cycle import resolve_cycle
+    cycle = resolve_cycle(name)
+    assert cycle.length_s == length and cycle.duration_s == last and cycle.run_length_s() == length
+    assert cycle.speed_mps.sum() / MPH_TO_MPS / 3600.0 == pytest.approx(distance_mi, abs=2e-3)
+    assert cycle.speed_mps.max() / MPH_TO_MPS == pytest.approx(max_mph)
+    assert resolve_cycle(name.upper()) == cycle
+
+
+def test_run_length_past_the_end_is_an_error_not_a_hold(tmp_path):
+    from plant.drive_cycle import resolve_cycle
+    cycle = resolve_cycle("sc03")
+    assert cycle.run_length_s(600) == 600
+    with pytest.raises(DriveCycleError, match="runs past the end of cycle SC03"):
+        cycle.run_length_s(601)
+    short = load_drive_cycle(write(tmp_path, "time_s,speed_mps\n0,0\n30,5\n"))
+    assert short.run_length_s() == 30 and short.name == "cycle"
+
+
+def test_content_hash_tells_cycles_apart(tmp_path):
+    a = load_drive_cycle(write(tmp_path, "time_s,speed_mps\n0,0\n30,5\n"))
+    b = load_drive_cycle(write(tmp_path, "time_s,speed_mps\n0,0\n30,6\n"))
+    assert a.sha256 != b.sha256 and a != b
+
+
+@pytest.mark.parametrize("text, fragment", [
+    ("time_s,speed_mph,speed_kph\n0,0,0\n1,1,1\n", "ambiguous header"),
+    ("\ufefftime_s,speed_mph\n0,0\n1,2\n", None),  # a UTF-8 BOM is fine
+])
+def test_header_edge_cases(tmp_path, text, fragment):
+    path = tmp_path / "c.csv"
+    path.write_bytes(text.encode("utf-8"))
+    if fragment is None:
+        assert load_drive_cycle(path).duration_s == 1
+    else:
+        with pytest.raises(DriveCycleError, match=fragment):
+            load_drive_cycle(path)
+
+
+def test_non_utf8_file_is_refused(tmp_path):
+    path = tmp_path / "latin.csv"
+    path.write_bytes("time_s,speed_mph\n0,0\n1,2 \xe9\n".encode("latin-1"))
+    with pytest.raises(DriveCycleError, match="not a UTF-8 text file"):
+        load_drive_cycle(path)

@@ -246,3 +246,57 @@ def test_plan_covers_every_sample_scenario_and_clutch_treatment(tmp_path):
     assert {(t.scenario, t.clutch) for t in tasks[1:]} == {(s, c) for s in ("clutch-only", "full")
                                                           for c in ("relaxed", "exact")}
     assert tasks[0].scenario == "baseline" and tasks[0].task_id == "external.baseline"
+
+
+@pytest.mark.parametrize("option", [["--cycle", "udds"], ["--cycle", "CSV"]])
+def test_resume_with_another_cycle_is_refused_and_files_untouched(tmp_path, finished_study, option):
+    cfg, out = finished_study
+    if option[1] == "CSV":
+        csv = tmp_path / "mine.csv"
+        csv.write_text("time_s,speed_mps\n0,0\n100,10\n")
+        option = ["--cycle", str(csv)]
+    before = snapshot(out)
+    for command in ("run", "sample", "study"):
+        result = runner.invoke(app, [command, "--config", str(cfg), "--out", str(out), *option])
+        assert result.exit_code == 2 and "refusing to mix" in result.output, result.output
+        assert len(result.output.strip().splitlines()) == 1
+    assert snapshot(out) == before
+
+
+def test_peer_scenarios_run_and_report_beside_the_slmpc(tmp_path):
+    extra = "[peers.thermostat]\nupper_band_k = [0.5, 1.0]\nlower_band_k = [0.0]\n[peers.setpoint]\npoints_count = 3\noffset_max_k = 2.0\n"
+    cfg = small_config(tmp_path, n_samples=2, run_length=90,
+                       scenarios=("clutch-only", "full", "thermostat", "setpoint"))
+    (cfg / "study.toml").write_text((cfg / "study.toml").read_text().replace("[sampling]", extra + "[sampling]"))
+    out = tmp_path / "peers"
+    result = runner.invoke(app, ["study", "--config", str(cfg), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    rows = pd.read_parquet(out / "results.parquet")
+    assert set(rows.scenario) == {"baseline", "clutch-only", "full", "thermostat", "setpoint"}
+    assert len(rows) == 1 + 2 * 2 + 2 + 3 and (rows.status == "ok").all()
+    assert rows.cycle.eq("SC03").all() and rows.cycle_sha256.nunique() == 1
+    peers = rows[rows.scenario == "thermostat"]
+    assert set(peers.upper_band_k) == {0.5, 1.0} and peers.k_w.isna().all()
+    table = pd.read_csv(out / "equal_comfort.csv")
+    assert {"thermostat", "setpoint", "clutch-only", "full", "baseline"} <= set(table.family)
+    assert "Lowest energy within the whole-cycle RMSE budget" in result.output
+
+
+def test_bad_peer_and_cycle_options_exit_2(tmp_path):
+    bad_band = tmp_path / "band"
+    bad_band.mkdir()
+    (bad_band / "study.toml").write_text("[peers.thermostat]\nupper_band_k = [-1.0]\n")
+    cases = [(["simulate", "--cycle", "nowhere"], "neither a bundled cycle"),
+             (["simulate", "--preset", "turbo"], "unknown plant preset"),
+             (["simulate", "--controller", "thermostat", "--lower-band", "-0.5"], "--lower-band = -0.5"),
+             (["simulate", "--controller", "baseline", "--upper-band", "1"], "does not apply"),
+             (["run", "--config", str(bad_band), "--out", str(tmp_path / "x")], "peers.thermostat.upper_band_k[0]")]
+    long_cfg = tmp_path / "long"
+    long_cfg.mkdir()
+    (long_cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 700\n")
+    cases.append((["simulate", "--config", str(long_cfg)], "runs past the end of cycle SC03"))
+    for args, fragment in cases:
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2 and fragment in result.output, (args, result.output)
+        assert len(result.output.strip().splitlines()) == 1
+    assert not (tmp_path / "x").exists()
