@@ -118,6 +118,9 @@ class RefrigerantTables:
         self._ise_rows = [list(map(float, r)) for r in self.isentropic_rise_table]
         self._ise_s0, self._ise_ds = float(suction[0]), float(suction[1] - suction[0])
         self._ise_d0, self._ise_dd = float(discharge[0]), float(discharge[1] - discharge[0])
+        # Highest interpolation coordinates: just inside the last cell.
+        self._ise_xi_top = len(self._ise_rows) - 1.000001
+        self._ise_xj_top = len(self._ise_rows[0]) - 1.000001
 
     def in_range(self, p_kpa: float) -> bool:
         return self.p_min_kpa <= p_kpa <= self.p_max_kpa
@@ -135,9 +138,14 @@ class RefrigerantTables:
         elif i > last:
             i, x = last, float(last + 1)
         f = x - i
-        a, b = self._rows[i], self._rows[i + 1]
         g = 1.0 - f
-        return tuple(g * ai + f * bi for ai, bi in zip(a, b))
+        # Unrolled over the 12 fields: the plant calls this twice per sub-step, and the
+        # unrolled form takes a third of the time of a generator over zip(a, b).
+        a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 = self._rows[i]
+        b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11 = self._rows[i + 1]
+        return (g * a0 + f * b0, g * a1 + f * b1, g * a2 + f * b2, g * a3 + f * b3,
+                g * a4 + f * b4, g * a5 + f * b5, g * a6 + f * b6, g * a7 + f * b7,
+                g * a8 + f * b8, g * a9 + f * b9, g * a10 + f * b10, g * a11 + f * b11)
 
     def saturation(self, p_kpa: float) -> SaturationState:
         return SaturationState(*self.saturation_row(p_kpa))
@@ -147,14 +155,18 @@ class RefrigerantTables:
         if discharge_kpa <= suction_kpa:
             return 0.0
         rows = self._ise_rows
-        xi = min(max((suction_kpa - self._ise_s0) / self._ise_ds, 0.0), len(rows) - 1.000001)
-        xj = min(max((discharge_kpa - self._ise_d0) / self._ise_dd, 0.0), len(rows[0]) - 1.000001)
+        # Clamped to the grid (conditional expressions: min/max calls dominate otherwise).
+        xi = (suction_kpa - self._ise_s0) / self._ise_ds
+        xi = 0.0 if xi < 0.0 else self._ise_xi_top if xi > self._ise_xi_top else xi
+        xj = (discharge_kpa - self._ise_d0) / self._ise_dd
+        xj = 0.0 if xj < 0.0 else self._ise_xj_top if xj > self._ise_xj_top else xj
         i, j = int(xi), int(xj)
         fi, fj = xi - i, xj - j
         r0, r1 = rows[i], rows[i + 1]
         low = r0[j] + fj * (r0[j + 1] - r0[j])
         high = r1[j] + fj * (r1[j + 1] - r1[j])
-        return max(low + fi * (high - low), 0.0)
+        rise = low + fi * (high - low)
+        return rise if rise > 0.0 else 0.0
 
 
 @lru_cache(maxsize=4)
