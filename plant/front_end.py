@@ -1,0 +1,78 @@
+"""Front end: condenser air flow (paper eq. 7), condenser fan power and underhood drag (eq. 9).
+
+The grille shutter (AGS) opening X and fan speed N_hat set the cooling-air flow Q_c through the
+condenser together with the vehicle speed v; the fan's electric power follows the fan laws, and
+the extra underhood flow an open AGS and a running fan cause costs aerodynamic drag.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from plant.parameters import Fan, FrontEnd
+
+# Paper eq. (7): condenser air flow Q_c [m3/s] from fan N_hat, vehicle speed v [m/s], AGS X.
+Q_C_FAN = 0.07722
+Q_C_SPEED = 0.01057
+Q_C_SPEED_SQ = 4.913e-5
+Q_C_AGS_FAN = 0.2039
+Q_C_AGS_SPEED = 0.002671
+
+
+def condenser_air_flow_m3_per_s(fan_speed: float, ags_opening: float, speed_mps: float) -> float:
+    """Condenser air flow Q_c [m3/s], paper eq. (7)."""
+    return (Q_C_FAN * fan_speed + Q_C_SPEED * speed_mps + Q_C_SPEED_SQ * speed_mps * speed_mps
+            + Q_C_AGS_FAN * ags_opening * fan_speed + Q_C_AGS_SPEED * ags_opening * speed_mps)
+
+
+def drag_coefficient_increase(air_flow_m3_per_s: float, closed_off_flow_m3_per_s: float,
+                              speed_mps: float, frontal_area_m2: float,
+                              momentum_loss_fraction: float) -> float:
+    """Delta C_d from the extra underhood flow an open AGS and a running fan cause.
+
+    The extra flow dQ = Q_c - Q_c(fan off, AGS closed) loses the share ``momentum_loss_fraction``
+    of its ram momentum rho v dQ; the result is bounded by the ram-drag limit 2 Q_c / (A_fr v).
+    """
+    if speed_mps <= 0.0:
+        return 0.0
+    extra = max(air_flow_m3_per_s - closed_off_flow_m3_per_s, 0.0)
+    ram_limit = 2.0 * air_flow_m3_per_s / (frontal_area_m2 * speed_mps)
+    return min(2.0 * momentum_loss_fraction * extra / (frontal_area_m2 * speed_mps), ram_limit)
+
+
+class FrontEndSpeed(NamedTuple):
+    """What the front end's physics needs of one vehicle speed (held over a control step)."""
+    speed_mps: float
+    closed_off_flow_m3_per_s: float  # Q_c with the fan off and the AGS closed
+    drag_power_per_cd_w: float  # 1/2 rho_a A_fr v^3, eq. (9) without Delta C_d
+
+
+class FrontEndFlow(NamedTuple):
+    """Condenser air flow Q_c, fan electric power and underhood drag power at one instant."""
+    condenser_air_flow_m3_per_s: float
+    fan_power_w: float
+    drag_power_w: float
+
+
+class FrontEndModel:
+    """Fan laws and drag of the front end; ``at_speed`` once per control step, then ``flow``."""
+
+    def __init__(self, fan: Fan, front_end: FrontEnd, ambient_density_kg_per_m3: float):
+        self.fan_pressure_pa = fan.max_total_pressure_pa
+        self.fan_efficiency = fan.efficiency
+        self.frontal_area_m2 = front_end.frontal_area_m2
+        self.momentum_loss_fraction = front_end.momentum_loss_fraction
+        self.ambient_density_kg_per_m3 = ambient_density_kg_per_m3
+
+    def at_speed(self, speed_mps: float) -> FrontEndSpeed:
+        return FrontEndSpeed(
+            speed_mps, condenser_air_flow_m3_per_s(0.0, 0.0, speed_mps),
+            0.5 * self.ambient_density_kg_per_m3 * self.frontal_area_m2 * speed_mps ** 3)
+
+    def flow(self, fan_speed: float, ags_opening: float, at: FrontEndSpeed) -> FrontEndFlow:
+        """Q_c (eq. 7), fan power Q_c dp_t / eta_fan with dp_t ~ N_hat^2, drag (eq. 9)."""
+        q_c = condenser_air_flow_m3_per_s(fan_speed, ags_opening, at.speed_mps)
+        w_fan = q_c * self.fan_pressure_pa * fan_speed * fan_speed / self.fan_efficiency
+        d_cd = drag_coefficient_increase(q_c, at.closed_off_flow_m3_per_s, at.speed_mps,
+                                         self.frontal_area_m2, self.momentum_loss_fraction)
+        return FrontEndFlow(q_c, w_fan, at.drag_power_per_cd_w * d_cd)
