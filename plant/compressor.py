@@ -4,7 +4,9 @@ The clutch gates the compressor; an engaged one delivers the flow its displaceme
 suction density and volumetric efficiency allow, takes isentropic work over its isentropic
 efficiency (the compressor term of the paper's eq. 9), and draws parasitic power that does not
 shrink with stroke (friction at minimum stroke, clutch coil). The displacement controller is the
-vehicle's own (cf. the paper's 4.2): a PI with conditional-integration anti-windup, always active.
+vehicle's own (cf. the paper's 4.2): a PI with conditional-integration anti-windup, always active,
+on the evaporator outlet air (externally controlled compressor) or on the suction pressure
+(mechanically controlled compressor).
 """
 
 from __future__ import annotations
@@ -12,8 +14,10 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
+
 from plant.parameters import Compressor, DisplacementControl
-from plant.properties import RefrigerantTables
+from plant.properties import KELVIN, RefrigerantTables
 
 CM3_M3 = 1e-6
 SECONDS_PER_MINUTE = 60.0
@@ -69,15 +73,37 @@ class DisplacementCommand(NamedTuple):
 
 
 class DisplacementController:
-    """PI on the sensed evaporator air-out temperature against its reference T_ref."""
+    """PI with conditional-integration anti-windup on what ``config.regulated`` names.
 
-    def __init__(self, config: DisplacementControl, min_fraction: float):
-        self.proportional_gain = config.proportional_gain_per_k
-        self.integral_gain = config.integral_gain_per_k_s
+    ``outlet_air``: error = T_air,out,e (sensed) - T_ref [K]. ``suction_pressure``: error =
+    p_e - p_set [kPa]. A positive error (too warm, or suction too high) asks for more stroke.
+    """
+
+    def __init__(self, config: DisplacementControl, min_fraction: float, tables: RefrigerantTables):
+        self.regulates_suction = config.regulated == "suction_pressure"
+        if self.regulates_suction:
+            self.proportional_gain = config.suction_proportional_gain_per_kpa
+            self.integral_gain = config.suction_integral_gain_per_kpa_s
+            self.base_setpoint = config.suction_pressure_setpoint_kpa
+        else:
+            self.proportional_gain = config.proportional_gain_per_k
+            self.integral_gain = config.integral_gain_per_k_s
+            self.base_setpoint = config.evaporator_air_reference_c + KELVIN
         self.min_fraction = min_fraction
+        self.tables = tables
+
+    def setpoint(self, offset_k: float) -> float:
+        """Set-point shifted by ``offset_k`` kelvin: T_ref + offset [K], or the saturation
+        pressure at T_sat(p_set) + offset [kPa]."""
+        if offset_k == 0.0:
+            return self.base_setpoint
+        if not self.regulates_suction:
+            return self.base_setpoint + offset_k
+        tab = self.tables
+        t_sat = tab.saturation_row(self.base_setpoint)[0]
+        return float(np.interp(t_sat + offset_k, tab.columns["t_sat_k"], tab.pressure_kpa))
 
     def command(self, measured: float, setpoint: float, integrator: float) -> DisplacementCommand:
-        """Positive error (measured above set-point) asks for more stroke."""
         error = measured - setpoint
         raw = self.proportional_gain * error + integrator
         d_min = self.min_fraction

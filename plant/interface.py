@@ -48,10 +48,19 @@ class Measurements:
 
 @dataclass(frozen=True, slots=True)
 class Commands:
-    """Actuator commands u (eq. 28): clutch pi_c in {0, 1}, fan N_hat and AGS X in [0, 1]."""
+    """Actuator commands u (eq. 28): clutch pi_c in {0, 1}, fan N_hat and AGS X in [0, 1].
+
+    ``displacement_setpoint_offset_k`` (beyond the paper, default 0) shifts the set-point of
+    the compressor's built-in displacement controller by this many kelvin: with outlet-air
+    control (``displacement_control.regulated = "outlet_air"``) the controller holds
+    T_ref + offset; with suction-pressure control it holds the saturation pressure at
+    T_sat(p_set) + offset, so a positive offset raises the suction pressure and the coil
+    temperature alike. The baseline controller always sends 0.
+    """
     clutch_command: int
     fan_speed_command: float
     ags_command: float
+    displacement_setpoint_offset_k: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -66,10 +66,31 @@ class Compressor:
 
 @dataclass(frozen=True)
 class DisplacementControl:
-    """Built-in compressor displacement controller (the vehicle's own, always active, cf. paper 4.2)."""
+    """Built-in compressor displacement controller (the vehicle's own, always active, cf. paper 4.2).
+
+    ``regulated`` says what it holds: an externally controlled compressor (electronic control
+    valve) holds the evaporator outlet air at T_ref; a mechanically controlled one (bellows
+    control valve) holds the suction pressure, and the outlet air floats with the load.
+    """
+    regulated: str = param("outlet_air", "-", choices=("outlet_air", "suction_pressure"), source="outlet_air: externally controlled compressor (ECV on the air sensor); suction_pressure: mechanically controlled (bellows valve on suction pressure)")
     evaporator_air_reference_c: float = param(4.0, "degC", lo=-5, hi=20, source="T_ref, the paper's 5 set-point for evaporator air out")
     proportional_gain_per_k: float = param(0.10, "1/K", lo=0, hi=5, source="tuned: full stroke at 10 K error")
     integral_gain_per_k_s: float = param(0.02, "1/(K s)", lo=0, hi=5, source="tuned: ~10 s integral time on the plant")
+    suction_pressure_setpoint_kpa: float = param(300.0, "kPa", lo=100, hi=700, source="absolute; production R134a bellows control valves (e.g. Delphi/Harrison V5) hold suction near 29 psig = 200 kPa gauge = 300 kPa abs")
+    suction_proportional_gain_per_kpa: float = param(0.02, "1/kPa", lo=0, hi=1, source="bellows valve: minimum to full stroke over ~50 kPa of suction error (typical control-valve span of a few tens of kPa)")
+    suction_integral_gain_per_kpa_s: float = param(0.002, "1/(kPa s)", lo=0, hi=1, source="crankcase pressure integrates the control-valve bleed: ~10 s integral time, like the outlet-air loop (assumption)")
+
+
+@dataclass(frozen=True)
+class FrostProtection:
+    """Evaporator frost switch: releases the clutch when the coil gets near freezing."""
+    enabled: bool = param(False, "-", source="production systems with a fin thermistor (or thermal switch) on the evaporator; off: the displacement control alone")
+    release_below_c: float = param(1.0, "degC", lo=-10, hi=10, source="typical evaporator fin-thermistor threshold: clutch released at 0-1 degC fin temperature")
+    engage_above_c: float = param(3.0, "degC", lo=-10, hi=15, source="typical re-engage threshold ~3 degC (a few K of hysteresis against short cycling)")
+
+    def __post_init__(self):
+        if self.engage_above_c <= self.release_below_c:
+            raise ValueError("key 'frost_protection.engage_above_c' must exceed 'frost_protection.release_below_c'")
 
 
 @dataclass(frozen=True)
@@ -198,6 +219,7 @@ class PlantConfig:
     powertrain: Powertrain = section(Powertrain)
     compressor: Compressor = section(Compressor)
     displacement_control: DisplacementControl = section(DisplacementControl)
+    frost_protection: FrostProtection = section(FrostProtection)
     condenser: Condenser = section(Condenser)
     evaporator: Evaporator = section(Evaporator)
     expansion_valve: ExpansionValve = section(ExpansionValve)

@@ -177,6 +177,8 @@ def refrigerant_tables(fluid: str) -> RefrigerantTables:
 
 # --- moist air -------------------------------------------------------------------------------
 
+#: 0 degC in kelvin.
+KELVIN = 273.15
 #: Specific heat of dry air at constant pressure [J/(kg K)], ~300 K.
 AIR_SPECIFIC_HEAT_J_PER_KG_K = 1006.0
 #: Specific gas constant of dry air [J/(kg K)].
@@ -194,7 +196,7 @@ def air_density_kg_per_m3(temperature_k: float, pressure_kpa: float) -> float:
 
 def water_saturation_pressure_kpa(temperature_k: float) -> float:
     """Saturation pressure of water over liquid (Magnus-Tetens, Alduchov & Eskridge 1996)."""
-    t_c = temperature_k - 273.15
+    t_c = temperature_k - KELVIN
     return 0.61094 * math.exp(17.625 * t_c / (t_c + 243.04))
 
 

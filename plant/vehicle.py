@@ -10,12 +10,19 @@ Richer than the controller's prediction model on purpose:
 * a TXV (sensing-bulb lag, proportional opening on superheat) or an orifice tube;
 * a variable-displacement compressor with clutch lag, volumetric and isentropic efficiencies,
   parasitic drag at minimum stroke, and its built-in PI displacement controller with
-  anti-windup on the sensed evaporator air-out temperature;
+  anti-windup on the sensed evaporator air-out temperature (externally controlled) or on the
+  suction pressure (mechanically controlled), its set-point shiftable by a command;
+* a high-pressure cut-out and an optional evaporator frost switch, latches that open the clutch
+  whatever the controller commands;
 * condenser air flow from the paper's eq. (7), fan power from fan laws, underhood drag
   (eq. 9) bounded by the ram-drag limit, hot-air recirculation at low speed;
 * blower with recirculation, latent load on the evaporator, a two-node cabin with solar,
   ambient and occupant loads, a 10-minute engine-off soak before the cycle;
 * actuator realism: fan spin-up lag, AGS rate limit, clutch engagement lag, sensor lag.
+
+Components live in their own modules (front_end, heat_exchangers, compressor, expansion_valve,
+cabin), each returning a NamedTuple of named results; this module holds the state vector,
+composes the components and joins them by the refrigerant mass and energy balances.
 
 Integration: explicit Euler with ``simulation.substeps_per_second`` sub-steps per 1-s control
 step; first-order actuators use their exact discrete response. Units: pressure kPa, temperature
@@ -42,21 +49,19 @@ from plant.heat_exchangers import (CondenserModel, CondenserState, EvaporatorMod
                                    two_phase_pressure_rate_kpa_per_s)
 from plant.interface import Commands, Measurements
 from plant.parameters import PlantConfig
-from plant.properties import air_density_kg_per_m3, humidity_ratio, refrigerant_tables
+from plant.properties import KELVIN, air_density_kg_per_m3, humidity_ratio, refrigerant_tables
 
 __all__ = ["KELVIN", "STATE_NAMES", "NonPhysicalStateError", "StepRecord", "VehiclePlant",
            "condenser_air_flow_m3_per_s", "drag_coefficient_increase"]
 
-KELVIN = 273.15
-
 # Indices of the state vector.
 (P_C, M_C, TW_C, P_E, TW_E, T_CAB, T_INT, T_BULB, I_DISP, DISP, FAN, AGS, CLUTCH,
- T_SENSOR, W_CAB, CUTOUT) = range(16)
+ T_SENSOR, W_CAB, CUTOUT, FROST_CUTOUT) = range(17)
 STATE_NAMES = ("condenser_pressure_kpa", "condenser_refrigerant_mass_kg", "condenser_wall_k",
                "evaporator_pressure_kpa", "evaporator_wall_k", "cabin_air_k", "cabin_interior_k",
                "txv_bulb_k", "displacement_integrator", "displacement_fraction",
                "fan_speed", "ags_opening", "clutch_engagement", "evaporator_air_sensor_k",
-               "cabin_humidity_ratio", "high_pressure_cutout_open")
+               "cabin_humidity_ratio", "high_pressure_cutout_open", "frost_cutout_open")
 
 
 @dataclass(frozen=True)
@@ -71,7 +76,7 @@ class StepRecord:
     compressor_flow_kg_per_s: float
     valve_flow_kg_per_s: float
     evaporator_air_out_k: float
-    clutch_applied: float  # the controller's command after the high-pressure switch, at step end
+    clutch_applied: float  # the controller's command after the high-pressure and frost switches, at step end
 
 
 class Conditions(NamedTuple):
@@ -118,7 +123,14 @@ class VehiclePlant:
                                           self.p_atm)
         self.compressor = CompressorModel(c.compressor, self.tables)
         self.displacement = DisplacementController(c.displacement_control,
-                                                   c.compressor.min_displacement_fraction)
+                                                   c.compressor.min_displacement_fraction,
+                                                   self.tables)
+        # What the displacement controller senses: suction pressure or the outlet-air sensor.
+        self.displacement_sensed = P_E if self.displacement.regulates_suction else T_SENSOR
+        frost = c.frost_protection
+        self.frost_protection = frost.enabled
+        self.frost_release_k = frost.release_below_c + KELVIN
+        self.frost_engage_k = frost.engage_above_c + KELVIN
         self.valve = ExpansionValveModel(c.expansion_valve)
         self.cabin = CabinModel(c.cabin, self.t_amb, self.p_atm, c.ambient.solar_irradiance_w_per_m2)
         # Exact one-sub-step responses of the first-order lags.
@@ -176,7 +188,7 @@ class VehiclePlant:
         t_cab, t_int = self.soaked_cabin()
         ti_e = self.evaporator.air_in_k(t_cab)
         self.state = [p0, m_c, t_ref_soak, p0, t_ref_soak, t_cab, t_int, t_ref_soak, 0.0,
-                      c.compressor.min_displacement_fraction, 0.0, 0.0, 0.0, ti_e, self.w_amb, 0.0]
+                      c.compressor.min_displacement_fraction, 0.0, 0.0, 0.0, ti_e, self.w_amb, 0.0, 0.0]
         self.time_s = 0.0
 
     def _saturation_pressure_kpa(self, t_k: float) -> float:
@@ -279,6 +291,9 @@ class VehiclePlant:
         fan_cmd = min(max(commands.fan_speed_command, 0.0), 1.0)
         ags_cmd = min(max(commands.ags_command, 0.0), 1.0)
         displacement = self.displacement.command
+        setpoint = self.displacement.setpoint(commands.displacement_setpoint_offset_k)
+        sensed = self.displacement_sensed
+        frost_protection = self.frost_protection
         evaluate = self._evaluate
         e_comp = e_fan = e_drag = e_cond = e_evap = e_fluid = m_comp = m_valve = 0.0
         t_out_e = s[T_SENSOR]
@@ -287,7 +302,7 @@ class VehiclePlant:
             front, cond, evap, comp, cabin = e.front_end, e.condenser, e.evaporator, e.compressor, e.cabin
             t_out_e = evap.air_out_k
             # Built-in displacement PI with conditional-integration anti-windup.
-            disp = displacement(s[T_SENSOR], self.t_ref, s[I_DISP])
+            disp = displacement(s[sensed], setpoint, s[I_DISP])
             s[I_DISP] += disp.integrator_rate_per_s * dt
             s[P_C] += e.condenser_pressure_rate_kpa_per_s * dt
             s[M_C] += e.condenser_mass_rate_kg_per_s * dt
@@ -307,7 +322,14 @@ class VehiclePlant:
                 s[CUTOUT] = 1.0
             elif s[CUTOUT] and s[P_C] < cm.high_pressure_reset_kpa:
                 s[CUTOUT] = 0.0
-            s[CLUTCH] += (clutch_cmd * (1.0 - s[CUTOUT]) - s[CLUTCH]) * self.a_clutch
+            # Frost switch on the evaporator fin temperature: a latch with hysteresis.
+            if frost_protection:
+                if s[TW_E] < self.frost_release_k:
+                    s[FROST_CUTOUT] = 1.0
+                elif s[FROST_CUTOUT] and s[TW_E] > self.frost_engage_k:
+                    s[FROST_CUTOUT] = 0.0
+            s[CLUTCH] += (clutch_cmd * (1.0 - s[CUTOUT]) * (1.0 - s[FROST_CUTOUT]) - s[CLUTCH]) \
+                * self.a_clutch
             s[T_SENSOR] += (t_out_e - s[T_SENSOR]) * self.a_sensor
             e_comp += comp.shaft_power_w
             e_fan += front.fan_power_w
@@ -321,6 +343,6 @@ class VehiclePlant:
             raise NonPhysicalStateError(f"non-finite plant state at t = {self.time_s + 1:.0f} s")
         self.time_s += 1.0
         inv = 1.0 / n
-        applied = clutch_cmd * (1.0 - s[CUTOUT])
+        applied = clutch_cmd * (1.0 - s[CUTOUT]) * (1.0 - s[FROST_CUTOUT])
         return StepRecord(e_comp * inv, e_fan * inv, e_drag * inv, e_cond * inv, e_evap * inv,
                           e_fluid * inv, m_comp * inv, m_valve * inv, t_out_e, applied)
