@@ -138,3 +138,20 @@ def plant_map(config: ResolvedConfig, speeds_mps, fans, ags_values, settle_s: fl
                     row["error"] = str(exc)
                 rows.append(row)
     return pd.DataFrame(rows)
+
+
+TABLE1_METRICS = ("rmse_c", "rmse_settled_c", "energy_total_kj", "energy_compressor_kj", "energy_fan_kj",
+                  "energy_drag_kj", "clutch_changes_per_min", "settled_air_mean_c", "settled_air_min_c",
+                  "settled_air_max_c", "settled_min_condenser_pressure_kpa", "settled_max_condenser_pressure_kpa",
+                  "settled_min_evaporator_pressure_kpa", "settled_max_evaporator_pressure_kpa",
+                  "energy_closure_error")
+
+
+def preset_baselines(configs: dict[str, ResolvedConfig]) -> pd.DataFrame:
+    """Table 1 for every preset: the baseline's metrics on each, beside the paper's GT-Suite."""
+    rows = [{"model": "paper: baseline GT-Suite (SC03)", **{k: BASELINE.get(k, np.nan) for k in TABLE1_METRICS}}]
+    for preset, config in configs.items():
+        m = score(config, run_one(config, "baseline"))
+        rows.append({"model": f"ours: baseline, preset {preset} ({config.cycle.name})",
+                     **{k: m[k] for k in TABLE1_METRICS}})
+    return pd.DataFrame(rows)

@@ -216,6 +216,31 @@ def table2(
 
 
 @app.command()
+def table1(config: ConfigOpt = None, cycle: CycleOpt = None,
+           csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None):
+    """Table 1 on every plant preset: the baseline's metrics beside the paper's GT-Suite baseline."""
+    from study.analysis import preset_baselines
+    from study.schema import heading
+
+    from study.schema import COLUMNS
+
+    frame = preset_baselines({p: load_inputs(config, p, cycle) for p in PRESETS})
+    shown = frame.set_index("model").T
+    shown = shown.apply(lambda col: [COLUMNS[k].format(v) for k, v in col.items()])
+    shown.index = [heading(k) for k in shown.index]
+    with pd_options():
+        typer.echo(shown.to_string())
+    if csv is not None:
+        frame.to_csv(csv, index=False)
+
+
+def pd_options():
+    import pandas as pd
+    return pd.option_context("display.width", 250, "display.max_columns", 30, "display.max_colwidth", 60,
+                             "display.float_format", lambda v: f"{v:.4g}")
+
+
+@app.command()
 def sweep(
     weight: Annotated[str, typer.Option(help="k_tair, k_w or k_dpic")],
     values: Annotated[str, typer.Option(help="comma list of values")],
@@ -389,8 +414,7 @@ def do_report(resolved, store) -> None:
         typer.echo(" ".join(summary_sentences(found, resolved.cycle.name)) + "\n")
     if data.missing or len(data.failed):
         typer.echo(f"partial study: {len(data.missing)} tasks not run, {len(data.failed)} failed\n")
-    with pd.option_context("display.width", 250, "display.max_columns", 30, "display.max_colwidth", 60,
-                           "display.float_format", lambda v: f"{v:.4g}"):
+    with pd_options():
         typer.echo("Table 1:\n" + tables["table1"].to_string(index=False))
         for preset, found in data.findings.items():
             if found.baseline is None:

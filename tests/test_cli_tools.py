@@ -77,3 +77,12 @@ def test_bench_reports_medians():
     result = runner.invoke(app, ["bench", "--cases", "baseline", "--repeats", "1"])
     assert result.exit_code == 0 and "median" in result.output
     assert runner.invoke(app, ["bench", "--cases", "warp", "--repeats", "1"]).exit_code == 2
+
+
+def test_table1_lists_every_preset_beside_the_paper(tmp_path):
+    csv = tmp_path / "t1.csv"
+    result = runner.invoke(app, ["table1", "--config", str(short_config(tmp_path, 60)), "--csv", str(csv)])
+    assert result.exit_code == 0, result.output
+    frame = pd.read_csv(csv)
+    assert list(frame.model.str.extract(r"preset (\S+)")[0].dropna()) == ["external", "mechanical", "paper-baseline"]
+    assert frame.energy_total_kj.iloc[0] == 1262.8 and (frame.energy_total_kj.iloc[1:] > 0).all()
