@@ -25,6 +25,19 @@ app = typer.Typer(add_completion=False, no_args_is_help=True,
 EXIT_BAD_INPUT = 2
 
 
+def _version(value: bool) -> None:
+    if value:
+        from importlib.metadata import version
+        typer.echo(f"acstudy {version('acstudy')}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main_options(version: Annotated[bool, typer.Option("--version", callback=_version, is_eager=True,
+                                                       help="print the version and exit")] = False):
+    """Design and tune model predictive control of a vehicle A/C."""
+
+
 class ControllerName(str, Enum):
     baseline = "baseline"
     thermostat = "thermostat"
@@ -143,8 +156,9 @@ def simulate(
 @app.command("config")
 def show_config(config: ConfigOpt = None, preset: PresetOpt = None,
                 section: Annotated[str, typer.Option(help="plant, mpc or study")] = "plant"):
-    """Print the resolved configuration of one section as TOML (units and sources as comments);
-    the plant section of the preset named (default: the study's first)."""
+    """Print one section of the resolved configuration as TOML, with units and sources.
+
+    The plant section is the one of the preset named (default: the study's first)."""
     if section not in ("plant", "mpc", "study"):
         fail(f"--section {section!r}: expected plant, mpc or study")
     resolved = load_inputs(config, preset)

@@ -175,23 +175,22 @@ def winners(table: pd.DataFrame, kind: str) -> list[tuple[float, str, float, flo
 
 
 def summary_sentences(found: PresetFindings, cycle_name: str) -> list[str]:
-    """The findings in words, computed from the equal-comfort table."""
+    """The findings in words, computed from the equal-comfort table: who wins at which budget."""
     b = found.baseline
     if b is None:
         return [f"Preset {found.preset}: the baseline has not finished, so nothing can be compared yet."]
     text = [f"Preset {found.preset} on {cycle_name}: the baseline uses {b.energy_total_kj:.1f} kJ at "
             f"{b.rmse_c:.2f} °C whole-cycle and {b.rmse_settled_c:.2f} °C settled RMSE."]
     for kind, label in (("whole", "whole-cycle"), ("settled", "settled")):
-        parts = []
-        for budget, family, energy, gap in winners(found.equal_comfort, kind):
-            clause = f"+{budget:g} K: {family} ({energy:.1f} kJ)"
-            if not math.isnan(gap):
-                if abs(gap) < 0.05:
-                    clause += ", best SLMPC level with the best peer"
-                else:
-                    clause += (f", best SLMPC {gap:.1f} points of saving behind the best peer" if gap > 0
-                               else f", best SLMPC {-gap:.1f} points ahead of the best peer")
-            parts.append(clause)
-        if parts:
-            text.append(f"Lowest energy within the {label} RMSE budget — " + "; ".join(parts) + ".")
+        results = winners(found.equal_comfort, kind)
+        if not results:
+            continue
+        by_family: dict[str, list[str]] = {}
+        for budget, family, _energy, _gap in results:
+            by_family.setdefault(family, []).append(f"+{budget:g}")
+        wins = "; ".join(f"{family} at {', '.join(budgets)} K" for family, budgets in by_family.items())
+        gaps = ", ".join("n/a" if math.isnan(g) else f"{-g:+.1f}" for _b, _f, _e, g in results)
+        text.append(f"Lowest energy within the {label} RMSE budget: {wins} (best SLMPC minus best "
+                    f"rule-based peer, points of saving at +{', +'.join(f'{r[0]:g}' for r in results)} K: "
+                    f"{gaps}).")
     return text

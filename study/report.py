@@ -278,7 +278,8 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
              f"<h1>acstudy study '{esc(config.study.name)}': SLMPC beside its rule-based peers</h1>",
              "<h2>Findings</h2><div class='summary'>"]
     for found in data.findings.values():
-        parts.append("<p>" + " ".join(esc(t) for t in summary_sentences(found, s["cycle"])) + "</p>")
+        head, *rest = summary_sentences(found, s["cycle"])
+        parts.append(f"<p>{esc(head)}</p><ul>" + "".join(f"<li>{esc(t)}</li>" for t in rest) + "</ul>")
     parts.append("</div><p class='note'>Every number labelled <b>ours</b> was computed by acstudy on its own "
                  "physics plant; numbers labelled <b>paper</b> are quoted from the paper (GT-Suite plant, SC03). "
                  "Settled RMSE: every 1-s sample from "

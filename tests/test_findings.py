@@ -1,0 +1,58 @@
+"""The report's findings: equal-comfort budgets, winners, fronts per family (synthetic rows)."""
+
+import math
+
+import pandas as pd
+import pytest
+
+from study.findings import equal_comfort, mark_fronts, summary_sentences, winners, PresetFindings
+
+
+def rows():
+    def r(task, scenario, rmse, energy, freq, settled=None, clutch="-"):
+        return {"task_id": task, "scenario": scenario, "clutch": clutch, "family": scenario,
+                "rmse_c": rmse, "rmse_settled_c": rmse - 3.0 if settled is None else settled,
+                "energy_total_kj": energy, "clutch_changes_per_min": freq}
+    return pd.DataFrame([
+        r("b", "baseline", 4.40, 1350.0, 0.0),
+        r("t1", "thermostat", 4.45, 1300.0, 10.0),
+        r("t2", "thermostat", 4.80, 1250.0, 8.0),
+        r("s1", "setpoint", 4.60, 1260.0, 0.0),
+        r("m1", "clutch-only", 4.42, 1290.0, 3.0, clutch="relaxed"),
+        r("m2", "clutch-only", 5.30, 1100.0, 20.0, clutch="relaxed"),
+        r("f1", "full", 4.39, 1400.0, 0.0, clutch="relaxed"),
+    ])
+
+
+def test_equal_comfort_picks_the_lowest_energy_inside_each_budget():
+    frame = rows()
+    table = equal_comfort(frame, frame.iloc[0])
+    whole = table[table.rmse == "whole"].set_index(["budget_k", "family"])
+    assert whole.loc[(0.0, "full"), "energy_total_kj"] == 1400.0        # only f1 is within 4.40
+    assert math.isnan(whole.loc[(0.0, "thermostat"), "energy_total_kj"])
+    assert whole.loc[(0.1, "clutch-only"), "task_id"] == "m1"           # m2 is outside 4.50
+    assert whole.loc[(0.25, "setpoint"), "energy_total_kj"] == 1260.0
+    assert whole.loc[(1.0, "clutch-only"), "task_id"] == "m2"
+    assert whole.loc[(0.5, "thermostat"), "saving_pct"] == pytest.approx(100 * (1 - 1250 / 1350))
+    win = {b: (f, g) for b, f, _e, g in winners(table, "whole")}
+    assert win[0.1][0] == "clutch-only" and win[0.5][0] == "thermostat"
+    assert win[0.1][1] == pytest.approx(100 * (1 - 1300 / 1350) - 100 * (1 - 1290 / 1350))
+
+
+def test_summary_names_the_winner_of_every_budget():
+    frame = mark_fronts(rows())
+    found = PresetFindings("external", frame.iloc[0], frame, pd.DataFrame(), equal_comfort(frame, frame.iloc[0]),
+                           pd.DataFrame(), pd.DataFrame())
+    text = " ".join(summary_sentences(found, "SC03"))
+    assert "thermostat at +0.5 K" in text and "clutch-only at +0.1, +1 K" in text
+
+
+def test_fronts_are_marked_jointly_and_per_family():
+    extra = rows().iloc[[1]].assign(task_id="x", rmse_c=4.9, rmse_settled_c=1.9, energy_total_kj=1320.0,
+                                     clutch_changes_per_min=12.0)   # dominated by t2 on all three
+    frame = mark_fronts(pd.concat([rows(), extra], ignore_index=True))
+    joint = dict(zip(frame.task_id, frame.pareto_joint_whole))
+    own = dict(zip(frame.task_id, frame.pareto_family_whole))
+    assert joint["m2"] and joint["f1"] and joint["b"] and not joint["x"]
+    assert own["t1"] and own["t2"] and not own["x"]
+    assert not joint["t1"] and own["t1"]   # m1 beats t1 on every metric, t1 leads its own family
