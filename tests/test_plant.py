@@ -5,11 +5,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from plant.configuration import from_mapping
+from plant.configuration import ConfigError, from_mapping
 from plant.drive_cycle import DriveCycle, sc03
 from plant.interface import Commands
 from plant.parameters import PlantConfig
-from plant.vehicle import STATE_NAMES, VehiclePlant, condenser_air_flow_m3_per_s
+from plant.vehicle import (DISP, FROST_CUTOUT, KELVIN, P_E, STATE_NAMES, TW_E, VehiclePlant,
+                           condenser_air_flow_m3_per_s)
 from study.analysis import HoldCommands as Hold
 from study.simulation import closed_loop, metrics
 
@@ -139,3 +140,76 @@ def test_soak_heats_the_cabin():
     plant = VehiclePlant(PlantConfig())
     t_air, t_int = plant.soaked_cabin()
     assert t_int > t_air > plant.t_amb + 5.0
+
+
+def stepped(overlay, commands, speed=15.0, seconds=300):
+    """Hold ``commands`` at constant speed; per second: state at step end and the step record."""
+    plant = VehiclePlant(from_mapping(PlantConfig, overlay))
+    plant.reset()
+    states, records = [], []
+    for _ in range(seconds):
+        plant.measure(speed)
+        records.append(plant.advance(commands, speed))
+        states.append(list(plant.state))
+    return np.array(states), records
+
+
+MECHANICAL = {"displacement_control": {"regulated": "suction_pressure"}}
+
+
+def test_mechanical_compressor_holds_its_suction_setpoint():
+    setpoint = PlantConfig().displacement_control.suction_pressure_setpoint_kpa
+    d_min = PlantConfig().compressor.min_displacement_fraction
+    for speed in (5.0, 15.0):
+        states, _ = stepped(MECHANICAL, Commands(1, 0.5, 1.0), speed)
+        late = states[120:]  # after pull-down
+        stroking = late[(late[:, DISP] > d_min + 0.01) & (late[:, DISP] < 0.99)]
+        assert len(stroking) > 0.9 * len(late)
+        assert stroking[:, P_E].mean() == pytest.approx(setpoint, abs=3.0)
+
+
+def test_frost_protection_cycles_the_clutch_and_keeps_the_coil_above_release():
+    # Low-load stand-in: a suction set-point of 200 kPa (T_sat ~ -10 degC) would frost the coil.
+    overlay = {"displacement_control": {"regulated": "suction_pressure",
+                                        "suction_pressure_setpoint_kpa": 200.0},
+               "frost_protection": {"enabled": True}}
+    frost = from_mapping(PlantConfig, overlay).frost_protection
+    states, records = stepped(overlay, Commands(1, 0.5, 1.0), seconds=300)
+    applied = np.array([r.clutch_applied for r in records])
+    assert np.count_nonzero(np.diff(applied)) >= 10  # it cycles, and clutch_applied shows it
+    assert set(applied) == {0.0, 1.0}
+    assert (states[:, TW_E] - KELVIN).min() > frost.release_below_c - 0.5
+    assert np.all(applied[states[:, FROST_CUTOUT] == 1.0] == 0.0)
+    # Without the switch the same plant runs the coil below freezing.
+    states_off, _ = stepped({"displacement_control": overlay["displacement_control"]},
+                            Commands(1, 0.5, 1.0), seconds=300)
+    assert (states_off[:, TW_E] - KELVIN).min() < 0.0
+
+
+def settled(overlay, offset_k):
+    states, records = stepped(overlay, Commands(1, 0.5, 1.0, offset_k))
+    tail = slice(200, None)
+    return (np.mean([r.evaporator_air_out_k for r in records[tail]]),
+            states[tail, P_E].mean(), np.mean([r.compressor_power_w for r in records[tail]]))
+
+
+@pytest.mark.parametrize("overlay", [{}, MECHANICAL], ids=["outlet_air", "suction_pressure"])
+def test_setpoint_offset_warms_the_air_raises_suction_and_saves_energy(overlay):
+    air0, p_e0, w0 = settled(overlay, 0.0)
+    air3, p_e3, w3 = settled(overlay, 3.0)
+    assert air3 > air0 + 1.0
+    assert p_e3 > p_e0 + 10.0
+    assert w3 < w0
+    if not overlay:  # outlet-air control holds T_ref + offset
+        assert air3 - air0 == pytest.approx(3.0, abs=0.3)
+
+
+def test_frost_thresholds_must_leave_hysteresis():
+    with pytest.raises(ConfigError, match="frost_protection.engage_above_c"):
+        from_mapping(PlantConfig, {"frost_protection": {"release_below_c": 3.0, "engage_above_c": 2.0}})
+
+
+def test_commands_keep_their_positional_fields_and_default_to_no_shift():
+    u = Commands(1, 0.4, 0.7)
+    assert (u.clutch_command, u.fan_speed_command, u.ags_command) == (1, 0.4, 0.7)
+    assert u.displacement_setpoint_offset_k == 0.0
