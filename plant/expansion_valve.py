@@ -6,10 +6,10 @@ import math
 from typing import NamedTuple
 
 from plant.parameters import ExpansionValve
+from plant.properties import PA_PER_KPA
 
 MM_M = 1e-3
 MM2_M2 = 1e-6
-PA_PER_KPA = 1000.0
 
 
 class ValveFlow(NamedTuple):

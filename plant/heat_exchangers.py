@@ -14,12 +14,12 @@ from typing import NamedTuple
 
 from plant.errors import NonPhysicalStateError
 from plant.parameters import Condenser, Evaporator
-from plant.properties import (AIR_SPECIFIC_HEAT_J_PER_KG_K, WATER_AIR_MOLAR_RATIO,
+from plant.properties import (AIR_SPECIFIC_HEAT_J_PER_KG_K, PA_PER_KPA,
+                              WATER_AIR_MOLAR_RATIO,
                               WATER_LATENT_HEAT_J_PER_KG, air_density_kg_per_m3,
                               water_saturation_pressure_kpa)
 
 LITRE_M3 = 1e-3
-PA_PER_KPA = 1000.0
 
 
 def two_phase_pressure_rate_kpa_per_s(energy_rate_w: float, mass_rate_kg_per_s: float,

@@ -179,6 +179,8 @@ def refrigerant_tables(fluid: str) -> RefrigerantTables:
 
 #: 0 degC in kelvin.
 KELVIN = 273.15
+#: Pressure unit conversion.
+PA_PER_KPA = 1000.0
 #: Specific heat of dry air at constant pressure [J/(kg K)], ~300 K.
 AIR_SPECIFIC_HEAT_J_PER_KG_K = 1006.0
 #: Specific gas constant of dry air [J/(kg K)].
