@@ -14,8 +14,6 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numpy as np
-
 from plant.parameters import Compressor, DisplacementControl
 from plant.properties import KELVIN, RefrigerantTables
 
@@ -99,9 +97,8 @@ class DisplacementController:
             return self.base_setpoint
         if not self.regulates_suction:
             return self.base_setpoint + offset_k
-        tab = self.tables
-        t_sat = tab.saturation_row(self.base_setpoint)[0]
-        return float(np.interp(t_sat + offset_k, tab.columns["t_sat_k"], tab.pressure_kpa))
+        t_sat = self.tables.saturation_row(self.base_setpoint)[0]
+        return self.tables.saturation_pressure_kpa(t_sat + offset_k)
 
     def command(self, measured: float, setpoint: float, integrator: float) -> DisplacementCommand:
         error = measured - setpoint

@@ -147,6 +147,10 @@ class RefrigerantTables:
                 g * a4 + f * b4, g * a5 + f * b5, g * a6 + f * b6, g * a7 + f * b7,
                 g * a8 + f * b8, g * a9 + f * b9, g * a10 + f * b10, g * a11 + f * b11)
 
+    def saturation_pressure_kpa(self, t_k: float) -> float:
+        """Saturation pressure [kPa] at temperature ``t_k`` (linear in the T_sat column)."""
+        return float(np.interp(t_k, self.columns["t_sat_k"], self.pressure_kpa))
+
     def saturation(self, p_kpa: float) -> SaturationState:
         return SaturationState(*self.saturation_row(p_kpa))
 

@@ -36,8 +36,6 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numpy as np
-
 from plant.cabin import CabinModel, CabinRates
 from plant.compressor import CompressorFlow, CompressorModel, DisplacementController
 from plant.errors import NonPhysicalStateError
@@ -172,7 +170,7 @@ class VehiclePlant:
         c = self.config
         tab = self.tables
         t_ref_soak = c.soak.refrigerant_temperature_c + KELVIN
-        p0 = self._saturation_pressure_kpa(t_ref_soak)
+        p0 = tab.saturation_pressure_kpa(t_ref_soak)
         sat = tab.saturation_row(p0)
         rho_l, rho_g = sat[1], sat[2]
         v_c, v_e = self.condenser.volume_m3, self.evaporator.volume_m3
@@ -190,10 +188,6 @@ class VehiclePlant:
         self.state = [p0, m_c, t_ref_soak, p0, t_ref_soak, t_cab, t_int, t_ref_soak, 0.0,
                       c.compressor.min_displacement_fraction, 0.0, 0.0, 0.0, ti_e, self.w_amb, 0.0, 0.0]
         self.time_s = 0.0
-
-    def _saturation_pressure_kpa(self, t_k: float) -> float:
-        col = self.tables.columns["t_sat_k"]
-        return float(np.interp(t_k, col, self.tables.pressure_kpa))
 
     # --- physics -----------------------------------------------------------------------------
 
