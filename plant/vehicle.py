@@ -278,6 +278,7 @@ class VehiclePlant:
     def advance(self, commands: Commands, speed_mps: float) -> StepRecord:
         """Integrate one 1-s control step holding ``commands`` and ``speed_mps``."""
         cm = self.config.compressor
+        cutout_kpa, reset_kpa = cm.high_pressure_cutout_kpa, cm.high_pressure_reset_kpa
         s = self.state
         dt, n = self.dt, self.n_sub
         at = self.conditions(speed_mps)
@@ -289,6 +290,9 @@ class VehiclePlant:
         sensed = self.displacement_sensed
         frost_protection = self.frost_protection
         evaluate = self._evaluate
+        a_bulb, a_disp, a_fan, a_clutch, a_sensor = (self.a_bulb, self.a_disp, self.a_fan,
+                                                     self.a_clutch, self.a_sensor)
+        ags_step = self.ags_step
         e_comp = e_fan = e_drag = e_cond = e_evap = e_fluid = m_comp = m_valve = 0.0
         t_out_e = s[T_SENSOR]
         for _ in range(n):
@@ -306,15 +310,15 @@ class VehiclePlant:
             s[T_CAB] += cabin.air_k_per_s * dt
             s[T_INT] += cabin.interior_k_per_s * dt
             s[W_CAB] += cabin.humidity_ratio_per_s * dt
-            s[T_BULB] += (evap.suction_temperature_k - s[T_BULB]) * self.a_bulb
-            s[DISP] += (disp.fraction - s[DISP]) * self.a_disp
-            s[FAN] += (fan_cmd - s[FAN]) * self.a_fan
+            s[T_BULB] += (evap.suction_temperature_k - s[T_BULB]) * a_bulb
+            s[DISP] += (disp.fraction - s[DISP]) * a_disp
+            s[FAN] += (fan_cmd - s[FAN]) * a_fan
             step = ags_cmd - s[AGS]
-            s[AGS] += max(-self.ags_step, min(self.ags_step, step))
+            s[AGS] += max(-ags_step, min(ags_step, step))
             # High-pressure safety switch: opens the clutch whatever the controller says.
-            if s[P_C] > cm.high_pressure_cutout_kpa:
+            if s[P_C] > cutout_kpa:
                 s[CUTOUT] = 1.0
-            elif s[CUTOUT] and s[P_C] < cm.high_pressure_reset_kpa:
+            elif s[CUTOUT] and s[P_C] < reset_kpa:
                 s[CUTOUT] = 0.0
             # Frost switch on the evaporator fin temperature: a latch with hysteresis.
             if frost_protection:
@@ -323,8 +327,8 @@ class VehiclePlant:
                 elif s[FROST_CUTOUT] and s[TW_E] > self.frost_engage_k:
                     s[FROST_CUTOUT] = 0.0
             s[CLUTCH] += (clutch_cmd * (1.0 - s[CUTOUT]) * (1.0 - s[FROST_CUTOUT]) - s[CLUTCH]) \
-                * self.a_clutch
-            s[T_SENSOR] += (t_out_e - s[T_SENSOR]) * self.a_sensor
+                * a_clutch
+            s[T_SENSOR] += (t_out_e - s[T_SENSOR]) * a_sensor
             e_comp += comp.shaft_power_w
             e_fan += front.fan_power_w
             e_drag += front.drag_power_w
