@@ -7,6 +7,7 @@ from typing import NamedTuple
 
 from plant.parameters import Cabin
 from plant.properties import AIR_SPECIFIC_HEAT_J_PER_KG_K, air_density_kg_per_m3
+from plant.results import make_result
 
 
 class CabinRates(NamedTuple):
@@ -43,7 +44,7 @@ class CabinModel:
         # Cabin moisture: supply air leaves the coil drier by `condensed`; no occupant moisture.
         dw = supply_mass_flow_kg_per_s * (supply_humidity_in - condensed_kg_per_kg - humidity_ratio) \
             / self.air_mass_kg
-        return CabinRates(dt_air, dt_int, dw)
+        return make_result(CabinRates, (dt_air, dt_int, dw))
 
     def soaked(self, start_k: float, duration_s: float) -> tuple[float, float]:
         """Cabin air and interior temperatures [K] after an engine-off soak (blower off)."""

@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 from plant.parameters import Compressor, DisplacementControl
 from plant.properties import KELVIN, RefrigerantTables
+from plant.results import make_result
 
 CM3_M3 = 1e-6
 SECONDS_PER_MINUTE = 60.0
@@ -61,8 +62,8 @@ class CompressorModel:
         dh = self.isentropic_rise(suction_kpa, discharge_kpa) * suction_k / saturation_k \
             / cm.isentropic_efficiency
         w_fluid = mdot * dh
-        return CompressorFlow(mdot_would, mdot, suction_enthalpy + dh, w_fluid,
-                              w_fluid + clutch_engagement * parasitic_power_w)
+        return make_result(CompressorFlow, (mdot_would, mdot, suction_enthalpy + dh, w_fluid,
+                                            w_fluid + clutch_engagement * parasitic_power_w))
 
 
 class DisplacementCommand(NamedTuple):
@@ -105,5 +106,5 @@ class DisplacementController:
         raw = self.proportional_gain * error + integrator
         d_min = self.min_fraction
         windup = (raw > 1.0 and error > 0.0) or (raw < d_min and error < 0.0)
-        return DisplacementCommand(min(max(raw, d_min), 1.0),
-                                   0.0 if windup else self.integral_gain * error)
+        return make_result(DisplacementCommand, (min(max(raw, d_min), 1.0),
+                                                 0.0 if windup else self.integral_gain * error))

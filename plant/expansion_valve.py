@@ -7,6 +7,7 @@ from typing import NamedTuple
 
 from plant.parameters import ExpansionValve
 from plant.properties import PA_PER_KPA
+from plant.results import make_result
 
 MM_M = 1e-3
 MM2_M2 = 1e-6
@@ -40,4 +41,5 @@ class ExpansionValveModel:
         else:
             opening = 1.0
             area = self.orifice_area_m2
-        return ValveFlow(opening, vx.discharge_coefficient * area * math.sqrt(2.0 * inlet_density * dp_pa))
+        flow = vx.discharge_coefficient * area * math.sqrt(2.0 * inlet_density * dp_pa)
+        return make_result(ValveFlow, (opening, flow))

@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from plant.parameters import Fan, FrontEnd
+from plant.results import make_result
 
 # Paper eq. (7): condenser air flow Q_c [m3/s] from fan N_hat, vehicle speed v [m/s], AGS X.
 Q_C_FAN = 0.07722
@@ -75,4 +76,4 @@ class FrontEndModel:
         w_fan = q_c * self.fan_pressure_pa * fan_speed * fan_speed / self.fan_efficiency
         d_cd = drag_coefficient_increase(q_c, at.closed_off_flow_m3_per_s, at.speed_mps,
                                          self.frontal_area_m2, self.momentum_loss_fraction)
-        return FrontEndFlow(q_c, w_fan, at.drag_power_per_cd_w * d_cd)
+        return make_result(FrontEndFlow, (q_c, w_fan, at.drag_power_per_cd_w * d_cd))

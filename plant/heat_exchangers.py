@@ -18,6 +18,7 @@ from plant.properties import (AIR_SPECIFIC_HEAT_J_PER_KG_K, PA_PER_KPA,
                               WATER_AIR_MOLAR_RATIO,
                               WATER_LATENT_HEAT_J_PER_KG, air_density_kg_per_m3,
                               water_saturation_pressure_kpa)
+from plant.results import make_result
 
 LITRE_M3 = 1e-3
 
@@ -69,7 +70,8 @@ class CondenserModel:
         self.wall_heat_capacity_j_per_k = core.wall_mass_kg * core.wall_specific_heat_j_per_kg_k
         self.ambient_k = ambient_k
         self.ambient_pressure_kpa = ambient_pressure_kpa
-        self.subcooling_span = config.liquid_fraction_full_subcooling - config.liquid_fraction_saturated_outlet
+        self.subcooling_span = (config.liquid_fraction_full_subcooling
+                                - config.liquid_fraction_saturated_outlet)
 
     def air_in_k(self, speed_mps: float) -> float:
         """Air temperature at the condenser face: ambient plus hot-air recirculation at low speed."""
@@ -111,8 +113,9 @@ class CondenserModel:
                 air_flow_m3_per_s / core.air_reference_flow_m3_per_s) ** core.air_side_flow_exponent
             eff = 1.0 - math.exp(-ua_air / (mdot_air * AIR_SPECIFIC_HEAT_J_PER_KG_K))
             q_air += eff * mdot_air * AIR_SPECIFIC_HEAT_J_PER_KG_K * (wall_k - air_in_k)
-        return CondenserState(gamma, h_out, rho_out, subcool, q_ref_wall, q_air,
-                              (q_ref_wall - q_air) / self.wall_heat_capacity_j_per_k)
+        return make_result(CondenserState, (
+            gamma, h_out, rho_out, subcool, q_ref_wall, q_air,
+            (q_ref_wall - q_air) / self.wall_heat_capacity_j_per_k))
 
 
 class EvaporatorState(NamedTuple):
@@ -200,6 +203,6 @@ class EvaporatorModel:
         w_wall = WATER_AIR_MOLAR_RATIO * pv_wall / (self.ambient_pressure_kpa - pv_wall)
         condensed = eff * (w_in - w_wall) if w_in > w_wall else 0.0
         q_air = q_sens + mdot_air * condensed * WATER_LATENT_HEAT_J_PER_KG
-        return EvaporatorState(gamma, superheat, te + superheat, h_out, rho_suction, q_wall_ref,
-                               q_air, ti, t_out, mdot_air, w_in, condensed,
-                               (q_air - q_wall_ref) / self.wall_heat_capacity_j_per_k)
+        return make_result(EvaporatorState, (
+            gamma, superheat, te + superheat, h_out, rho_suction, q_wall_ref, q_air, ti, t_out,
+            mdot_air, w_in, condensed, (q_air - q_wall_ref) / self.wall_heat_capacity_j_per_k))

@@ -48,6 +48,7 @@ from plant.heat_exchangers import (CondenserModel, CondenserState, EvaporatorMod
 from plant.interface import Commands, Measurements
 from plant.parameters import PlantConfig
 from plant.properties import KELVIN, air_density_kg_per_m3, humidity_ratio, refrigerant_tables
+from plant.results import make_result
 
 __all__ = ["KELVIN", "STATE_NAMES", "NonPhysicalStateError", "StepRecord", "VehiclePlant",
            "condenser_air_flow_m3_per_s", "drag_coefficient_increase"]
@@ -226,7 +227,7 @@ class VehiclePlant:
                                                  self.condenser.volume_m3)
         dp_e = two_phase_pressure_rate_kpa_per_s(du_e, -dm_c, evap.void_fraction, sat_e,
                                                  self.evaporator.volume_m3)
-        return Evaluation(front, cond, evap, comp, valve, cabin, dp_c, dm_c, dp_e)
+        return make_result(Evaluation, (front, cond, evap, comp, valve, cabin, dp_c, dm_c, dp_e))
 
     def stored_energy_j(self) -> float:
         """Internal energy of refrigerant (both volumes) and of the two walls [J]."""

@@ -1,6 +1,7 @@
 """Physics of the plant: conservation, bounds, actuator effects, equilibrium, plausibility."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -213,3 +214,19 @@ def test_commands_keep_their_positional_fields_and_default_to_no_shift():
     u = Commands(1, 0.4, 0.7)
     assert (u.clutch_command, u.fan_speed_command, u.ags_command) == (1, 0.4, 0.7)
     assert u.displacement_setpoint_offset_k == 0.0
+
+
+def test_every_component_result_carries_all_its_fields():
+    # The sub-step loop builds results with tuple.__new__ (plant.results), which skips the
+    # field-count check of the NamedTuple constructor: check it here for every result.
+    plant = VehiclePlant(from_mapping(PlantConfig, MECHANICAL))
+    plant.reset()
+    for _ in range(30):
+        plant.advance(Commands(1, 0.5, 1.0), 10.0)
+    evaluation = plant._evaluate(plant.state, plant.conditions(10.0))
+    results = [evaluation, *(r for r in evaluation if isinstance(r, tuple)),
+               plant.displacement.command(300.0, 290.0, 0.1)]
+    assert len(results) == 8
+    for result in results:
+        assert len(result) == len(type(result)._fields), type(result).__name__
+        assert all(math.isfinite(x) for x in result if not isinstance(x, tuple)), type(result).__name__
