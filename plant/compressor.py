@@ -14,10 +14,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numpy as np
-
 from plant.parameters import Compressor, DisplacementControl
 from plant.properties import KELVIN, RefrigerantTables
+from plant.results import make_result
 
 CM3_M3 = 1e-6
 SECONDS_PER_MINUTE = 60.0
@@ -63,8 +62,8 @@ class CompressorModel:
         dh = self.isentropic_rise(suction_kpa, discharge_kpa) * suction_k / saturation_k \
             / cm.isentropic_efficiency
         w_fluid = mdot * dh
-        return CompressorFlow(mdot_would, mdot, suction_enthalpy + dh, w_fluid,
-                              w_fluid + clutch_engagement * parasitic_power_w)
+        return make_result(CompressorFlow, (mdot_would, mdot, suction_enthalpy + dh, w_fluid,
+                                            w_fluid + clutch_engagement * parasitic_power_w))
 
 
 class DisplacementCommand(NamedTuple):
@@ -99,14 +98,13 @@ class DisplacementController:
             return self.base_setpoint
         if not self.regulates_suction:
             return self.base_setpoint + offset_k
-        tab = self.tables
-        t_sat = tab.saturation_row(self.base_setpoint)[0]
-        return float(np.interp(t_sat + offset_k, tab.columns["t_sat_k"], tab.pressure_kpa))
+        t_sat = self.tables.saturation_row(self.base_setpoint)[0]
+        return self.tables.saturation_pressure_kpa(t_sat + offset_k)
 
     def command(self, measured: float, setpoint: float, integrator: float) -> DisplacementCommand:
         error = measured - setpoint
         raw = self.proportional_gain * error + integrator
         d_min = self.min_fraction
         windup = (raw > 1.0 and error > 0.0) or (raw < d_min and error < 0.0)
-        return DisplacementCommand(min(max(raw, d_min), 1.0),
-                                   0.0 if windup else self.integral_gain * error)
+        return make_result(DisplacementCommand, (min(max(raw, d_min), 1.0),
+                                                 0.0 if windup else self.integral_gain * error))

@@ -6,10 +6,11 @@ import math
 from typing import NamedTuple
 
 from plant.parameters import ExpansionValve
+from plant.properties import PA_PER_KPA
+from plant.results import make_result
 
 MM_M = 1e-3
 MM2_M2 = 1e-6
-PA_PER_KPA = 1000.0
 
 
 class ValveFlow(NamedTuple):
@@ -40,4 +41,5 @@ class ExpansionValveModel:
         else:
             opening = 1.0
             area = self.orifice_area_m2
-        return ValveFlow(opening, vx.discharge_coefficient * area * math.sqrt(2.0 * inlet_density * dp_pa))
+        flow = vx.discharge_coefficient * area * math.sqrt(2.0 * inlet_density * dp_pa)
+        return make_result(ValveFlow, (opening, flow))

@@ -36,8 +36,6 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-import numpy as np
-
 from plant.cabin import CabinModel, CabinRates
 from plant.compressor import CompressorFlow, CompressorModel, DisplacementController
 from plant.errors import NonPhysicalStateError
@@ -50,6 +48,7 @@ from plant.heat_exchangers import (CondenserModel, CondenserState, EvaporatorMod
 from plant.interface import Commands, Measurements
 from plant.parameters import PlantConfig
 from plant.properties import KELVIN, air_density_kg_per_m3, humidity_ratio, refrigerant_tables
+from plant.results import make_result
 
 __all__ = ["KELVIN", "STATE_NAMES", "NonPhysicalStateError", "StepRecord", "VehiclePlant",
            "condenser_air_flow_m3_per_s", "drag_coefficient_increase"]
@@ -172,7 +171,7 @@ class VehiclePlant:
         c = self.config
         tab = self.tables
         t_ref_soak = c.soak.refrigerant_temperature_c + KELVIN
-        p0 = self._saturation_pressure_kpa(t_ref_soak)
+        p0 = tab.saturation_pressure_kpa(t_ref_soak)
         sat = tab.saturation_row(p0)
         rho_l, rho_g = sat[1], sat[2]
         v_c, v_e = self.condenser.volume_m3, self.evaporator.volume_m3
@@ -190,10 +189,6 @@ class VehiclePlant:
         self.state = [p0, m_c, t_ref_soak, p0, t_ref_soak, t_cab, t_int, t_ref_soak, 0.0,
                       c.compressor.min_displacement_fraction, 0.0, 0.0, 0.0, ti_e, self.w_amb, 0.0, 0.0]
         self.time_s = 0.0
-
-    def _saturation_pressure_kpa(self, t_k: float) -> float:
-        col = self.tables.columns["t_sat_k"]
-        return float(np.interp(t_k, col, self.tables.pressure_kpa))
 
     # --- physics -----------------------------------------------------------------------------
 
@@ -232,7 +227,7 @@ class VehiclePlant:
                                                  self.condenser.volume_m3)
         dp_e = two_phase_pressure_rate_kpa_per_s(du_e, -dm_c, evap.void_fraction, sat_e,
                                                  self.evaporator.volume_m3)
-        return Evaluation(front, cond, evap, comp, valve, cabin, dp_c, dm_c, dp_e)
+        return make_result(Evaluation, (front, cond, evap, comp, valve, cabin, dp_c, dm_c, dp_e))
 
     def stored_energy_j(self) -> float:
         """Internal energy of refrigerant (both volumes) and of the two walls [J]."""
@@ -284,6 +279,7 @@ class VehiclePlant:
     def advance(self, commands: Commands, speed_mps: float) -> StepRecord:
         """Integrate one 1-s control step holding ``commands`` and ``speed_mps``."""
         cm = self.config.compressor
+        cutout_kpa, reset_kpa = cm.high_pressure_cutout_kpa, cm.high_pressure_reset_kpa
         s = self.state
         dt, n = self.dt, self.n_sub
         at = self.conditions(speed_mps)
@@ -295,6 +291,9 @@ class VehiclePlant:
         sensed = self.displacement_sensed
         frost_protection = self.frost_protection
         evaluate = self._evaluate
+        a_bulb, a_disp, a_fan, a_clutch, a_sensor = (self.a_bulb, self.a_disp, self.a_fan,
+                                                     self.a_clutch, self.a_sensor)
+        ags_step = self.ags_step
         e_comp = e_fan = e_drag = e_cond = e_evap = e_fluid = m_comp = m_valve = 0.0
         t_out_e = s[T_SENSOR]
         for _ in range(n):
@@ -312,15 +311,15 @@ class VehiclePlant:
             s[T_CAB] += cabin.air_k_per_s * dt
             s[T_INT] += cabin.interior_k_per_s * dt
             s[W_CAB] += cabin.humidity_ratio_per_s * dt
-            s[T_BULB] += (evap.suction_temperature_k - s[T_BULB]) * self.a_bulb
-            s[DISP] += (disp.fraction - s[DISP]) * self.a_disp
-            s[FAN] += (fan_cmd - s[FAN]) * self.a_fan
+            s[T_BULB] += (evap.suction_temperature_k - s[T_BULB]) * a_bulb
+            s[DISP] += (disp.fraction - s[DISP]) * a_disp
+            s[FAN] += (fan_cmd - s[FAN]) * a_fan
             step = ags_cmd - s[AGS]
-            s[AGS] += max(-self.ags_step, min(self.ags_step, step))
+            s[AGS] += max(-ags_step, min(ags_step, step))
             # High-pressure safety switch: opens the clutch whatever the controller says.
-            if s[P_C] > cm.high_pressure_cutout_kpa:
+            if s[P_C] > cutout_kpa:
                 s[CUTOUT] = 1.0
-            elif s[CUTOUT] and s[P_C] < cm.high_pressure_reset_kpa:
+            elif s[CUTOUT] and s[P_C] < reset_kpa:
                 s[CUTOUT] = 0.0
             # Frost switch on the evaporator fin temperature: a latch with hysteresis.
             if frost_protection:
@@ -329,8 +328,8 @@ class VehiclePlant:
                 elif s[FROST_CUTOUT] and s[TW_E] > self.frost_engage_k:
                     s[FROST_CUTOUT] = 0.0
             s[CLUTCH] += (clutch_cmd * (1.0 - s[CUTOUT]) * (1.0 - s[FROST_CUTOUT]) - s[CLUTCH]) \
-                * self.a_clutch
-            s[T_SENSOR] += (t_out_e - s[T_SENSOR]) * self.a_sensor
+                * a_clutch
+            s[T_SENSOR] += (t_out_e - s[T_SENSOR]) * a_sensor
             e_comp += comp.shaft_power_w
             e_fan += front.fan_power_w
             e_drag += front.drag_power_w
