@@ -45,6 +45,7 @@ METRICS = (
     Column("clutch_changes_per_min", "n_Δπc", "1/min", ".2f"),
     Column("clutch_engaged_fraction", "clutch engaged, share of run", "", ".2f"),
     Column("high_pressure_cutouts", "high-pressure cut-outs", "", "d"),
+    Column("frost_cutouts", "frost-switch releases", "", "d"),
     Column("fan_travel", "fan command travel", "", ".1f"),
     Column("fan_reversals_per_min", "fan direction changes", "1/min", ".2f"),
     Column("ags_travel", "AGS command travel", "", ".1f"),

@@ -26,7 +26,7 @@ import pandas as pd
 
 from plant.drive_cycle import DriveCycle
 from plant.interface import Controller
-from plant.vehicle import AGS, CLUTCH, DISP, FAN, KELVIN, T_CAB, VehiclePlant
+from plant.vehicle import AGS, CLUTCH, CUTOUT, DISP, FAN, FROST_CUTOUT, KELVIN, T_CAB, VehiclePlant
 from study.parameters import SETTLED_FROM_S, WARM_BAND_K
 
 #: Distance to T_ref [K] that counts as "pulled down".
@@ -90,7 +90,8 @@ def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
                rec.compressor_flow_kg_per_s, rec.valve_flow_kg_per_s,
                m.refrigerant_flow_kg_per_s, s[T_CAB] - KELVIN, m.evaporator_air_in_k - KELVIN,
                m.condenser_air_in_k - KELVIN, float(st.qp_failed), st.slack_kpa,
-               st.controller_time_s, st.relaxed_clutch, rec.clutch_applied)
+               st.controller_time_s, st.relaxed_clutch, rec.clutch_applied, s[CUTOUT],
+               s[FROST_CUTOUT])
         for name, value in zip(SIGNALS, row):
             cols[name][k] = value
         status_col.append(st.solver_status)
@@ -109,7 +110,8 @@ SIGNALS = ("time_s", "vehicle_speed_mps", "evaporator_air_sensed_c", "evaporator
            "total_power_w", "condenser_heat_w", "evaporator_heat_w", "refrigerant_work_w",
            "compressor_flow_kg_per_s", "valve_flow_kg_per_s", "refrigerant_flow_if_engaged_kg_per_s",
            "cabin_air_c", "evaporator_air_in_c", "condenser_air_in_c", "qp_failed", "slack_kpa",
-           "controller_time_s", "relaxed_clutch", "clutch_applied")
+           "controller_time_s", "relaxed_clutch", "clutch_applied", "high_pressure_cutout_open",
+           "frost_cutout_open")
 
 
 def _direction_changes(command: np.ndarray, deadband: float = DIRECTION_DEADBAND) -> int:
@@ -141,7 +143,9 @@ def metrics(traj: Trajectory, *, settled_from_s: float = SETTLED_FROM_S,
     # Clutch wear counts the clutch as applied (after the high-pressure switch), step to step.
     applied_steps = np.diff(s["clutch_applied"])
     changes = int(np.count_nonzero(applied_steps))
-    cutouts = int(np.count_nonzero(applied_steps < np.diff(s["clutch_command"])))
+    # Safety switches: count each latch's openings (the clutch released whatever was commanded).
+    cutouts = int(np.count_nonzero(np.diff(s["high_pressure_cutout_open"], prepend=0.0) > 0))
+    frost = int(np.count_nonzero(np.diff(s["frost_cutout_open"], prepend=0.0) > 0))
     minutes = traj.run_length_s / 60.0
     inside = np.nonzero(np.abs(err) <= PULLDOWN_BAND_K)[0]
     pulldown = float(s["time_s"][inside[0]] + 1.0) if inside.size else math.nan
@@ -169,6 +173,7 @@ def metrics(traj: Trajectory, *, settled_from_s: float = SETTLED_FROM_S,
         "clutch_changes_per_min": changes / minutes,
         "clutch_engaged_fraction": float(np.mean(s["clutch_applied"])),
         "high_pressure_cutouts": cutouts,
+        "frost_cutouts": frost,
         "fan_travel": float(np.sum(np.abs(np.diff(fan)))),
         "fan_reversals_per_min": _direction_changes(fan) / minutes,
         "ags_travel": float(np.sum(np.abs(np.diff(ags)))),

@@ -230,3 +230,15 @@ def test_every_component_result_carries_all_its_fields():
     for result in results:
         assert len(result) == len(type(result)._fields), type(result).__name__
         assert all(math.isfinite(x) for x in result if not isinstance(x, tuple)), type(result).__name__
+
+
+def test_frost_releases_are_counted_apart_from_high_pressure_cutouts():
+    from study.analysis import HoldCommands
+    overlay = {"displacement_control": {"regulated": "suction_pressure",
+                                        "suction_pressure_setpoint_kpa": 200.0},
+               "frost_protection": {"enabled": True}}
+    traj = closed_loop(VehiclePlant(from_mapping(PlantConfig, overlay)), HoldCommands(1, 0.5, 1.0),
+                       constant_cycle(10.0, 300), 300)
+    m = metrics(traj)
+    assert m["frost_cutouts"] >= 5 and m["high_pressure_cutouts"] == 0
+    assert m["clutch_changes"] >= 2 * m["frost_cutouts"] - 1
