@@ -24,8 +24,9 @@ import time
 import numpy as np
 
 from mpc.model import PredictionModel
+from mpc.structured import DisplacementEstimate, StructuredModel
 from mpc.parameters import MPCConfig
-from mpc.qp import (SCENARIO_INPUTS, Layout, QPBuilder, discretize, minimal_slack, objective,
+from mpc.qp import (SCENARIO_INPUTS, QPBuilder, discretize, minimal_slack, objective,
                     slack_used_kpa)
 from mpc.solver import OSQPAdapter
 from plant.baseline import baseline_fan_speed
@@ -51,18 +52,26 @@ class SLMPCController:
         self.name = f"{scenario}/{clutch}"
         self.reference_k = reference_c + KELVIN
         self.baseline_logic = baseline_logic
-        self.model = PredictionModel(config, refrigerant)
+        self.structured = config.model.structure == "plant"
+        if self.structured:
+            self.model = StructuredModel(config, refrigerant, self.reference_k)
+            if config.horizon.discretization != "zoh":
+                raise ValueError("key 'horizon.discretization' must be 'zoh' with model.structure = "
+                                 "'plant' (its refrigerant-side pressure is too fast for 1-s Euler steps)")
+        else:
+            self.model = PredictionModel(config, refrigerant)
         h = config.horizon
-        self.layout = Layout(SCENARIO_INPUTS[scenario], h.prediction_steps, h.control_steps)
+        self.layout = h.layout(SCENARIO_INPUTS[scenario])
         self.builder = QPBuilder(config, self.layout)
         self.moves = self.builder.moves
-        self.patterns = list(itertools.product((0.0, 1.0), repeat=h.control_steps))
+        self.patterns = list(itertools.product((0.0, 1.0), repeat=self.layout.control_steps))
         self.reset()
 
     def reset(self) -> None:
         self.solver = OSQPAdapter(self.layout, self.config.solver)
         self.last_applied = None
         self.last_qp = None
+        self.displacement = DisplacementEstimate(self.model) if self.structured else None
 
     # --- one step ----------------------------------------------------------------------------
 
@@ -79,9 +88,16 @@ class SLMPCController:
 
     def build(self, m: Measurements):
         """Linearize, discretize and build this step's QP (no solve)."""
-        x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
         u_op = self.operating_point(m)
-        lin = self.model.evaluate(x_op, u_op, m.theta)
+        if self.structured:
+            x_op = self.model.state(m, self.displacement.integrator)
+            mu = self.model.flow_per_stroke(m, self.displacement.integrator)
+            lin = self.model.evaluate(x_op, u_op, m.theta, mu, m.evaporator_pressure_kpa)
+            # The vehicle's controller integrates this step's error too: keep in step with it.
+            self.displacement.update(x_op, self.config.horizon.sample_time_s)
+        else:
+            x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
+            lin = self.model.evaluate(x_op, u_op, m.theta)
         h = self.config.horizon
         a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
         bias = (0.0, 0.0)

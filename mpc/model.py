@@ -37,14 +37,26 @@ Q_C_FAN, Q_C_SPEED, Q_C_SPEED_SQ, Q_C_AGS_FAN, Q_C_AGS_SPEED = 0.07722, 0.01057,
 MIN_AIR_FLOW_M3_PER_S = 1e-6
 
 
+def conductance(rho_cp: float, exponent: float, flow: float, ua_ref: float,
+                flow_ref: float) -> tuple[float, float]:
+    """G(Q) = rho c_p Q (1 - exp(-NTU)) [W/K] and dG/dQ, NTU = UA(Q) / (rho c_p Q) (eq. 6),
+    with UA(Q) = ua_ref (Q / flow_ref)^exponent."""
+    q = max(flow, MIN_AIR_FLOW_M3_PER_S)
+    z = ua_ref * (q / flow_ref) ** exponent / (rho_cp * q)
+    e = math.exp(-z)
+    g = rho_cp * q * (1.0 - e)
+    dg = rho_cp * (1.0 - e) + rho_cp * e * (exponent - 1.0) * z
+    return g, (dg if flow > MIN_AIR_FLOW_M3_PER_S else 0.0)
+
+
 @dataclass(frozen=True)
 class Linearization:
     """f(x_op, u_op), g(x_op, u_op) and the Jacobians of eq. (10) at one operating point."""
-    f: np.ndarray   # (2,) kPa/s
+    f: np.ndarray   # (n_x,) state rates; the first two are dp_c/dt, dp_e/dt [kPa/s]
     g: np.ndarray   # (2,) [K, W]
-    A: np.ndarray   # (2, 2) d f / d x
-    B: np.ndarray   # (2, 3) d f / d u
-    C: np.ndarray   # (2, 2) d g / d x
+    A: np.ndarray   # (n_x, n_x) d f / d x
+    B: np.ndarray   # (n_x, 3) d f / d u
+    C: np.ndarray   # (2, n_x) d g / d x
     D: np.ndarray   # (2, 3) d g / d u
 
 
@@ -64,15 +76,7 @@ class PredictionModel:
         self.rho_cp = m.air_density_kg_per_m3 * m.air_specific_heat_j_per_kg_k
 
     def _conductance(self, flow: float, ua_ref: float, flow_ref: float) -> tuple[float, float]:
-        """G(Q) = rho c_p Q (1 - exp(-NTU)) [W/K] and dG/dQ, NTU = UA(Q) / (rho c_p Q) (eq. 6)."""
-        n = self.params.air_side_flow_exponent
-        q = max(flow, MIN_AIR_FLOW_M3_PER_S)
-        a = self.rho_cp
-        z = ua_ref * (q / flow_ref) ** n / (a * q)
-        e = math.exp(-z)
-        g = a * q * (1.0 - e)
-        dg = a * (1.0 - e) + a * e * (n - 1.0) * z
-        return g, (dg if flow > MIN_AIR_FLOW_M3_PER_S else 0.0)
+        return conductance(self.rho_cp, self.params.air_side_flow_exponent, flow, ua_ref, flow_ref)
 
     def evaluate(self, x, u, theta, measured_evaporator_pressure_kpa: float | None = None) -> Linearization:
         """Dynamics, outputs and analytic Jacobians at (x, u, theta).

@@ -18,15 +18,28 @@ from plant.configuration import param, section
 
 @dataclass(frozen=True)
 class Horizon:
-    prediction_steps: int = param(10, "steps", lo=1, hi=100, source="paper 3.4.2: n_p = 10")
+    prediction_steps: int = param(60, "steps", lo=1, hi=300, source="60 s: the condenser and cabin respond over tens of seconds; with the paper's n_p = 10 a fan/AGS cut pays within the horizon and the compressor pays it back later (+14 to +35 % energy with a perfect model, DESIGN.md); paper 3.4.2: 10")
     control_steps: int = param(2, "steps", lo=1, hi=10, source="paper 3.4.2: control horizon 2")
     sample_time_s: float = param(1.0, "s", lo=0.1, hi=10, source="paper 3.4.2: T_s = 1 s")
     discretization: str = param("euler", "-", choices=("euler", "zoh"), source="paper eqs. 3-5 (forward Euler); eq. A9 exact ZOH as an option")
     output_bias_correction: bool = param(True, "-", source="offset-free feedback: measured minus modelled y held over the horizon; false = the paper's literal model outputs")
+    move_blocks: tuple[int, ...] = param((1, 2, 4, 8, 15, 30), "steps", lo=1, hi=1000, source="move blocking: 1-s moves first, doubling blocks after, six moves over 60 s (the QP stays 6 moves per input); empty = control_steps single-step moves (the paper's)")
+    pressure_check_every_steps: int = param(5, "steps", lo=1, hi=100, source="soft pressure bounds (31) on every 5th predicted step (and the first 5 and the last): the pressures move over tens of seconds; 1 = every step (the paper's)")
+    reference_horizon_steps: int = param(10, "steps", lo=1, hi=1000, source="stage weights count per this many steps (the paper's n_p = 10), so a weight keeps its meaning against the per-move weights at any horizon")
 
     def __post_init__(self):
-        if self.control_steps > self.prediction_steps:
+        if self.move_blocks:
+            if sum(self.move_blocks[:-1]) >= self.prediction_steps:
+                raise ValueError("key 'horizon.move_blocks': the blocks before the last must end inside "
+                                 f"the prediction horizon ({self.prediction_steps} steps)")
+        elif self.control_steps > self.prediction_steps:
             raise ValueError("key 'horizon.control_steps' must not exceed 'horizon.prediction_steps'")
+
+    def layout(self, inputs):
+        """The QP layout (move times, pressure checks) of this horizon for ``inputs``."""
+        from mpc.qp import Layout
+        blocks = self.move_blocks or (1,) * self.control_steps
+        return Layout.blocked(inputs, self.prediction_steps, blocks, self.pressure_check_every_steps)
 
 
 @dataclass(frozen=True)
@@ -35,13 +48,14 @@ class Weights:
     k_tair: float = param(10.0, "-", lo=0, hi=1e6, source="K_Tair on ((T_air,out,e - T_ref) / temperature_scale)^2; default inside eq. 37")
     k_w: float = param(10.0, "-", lo=0, hi=1e6, source="K_W on (W_total / power_scale)^2 (reference 0)")
     k_dpic: float = param(100.0, "-", lo=0, hi=1e7, source="K_dpi_c on the clutch move")
-    k_pc: float = param(1.0, "1/MPa^2", lo=0, hi=1e6, source="paper: all other weights 1 (state reference = the linearization point)")
-    k_pe: float = param(1.0, "1/MPa^2", lo=0, hi=1e6, source="paper: all other weights 1 (state reference = the linearization point)")
-    k_pic: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input magnitude)")
-    k_fan: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input magnitude)")
-    k_ags: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input magnitude)")
-    k_dfan: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input rate)")
-    k_dags: float = param(1.0, "-", lo=0, hi=1e6, source="paper: all other weights 1 (input rate)")
+    k_pc: float = param(0.0, "1/MPa^2", lo=0, hi=1e6, source="0: the state reference is the linearization point, so the term only resists any change; the pressure bounds (31) stay as soft constraints (paper: 1; README 'Cost terms')")
+    k_pe: float = param(0.0, "1/MPa^2", lo=0, hi=1e6, source="0, as k_pc (paper: 1)")
+    k_pic: float = param(0.0, "-", lo=0, hi=1e6, source="0: with reference 0 it pulls the clutch open; the energy term already prices an engaged compressor (paper: 1)")
+    k_fan: float = param(0.0, "-", lo=0, hi=1e6, source="0: with reference 0 it pulls the fan off; its power is already in W_total (paper: 1)")
+    k_ags: float = param(0.0, "-", lo=0, hi=1e6, source="0: with reference 0 it pulls the AGS shut; its drag is already in W_total (paper: 1)")
+    k_dfan: float = param(2000.0, "-", lo=0, hi=1e6, source="fan move weight: the smallest of 30, 100, 300, 1000, 2000 that keeps the fan within 4 direction changes a minute after pull-down on SC03 (README 'Cost terms'; paper: 1)")
+    k_dags: float = param(2000.0, "-", lo=0, hi=1e6, source="AGS move weight, as k_dfan (paper: 1)")
+    energy_cost: str = param("quadratic", "-", choices=("quadratic", "linear"), source="K_W on (W/s_W)^2 with reference 0 (the paper's) or K_W on W/s_W (economic: energy is the integral of power)")
 
 
 @dataclass(frozen=True)
@@ -98,6 +112,16 @@ class PredictionModel:
     momentum_loss_fraction: float = param(1.0, "-", lo=0, hi=1, source="share of extra cooling-flow ram momentum lost (Delta C_d)")
     air_density_kg_per_m3: float = param(1.15, "kg/m3", lo=0.5, hi=1.5, source="rho_a at 35 degC")
     air_specific_heat_j_per_kg_k: float = param(1006.0, "J/(kg K)", lo=900, hi=1100, source="c_p,air")
+    structure: str = param("paper", "-", choices=("paper", "plant"), source="'paper': the 2-state eqs. (6)-(9); 'plant': five states with the vehicle's displacement control, coil wall and sensor lag (mpc/structured.py)")
+    evaporator_refrigerant_ua_w_per_k: float = param(1800.0, "W/K", lo=1, hi=1e5, source="'plant' structure: wall-to-refrigerant UA of a boiling evaporator, typical")
+    sensor_time_constant_s: float = param(1.0, "s", lo=0.01, hi=30, source="'plant' structure: outlet-air thermistor lag, typical")
+    displacement_regulated: str = param("outlet_air", "-", choices=("outlet_air", "suction_pressure"), source="'plant' structure: what the vehicle's displacement control holds (external: outlet air; mechanical valve: suction pressure)")
+    displacement_min_fraction: float = param(0.05, "-", lo=0, hi=0.5, source="'plant' structure: minimum stroke of a variable compressor (~5 %)")
+    displacement_proportional_gain_per_k: float = param(0.10, "1/K", lo=0, hi=5, source="'plant' structure: the vehicle's outlet-air control calibration (known to the A/C designer)")
+    displacement_integral_gain_per_k_s: float = param(0.02, "1/(K s)", lo=0, hi=5, source="'plant' structure: the vehicle's outlet-air control calibration")
+    displacement_suction_setpoint_kpa: float = param(300.0, "kPa", lo=100, hi=800, source="'plant' structure, suction control: V5-type valve set-point ~29 psig")
+    displacement_suction_proportional_gain_per_kpa: float = param(0.02, "1/kPa", lo=0, hi=1, source="'plant' structure, suction control: full stroke over ~50 kPa")
+    displacement_suction_integral_gain_per_kpa_s: float = param(0.002, "1/(kPa s)", lo=0, hi=1, source="'plant' structure, suction control: ~10 s integral time")
 
 
 @dataclass(frozen=True)

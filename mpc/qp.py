@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import expm
 
 from mpc.model import Linearization
 from mpc.parameters import MPCConfig
@@ -34,10 +33,36 @@ SCENARIO_INPUTS = {"clutch-only": (0,), "full": (0, 1, 2)}
 
 @dataclass(frozen=True)
 class Layout:
-    """Sizes and index sets of the condensed QP for one scenario."""
+    """Sizes and index sets of the condensed QP for one scenario.
+
+    ``move_times`` are the steps at which the commanded inputs may move (move blocking): the
+    paper's control horizon N_c is (0, 1, ..., N_c - 1); a blocked horizon such as
+    (0, 1, 3, 7, 15, 30) holds each move over a block of growing length. ``pressure_steps``
+    are the predicted steps (0-based, p_{i+1}) whose soft pressure bounds (31) are imposed.
+    """
     inputs: tuple[int, ...]          # indices into u = [pi_c, N_hat, X] the MPC commands
     prediction_steps: int
-    control_steps: int
+    move_times: tuple[int, ...]
+    pressure_steps: tuple[int, ...] = ()
+
+    def __post_init__(self):
+        if not self.pressure_steps:
+            object.__setattr__(self, "pressure_steps", tuple(range(self.prediction_steps)))
+        times = self.move_times
+        if times[0] != 0 or any(b <= a for a, b in zip(times, times[1:])) or times[-1] >= self.prediction_steps:
+            raise ValueError(f"move times {times} must start at 0, increase and stay inside the horizon")
+
+    @classmethod
+    def blocked(cls, inputs, prediction_steps: int, blocks: tuple[int, ...], pressure_every: int = 1):
+        """Moves at the starts of consecutive blocks of the given lengths [steps]."""
+        times = tuple(int(t) for t in np.cumsum((0,) + tuple(blocks[:-1])))
+        checks = tuple(i for i in range(prediction_steps)
+                       if (i + 1) % pressure_every == 0 or i == prediction_steps - 1 or i < pressure_every)
+        return cls(tuple(inputs), prediction_steps, times, checks)
+
+    @property
+    def control_steps(self) -> int:
+        return len(self.move_times)
 
     @property
     def n_moves(self) -> int:
@@ -59,22 +84,24 @@ class Layout:
 
     @property
     def n_rows(self) -> int:
-        return self.n_input_rows + 2 * self.prediction_steps + 4
+        return self.n_input_rows + 2 * len(self.pressure_steps) + 4
 
-    def pressure_row(self, step: int, which: int) -> int:
-        """Row of the soft bound on p_{step+1}; which = 0 condenser, 1 evaporator."""
-        return self.n_input_rows + 2 * step + which
+    def pressure_row(self, check: int, which: int) -> int:
+        """Row of the ``check``-th soft pressure bound; which = 0 condenser, 1 evaporator."""
+        return self.n_input_rows + 2 * check + which
 
     def move_index(self, step: int, input_index: int) -> int:
         return step * len(self.inputs) + self.inputs.index(input_index)
 
     def cumulative_moves(self) -> np.ndarray:
-        """M (n_p, 3, n_z): du_i = u_i - u_op as a linear map of z, held after Nc."""
+        """M (n_p, 3, n_z): du_i = u_i - u_op as a linear map of z (each move held from its
+        move time on)."""
         m = np.zeros((self.prediction_steps, 3, self.n_z))
         for i in range(self.prediction_steps):
-            for j in range(min(i, self.control_steps - 1) + 1):
-                for k in self.inputs:
-                    m[i, k, self.move_index(j, k)] = 1.0
+            for j, t in enumerate(self.move_times):
+                if t <= i:
+                    for k in self.inputs:
+                        m[i, k, self.move_index(j, k)] = 1.0
         return m
 
     def structural_masks(self) -> tuple[np.ndarray, np.ndarray]:
@@ -86,10 +113,10 @@ class Layout:
             p[i, i] = True
         a = np.zeros((self.n_rows, nz), dtype=bool)
         m = self.cumulative_moves()
-        for j in range(self.control_steps):  # input rows: u_j = u_op + sum of moves
+        for j, t in enumerate(self.move_times):  # input rows: u at move j = u_op + moves so far
             for k in self.inputs:
-                a[self.move_index(j, k), :] = m[j, k] != 0.0
-        for i in range(self.prediction_steps):  # pressure rows: all moves + own two slacks
+                a[self.move_index(j, k), :] = m[t, k] != 0.0
+        for i in range(len(self.pressure_steps)):  # pressure rows: all moves + own two slacks
             for which in range(2):
                 row = self.pressure_row(i, which)
                 a[row, :nm] = True
@@ -101,19 +128,51 @@ class Layout:
 
 def discretize(lin: Linearization, sample_time_s: float, method: str):
     """A_d, B_d and the drift d per step of the deviation model (eqs. 3-5, or A9)."""
+    nx = lin.A.shape[0]
     if method == "euler":
-        a_d = np.eye(2) + sample_time_s * lin.A
+        a_d = np.eye(nx) + sample_time_s * lin.A
         return a_d, sample_time_s * lin.B, sample_time_s * lin.f
     # Exact ZOH of dx' = A dx + B du + f via one augmented matrix exponential (works for
     # singular A too): expm([[A, B, f], [0, 0, 0]] T) = [[A_d, B_d, d], [0, I, 0]].
-    n = np.zeros((6, 6))
-    n[:2, :2], n[:2, 2:5], n[:2, 5] = lin.A, lin.B, lin.f
-    e = expm(n * sample_time_s)
-    return e[:2, :2], e[:2, 2:5], e[:2, 5]
+    n = np.zeros((nx + 4, nx + 4))
+    n[:nx, :nx], n[:nx, nx:nx + 3], n[:nx, nx + 3] = lin.A, lin.B, lin.f
+    e = expm_small(n * sample_time_s)
+    return e[:nx, :nx], e[:nx, nx:nx + 3], e[:nx, nx + 3]
+
+
+#: Taylor order and the norm each scaled matrix is brought under in :func:`expm_small`:
+#: the truncation error is below ||X||^(order+1) / (order+1)! ~ 1e-12 for ||X|| <= 1/2.
+EXPM_TAYLOR_ORDER = 10
+EXPM_SCALED_NORM = 0.5
+
+
+def expm_small(m: np.ndarray) -> np.ndarray:
+    """Matrix exponential of a small matrix by scaling and squaring a Taylor polynomial.
+
+    scipy's expm costs ~0.5 ms on the 9 x 9 augmented matrix of the structured model (its
+    Pade machinery is made for large matrices); this is ~20 matrix products of 9 x 9.
+    """
+    norm = float(np.max(np.sum(np.abs(m), axis=0)))
+    squarings = max(0, int(np.ceil(np.log2(norm / EXPM_SCALED_NORM)))) if norm > 0 else 0
+    x = m / (2.0 ** squarings)
+    eye = np.eye(m.shape[0])
+    e = eye.copy()
+    for k in range(EXPM_TAYLOR_ORDER, 0, -1):  # Horner: I + X/1 (I + X/2 (I + ...))
+        e = eye + (x @ e) / k
+    for _ in range(squarings):
+        e = e @ e
+    return e
 
 
 def power_sums(a_d: np.ndarray, n: int) -> np.ndarray:
     """S_0..S_n with S_k = sum_{j<k} A_d^j (S_0 = 0): the response to a held move."""
+    nx = a_d.shape[0]
+    if nx != 2:
+        s = np.zeros((n + 1, nx, nx))
+        eye = np.eye(nx)
+        for k in range(1, n + 1):
+            s[k] = eye + a_d @ s[k - 1]
+        return s
     s = np.zeros((n + 1, 2, 2))
     a00, a01, a10, a11 = a_d[0, 0], a_d[0, 1], a_d[1, 0], a_d[1, 1]
     s00 = s01 = s10 = s11 = 0.0
@@ -128,17 +187,17 @@ def predict(a_d, b_d, drift, lin: Linearization, layout: Layout, moves: np.ndarr
     """Affine maps z -> dx_i and z -> y_i for i = 1..n_p, each as (coefficients | constant).
 
     With moves du_m held from step m on (control horizon), the deviation model gives
-    dx_i = sum_m S_{i-m} B_d du_m + S_i d (S as in :func:`power_sums`), and
-    y_i = g + C dx_i + D du_{i-1} (eq. 14). Returns X, Y of shape (n_p, 2, n_z + 1).
+    dx_i = sum_m S_{i-t_m} B_d du_m + S_i d (S as in :func:`power_sums`), and
+    y_i = g + C dx_i + D du_{i-1} (eq. 14). Returns X (n_p, n_x, n_z + 1), Y (n_p, 2, n_z + 1).
     """
     n_p, nz, nc = layout.prediction_steps, layout.n_z, layout.control_steps
-    na = len(layout.inputs)
+    na, nx = len(layout.inputs), a_d.shape[0]
     s = power_sums(a_d, n_p)
-    sb = s @ b_d[:, list(layout.inputs)]                      # (n_p+1, 2, na)
-    steps = np.arange(1, n_p + 1)[:, None] - np.arange(nc)[None, :]   # i - m
-    blocks = sb[np.clip(steps, 0, None)]                          # (n_p, nc, 2, na)
-    X = np.zeros((n_p, 2, nz + 1))
-    X[:, :, :nc * na] = blocks.transpose(0, 2, 1, 3).reshape(n_p, 2, nc * na)
+    sb = s @ b_d[:, list(layout.inputs)]                      # (n_p+1, n_x, na)
+    steps = np.arange(1, n_p + 1)[:, None] - np.asarray(layout.move_times)[None, :]   # i - t_m
+    blocks = sb[np.clip(steps, 0, None)]                          # (n_p, nc, n_x, na)
+    X = np.zeros((n_p, nx, nz + 1))
+    X[:, :, :nc * na] = blocks.transpose(0, 2, 1, 3).reshape(n_p, nx, nc * na)
     X[:, :, nz] = s[1:] @ drift
     Y = np.einsum("ab,ibz->iaz", lin.C, X) + np.einsum("ab,ibz->iaz", lin.D, moves_with_constant(moves))
     Y[:, :, nz] += lin.g
@@ -175,15 +234,21 @@ class QPBuilder:
         na = len(layout.inputs)
         magnitude = {0: w.k_pic, 1: w.k_fan, 2: w.k_ags}
         rate = {0: w.k_dpic, 1: w.k_dfan, 2: w.k_dags}
+        # Stage weights count per reference horizon (the paper's 10 steps), so a weight keeps
+        # its meaning against the per-move weights whatever the prediction horizon.
+        stage = config.horizon.reference_horizon_steps / n_p
+        self.linear_energy = w.energy_cost == "linear"
         n_rows = 4 * n_p + na * n_p + layout.n_moves + 4
         self.rows = np.zeros((n_rows, nz + 1))
-        wts = [np.full(n_p, w.k_tair), np.full(n_p, w.k_w), np.full(n_p, w.k_pc), np.full(n_p, w.k_pe)]
+        wts = [np.full(n_p, stage * w.k_tair), np.full(n_p, 0.0 if self.linear_energy else stage * w.k_w),
+               np.full(n_p, stage * w.k_pc), np.full(n_p, stage * w.k_pe)]
+        self.energy_linear_weight = stage * w.k_w if self.linear_energy else 0.0
         r = 4 * n_p
         self.magnitude_rows = []
         for k in layout.inputs:  # R_u on u_{i-1} = u_op + du_{i-1}, i = 1..n_p
             self.rows[r:r + n_p, :nz] = self.moves[:, k, :]
             self.magnitude_rows.append((r, k))
-            wts.append(np.full(n_p, magnitude[k]))
+            wts.append(np.full(n_p, stage * magnitude[k]))
             r += n_p
         move_w = np.zeros(layout.n_moves)
         for j in range(nc):  # R_du on the moves
@@ -202,10 +267,12 @@ class QPBuilder:
         self.linear_slack[slack_cols] = cons.slack_weight_linear
         # Constraint matrix: input-bound rows are constant; pressure rows are filled per step.
         self.A = np.zeros((layout.n_rows, nz))
-        for j in range(nc):
+        for j, t in enumerate(layout.move_times):
             for k in layout.inputs:
-                self.A[layout.move_index(j, k)] = self.moves[j, k]
-        self.pressure_rows = np.array([[layout.pressure_row(i, w) for w in range(2)] for i in range(n_p)])
+                self.A[layout.move_index(j, k)] = self.moves[t, k]
+        self.checks = np.asarray(layout.pressure_steps)
+        self.pressure_rows = np.array([[layout.pressure_row(i, w) for w in range(2)]
+                                       for i in range(len(layout.pressure_steps))])
         for which, (low, high) in enumerate(layout.slack):
             self.A[self.pressure_rows[:, which], low] = 1.0    # p + s- - s+ in [p_min, p_max]
             self.A[self.pressure_rows[:, which], high] = -1.0
@@ -237,14 +304,19 @@ class QPBuilder:
         P = 2.0 * (a_r.T @ wa)
         q = 2.0 * (wa.T @ b_r) + self.linear_slack
         constant = float(b_r @ (self.weights * b_r))
+        if self.linear_energy:  # economic cost: K_W sum_i W_i / s_W (power is >= 0)
+            power = rows[n_p:2 * n_p]
+            q = q + self.energy_linear_weight * power[:, :nz].sum(axis=0)
+            constant += self.energy_linear_weight * float(power[:, nz].sum())
 
         A = self.A.copy()
         lo = np.zeros(layout.n_rows)
         hi = np.zeros(layout.n_rows)
         for r, k in self.input_rows:  # hard input bounds (30): 0 <= u_op + cumulative move <= 1
             lo[r], hi[r] = -float(u_op[k]), 1.0 - float(u_op[k])
-        const = (X[:, :, nz] + np.asarray(x_op, dtype=float)[None, :]) / sp   # (n_p, 2)
-        A[self.pressure_rows, :layout.n_moves] = X[:, :, :layout.n_moves] / sp
+        Xc = X[self.checks, :2]   # the pressures are the first two states of either model
+        const = (Xc[:, :, nz] + np.asarray(x_op[:2], dtype=float)[None, :]) / sp   # (checks, 2)
+        A[self.pressure_rows, :layout.n_moves] = Xc[:, :, :layout.n_moves] / sp
         lo[self.pressure_rows] = self.p_min[None, :] / sp - const      # soft bounds (31), MPa
         hi[self.pressure_rows] = self.p_max[None, :] / sp - const
         lo[-4:], hi[-4:] = 0.0, np.inf
@@ -262,7 +334,7 @@ def minimal_slack(qp: QPData, layout: Layout, z: np.ndarray) -> np.ndarray:
     z = z.copy()
     nm = layout.n_moves
     for which, (low, high) in enumerate(layout.slack):
-        rows = [layout.pressure_row(i, which) for i in range(layout.prediction_steps)]
+        rows = [layout.pressure_row(i, which) for i in range(len(layout.pressure_steps))]
         p = qp.A[rows, :nm] @ z[:nm]
         z[low] = max(0.0, float(np.max(qp.l[rows] - p)))
         z[high] = max(0.0, float(np.max(p - qp.u[rows])))

@@ -128,7 +128,8 @@ def metrics(traj: Trajectory, *, settled_from_s: float = SETTLED_FROM_S,
     Settled comfort: the RMSE and the outlet-air mean/min/max over samples at
     t >= ``settled_from_s`` (a fixed time, the same for every controller), and the seconds in
     that window with the outlet air above T_ref + ``warm_band_k``. Actuator smoothness: fan and
-    AGS command travel and direction changes per minute over the run.
+    AGS command travel over the run, and their direction changes per minute in the settled
+    window (after pull-down).
     """
     s = traj.signals
     t_out = s["evaporator_air_out_c"]
@@ -157,6 +158,7 @@ def metrics(traj: Trajectory, *, settled_from_s: float = SETTLED_FROM_S,
     ctl_ms = s["controller_time_s"] * 1e3
     slack = s["slack_kpa"]
     fan, ags = s["fan_speed_command"], s["ags_command"]
+    settled_minutes = max(np.count_nonzero(settled), 1) / 60.0
     nan = math.nan
     return {
         "rmse_c": rmse,
@@ -175,9 +177,9 @@ def metrics(traj: Trajectory, *, settled_from_s: float = SETTLED_FROM_S,
         "high_pressure_cutouts": cutouts,
         "frost_cutouts": frost,
         "fan_travel": float(np.sum(np.abs(np.diff(fan)))),
-        "fan_reversals_per_min": _direction_changes(fan) / minutes,
+        "fan_reversals_per_min": _direction_changes(fan[settled]) / settled_minutes,
         "ags_travel": float(np.sum(np.abs(np.diff(ags)))),
-        "ags_reversals_per_min": _direction_changes(ags) / minutes,
+        "ags_reversals_per_min": _direction_changes(ags[settled]) / settled_minutes,
         "qp_failures": int(np.sum(s["qp_failed"])),
         "slack_steps": int(np.count_nonzero(slack > SLACK_USE_THRESHOLD_KPA)),
         "max_slack_kpa": float(np.max(slack)) if slack.size else 0.0,

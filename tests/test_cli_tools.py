@@ -68,8 +68,8 @@ def test_config_prints_valid_toml_with_units():
     result = runner.invoke(app, ["config", "--section", "mpc"])
     assert result.exit_code == 0
     parsed = tomllib.loads(result.output)
-    assert parsed["horizon"]["prediction_steps"] == 10
-    assert "prediction_steps = 10  # steps; a value in [1, 100] steps; paper 3.4.2" in result.output
+    assert parsed["horizon"]["prediction_steps"] == 60
+    assert "prediction_steps = 60  # steps; a value in [1, 300] steps; 60 s" in result.output
     assert runner.invoke(app, ["config", "--section", "nope"]).exit_code == 2
 
 

@@ -82,3 +82,35 @@ def test_one_step_mismatch_against_the_plant_is_bounded_and_reported(default_con
     assert summary["condenser_pressure_rms_kpa"] < 5 * summary["condenser_pressure_mean_step_kpa"]
     assert summary["evaporator_pressure_rms_kpa"] < 5 * summary["evaporator_pressure_mean_step_kpa"]
     assert abs(summary["air_out_bias_k"]) < 10.0
+
+
+@pytest.mark.parametrize("regulated", ["outlet_air", "suction_pressure"])
+def test_structured_model_jacobians_match_central_differences(regulated):
+    import dataclasses
+    from mpc.structured import StructuredModel
+    cfg = MPCConfig()
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, structure="plant",
+                                                             displacement_regulated=regulated))
+    model = StructuredModel(cfg, "R134a", 277.15)
+    rng = np.random.default_rng(8)
+    checked = 0
+    for x2, u, theta, p_meas in random_points(40, seed=5):
+        wall = rng.uniform(275, 290)
+        # Keep the displacement law strictly inside its bounds so it is differentiable.
+        e = model.control_error(np.array([x2[0], x2[1], wall, wall + 0.5, 0.0]))
+        kp, _ = model.gain()
+        integ = rng.uniform(0.1, 0.9) - kp * e
+        x = np.array([x2[0], x2[1], wall, wall + 0.5, integ])
+        mu = rng.uniform(0.02, 0.1)
+        lin = model.evaluate(x, u, theta, mu, p_meas)
+        raw = kp * e + integ
+        if not 0.1 < raw < 0.95:
+            continue
+        checked += 1
+        hx = np.array([1e-3, 1e-3, 1e-4, 1e-4, 1e-6])
+        hu = np.array([1e-6, 1e-6, 1e-6])
+        assert_close(lin.A, central_difference(lambda z: model.evaluate(z, u, theta, mu, p_meas).f, x, hx))
+        assert_close(lin.B, central_difference(lambda z: model.evaluate(x, z, theta, mu, p_meas).f, u, hu))
+        assert_close(lin.C, central_difference(lambda z: model.evaluate(z, u, theta, mu, p_meas).g, x, hx))
+        assert_close(lin.D, central_difference(lambda z: model.evaluate(x, z, theta, mu, p_meas).g, u, hu))
+    assert checked >= 10

@@ -9,7 +9,7 @@ from scipy.linalg import expm
 from mpc.controller import SLMPCController
 from mpc.model import Linearization
 from mpc.parameters import MPCConfig
-from mpc.qp import Layout, discretize, objective
+from mpc.qp import discretize, objective
 from plant.configuration import from_mapping
 from plant.drive_cycle import sc03
 from plant.interface import Measurements
@@ -60,12 +60,17 @@ def kkt_resolve(qp, z_osqp, y_osqp):
     return z
 
 
+PAPER_MPC = from_mapping(MPCConfig, __import__("tomllib").loads(
+    (__import__("pathlib").Path(__file__).parents[1] / "configs" / "paper" / "mpc.toml").read_text()))
+
+
 @pytest.mark.parametrize("scenario", ["clutch-only", "full"])
 def test_qp_solution_matches_an_independent_solve(scenario):
+    """The paper's QP (positive definite): the same minimiser as a dense KKT solve."""
     rng = np.random.default_rng(7)
     for _ in range(12):
         weights = dict(k_tair=rng.uniform(1, 50), k_w=rng.uniform(1, 50), k_dpic=rng.uniform(1, 1000))
-        ctl = controller(scenario, **weights)
+        ctl = controller(scenario, config=PAPER_MPC, **weights)
         ctl.last_applied = np.array([rng.integers(0, 2), rng.uniform(0, 1), rng.uniform(0, 1)], dtype=float)
         m = random_measurements(rng)
         qp, _ = ctl.build(m)
@@ -76,6 +81,58 @@ def test_qp_solution_matches_an_independent_solve(scenario):
         # Same optimum: objective to 1e-6 relative, moves to 1e-6 absolute (fractions).
         assert objective(qp, sol.z) == pytest.approx(objective(qp, z_ref), rel=1e-6, abs=1e-6)
         np.testing.assert_allclose(sol.z[:-2], z_ref[:-2], atol=1e-6)
+
+
+@pytest.mark.parametrize("scenario", ["clutch-only", "full"])
+def test_default_blocked_qp_optimum_matches_an_independent_solver(scenario):
+    """The default 60-step, move-blocked QP (its Hessian may be singular, so the minimiser need
+    not be unique): OSQP's optimal value equals scipy's interior-point trust-constr from its own
+    start."""
+    from scipy.optimize import LinearConstraint, minimize
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        weights = dict(k_tair=rng.uniform(1, 50), k_w=rng.uniform(1, 50), k_dpic=rng.uniform(1, 1000))
+        ctl = controller(scenario, **weights)
+        ctl.last_applied = np.array([rng.integers(0, 2), rng.uniform(0, 1), rng.uniform(0, 1)], dtype=float)
+        qp, _ = ctl.build(random_measurements(rng))
+        ctl.solver.load(qp)
+        sol = ctl.solver.solve()
+        assert sol.ok, sol.status
+        finite_u = np.where(np.isfinite(qp.u), qp.u, 1e9)
+        ref = minimize(lambda z: objective(qp, z), np.zeros(len(qp.q)), jac=lambda z: qp.P @ z + qp.q,
+                       hess=lambda z: qp.P, constraints=[LinearConstraint(qp.A, qp.l, finite_u)],
+                       method="trust-constr", options={"gtol": 1e-10, "xtol": 1e-12, "maxiter": 5000})
+        assert ref.status in (1, 2), ref.message
+        best = objective(qp, ref.x)
+        assert objective(qp, sol.z) == pytest.approx(best, rel=1e-5, abs=1e-5)
+
+
+def test_move_blocked_qp_with_single_step_blocks_equals_the_unblocked_one():
+    base = controller("full", config=PAPER_MPC)
+    cfg = dataclasses.replace(PAPER_MPC, horizon=dataclasses.replace(PAPER_MPC.horizon, move_blocks=(1, 1)))
+    blocked = controller("full", config=cfg)
+    assert blocked.layout == base.layout
+    rng = np.random.default_rng(9)
+    for _ in range(5):
+        m = random_measurements(rng)
+        last = np.array([1.0, rng.uniform(0, 1), rng.uniform(0, 1)])
+        base.last_applied, blocked.last_applied = last.copy(), last.copy()
+        qa, _ = base.build(m)
+        qb, _ = blocked.build(m)
+        for name in ("P", "q", "A", "l", "u"):
+            np.testing.assert_array_equal(getattr(qa, name), getattr(qb, name))
+
+
+def test_move_blocks_hold_each_move_over_its_block():
+    from mpc.qp import Layout
+    layout = Layout.blocked((0, 1, 2), 20, (1, 2, 4, 13), pressure_every=5)
+    assert layout.move_times == (0, 1, 3, 7) and layout.n_moves == 12
+    m = layout.cumulative_moves()
+    # The fan input at step 5 carries the moves made at 0, 1 and 3, not the one at 7.
+    assert [m[5, 1, layout.move_index(j, 1)] for j in range(4)] == [1.0, 1.0, 1.0, 0.0]
+    assert layout.pressure_steps == (0, 1, 2, 3, 4, 9, 14, 19)
+    with pytest.raises(ValueError, match="move times"):
+        Layout((0,), 5, (0, 6))
 
 
 def test_exact_clutch_is_never_worse_than_relaxed_and_rounded():
@@ -112,9 +169,8 @@ def test_zoh_is_exact_and_euler_is_first_order():
 
 
 def test_sparsity_pattern_is_structural():
-    layout = Layout((0, 1, 2), 10, 2)
-    p_mask, a_mask = layout.structural_masks()
     ctl = controller("full")
+    p_mask, a_mask = ctl.layout.structural_masks()
     rng = np.random.default_rng(5)
     m = random_measurements(rng)
     ctl.last_applied = np.array([0.0, 0.0, 0.0])  # pi_c = 0: the power row of C is exactly zero
@@ -170,9 +226,15 @@ def test_failed_solves_hold_the_last_input_and_are_counted():
 
 def test_raising_k_dpic_lowers_clutch_frequency():
     from study.simulation import metrics
-    freq = [metrics(run_mpc("clutch-only", weights={"k_tair": 25, "k_w": 25, "k_dpic": k}))["clutch_changes_per_min"]
+    paper = {"horizon": {"prediction_steps": 10, "control_steps": 2, "move_blocks": [],
+                         "pressure_check_every_steps": 1}}
+    freq = [metrics(run_mpc("clutch-only", mpc_overrides=paper, weights={"k_tair": 25, "k_w": 25, "k_dpic": k}))["clutch_changes_per_min"]
             for k in (1.0, 30.0, 1000.0)]
     assert freq[0] > freq[1] > freq[2]
+    # The default 60-step horizon: the clutch cycles at a small K_dpic and not at a large one.
+    freq = [metrics(run_mpc("clutch-only", weights={"k_tair": 10, "k_w": 10, "k_dpic": k}))["clutch_changes_per_min"]
+            for k in (1.0, 100.0)]
+    assert freq[0] > 1.0 and freq[1] == 0.0
 
 
 def test_condensed_prediction_equals_stepping_the_linear_model():
