@@ -295,15 +295,16 @@ def do_sample(resolved, store) -> None:
     from study.sampling import draw_samples
     from study.store import StudyError
     try:
-        store.bind(resolved)
-        samples = draw_samples(resolved.study.sampling)
-        if store.samples_path.exists():
-            existing = store.read_samples()
-            if existing.equals(samples):
-                typer.echo(f"{store.samples_path}: {len(samples)} samples already drawn (same seed)")
-                return
-            fail(f"{store.samples_path}: holds different samples; refusing to overwrite them")
-        store.write_samples(samples)
+        with store.lock("sample"):
+            store.bind(resolved)
+            samples = draw_samples(resolved.study.sampling)
+            if store.samples_path.exists():
+                existing = store.read_samples()
+                if existing.equals(samples):
+                    typer.echo(f"{store.samples_path}: {len(samples)} samples already drawn (same seed)")
+                    return
+                fail(f"{store.samples_path}: holds different samples; refusing to overwrite them")
+            store.write_samples(samples)
     except StudyError as exc:
         fail(str(exc))
     typer.echo(f"wrote {len(samples)} LHS samples to {store.samples_path} "
@@ -357,7 +358,8 @@ def do_report(resolved, store) -> None:
     import pandas as pd
     started = time.perf_counter()
     try:
-        path, tables, data = write_report(resolved, store)
+        with store.lock("report"):
+            path, tables, data = write_report(resolved, store)
     except StudyError as exc:
         fail(str(exc))
     with pd.option_context("display.width", 200, "display.max_columns", 30,
@@ -382,11 +384,16 @@ def study(
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512)] = None,
 ):
     """The main job: sample, run and report the default study into outputs/<name>/."""
+    from study.store import StudyError
     resolved, drive_cycle = load_inputs(config, None)
     store = study_store(resolved, out)
-    do_sample(resolved, store)
-    code = do_run(resolved, drive_cycle, store, workers or resolved.study.workers, Backend.loky, None)
-    do_report(resolved, store)
+    try:
+        with store.lock("study"):  # one lock over all three steps: no writer slips in between
+            do_sample(resolved, store)
+            code = do_run(resolved, drive_cycle, store, workers or resolved.study.workers, Backend.loky, None)
+            do_report(resolved, store)
+    except StudyError as exc:
+        fail(str(exc))
     raise typer.Exit(code)
 
 

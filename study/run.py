@@ -130,7 +130,15 @@ class Progress:
 
 def run_study(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *, workers: int,
               backend: str = "loky", scheduler: str | None = None, stream=None) -> pd.DataFrame:
-    """Run every pending task, writing each result as it finishes; returns all result rows."""
+    """Run every pending task, writing each result as it finishes; returns all result rows.
+    Holds the study directory's lock throughout (a second writer is refused)."""
+    with store.lock("run"):
+        return _run_pending(config, cycle, store, workers=workers, backend=backend,
+                            scheduler=scheduler, stream=stream)
+
+
+def _run_pending(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *, workers: int,
+                 backend: str, scheduler: str | None, stream) -> pd.DataFrame:
     import sys
     stream = stream or sys.stderr
     store.bind(config)

@@ -1,8 +1,10 @@
 """The study directory on disk. Every write is atomic (temporary file + rename), so a study
-killed at any moment leaves only whole files and resumes where it stopped.
+killed at any moment leaves only whole files and resumes where it stopped. Every writer holds the
+directory's exclusive advisory lock (``study.lock``), so two processes never write one study.
 
 Layout of ``outputs/<name>/``::
 
+    study.lock                  who holds the lock now (pid, host, command); empty when free
     study.json                  resolved configuration and its hash (guards against mixing)
     samples.parquet             LHS samples: unit-cube coordinates and scaled weights
     tasks/<task_id>.parquet     one result row per finished task (its presence = done)
@@ -13,7 +15,12 @@ Layout of ``outputs/<name>/``::
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
+import socket
+import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pandas as pd
@@ -39,8 +46,13 @@ class StudyStore:
 
     def __init__(self, root: Path):
         self.root = Path(root)
+        self._lock_fd: int | None = None
 
     # paths
+    @property
+    def lock_path(self) -> Path:
+        return self.root / "study.lock"
+
     @property
     def manifest(self) -> Path:
         return self.root / "study.json"
@@ -67,8 +79,9 @@ class StudyStore:
 
     def log_run(self, entry: dict) -> None:
         """Append one line per 'acstudy run' (wall time, tasks run, workers, backend)."""
-        lines = self.run_log_path.read_text() if self.run_log_path.exists() else ""
-        atomic_write_bytes(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
+        with self.lock():
+            lines = self.run_log_path.read_text() if self.run_log_path.exists() else ""
+            atomic_write_bytes(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
 
     def read_run_log(self) -> list[dict]:
         if not self.run_log_path.exists():
@@ -87,6 +100,42 @@ class StudyStore:
     def timeseries_path(self, scenario: str, task_id: str) -> Path:
         return self.timeseries_dir / f"scenario={scenario}" / f"{task_id}.parquet"
 
+    # the writer's lock
+    @contextmanager
+    def lock(self, command: str = "write"):
+        """Hold the study's exclusive lock while writing (re-entrant within this store).
+
+        ``fcntl.flock`` on ``study.lock``: the kernel releases it when the holder exits, however it
+        dies, so a stale lock never blocks a resume. The holder writes who it is into the file,
+        so a refused writer can name it. Only the holder removes stale temporary files.
+        """
+        if self._lock_fd is not None:
+            yield
+            return
+        try:
+            self.root.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
+            os.close(fd)
+            raise StudyError(f"{self.root}: in use by {holder}; wait for it to finish or stop it, "
+                             "then run again") from None
+        holder = (f"acstudy {command} (pid {os.getpid()} on {socket.gethostname()}, "
+                  f"since {time.strftime('%Y-%m-%dT%H:%M:%S')})")
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, holder.encode(), 0)
+        self._lock_fd = fd
+        try:
+            yield
+        finally:
+            self._lock_fd = None
+            os.ftruncate(fd, 0)  # free again: the file names no holder
+            os.close(fd)         # closing the descriptor releases the lock
+
     # manifest and configuration guard
     def ensure_writable(self) -> None:
         try:
@@ -99,20 +148,22 @@ class StudyStore:
 
     def bind(self, config: ResolvedConfig) -> None:
         """Record the configuration, or refuse if the directory holds another one's results."""
-        self.ensure_writable()
-        for stale in self.root.rglob(".*.tmp"):  # half-written files of a killed run
-            stale.unlink(missing_ok=True)
-        digest = config.hash()
-        if self.manifest.exists():
-            stored = self.read_manifest()
-            if stored.get("config_hash") != digest:
-                raise StudyError(
-                    f"{self.root}: holds results of configuration {stored.get('config_hash')}, "
-                    f"but the current configuration is {digest}; refusing to mix them. Use another "
-                    "study name (study.toml 'name' or --out) or remove the directory.")
-            return
-        body = {"config_hash": digest, "config": config.as_dict()}
-        atomic_write_bytes(self.manifest, json.dumps(body, indent=2).encode())
+        with self.lock():
+            self.ensure_writable()
+            # Under the lock no other writer is active: every temporary file is a dead writer's.
+            for stale in self.root.rglob(".*.tmp"):
+                stale.unlink(missing_ok=True)
+            digest = config.hash()
+            if self.manifest.exists():
+                stored = self.read_manifest()
+                if stored.get("config_hash") != digest:
+                    raise StudyError(
+                        f"{self.root}: holds results of configuration {stored.get('config_hash')}, "
+                        f"but the current configuration is {digest}; refusing to mix them. Use another "
+                        "study name (study.toml 'name' or --out) or remove the directory.")
+                return
+            body = {"config_hash": digest, "config": config.as_dict()}
+            atomic_write_bytes(self.manifest, json.dumps(body, indent=2).encode())
 
     def read_manifest(self) -> dict:
         try:
@@ -122,7 +173,8 @@ class StudyStore:
 
     # samples
     def write_samples(self, samples: pd.DataFrame) -> None:
-        atomic_write_parquet(self.samples_path, samples)
+        with self.lock():
+            atomic_write_parquet(self.samples_path, samples)
 
     def read_samples(self) -> pd.DataFrame:
         if not self.samples_path.exists():
@@ -145,9 +197,10 @@ class StudyStore:
 
     def write_task(self, row: dict, trajectory: pd.DataFrame | None) -> None:
         """Trajectory first, then the row: a row on disk means the task is complete."""
-        if trajectory is not None:
-            atomic_write_parquet(self.timeseries_path(row["scenario"], row["task_id"]), trajectory)
-        atomic_write_parquet(self.task_path(row["task_id"]), pd.DataFrame([row]))
+        with self.lock():
+            if trajectory is not None:
+                atomic_write_parquet(self.timeseries_path(row["scenario"], row["task_id"]), trajectory)
+            atomic_write_parquet(self.task_path(row["task_id"]), pd.DataFrame([row]))
 
     def read_task_rows(self) -> pd.DataFrame:
         paths = sorted(self.tasks_dir.glob("*.parquet")) if self.tasks_dir.exists() else []
@@ -158,7 +211,8 @@ class StudyStore:
     def consolidate(self) -> pd.DataFrame:
         rows = self.read_task_rows()
         if not rows.empty:
-            atomic_write_parquet(self.results_path, rows)
+            with self.lock():
+                atomic_write_parquet(self.results_path, rows)
         return rows
 
     def read_results(self) -> pd.DataFrame:
