@@ -293,22 +293,22 @@ def study_store(resolved, out: Optional[Path]):
 
 def do_sample(resolved, store) -> None:
     from study.sampling import draw_samples
-    from study.store import StudyError
+    from study.store import StudyError, samples_sha256
+    sampling = resolved.study.sampling
+    samples = draw_samples(sampling)
     try:
         with store.lock("sample"):
-            store.bind(resolved)
-            samples = draw_samples(resolved.study.sampling)
+            store.check_identity(resolved)
             if store.samples_path.exists():
-                existing = store.read_samples()
-                if existing.equals(samples):
-                    typer.echo(f"{store.samples_path}: {len(samples)} samples already drawn (same seed)")
-                    return
-                fail(f"{store.samples_path}: holds different samples; refusing to overwrite them")
+                store.verify_samples(samples, sampling.seed)
+            store.bind(resolved, samples_sha256=samples_sha256(samples))
+            if store.samples_path.exists():
+                typer.echo(f"{store.samples_path}: {len(samples)} samples already drawn (same seed)")
+                return
             store.write_samples(samples)
     except StudyError as exc:
         fail(str(exc))
-    typer.echo(f"wrote {len(samples)} LHS samples to {store.samples_path} "
-               f"(seed {resolved.study.sampling.seed})")
+    typer.echo(f"wrote {len(samples)} LHS samples to {store.samples_path} (seed {sampling.seed})")
 
 
 @app.command()

@@ -19,8 +19,9 @@ from joblib import Parallel, delayed, parallel_config
 from plant.drive_cycle import DriveCycle
 from study.config import ResolvedConfig
 from study.runner import run_one
+from study.sampling import draw_samples
 from study.simulation import metrics
-from study.store import StudyError, StudyStore
+from study.store import StudyError, StudyStore, samples_sha256
 
 BASELINE_TASK = "baseline"
 #: Seconds to wait for a Dask scheduler before giving up.
@@ -141,16 +142,17 @@ def _run_pending(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *
                  backend: str, scheduler: str | None, stream) -> pd.DataFrame:
     import sys
     stream = stream or sys.stderr
-    store.bind(config)
-    samples = store.read_samples()
-    expected = config.study.sampling.n_samples
-    if len(samples) != expected:
-        raise StudyError(f"{store.samples_path}: holds {len(samples)} samples but the configuration "
-                         f"asks for {expected}; run 'acstudy sample' again")
-    tasks = plan_tasks(config, samples)
-    done = store.done_task_ids()
-    pending = [t for t in tasks if t.task_id not in done]
     digest = config.hash()
+    store.check_identity(config)  # before the samples, so another configuration is named as such
+    sampling = config.study.sampling
+    samples = store.verify_samples(draw_samples(sampling), sampling.seed)
+    store.bind(config, samples_sha256=samples_sha256(samples))
+    tasks = plan_tasks(config, samples)
+    scan = store.scan_tasks(digest, [t.task_id for t in tasks])
+    for task_id, reason in sorted(scan.invalid.items()):
+        stream.write(f"{store.task_path(task_id)}: {reason}; running the task again\n")
+    finished = dict(scan.rows)
+    pending = [t for t in tasks if t.task_id not in finished]
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
     started = time.perf_counter()
     if pending:
@@ -160,16 +162,16 @@ def _run_pending(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *
                 raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
             with dask_backend(scheduler):
                 for row, frame in Parallel(n_jobs=-1, return_as="generator_unordered")(calls):
-                    store.write_task(row, frame)
+                    finished[row["task_id"]] = store.write_task(row, frame)
                     progress.update(row["status"] == "ok")
         else:
             parallel = Parallel(n_jobs=workers, backend="loky" if workers > 1 else "sequential",
                                 return_as="generator_unordered", batch_size=1)
             for row, frame in parallel(calls):
-                store.write_task(row, frame)
+                finished[row["task_id"]] = store.write_task(row, frame)
                 progress.update(row["status"] == "ok")
     progress.close()
-    rows = store.consolidate()
+    rows = store.consolidate([finished[t.task_id] for t in tasks if t.task_id in finished])
     store.log_run({"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_time_s": time.perf_counter() - started,
                    "tasks_run": len(pending), "failed": progress.failed, "workers": workers if backend != "dask" else None,
                    "backend": backend, "scheduler": scheduler})

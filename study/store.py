@@ -5,9 +5,9 @@ directory's exclusive advisory lock (``study.lock``), so two processes never wri
 Layout of ``outputs/<name>/``::
 
     study.lock                  who holds the lock now (pid, host, command); empty when free
-    study.json                  resolved configuration and its hash (guards against mixing)
+    study.json                  resolved configuration, its hash and the samples' SHA-256
     samples.parquet             LHS samples: unit-cube coordinates and scaled weights
-    tasks/<task_id>.parquet     one result row per finished task (its presence = done)
+    tasks/<task_id>.parquet     one result row per finished task (present and intact = done)
     timeseries/scenario=<s>/<task_id>.parquet   per-second trajectory (hive-partitioned)
     results.parquet             all task rows, consolidated after each run
     report.html, table*.csv     written by ``acstudy report``
@@ -16,11 +16,13 @@ Layout of ``outputs/<name>/``::
 from __future__ import annotations
 
 import fcntl
+import hashlib
 import json
 import os
 import socket
 import time
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -35,10 +37,47 @@ class StudyError(ValueError):
     """A study directory is unusable: missing or corrupt files, a configuration mismatch."""
 
 
-def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
+class InvalidTaskFile(ValueError):
+    """A task file that cannot be trusted (damaged, foreign or incomplete); its task runs again."""
+
+
+#: Columns of a task row the store relies on (the rest are the task's own results).
+TASK_COLUMNS = ("task_id", "scenario", "status", "error", "config_hash", "timeseries_sha256")
+#: Parquet key-value metadata holding the SHA-256 of a task file's names and values.
+ROW_DIGEST_KEY = b"acstudy.content_sha256"
+
+
+@dataclass
+class TaskScan:
+    rows: dict[str, pd.DataFrame]   # task id -> its intact one-row frame
+    invalid: dict[str, str]         # task id (file name) -> why it cannot be trusted
+
+
+def table_sha256(table: pa.Table) -> str:
+    """SHA-256 of a table's column names and values (not its metadata): what a reader gets back."""
+    content = [table.column_names] + [table.column(i).to_pylist() for i in range(table.num_columns)]
+    return hashlib.sha256(json.dumps(content, default=str).encode()).hexdigest()
+
+
+def samples_sha256(samples: pd.DataFrame) -> str:
+    """The samples' digest recorded in study.json."""
+    return table_sha256(pa.Table.from_pandas(samples, preserve_index=False))
+
+
+def parquet_bytes(frame: pd.DataFrame, *, with_digest: bool = False) -> bytes:
+    """A frame as Parquet; ``with_digest`` stores table_sha256 in the file so a reader can tell
+    that what it read is what was written (a damaged data page or footer changes the digest)."""
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    if with_digest:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}),
+                                               ROW_DIGEST_KEY: table_sha256(table).encode()})
     sink = pa.BufferOutputStream()
-    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), sink)
-    atomic_write_bytes(path, sink.getvalue().to_pybytes())
+    pq.write_table(table, sink)
+    return sink.getvalue().to_pybytes()
+
+
+def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
+    atomic_write_bytes(path, parquet_bytes(frame))
 
 
 class StudyStore:
@@ -146,24 +185,50 @@ class StudyStore:
         except OSError as exc:
             raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
 
-    def bind(self, config: ResolvedConfig) -> None:
-        """Record the configuration, or refuse if the directory holds another one's results."""
+    def check_identity(self, config: ResolvedConfig, *, samples_sha256: str | None = None) -> None:
+        """Refuse a configuration (or samples) other than the one this directory's results belong to.
+
+        The identity is study.json's configuration hash and samples digest; without study.json it is
+        the configuration hash carried by the intact task rows. Reads only, so a refusal changes nothing.
+        """
+        digest = config.hash()
+        if self.manifest.exists():
+            stored = self.read_manifest()
+            if stored.get("config_hash") != digest:
+                raise StudyError(
+                    f"{self.root}: holds results of configuration {stored.get('config_hash')}, "
+                    f"but the current configuration is {digest}; refusing to mix them. Use another "
+                    "study name (study.toml 'name' or --out) or remove the directory.")
+            recorded = stored.get("samples_sha256")
+            if samples_sha256 and recorded and recorded != samples_sha256:
+                raise StudyError(
+                    f"{self.manifest}: records samples {recorded[:12]}, but the samples are "
+                    f"{samples_sha256[:12]}; refusing to mix them. Restore samples.parquet and study.json, "
+                    "or use another study directory.")
+            return
+        foreign = sorted({str(frame["config_hash"].iloc[0]) for frame in self.scan_tasks().rows.values()} - {digest})
+        if foreign:
+            raise StudyError(
+                f"{self.tasks_dir}: holds results of configuration {', '.join(foreign)} (and there is no "
+                f"study.json), but the current configuration is {digest}; refusing to mix them. Use another "
+                "study name (study.toml 'name' or --out) or remove the directory.")
+
+    def bind(self, config: ResolvedConfig, *, samples_sha256: str | None = None) -> None:
+        """Record the configuration (and the samples' digest), or refuse if the directory holds
+        another one's results; then remove the temporary files of dead writers."""
         with self.lock():
             self.ensure_writable()
+            self.check_identity(config, samples_sha256=samples_sha256)
+            stored = self.read_manifest() if self.manifest.exists() else {
+                "config_hash": config.hash(), "config": config.as_dict()}
+            if samples_sha256 and not stored.get("samples_sha256"):
+                stored["samples_sha256"] = samples_sha256
+            body = json.dumps(stored, indent=2).encode()
+            if not self.manifest.exists() or self.manifest.read_bytes() != body:
+                atomic_write_bytes(self.manifest, body)
             # Under the lock no other writer is active: every temporary file is a dead writer's.
             for stale in self.root.rglob(".*.tmp"):
                 stale.unlink(missing_ok=True)
-            digest = config.hash()
-            if self.manifest.exists():
-                stored = self.read_manifest()
-                if stored.get("config_hash") != digest:
-                    raise StudyError(
-                        f"{self.root}: holds results of configuration {stored.get('config_hash')}, "
-                        f"but the current configuration is {digest}; refusing to mix them. Use another "
-                        "study name (study.toml 'name' or --out) or remove the directory.")
-                return
-            body = {"config_hash": digest, "config": config.as_dict()}
-            atomic_write_bytes(self.manifest, json.dumps(body, indent=2).encode())
 
     def read_manifest(self) -> dict:
         try:
@@ -189,31 +254,107 @@ class StudyStore:
             raise StudyError(f"{self.samples_path}: missing columns {sorted(missing)}")
         return frame
 
-    # tasks
-    def done_task_ids(self) -> set[str]:
-        if not self.tasks_dir.exists():
-            return set()
-        return {p.stem for p in self.tasks_dir.glob("*.parquet")}
+    def verify_samples(self, drawn: pd.DataFrame, seed: int) -> pd.DataFrame:
+        """The stored samples, if they equal ``drawn`` (a fresh draw from the configuration's seed
+        and ranges) value for value; otherwise a one-line error naming the first difference."""
+        stored = self.read_samples()
+        advice = "restore it, or remove it and run 'acstudy sample' to draw it again"
+        if list(stored.columns) != list(drawn.columns) or len(stored) != len(drawn):
+            raise StudyError(f"{self.samples_path}: holds {len(stored)} samples with columns "
+                             f"{list(stored.columns)}, but seed {seed} and the configured ranges give "
+                             f"{len(drawn)} with {list(drawn.columns)}; {advice}")
+        for column in drawn.columns:
+            differs = (stored[column].to_numpy() != drawn[column].to_numpy()).nonzero()[0]
+            if len(differs):
+                i = differs[0]
+                raise StudyError(f"{self.samples_path}: sample {i} has {column} = {stored[column].iloc[i]!r}, "
+                                 f"but seed {seed} and the configured ranges give {drawn[column].iloc[i]!r}; "
+                                 f"{advice}")
+        return stored
 
-    def write_task(self, row: dict, trajectory: pd.DataFrame | None) -> None:
-        """Trajectory first, then the row: a row on disk means the task is complete."""
+    # tasks
+    def write_task(self, row: dict, trajectory: pd.DataFrame | None) -> pd.DataFrame:
+        """Trajectory first, then the row naming the trajectory's SHA-256: a row on disk means the
+        task is complete. Returns the row as written."""
         with self.lock():
+            series = self.timeseries_path(row["scenario"], row["task_id"])
             if trajectory is not None:
-                atomic_write_parquet(self.timeseries_path(row["scenario"], row["task_id"]), trajectory)
-            atomic_write_parquet(self.task_path(row["task_id"]), pd.DataFrame([row]))
+                data = parquet_bytes(trajectory)
+                atomic_write_bytes(series, data)
+                row = {**row, "timeseries_sha256": hashlib.sha256(data).hexdigest()}
+            else:  # a failed task has no trajectory; drop one left by an earlier attempt
+                series.unlink(missing_ok=True)
+                row = {**row, "timeseries_sha256": ""}
+            frame = pd.DataFrame([row])
+            atomic_write_bytes(self.task_path(row["task_id"]), parquet_bytes(frame, with_digest=True))
+            return frame
+
+    def read_task_file(self, path: Path) -> pd.DataFrame:
+        """One task's row, checked: readable, the bytes read are the bytes written (a SHA-256 of
+        its contents in the file's metadata), the columns the store relies on, the task id of its
+        file name, and its trajectory file's SHA-256. Raises InvalidTaskFile saying what is wrong."""
+        try:
+            table = pq.read_table(path)
+        except Exception as exc:  # pyarrow raises several types for a damaged file
+            raise InvalidTaskFile(f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0]})") from exc
+        recorded = (table.schema.metadata or {}).get(ROW_DIGEST_KEY, b"").decode(errors="replace")
+        if recorded != table_sha256(table):
+            raise InvalidTaskFile("its contents differ from what was written (SHA-256 mismatch)"
+                                  if recorded else "it carries no content digest")
+        missing = [c for c in TASK_COLUMNS if c not in table.column_names]
+        if missing or table.num_rows != 1:
+            raise InvalidTaskFile(f"expected one row with columns {list(TASK_COLUMNS)}; "
+                                  f"found {table.num_rows} row(s), missing {missing}")
+        # The digest covers names and values; pandas' own notes in the metadata are not needed.
+        frame = table.replace_schema_metadata(None).to_pandas()
+        row = frame.iloc[0]
+        if row["task_id"] != path.stem:
+            raise InvalidTaskFile(f"holds task {row['task_id']!r}, not {path.stem!r}")
+        if row["timeseries_sha256"]:
+            series = self.timeseries_path(row["scenario"], row["task_id"])
+            try:
+                actual = hashlib.sha256(series.read_bytes()).hexdigest()
+            except OSError as exc:
+                raise InvalidTaskFile(f"its trajectory {series} is unreadable ({exc.strerror})") from exc
+            if actual != row["timeseries_sha256"]:
+                raise InvalidTaskFile(f"its trajectory {series} differs from what was written "
+                                      "(SHA-256 mismatch)")
+        return frame
+
+    def scan_tasks(self, config_hash: str | None = None, task_ids: list[str] | None = None) -> TaskScan:
+        """Check the task files (``task_ids``, or every file): intact rows, and why the others are
+        not. With ``config_hash``, a row of another configuration is not intact either."""
+        if task_ids is None:
+            paths = sorted(self.tasks_dir.glob("*.parquet")) if self.tasks_dir.exists() else []
+        else:
+            paths = [p for p in map(self.task_path, task_ids) if p.exists()]
+        scan = TaskScan({}, {})
+        for path in paths:
+            try:
+                frame = self.read_task_file(path)
+                stored = str(frame["config_hash"].iloc[0])
+                if config_hash is not None and stored != config_hash:
+                    raise InvalidTaskFile(f"holds a result of configuration {stored}, not this study's {config_hash}")
+            except InvalidTaskFile as exc:
+                scan.invalid[path.stem] = str(exc)
+                continue
+            scan.rows[path.stem] = frame
+        return scan
 
     def read_task_rows(self) -> pd.DataFrame:
-        paths = sorted(self.tasks_dir.glob("*.parquet")) if self.tasks_dir.exists() else []
-        if not paths:
-            return pd.DataFrame()
-        return pd.concat([pd.read_parquet(p) for p in paths], ignore_index=True)
+        rows = list(self.scan_tasks().rows.values())
+        return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
-    def consolidate(self) -> pd.DataFrame:
-        rows = self.read_task_rows()
-        if not rows.empty:
+    def consolidate(self, rows: list[pd.DataFrame] | None = None) -> pd.DataFrame:
+        """Write results.parquet from ``rows`` (one-row frames; default: every intact task file)."""
+        if rows is None:
+            frame = self.read_task_rows()
+        else:
+            frame = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+        if not frame.empty:
             with self.lock():
-                atomic_write_parquet(self.results_path, rows)
-        return rows
+                atomic_write_parquet(self.results_path, frame)
+        return frame
 
     def read_results(self) -> pd.DataFrame:
         if self.results_path.exists():

@@ -1,13 +1,17 @@
 """The study directory defends itself: one writer at a time, samples and rows checked against the
 configuration, damaged task files re-run, workers that die with their parent, clean interrupts."""
 
+import json
 import os
+import shutil
+import struct
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
@@ -98,3 +102,145 @@ def test_a_run_started_beside_a_running_one_is_refused_and_the_first_finishes(tm
     rows = pd.read_parquet(out / "results.parquet")
     assert len(rows) == 11 and rows.task_id.is_unique and (rows.status == "ok").all()
     assert len(StudyStore(out).read_run_log()) == 1
+
+
+# --- 1. samples checked against a fresh draw ---------------------------------------------
+
+def edit_k_w(frame):
+    frame.loc[1, "k_w"] += 1.0
+    return frame
+
+
+@pytest.mark.parametrize("edit, fragment", [
+    (edit_k_w, "sample 1 has k_w = "),
+    (lambda f: f.assign(unit_k_tair=f.unit_k_tair[::-1].to_numpy()), "sample 0 has unit_k_tair = "),
+    (lambda f: f.iloc[:1], "holds 1 samples"),
+    (lambda f: f.drop(columns="unit_k_w"), "holds 2 samples with columns"),
+], ids=["k_w", "unit-swapped", "row-dropped", "column-dropped"])
+def test_samples_edited_after_a_kill_are_refused(finished, edit, fragment):
+    cfg, out = finished
+    (out / "tasks" / "clutch-only-relaxed-0001.parquet").unlink()  # the kill: one task still to run
+    samples = pd.read_parquet(out / "samples.parquet")
+    edit(samples).to_parquet(out / "samples.parquet", index=False)
+    before = snapshot(out)
+    for command in ("run", "sample"):
+        result = invoke(command, cfg, out)
+        assert result.exit_code == 2, result.output
+        assert fragment in result.output and "samples.parquet" in result.output
+        assert "acstudy sample" in result.output and len(result.output.strip().splitlines()) == 1
+    assert snapshot(out) == before
+
+
+# --- 2. the study's identity: study.json and the rows ------------------------------------
+
+def other_configuration(cfg: Path, out: Path) -> None:
+    (out / "study.json").unlink()
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 31\n")
+
+
+def other_samples_digest(cfg: Path, out: Path) -> None:
+    manifest = json.loads((out / "study.json").read_text())
+    manifest["samples_sha256"] = "0" * 64
+    (out / "study.json").write_text(json.dumps(manifest, indent=2))
+
+
+@pytest.mark.parametrize("change, fragment", [
+    (other_configuration, "(and there is no study.json)"),
+    (other_samples_digest, "records samples 000000000000"),
+], ids=["no-manifest-other-config", "other-samples-digest"])
+def test_another_identity_is_refused_from_the_rows_or_the_manifest(finished, change, fragment):
+    cfg, out = finished
+    change(cfg, out)
+    before = snapshot(out)
+    for command in ("run", "sample", "study"):
+        result = invoke(command, cfg, out)
+        assert result.exit_code == 2 and "refusing to mix" in result.output and fragment in result.output
+        assert len(result.output.strip().splitlines()) == 1
+    assert snapshot(out) == before
+
+
+def test_a_lost_manifest_is_restored_from_rows_of_the_same_configuration(finished):
+    cfg, out = finished
+    manifest = (out / "study.json").read_bytes()
+    assert "samples_sha256" in json.loads(manifest)
+    tasks = {p.name: p.read_bytes() for p in (out / "tasks").glob("*.parquet")}
+    (out / "study.json").unlink()
+    result = invoke("run", cfg, out, "--workers", "1")
+    assert result.exit_code == 0, result.output
+    assert (out / "study.json").read_bytes() == manifest
+    assert {p.name: p.read_bytes() for p in (out / "tasks").glob("*.parquet")} == tasks
+
+
+# --- 4. damaged task files are reported and run again ------------------------------------
+
+TASK = "clutch-only-relaxed-0001"
+
+
+def task_file(out):
+    return out / "tasks" / f"{TASK}.parquet"
+
+
+def series_file(out):
+    return out / "timeseries" / "scenario=clutch-only" / f"{TASK}.parquet"
+
+
+def truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+
+
+def flip_energy_byte(path: Path) -> None:
+    """Change one byte of the energy value in its data page (pyarrow still reads the file)."""
+    data = bytearray(path.read_bytes())
+    meta = pq.ParquetFile(path).metadata
+    chunk = meta.row_group(0).column(meta.schema.names.index("energy_total_kj"))
+    value = struct.pack("<d", pd.read_parquet(path).energy_total_kj.iloc[0])
+    at = data.index(value, chunk.dictionary_page_offset, chunk.data_page_offset)
+    data[at] ^= 0x01
+    path.write_bytes(bytes(data))
+    assert pd.read_parquet(path).energy_total_kj.iloc[0] != struct.unpack("<d", value)[0]
+
+
+def flip_middle_byte(path: Path) -> None:
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    path.write_bytes(bytes(data))
+
+
+def rewrite_row(out: Path, **changes) -> None:
+    """Replace the task's row by an intact file (right digest) with other contents."""
+    from study.store import parquet_bytes
+    row = StudyStore(out).read_task_file(task_file(out)).iloc[0].to_dict()
+    row.update(changes)
+    row = {k: v for k, v in row.items() if v is not DROP}
+    task_file(out).write_bytes(parquet_bytes(pd.DataFrame([row]), with_digest=True))
+
+
+DROP = object()
+
+
+@pytest.mark.parametrize("damage, fragment", [
+    (lambda out: truncate(task_file(out)), "unreadable"),
+    (lambda out: flip_energy_byte(task_file(out)), "differ from what was written"),
+    (lambda out: shutil.copy(out / "tasks" / "clutch-only-relaxed-0000.parquet", task_file(out)),
+     "holds task 'clutch-only-relaxed-0000'"),
+    (lambda out: rewrite_row(out, config_hash="0123456789abcdef"), "configuration 0123456789abcdef"),
+    (lambda out: rewrite_row(out, status=DROP), "missing ['status']"),
+    (lambda out: task_file(out).write_bytes(pd.read_parquet(task_file(out)).to_parquet()), "no content digest"),
+    (lambda out: truncate(series_file(out)), "its trajectory"),
+    (lambda out: flip_middle_byte(series_file(out)), "its trajectory"),
+    (lambda out: series_file(out).unlink(), "its trajectory"),
+], ids=["truncated", "data-byte", "other-task", "other-config", "missing-column", "no-digest",
+        "series-truncated", "series-byte", "series-missing"])
+def test_a_damaged_task_file_is_reported_and_run_again(finished, damage, fragment):
+    cfg, out = finished
+    original = pd.read_parquet(out / "results.parquet").set_index("task_id")
+    damage(out)
+    result = invoke("run", cfg, out, "--workers", "1")
+    assert result.exit_code == 0, result.output
+    reports = [line for line in result.output.splitlines() if TASK in line]
+    assert len(reports) == 1 and fragment in reports[0] and "running the task again" in reports[0], result.output
+    rows = pd.read_parquet(out / "results.parquet").set_index("task_id")
+    assert len(rows) == 3 and (rows.status == "ok").all()
+    metrics = ["rmse_c", "energy_total_kj", "clutch_changes"]
+    pd.testing.assert_frame_equal(rows.loc[original.index, metrics], original[metrics])
+    assert StudyStore(out).read_task_file(task_file(out)).status.iloc[0] == "ok"  # row and trajectory intact
