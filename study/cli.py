@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import statistics
 import sys
 import time
@@ -318,21 +319,37 @@ def sample(config: ConfigOpt = None, out: OutOpt = None):
     do_sample(resolved, study_store(resolved, out))
 
 
-def do_run(resolved, drive_cycle, store, workers, backend, scheduler) -> int:
+def do_run(resolved, drive_cycle, store, workers, backend, scheduler, retry_failed=False) -> int:
     from study.run import run_study
     from study.store import StudyError
+    received = []
+
+    def interrupt(signum, frame):
+        if not received:  # the first signal stops the run; later ones wait for its clean end
+            received.append(signum)
+            raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     started = time.perf_counter()
     try:
         rows = run_study(resolved, drive_cycle, store, workers=workers, backend=backend.value,
-                         scheduler=scheduler)
+                         scheduler=scheduler, retry_failed=retry_failed)
     except StudyError as exc:
         fail(str(exc))
+    except KeyboardInterrupt as exc:  # StudyInterrupted says how far it got
+        fail(str(exc) or f"{store.root}: interrupted; finished tasks are kept, run 'acstudy run' again to resume",
+             code=128 + (received[0] if received else signal.SIGINT))
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     failed = rows[rows.status != "ok"] if not rows.empty else rows
     ok = len(rows) - len(failed)
     typer.echo(f"{store.root}: {ok} tasks ok, {len(failed)} failed "
                f"({time.perf_counter() - started:.1f} s this run)")
     for r in failed.itertuples():
         typer.echo(f"  failed {r.task_id}: {r.error}", err=True)
+    if len(failed):
+        typer.echo(f"run 'acstudy run --retry-failed' to run the {len(failed)} failed task(s) again", err=True)
     return 1 if len(failed) else 0
 
 
@@ -343,12 +360,17 @@ def run(
     out: OutOpt = None,
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="joblib workers (default from study.toml)")] = None,
     backend: Annotated[Backend, typer.Option(help="loky (local processes) or dask (an existing cluster)")] = Backend.loky,
-    scheduler: Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://10.0.0.5:8786")] = None,
+    scheduler: Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (with --backend dask)")] = None,
+    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="also run the tasks that failed before")] = False,
 ):
     """Run every sample x scenario as a closed loop; resumes a killed study where it stopped."""
+    if scheduler is not None and backend != Backend.dask:
+        fail("--scheduler: only used with --backend dask; add --backend dask or drop --scheduler")
+    if backend == Backend.dask and scheduler is None:
+        fail("--backend dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
     resolved, drive_cycle = load_inputs(config, cycle)
     code = do_run(resolved, drive_cycle, study_store(resolved, out), workers or resolved.study.workers,
-                  backend, scheduler)
+                  backend, scheduler, retry_failed)
     raise typer.Exit(code)
 
 

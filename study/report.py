@@ -79,7 +79,8 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
     failed = rows[rows.status != "ok"].copy()
     base = ok[ok.scenario == "baseline"]
     if base.empty:
-        raise StudyError(f"{store.root}: the baseline task has not finished; run 'acstudy run'")
+        raise StudyError(f"{store.root}: the baseline task has not finished; run 'acstudy run' "
+                         "(with --retry-failed if it failed)")
     baseline = base.iloc[0]
     mpc = ok[ok.scenario != "baseline"].copy()
     pts = mpc[list(OBJECTIVES)].to_numpy()

@@ -10,22 +10,20 @@ import os
 import socket
 import time
 import traceback
-from contextlib import contextmanager
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import pandas as pd
-from joblib import Parallel, delayed, parallel_config
 
 from plant.drive_cycle import DriveCycle
 from study.config import ResolvedConfig
+from study.executors import dask_client, dask_results, local_results
 from study.runner import run_one
 from study.sampling import draw_samples
 from study.simulation import metrics
 from study.store import StudyError, StudyStore, samples_sha256
 
 BASELINE_TASK = "baseline"
-#: Seconds to wait for a Dask scheduler before giving up.
-SCHEDULER_TIMEOUT_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -73,25 +71,6 @@ def execute_task(config: ResolvedConfig, cycle: DriveCycle, task: Task, config_h
     return row, frame
 
 
-@contextmanager
-def dask_backend(address: str):
-    """joblib's dask backend on an existing cluster; fails fast if it cannot be reached."""
-    try:
-        from distributed import Client
-    except ImportError as exc:  # pragma: no cover - distributed is a core dependency
-        raise StudyError("the dask backend needs the 'distributed' package") from exc
-    try:
-        client = Client(address, timeout=SCHEDULER_TIMEOUT_S, set_as_default=False)
-    except (OSError, TimeoutError) as exc:
-        raise StudyError(f"cannot reach the Dask scheduler at {address} within "
-                         f"{SCHEDULER_TIMEOUT_S:.0f} s ({exc})") from exc
-    try:
-        with parallel_config(backend="dask", scheduler_host=address):
-            yield client
-    finally:
-        client.close()
-
-
 class Progress:
     """Completed / failed counts and an ETA on stderr (a live line on a terminal)."""
 
@@ -129,17 +108,24 @@ class Progress:
             self.stream.flush()
 
 
+class StudyInterrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C or SIGTERM after writing every finished task and results.parquet."""
+
+
 def run_study(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *, workers: int,
-              backend: str = "loky", scheduler: str | None = None, stream=None) -> pd.DataFrame:
-    """Run every pending task, writing each result as it finishes; returns all result rows.
-    Holds the study directory's lock throughout (a second writer is refused)."""
+              backend: str = "loky", scheduler: str | None = None, stream=None,
+              retry_failed: bool = False) -> pd.DataFrame:
+    """Run every pending task (missing or damaged; with ``retry_failed`` also the failed ones),
+    writing each result as it finishes; returns all result rows. Holds the study directory's
+    lock throughout (a second writer is refused). A KeyboardInterrupt stops the workers, keeps
+    what finished and raises StudyInterrupted."""
     with store.lock("run"):
         return _run_pending(config, cycle, store, workers=workers, backend=backend,
-                            scheduler=scheduler, stream=stream)
+                            scheduler=scheduler, stream=stream, retry_failed=retry_failed)
 
 
 def _run_pending(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *, workers: int,
-                 backend: str, scheduler: str | None, stream) -> pd.DataFrame:
+                 backend: str, scheduler: str | None, stream, retry_failed: bool) -> pd.DataFrame:
     import sys
     stream = stream or sys.stderr
     digest = config.hash()
@@ -151,28 +137,32 @@ def _run_pending(config: ResolvedConfig, cycle: DriveCycle, store: StudyStore, *
     scan = store.scan_tasks(digest, [t.task_id for t in tasks])
     for task_id, reason in sorted(scan.invalid.items()):
         stream.write(f"{store.task_path(task_id)}: {reason}; running the task again\n")
-    finished = dict(scan.rows)
+    finished = {task_id: row for task_id, row in scan.rows.items()
+                if not (retry_failed and row["status"].iloc[0] != "ok")}
     pending = [t for t in tasks if t.task_id not in finished]
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
     started = time.perf_counter()
+    interrupted = False
     if pending:
-        calls = (delayed(execute_task)(config, cycle, t, digest) for t in pending)
-        if backend == "dask":
-            if not scheduler:
-                raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
-            with dask_backend(scheduler):
-                for row, frame in Parallel(n_jobs=-1, return_as="generator_unordered")(calls):
+        jobs = [(config, cycle, t, digest) for t in pending]
+        if backend == "dask" and not scheduler:
+            raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
+        try:
+            with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
+                results = (dask_results(client, execute_task, jobs) if backend == "dask"
+                           else local_results(execute_task, jobs, workers))
+                for row, frame in results:
                     finished[row["task_id"]] = store.write_task(row, frame)
                     progress.update(row["status"] == "ok")
-        else:
-            parallel = Parallel(n_jobs=workers, backend="loky" if workers > 1 else "sequential",
-                                return_as="generator_unordered", batch_size=1)
-            for row, frame in parallel(calls):
-                finished[row["task_id"]] = store.write_task(row, frame)
-                progress.update(row["status"] == "ok")
+        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line
+            interrupted = True
     progress.close()
     rows = store.consolidate([finished[t.task_id] for t in tasks if t.task_id in finished])
     store.log_run({"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_time_s": time.perf_counter() - started,
-                   "tasks_run": len(pending), "failed": progress.failed, "workers": workers if backend != "dask" else None,
-                   "backend": backend, "scheduler": scheduler})
+                   "tasks_run": progress.done - progress.started_with, "failed": progress.failed,
+                   "workers": workers if backend != "dask" else None, "backend": backend,
+                   "scheduler": scheduler, "interrupted": interrupted})
+    if interrupted:
+        raise StudyInterrupted(f"{store.root}: interrupted with {len(finished)} of {len(tasks)} tasks done "
+                               "and kept; run 'acstudy run' again to resume")
     return rows

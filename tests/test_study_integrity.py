@@ -3,10 +3,13 @@ configuration, damaged task files re-run, workers that die with their parent, cl
 
 import json
 import os
+import random
 import shutil
+import signal
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -244,3 +247,141 @@ def test_a_damaged_task_file_is_reported_and_run_again(finished, damage, fragmen
     metrics = ["rmse_c", "energy_total_kj", "clutch_changes"]
     pd.testing.assert_frame_equal(rows.loc[original.index, metrics], original[metrics])
     assert StudyStore(out).read_task_file(task_file(out)).status.iloc[0] == "ok"  # row and trajectory intact
+
+
+# --- 5 and 8. killed or interrupted runs: no surviving workers, a clean interrupt ----------
+
+def session_members(session: int) -> list[int]:
+    """Live processes of a session, from /proc (zombies hold nothing and are left out)."""
+    members = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[3]) == session and fields[0] != "Z":
+            members.append(int(stat.parent.name))
+    return members
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
+def test_a_killed_run_leaves_no_workers_and_an_interrupted_one_ends_cleanly(tmp_path, sig):
+    cfg = study_config(tmp_path, n_samples=8, run_length=596)
+    out = tmp_path / "signalled"
+    assert invoke("sample", cfg, out).exit_code == 0
+    proc = start_run(cfg, out, "--workers", "2")
+    try:
+        wait_for_tasks(out, 1, proc)
+        time.sleep(random.uniform(0.0, 0.3))  # somewhere while tasks are running
+        os.kill(proc.pid, sig)                # the parent only: its workers must follow by themselves
+        _, err = proc.communicate(timeout=30)
+        deadline = time.time() + 5
+        while session_members(proc.pid) and time.time() < deadline:
+            time.sleep(0.1)
+        assert session_members(proc.pid) == [], "workers outlived their parent"
+    finally:
+        for pid in session_members(proc.pid):
+            os.kill(pid, signal.SIGKILL)
+    if sig == signal.SIGKILL:
+        return
+    assert proc.returncode == 128 + sig, err
+    last = err.strip().splitlines()[-1]
+    assert "interrupted with" in last and "run 'acstudy run' again to resume" in last
+    assert sum("error:" in line for line in err.splitlines()) == 1 and "Traceback" not in err
+    store = StudyStore(out)
+    scan = store.scan_tasks()
+    assert scan.invalid == {} and 1 <= len(scan.rows) < 9
+    assert sorted(pd.read_parquet(out / "results.parquet").task_id) == sorted(scan.rows)
+    assert store.read_run_log()[-1]["interrupted"] is True
+
+
+# --- 6. failed tasks run again on request -----------------------------------------------
+
+def test_retry_failed_runs_the_failed_tasks_again(finished, monkeypatch):
+    import study.run as run_module
+    cfg, out = finished
+    real = run_module.run_one
+
+    def broken(config, cycle, controller, clutch="relaxed", weights=None):
+        raise RuntimeError("synthetic plant failure")
+
+    for path in (out / "tasks").glob("clutch-only-*.parquet"):
+        path.unlink()
+    monkeypatch.setattr(run_module, "run_one", broken)
+    result = invoke("run", cfg, out, "--workers", "1")
+    assert result.exit_code == 1 and "run 'acstudy run --retry-failed' to run the 2 failed task(s) again" in result.output
+    monkeypatch.setattr(run_module, "run_one", real)
+    failed_rows = {p.name: p.read_bytes() for p in (out / "tasks").glob("clutch-only-*.parquet")}
+    assert invoke("run", cfg, out, "--workers", "1").exit_code == 1  # without the flag: kept as failed
+    assert {p.name: p.read_bytes() for p in (out / "tasks").glob("clutch-only-*.parquet")} == failed_rows
+    result = invoke("run", cfg, out, "--workers", "1", "--retry-failed")
+    assert result.exit_code == 0, result.output
+    rows = pd.read_parquet(out / "results.parquet")
+    assert len(rows) == 3 and (rows.status == "ok").all()
+
+
+# --- 7. Dask: tasks on the cluster, every scheduler failure one line -----------------------
+
+def test_a_one_thread_cluster_runs_every_task_on_its_worker(finished):
+    distributed = pytest.importorskip("distributed")
+    cfg, out = finished
+    shutil.rmtree(out / "tasks")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        result = invoke("run", cfg, out, "--backend", "dask", "--scheduler", cluster.scheduler_address)
+    assert result.exit_code == 0, result.output
+    rows = pd.read_parquet(out / "results.parquet")
+    assert len(rows) == 3 and (rows.status == "ok").all()
+    assert os.getpid() not in set(rows.pid)  # not joblib's sequential fallback in this process
+
+
+@pytest.mark.parametrize("args, fragment, within_s", [
+    (["--backend", "dask", "--scheduler", "garbage://x"], "not a Dask scheduler address", 1.0),
+    (["--backend", "dask", "--scheduler", "127.0.0.1:notaport"], "not a Dask scheduler address", 1.0),
+    (["--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler", 6.5),
+    (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler: only used with --backend dask", 1.0),
+    (["--backend", "dask"], "--backend dask needs --scheduler", 1.0),
+], ids=["scheme", "port", "unreachable", "no-backend", "no-scheduler"])
+def test_a_bad_scheduler_is_one_line_exit_2_in_time(finished, args, fragment, within_s):
+    cfg, out = finished
+    (out / "tasks" / "baseline.parquet").unlink()  # something to run
+    before = snapshot(out)
+    started = time.time()
+    result = invoke("run", cfg, out, *args)
+    assert time.time() - started < within_s
+    assert result.exit_code == 2 and fragment in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1
+    assert snapshot(out) == before
+
+
+def test_a_scheduler_without_workers_or_one_that_dies_is_one_line_exit_2(finished):
+    distributed = pytest.importorskip("distributed")
+    cfg, out = finished
+    (out / "tasks" / "baseline.parquet").unlink()
+    with distributed.LocalCluster(n_workers=0, processes=False, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        started = time.time()
+        result = invoke("run", cfg, out, "--backend", "dask", "--scheduler", cluster.scheduler_address)
+    assert time.time() - started < 7.0
+    assert result.exit_code == 2 and "has no workers" in result.output, result.output
+    assert len(result.output.strip().splitlines()) == 1
+    # A scheduler that dies mid-run.
+    cfg = study_config(out.parent, n_samples=8, run_length=596, name="long")
+    out = out.parent / "long-study"
+    assert invoke("sample", cfg, out).exit_code == 0
+    cluster = distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None)
+
+    def kill_scheduler_after_first_task():
+        while not list((out / "tasks").glob("*.parquet")):
+            time.sleep(0.02)
+        cluster.close()
+
+    killer = threading.Thread(target=kill_scheduler_after_first_task)
+    killer.start()
+    result = invoke("run", cfg, out, "--backend", "dask", "--scheduler", cluster.scheduler_address)
+    killer.join()
+    assert result.exit_code == 2 and "lost the Dask scheduler" in result.output, result.output
+    assert "run again to resume" in result.output
+    scan = StudyStore(out).scan_tasks()
+    assert scan.invalid == {} and 1 <= len(scan.rows) < 9

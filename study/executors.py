@@ -1,0 +1,106 @@
+"""Where the study's tasks run: here (one worker), in local worker processes (loky), or on an
+existing Dask cluster. Each runner takes a function and its argument tuples and yields the results
+as they finish, in any order.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from concurrent.futures import CancelledError
+from contextlib import contextmanager
+from typing import Callable, Iterator
+
+from study.store import StudyError
+
+#: Seconds to wait for a Dask scheduler to answer, and then for a worker to join it.
+SCHEDULER_TIMEOUT_S = 5.0
+#: How often a local worker checks that the process that started it is still alive [s].
+PARENT_POLL_S = 0.2
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """Worker initializer: end this worker soon after its parent dies, however it died.
+
+    loky's workers otherwise wait for work from a dead parent for minutes (SIGKILL gives the
+    parent no chance to stop them). A daemon thread watches for the kernel re-parenting us.
+    """
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+def local_results(fn: Callable, jobs: list[tuple], workers: int) -> Iterator:
+    """``fn(*args)`` for each job: in this process with one worker, else in loky processes
+    that die with this one. Closing the iterator early stops the workers."""
+    if workers == 1:
+        for args in jobs:
+            yield fn(*args)
+        return
+    from joblib import Parallel, delayed
+    parallel = Parallel(n_jobs=workers, backend="loky", return_as="generator_unordered", batch_size=1,
+                        initializer=_exit_with_parent, initargs=(os.getpid(),))
+    results = parallel(delayed(fn)(*args) for args in jobs)
+    try:
+        yield from results
+    finally:
+        results.close()  # joblib aborts the remaining tasks and terminates the workers
+
+
+def check_scheduler_address(address: str) -> None:
+    """A one-line error unless ``address`` is a Dask scheduler address with a host and port."""
+    from distributed.comm.addressing import get_address_host_port
+    try:
+        host, port = get_address_host_port(address)
+        if not host or not 0 < port < 65536:
+            raise ValueError("expected a host and a port in 1-65535")
+    except ValueError as exc:
+        raise StudyError(f"--scheduler {address!r}: not a Dask scheduler address ({exc}); "
+                         "expected e.g. tcp://10.0.0.5:8786") from None
+
+
+@contextmanager
+def dask_client(address: str):
+    """A client of the scheduler at ``address`` that has at least one worker; every failure is
+    one StudyError within SCHEDULER_TIMEOUT_S (distributed's own log would repeat it as tracebacks,
+    so it is quiet while the client lives)."""
+    check_scheduler_address(address)
+    from distributed import Client
+    log = logging.getLogger("distributed")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
+    try:
+        try:
+            client = Client(address, timeout=SCHEDULER_TIMEOUT_S, set_as_default=False)
+        except (OSError, TimeoutError) as exc:
+            raise StudyError(f"cannot reach the Dask scheduler at {address} within "
+                             f"{SCHEDULER_TIMEOUT_S:.0f} s ({exc})") from None
+        try:
+            try:
+                client.wait_for_workers(1, timeout=SCHEDULER_TIMEOUT_S)
+            except TimeoutError:
+                raise StudyError(f"the Dask scheduler at {address} has no workers (none joined within "
+                                 f"{SCHEDULER_TIMEOUT_S:.0f} s); start one with 'dask worker {address}'") from None
+            yield client
+        finally:
+            client.close(timeout=SCHEDULER_TIMEOUT_S)
+    finally:
+        log.setLevel(level)
+
+
+def dask_results(client, fn: Callable, jobs: list[tuple]) -> Iterator:
+    """``fn(*args)`` for each job on the cluster's workers (never in this process)."""
+    from distributed import as_completed
+    futures = [client.submit(fn, *args, pure=False) for args in jobs]
+    try:
+        for future in as_completed(futures, loop=client.loop):
+            yield future.result()
+    except (CancelledError, OSError) as exc:  # the scheduler went away: futures are cancelled
+        reason = str(exc).splitlines()[0]
+        raise StudyError(f"lost the Dask scheduler at {client.scheduler.address} ({reason}); finished "
+                         "tasks are kept, run again to resume") from None
