@@ -368,6 +368,13 @@ def run(
         fail("--scheduler: only used with --backend dask; add --backend dask or drop --scheduler")
     if backend == Backend.dask and scheduler is None:
         fail("--backend dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
+    if backend == Backend.dask:
+        from study.executors import check_scheduler_address
+        from study.store import StudyError
+        try:
+            check_scheduler_address(scheduler)
+        except StudyError as exc:
+            fail(str(exc))
     resolved, drive_cycle = load_inputs(config, cycle)
     code = do_run(resolved, drive_cycle, study_store(resolved, out), workers or resolved.study.workers,
                   backend, scheduler, retry_failed)
