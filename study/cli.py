@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import statistics
 import sys
 import time
@@ -353,21 +354,22 @@ def study_store(resolved, out: Optional[Path]):
 
 def do_sample(resolved, store) -> None:
     from study.sampling import draw_samples
-    from study.store import StudyError
+    from study.store import StudyError, samples_sha256
+    sampling = resolved.study.sampling
+    samples = draw_samples(sampling)
     try:
-        store.bind(resolved)
-        samples = draw_samples(resolved.study.sampling)
-        if store.samples_path.exists():
-            existing = store.read_samples()
-            if existing.equals(samples):
+        with store.lock("sample"):
+            store.check_identity(resolved)
+            if store.samples_path.exists():
+                store.verify_samples(samples, sampling.seed)
+            store.bind(resolved, samples_sha256=samples_sha256(samples))
+            if store.samples_path.exists():
                 typer.echo(f"{store.samples_path}: {len(samples)} samples already drawn (same seed)")
                 return
-            fail(f"{store.samples_path}: holds different samples; refusing to overwrite them")
-        store.write_samples(samples)
+            store.write_samples(samples)
     except StudyError as exc:
         fail(str(exc))
-    typer.echo(f"wrote {len(samples)} LHS samples to {store.samples_path} "
-               f"(seed {resolved.study.sampling.seed})")
+    typer.echo(f"wrote {len(samples)} LHS samples to {store.samples_path} (seed {sampling.seed})")
 
 
 @app.command()
@@ -378,21 +380,37 @@ def sample(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt =
     do_sample(resolved, study_store(resolved, out))
 
 
-def do_run(resolved, store, workers, backend, scheduler) -> int:
+def do_run(resolved, store, workers, backend, scheduler, retry_failed=False) -> int:
     from study.run import run_study
     from study.store import StudyError
+    received = []
+
+    def interrupt(signum, frame):
+        if not received:  # the first signal stops the run; later ones wait for its clean end
+            received.append(signum)
+            raise KeyboardInterrupt
+
+    previous = {sig: signal.signal(sig, interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
     started = time.perf_counter()
     try:
         rows = run_study(resolved, store, workers=workers, backend=backend.value,
-                         scheduler=scheduler)
+                         scheduler=scheduler, retry_failed=retry_failed)
     except StudyError as exc:
         fail(str(exc))
+    except KeyboardInterrupt as exc:  # StudyInterrupted says how far it got
+        fail(str(exc) or f"{store.root}: interrupted; finished tasks are kept, run 'acstudy run' again to resume",
+             code=128 + (received[0] if received else signal.SIGINT))
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     failed = rows[rows.status != "ok"] if not rows.empty else rows
     ok = len(rows) - len(failed)
     typer.echo(f"{store.root}: {ok} tasks ok, {len(failed)} failed "
                f"({time.perf_counter() - started:.1f} s this run)")
     for r in failed.itertuples():
         typer.echo(f"  failed {r.task_id}: {r.error}", err=True)
+    if len(failed):
+        typer.echo(f"run 'acstudy run --retry-failed' to run the {len(failed)} failed task(s) again", err=True)
     return 1 if len(failed) else 0
 
 
@@ -404,12 +422,24 @@ def run(
     out: OutOpt = None,
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="joblib workers (default from study.toml)")] = None,
     backend: Annotated[Backend, typer.Option(help="loky (local processes) or dask (an existing cluster)")] = Backend.loky,
-    scheduler: Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://10.0.0.5:8786")] = None,
+    scheduler: Annotated[Optional[str], typer.Option(help="Dask scheduler address, e.g. tcp://10.0.0.5:8786 (with --backend dask)")] = None,
+    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="also run the tasks that failed before")] = False,
 ):
     """Run every task of the study as a closed loop; resumes a killed study where it stopped."""
+    if scheduler is not None and backend != Backend.dask:
+        fail("--scheduler: only used with --backend dask; add --backend dask or drop --scheduler")
+    if backend == Backend.dask and scheduler is None:
+        fail("--backend dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
+    if backend == Backend.dask:
+        from study.executors import check_scheduler_address
+        from study.store import StudyError
+        try:
+            check_scheduler_address(scheduler)
+        except StudyError as exc:
+            fail(str(exc))
     resolved = load_inputs(config, preset, cycle)
     code = do_run(resolved, study_store(resolved, out), workers or resolved.study.workers,
-                  backend, scheduler)
+                  backend, scheduler, retry_failed)
     raise typer.Exit(code)
 
 
@@ -419,7 +449,8 @@ def do_report(resolved, store) -> None:
     import pandas as pd
     started = time.perf_counter()
     try:
-        path, tables, data = write_report(resolved, store)
+        with store.lock("report"):
+            path, tables, data = write_report(resolved, store)
     except StudyError as exc:
         fail(str(exc))
     from study.findings import summary_sentences
@@ -458,11 +489,16 @@ def study(
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="parallel simulations (default from study.toml)")] = None,
 ):
     """The main job: sample, run and report the default study into outputs/<name>/."""
+    from study.store import StudyError
     resolved = load_inputs(config, preset, cycle)
     store = study_store(resolved, out)
-    do_sample(resolved, store)
-    code = do_run(resolved, store, workers or resolved.study.workers, Backend.loky, None)
-    do_report(resolved, store)
+    try:
+        with store.lock("study"):  # one lock over all three steps: no writer slips in between
+            do_sample(resolved, store)
+            code = do_run(resolved, store, workers or resolved.study.workers, Backend.loky, None)
+            do_report(resolved, store)
+    except StudyError as exc:
+        fail(str(exc))
     raise typer.Exit(code)
 
 

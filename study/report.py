@@ -288,7 +288,7 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
     if data.missing or len(data.failed):
         parts.append(f"<p class='warn'>Partial study: {len(data.missing)} of {s['tasks']} planned tasks have not run "
                      f"({esc(', '.join(data.missing[:8]))}{' …' if len(data.missing) > 8 else ''}) and "
-                     f"{len(data.failed)} failed. Run 'acstudy run' to complete it.</p>")
+                     f"{len(data.failed)} failed. Run 'acstudy run' to complete it ('acstudy run --retry-failed' runs the failed ones again).</p>")
     for preset, found in data.findings.items():
         if found.baseline is None:
             continue
