@@ -18,7 +18,7 @@ from plant.drive_cycle import BUNDLED_CYCLES, DriveCycleError
 from plant.presets import PRESETS
 from plant.vehicle import NonPhysicalStateError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Design and tune model predictive control of a vehicle A/C.")
 
 #: Exit code for bad input (configuration, cycle, samples, arguments).

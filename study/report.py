@@ -1,5 +1,7 @@
-"""The study report: one self-contained HTML file (plotly.js embedded once, opens offline), with
-the same tables printed to the terminal and written as CSV beside it.
+"""The study report: ``report.html`` and ``figure4.html``, both loading plotly.js from one
+``plotly.min.js`` written beside them (the folder opens offline), with the same tables printed
+to the terminal and written as CSV beside it (machine-readable column names; the HTML shows
+each column's label and unit from :mod:`study.schema`).
 
 Order: the findings in a paragraph; the best energy each controller family reaches at equal
 comfort; the run summary (and what is missing while a study is partial); Table 1 (each preset's
@@ -22,14 +24,10 @@ from study.config import ResolvedConfig
 from study.findings import (COMFORT_BUDGETS_K, FAMILY_ORDER, RMSE_KINDS, USABLE_RMSE_FACTOR,
                             PresetFindings, objectives, preset_findings, summary_sentences)
 from study.paper import BASELINE, fuel_with_ac_l_per_100km
-from study.plots import timeseries_figure
-from study.schema import heading
+from study.plots import FAMILY_COLORS, figure4, timeseries_figure
+from study.schema import column, heading
 from study.store import StudyError, StudyStore
 
-#: One colour per controller family, the same in every figure.
-FAMILY_COLORS = {"baseline": "#222222", "thermostat": "#2ca02c", "setpoint": "#ff7f0e",
-                 "clutch-only": "#1f77b4", "clutch-only (exact)": "#0b3d6b",
-                 "full": "#d62728", "full (exact)": "#7a1010"}
 #: POIs whose time series the paper shows (Figures 5 and 6).
 TIMESERIES_POIS = (2, 4)
 
@@ -63,91 +61,7 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
     return ReportData(findings, failed, missing, summary)
 
 
-# --- figures -----------------------------------------------------------------------------
-
-def _hover(df: pd.DataFrame) -> list[str]:
-    out = []
-    for r in df.itertuples():
-        params = ", ".join(f"{k} {getattr(r, k):.2f}" for k in ("k_tair", "k_w", "k_dpic", "upper_band_k",
-                                                                 "lower_band_k", "setpoint_offset_k")
-                           if pd.notna(getattr(r, k, float("nan"))))
-        out.append(f"{r.task_id}<br>{params}<br>RMSE {r.rmse_c:.2f} °C (settled {r.rmse_settled_c:.2f}), "
-                   f"W_T {r.energy_total_kj:.0f} kJ, n {r.clutch_changes_per_min:.2f}/min")
-    return out
-
-
-#: Marker tiers: on the joint front, on the own family's front only, on neither.
-TIER_STYLE = {
-    "joint": {"label": " — joint front", "size": 9, "symbol": "diamond", "opacity": 1.0, "line": 1},
-    "family": {"label": " — own front", "size": 8, "symbol": "circle-open", "opacity": 1.0, "line": 2},
-    "none": {"label": "", "size": 6, "symbol": "circle", "opacity": 0.35, "line": 0},
-}
-
-
-def _tiers(group: pd.DataFrame, kind: str):
-    joint = group[f"pareto_joint_{kind}"].astype(bool)
-    own = group[f"pareto_family_{kind}"].astype(bool) & ~joint
-    for tier, mask in (("none", ~joint & ~own), ("family", own), ("joint", joint)):
-        if mask.any():
-            yield tier, group[mask]
-
-
-def _families(runs: pd.DataFrame):
-    for family in FAMILY_ORDER:
-        group = runs[runs.family == family]
-        if len(group) and family != "baseline":
-            yield family, group
-
-
-def figure4(found: PresetFindings, kind: str = "whole") -> list[tuple[str, go.Figure]]:
-    """Figure 4 (a) 3-D and (b)-(d) projections over the ``kind`` RMSE, every family, fronts."""
-    rmse, energy, clutch = objectives(kind)
-    pairs = [("b", energy, rmse), ("c", clutch, energy), ("d", clutch, rmse)]
-    runs, b = found.runs, found.baseline
-    out = []
-    fig = go.Figure()
-    for family, group in _families(runs):
-        color = FAMILY_COLORS[family]
-        for tier, g in _tiers(group, kind):
-            style = TIER_STYLE[tier]
-            marker_color = "white" if style["symbol"].endswith("open") else color
-            fig.add_trace(go.Scatter3d(
-                x=g[clutch], y=g[energy], z=g[rmse], mode="markers", name=f"{family}{style['label']}",
-                legendgroup=family, text=_hover(g), hoverinfo="text",
-                marker=dict(size=style["size"] * 0.6, color=color if tier != "family" else marker_color,
-                            symbol=style["symbol"], opacity=style["opacity"],
-                            line=dict(width=style["line"], color=color))))
-    fig.add_trace(go.Scatter3d(x=[b[clutch]], y=[b[energy]], z=[b[rmse]], mode="markers", name="baseline",
-                               marker=dict(size=7, color=FAMILY_COLORS["baseline"], symbol="x")))
-    fig.update_layout(title=f"Figure 4(a), preset {found.preset}: every run in the space of the three metrics",
-                      scene=dict(xaxis_title=heading(clutch), yaxis_title=heading(energy), zaxis_title=heading(rmse),
-                                 domain=dict(y=[0.08, 1.0])),
-                      height=680, margin=dict(l=0, r=0, t=50, b=60), template="plotly_white")
-    out.append((f"{found.preset}-figure-4a-{kind}", fig))
-    for tag, x, y in pairs:
-        fig = go.Figure()
-        for family, group in _families(runs):
-            color = FAMILY_COLORS[family]
-            for tier, g in _tiers(group, kind):
-                style = TIER_STYLE[tier]
-                fig.add_trace(go.Scatter(
-                    x=g[x], y=g[y], mode="markers", text=_hover(g), hoverinfo="text", legendgroup=family,
-                    name=f"{family}{style['label']}",
-                    marker=dict(size=style["size"], color=color, symbol=style["symbol"],
-                                opacity=style["opacity"], line=dict(width=style["line"], color=color))))
-        fig.add_trace(go.Scatter(x=[b[x]], y=[b[y]], mode="markers", name="baseline",
-                                 marker=dict(size=12, color=FAMILY_COLORS["baseline"], symbol="x")))
-        fig.update_layout(title=f"Figure 4({tag}), preset {found.preset}: {heading(y)} vs {heading(x)}",
-                          xaxis_title=heading(x), yaxis_title=heading(y), height=480, template="plotly_white")
-        if rmse in (x, y):  # zoom on the usable region; the axis still pans to the rest
-            top = USABLE_RMSE_FACTOR * float(b[rmse]) + 1.0
-            usable = runs[runs[rmse] <= top]
-            low = float(usable[rmse].min()) if len(usable) else 0.0
-            axis = dict(range=[max(low - 0.2, 0.0), top])
-            fig.update_xaxes(**axis) if x == rmse else fig.update_yaxes(**axis)
-        out.append((f"{found.preset}-figure-4{tag}-{kind}", fig))
-    return out
-
+# --- figures ---------------------------------------------------------------------------
 
 def poi_timeseries(found: PresetFindings, store: StudyStore, reference_c: float) -> list[tuple[str, go.Figure]]:
     figures = []
@@ -253,20 +167,58 @@ def fuel_table(data: ReportData) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _html_table(frame: pd.DataFrame, headings: bool = True) -> str:
-    shown = frame.rename(columns=heading) if headings else frame
-    return shown.to_html(index=False, na_rep="–", float_format=lambda v: f"{v:.2f}", classes="t", border=0)
+def table1_by_metric(frame: pd.DataFrame) -> pd.DataFrame:
+    """Table 1 turned to metrics x models (a column per model fits any width), each value
+    formatted by its metric's declaration."""
+    models = frame.set_index("model")
+    shown = {"metric": [heading(name) for name in models.columns]}
+    for model, row in models.iterrows():
+        shown[model] = [column(name).format(value) for name, value in row.items()]
+    return pd.DataFrame(shown)
+
+
+#: Cell classes of columns whose values must not wrap.
+NO_WRAP = {"task_id": "id", "scenario": "name", "family": "name"}
+
+
+def _cell(name: str, value) -> str:
+    declared = column(name)
+    if pd.api.types.is_scalar(value) and pd.isna(value):
+        return declared.missing if declared else "–"
+    if declared is not None:
+        return declared.format(value)
+    return f"{value:.2f}" if isinstance(value, float) else str(value)
+
+
+def _html_table(frame: pd.DataFrame) -> str:
+    """A table whose headings (label [unit]) and number formats come from :mod:`study.schema`;
+    task ids and names never wrap (a task id over three lines is unreadable)."""
+    esc = html.escape
+    names = [str(n) for n in frame.columns]
+    head = "".join(f"<th>{esc(heading(n))}</th>" for n in names)
+    body = []
+    for values in frame.itertuples(index=False):
+        cells = "".join(f"<td class='{NO_WRAP.get(n, '')}'>{esc(_cell(n, v))}</td>" for n, v in zip(names, values))
+        body.append(f"<tr>{cells}</tr>")
+    return f"<table class='t'><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
 
 
 CSS = """body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
-h1{font-size:1.6em}h2{margin-top:2em;border-bottom:1px solid #ddd}table.t{border-collapse:collapse;font-size:.85em}
-table.t td,table.t th{padding:3px 8px;border-bottom:1px solid #eee;text-align:right}
+h1{font-size:1.6em}h2{margin-top:2em;border-bottom:1px solid #ddd}table.t{border-collapse:collapse;font-size:.85em;margin:.5em 0}
+table.t td,table.t th{padding:3px 8px;border-bottom:1px solid #eee;text-align:right;vertical-align:top}
+table.t th{font-weight:600;vertical-align:bottom}table.t td:first-child,table.t th:first-child{text-align:left}
+table.t td.id,table.t td.name{white-space:nowrap}table.t td.id{font-family:ui-monospace,monospace;font-size:.9em}
 .note{color:#555;font-size:.9em}.plot{margin:1em 0}.summary{font-size:1.05em;line-height:1.5}
 .warn{background:#fff4e0;border-left:4px solid #e6a23c;padding:.5em 1em}"""
+#: plotly.js, written once beside the HTML pages, which load it by a relative path (offline).
+PLOTLY_ASSET = "plotly.min.js"
+PLOTLY_SCRIPT = f"<script src='{PLOTLY_ASSET}'></script>"
+PLOT_CONFIG = {"responsive": True}
 
 
 def _plot(name: str, fig: go.Figure) -> str:
-    return f"<div class='plot' id='{name}'>{fig.to_html(full_html=False, include_plotlyjs=False)}</div>"
+    return (f"<div class='plot' id='{name}'>"
+            f"{fig.to_html(full_html=False, include_plotlyjs=False, config=PLOT_CONFIG)}</div>")
 
 
 def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple[str, dict[str, pd.DataFrame]]:
@@ -274,7 +226,7 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
     s = data.summary
     esc = html.escape
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>acstudy report: {esc(config.study.name)}</title>",
-             f"<style>{CSS}</style><script type='text/javascript'>{get_plotlyjs()}</script></head><body>",
+             f"<style>{CSS}</style>{PLOTLY_SCRIPT}</head><body>",
              f"<h1>acstudy study '{esc(config.study.name)}': SLMPC beside its rule-based peers</h1>",
              "<h2>Findings</h2><div class='summary'>"]
     for found in data.findings.values():
@@ -297,7 +249,7 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
                      "controller family reaches within it, its change against the baseline and its clutch "
                      "frequency.</p>")
         for kind, label in (("whole", "whole-cycle RMSE (the paper's)"), ("settled", "settled RMSE")):
-            parts += [f"<h3>{label}</h3>", _html_table(equal_comfort_wide(found, kind), headings=False)]
+            parts += [f"<h3>{label}</h3>", _html_table(equal_comfort_wide(found, kind))]
     parts += ["<h2>Run summary</h2>",
               f"<p>{s['ok']} tasks ok, {s['failed']} failed, {len(data.missing)} not run, of {s['tasks']} planned; "
               f"presets {esc(', '.join(config.study.presets))}; scenarios {esc(s['scenarios'])}; clutch {esc(s['clutch'])}; "
@@ -311,7 +263,7 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
                   f"{log.wall_time_s.sum():.1f} s in all.</p>", _html_table(log)]
     if len(data.failed):
         parts.append(_html_table(data.failed.reindex(columns=["task_id", "error"])))
-    parts += ["<h2>Table 1: baselines</h2>", _html_table(tables["table1"])]
+    parts += ["<h2>Table 1: baselines</h2>", _html_table(table1_by_metric(tables["table1"]))]
     for preset, found in data.findings.items():
         if found.baseline is None:
             continue
@@ -328,13 +280,14 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
                   f"of the box from the origin to the reference point RMSE {ref[0]:.1f} °C, W_T {ref[1]:.1f} kJ (the "
                   f"baseline's), {ref[2]:.1f} clutch changes/min; larger is better. 'front points' counts distinct "
                   "outcomes.</p>",
-                  _html_table(found.hypervolume.assign(hypervolume_share=found.hypervolume.hypervolume_share.map("{:.4f}".format)))]
+                  _html_table(found.hypervolume)]
         if not found.poi.empty:
             tol = config.study.poi_tolerance_per_min
             parts += [f"<h2>Table 2, preset {esc(preset)}: points of interest</h2>",
                       f"<p class='note'>At each of the paper's clutch frequencies: the lowest-energy SLMPC run among "
                       f"those within ±{tol:.2f} changes/min of it. Ours first, the paper's below.</p>",
                       _html_table(found.poi.reindex(columns=POI_COLUMNS)),
+                      "<p class='note'>The paper's Table 2 (GT-Suite plant):</p>",
                       _html_table(found.poi.reindex(columns=PAPER_COLUMNS))]
         if not found.poi_usable.empty:
             parts += [f"<h3>Table 2b: the same rule among usable runs (RMSE within {USABLE_RMSE_FACTOR:.2f} × the "
@@ -356,15 +309,17 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
 
 
 def figure4_page(data: ReportData) -> str:
-    """The four Figure 4 views of the first preset on one self-contained page, two by two."""
+    """The four Figure 4 views of the first preset on one page, two by two (legends below the
+    plots, so each half of the page is plot)."""
     found = next((f for f in data.findings.values() if f.baseline is not None), None)
     cells = []
     for _, fig in (figure4(found) if found is not None else []):
-        fig.update_layout(height=540, margin=dict(l=50, r=20, t=50, b=40), legend=dict(font=dict(size=10)))
-        cells.append(f"<div>{fig.to_html(full_html=False, include_plotlyjs=False)}</div>")
+        fig.update_layout(height=620, margin=dict(l=60, r=20, t=70, b=40),
+                          legend=dict(orientation="h", yanchor="top", y=-0.14, x=0, traceorder="normal", font=dict(size=11)))
+        cells.append(f"<div>{fig.to_html(full_html=False, include_plotlyjs=False, config=PLOT_CONFIG)}</div>")
     return ("<!doctype html><html><head><meta charset='utf-8'><title>Figure 4</title>"
-            f"<script type='text/javascript'>{get_plotlyjs()}</script><style>body{{margin:0;font-family:sans-serif}}"
-            ".grid{display:grid;grid-template-columns:1fr 1fr;gap:4px}</style></head><body>"
+            f"{PLOTLY_SCRIPT}<style>body{{margin:0;font-family:sans-serif}}"
+            ".grid{display:grid;grid-template-columns:minmax(0,1fr) minmax(0,1fr);gap:4px}</style></head><body>"
             f"<div class='grid'>{''.join(cells)}</div></body></html>")
 
 
@@ -375,6 +330,7 @@ def write_report(config: ResolvedConfig, store: StudyStore) -> tuple[Path, dict[
     path = store.root / "report.html"
     atomic_write_bytes(path, text.encode())
     atomic_write_bytes(store.root / "figure4.html", figure4_page(data).encode())
+    atomic_write_bytes(store.root / PLOTLY_ASSET, get_plotlyjs().encode())
     for name, frame in tables.items():
         atomic_write_bytes(store.root / f"{name}.csv", frame.to_csv(index=False).encode())
     return path, tables, data

@@ -1,7 +1,9 @@
 """Every metric and parameter column of a study row, declared once: name, label, unit, format.
 
 The CLI's metric listing, the report's table headers and axis titles, and the CSV headers are
-all derived from these declarations.
+all derived from these declarations. CSVs keep the machine names (``rmse_c``); people read the
+headings (``T_eao RMSE, whole run [°C]``). A ``paper_`` prefix names the paper's value of a
+declared column (``paper_rmse_c``).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ class Column:
     label: str   # human name, paper symbol where there is one
     unit: str    # "" for dimensionless counts and fractions
     fmt: str     # format spec for one value
+    missing: str = "–"  # shown for a missing value (None or NaN)
 
     @property
     def heading(self) -> str:
@@ -24,7 +27,9 @@ class Column:
 
     def format(self, value) -> str:
         if value is None or (isinstance(value, float) and math.isnan(value)):
-            return "–"
+            return self.missing
+        if self.fmt == "s":
+            return str(value)
         if self.fmt.endswith("d"):
             value = int(value)
         return format(value, self.fmt)
@@ -60,7 +65,7 @@ METRICS = (
     Column("settled_max_condenser_pressure_kpa", "settled p_c max", "kPa", ".0f"),
     Column("settled_min_evaporator_pressure_kpa", "settled p_e min", "kPa", ".0f"),
     Column("settled_max_evaporator_pressure_kpa", "settled p_e max", "kPa", ".0f"),
-    Column("pulldown_time_s", "within 3 K of T_ref at", "s", ".0f"),
+    Column("pulldown_time_s", "within 3 K of T_ref at", "s", ".0f", missing="never"),
     Column("energy_closure_error", "energy closure error", "", ".2e"),
     Column("controller_time_median_ms", "controller median", "ms/step", ".3f"),
     Column("controller_time_p95_ms", "controller p95", "ms/step", ".3f"),
@@ -79,13 +84,57 @@ PARAMETERS = (
     Column("setpoint_offset_k", "set-point offset", "K", ".2f"),
 )
 
-COLUMNS = {c.name: c for c in METRICS + PARAMETERS}
+#: Columns of the report's derived tables (points of interest, fronts, run log, fuel reading).
+TABLE_COLUMNS = (
+    Column("preset", "preset", "", "s"),
+    Column("model", "model", "", "s"),
+    Column("metric", "metric", "", "s"),
+    Column("family", "controller family", "", "s"),
+    Column("scenario", "scenario", "", "s"),
+    Column("task_id", "task", "", "s"),
+    Column("poi", "POI", "", "d"),
+    Column("target_per_min", "target n_Δπc", "1/min", ".2f"),
+    Column("candidates", "runs within tolerance", "", "d"),
+    Column("energy_vs_baseline_pct", "ΔW_T vs baseline", "%", "+.1f"),
+    Column("rmse_vs_baseline_pct", "ΔRMSE vs baseline", "%", "+.1f"),
+    Column("rmse", "RMSE over", "", "s"),
+    Column("budget_k", "comfort budget", "K", ".2f"),
+    Column("rmse_limit_c", "RMSE limit", "°C", ".2f"),
+    Column("saving_pct", "W_T saving", "%", ".1f"),
+    Column("runs", "runs", "", "d"),
+    Column("front_points", "distinct front points", "", "d"),
+    Column("hypervolume_share", "hypervolume, share of box", "", ".4f"),
+    Column("finished_at", "finished at", "", "s"),
+    Column("tasks_run", "tasks run", "", "d"),
+    Column("failed", "failed", "", "d"),
+    Column("workers", "workers", "", "d"),
+    Column("backend", "backend", "", "s"),
+    Column("error", "error", "", "s"),
+    Column("case", "case", "", "s"),
+    Column("ac_energy_saving_pct", "A/C energy saving", "%", ".1f"),
+    Column("fuel_l_per_100km", "fuel use with A/C", "L/100 km", ".2f"),
+)
+
+COLUMNS = {c.name: c for c in METRICS + PARAMETERS + TABLE_COLUMNS}
 #: Metrics only an SLMPC run has (left out of rule-based controllers' listings).
 MPC_ONLY = ("qp_failures", "slack_steps", "max_slack_kpa", "controller_time_median_ms",
             "controller_time_p95_ms")
 
 
+PAPER_PREFIX = "paper_"
+
+
+def column(name: str) -> Column | None:
+    """The declaration of ``name``; ``paper_<name>`` is the paper's value of ``<name>``."""
+    if name in COLUMNS:
+        return COLUMNS[name]
+    if name.startswith(PAPER_PREFIX) and name[len(PAPER_PREFIX):] in COLUMNS:
+        own = COLUMNS[name[len(PAPER_PREFIX):]]
+        return Column(name, f"paper: {own.label}", own.unit, own.fmt, own.missing)
+    return None
+
+
 def heading(name: str) -> str:
     """Heading of a declared column (its name if undeclared)."""
-    column = COLUMNS.get(name)
-    return column.heading if column else name
+    declared = column(name)
+    return declared.heading if declared else name
