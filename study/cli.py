@@ -18,6 +18,8 @@ from plant.drive_cycle import BUNDLED_CYCLES, DriveCycleError
 from plant.presets import PRESETS
 from plant.vehicle import NonPhysicalStateError
 
+# Plain click help (no Rich markup): a flag shows no value placeholder, and a unit in brackets
+# such as "[m/s]" is printed as written instead of being read as a Rich style tag.
 app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
                   help="Design and tune model predictive control of a vehicle A/C.")
 
@@ -72,6 +74,11 @@ def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="configuration directory (plant.toml, mpc.toml, study.toml); default: embedded defaults")]
 CycleOpt = Annotated[Optional[str], typer.Option("--cycle", help=f"drive cycle: a bundled name ({', '.join(BUNDLED_CYCLES)}) or a CSV path (time_s and speed_mph, speed_kph or speed_mps); default: study.toml's, SC03")]
 PresetOpt = Annotated[Optional[str], typer.Option("--preset", help=f"plant preset: {', '.join(PRESETS)}; default: study.toml's presets, 'external'")]
+
+
+def json_ready(m: dict) -> dict:
+    """``m`` with NaN (e.g. a pull-down that never happens) as null: strict JSON has no NaN."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in m.items()}
 
 
 def format_metrics(m: dict, *, mpc: bool) -> str:
@@ -138,12 +145,12 @@ def simulate(
     if out is not None:
         from study.plots import timeseries_figure, write_html
         traj.to_frame().to_parquet(out / "trajectory.parquet", index=False)
-        (out / "metrics.json").write_text(json.dumps(m, indent=2))
+        (out / "metrics.json").write_text(json.dumps(json_ready(m), indent=2))
         fig = timeseries_figure({controller.value: traj.to_frame()}, traj.reference_c,
                                 f"{controller.value} on {resolved.cycle.name}, preset {resolved.preset}")
         write_html(fig, out / "plot.html")
     if as_json:
-        typer.echo(json.dumps(m))
+        typer.echo(json.dumps(json_ready(m)))
     else:
         typer.echo(f"{controller.value} on {resolved.cycle.name} ({m['run_length_s']:.0f} s), preset "
                    f"{resolved.preset}, config {m['config_hash']}"
@@ -373,7 +380,7 @@ def do_sample(resolved, store) -> None:
 @app.command()
 def sample(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
            out: OutOpt = None):
-    """Draw the Latin Hypercube weight samples (eq. 37) into the study directory."""
+    """Draw the Latin Hypercube weight samples (equation 37) into the study directory."""
     resolved = load_inputs(config, preset, cycle)
     do_sample(resolved, study_store(resolved, out))
 
@@ -423,20 +430,21 @@ def do_report(resolved, store) -> None:
     except StudyError as exc:
         fail(str(exc))
     from study.findings import summary_sentences
-    from study.report import equal_comfort_wide
+    from study.report import equal_comfort_wide, formatted, table1_by_metric
     for found in data.findings.values():
         typer.echo(" ".join(summary_sentences(found, resolved.cycle.name)) + "\n")
     if data.missing or len(data.failed):
         typer.echo(f"partial study: {len(data.missing)} tasks not run, {len(data.failed)} failed\n")
     with pd_options():
-        typer.echo("Table 1:\n" + tables["table1"].to_string(index=False))
+        typer.echo("Table 1:\n" + table1_by_metric(tables["table1"]).to_string(index=False))
         for preset, found in data.findings.items():
             if found.baseline is None:
                 continue
             for kind in ("whole", "settled"):
                 typer.echo(f"\nbest energy at equal comfort, preset {preset}, {kind} RMSE:")
-                typer.echo(equal_comfort_wide(found, kind).to_string(index=False))
-        typer.echo("\nPareto front and hypervolume:\n" + tables["pareto_hypervolume"].to_string(index=False))
+                typer.echo(formatted(equal_comfort_wide(found, kind)).to_string(index=False))
+        typer.echo("\nPareto front and hypervolume:\n"
+                   + formatted(tables["pareto_hypervolume"]).to_string(index=False))
     typer.echo(f"\nwrote {path} and CSV tables beside it ({', '.join(tables)}; "
                f"{time.perf_counter() - started:.1f} s)")
 
@@ -468,3 +476,7 @@ def study(
 
 def main() -> None:  # pragma: no cover - console entry point
     app()
+
+
+if __name__ == "__main__":  # pragma: no cover - python -m study.cli
+    main()

@@ -190,6 +190,11 @@ def _cell(name: str, value) -> str:
     return f"{value:.2f}" if isinstance(value, float) else str(value)
 
 
+def formatted(frame: pd.DataFrame) -> pd.DataFrame:
+    """``frame`` as text for people: each column under its heading, each value in its format."""
+    return pd.DataFrame({heading(str(n)): [_cell(str(n), v) for v in frame[n]] for n in frame.columns})
+
+
 def _html_table(frame: pd.DataFrame) -> str:
     """A table whose headings (label [unit]) and number formats come from :mod:`study.schema`;
     task ids and names never wrap (a task id over three lines is unreadable)."""

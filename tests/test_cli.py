@@ -3,6 +3,7 @@
 import json
 
 import pandas as pd
+import pytest
 from typer.testing import CliRunner
 
 from study.cli import app
@@ -45,3 +46,25 @@ def test_custom_cycle_runs(tmp_path):
     result = runner.invoke(app, ["simulate", "--cycle", str(path), "--config", str(tmp_path / "cfg"), "--json"])
     assert result.exit_code == 0, result.output
     assert json.loads(result.output)["run_length_s"] == 200
+
+
+def test_help_shows_flags_without_a_value_and_units_as_written():
+    for command in ("simulate", "plant-map", "report", "study", "run"):
+        result = runner.invoke(app, [command, "--help"])
+        assert result.exit_code == 0 and "<bool>" not in result.output, (command, result.output)
+    assert "--json " in runner.invoke(app, ["simulate", "--help"]).output
+    assert "[m/s]" in runner.invoke(app, ["plant-map", "--help"]).output
+    assert "minimum clutch on time [s]" in " ".join(runner.invoke(app, ["simulate", "--help"]).output.split())
+    assert runner.invoke(app, ["simulate", "--json", "true"]).exit_code == 2  # a flag takes no value
+
+
+def test_a_pulldown_that_never_happens_reads_never(tmp_path):
+    (tmp_path / "plant.toml").write_text("[simulation]\nrun_length_s = 20\n")
+    result = runner.invoke(app, ["simulate", "--config", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    line = next(l for l in result.output.splitlines() if l.startswith("within 3 K of T_ref"))
+    assert line.split()[-1] == "never"
+    assert "controller median" not in result.output  # SLMPC-only lines stay hidden for rule-based runs
+    m = json.loads(runner.invoke(app, ["simulate", "--config", str(tmp_path), "--json"]).output,
+                   parse_constant=lambda name: pytest.fail(f"{name} is not JSON"))
+    assert m["pulldown_time_s"] is None
