@@ -300,3 +300,82 @@ def test_bad_peer_and_cycle_options_exit_2(tmp_path):
         assert result.exit_code == 2 and fragment in result.output, (args, result.output)
         assert len(result.output.strip().splitlines()) == 1
     assert not (tmp_path / "x").exists()
+
+
+#: Injected into a copy of a page: records script errors from the start, then once the plots have
+#: drawn writes what the layout check needs into <pre id="layout"> as JSON, for --dump-dom.
+ERROR_PROBE = """<script>window.__errors = [];
+window.addEventListener('error', e => window.__errors.push(String(e.message)));
+const __consoleError = console.error;
+console.error = (...args) => { window.__errors.push(args.join(' ')); __consoleError(...args); };</script>"""
+LAYOUT_PROBE = """<script>window.addEventListener('load', () => setTimeout(() => {
+  const box = el => { const r = el.getBoundingClientRect(); return [r.left, r.right, r.top, r.bottom]; };
+  const hit = (a, b) => a[0] < b[1] && b[0] < a[1] && a[2] < b[3] && b[2] < a[3];
+  const out = {width: window.innerWidth, scroll_width: document.documentElement.scrollWidth,
+               plots: [...document.querySelectorAll('.plot-container')].map(box),
+               tables: [...document.querySelectorAll('table')].map(box), overlaps: [], errors: window.__errors};
+  document.querySelectorAll('.js-plotly-plot').forEach(plot => {
+    const legend = plot.querySelector('g.legend');
+    if (!legend) return;
+    plot.querySelectorAll('g.annotation').forEach(title => {
+      if (hit(box(legend), box(title))) out.overlaps.push(title.textContent);
+    });
+  });
+  const pre = document.createElement('pre');
+  pre.id = 'layout';
+  pre.textContent = JSON.stringify(out);
+  document.body.appendChild(pre);
+}, 1000));</script>"""
+
+
+def measure_layout(page: Path, width: int, height: int, profile: Path) -> dict:
+    """Open a probed copy of ``page`` (beside it, so relative assets load) at width x height."""
+    import html
+    import json
+    import re
+    probed = page.with_name(f".layout-{page.name}")
+    text = page.read_text()
+    probed.write_text(text.replace("<head>", "<head>" + ERROR_PROBE, 1).replace("</body>", LAYOUT_PROBE + "</body>"))
+    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--no-first-run",
+             "--disable-background-networking", "--disable-component-update", "--disable-sync",
+             f"--user-data-dir={profile}", "--virtual-time-budget=20000", f"--window-size={width},{height}",
+             "--dump-dom", probed.as_uri()]
+    done = subprocess.run([CHROMIUM, *flags], capture_output=True, text=True, timeout=120)
+    probed.unlink()
+    found = re.search(r'<pre id="layout">(.*?)</pre>', done.stdout, re.S)
+    assert found, f"{page.name} at {width} px: the layout probe did not run\n{done.stderr[-2000:]}"
+    return json.loads(html.unescape(found.group(1)))
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Chromium is not installed (.ci/run installs it from Debian)")
+def test_report_fits_1280_and_1920_px_without_console_errors(tmp_path, finished_study):
+    cfg, out = finished_study
+    assert runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    for page in ("report.html", "figure4.html"):
+        for width, height in ((1280, 800), (1920, 1080)):
+            layout = measure_layout(out / page, width, height, tmp_path / "chromium")
+            where = f"{page} at {width}x{height}"
+            assert layout["errors"] == [], where
+            assert layout["scroll_width"] <= layout["width"], f"{where}: the page scrolls sideways"
+            assert len(layout["plots"]) >= 4, where
+            for left, right, *_ in layout["plots"] + layout["tables"]:
+                assert 0 <= left and right <= layout["width"], f"{where}: a plot or table runs off the page"
+            assert layout["overlaps"] == [], f"{where}: a legend covers a subplot title"
+
+
+def test_report_loads_plotly_once_from_a_file_beside_it_and_heads_tables_for_people(finished_study):
+    import re
+    cfg, out = finished_study
+    assert runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    script = "<script src='plotly.min.js'></script>"
+    for page in ("report.html", "figure4.html"):
+        text = (out / page).read_text()
+        assert text.count(script) == 1 and "plotly.js v" not in text  # not embedded
+        assert len(text.encode()) < 2_000_000
+    assert "plotly.js v" in (out / "plotly.min.js").read_text()[:500]
+    machine_names = set()
+    for csv in out.glob("*.csv"):
+        machine_names |= set(pd.read_csv(csv).columns)
+    assert {"rmse_c", "energy_total_kj", "task_id"} <= machine_names  # CSVs stay machine-readable
+    headers = re.findall(r"<th>(.*?)</th>", (out / "report.html").read_text())
+    assert headers and not [h for h in headers if ("_" in h and h in machine_names) or re.search(r"[a-z]+_[a-z]+_", h)]
