@@ -201,7 +201,7 @@ def figure4(found: PresetFindings, kind: str = "whole") -> list[tuple[str, go.Fi
                                      hoverinfo="skip", line=dict(color=color, width=1, dash="dot")))
         front = front_2d(runs, x, y)
         fig.add_trace(go.Scatter(x=front[:, 0], y=front[:, 1], mode="lines", line_shape="hv",
-                                 name="2-D front of this view, all families (dotted: per family)",
+                                 name="2-D front of this view (dotted: per family)",
                                  hoverinfo="skip", line=dict(color="black", width=1.5)))
         fig.add_traces(_family_keys(families))
         fig.add_trace(go.Scatter(x=[b[x]], y=[b[y]], mode="markers", name="baseline",
