@@ -22,7 +22,7 @@ from plotly.offline import get_plotlyjs
 
 from study.config import ResolvedConfig
 from study.findings import (COMFORT_BUDGETS_K, FAMILY_ORDER, RMSE_KINDS, USABLE_RMSE_FACTOR,
-                            PresetFindings, objectives, preset_findings, summary_sentences)
+                            PresetFindings, preset_findings, summary_sentences)
 from study.paper import BASELINE, fuel_with_ac_l_per_100km
 from study.plots import FAMILY_COLORS, figure4, timeseries_figure
 from study.schema import column, heading
@@ -212,7 +212,7 @@ CSS = """body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;
 h1{font-size:1.6em}h2{margin-top:2em;border-bottom:1px solid #ddd}table.t{border-collapse:collapse;font-size:.85em;margin:.5em 0}
 table.t td,table.t th{padding:3px 8px;border-bottom:1px solid #eee;text-align:right;vertical-align:top}
 table.t th{font-weight:600;vertical-align:bottom}table.t td:first-child,table.t th:first-child{text-align:left}
-table.t td.id,table.t td.name{white-space:nowrap}table.t td.id{font-family:ui-monospace,monospace;font-size:.9em}
+table.t td.id,table.t td.name{white-space:nowrap}table.t td.id{font-family:ui-monospace,monospace;font-size:.9em;text-align:left}
 .note{color:#555;font-size:.9em}.plot{margin:1em 0}.summary{font-size:1.05em;line-height:1.5}
 .warn{background:#fff4e0;border-left:4px solid #e6a23c;padding:.5em 1em}"""
 #: plotly.js, written once beside the HTML pages, which load it by a relative path (offline).
