@@ -21,6 +21,7 @@ soft pressure bounds (31) on p_1..p_{n_p}, slack >= 0; outputs unbounded (32).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -63,6 +64,12 @@ class Layout:
     @property
     def control_steps(self) -> int:
         return len(self.move_times)
+
+    @cached_property
+    def response_index(self) -> np.ndarray:
+        """(n_p, moves) index i - t_m (clipped at 0, where S_0 = 0) of the held-move response."""
+        steps = np.arange(1, self.prediction_steps + 1)[:, None] - np.asarray(self.move_times)[None, :]
+        return np.clip(steps, 0, None)
 
     @property
     def n_moves(self) -> int:
@@ -173,13 +180,21 @@ def power_sums(a_d: np.ndarray, n: int) -> np.ndarray:
         for k in range(1, n + 1):
             s[k] = eye + a_d @ s[k - 1]
         return s
-    s = np.zeros((n + 1, 2, 2))
-    a00, a01, a10, a11 = a_d[0, 0], a_d[0, 1], a_d[1, 0], a_d[1, 1]
-    s00 = s01 = s10 = s11 = 0.0
-    for k in range(1, n + 1):  # S_k = I + A S_{k-1}, on floats (faster than 2x2 numpy)
-        s00, s01, s10, s11 = (1.0 + a00 * s00 + a01 * s10, a00 * s01 + a01 * s11,
-                              a10 * s00 + a11 * s10, 1.0 + a10 * s01 + a11 * s11)
-        s[k, 0, 0], s[k, 0, 1], s[k, 1, 0], s[k, 1, 1] = s00, s01, s10, s11
+    # 2 x 2 (the paper's model): by Cayley-Hamilton A^j = a_j I + b_j A with
+    # a_{j+1} = -det(A) b_j and b_{j+1} = a_j + tr(A) b_j, so S_k = (sum a) I + (sum b) A.
+    tr = float(a_d[0, 0] + a_d[1, 1])
+    det = float(a_d[0, 0] * a_d[1, 1] - a_d[0, 1] * a_d[1, 0])
+    a_coef = np.empty(n + 1)
+    b_coef = np.empty(n + 1)
+    a_j, b_j = 1.0, 0.0
+    for j in range(n + 1):
+        a_coef[j], b_coef[j] = a_j, b_j
+        a_j, b_j = -det * b_j, a_j + tr * b_j
+    sa = np.concatenate(([0.0], np.cumsum(a_coef[:n])))
+    sb = np.concatenate(([0.0], np.cumsum(b_coef[:n])))
+    s = sb[:, None, None] * a_d[None, :, :]
+    s[:, 0, 0] += sa
+    s[:, 1, 1] += sa
     return s
 
 
@@ -194,20 +209,14 @@ def predict(a_d, b_d, drift, lin: Linearization, layout: Layout, moves: np.ndarr
     na, nx = len(layout.inputs), a_d.shape[0]
     s = power_sums(a_d, n_p)
     sb = s @ b_d[:, list(layout.inputs)]                      # (n_p+1, n_x, na)
-    steps = np.arange(1, n_p + 1)[:, None] - np.asarray(layout.move_times)[None, :]   # i - t_m
-    blocks = sb[np.clip(steps, 0, None)]                          # (n_p, nc, n_x, na)
+    blocks = sb[layout.response_index]                        # (n_p, nc, n_x, na), S_{i-t_m}
     X = np.zeros((n_p, nx, nz + 1))
     X[:, :, :nc * na] = blocks.transpose(0, 2, 1, 3).reshape(n_p, nx, nc * na)
     X[:, :, nz] = s[1:] @ drift
-    Y = np.einsum("ab,ibz->iaz", lin.C, X) + np.einsum("ab,ibz->iaz", lin.D, moves_with_constant(moves))
+    Y = np.matmul(lin.C, X)
+    Y[:, :, :nz] += np.matmul(lin.D, moves)
     Y[:, :, nz] += lin.g
     return X, Y
-
-
-def moves_with_constant(moves: np.ndarray) -> np.ndarray:
-    out = np.zeros((moves.shape[0], moves.shape[1], moves.shape[2] + 1))
-    out[:, :, :-1] = moves
-    return out
 
 
 @dataclass(frozen=True)
@@ -230,7 +239,6 @@ class QPBuilder:
         w, cons = config.weights, config.constraints
         n_p, nz, nc = layout.prediction_steps, layout.n_z, layout.control_steps
         self.moves = layout.cumulative_moves()
-        self.moves_c = moves_with_constant(self.moves)
         na = len(layout.inputs)
         magnitude = {0: w.k_pic, 1: w.k_fan, 2: w.k_ags}
         rate = {0: w.k_dpic, 1: w.k_dfan, 2: w.k_dags}
