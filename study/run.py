@@ -82,12 +82,20 @@ def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
 
 
 class Progress:
-    """Completed / failed counts and an ETA on stderr (a live line on a terminal)."""
+    """Completed / failed counts and an ETA on stderr (a live line on a terminal).
 
-    def __init__(self, total: int, already: int, stream):
+    The rate is measured from the first finished task on, so worker start-up (imports, property
+    tables) does not inflate the first ETA; it is shown once ``MIN_TASKS_FOR_ETA`` more finished.
+    """
+
+    MIN_TASKS_FOR_ETA = 3
+
+    def __init__(self, total: int, already: int, stream, clock=time.perf_counter):
         self.total, self.done, self.failed = total, already, 0
         self.stream = stream
-        self.start = time.perf_counter()
+        self.clock = clock
+        self.start = clock()
+        self.first_done_at = None
         self.started_with = already
         self.live = hasattr(stream, "isatty") and stream.isatty()
         self.last_print = 0.0
@@ -95,15 +103,24 @@ class Progress:
     def update(self, ok: bool) -> None:
         self.done += 1
         self.failed += 0 if ok else 1
-        now = time.perf_counter()
+        now = self.clock()
+        if self.first_done_at is None:
+            self.first_done_at = now
         if self.live or now - self.last_print > 5.0 or self.done == self.total:
             self.last_print = now
             self.render(now)
 
+    def eta_s(self, now: float) -> float:
+        """Seconds to go at the rate since the first finished task (inf until it is known)."""
+        since_first = self.done - self.started_with - 1
+        if self.first_done_at is None or since_first < self.MIN_TASKS_FOR_ETA or now <= self.first_done_at:
+            return math.inf
+        return (self.total - self.done) * (now - self.first_done_at) / since_first
+
     def render(self, now: float) -> None:
         fresh = self.done - self.started_with
         rate = fresh / max(now - self.start, 1e-9)
-        eta = (self.total - self.done) / rate if rate > 0 else math.inf
+        eta = self.eta_s(now)
         eta_text = f"{eta:5.0f} s" if math.isfinite(eta) else "   -- "
         width = 30
         filled = int(width * self.done / max(self.total, 1))

@@ -248,8 +248,8 @@ def test_plan_covers_every_sample_scenario_and_clutch_treatment(tmp_path):
     assert tasks[0].scenario == "baseline" and tasks[0].task_id == "external.baseline"
 
 
-@pytest.mark.parametrize("option", [["--cycle", "udds"], ["--cycle", "CSV"]])
-def test_resume_with_another_cycle_is_refused_and_files_untouched(tmp_path, finished_study, option):
+@pytest.mark.parametrize("option", [["--cycle", "udds"], ["--cycle", "CSV"], ["--preset", "mechanical"]])
+def test_resume_with_another_cycle_or_preset_is_refused_and_files_untouched(tmp_path, finished_study, option):
     cfg, out = finished_study
     if option[1] == "CSV":
         csv = tmp_path / "mine.csv"
@@ -379,3 +379,22 @@ def test_report_loads_plotly_once_from_a_file_beside_it_and_heads_tables_for_peo
     assert {"rmse_c", "energy_total_kj", "task_id"} <= machine_names  # CSVs stay machine-readable
     headers = re.findall(r"<th>(.*?)</th>", (out / "report.html").read_text())
     assert headers and not [h for h in headers if ("_" in h and h in machine_names) or re.search(r"[a-z]+_[a-z]+_", h)]
+
+
+def test_first_eta_ignores_worker_start_up():
+    import io
+    from study.run import Progress
+    now = [0.0]
+    progress = Progress(100, 0, io.StringIO(), clock=lambda: now[0])
+    now[0] = 30.0                                    # a slow first task: worker start-up
+    progress.update(True)
+    assert progress.eta_s(30.0) == float("inf")      # one task says nothing about the rate
+    for k in range(1, 5):                            # then 0.2 s a task
+        now[0] = 30.0 + 0.2 * k
+        progress.update(True)
+    assert progress.eta_s(now[0]) == pytest.approx(95 * 0.2, rel=1e-9)
+
+
+def test_version_flag():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output.startswith("acstudy ")
