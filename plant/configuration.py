@@ -124,14 +124,21 @@ def from_mapping(cls: type, mapping: dict, *, file: str = "<defaults>", prefix: 
 
 
 def load_toml(path: Path) -> dict:
-    """Parse a TOML file, turning syntax and read errors into :class:`ConfigError`."""
+    """Parse a TOML file, turning syntax, encoding and read errors into :class:`ConfigError`."""
     try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: malformed TOML: {exc}") from exc
+        data = Path(path).read_bytes()
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read configuration file: {exc.strerror}") from exc
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:  # TOML is UTF-8 by definition (toml.io, v1.0.0 "Spec")
+        line = data[:exc.start].count(b"\n") + 1
+        raise ConfigError(f"{path}: line {line}: byte 0x{data[exc.start]:02x} is not UTF-8; TOML files "
+                          "must be UTF-8 text (save the file as UTF-8)") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: malformed TOML: {exc}") from exc
 
 
 def load_section_file(cls: type, path: Path) -> Any:

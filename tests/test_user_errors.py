@@ -1,0 +1,64 @@
+"""User errors (issue 9): each ends in one line 'error: ...' on stderr naming the input and what is
+allowed, exit 2, no traceback; where a study directory exists, its files are byte-identical after."""
+
+import errno
+import json
+import os
+import stat
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from study.cli import app
+
+runner = CliRunner()
+
+
+def study_config(tmp_path: Path, name: str = "t") -> Path:
+    cfg = tmp_path / "cfg"
+    cfg.mkdir(exist_ok=True)
+    (cfg / "study.toml").write_text(f'name = "{name}"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 2\n')
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 30\n")
+    return cfg
+
+
+def snapshot(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def refused(args: list[str], *fragments: str) -> str:
+    """Run the CLI; assert exit 2, one 'error:' line on stderr holding ``fragments``, no traceback."""
+    result = runner.invoke(app, [str(a) for a in args])
+    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
+    assert not isinstance(result.exception, Exception) or isinstance(result.exception, SystemExit), result.exception
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A finished 3-task study (baseline + 2 clutch-only samples, 30 s each)."""
+    tmp = tmp_path_factory.mktemp("finished")
+    cfg = study_config(tmp)
+    out = tmp / "study"
+    for args in (["sample"], ["run", "--workers", "1"]):
+        result = runner.invoke(app, [*args, "--config", str(cfg), "--out", str(out)])
+        assert result.exit_code == 0, result.output
+    return cfg, out
+
+
+# --- 1. a configuration file that is not UTF-8 -------------------------------------------------
+
+@pytest.mark.parametrize("file, text", [
+    ("plant.toml", b"# caf\xe9 au lait\n[simulation]\nrun_length_s = 30\n"),
+    ("study.toml", b'name = "t"\nscenarios = ["clutch-only"]\n# \xff\xfe\n'),
+])
+def test_a_configuration_file_that_is_not_utf8_is_named_with_its_line(tmp_path, file, text):
+    cfg = study_config(tmp_path)
+    (cfg / file).write_bytes(text)
+    refused(["config", "--config", cfg], f"{file}: line ", "is not UTF-8", "must be UTF-8")
