@@ -232,9 +232,15 @@ class StudyStore:
 
     def read_manifest(self) -> dict:
         try:
-            return json.loads(self.manifest.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+            stored = json.loads(self.manifest.read_bytes().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise StudyError(f"{self.manifest}: unreadable study manifest ({exc})") from exc
+        if not isinstance(stored, dict):
+            kind = {list: "an array", str: "a string", bool: "a boolean", type(None): "null"}.get(type(stored), "a number")
+            raise StudyError(f"{self.manifest}: holds {kind}, expected the JSON object acstudy writes "
+                             "(config_hash, config, samples_sha256); restore it, or remove it (the task rows "
+                             "then name the configuration)")
+        return stored
 
     # samples
     def write_samples(self, samples: pd.DataFrame) -> None:

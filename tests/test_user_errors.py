@@ -62,3 +62,20 @@ def test_a_configuration_file_that_is_not_utf8_is_named_with_its_line(tmp_path, 
     cfg = study_config(tmp_path)
     (cfg / file).write_bytes(text)
     refused(["config", "--config", cfg], f"{file}: line ", "is not UTF-8", "must be UTF-8")
+
+
+# --- 2. a study.json that is not a JSON object ----------------------------------------------------
+
+@pytest.mark.parametrize("command", ["sample", "run", "study"])
+@pytest.mark.parametrize("body, kind", [(b"[1, 2]", "an array"), (b'"text"', "a string"), (b"42", "a number"),
+                                        (b"null", "null"), (b"\xff{}", "unreadable")])
+def test_a_study_json_that_is_not_an_object_is_refused_and_nothing_changes(finished, command, body, kind):
+    cfg, out = finished
+    original = (out / "study.json").read_bytes()
+    (out / "study.json").write_bytes(body)
+    try:
+        before = snapshot(out)
+        refused([command, "--config", cfg, "--out", out], "study.json", kind)
+        assert snapshot(out) == before
+    finally:
+        (out / "study.json").write_bytes(original)
