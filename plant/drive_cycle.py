@@ -8,8 +8,8 @@ a study's identity.
 
 CSV format: a header row with ``time_s`` and exactly one of ``speed_mph``, ``speed_kph`` or
 ``speed_mps``; then one row per sample, time starting at 0 s and strictly increasing (any step;
-the loop reads the speed at each whole second by linear interpolation), speeds finite and >= 0.
-UTF-8 (a byte-order mark is accepted); other columns are ignored.
+the loop reads the speed at each whole second by linear interpolation), speeds finite, >= 0 and
+at most ``MAX_SPEED_MPS`` (150 m/s). UTF-8 (a byte-order mark is accepted); other columns are ignored.
 """
 
 from __future__ import annotations
@@ -28,6 +28,10 @@ KPH_TO_MPS = 1.0 / 3.6
 
 #: Recognised speed columns and their conversion to m/s.
 SPEED_COLUMNS = {"speed_mph": MPH_TO_MPS, "speed_kph": KPH_TO_MPS, "speed_mps": 1.0}
+#: Highest speed a cycle may hold [m/s] (540 km/h, 336 mph): above the fastest production road car
+#: with A/C, the Bugatti Chiron Super Sport 300+ (490.48 km/h = 136.2 m/s, Ehra-Lessien, 2019). A
+#: faster value is a unit or typing error and would drive the plant far outside its physics.
+MAX_SPEED_MPS = 150.0
 
 
 class DriveCycleError(ValueError):
@@ -41,7 +45,7 @@ class DriveCycle:
     Attributes:
         name: label for reports.
         time_s: sample times [s], strictly increasing, starting at 0.
-        speed_mps: vehicle speed v [m/s] at each sample, finite and >= 0.
+        speed_mps: vehicle speed v [m/s] at each sample, finite, in [0, MAX_SPEED_MPS].
     """
     name: str
     time_s: np.ndarray
@@ -143,6 +147,10 @@ def load_drive_cycle(path: str | Path) -> DriveCycle:
             raise DriveCycleError(f"{path}: line {n}: non-finite value {row}")
         if v < 0:
             raise DriveCycleError(f"{path}: line {n}: negative speed {v} in '{speed_cols[0]}'")
+        if v * factor > MAX_SPEED_MPS:
+            raise DriveCycleError(f"{path}: line {n}: speed {v:g} in '{speed_cols[0]}' is {v * factor:.4g} m/s, "
+                                  f"faster than any road vehicle; expected at most {MAX_SPEED_MPS:g} m/s "
+                                  f"({MAX_SPEED_MPS / factor:.4g} in '{speed_cols[0]}')")
         if times and t <= times[-1]:
             raise DriveCycleError(f"{path}: line {n}: time {t} s does not increase "
                                   f"(previous {times[-1]} s); time must be strictly increasing")

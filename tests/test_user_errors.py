@@ -79,3 +79,25 @@ def test_a_study_json_that_is_not_an_object_is_refused_and_nothing_changes(finis
         assert snapshot(out) == before
     finally:
         (out / "study.json").write_bytes(original)
+
+
+# --- 3. a physically impossible cycle speed ---------------------------------------------------
+
+@pytest.mark.parametrize("column, speed, controller", [
+    ("speed_mps", "1e6", "full"),        # was an OSQP failure (non-quasidefinite KKT matrix)
+    ("speed_mps", "1e300", "baseline"),  # was an OverflowError in the plant
+    ("speed_kph", "541", "clutch-only"),
+    ("speed_mph", "336", "baseline"),
+])
+def test_a_cycle_faster_than_any_road_vehicle_is_refused_naming_the_line(tmp_path, column, speed, controller):
+    path = tmp_path / "fast.csv"
+    path.write_text(f"time_s,{column}\n0,0\n10,{speed}\n30,0\n")
+    refused(["simulate", "--controller", controller, "--cycle", path, "--config", study_config(tmp_path)],
+            "fast.csv: line 3", f"'{column}'", "at most 150 m/s")
+
+
+def test_the_fastest_allowed_speed_still_runs(tmp_path):
+    path = tmp_path / "fast.csv"
+    path.write_text("time_s,speed_mps\n0,0\n10,150\n30,150\n")
+    result = runner.invoke(app, ["simulate", "--cycle", str(path), "--config", str(study_config(tmp_path)), "--json"])
+    assert result.exit_code == 0, result.output
