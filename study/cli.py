@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import signal
@@ -60,6 +61,28 @@ class ClutchTreatment(str, Enum):
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
+
+
+def number(option: str, item: str, lo: float, hi: float, allowed: str) -> float:
+    """``item`` of option ``option`` as a float, finite and in [lo, hi], or exit 2 saying ``allowed``."""
+    try:
+        value = float(item)
+    except ValueError:
+        fail(f"{option} {item!r}: not a number; expected {allowed}")
+    if not math.isfinite(value):
+        fail(f"{option} {item!r}: not finite; expected {allowed}")
+    if not lo <= value <= hi:
+        fail(f"{option} {item!r}: out of range; expected {allowed}")
+    return value
+
+
+def number_list(option: str, text: str, lo: float, hi: float, what: str) -> list[float]:
+    """The comma list ``text`` of option ``option`` as floats, each finite and in [lo, hi], or exit 2."""
+    allowed = f"a comma list of {what} in [{lo:g}, {hi:g}]"
+    values = [number(option, item, lo, hi, allowed) for item in (p.strip() for p in text.split(",")) if item]
+    if not values:
+        fail(f"{option} {text!r}: empty; expected {allowed}")
+    return values
 
 
 def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
@@ -277,18 +300,23 @@ def sweep(
     """Sweep one MPC weight and print RMSE, energy and clutch frequency (paper 4.1)."""
     from study.analysis import run_weight_sets
 
-    if weight not in ("k_tair", "k_w", "k_dpic"):
+    from mpc.parameters import Weights
+    bounds = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(Weights)
+              if f.name in ("k_tair", "k_w", "k_dpic")}
+    if weight not in bounds:
         fail(f"--weight {weight!r}: expected k_tair, k_w or k_dpic")
     if controller not in MPC_CONTROLLERS:
         fail("--controller: a weight sweep needs an MPC controller (clutch-only or full)")
-    try:
-        base = {k: float(v) for k, v in (item.split("=") for item in fixed.split(",") if item)}
-        points = [float(v) for v in values.split(",") if v.strip()]
-    except ValueError:
-        fail(f"--fixed {fixed!r} / --values {values!r}: expected 'name=number,...' and 'number,...'")
-    unknown = set(base) - {"k_tair", "k_w", "k_dpic"}
-    if unknown:
-        fail(f"--fixed: unknown weight {sorted(unknown)[0]!r}; expected k_tair, k_w, k_dpic")
+    base = {}
+    for item in (part.strip() for part in fixed.split(",") if part.strip()):
+        name, equals, value = (part.strip() for part in item.partition("="))
+        if not equals:
+            fail(f"--fixed {item!r}: expected name=number with a name of k_tair, k_w, k_dpic")
+        if name not in bounds:
+            fail(f"--fixed {item!r}: unknown weight {name!r}; expected k_tair, k_w, k_dpic")
+        lo, hi = bounds[name]
+        base[name] = number(f"--fixed {name}", value, lo, hi, f"a weight in [{lo:g}, {hi:g}]")
+    points = number_list("--values", values, *bounds[weight], f"{weight} weights")
     resolved = load_inputs(config, preset, cycle)
     jobs = [(controller.value, clutch.value, {**base, weight: v}) for v in points]
     try:
@@ -315,12 +343,10 @@ def plant_map_command(
     """Steady plant operating points (clutch engaged, displacement control holding T_ref)."""
     from study.analysis import plant_map
 
-    try:
-        lists = [[float(x) for x in text.split(",") if x.strip()] for text in (speeds, fans, ags)]
-    except ValueError:
-        fail("--speeds/--fans/--ags: expected comma lists of numbers")
-    if any(not (0.0 <= x <= 1.0) for x in lists[1] + lists[2]):
-        fail("--fans/--ags: values must lie in [0, 1]")
+    from plant.drive_cycle import MAX_SPEED_MPS
+    lists = [number_list("--speeds", speeds, 0.0, MAX_SPEED_MPS, "speeds [m/s]"),
+             number_list("--fans", fans, 0.0, 1.0, "fan speeds"),
+             number_list("--ags", ags, 0.0, 1.0, "AGS openings")]
     resolved = load_inputs(config, preset)
     frame = plant_map(resolved, *lists)
     typer.echo(f"{'v m/s':>6} {'N_hat':>6} {'X':>4} {'W_tot W':>8} {'comp W':>7} {'fan W':>6} {'drag W':>7} "

@@ -30,7 +30,7 @@ def test_sweep_prints_one_line_per_value(tmp_path):
 
 @pytest.mark.parametrize("args, fragment", [
     (["--weight", "k_x", "--values", "1"], "expected k_tair, k_w or k_dpic"),
-    (["--weight", "k_w", "--values", "one"], "expected 'name=number"),
+    (["--weight", "k_w", "--values", "one"], "--values 'one': not a number"),
     (["--weight", "k_w", "--values", "1", "--fixed", "k_q=3"], "unknown weight 'k_q'"),
     (["--weight", "k_w", "--values", "1", "--controller", "baseline"], "needs an MPC controller"),
 ])

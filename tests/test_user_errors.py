@@ -101,3 +101,36 @@ def test_the_fastest_allowed_speed_still_runs(tmp_path):
     path.write_text("time_s,speed_mps\n0,0\n10,150\n30,150\n")
     result = runner.invoke(app, ["simulate", "--cycle", str(path), "--config", str(study_config(tmp_path)), "--json"])
     assert result.exit_code == 0, result.output
+
+
+# --- 4. sweep values that are not weights -----------------------------------------------------
+
+@pytest.mark.parametrize("extra, fragments", [
+    (["--values", "nan"], ("--values 'nan'", "not finite", "[0, 1e+06]")),
+    (["--values", "1,inf"], ("--values 'inf'", "not finite")),
+    (["--values=-1"], ("--values '-1'", "out of range", "k_w weights in [0, 1e+06]")),
+    (["--values", "2e6"], ("--values '2e6'", "out of range")),
+    (["--values", "1,x"], ("--values 'x'", "not a number")),
+    (["--values", ","], ("--values ','", "empty")),  # was joblib's 'n_jobs == 0' traceback
+    (["--values", "1", "--fixed", "k_tair=-3"], ("--fixed k_tair '-3'", "out of range", "a weight in [0, 1e+06]")),
+    (["--values", "1", "--fixed", "k_dpic=nan"], ("--fixed k_dpic 'nan'", "not finite", "[0, 1e+07]")),
+    (["--values", "1", "--fixed", "k_tair"], ("--fixed 'k_tair'", "name=number")),
+    (["--values", "1", "--fixed", "k_x=3"], ("--fixed 'k_x=3'", "unknown weight 'k_x'", "k_tair, k_w, k_dpic")),
+])
+def test_sweep_refuses_values_that_are_not_weights_naming_the_option(tmp_path, extra, fragments):
+    refused(["sweep", "--weight", "k_w", *extra, "--config", study_config(tmp_path)], *fragments)
+
+
+# --- 5. plant-map points that are not speeds, fan speeds or openings --------------------------
+
+@pytest.mark.parametrize("extra, fragments", [
+    (["--speeds=-5"], ("--speeds '-5'", "out of range", "speeds [m/s] in [0, 150]")),  # was ZeroDivisionError
+    (["--speeds", "nan"], ("--speeds 'nan'", "not finite")),    # was a 'non-physical' row and exit 0
+    (["--speeds", "10,inf"], ("--speeds 'inf'", "not finite")),
+    (["--speeds", "1e300"], ("--speeds '1e300'", "out of range")),  # was OverflowError
+    (["--fans", "nan"], ("--fans 'nan'", "not finite", "fan speeds in [0, 1]")),
+    (["--ags", "1.5"], ("--ags '1.5'", "out of range", "AGS openings in [0, 1]")),
+    (["--ags", "open"], ("--ags 'open'", "not a number")),
+])
+def test_plant_map_refuses_points_off_its_ranges_naming_the_option(extra, fragments):
+    refused(["plant-map", *extra], *fragments)
