@@ -85,6 +85,15 @@ def number_list(option: str, text: str, lo: float, hi: float, what: str) -> list
     return values
 
 
+def write_output(path: Path, data: bytes) -> None:
+    """Write one output file atomically, or exit 2 naming it (read-only folder, full disk)."""
+    from study.store import StudyError, write_file
+    try:
+        write_file(path, data)
+    except StudyError as exc:
+        fail(str(exc))
+
+
 def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
                 cycle: Optional[str] = None):
     """The resolved configuration (with ``--preset`` and ``--cycle`` applied), or exit 2."""
@@ -167,12 +176,13 @@ def simulate(
              parameters=parameters, preset=resolved.preset, cycle=resolved.cycle.name,
              cycle_sha256=resolved.cycle.sha256, config_hash=resolved.hash())
     if out is not None:
-        from study.plots import timeseries_figure, write_html
-        traj.to_frame().to_parquet(out / "trajectory.parquet", index=False)
-        (out / "metrics.json").write_text(json.dumps(json_ready(m), indent=2))
+        from study.plots import standalone_html, timeseries_figure
+        from study.store import parquet_bytes
         fig = timeseries_figure({controller.value: traj.to_frame()}, traj.reference_c,
                                 f"{controller.value} on {resolved.cycle.name}, preset {resolved.preset}")
-        write_html(fig, out / "plot.html")
+        write_output(out / "trajectory.parquet", parquet_bytes(traj.to_frame()))
+        write_output(out / "metrics.json", json.dumps(json_ready(m), indent=2).encode())
+        write_output(out / "plot.html", standalone_html(fig).encode())
     if as_json:
         typer.echo(json.dumps(json_ready(m)))
     else:
@@ -257,7 +267,7 @@ def table2(
     frame = compute(resolved, clutch.value, workers)
     typer.echo(format_table2(frame, resolved))
     if csv is not None:
-        frame.to_csv(csv, index=False)
+        write_output(csv, frame.to_csv(index=False).encode())
 
 
 @app.command()
@@ -276,7 +286,7 @@ def table1(config: ConfigOpt = None, cycle: CycleOpt = None,
     with pd_options():
         typer.echo(shown.to_string())
     if csv is not None:
-        frame.to_csv(csv, index=False)
+        write_output(csv, frame.to_csv(index=False).encode())
 
 
 def pd_options():

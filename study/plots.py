@@ -77,9 +77,9 @@ def timeseries_figure(runs: dict[str, pd.DataFrame], reference_c: float, title: 
     return fig
 
 
-def write_html(fig: go.Figure, path) -> None:
-    """Self-contained HTML (plotly.js embedded, opens offline)."""
-    fig.write_html(str(path), include_plotlyjs=True, full_html=True, config={"responsive": True})
+def standalone_html(fig: go.Figure) -> str:
+    """Self-contained HTML page of ``fig`` (plotly.js embedded, opens offline)."""
+    return fig.to_html(include_plotlyjs=True, full_html=True, config={"responsive": True})
 
 
 # --- Figure 4 ----------------------------------------------------------------------------

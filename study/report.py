@@ -331,11 +331,11 @@ def figure4_page(data: ReportData) -> str:
 def write_report(config: ResolvedConfig, store: StudyStore) -> tuple[Path, dict[str, pd.DataFrame], ReportData]:
     data = analyse(config, store)
     text, tables = render(config, store, data)
-    from study.store import atomic_write_bytes
+    from study.store import write_file
     path = store.root / "report.html"
-    atomic_write_bytes(path, text.encode())
-    atomic_write_bytes(store.root / "figure4.html", figure4_page(data).encode())
-    atomic_write_bytes(store.root / PLOTLY_ASSET, get_plotlyjs().encode())
+    write_file(path, text.encode())
+    write_file(store.root / "figure4.html", figure4_page(data).encode())
+    write_file(store.root / PLOTLY_ASSET, get_plotlyjs().encode())
     for name, frame in tables.items():
-        atomic_write_bytes(store.root / f"{name}.csv", frame.to_csv(index=False).encode())
+        write_file(store.root / f"{name}.csv", frame.to_csv(index=False).encode())
     return path, tables, data

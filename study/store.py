@@ -76,8 +76,17 @@ def parquet_bytes(frame: pd.DataFrame, *, with_digest: bool = False) -> bytes:
     return sink.getvalue().to_pybytes()
 
 
+def write_file(path: Path, data: bytes) -> None:
+    """Write ``path`` atomically; a failure (read-only folder, full disk) is a StudyError naming it."""
+    try:
+        atomic_write_bytes(path, data)
+    except OSError as exc:
+        raise StudyError(f"{path}: cannot write ({exc.strerror or exc}); make the folder writable, free "
+                         "disk space, or write elsewhere (--out)") from exc
+
+
 def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
-    atomic_write_bytes(path, parquet_bytes(frame))
+    write_file(path, parquet_bytes(frame))
 
 
 class StudyStore:
@@ -120,7 +129,7 @@ class StudyStore:
         """Append one line per 'acstudy run' (wall time, tasks run, workers, backend)."""
         with self.lock():
             lines = self.run_log_path.read_text() if self.run_log_path.exists() else ""
-            atomic_write_bytes(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
+            write_file(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
 
     def read_run_log(self) -> list[dict]:
         if not self.run_log_path.exists():
@@ -225,7 +234,7 @@ class StudyStore:
                 stored["samples_sha256"] = samples_sha256
             body = json.dumps(stored, indent=2).encode()
             if not self.manifest.exists() or self.manifest.read_bytes() != body:
-                atomic_write_bytes(self.manifest, body)
+                write_file(self.manifest, body)
             # Under the lock no other writer is active: every temporary file is a dead writer's.
             for stale in self.root.rglob(".*.tmp"):
                 stale.unlink(missing_ok=True)
@@ -286,13 +295,13 @@ class StudyStore:
             series = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
             if trajectory is not None:
                 data = parquet_bytes(trajectory)
-                atomic_write_bytes(series, data)
+                write_file(series, data)
                 row = {**row, "timeseries_sha256": hashlib.sha256(data).hexdigest()}
             else:  # a failed task has no trajectory; drop one left by an earlier attempt
                 series.unlink(missing_ok=True)
                 row = {**row, "timeseries_sha256": ""}
             frame = pd.DataFrame([row])
-            atomic_write_bytes(self.task_path(row["task_id"]), parquet_bytes(frame, with_digest=True))
+            write_file(self.task_path(row["task_id"]), parquet_bytes(frame, with_digest=True))
             return frame
 
     def read_task_file(self, path: Path) -> pd.DataFrame:

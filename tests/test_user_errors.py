@@ -134,3 +134,44 @@ def test_sweep_refuses_values_that_are_not_weights_naming_the_option(tmp_path, e
 ])
 def test_plant_map_refuses_points_off_its_ranges_naming_the_option(extra, fragments):
     refused(["plant-map", *extra], *fragments)
+
+
+# --- 6. an output folder that cannot be written: read-only, or a full disk ---------------------
+
+def failing_writer(code: int):
+    def write(path, data):
+        raise OSError(code, os.strerror(code))
+    return write
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS, errno.EACCES])
+def test_report_on_a_folder_that_cannot_be_written_names_the_path(finished, monkeypatch, code):
+    cfg, out = finished
+    before = snapshot(out)
+    monkeypatch.setattr("study.store.atomic_write_bytes", failing_writer(code))
+    refused(["report", "--config", cfg, "--out", out], f"{out / 'report.html'}: cannot write ({os.strerror(code)})")
+    assert snapshot(out) == before
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS, errno.EACCES])
+def test_simulate_out_on_a_folder_that_cannot_be_written_names_the_path(tmp_path, monkeypatch, code):
+    monkeypatch.setattr("study.store.atomic_write_bytes", failing_writer(code))
+    out = tmp_path / "sim"
+    refused(["simulate", "--config", study_config(tmp_path), "--out", out],
+            f"{out / 'trajectory.parquet'}: cannot write ({os.strerror(code)})")
+    assert list(out.iterdir()) == []
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+@pytest.mark.parametrize("command", ["report", "simulate"])
+def test_a_read_only_folder_is_refused_in_one_line(finished, tmp_path, command):
+    cfg, out = finished
+    target = out if command == "report" else tmp_path / "sim"
+    target.mkdir(exist_ok=True)
+    before = snapshot(target)
+    target.chmod(0o555)
+    try:
+        refused([command, "--config", cfg, "--out", target], str(target), "writable")
+    finally:
+        target.chmod(0o755)
+    assert snapshot(target) == before
