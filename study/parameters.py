@@ -3,6 +3,7 @@ settled-comfort metric rule."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,8 @@ CLUTCH_TREATMENTS = ("relaxed", "exact")
 SETTLED_FROM_S = 60.0
 #: Default comfort band above T_ref [K] for "seconds warm" after pull-down.
 WARM_BAND_K = 2.0
+#: A study name is one folder under outputs/: no separator, no '..', not hidden, not empty.
+STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,10 @@ class StudyConfig:
     peers: Peers = section(Peers)
 
     def __post_init__(self):
+        if not STUDY_NAME.fullmatch(self.name):
+            raise ValueError(f"key 'name': {self.name!r} is not a plain folder name; use 1-100 letters, "
+                             "digits, '.', '_' or '-', starting with a letter or digit (it names "
+                             "outputs/<name>/; --out takes any path)")
         for key in ("scenarios", "clutch_treatments", "presets"):
             values = getattr(self, key)
             if not values:

@@ -175,3 +175,27 @@ def test_a_read_only_folder_is_refused_in_one_line(finished, tmp_path, command):
     finally:
         target.chmod(0o755)
     assert snapshot(target) == before
+
+
+# --- 7. a study name that is not one plain folder under outputs/ -------------------------------
+
+@pytest.mark.parametrize("name", ["x\0y", "../../escape", "..", "", "a/b", "/tmp/abs", ".hidden", "a\\b", "name with space",
+                                  "x" * 101])
+@pytest.mark.parametrize("command", ["sample", "study", "run", "report"])
+def test_a_study_name_that_is_not_a_plain_folder_name_is_refused_and_nothing_is_written(tmp_path, monkeypatch, name, command):
+    work = tmp_path / "work" / "deep"
+    work.mkdir(parents=True)
+    cfg = study_config(tmp_path)
+    (cfg / "study.toml").write_text(f'name = {json.dumps(name)}\nscenarios = ["clutch-only"]\n')
+    before = snapshot(tmp_path)
+    monkeypatch.chdir(work)
+    refused([command, "--config", cfg], "study.toml: key 'name'", "not a plain folder name",
+            "letters, digits, '.', '_' or '-'")
+    assert snapshot(tmp_path) == before and list(tmp_path.rglob("outputs")) == []
+
+
+@pytest.mark.parametrize("name", ["default", "paper", "t", "run-2.b_3", "x" * 100])
+def test_plain_folder_names_are_accepted(tmp_path, name):
+    cfg = study_config(tmp_path, name=name)
+    result = runner.invoke(app, ["config", "--config", str(cfg), "--section", "study"])
+    assert result.exit_code == 0 and f'name = "{name}"' in result.output
