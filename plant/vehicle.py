@@ -38,6 +38,7 @@ from typing import NamedTuple
 
 from plant.cabin import CabinModel, CabinRates
 from plant.compressor import CompressorFlow, CompressorModel, DisplacementController
+from plant.configuration import ConfigError
 from plant.errors import NonPhysicalStateError
 from plant.expansion_valve import ExpansionValveModel, ValveFlow
 from plant.front_end import (FrontEndFlow, FrontEndModel, FrontEndSpeed,
@@ -180,10 +181,18 @@ class VehiclePlant:
         m_c = self.charge - m_e
         gamma_c = (rho_l - m_c / v_c) / (rho_l - rho_g)
         if not 0.0 < gamma_c < 1.0:
-            raise NonPhysicalStateError(
-                f"refrigerant.charge_kg = {self.charge} kg does not fit the condenser volume "
-                f"at the soak state (void fraction {gamma_c:.2f}); lower the charge or raise "
-                "condenser.core.refrigerant_volume_l")
+            # The condenser is two-phase (0 < void fraction < 1) only if it holds between its volume
+            # of saturated vapour and its volume of saturated liquid, beside the evaporator's m_e.
+            least_kg, most_kg = m_e + v_c * rho_g, m_e + v_c * rho_l
+            problem = (f"too little for the evaporator's liquid inventory ({m_e:.3f} kg) and a condenser "
+                       "holding vapour" if gamma_c >= 1.0 else
+                       f"too much: the condenser ({c.condenser.core.refrigerant_volume_l:g} L) would be "
+                       "filled with liquid")
+            raise ConfigError(
+                f"refrigerant.charge_kg = {self.charge:g} kg is {problem} at the soak state "
+                f"({c.soak.refrigerant_temperature_c:g} degC); charges that fit this plant lie in "
+                f"({least_kg:.3f}, {most_kg:.3f}) kg (condenser.core.refrigerant_volume_l and "
+                "evaporator.core.refrigerant_volume_l move the range)")
         t_cab, t_int = self.soaked_cabin()
         ti_e = self.evaporator.air_in_k(t_cab)
         self.state = [p0, m_c, t_ref_soak, p0, t_ref_soak, t_cab, t_int, t_ref_soak, 0.0,

@@ -199,3 +199,24 @@ def test_plain_folder_names_are_accepted(tmp_path, name):
     cfg = study_config(tmp_path, name=name)
     result = runner.invoke(app, ["config", "--config", str(cfg), "--section", "study"])
     assert result.exit_code == 0 and f'name = "{name}"' in result.output
+
+
+# --- 8. a refrigerant charge the plant cannot hold -------------------------------------------
+
+@pytest.mark.parametrize("charge, problem", [
+    (0.1, "too little for the evaporator's liquid inventory"),  # said 'lower the charge'
+    (0.25, "too little for the evaporator's liquid inventory"),
+    (3.0, "too much: the condenser (0.9 L) would be filled with liquid"),
+])
+def test_a_charge_that_does_not_fit_says_which_way_and_the_range_that_fits(tmp_path, charge, problem):
+    cfg = study_config(tmp_path)
+    (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = 30\n[refrigerant]\ncharge_kg = {charge}\n")
+    line = refused(["simulate", "--config", cfg], f"refrigerant.charge_kg = {charge:g} kg is {problem}",
+                   "charges that fit this plant lie in (")
+    low, high = (float(x) for x in line.split("lie in (")[1].split(")")[0].split(", "))
+    assert low < 0.6 < high  # the default 0.6 kg fits
+    assert not low < charge < high
+    for inside in (low * 1.01, high * 0.99):  # the range stated is the one the plant accepts
+        (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = 5\n[refrigerant]\ncharge_kg = {inside}\n")
+        result = runner.invoke(app, ["simulate", "--config", str(cfg), "--json"])
+        assert "charge_kg" not in result.output, result.output
