@@ -153,6 +153,9 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
     started = time.perf_counter()
     interrupted = False
+    if pending and backend != "dask" and workers > len(pending):
+        stream.write(f"--workers {workers}: only {len(pending)} task(s) to run, starting {len(pending)} worker(s)\n")
+        workers = len(pending)
     if pending:
         jobs = [(config, t, digest) for t in pending]
         if backend == "dask" and not scheduler:

@@ -220,3 +220,37 @@ def test_a_charge_that_does_not_fit_says_which_way_and_the_range_that_fits(tmp_p
         (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = 5\n[refrigerant]\ncharge_kg = {inside}\n")
         result = runner.invoke(app, ["simulate", "--config", str(cfg), "--json"])
         assert "charge_kg" not in result.output, result.output
+
+
+# --- 9. more workers than tasks ------------------------------------------------------------------
+
+def test_more_workers_than_pending_tasks_start_one_per_task_and_say_so(tmp_path, monkeypatch):
+    import study.run
+    started = []
+    local_results = study.run.local_results
+    monkeypatch.setattr("study.run.local_results",
+                        lambda fn, jobs, workers: started.append(workers) or local_results(fn, jobs, workers))
+    cfg, out = study_config(tmp_path), tmp_path / "study"
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "512"])
+    assert result.exit_code == 0, result.output
+    assert "--workers 512: only 3 task(s) to run, starting 3 worker(s)" in result.stderr.splitlines()
+    assert started == [3]
+    assert json.loads((out / "runs.jsonl").read_text().splitlines()[-1])["workers"] == 3
+
+
+# --- 10. outputs readable by others, as the umask says ---------------------------------------------
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o002, 0o664), (0o077, 0o600)])
+def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask, mode):
+    cfg = study_config(tmp_path)
+    previous = os.umask(umask)
+    try:
+        for args in (["sample", "--out", tmp_path / "study"], ["simulate", "--out", tmp_path / "sim"]):
+            result = runner.invoke(app, [str(a) for a in [*args, "--config", cfg]])
+            assert result.exit_code == 0, result.output
+    finally:
+        os.umask(previous)
+    written = [tmp_path / "study" / n for n in ("study.json", "samples.parquet", "study.lock")]
+    written += [tmp_path / "sim" / n for n in ("trajectory.parquet", "metrics.json", "plot.html")]
+    assert {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in written} == {p.name: oct(mode) for p in written}
