@@ -162,7 +162,7 @@ class StudyStore:
             return
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)  # less the umask, like every output
         except OSError as exc:
             raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
         try:
