@@ -11,11 +11,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import moocore
 import numpy as np
 import pandas as pd
 
 from study.paper import BASELINE, POINTS_OF_INTEREST
-from study.pareto import hypervolume_3d, non_dominated
 
 #: The two comfort measures a front or budget can be taken over.
 RMSE_KINDS = {"whole": "rmse_c", "settled": "rmse_settled_c"}
@@ -29,6 +29,12 @@ PEER_FAMILIES = ("baseline", "thermostat", "setpoint")
 USABLE_RMSE_FACTOR = 1.25
 #: Rounding [digits] under which two outcomes count as the same point on a front.
 SAME_POINT_DIGITS = 9
+
+
+def non_dominated(points: np.ndarray) -> np.ndarray:
+    """Boolean mask of the rows of ``points`` (n, d) no other row dominates (all objectives
+    minimised); equal rows all count, as each is a run (moocore's ``keep_weakly``)."""
+    return moocore.is_nondominated(points, keep_weakly=True)
 
 
 def family_of(scenario: str, clutch: str) -> str:
@@ -83,7 +89,7 @@ def hypervolumes(runs: pd.DataFrame, references: dict[str, tuple[float, float, f
             pts = pts[np.isfinite(pts).all(axis=1)]
             front = non_dominated(pts) if len(pts) else np.zeros(0, dtype=bool)
             distinct = len(np.unique(pts[front].round(SAME_POINT_DIGITS), axis=0)) if front.any() else 0
-            hv = hypervolume_3d(pts, ref) if len(pts) else 0.0
+            hv = moocore.hypervolume(pts, ref=ref) if len(pts) else 0.0
             rows.append({"rmse": kind, "family": label, "runs": len(group),
                          "front_points": distinct, "hypervolume_share": hv / box if box > 0 else math.nan})
     return pd.DataFrame(rows)

@@ -1,4 +1,5 @@
-"""Pareto front and hypervolume over (RMSE, energy, clutch frequency), all minimised.
+"""Pareto front and hypervolume over (RMSE, energy, clutch frequency), all minimised: the exact,
+plain computation the tests hold moocore's results to (study.findings uses moocore).
 
 The paper (Section 5) could not identify the front from its LHS points; here it is computed
 formally: a run is on the front if no other run is at least as good in all three metrics and
@@ -8,9 +9,6 @@ strictly better in one.
 from __future__ import annotations
 
 import numpy as np
-
-OBJECTIVES = ("rmse_c", "energy_total_kj", "clutch_changes_per_min")
-
 
 def non_dominated(points: np.ndarray) -> np.ndarray:
     """Boolean mask of the non-dominated rows of ``points`` (n, d), minimisation."""

@@ -2,10 +2,13 @@
 
 import math
 
+import moocore
+import numpy as np
 import pandas as pd
 import pytest
 
-from study.findings import equal_comfort, mark_fronts, summary_sentences, winners, PresetFindings
+from study.findings import equal_comfort, mark_fronts, non_dominated, summary_sentences, winners, PresetFindings
+from study.pareto import hypervolume_3d, non_dominated as oracle_front
 
 
 def rows():
@@ -56,3 +59,21 @@ def test_fronts_are_marked_jointly_and_per_family():
     assert joint["m2"] and joint["f1"] and joint["b"] and not joint["x"]
     assert own["t1"] and own["t2"] and not own["x"]
     assert not joint["t1"] and own["t1"]   # m1 beats t1 on every metric, t1 leads its own family
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_moocore_front_and_hypervolume_equal_the_exact_oracle(seed):
+    """findings uses moocore; study.pareto's plain computation is the oracle. Integer grids give
+    ties in one objective and duplicate points; duplicates of a front point all stay on it."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 80))
+    cloud = rng.integers(0, 6, (n, 3)).astype(float) if seed % 2 else rng.uniform(0, 1, (n, 3))
+    cloud = np.vstack([cloud, cloud[rng.integers(0, n, max(1, n // 4))]])  # duplicates
+    assert (non_dominated(cloud) == oracle_front(cloud)).all()
+    for ref in ([6.0, 6.0, 6.0], [3.0, 4.0, 2.5], list(np.quantile(cloud, 0.7, axis=0))):
+        assert moocore.hypervolume(cloud, ref=ref) == pytest.approx(hypervolume_3d(cloud, ref), rel=1e-12, abs=1e-12)
+
+
+def test_duplicate_points_on_the_front_all_count():
+    pts = np.array([[1, 2, 3], [1, 2, 3], [2, 2, 3], [0, 5, 5], [0, 5, 5]], dtype=float)
+    assert list(non_dominated(pts)) == [True, True, False, True, True]
