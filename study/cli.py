@@ -16,7 +16,7 @@ from typing import Annotated, Optional
 import typer
 
 from plant.configuration import ConfigError, to_toml
-from plant.drive_cycle import BUNDLED_CYCLES, DriveCycleError
+from plant.drive_cycle import BUNDLED_CYCLES, MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
 from plant.vehicle import NonPhysicalStateError
 
@@ -308,9 +308,9 @@ def sweep(
     workers: WorkersOpt = 2,
 ):
     """Sweep one MPC weight and print RMSE, energy and clutch frequency (paper 4.1)."""
+    from mpc.parameters import Weights
     from study.analysis import run_weight_sets
 
-    from mpc.parameters import Weights
     bounds = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(Weights)
               if f.name in ("k_tair", "k_w", "k_dpic")}
     if weight not in bounds:
@@ -353,7 +353,6 @@ def plant_map_command(
     """Steady plant operating points (clutch engaged, displacement control holding T_ref)."""
     from study.analysis import plant_map
 
-    from plant.drive_cycle import MAX_SPEED_MPS
     lists = [number_list("--speeds", speeds, 0.0, MAX_SPEED_MPS, "speeds [m/s]"),
              number_list("--fans", fans, 0.0, 1.0, "fan speeds"),
              number_list("--ags", ags, 0.0, 1.0, "AGS openings")]
