@@ -11,8 +11,7 @@ import pandas as pd
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from study.findings import FAMILY_ORDER, USABLE_RMSE_FACTOR, PresetFindings, objectives
-from study.pareto import non_dominated
+from study.findings import FAMILY_ORDER, USABLE_RMSE_FACTOR, PresetFindings, non_dominated, objectives
 from study.schema import heading
 
 #: One colour per controller family, the same in every figure.
@@ -77,9 +76,9 @@ def timeseries_figure(runs: dict[str, pd.DataFrame], reference_c: float, title: 
     return fig
 
 
-def write_html(fig: go.Figure, path) -> None:
-    """Self-contained HTML (plotly.js embedded, opens offline)."""
-    fig.write_html(str(path), include_plotlyjs=True, full_html=True, config={"responsive": True})
+def standalone_html(fig: go.Figure) -> str:
+    """Self-contained HTML page of ``fig`` (plotly.js embedded, opens offline)."""
+    return fig.to_html(include_plotlyjs=True, full_html=True, config={"responsive": True})
 
 
 # --- Figure 4 ----------------------------------------------------------------------------

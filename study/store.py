@@ -76,8 +76,17 @@ def parquet_bytes(frame: pd.DataFrame, *, with_digest: bool = False) -> bytes:
     return sink.getvalue().to_pybytes()
 
 
+def write_file(path: Path, data: bytes) -> None:
+    """Write ``path`` atomically; a failure (read-only folder, full disk) is a StudyError naming it."""
+    try:
+        atomic_write_bytes(path, data)
+    except OSError as exc:
+        raise StudyError(f"{path}: cannot write ({exc.strerror or exc}); make the folder writable, free "
+                         "disk space, or write elsewhere (--out)") from exc
+
+
 def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
-    atomic_write_bytes(path, parquet_bytes(frame))
+    write_file(path, parquet_bytes(frame))
 
 
 class StudyStore:
@@ -120,7 +129,7 @@ class StudyStore:
         """Append one line per 'acstudy run' (wall time, tasks run, workers, backend)."""
         with self.lock():
             lines = self.run_log_path.read_text() if self.run_log_path.exists() else ""
-            atomic_write_bytes(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
+            write_file(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
 
     def read_run_log(self) -> list[dict]:
         if not self.run_log_path.exists():
@@ -153,7 +162,7 @@ class StudyStore:
             return
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)  # less the umask, like every output
         except OSError as exc:
             raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
         try:
@@ -225,16 +234,22 @@ class StudyStore:
                 stored["samples_sha256"] = samples_sha256
             body = json.dumps(stored, indent=2).encode()
             if not self.manifest.exists() or self.manifest.read_bytes() != body:
-                atomic_write_bytes(self.manifest, body)
+                write_file(self.manifest, body)
             # Under the lock no other writer is active: every temporary file is a dead writer's.
             for stale in self.root.rglob(".*.tmp"):
                 stale.unlink(missing_ok=True)
 
     def read_manifest(self) -> dict:
         try:
-            return json.loads(self.manifest.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+            stored = json.loads(self.manifest.read_bytes().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise StudyError(f"{self.manifest}: unreadable study manifest ({exc})") from exc
+        if not isinstance(stored, dict):
+            kind = {list: "an array", str: "a string", bool: "a boolean", type(None): "null"}.get(type(stored), "a number")
+            raise StudyError(f"{self.manifest}: holds {kind}, expected the JSON object acstudy writes "
+                             "(config_hash, config, samples_sha256); restore it, or remove it (the task rows "
+                             "then name the configuration)")
+        return stored
 
     # samples
     def write_samples(self, samples: pd.DataFrame) -> None:
@@ -280,13 +295,13 @@ class StudyStore:
             series = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
             if trajectory is not None:
                 data = parquet_bytes(trajectory)
-                atomic_write_bytes(series, data)
+                write_file(series, data)
                 row = {**row, "timeseries_sha256": hashlib.sha256(data).hexdigest()}
             else:  # a failed task has no trajectory; drop one left by an earlier attempt
                 series.unlink(missing_ok=True)
                 row = {**row, "timeseries_sha256": ""}
             frame = pd.DataFrame([row])
-            atomic_write_bytes(self.task_path(row["task_id"]), parquet_bytes(frame, with_digest=True))
+            write_file(self.task_path(row["task_id"]), parquet_bytes(frame, with_digest=True))
             return frame
 
     def read_task_file(self, path: Path) -> pd.DataFrame:

@@ -1,0 +1,256 @@
+"""User errors (issue 9): each ends in one line 'error: ...' on stderr naming the input and what is
+allowed, exit 2, no traceback; where a study directory exists, its files are byte-identical after."""
+
+import errno
+import json
+import os
+import stat
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from study.cli import app
+
+runner = CliRunner()
+
+
+def study_config(tmp_path: Path, name: str = "t") -> Path:
+    cfg = tmp_path / "cfg"
+    cfg.mkdir(exist_ok=True)
+    (cfg / "study.toml").write_text(f'name = "{name}"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 2\n')
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 30\n")
+    return cfg
+
+
+def snapshot(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def refused(args: list[str], *fragments: str) -> str:
+    """Run the CLI; assert exit 2, one 'error:' line on stderr holding ``fragments``, no traceback."""
+    result = runner.invoke(app, [str(a) for a in args])
+    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
+    assert not isinstance(result.exception, Exception) or isinstance(result.exception, SystemExit), result.exception
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A finished 3-task study (baseline + 2 clutch-only samples, 30 s each)."""
+    tmp = tmp_path_factory.mktemp("finished")
+    cfg = study_config(tmp)
+    out = tmp / "study"
+    for args in (["sample"], ["run", "--workers", "1"]):
+        result = runner.invoke(app, [*args, "--config", str(cfg), "--out", str(out)])
+        assert result.exit_code == 0, result.output
+    return cfg, out
+
+
+# --- 1. a configuration file that is not UTF-8 -------------------------------------------------
+
+@pytest.mark.parametrize("file, text", [
+    ("plant.toml", b"# caf\xe9 au lait\n[simulation]\nrun_length_s = 30\n"),
+    ("study.toml", b'name = "t"\nscenarios = ["clutch-only"]\n# \xff\xfe\n'),
+])
+def test_a_configuration_file_that_is_not_utf8_is_named_with_its_line(tmp_path, file, text):
+    cfg = study_config(tmp_path)
+    (cfg / file).write_bytes(text)
+    refused(["config", "--config", cfg], f"{file}: line ", "is not UTF-8", "must be UTF-8")
+
+
+# --- 2. a study.json that is not a JSON object ----------------------------------------------------
+
+@pytest.mark.parametrize("command", ["sample", "run", "study"])
+@pytest.mark.parametrize("body, kind", [(b"[1, 2]", "an array"), (b'"text"', "a string"), (b"42", "a number"),
+                                        (b"null", "null"), (b"\xff{}", "unreadable")])
+def test_a_study_json_that_is_not_an_object_is_refused_and_nothing_changes(finished, command, body, kind):
+    cfg, out = finished
+    original = (out / "study.json").read_bytes()
+    (out / "study.json").write_bytes(body)
+    try:
+        before = snapshot(out)
+        refused([command, "--config", cfg, "--out", out], "study.json", kind)
+        assert snapshot(out) == before
+    finally:
+        (out / "study.json").write_bytes(original)
+
+
+# --- 3. a physically impossible cycle speed ---------------------------------------------------
+
+@pytest.mark.parametrize("column, speed, controller", [
+    ("speed_mps", "1e6", "full"),        # was an OSQP failure (non-quasidefinite KKT matrix)
+    ("speed_mps", "1e300", "baseline"),  # was an OverflowError in the plant
+    ("speed_kph", "541", "clutch-only"),
+    ("speed_mph", "336", "baseline"),
+])
+def test_a_cycle_faster_than_any_road_vehicle_is_refused_naming_the_line(tmp_path, column, speed, controller):
+    path = tmp_path / "fast.csv"
+    path.write_text(f"time_s,{column}\n0,0\n10,{speed}\n30,0\n")
+    refused(["simulate", "--controller", controller, "--cycle", path, "--config", study_config(tmp_path)],
+            "fast.csv: line 3", f"'{column}'", "at most 150 m/s")
+
+
+def test_the_fastest_allowed_speed_still_runs(tmp_path):
+    path = tmp_path / "fast.csv"
+    path.write_text("time_s,speed_mps\n0,0\n10,150\n30,150\n")
+    result = runner.invoke(app, ["simulate", "--cycle", str(path), "--config", str(study_config(tmp_path)), "--json"])
+    assert result.exit_code == 0, result.output
+
+
+# --- 4. sweep values that are not weights -----------------------------------------------------
+
+@pytest.mark.parametrize("extra, fragments", [
+    (["--values", "nan"], ("--values 'nan'", "not finite", "[0, 1e+06]")),
+    (["--values", "1,inf"], ("--values 'inf'", "not finite")),
+    (["--values=-1"], ("--values '-1'", "out of range", "k_w weights in [0, 1e+06]")),
+    (["--values", "2e6"], ("--values '2e6'", "out of range")),
+    (["--values", "1,x"], ("--values 'x'", "not a number")),
+    (["--values", ","], ("--values ','", "empty")),  # was joblib's 'n_jobs == 0' traceback
+    (["--values", "1", "--fixed", "k_tair=-3"], ("--fixed k_tair '-3'", "out of range", "a weight in [0, 1e+06]")),
+    (["--values", "1", "--fixed", "k_dpic=nan"], ("--fixed k_dpic 'nan'", "not finite", "[0, 1e+07]")),
+    (["--values", "1", "--fixed", "k_tair"], ("--fixed 'k_tair'", "name=number")),
+    (["--values", "1", "--fixed", "k_x=3"], ("--fixed 'k_x=3'", "unknown weight 'k_x'", "k_tair, k_w, k_dpic")),
+])
+def test_sweep_refuses_values_that_are_not_weights_naming_the_option(tmp_path, extra, fragments):
+    refused(["sweep", "--weight", "k_w", *extra, "--config", study_config(tmp_path)], *fragments)
+
+
+# --- 5. plant-map points that are not speeds, fan speeds or openings --------------------------
+
+@pytest.mark.parametrize("extra, fragments", [
+    (["--speeds=-5"], ("--speeds '-5'", "out of range", "speeds [m/s] in [0, 150]")),  # was ZeroDivisionError
+    (["--speeds", "nan"], ("--speeds 'nan'", "not finite")),    # was a 'non-physical' row and exit 0
+    (["--speeds", "10,inf"], ("--speeds 'inf'", "not finite")),
+    (["--speeds", "1e300"], ("--speeds '1e300'", "out of range")),  # was OverflowError
+    (["--fans", "nan"], ("--fans 'nan'", "not finite", "fan speeds in [0, 1]")),
+    (["--ags", "1.5"], ("--ags '1.5'", "out of range", "AGS openings in [0, 1]")),
+    (["--ags", "open"], ("--ags 'open'", "not a number")),
+])
+def test_plant_map_refuses_points_off_its_ranges_naming_the_option(extra, fragments):
+    refused(["plant-map", *extra], *fragments)
+
+
+# --- 6. an output folder that cannot be written: read-only, or a full disk ---------------------
+
+def failing_writer(code: int):
+    def write(path, data):
+        raise OSError(code, os.strerror(code))
+    return write
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS, errno.EACCES])
+def test_report_on_a_folder_that_cannot_be_written_names_the_path(finished, monkeypatch, code):
+    cfg, out = finished
+    before = snapshot(out)
+    monkeypatch.setattr("study.store.atomic_write_bytes", failing_writer(code))
+    refused(["report", "--config", cfg, "--out", out], f"{out / 'report.html'}: cannot write ({os.strerror(code)})")
+    assert snapshot(out) == before
+
+
+@pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS, errno.EACCES])
+def test_simulate_out_on_a_folder_that_cannot_be_written_names_the_path(tmp_path, monkeypatch, code):
+    monkeypatch.setattr("study.store.atomic_write_bytes", failing_writer(code))
+    out = tmp_path / "sim"
+    refused(["simulate", "--config", study_config(tmp_path), "--out", out],
+            f"{out / 'trajectory.parquet'}: cannot write ({os.strerror(code)})")
+    assert list(out.iterdir()) == []
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+@pytest.mark.parametrize("command", ["report", "simulate"])
+def test_a_read_only_folder_is_refused_in_one_line(finished, tmp_path, command):
+    cfg, out = finished
+    target = out if command == "report" else tmp_path / "sim"
+    target.mkdir(exist_ok=True)
+    before = snapshot(target)
+    target.chmod(0o555)
+    try:
+        refused([command, "--config", cfg, "--out", target], str(target), "writable")
+    finally:
+        target.chmod(0o755)
+    assert snapshot(target) == before
+
+
+# --- 7. a study name that is not one plain folder under outputs/ -------------------------------
+
+@pytest.mark.parametrize("name", ["x\0y", "../../escape", "..", "", "a/b", "/tmp/abs", ".hidden", "a\\b", "name with space",
+                                  "x" * 101])
+@pytest.mark.parametrize("command", ["sample", "study", "run", "report"])
+def test_a_study_name_that_is_not_a_plain_folder_name_is_refused_and_nothing_is_written(tmp_path, monkeypatch, name, command):
+    work = tmp_path / "work" / "deep"
+    work.mkdir(parents=True)
+    cfg = study_config(tmp_path)
+    (cfg / "study.toml").write_text(f'name = {json.dumps(name)}\nscenarios = ["clutch-only"]\n')
+    before = snapshot(tmp_path)
+    monkeypatch.chdir(work)
+    refused([command, "--config", cfg], "study.toml: key 'name'", "not a plain folder name",
+            "letters, digits, '.', '_' or '-'")
+    assert snapshot(tmp_path) == before and list(tmp_path.rglob("outputs")) == []
+
+
+@pytest.mark.parametrize("name", ["default", "paper", "t", "run-2.b_3", "x" * 100])
+def test_plain_folder_names_are_accepted(tmp_path, name):
+    cfg = study_config(tmp_path, name=name)
+    result = runner.invoke(app, ["config", "--config", str(cfg), "--section", "study"])
+    assert result.exit_code == 0 and f'name = "{name}"' in result.output
+
+
+# --- 8. a refrigerant charge the plant cannot hold -------------------------------------------
+
+@pytest.mark.parametrize("charge, problem", [
+    (0.1, "too little for the evaporator's liquid inventory"),  # said 'lower the charge'
+    (0.25, "too little for the evaporator's liquid inventory"),
+    (3.0, "too much: the condenser (0.9 L) would be filled with liquid"),
+])
+def test_a_charge_that_does_not_fit_says_which_way_and_the_range_that_fits(tmp_path, charge, problem):
+    cfg = study_config(tmp_path)
+    (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = 30\n[refrigerant]\ncharge_kg = {charge}\n")
+    line = refused(["simulate", "--config", cfg], f"refrigerant.charge_kg = {charge:g} kg is {problem}",
+                   "charges that fit this plant lie in (")
+    low, high = (float(x) for x in line.split("lie in (")[1].split(")")[0].split(", "))
+    assert low < 0.6 < high  # the default 0.6 kg fits
+    assert not low < charge < high
+    for inside in (low * 1.01, high * 0.99):  # the range stated is the one the plant accepts
+        (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = 5\n[refrigerant]\ncharge_kg = {inside}\n")
+        result = runner.invoke(app, ["simulate", "--config", str(cfg), "--json"])
+        assert "charge_kg" not in result.output, result.output
+
+
+# --- 9. more workers than tasks ------------------------------------------------------------------
+
+def test_more_workers_than_pending_tasks_start_one_per_task_and_say_so(tmp_path, monkeypatch):
+    import study.run
+    started = []
+    local_results = study.run.local_results
+    monkeypatch.setattr("study.run.local_results",
+                        lambda fn, jobs, workers: started.append(workers) or local_results(fn, jobs, workers))
+    cfg, out = study_config(tmp_path), tmp_path / "study"
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "512"])
+    assert result.exit_code == 0, result.output
+    assert "--workers 512: only 3 task(s) to run, starting 3 worker(s)" in result.stderr.splitlines()
+    assert started == [3]
+    assert json.loads((out / "runs.jsonl").read_text().splitlines()[-1])["workers"] == 3
+
+
+# --- 10. outputs readable by others, as the umask says ---------------------------------------------
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o002, 0o664), (0o077, 0o600)])
+def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask, mode):
+    cfg = study_config(tmp_path)
+    previous = os.umask(umask)
+    try:
+        for args in (["sample", "--out", tmp_path / "study"], ["simulate", "--out", tmp_path / "sim"]):
+            result = runner.invoke(app, [str(a) for a in [*args, "--config", cfg]])
+            assert result.exit_code == 0, result.output
+    finally:
+        os.umask(previous)
+    written = [tmp_path / "study" / n for n in ("study.json", "samples.parquet", "study.lock")]
+    written += [tmp_path / "sim" / n for n in ("trajectory.parquet", "metrics.json", "plot.html")]
+    assert {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in written} == {p.name: oct(mode) for p in written}
