@@ -71,6 +71,7 @@ class SLMPCController:
         self.solver = OSQPAdapter(self.layout, self.config.solver)
         self.last_applied = None
         self.last_qp = None
+        self.last_solution = None
         self.displacement = DisplacementEstimate(self.model) if self.structured else None
 
     # --- one step ----------------------------------------------------------------------------
@@ -109,6 +110,11 @@ class SLMPCController:
     def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
         started = time.perf_counter()
         qp, u_op = self.build(m)
+        return self.apply(qp, u_op, started)
+
+    def apply(self, qp, u_op: np.ndarray, started: float) -> tuple[Commands, StepStatus]:
+        """Solve this step's QP, round the clutch and return the first move (or hold the last
+        input if the solve failed); ``started`` is when the step began (for its timing)."""
         self.last_qp = qp
         self.solver.load(qp)
         if self.clutch == "relaxed":
@@ -117,6 +123,7 @@ class SLMPCController:
         else:
             ok, status, z = self._solve_exact(qp, u_op)
         relaxed = float("nan")
+        self.last_solution = z if ok else None
         if ok:
             u = u_op.copy()
             for k in self.layout.inputs:

@@ -294,10 +294,16 @@ class QPBuilder:
               output_bias=(0.0, 0.0)) -> QPData:
         """This step's QP. ``output_bias`` (measured minus modelled y) is added to every
         predicted output: constant-output-disturbance feedback, offset-free tracking."""
+        X, Y = predict(a_d, b_d, drift, lin, self.layout, self.moves)
+        Y[:, :, self.layout.n_z] += np.asarray(output_bias, dtype=float)
+        return self.build_from_prediction(X, Y, x_op, u_op, reference_k)
+
+    def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,
+                              reference_k: float) -> QPData:
+        """The QP of any prediction given as affine maps of z: X (n_p, >= 2, n_z + 1) the state
+        deviations from ``x_op`` (pressures first), Y (n_p, 2, n_z + 1) the outputs."""
         layout, sc = self.layout, self.config.scaling
         n_p, nz = layout.prediction_steps, layout.n_z
-        X, Y = predict(a_d, b_d, drift, lin, layout, self.moves)
-        Y[:, :, nz] += np.asarray(output_bias, dtype=float)
         st, sw, sp = sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa
         rows = self.rows
         rows[0:n_p] = Y[:, 0, :] / st

@@ -369,6 +369,57 @@ def plant_map_command(
                    f"{r.evaporator_pressure_kpa:>8.0f} {r.evaporator_air_out_c:>8.1f} {r.clutch_applied:>6.2f}")
 
 
+class MPCName(str, Enum):
+    clutch_only = "clutch-only"
+    full = "full"
+
+
+@app.command()
+def oracle(
+    controller: Annotated[MPCName, typer.Option(help="SLMPC scenario")] = MPCName.full,
+    k_tair: Annotated[Optional[float], typer.Option("--k-tair", help="K_Tair weight (default from mpc.toml)")] = None,
+    k_w: Annotated[Optional[float], typer.Option("--k-w", help="K_W weight")] = None,
+    k_dpic: Annotated[Optional[float], typer.Option("--k-dpic", help="K_dpi_c weight")] = None,
+    run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length; the oracle rolls the plant over the horizon for every move, about 0.3-0.7 s a step)")] = None,
+    cycle: CycleOpt = None,
+    preset: PresetOpt = None,
+    config: ConfigOpt = None,
+):
+    """The oracle bound: the SLMPC's cost with the plant itself as the prediction (perfect speed
+    preview), beside the SLMPC on the same weights."""
+    import dataclasses
+    from study.oracle import oracle_run, realized_cost
+    from study.runner import run_one, score
+    from study.schema import COLUMNS
+
+    resolved = load_inputs(config, preset, cycle)
+    if run_length is not None:
+        try:
+            resolved.cycle.run_length_s(run_length)
+        except DriveCycleError as exc:
+            fail(str(exc).replace("simulation.run_length_s", "--run-length"))
+        plants = {name: dataclasses.replace(p, simulation=dataclasses.replace(p.simulation, run_length_s=run_length))
+                  for name, p in resolved.plants.items()}
+        resolved = dataclasses.replace(resolved, plants=plants)
+    weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic)) if v is not None}
+    try:
+        runs = {"SLMPC": run_one(resolved, controller.value, "relaxed", weights),
+                "oracle": oracle_run(resolved, controller.value, weights)}
+    except ConfigError as exc:
+        fail(str(exc))
+    typer.echo(f"{controller.value} on {resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset "
+               f"{resolved.preset}, weights {weights or 'default'}")
+    typer.echo(f"{'':8} {'cost':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
+    costs = {}
+    for label, traj in runs.items():
+        m = score(resolved, traj)
+        costs[label] = realized_cost(resolved, traj, weights)
+        settled = COLUMNS["rmse_settled_c"].format(m["rmse_settled_c"])
+        typer.echo(f"{label:8} {costs[label]:>10.2f} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.2f} "
+                   f"{settled:>8} {m['clutch_changes_per_min']:>6.2f}")
+    typer.echo(f"the SLMPC's realized cost is {100 * (costs['SLMPC'] / costs['oracle'] - 1):+.1f} % against the oracle's")
+
+
 @app.command()
 def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None):
     """How far the MPC's prediction model drifts from the plant, one step ahead, on a baseline run."""

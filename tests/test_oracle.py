@@ -1,0 +1,69 @@
+"""The oracle bound: the SLMPC's cost with plant rollouts as the prediction."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from mpc.qp import objective
+from plant.vehicle import VehiclePlant
+from study.config import ResolvedConfig
+from study.oracle import OracleController, oracle_run, realized_cost
+from study.runner import make_controller, run_one
+from study.simulation import closed_loop
+
+
+def short(seconds):
+    cfg = ResolvedConfig()
+    plant = dataclasses.replace(cfg.plant, simulation=dataclasses.replace(cfg.plant.simulation, run_length_s=seconds))
+    return dataclasses.replace(cfg, plants={"external": plant})
+
+
+@pytest.mark.parametrize("scenario", ["clutch-only", "full"])
+def test_the_oracle_never_does_worse_than_the_slmpc_on_its_own_cost(scenario):
+    """At plant states along a run, the SLMPC's plan costs at least the oracle's under the
+    oracle's (the plant's own) prediction."""
+    cfg = short(200)
+    plant = VehiclePlant(cfg.plant)
+    speeds = cfg.cycle.per_second(200)
+    slmpc, mine = make_controller(cfg, scenario), make_controller(cfg, scenario)
+    oracle = OracleController(mine, plant, speeds)
+    plant.reset()
+    slmpc.reset()
+    oracle.reset()
+    checked = 0
+    for k in range(150):
+        m = plant.measure(speeds[k])
+        before = None if slmpc.last_applied is None else slmpc.last_applied.copy()
+        u, _ = slmpc.step(m)
+        if k >= 60 and k % 30 == 0:   # after pull-down, a few states
+            oracle.k = k
+            mine.last_applied = before          # the same operating point as the SLMPC's
+            qp, u_op = oracle.plan(m)
+            mine.solver.load(qp)
+            z_oracle = mine.solver.solve().z
+            z_slmpc = slmpc.last_solution
+            assert objective(qp, z_oracle) <= objective(qp, z_slmpc) + 1e-6 * max(1.0, abs(objective(qp, z_slmpc)))
+            checked += 1
+        plant.advance(u, speeds[k])
+    assert checked == 3
+
+
+def test_oracle_run_and_realized_cost_are_consistent():
+    cfg = short(20)
+    traj = oracle_run(cfg, "full")
+    assert traj.controller_name == "oracle full/relaxed" and len(traj.signals["time_s"]) == 20
+    cost = realized_cost(cfg, traj)
+    assert np.isfinite(cost) and cost > 0
+    assert realized_cost(cfg, traj, {"k_w": 0.0, "k_dpic": 0.0}) < cost
+
+
+def test_oracle_command_prints_both_and_refuses_a_run_past_the_cycle():
+    from typer.testing import CliRunner
+    from study.cli import app
+    runner = CliRunner()
+    result = runner.invoke(app, ["oracle", "--controller", "clutch-only", "--run-length", "15"])
+    assert result.exit_code == 0, result.output
+    assert "SLMPC" in result.output and "oracle" in result.output and "realized cost" in result.output
+    result = runner.invoke(app, ["oracle", "--run-length", "700"])
+    assert result.exit_code == 2 and "--run-length = 700 s runs past the end" in result.output
