@@ -551,7 +551,9 @@ def do_report(resolved, store) -> None:
     for found in data.findings.values():
         typer.echo(" ".join(summary_sentences(found, resolved.cycle.name)) + "\n")
     if data.missing or len(data.failed):
-        typer.echo(f"partial study: {len(data.missing)} tasks not run, {len(data.failed)} failed\n")
+        shown = ", ".join(data.missing[:8]) + (" …" if len(data.missing) > 8 else "")
+        typer.echo(f"partial study: {len(data.missing)} tasks not run ({shown or 'none'}), "
+                   f"{len(data.failed)} failed\n")
     with pd_options():
         typer.echo("Table 1:\n" + table1_by_metric(tables["table1"]).to_string(index=False))
         for preset, found in data.findings.items():

@@ -185,8 +185,9 @@ def summary_sentences(found: PresetFindings, cycle_name: str) -> list[str]:
     b = found.baseline
     if b is None:
         return [f"Preset {found.preset}: the baseline has not finished, so nothing can be compared yet."]
+    settled = "no" if math.isnan(b.rmse_settled_c) else f"{b.rmse_settled_c:.2f} °C"
     text = [f"Preset {found.preset} on {cycle_name}: the baseline uses {b.energy_total_kj:.1f} kJ at "
-            f"{b.rmse_c:.2f} °C whole-cycle and {b.rmse_settled_c:.2f} °C settled RMSE."]
+            f"{b.rmse_c:.2f} °C whole-cycle and {settled} settled RMSE."]
     for kind, label in (("whole", "whole-cycle"), ("settled", "settled")):
         results = winners(found.equal_comfort, kind)
         if not results:
@@ -195,7 +196,7 @@ def summary_sentences(found: PresetFindings, cycle_name: str) -> list[str]:
         for budget, family, _energy, _gap in results:
             by_family.setdefault(family, []).append(f"+{budget:g}")
         wins = "; ".join(f"{family} at {', '.join(budgets)} K" for family, budgets in by_family.items())
-        gaps = ", ".join("n/a" if math.isnan(g) else f"{-g:+.1f}" for _b, _f, _e, g in results)
+        gaps = ", ".join("n/a" if math.isnan(g) else f"{-g + 0.0:+.1f}" for _b, _f, _e, g in results)
         text.append(f"Lowest energy within the {label} RMSE budget: {wins} (best SLMPC minus best "
                     f"rule-based peer, points of saving at +{', +'.join(f'{r[0]:g}' for r in results)} K: "
                     f"{gaps}).")

@@ -398,3 +398,19 @@ def test_first_eta_ignores_worker_start_up():
 def test_version_flag():
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output.startswith("acstudy ")
+
+
+def test_report_names_missing_tasks_and_refuses_another_configuration(tmp_path, finished_study):
+    cfg, out = finished_study
+    missing = sorted(p.stem for p in (out / "tasks").glob("*full*.parquet"))[:1]
+    (out / "tasks" / f"{missing[0]}.parquet").unlink()
+    (out / "results.parquet").unlink()
+    result = runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert f"partial study: 1 tasks not run ({missing[0]})" in result.output
+    assert "Partial study" in (out / "report.html").read_text()
+    before = snapshot(out)
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 31\n")
+    result = runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)])
+    assert result.exit_code == 2 and "refusing to mix" in result.output
+    assert snapshot(out) == before
