@@ -82,7 +82,8 @@ def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
 
 
 class Progress:
-    """Completed / failed counts and an ETA on stderr (a live line on a terminal).
+    """Completed / failed counts and an ETA on stderr: a ``rich.progress`` bar on a terminal, a
+    line every 5 s otherwise (logs, CI).
 
     The rate is measured from the first finished task on, so worker start-up (imports, property
     tables) does not inflate the first ETA; it is shown once ``MIN_TASKS_FOR_ETA`` more finished.
@@ -97,8 +98,15 @@ class Progress:
         self.start = clock()
         self.first_done_at = None
         self.started_with = already
-        self.live = hasattr(stream, "isatty") and stream.isatty()
         self.last_print = 0.0
+        self.bar = None
+        if hasattr(stream, "isatty") and stream.isatty():
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn
+            self.bar = Bar(BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
+                           console=Console(file=stream), transient=False)
+            self.bar_task = self.bar.add_task("tasks", total=total, completed=already, status="")
+            self.bar.start()
 
     def update(self, ok: bool) -> None:
         self.done += 1
@@ -106,9 +114,12 @@ class Progress:
         now = self.clock()
         if self.first_done_at is None:
             self.first_done_at = now
-        if self.live or now - self.last_print > 5.0 or self.done == self.total:
+        if self.bar is not None:
+            self.bar.update(self.bar_task, completed=self.done, status=self.status(now))
+        elif now - self.last_print > 5.0 or self.done == self.total:
             self.last_print = now
-            self.render(now)
+            self.stream.write(self.line(now) + "\n")
+            self.stream.flush()
 
     def eta_s(self, now: float) -> float:
         """Seconds to go at the rate since the first finished task (inf until it is known)."""
@@ -117,22 +128,20 @@ class Progress:
             return math.inf
         return (self.total - self.done) * (now - self.first_done_at) / since_first
 
-    def render(self, now: float) -> None:
-        fresh = self.done - self.started_with
-        rate = fresh / max(now - self.start, 1e-9)
+    def status(self, now: float) -> str:
+        rate = (self.done - self.started_with) / max(now - self.start, 1e-9)
         eta = self.eta_s(now)
         eta_text = f"{eta:5.0f} s" if math.isfinite(eta) else "   -- "
+        return f"{self.failed} failed, {rate:4.1f} tasks/s, ETA {eta_text}"
+
+    def line(self, now: float) -> str:
         width = 30
         filled = int(width * self.done / max(self.total, 1))
-        line = (f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} done, "
-                f"{self.failed} failed, {rate:4.1f} tasks/s, ETA {eta_text}")
-        self.stream.write(("\r" + line) if self.live else (line + "\n"))
-        self.stream.flush()
+        return f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} done, {self.status(now)}"
 
     def close(self) -> None:
-        if self.live:
-            self.stream.write("\n")
-            self.stream.flush()
+        if self.bar is not None:
+            self.bar.stop()
 
 
 class StudyInterrupted(KeyboardInterrupt):

@@ -414,3 +414,20 @@ def test_report_names_missing_tasks_and_refuses_another_configuration(tmp_path, 
     result = runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)])
     assert result.exit_code == 2 and "refusing to mix" in result.output
     assert snapshot(out) == before
+
+
+def test_progress_draws_a_rich_bar_on_a_terminal_and_lines_elsewhere():
+    import io
+    from study.run import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+    tty, log = Terminal(), io.StringIO()
+    for stream in (tty, log):
+        progress = Progress(4, 1, stream)
+        for _ in range(3):
+            progress.update(True)
+        progress.close()
+    assert "4/4" in tty.getvalue() and "0 failed" in tty.getvalue()
+    assert log.getvalue().strip().splitlines()[-1].startswith("[#") and "4/4 done" in log.getvalue()
