@@ -107,6 +107,9 @@ def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="configuration directory (plant.toml, mpc.toml, study.toml); default: embedded defaults")]
 CycleOpt = Annotated[Optional[str], typer.Option("--cycle", help=f"drive cycle: a bundled name ({', '.join(BUNDLED_CYCLES)}) or a CSV path (time_s and speed_mph, speed_kph or speed_mps); default: study.toml's, SC03")]
 PresetOpt = Annotated[Optional[str], typer.Option("--preset", help=f"plant preset: {', '.join(PRESETS)}; default: study.toml's presets, 'external'")]
+KTairOpt = Annotated[Optional[float], typer.Option("--k-tair", help="SLMPC: K_Tair weight (default from mpc.toml)")]
+KWOpt = Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight (default from mpc.toml)")]
+KDpicOpt = Annotated[Optional[float], typer.Option("--k-dpic", help="SLMPC: K_dpi_c weight (default from mpc.toml)")]
 
 
 def json_ready(m: dict) -> dict:
@@ -128,9 +131,9 @@ def format_metrics(m: dict, *, mpc: bool) -> str:
 def simulate(
     controller: Annotated[ControllerName, typer.Option(help="which controller drives the A/C")] = ControllerName.baseline,
     clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment: relaxed-and-rounded (paper) or exact enumeration")] = ClutchTreatment.relaxed,
-    k_tair: Annotated[Optional[float], typer.Option("--k-tair", help="SLMPC: K_Tair weight (default from mpc.toml)")] = None,
-    k_w: Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight")] = None,
-    k_dpic: Annotated[Optional[float], typer.Option("--k-dpic", help="SLMPC: K_dpi_c weight")] = None,
+    k_tair: KTairOpt = None,
+    k_w: KWOpt = None,
+    k_dpic: KDpicOpt = None,
     upper_band: Annotated[Optional[float], typer.Option("--upper-band", help="thermostat: engage above T_ref + this [K] (default 1)")] = None,
     lower_band: Annotated[Optional[float], typer.Option("--lower-band", help="thermostat: release below T_ref - this [K] (default 0)")] = None,
     min_on: Annotated[Optional[float], typer.Option("--min-on", help="thermostat: minimum clutch on time [s] (default 0)")] = None,
@@ -377,9 +380,9 @@ class MPCName(str, Enum):
 @app.command()
 def oracle(
     controller: Annotated[MPCName, typer.Option(help="SLMPC scenario")] = MPCName.full,
-    k_tair: Annotated[Optional[float], typer.Option("--k-tair", help="K_Tair weight (default from mpc.toml)")] = None,
-    k_w: Annotated[Optional[float], typer.Option("--k-w", help="K_W weight")] = None,
-    k_dpic: Annotated[Optional[float], typer.Option("--k-dpic", help="K_dpi_c weight")] = None,
+    k_tair: KTairOpt = None,
+    k_w: KWOpt = None,
+    k_dpic: KDpicOpt = None,
     run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length; the oracle rolls the plant over the horizon for every move, about 0.3-0.7 s a step)")] = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,

@@ -21,14 +21,19 @@ def constant_cycle(speed_mps, seconds=200):
     return DriveCycle("constant", t, np.full_like(t, speed_mps))
 
 
-def test_energy_closes_over_sc03(baseline_run):
-    traj, m = baseline_run
+def assert_energy_closes(traj, m):
+    """The condenser's heat equals the evaporator's plus the compressor's work, less the change
+    of stored energy, within 2 %."""
     s = traj.signals
     q_cond = s["condenser_heat_w"].sum()
     balance = s["evaporator_heat_w"].sum() + s["refrigerant_work_w"].sum() \
         - (traj.stored_energy_end_j - traj.stored_energy_start_j)
     assert abs(q_cond - balance) <= 0.02 * q_cond
     assert abs(m["energy_closure_error"]) < 0.02
+
+
+def test_energy_closes_over_sc03(baseline_run):
+    assert_energy_closes(*baseline_run)
 
 
 def test_refrigerant_mass_is_conserved():

@@ -54,13 +54,8 @@ def test_unknown_preset_names_the_allowed_ones():
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_preset_energy_closes_over_sc03(preset_runs, name):
-    traj, m = preset_runs[name]
-    s = traj.signals
-    q_cond = s["condenser_heat_w"].sum()
-    balance = s["evaporator_heat_w"].sum() + s["refrigerant_work_w"].sum() \
-        - (traj.stored_energy_end_j - traj.stored_energy_start_j)
-    assert abs(q_cond - balance) <= 0.02 * q_cond
-    assert abs(m["energy_closure_error"]) < 0.02
+    from tests.test_plant import assert_energy_closes
+    assert_energy_closes(*preset_runs[name])
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
