@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import signal
-import statistics
-import sys
 import time
 from enum import Enum
 from pathlib import Path
@@ -16,7 +13,7 @@ from typing import Annotated, Optional
 import typer
 
 from plant.configuration import ConfigError, to_toml
-from plant.drive_cycle import BUNDLED_CYCLES, MAX_SPEED_MPS, DriveCycleError
+from plant.drive_cycle import BUNDLED_CYCLES, DriveCycleError
 from plant.presets import PRESETS
 from plant.vehicle import NonPhysicalStateError
 
@@ -209,230 +206,10 @@ def show_config(config: ConfigOpt = None, preset: PresetOpt = None,
     typer.echo(to_toml(getattr(resolved, section)), nl=False)
 
 
-BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "clutch-only-exact", "full-exact")
-
-
-@app.command()
-def bench(
-    repeats: Annotated[int, typer.Option(min=1, max=1000, help="timed repetitions per case")] = 7,
-    cases: Annotated[str, typer.Option(help=f"comma list of: {', '.join(BENCH_CASES)}")] = "baseline",
-    cycle: CycleOpt = None,
-    preset: PresetOpt = None,
-    config: ConfigOpt = None,
-):
-    """Time closed loops and MPC steps; prints medians (the machine is shared and noisy)."""
-    from study.runner import run_one
-    from study.simulation import metrics
-
-    chosen = [c.strip() for c in cases.split(",") if c.strip()]
-    for case in chosen:
-        if case not in BENCH_CASES:
-            fail(f"--cases: unknown case {case!r}; expected a comma list of {', '.join(BENCH_CASES)}")
-    resolved = load_inputs(config, preset, cycle)
-    run_one(resolved, "baseline")  # warm-up: property tables, imports
-    for case in chosen:
-        controller = case.removesuffix("-exact")
-        clutch = "exact" if case.endswith("-exact") else "relaxed"
-        walls, ctl_med, ctl_p95 = [], [], []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            traj = run_one(resolved, controller, clutch)
-            walls.append(time.perf_counter() - t0)
-            m = metrics(traj)
-            ctl_med.append(m["controller_time_median_ms"])
-            ctl_p95.append(m["controller_time_p95_ms"])
-        line = (f"{case:<20} {resolved.cycle.name} closed loop wall: median {statistics.median(walls):.3f} s "
-                f"(min {min(walls):.3f}, max {max(walls):.3f}, n={repeats})")
-        if controller in ("clutch-only", "full"):
-            line += (f"; controller per step: median {statistics.median(ctl_med):.3f} ms, "
-                     f"p95 {statistics.median(ctl_p95):.3f} ms")
-        typer.echo(line)
-        sys.stdout.flush()
-
-
-WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=512, help="parallel simulations (joblib)")]
-
-
-@app.command()
-def table2(
-    clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment")] = ClutchTreatment.relaxed,
-    config: ConfigOpt = None,
-    cycle: CycleOpt = None,
-    preset: PresetOpt = None,
-    workers: WorkersOpt = 2,
-    csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None,
-):
-    """Our metrics at the paper's Table 3 weights, beside the paper's Table 2."""
-    from study.analysis import table2 as compute
-    from study.tables import format_table2
-
-    resolved = load_inputs(config, preset, cycle)
-    frame = compute(resolved, clutch.value, workers)
-    typer.echo(format_table2(frame, resolved))
-    if csv is not None:
-        write_output(csv, frame.to_csv(index=False).encode())
-
-
-@app.command()
-def table1(config: ConfigOpt = None, cycle: CycleOpt = None,
-           csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None):
-    """Table 1 on every plant preset: the baseline's metrics beside the paper's GT-Suite baseline."""
-    from study.analysis import preset_baselines
-    from study.schema import heading
-
-    from study.schema import COLUMNS
-
-    frame = preset_baselines({p: load_inputs(config, p, cycle) for p in PRESETS})
-    shown = frame.set_index("model").T
-    shown = shown.apply(lambda col: [COLUMNS[k].format(v) for k, v in col.items()])
-    shown.index = [heading(k) for k in shown.index]
-    with pd_options():
-        typer.echo(shown.to_string())
-    if csv is not None:
-        write_output(csv, frame.to_csv(index=False).encode())
-
-
 def pd_options():
     import pandas as pd
     return pd.option_context("display.width", 250, "display.max_columns", 30, "display.max_colwidth", 60,
                              "display.float_format", lambda v: f"{v:.4g}")
-
-
-@app.command()
-def sweep(
-    weight: Annotated[str, typer.Option(help="k_tair, k_w or k_dpic")],
-    values: Annotated[str, typer.Option(help="comma list of values")],
-    controller: Annotated[ControllerName, typer.Option()] = ControllerName.clutch_only,
-    clutch: Annotated[ClutchTreatment, typer.Option()] = ClutchTreatment.relaxed,
-    fixed: Annotated[str, typer.Option(help="other weights, e.g. 'k_tair=10,k_w=10,k_dpic=100'")] = "",
-    config: ConfigOpt = None,
-    cycle: CycleOpt = None,
-    preset: PresetOpt = None,
-    workers: WorkersOpt = 2,
-):
-    """Sweep one MPC weight and print RMSE, energy and clutch frequency (paper 4.1)."""
-    from mpc.parameters import Weights
-    from study.analysis import run_weight_sets
-
-    bounds = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(Weights)
-              if f.name in ("k_tair", "k_w", "k_dpic")}
-    if weight not in bounds:
-        fail(f"--weight {weight!r}: expected k_tair, k_w or k_dpic")
-    if controller not in MPC_CONTROLLERS:
-        fail("--controller: a weight sweep needs an MPC controller (clutch-only or full)")
-    base = {}
-    for item in (part.strip() for part in fixed.split(",") if part.strip()):
-        name, equals, value = (part.strip() for part in item.partition("="))
-        if not equals:
-            fail(f"--fixed {item!r}: expected name=number with a name of k_tair, k_w, k_dpic")
-        if name not in bounds:
-            fail(f"--fixed {item!r}: unknown weight {name!r}; expected k_tair, k_w, k_dpic")
-        lo, hi = bounds[name]
-        base[name] = number(f"--fixed {name}", value, lo, hi, f"a weight in [{lo:g}, {hi:g}]")
-    points = number_list("--values", values, *bounds[weight], f"{weight} weights")
-    resolved = load_inputs(config, preset, cycle)
-    jobs = [(controller.value, clutch.value, {**base, weight: v}) for v in points]
-    try:
-        results = run_weight_sets(resolved, jobs, workers)
-    except ConfigError as exc:
-        fail(str(exc))
-    typer.echo(f"{controller.value}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
-               f"sweeping {weight} with {base or 'defaults'}")
-    typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}")
-    for v, r in zip(points, results):
-        typer.echo(f"{v:>10g} {r['rmse_c']:>10.2f} {r['rmse_settled_c']:>8.2f} {r['energy_total_kj']:>9.1f} "
-                   f"{r['clutch_changes_per_min']:>11.2f} {r['clutch_engaged_fraction']:>8.2f} "
-                   f"{r['energy_fan_kj']:>7.1f} {r['energy_drag_kj']:>8.1f}")
-
-
-@app.command("plant-map")
-def plant_map_command(
-    speeds: Annotated[str, typer.Option(help="comma list of vehicle speeds [m/s]")] = "3,10,20",
-    fans: Annotated[str, typer.Option(help="comma list of fan speeds N_hat")] = "0,0.3,0.6,1",
-    ags: Annotated[str, typer.Option(help="comma list of AGS openings X")] = "0,1",
-    preset: PresetOpt = None,
-    config: ConfigOpt = None,
-):
-    """Steady plant operating points (clutch engaged, displacement control holding T_ref)."""
-    from study.analysis import plant_map
-
-    lists = [number_list("--speeds", speeds, 0.0, MAX_SPEED_MPS, "speeds [m/s]"),
-             number_list("--fans", fans, 0.0, 1.0, "fan speeds"),
-             number_list("--ags", ags, 0.0, 1.0, "AGS openings")]
-    resolved = load_inputs(config, preset)
-    frame = plant_map(resolved, *lists)
-    typer.echo(f"{'v m/s':>6} {'N_hat':>6} {'X':>4} {'W_tot W':>8} {'comp W':>7} {'fan W':>6} {'drag W':>7} "
-               f"{'p_c kPa':>8} {'p_e kPa':>8} {'T_eao C':>8} {'clutch':>6}")
-    for r in frame.itertuples():
-        if isinstance(getattr(r, "error", None), str):
-            typer.echo(f"{r.speed_mps:>6g} {r.fan:>6g} {r.ags:>4g}  non-physical: {r.error}")
-            continue
-        typer.echo(f"{r.speed_mps:>6g} {r.fan:>6g} {r.ags:>4g} {r.total_power_w:>8.0f} {r.compressor_power_w:>7.0f} "
-                   f"{r.fan_power_w:>6.0f} {r.drag_power_w:>7.0f} {r.condenser_pressure_kpa:>8.0f} "
-                   f"{r.evaporator_pressure_kpa:>8.0f} {r.evaporator_air_out_c:>8.1f} {r.clutch_applied:>6.2f}")
-
-
-class MPCName(str, Enum):
-    clutch_only = "clutch-only"
-    full = "full"
-
-
-@app.command()
-def oracle(
-    controller: Annotated[MPCName, typer.Option(help="SLMPC scenario")] = MPCName.full,
-    k_tair: KTairOpt = None,
-    k_w: KWOpt = None,
-    k_dpic: KDpicOpt = None,
-    run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length; the oracle rolls the plant over the horizon for every move, about 0.3-0.7 s a step)")] = None,
-    cycle: CycleOpt = None,
-    preset: PresetOpt = None,
-    config: ConfigOpt = None,
-):
-    """The oracle bound: the SLMPC's cost with the plant itself as the prediction (perfect speed
-    preview), beside the SLMPC on the same weights."""
-    import dataclasses
-    from study.oracle import oracle_run, realized_cost
-    from study.runner import run_one, score
-    from study.schema import COLUMNS
-
-    resolved = load_inputs(config, preset, cycle)
-    if run_length is not None:
-        try:
-            resolved.cycle.run_length_s(run_length)
-        except DriveCycleError as exc:
-            fail(str(exc).replace("simulation.run_length_s", "--run-length"))
-        plants = {name: dataclasses.replace(p, simulation=dataclasses.replace(p.simulation, run_length_s=run_length))
-                  for name, p in resolved.plants.items()}
-        resolved = dataclasses.replace(resolved, plants=plants)
-    weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic)) if v is not None}
-    try:
-        runs = {"SLMPC": run_one(resolved, controller.value, "relaxed", weights),
-                "oracle": oracle_run(resolved, controller.value, weights)}
-    except ConfigError as exc:
-        fail(str(exc))
-    typer.echo(f"{controller.value} on {resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset "
-               f"{resolved.preset}, weights {weights or 'default'}")
-    typer.echo(f"{'':8} {'cost':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
-    costs = {}
-    for label, traj in runs.items():
-        m = score(resolved, traj)
-        costs[label] = realized_cost(resolved, traj, weights)
-        settled = COLUMNS["rmse_settled_c"].format(m["rmse_settled_c"])
-        typer.echo(f"{label:8} {costs[label]:>10.2f} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.2f} "
-                   f"{settled:>8} {m['clutch_changes_per_min']:>6.2f}")
-    typer.echo(f"the SLMPC's realized cost is {100 * (costs['SLMPC'] / costs['oracle'] - 1):+.1f} % against the oracle's")
-
-
-@app.command()
-def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None):
-    """How far the MPC's prediction model drifts from the plant, one step ahead, on a baseline run."""
-    from study.analysis import mismatch_summary, one_step_mismatch
-
-    resolved = load_inputs(config, preset, cycle)
-    summary = mismatch_summary(one_step_mismatch(resolved))
-    typer.echo("one-step (1 s, forward Euler) prediction error of the eq. (6)-(9) model after pull-down:")
-    for key, value in summary.items():
-        typer.echo(f"  {key:<36} {value:10.2f}")
 
 
 class Backend(str, Enum):
@@ -542,7 +319,6 @@ def run(
 def do_report(resolved, store) -> None:
     from study.report import write_report
     from study.store import StudyError
-    import pandas as pd
     started = time.perf_counter()
     try:
         with store.lock("report"):
@@ -600,6 +376,9 @@ def study(
         fail(str(exc))
     raise typer.Exit(code)
 
+
+# The analysis commands live beside this module; importing it registers them on ``app``.
+from study import cli_analysis  # noqa: E402,F401
 
 def main() -> None:  # pragma: no cover - console entry point
     app()
