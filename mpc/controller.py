@@ -41,7 +41,8 @@ class SLMPCController:
     """Successive-linearization MPC for one scenario and clutch treatment."""
 
     def __init__(self, config: MPCConfig, *, scenario: str, clutch: str, reference_c: float,
-                 refrigerant: str, baseline_logic: BaselineLogic):
+                 refrigerant: str, baseline_logic: BaselineLogic,
+                 preview_speeds_mps: np.ndarray | None = None):
         if scenario not in SCENARIO_INPUTS:
             raise ValueError(f"unknown scenario {scenario!r}; expected one of {', '.join(SCENARIO_INPUTS)}")
         if clutch not in ("relaxed", "exact"):
@@ -52,6 +53,10 @@ class SLMPCController:
         self.name = f"{scenario}/{clutch}"
         self.reference_k = reference_c + KELVIN
         self.baseline_logic = baseline_logic
+        if config.horizon.speed_preview and preview_speeds_mps is None:
+            raise ValueError("key 'horizon.speed_preview' needs the drive cycle's speeds")
+        self.preview = (np.asarray(preview_speeds_mps, dtype=float)
+                        if config.horizon.speed_preview else None)
         self.structured = config.model.structure == "plant"
         if self.structured:
             self.model = StructuredModel(config, refrigerant, self.reference_k)
@@ -104,8 +109,17 @@ class SLMPCController:
         bias = (0.0, 0.0)
         if h.output_bias_correction:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
-        qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias)
+        qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
+                                self.speed_deviation(m))
         return qp, u_op
+
+    def speed_deviation(self, m: Measurements) -> np.ndarray | None:
+        """Previewed v_{k+i} - v_k over the horizon (the cycle's last speed held past its end)."""
+        if self.preview is None:
+            return None
+        k = int(round(m.time_s))
+        idx = np.minimum(np.arange(k, k + self.layout.prediction_steps), len(self.preview) - 1)
+        return self.preview[idx] - m.vehicle_speed_mps
 
     def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
         started = time.perf_counter()

@@ -49,6 +49,19 @@ def conductance(rho_cp: float, exponent: float, flow: float, ua_ref: float,
     return g, (dg if flow > MIN_AIR_FLOW_M3_PER_S else 0.0)
 
 
+def speed_partials(params, v: float, fan: float, ags: float, dg_c: float, t_c: float,
+                   t_in_c: float, cap_c: float) -> tuple[float, float]:
+    """d(dp_c/dt)/dv [kPa/s per m/s] and dW_total/dv [W per m/s] through eq. (7)'s air flow,
+    the fan law and eq. (9)'s drag: what a speed preview changes in the prediction."""
+    dq_dv = Q_C_SPEED + 2.0 * Q_C_SPEED_SQ * v + Q_C_AGS_SPEED * ags
+    d_pc = -dg_c * dq_dv * (t_c - t_in_c) / cap_c
+    rho_loss = params.air_density_kg_per_m3 * params.momentum_loss_fraction
+    extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
+    d_power = (dq_dv * params.fan_max_total_pressure_pa * fan * fan / params.fan_efficiency
+               + 2.0 * rho_loss * v * extra_flow + rho_loss * v * v * Q_C_AGS_SPEED * ags)
+    return d_pc, d_power
+
+
 @dataclass(frozen=True)
 class Linearization:
     """f(x_op, u_op), g(x_op, u_op) and the Jacobians of eq. (10) at one operating point."""
@@ -58,6 +71,8 @@ class Linearization:
     B: np.ndarray   # (n_x, 3) d f / d u
     C: np.ndarray   # (2, n_x) d g / d x
     D: np.ndarray   # (2, 3) d g / d u
+    E: np.ndarray | None = None   # (n_x,) d f / d v, for a speed preview
+    F: np.ndarray | None = None   # (2,) d g / d v
 
 
 class PredictionModel:
@@ -147,7 +162,9 @@ class PredictionModel:
             [0.0, 0.0, 0.0],
             [mdot * dh_s / eta + m.compressor_parasitic_power_w, fan_power_per_fan + drag_k * dq_dfan,
              dq_dags * dp_fan * fan * fan / m.fan_efficiency + drag_k * dq_dags]])
-        return Linearization(np.array([f1, f2]), np.array([g1, g2]), A, B, C, D)
+        d_pc, d_power = speed_partials(m, v, fan, ags, dg_c, t_c, t_in_c, cap_c)
+        return Linearization(np.array([f1, f2]), np.array([g1, g2]), A, B, C, D,
+                             np.array([d_pc, 0.0]), np.array([0.0, d_power]))
 
     def dynamics(self, x, u, theta, measured_evaporator_pressure_kpa=None) -> np.ndarray:
         return self.evaluate(x, u, theta, measured_evaporator_pressure_kpa).f

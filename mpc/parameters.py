@@ -25,6 +25,7 @@ class Horizon:
     output_bias_correction: bool = param(True, "-", source="offset-free feedback: measured minus modelled y held over the horizon; false = the paper's literal model outputs")
     move_blocks: tuple[int, ...] = param((1, 2, 4, 8, 15, 30), "steps", lo=1, hi=1000, source="move blocking: 1-s moves first, doubling blocks after, six moves over 60 s (the QP stays 6 moves per input); empty = control_steps single-step moves (the paper's)")
     pressure_check_every_steps: int = param(5, "steps", lo=1, hi=100, source="soft pressure bounds (31) on every 5th predicted step (and the first 5 and the last): the pressures move over tens of seconds; 1 = every step (the paper's)")
+    speed_preview: bool = param(False, "-", source="predict with the drive cycle's future speeds (a navigation-style preview: condenser air flow, fan and drag); off: the measured speed held, as the paper")
     reference_horizon_steps: int = param(10, "steps", lo=1, hi=1000, source="stage weights count per this many steps (the paper's n_p = 10), so a weight keeps its meaning against the per-move weights at any horizon")
 
     def __post_init__(self):

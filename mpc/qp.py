@@ -147,6 +147,29 @@ def discretize(lin: Linearization, sample_time_s: float, method: str):
     return e[:nx, :nx], e[:nx, nx:nx + 3], e[:nx, nx + 3]
 
 
+def discretize_speed(lin: Linearization, sample_time_s: float, method: str) -> np.ndarray:
+    """e_d: the per-step state response to a held speed deviation (a speed preview), the
+    same discretization as :func:`discretize` with the speed as one more held input."""
+    nx = lin.A.shape[0]
+    if method == "euler":
+        return sample_time_s * lin.E
+    n = np.zeros((nx + 1, nx + 1))
+    n[:nx, :nx], n[:nx, nx] = lin.A, lin.E
+    return expm_small(n * sample_time_s)[:nx, nx]
+
+
+def add_speed_preview(X: np.ndarray, Y: np.ndarray, a_d: np.ndarray, e_d: np.ndarray,
+                      lin: Linearization, speed_deviation: np.ndarray) -> None:
+    """Add a previewed speed deviation dv_i = v_{k+i} - v_k (i = 0..n_p-1) to the predictions'
+    constants: dx_{i+1} gains A_d (its share of dx_i) + e_d dv_i, and y_i gains F dv_{i-1}."""
+    nz = X.shape[2] - 1
+    dx = np.zeros(a_d.shape[0])
+    for i, dv in enumerate(speed_deviation):
+        dx = a_d @ dx + e_d * dv
+        X[i, :, nz] += dx
+        Y[i, :, nz] += lin.C @ dx + lin.F * dv
+
+
 #: Taylor order and the norm each scaled matrix is brought under in :func:`expm_small`:
 #: the truncation error is below ||X||^(order+1) / (order+1)! ~ 1e-12 for ||X|| <= 1/2.
 EXPM_TAYLOR_ORDER = 10
@@ -291,10 +314,15 @@ class QPBuilder:
         self.p_max = np.array([cons.condenser_pressure_max_kpa, cons.evaporator_pressure_max_kpa])
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
-              output_bias=(0.0, 0.0)) -> QPData:
+              output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None) -> QPData:
         """This step's QP. ``output_bias`` (measured minus modelled y) is added to every
-        predicted output: constant-output-disturbance feedback, offset-free tracking."""
+        predicted output: constant-output-disturbance feedback, offset-free tracking.
+        ``speed_deviation`` (n_p,): a previewed v_{k+i} - v_k, or None for speed held."""
         X, Y = predict(a_d, b_d, drift, lin, self.layout, self.moves)
+        if speed_deviation is not None:
+            h = self.config.horizon
+            add_speed_preview(X, Y, a_d, discretize_speed(lin, h.sample_time_s, h.discretization),
+                              lin, speed_deviation)
         Y[:, :, self.layout.n_z] += np.asarray(output_bias, dtype=float)
         return self.build_from_prediction(X, Y, x_op, u_op, reference_k)
 

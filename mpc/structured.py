@@ -32,7 +32,7 @@ import numpy as np
 
 from mpc.fits import PropertyFits, property_fits
 from mpc.model import (MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED,
-                       Q_C_SPEED_SQ, Linearization, conductance)
+                       Q_C_SPEED_SQ, Linearization, conductance, speed_partials)
 from mpc.parameters import MPCConfig
 
 #: State indices of the structured model.
@@ -222,4 +222,7 @@ class StructuredModel:
         D[1, 0] = m_e * dh_s / eta + m.compressor_parasitic_power_w
         D[1, 1] = fan_power_per_fan + drag_k * dq_dfan
         D[1, 2] = dq_dags * m.fan_max_total_pressure_pa * fan * fan / m.fan_efficiency + drag_k * dq_dags
-        return Linearization(f, g, A, B, C, D)
+        d_pc, d_power = speed_partials(m, v, fan, ags, dg_c, t_c, t_in_c, cap_c)
+        e_v = np.zeros(N_STATES)
+        e_v[PC] = d_pc
+        return Linearization(f, g, A, B, C, D, e_v, np.array([0.0, d_power]))

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
+
 from plant.baseline import BaselineController
 from plant.configuration import ConfigError, from_mapping
 from plant.peers import SetpointController, SetpointSettings, ThermostatController, ThermostatSettings
@@ -69,7 +71,8 @@ def make_controller(config: ResolvedConfig, controller: str, clutch: str = "rela
     return SLMPCController(
         dataclasses.replace(config.mpc, weights=weights), scenario=controller, clutch=clutch,
         reference_c=plant.displacement_control.evaporator_air_reference_c,
-        refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
+        refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline,
+        preview_speeds_mps=np.array(config.cycle.per_second(int(round(config.run_length_s(preset))))))
 
 
 def run_one(config: ResolvedConfig, controller: str, clutch: str = "relaxed",

@@ -114,3 +114,22 @@ def test_structured_model_jacobians_match_central_differences(regulated):
         assert_close(lin.C, central_difference(lambda z: model.evaluate(z, u, theta, mu, p_meas).g, x, hx))
         assert_close(lin.D, central_difference(lambda z: model.evaluate(x, z, theta, mu, p_meas).g, u, hu))
     assert checked >= 10
+
+
+def test_speed_partials_match_central_differences(model):
+    import dataclasses
+    from mpc.structured import StructuredModel
+    structured = StructuredModel(dataclasses.replace(MPCConfig(), model=dataclasses.replace(
+        MPCConfig().model, structure="plant")), "R134a", 277.15)
+    for x, u, theta, p_meas in random_points(10, seed=12):
+        h = 1e-4
+        up, down = theta.copy(), theta.copy()
+        up[5] += h
+        down[5] -= h
+        lin = model.evaluate(x, u, theta, p_meas)
+        np.testing.assert_allclose(lin.E, (model.dynamics(x, u, up, p_meas) - model.dynamics(x, u, down, p_meas)) / (2 * h), rtol=1e-5, atol=1e-9)
+        np.testing.assert_allclose(lin.F, (model.outputs(x, u, up, p_meas) - model.outputs(x, u, down, p_meas)) / (2 * h), rtol=1e-5, atol=1e-7)
+        xs = np.array([x[0], x[1], 280.0, 280.5, 0.4])
+        ls = structured.evaluate(xs, u, theta, 0.05, p_meas)
+        fd = (structured.evaluate(xs, u, up, 0.05, p_meas).f - structured.evaluate(xs, u, down, 0.05, p_meas).f) / (2 * h)
+        np.testing.assert_allclose(ls.E, fd, rtol=1e-5, atol=1e-9)

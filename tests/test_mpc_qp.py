@@ -256,3 +256,44 @@ def test_condensed_prediction_equals_stepping_the_linear_model():
             dx = a_d @ dx + b_d @ du + d              # deviation form of eq. (A11)
             np.testing.assert_allclose(X[i] @ zc, dx, rtol=1e-10, atol=1e-9)
             np.testing.assert_allclose(Y[i] @ zc, lin.g + lin.C @ dx + lin.D @ du, rtol=1e-10, atol=1e-7)
+
+
+def test_speed_preview_prediction_equals_stepping_with_the_previewed_speed():
+    from mpc.qp import add_speed_preview, discretize_speed, predict
+    rng = np.random.default_rng(6)
+    ctl = controller("full")
+    for method in ("euler", "zoh"):
+        m = random_measurements(rng)
+        x0 = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
+        u_op = np.array([1.0, rng.uniform(0, 1), rng.uniform(0, 1)])
+        lin = ctl.model.evaluate(x0, u_op, m.theta)
+        a_d, b_d, d = discretize(lin, 1.0, method)
+        e_d = discretize_speed(lin, 1.0, method)
+        n_p = ctl.layout.prediction_steps
+        dv = rng.uniform(-5, 5, n_p)
+        X, Y = predict(a_d, b_d, d, lin, ctl.layout, ctl.moves)
+        add_speed_preview(X, Y, a_d, e_d, lin, dv)
+        z = rng.uniform(-0.3, 0.3, ctl.layout.n_z)
+        zc = np.append(z, 1.0)
+        dx = np.zeros(2)
+        for i in range(n_p):
+            du = ctl.moves[i] @ z
+            dx = a_d @ dx + b_d @ du + e_d * dv[i] + d
+            np.testing.assert_allclose(X[i] @ zc, dx, rtol=1e-9, atol=1e-8)
+            np.testing.assert_allclose(Y[i] @ zc, lin.g + lin.C @ dx + lin.D @ du + lin.F * dv[i], rtol=1e-9, atol=1e-6)
+    # ZOH of the speed column matches the matrix exponential of the augmented system.
+    lin = Linearization(np.zeros(2), np.zeros(2), np.array([[-0.2, 0.05], [0.1, -0.5]]), np.zeros((2, 3)),
+                        np.zeros((2, 2)), np.zeros((2, 3)), np.array([0.3, -0.1]), np.zeros(2))
+    exact = np.linalg.solve(lin.A, (expm(lin.A) - np.eye(2)) @ lin.E)
+    np.testing.assert_allclose(discretize_speed(lin, 1.0, "zoh"), exact, rtol=1e-12)
+
+
+def test_speed_preview_needs_the_cycle():
+    cfg = dataclasses.replace(MPCConfig(), horizon=dataclasses.replace(MPCConfig().horizon, speed_preview=True))
+    with pytest.raises(ValueError, match="speed_preview"):
+        controller("full", config=cfg)
+    ctl = SLMPCController(cfg, scenario="full", clutch="relaxed", reference_c=4.0, refrigerant="R134a",
+                          baseline_logic=BaselineLogic(), preview_speeds_mps=np.arange(30.0))
+    m = dataclasses.replace(random_measurements(np.random.default_rng(1)), time_s=25.0, vehicle_speed_mps=25.0)
+    dv = ctl.speed_deviation(m)
+    assert len(dv) == ctl.layout.prediction_steps and list(dv[:5]) == [0, 1, 2, 3, 4] and dv[-1] == 4.0
