@@ -31,8 +31,8 @@ ORACLE_STEP = 0.1
 class OracleController:
     """SLMPC whose prediction comes from rolling the plant forward (see the module docstring).
 
-    It shares the plant object with the closed loop (``attach``) to copy its state; every
-    rollout restores that state before the loop advances the real plant.
+    It is given the closed loop's own plant object to copy its state; after the rollouts it
+    restores that state, so the loop then advances the real plant from where it was.
     """
 
     def __init__(self, slmpc: SLMPCController, plant: VehiclePlant, speeds: list[float]):
