@@ -49,6 +49,18 @@ def conductance(rho_cp: float, exponent: float, flow: float, ua_ref: float,
     return g, (dg if flow > MIN_AIR_FLOW_M3_PER_S else 0.0)
 
 
+def model_fits(config: MPCConfig, refrigerant: str, evaporator_wall_j_per_k: float) -> PropertyFits:
+    """The model's property fits over the bounds of eq. (31); the evaporator's pressure
+    capacitance includes ``evaporator_wall_j_per_k`` of wall (0 where the wall is a state)."""
+    m, c = config.model, config.constraints
+    return property_fits(
+        refrigerant,
+        (c.condenser_pressure_min_kpa, c.condenser_pressure_max_kpa),
+        (c.evaporator_pressure_min_kpa, c.evaporator_pressure_max_kpa),
+        m.condenser_volume_l * 1e-3, m.condenser_void_fraction, m.condenser_wall_heat_capacity_j_per_k,
+        m.evaporator_volume_l * 1e-3, m.evaporator_void_fraction, evaporator_wall_j_per_k)
+
+
 def speed_partials(params, v: float, fan: float, ags: float, dg_c: float, t_c: float,
                    t_in_c: float, cap_c: float) -> tuple[float, float]:
     """d(dp_c/dt)/dv [kPa/s per m/s] and dW_total/dv [W per m/s] through eq. (7)'s air flow,
@@ -80,14 +92,8 @@ class PredictionModel:
 
     def __init__(self, config: MPCConfig, refrigerant: str):
         m = config.model
-        c = config.constraints
         self.params = m
-        self.fits: PropertyFits = property_fits(
-            refrigerant,
-            (c.condenser_pressure_min_kpa, c.condenser_pressure_max_kpa),
-            (c.evaporator_pressure_min_kpa, c.evaporator_pressure_max_kpa),
-            m.condenser_volume_l * 1e-3, m.condenser_void_fraction, m.condenser_wall_heat_capacity_j_per_k,
-            m.evaporator_volume_l * 1e-3, m.evaporator_void_fraction, m.evaporator_wall_heat_capacity_j_per_k)
+        self.fits = model_fits(config, refrigerant, m.evaporator_wall_heat_capacity_j_per_k)
         self.rho_cp = m.air_density_kg_per_m3 * m.air_specific_heat_j_per_kg_k
 
     def _conductance(self, flow: float, ua_ref: float, flow_ref: float) -> tuple[float, float]:

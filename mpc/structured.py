@@ -29,9 +29,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mpc.fits import PropertyFits, property_fits
 from mpc.model import (MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED,
-                       Q_C_SPEED_SQ, Linearization, conductance, speed_partials)
+                       Q_C_SPEED_SQ, Linearization, conductance, model_fits, speed_partials)
 from mpc.parameters import MPCConfig
 
 #: State indices of the structured model.
@@ -66,16 +65,10 @@ class StructuredModel:
 
     def __init__(self, config: MPCConfig, refrigerant: str, reference_k: float):
         m = config.model
-        c = config.constraints
         self.params = m
         self.reference_k = reference_k
-        # The wall is a state here, so the pressure capacitances hold refrigerant only.
-        self.fits: PropertyFits = property_fits(
-            refrigerant,
-            (c.condenser_pressure_min_kpa, c.condenser_pressure_max_kpa),
-            (c.evaporator_pressure_min_kpa, c.evaporator_pressure_max_kpa),
-            m.condenser_volume_l * 1e-3, m.condenser_void_fraction, m.condenser_wall_heat_capacity_j_per_k,
-            m.evaporator_volume_l * 1e-3, m.evaporator_void_fraction, 0.0)
+        # The wall is a state here, so the evaporator's pressure capacitance holds refrigerant only.
+        self.fits = model_fits(config, refrigerant, 0.0)
         self.rho_cp = m.air_density_kg_per_m3 * m.air_specific_heat_j_per_kg_k
         self.suction = m.displacement_regulated == "suction_pressure"
 

@@ -23,6 +23,16 @@ from plant.results import make_result
 LITRE_M3 = 1e-3
 
 
+def void_fraction(rho_liquid: float, rho_vapour: float, mass_kg: float, volume_m3: float,
+                  name: str) -> float:
+    """Mean void fraction gamma of a two-phase volume holding ``mass_kg``; outside (0, 1) the
+    exchanger has left the two-phase region its model covers."""
+    gamma = (rho_liquid - mass_kg / volume_m3) / (rho_liquid - rho_vapour)
+    if not 0.0 < gamma < 1.0:
+        raise NonPhysicalStateError(f"{name} left the two-phase region: void fraction {gamma:.3f}")
+    return gamma
+
+
 def two_phase_pressure_rate_kpa_per_s(energy_rate_w: float, mass_rate_kg_per_s: float,
                                       void_fraction: float, saturation: tuple,
                                       volume_m3: float) -> float:
@@ -87,10 +97,7 @@ class CondenserModel:
         cd = self.config
         core = cd.core
         tc, rl, rg, hl, hg = saturation[:5]
-        gamma = (rl - mass_kg / self.volume_m3) / (rl - rg)
-        if not 0.0 < gamma < 1.0:
-            raise NonPhysicalStateError(
-                f"condenser left the two-phase region: void fraction {gamma:.3f}")
+        gamma = void_fraction(rl, rg, mass_kg, self.volume_m3, "condenser")
         liquid = 1.0 - gamma
         if liquid < cd.liquid_fraction_saturated_outlet:
             x_out = 1.0 - liquid / cd.liquid_fraction_saturated_outlet
@@ -163,10 +170,7 @@ class EvaporatorModel:
               cabin_humidity_ratio: float) -> EvaporatorState:
         ev = self.config
         te, rl, rg, hl, hg = saturation[:5]
-        gamma = (rl - mass_kg / self.volume_m3) / (rl - rg)
-        if not 0.0 < gamma < 1.0:
-            raise NonPhysicalStateError(
-                f"evaporator left the two-phase region: void fraction {gamma:.3f}")
+        gamma = void_fraction(rl, rg, mass_kg, self.volume_m3, "evaporator")
         liquid = 1.0 - gamma
         if liquid < ev.liquid_fraction_dry_out:
             # Vapour cannot leave hotter than the wall that superheats it.

@@ -99,13 +99,12 @@ def equal_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
     """For each RMSE kind and budget: each family's lowest W_T among runs whose RMSE is within
     baseline + budget, with its clutch frequency and saving against the baseline."""
     rows = []
+    present = [f for f in FAMILY_ORDER if f in set(runs.family)]
     for kind, col in RMSE_KINDS.items():
         for budget in COMFORT_BUDGETS_K:
             limit = float(baseline[col]) + budget + 1e-9
-            for family in FAMILY_ORDER:
+            for family in present:
                 pool = runs[(runs.family == family) & (runs[col] <= limit)]
-                if family not in set(runs.family):
-                    continue
                 row = {"rmse": kind, "budget_k": budget, "rmse_limit_c": limit - 1e-9, "family": family,
                        "candidates": len(pool)}
                 if len(pool):

@@ -72,7 +72,8 @@ def make_controller(config: ResolvedConfig, controller: str, clutch: str = "rela
         dataclasses.replace(config.mpc, weights=weights), scenario=controller, clutch=clutch,
         reference_c=plant.displacement_control.evaporator_air_reference_c,
         refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline,
-        preview_speeds_mps=np.array(config.cycle.per_second(int(round(config.run_length_s(preset))))))
+        preview_speeds_mps=(np.array(config.cycle.per_second(int(round(config.run_length_s(preset)))))
+                            if config.mpc.horizon.speed_preview else None))
 
 
 def run_one(config: ResolvedConfig, controller: str, clutch: str = "relaxed",
