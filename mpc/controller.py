@@ -26,9 +26,10 @@ import numpy as np
 from mpc.model import PredictionModel
 from mpc.structured import DisplacementEstimate, StructuredModel
 from mpc.parameters import MPCConfig
+from mpc.rollout import rollout, rollout_start
 from mpc.qp import (SCENARIO_INPUTS, QPBuilder, discretize, minimal_slack, objective,
                     slack_used_kpa)
-from mpc.solver import OSQPAdapter
+from mpc.solver import DAQPAdapter, OSQPAdapter
 from plant.baseline import baseline_fan_speed
 from plant.interface import Commands, Measurements, StepStatus
 from plant.parameters import BaselineLogic
@@ -73,7 +74,8 @@ class SLMPCController:
         self.reset()
 
     def reset(self) -> None:
-        self.solver = OSQPAdapter(self.layout, self.config.solver)
+        adapter = DAQPAdapter if self.config.solver.backend == "daqp" else OSQPAdapter
+        self.solver = adapter(self.layout, self.config.solver)
         self.last_applied = None
         self.last_qp = None
         self.last_solution = None
@@ -99,18 +101,25 @@ class SLMPCController:
             x_op = self.model.state(m, self.displacement.integrator)
             mu = self.model.flow_per_stroke(m, self.displacement.integrator)
             lin = self.model.evaluate(x_op, u_op, m.theta, mu, m.evaporator_pressure_kpa)
+            self.displacement_integrator_at_k = self.displacement.integrator
             # The vehicle's controller integrates this step's error too: keep in step with it.
             self.displacement.update(x_op, self.config.horizon.sample_time_s)
         else:
             x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
             lin = self.model.evaluate(x_op, u_op, m.theta)
+            self.displacement_integrator_at_k = None
         h = self.config.horizon
         a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
         bias = (0.0, 0.0)
         if h.output_bias_correction:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
+        free = None
+        if h.free_response == "nonlinear":
+            start = rollout_start(self.model, m, self.displacement_integrator_at_k, u_op, False)
+            start.output_bias = np.asarray(bias, dtype=float)
+            free = rollout(start, np.tile(u_op, (self.layout.prediction_steps, 1)), h.sample_time_s)
         qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
-                                self.speed_deviation(m))
+                                self.speed_deviation(m), free)
         return qp, u_op
 
     def speed_deviation(self, m: Measurements) -> np.ndarray | None:

@@ -26,6 +26,7 @@ class Horizon:
     move_blocks: tuple[int, ...] = param((1, 2, 4, 8, 15, 30), "steps", lo=1, hi=1000, source="move blocking: 1-s moves first, doubling blocks after, six moves over 60 s (the QP stays 6 moves per input); empty = control_steps single-step moves (the paper's)")
     pressure_check_every_steps: int = param(5, "steps", lo=1, hi=100, source="soft pressure bounds (31) on every 5th predicted step (and the first 5 and the last): the pressures move over tens of seconds; 1 = every step (the paper's)")
     speed_preview: bool = param(False, "-", source="predict with the drive cycle's future speeds (a navigation-style preview: condenser air flow, fan and drag); off: the measured speed held, as the paper")
+    free_response: str = param("linear", "-", choices=("linear", "nonlinear"), source="'linear': the whole prediction from the linearization at step k (successive linearization, the paper's); 'nonlinear': the inputs-held response from a nonlinear rollout of the model (mpc/rollout.py), the moves' effect from the linearization")
     reference_horizon_steps: int = param(10, "steps", lo=1, hi=1000, source="stage weights count per this many steps (the paper's n_p = 10), so a weight keeps its meaning against the per-move weights at any horizon")
 
     def __post_init__(self):
@@ -84,6 +85,7 @@ class Constraints:
 
 @dataclass(frozen=True)
 class Solver:
+    backend: str = param("osqp", "-", choices=("osqp", "daqp"), source="QP solver: OSQP (operator splitting, with polishing) or DAQP (dense dual active set; same solutions, ~14x faster solves on these small dense QPs, measured by `acstudy bench`)")
     eps_abs: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP absolute tolerance (polishing refines active solutions further)")
     eps_rel: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP relative tolerance")
     max_iter: int = param(4000, "-", lo=10, hi=1000000, source="OSQP iteration cap")
@@ -113,6 +115,7 @@ class PredictionModel:
     momentum_loss_fraction: float = param(1.0, "-", lo=0, hi=1, source="share of extra cooling-flow ram momentum lost (Delta C_d)")
     air_density_kg_per_m3: float = param(1.15, "kg/m3", lo=0.5, hi=1.5, source="rho_a at 35 degC")
     air_specific_heat_j_per_kg_k: float = param(1006.0, "J/(kg K)", lo=900, hi=1100, source="c_p,air")
+    identified: bool = param(False, "-", source="true: each preset's controller uses that preset's identified [model] table (identified/<preset>.toml in the configuration directory, else the shipped mpc/identified/<preset>.toml), as `acstudy identify` writes it")
     structure: str = param("paper", "-", choices=("paper", "plant"), source="'paper': the 2-state eqs. (6)-(9); 'plant': five states with the vehicle's displacement control, coil wall and sensor lag (mpc/structured.py)")
     evaporator_refrigerant_ua_w_per_k: float = param(1800.0, "W/K", lo=1, hi=1e5, source="'plant' structure: wall-to-refrigerant UA of a boiling evaporator, typical")
     sensor_time_constant_s: float = param(1.0, "s", lo=0.01, hi=30, source="'plant' structure: outlet-air thermistor lag, typical")

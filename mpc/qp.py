@@ -314,11 +314,22 @@ class QPBuilder:
         self.p_max = np.array([cons.condenser_pressure_max_kpa, cons.evaporator_pressure_max_kpa])
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
-              output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None) -> QPData:
+              output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None,
+              free_response: tuple[np.ndarray, np.ndarray] | None = None) -> QPData:
         """This step's QP. ``output_bias`` (measured minus modelled y) is added to every
         predicted output: constant-output-disturbance feedback, offset-free tracking.
-        ``speed_deviation`` (n_p,): a previewed v_{k+i} - v_k, or None for speed held."""
-        X, Y = predict(a_d, b_d, drift, lin, self.layout, self.moves)
+        ``speed_deviation`` (n_p,): a previewed v_{k+i} - v_k, or None for speed held.
+        ``free_response``: states (n_p, n_x) and outputs (n_p, 2), bias included, of a nonlinear
+        rollout with u_op held; it replaces the linearization's drift and g in the constant
+        column (the moves keep their linear effect)."""
+        if free_response is None:
+            X, Y = predict(a_d, b_d, drift, lin, self.layout, self.moves)
+        else:
+            X, Y = predict(a_d, b_d, np.zeros_like(drift), lin, self.layout, self.moves)
+            nz = self.layout.n_z
+            X[:, :, nz] = free_response[0] - np.asarray(x_op, dtype=float)
+            Y[:, :, nz] += free_response[1] - lin.g
+            output_bias = (0.0, 0.0)
         if speed_deviation is not None:
             h = self.config.horizon
             add_speed_preview(X, Y, a_d, discretize_speed(lin, h.sample_time_s, h.discretization),

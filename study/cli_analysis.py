@@ -33,6 +33,7 @@ def bench(
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     config: ConfigOpt = None,
+    backend: Annotated[Optional[str], typer.Option(help="QP solver for the MPC cases: osqp or daqp (default: mpc.toml's solver.backend)")] = None,
 ):
     """Time closed loops and MPC steps; prints medians (the machine is shared and noisy)."""
     from study.runner import run_one
@@ -43,6 +44,11 @@ def bench(
         if case not in BENCH_CASES:
             fail(f"--cases: unknown case {case!r}; expected a comma list of {', '.join(BENCH_CASES)}")
     resolved = load_inputs(config, preset, cycle)
+    if backend is not None:
+        if backend not in ("osqp", "daqp"):
+            fail(f"--backend {backend!r}: expected osqp or daqp")
+        solver = dataclasses.replace(resolved.mpc.solver, backend=backend)
+        resolved = dataclasses.replace(resolved, mpc=dataclasses.replace(resolved.mpc, solver=solver))
     run_one(resolved, "baseline")  # warm-up: property tables, imports
     for case in chosen:
         controller = case.removesuffix("-exact")
@@ -55,7 +61,8 @@ def bench(
             m = metrics(traj)
             ctl_med.append(m["controller_time_median_ms"])
             ctl_p95.append(m["controller_time_p95_ms"])
-        line = (f"{case:<20} {resolved.cycle.name} closed loop wall: median {statistics.median(walls):.3f} s "
+        label = f"{case} [{resolved.mpc.solver.backend}]" if controller in MPC_CONTROLLERS else case
+        line = (f"{label:<20} {resolved.cycle.name} closed loop wall: median {statistics.median(walls):.3f} s "
                 f"(min {min(walls):.3f}, max {max(walls):.3f}, n={repeats})")
         if controller in ("clutch-only", "full"):
             line += (f"; controller per step: median {statistics.median(ctl_med):.3f} ms, "
@@ -240,3 +247,40 @@ def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt
     typer.echo("one-step (1 s, forward Euler) prediction error of the eq. (6)-(9) model after pull-down:")
     for key, value in summary.items():
         typer.echo(f"  {key:<36} {value:10.2f}")
+
+
+@app.command()
+def identify(
+    config: ConfigOpt = None,
+    preset: PresetOpt = None,
+    cycle: Annotated[Optional[str], typer.Option("--cycle", help="excitation drive cycle (bundled name or CSV); default UDDS, so SC03 stays an evaluation cycle")] = "udds",
+    output: Annotated[Path, typer.Option(help="folder for <preset>.toml (the fitted [model] table) and <preset>-errors.csv")] = Path("outputs/identify"),
+    evaluations: Annotated[int, typer.Option(min=1, max=10000, help="least-squares evaluations (each rolls the model out over every training window)")] = 60,
+):
+    """Fit the structured prediction model on excitation data; print held-out RMS prediction
+    errors (1, 10, 30, 60 steps) against persistence and the paper model."""
+    from study.identify import ERROR_COLUMNS, identify as run_identification, model_toml
+
+    resolved = load_inputs(config, preset, cycle)
+    for name in resolved.study.presets:
+        typer.echo(f"identifying preset {name!r} on {resolved.cycle.name} "
+                   f"(up to {evaluations} rollouts of every training window; about a minute)...")
+        started = time.perf_counter()
+        try:
+            result = run_identification(resolved, name, max_evaluations=evaluations)
+        except ValueError as exc:
+            fail(str(exc))
+        typer.echo(f"fitted in {time.perf_counter() - started:.0f} s: scaled cost {result.cost_before:.4g} "
+                   f"-> {result.cost_after:.4g} over {result.train_windows} training windows; "
+                   f"errors on {result.test_windows} held-out windows:")
+        typer.echo(result.errors.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
+        for column in ERROR_COLUMNS[:2]:
+            for steps in (10, 30):
+                typer.echo(f"  {column} at {steps} steps: {100 * result.improvement('after', 'persistence', column, steps):.1f} % "
+                           f"below persistence, {100 * result.improvement('after', 'paper', column, steps):.1f} % below the paper model")
+        if result.at_bounds:
+            typer.echo(f"  warning: ended on a bound of its fit range: {', '.join(result.at_bounds)}")
+        command = f"acstudy identify --preset {name} --cycle {resolved.cycle.name.lower()}"
+        write_output(output / f"{name}.toml", model_toml(result, command).encode())
+        write_output(output / f"{name}-errors.csv", result.errors.to_csv(index=False).encode())
+        typer.echo(f"wrote {output / f'{name}.toml'} and {output / f'{name}-errors.csv'}")

@@ -14,6 +14,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import mpc as mpc_package
 from mpc.parameters import MPCConfig
 from plant.configuration import ConfigError, config_hash, from_mapping, load_section_file, load_toml, to_dict
 from plant.drive_cycle import DriveCycle, resolve_cycle, sc03
@@ -22,6 +23,8 @@ from plant.presets import DEFAULT_PRESET, preset_config
 from study.parameters import StudyConfig
 
 SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml")
+#: Where the identified models shipped with acstudy live (``acstudy identify`` output).
+SHIPPED_IDENTIFIED = Path(mpc_package.__file__).resolve().parent / "identified"
 
 
 @dataclass(frozen=True)
@@ -35,6 +38,8 @@ class ResolvedConfig:
     mpc: MPCConfig = field(default_factory=MPCConfig)
     study: StudyConfig = field(default_factory=StudyConfig)
     cycle: DriveCycle = field(default_factory=sc03)
+    #: preset -> its identified ``[model]`` table (``model.identified = true`` only)
+    identified_models: dict[str, dict] = field(default_factory=dict)
 
     @property
     def plant(self) -> PlantConfig:
@@ -48,16 +53,27 @@ class ResolvedConfig:
         """Seconds each run simulates (the cycle's own length unless configured)."""
         return self.cycle.run_length_s(self.plants[preset or self.preset].simulation.run_length_s)
 
+    def mpc_for(self, preset: str | None = None) -> MPCConfig:
+        """The controller configuration of ``preset``: ``mpc`` with its identified model."""
+        table = self.identified_models.get(preset or self.preset)
+        if table is None:
+            return self.mpc
+        return from_mapping(MPCConfig, {"model": table}, file=f"identified model of {preset!r}", base=self.mpc)
+
+    def _identity(self) -> dict:
+        out = {"plants": {k: to_dict(v) for k, v in self.plants.items()}, "mpc": to_dict(self.mpc)}
+        if self.identified_models:
+            out["identified_models"] = self.identified_models
+        return out
+
     def as_dict(self) -> dict:
-        return {"plants": {k: to_dict(v) for k, v in self.plants.items()}, "mpc": to_dict(self.mpc),
-                "study": to_dict(self.study), "cycle": self.cycle.identity()}
+        return {**self._identity(), "study": to_dict(self.study), "cycle": self.cycle.identity()}
 
     def hash(self) -> str:
         """Hash of what determines results: plant (each preset) and controller configuration,
         the drive cycle's content, the study's sampling, scenarios and peers (not the worker
         count or output name)."""
-        return config_hash({"plants": {k: to_dict(v) for k, v in self.plants.items()},
-                            "mpc": to_dict(self.mpc), "study": self.study.result_defining(),
+        return config_hash({**self._identity(), "study": self.study.result_defining(),
                             "cycle": self.cycle.identity()})
 
 
@@ -89,7 +105,32 @@ def load_config(directory: Path | None, *, preset: str | None = None,
     plants = {name: from_mapping(PlantConfig, plant_table, file=plant_file, base=preset_config(name))
               for name in study.presets}
     drive_cycle = resolve_cycle(cycle if cycle is not None else study.cycle)
-    resolved = ResolvedConfig(plants=plants, mpc=mpc, study=study, cycle=drive_cycle)
+    identified = ({name: identified_model(directory, name) for name in study.presets}
+                  if mpc.model.identified else {})
+    resolved = ResolvedConfig(plants=plants, mpc=mpc, study=study, cycle=drive_cycle,
+                              identified_models=identified)
+    for name in identified:
+        resolved.mpc_for(name)  # a bad identified table fails here, naming its file
     for name in plants:
         resolved.run_length_s(name)  # DriveCycleError if past the cycle's end
     return resolved
+
+
+def identified_model(directory: Path | None, preset: str) -> dict:
+    """The ``[model]`` table identified for ``preset``: the configuration directory's
+    ``identified/<preset>.toml`` if there is one, else the shipped ``mpc/identified/<preset>.toml``."""
+    path = Path(directory) / "identified" / f"{preset}.toml" if directory is not None else None
+    if path is None or not path.is_file():
+        path = SHIPPED_IDENTIFIED / f"{preset}.toml"
+    if not path.is_file():
+        raise ConfigError(f"{path}: no identified model for preset {preset!r}; write one with "
+                          f"`acstudy identify --preset {preset} --output <config dir>/identified` "
+                          "or set model.identified = false")
+    table = load_toml(path)
+    unknown = sorted(set(table) - {"model"})
+    if unknown or not isinstance(table.get("model"), dict):
+        raise ConfigError(f"{path}: expected only a [model] table" + (f", found {unknown[0]!r}" if unknown else ""))
+    model = dict(table["model"])
+    if "identified" in model:
+        raise ConfigError(f"{path}: key 'model.identified' does not belong in an identified model")
+    return model

@@ -66,14 +66,14 @@ def make_controller(config: ResolvedConfig, controller: str, clutch: str = "rela
         raise ConfigError(f"controller {controller!r}: {exc}") from None
     from mpc.controller import SLMPCController  # mpc is only needed for MPC runs
 
-    weights = from_mapping(type(config.mpc.weights), parameters, file="MPC weights",
-                           base=config.mpc.weights)
+    mpc = config.mpc_for(preset)
+    weights = from_mapping(type(mpc.weights), parameters, file="MPC weights", base=mpc.weights)
     return SLMPCController(
-        dataclasses.replace(config.mpc, weights=weights), scenario=controller, clutch=clutch,
+        dataclasses.replace(mpc, weights=weights), scenario=controller, clutch=clutch,
         reference_c=plant.displacement_control.evaporator_air_reference_c,
         refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline,
         preview_speeds_mps=(np.array(config.cycle.per_second(int(round(config.run_length_s(preset)))))
-                            if config.mpc.horizon.speed_preview else None))
+                            if mpc.horizon.speed_preview else None))
 
 
 def run_one(config: ResolvedConfig, controller: str, clutch: str = "relaxed",

@@ -297,3 +297,43 @@ def test_speed_preview_needs_the_cycle():
     m = dataclasses.replace(random_measurements(np.random.default_rng(1)), time_s=25.0, vehicle_speed_mps=25.0)
     dv = ctl.speed_deviation(m)
     assert len(dv) == ctl.layout.prediction_steps and list(dv[:5]) == [0, 1, 2, 3, 4] and dv[-1] == 4.0
+
+
+DAQP = dataclasses.replace(MPCConfig().solver, backend="daqp")
+
+
+@pytest.mark.parametrize("formulation", ["paper", "default"])
+def test_daqp_backend_gives_osqps_solutions(formulation):
+    """[solver] backend = "daqp": the same minimiser as OSQP (polished) and as a dense KKT
+    solve on its own active set, on the paper's QPs and the default move-blocked ones."""
+    rng = np.random.default_rng(11)
+    base = PAPER_MPC if formulation == "paper" else MPCConfig()
+    for _ in range(8):
+        weights = dict(k_tair=rng.uniform(1, 50), k_w=rng.uniform(1, 50), k_dpic=rng.uniform(1, 1000))
+        last = np.array([rng.integers(0, 2), rng.uniform(0, 1), rng.uniform(0, 1)], dtype=float)
+        m = random_measurements(rng)
+        solutions = []
+        for cfg in (base, dataclasses.replace(base, solver=dataclasses.replace(base.solver, backend="daqp"))):
+            ctl = controller("full", config=cfg, **weights)
+            ctl.last_applied = last.copy()
+            qp, _ = ctl.build(m)
+            ctl.solver.load(qp)
+            solutions.append(ctl.solver.solve())
+        osqp_sol, daqp_sol = solutions
+        assert daqp_sol.ok, daqp_sol.status
+        assert objective(qp, daqp_sol.z) == pytest.approx(objective(qp, osqp_sol.z), rel=1e-7, abs=1e-7)
+        if formulation == "paper":   # positive definite: a unique minimiser
+            np.testing.assert_allclose(daqp_sol.z, kkt_resolve(qp, daqp_sol.z, daqp_sol.dual), atol=1e-7)
+            np.testing.assert_allclose(daqp_sol.z[:-4], osqp_sol.z[:-4], atol=1e-5)
+
+
+@pytest.mark.slow
+def test_daqp_backend_closed_loop_equals_osqp():
+    from study.config import ResolvedConfig
+    from study.runner import run_one
+    from study.simulation import metrics
+    cfg = ResolvedConfig()
+    fast = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=DAQP))
+    a, b = metrics(run_one(cfg, "full")), metrics(run_one(fast, "full"))
+    for key in ("energy_total_kj", "rmse_c", "rmse_settled_c", "clutch_changes_per_min"):
+        assert b[key] == pytest.approx(a[key], rel=1e-9), key

@@ -1,0 +1,77 @@
+"""Nonlinear rollouts of a prediction model: the model's own multi-step prediction.
+
+A rollout starts from what a controller knows at step k (the measured pressures, the estimated
+coil wall and displacement integrator of the structured model), holds theta (eq. 8) at its
+measured value as the MPC does, and integrates the model's nonlinear dynamics under a given
+command sequence with forward-Euler sub-steps. ``acstudy identify`` scores and fits models by
+it (simulation error), and the MPC can take its free response from it
+(``horizon.free_response = "nonlinear"``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from mpc.model import Linearization, PredictionModel
+from mpc.structured import StructuredModel
+
+#: Euler sub-step of a rollout [s]. The structured model's refrigerant-side pressure responds
+#: in well under a second; a 0.2-s step stays within 0.1 K of outlet air and 100 W of power of a
+#: 0.02-s step over 30 s of UDDS excitation (tests/test_identify.py), and moves the held-out
+#: 10- and 30-step RMS errors by under 0.05 K against a 0.05-s step.
+ROLLOUT_SUBSTEP_S = 0.2
+
+
+@dataclass
+class RolloutStart:
+    """The model's state at step k and how to evaluate it there."""
+    x0: np.ndarray
+    evaluate: Callable[[np.ndarray, np.ndarray], Linearization]
+    output_bias: np.ndarray    # measured minus modelled y at k (zero without bias correction)
+
+
+def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float | None,
+                  u_previous, bias_correction: bool) -> RolloutStart:
+    """Start from measurement ``m``: ``integrator`` is the displacement-integrator estimate
+    (structured model only) and ``u_previous`` the command applied during the last step (for
+    the output bias)."""
+    theta, p_meas = m.theta, m.evaporator_pressure_kpa
+    if isinstance(model, StructuredModel):
+        x0 = model.state(m, integrator)
+        mu = model.flow_per_stroke(m, integrator)
+
+        def evaluate(x, u):
+            return model.evaluate(x, u, theta, mu, p_meas)
+    else:
+        x0 = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
+
+        def evaluate(x, u):
+            return model.evaluate(x, u, theta, p_meas)
+    bias = np.zeros(2)
+    if bias_correction:
+        g = evaluate(x0, np.asarray(u_previous, dtype=float)).g
+        bias = np.array([m.evaporator_air_out_k - g[0], m.total_power_w - g[1]])
+    return RolloutStart(x0, evaluate, bias)
+
+
+def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
+            substep_s: float = ROLLOUT_SUBSTEP_S) -> tuple[np.ndarray, np.ndarray]:
+    """States x_{k+1..k+n} and outputs y_{k+1..k+n} under ``commands`` (n, 3), u_{k+i} held over
+    step i. The output at k+i+1 is g(x_{k+i+1}, u_{k+i}) + bias: what the sensors report at the
+    end of the step the command was applied in."""
+    n = len(commands)
+    substeps = max(1, int(round(sample_time_s / substep_s)))
+    h = sample_time_s / substeps
+    x = np.array(start.x0, dtype=float)
+    states = np.empty((n, len(x)))
+    outputs = np.empty((n, 2))
+    for i in range(n):
+        u = commands[i]
+        for _ in range(substeps):
+            x = x + h * start.evaluate(x, u).f
+        states[i] = x
+        outputs[i] = start.evaluate(x, u).g + start.output_bias
+    return states, outputs

@@ -1,0 +1,360 @@
+"""Identify the prediction model's free parameters on plant data (``acstudy identify``).
+
+1. Excite the plant over a drive cycle other than SC03 (UDDS by default, so SC03 stays an
+   evaluation cycle) with seeded pseudo-random holds of clutch, fan and AGS commands
+   (:class:`ExcitationController`, a multi-level PRBS).
+2. Predict from windows: at each window start k the model starts from what the controller
+   knows at k (measured pressures and air, the displacement integrator its own copy of the
+   vehicle's control law has integrated, theta of eq. 8 held) and is rolled out nonlinearly
+   under the recorded commands (:func:`mpc.rollout.rollout`).
+3. Fit the free parameters by multi-step (simulation-error) least squares over windows of the
+   first ``train_share`` of the run with ``scipy.optimize.least_squares``, log-scaled within
+   [nominal / FIT_RANGE, nominal x FIT_RANGE]; validate on the held-out rest.
+4. Report 1-, 10-, 30- and 60-step RMS errors of T_eao (sensed), W_T, p_c and p_e for
+   persistence (the last measured value held), the paper-structure model of eqs. (6)-(9), and
+   the structured model before and after, and - as the MPC predicts by default - both models
+   linearized once at k; write the fitted ``[model]`` table as TOML.
+
+The vehicle's displacement-control calibration (what it regulates, its gains and set-point) is
+copied from the plant preset: the A/C designer knows it. Nothing here reads plant internals; the
+data are the measurements and commands a controller sees.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from mpc.model import PredictionModel
+from mpc.parameters import MPCConfig
+from mpc.rollout import rollout, rollout_start
+from mpc.structured import DisplacementEstimate, StructuredModel
+from plant.interface import Commands, Measurements, StepStatus
+from plant.parameters import PlantConfig
+from plant.vehicle import VehiclePlant
+from study.config import ResolvedConfig
+from study.simulation import closed_loop
+
+KELVIN = 273.15
+#: Prediction horizons [steps] whose errors are reported.
+REPORT_HORIZONS = (1, 10, 30, 60)
+#: Outputs of the error table, in the order of the prediction arrays' last axis.
+ERROR_COLUMNS = ("t_eao_rms_k", "power_rms_w", "condenser_pressure_rms_kpa", "evaporator_pressure_rms_kpa")
+#: Residual scales of the fit: 1 K of outlet air against 200 W of power (roughly the baseline's
+#: fluctuation over a settled minute), so both outputs count alike.
+FIT_SCALES = (1.0, 200.0)
+#: Free parameters of the structured model: the ones a datasheet does not give (heat-transfer
+#: conductances, the coil's thermal mass, the compressor's efficiency and parasitic power).
+FREE_PARAMETERS = ("evaporator_refrigerant_ua_w_per_k", "evaporator_air_ua_w_per_k",
+                   "evaporator_wall_heat_capacity_j_per_k", "condenser_air_ua_w_per_k",
+                   "compressor_efficiency", "compressor_parasitic_power_w")
+#: Each free parameter stays within [nominal / FIT_RANGE, nominal x FIT_RANGE] (and its
+#: configuration bounds): a fit that needs more says the structure is wrong, and is reported.
+FIT_RANGE = 5.0
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Pseudo-random command holds (multi-level PRBS) for identification."""
+    seed: int = 7
+    clutch_hold_s: tuple[int, int] = (8, 60)
+    actuator_hold_s: tuple[int, int] = (4, 30)
+    clutch_engaged_share: float = 0.7
+    fan_levels: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0)
+    ags_levels: tuple[float, ...] = (0.0, 0.5, 1.0)
+
+
+class ExcitationController:
+    """Clutch, fan and AGS held at random levels for random durations (seeded)."""
+
+    name = "excitation"
+
+    def __init__(self, excitation: Excitation):
+        self.excitation = excitation
+        self.reset()
+
+    def reset(self) -> None:
+        self.rng = np.random.default_rng(self.excitation.seed)
+        self.clutch, self.fan, self.ags = 1, 0.5, 1.0
+        self.clutch_left = self.fan_left = self.ags_left = 0
+
+    def _hold(self, span) -> int:
+        return int(self.rng.integers(span[0], span[1] + 1))
+
+    def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
+        e = self.excitation
+        if self.clutch_left <= 0:
+            self.clutch = int(self.rng.random() < e.clutch_engaged_share)
+            self.clutch_left = self._hold(e.clutch_hold_s)
+        if self.fan_left <= 0:
+            self.fan = float(self.rng.choice(e.fan_levels))
+            self.fan_left = self._hold(e.actuator_hold_s)
+        if self.ags_left <= 0:
+            self.ags = float(self.rng.choice(e.ags_levels))
+            self.ags_left = self._hold(e.actuator_hold_s)
+        self.clutch_left -= 1
+        self.fan_left -= 1
+        self.ags_left -= 1
+        return Commands(self.clutch, self.fan, self.ags), StepStatus()
+
+
+class Recorder:
+    """Wraps a controller and keeps every measurement it was given."""
+
+    def __init__(self, inner):
+        self.inner, self.name = inner, inner.name
+        self.measurements: list[Measurements] = []
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.measurements = []
+
+    def step(self, m):
+        self.measurements.append(m)
+        return self.inner.step(m)
+
+
+@dataclass
+class Record:
+    """What a controller saw and commanded: measurements at k, commands applied from k."""
+    measurements: list[Measurements]
+    commands: np.ndarray                       # (n, 3) clutch, fan, AGS as commanded
+    observed: np.ndarray = field(init=False)   # (n, 4) T_eao sensed K, W_total W, p_c, p_e kPa
+
+    def __post_init__(self):
+        self.observed = np.array([(m.evaporator_air_out_k, m.total_power_w, m.condenser_pressure_kpa,
+                                   m.evaporator_pressure_kpa) for m in self.measurements])
+
+    def __len__(self) -> int:
+        return len(self.measurements)
+
+
+def excite(config: ResolvedConfig, preset: str, excitation: Excitation = Excitation()) -> Record:
+    """Closed loop of the excitation controller over ``config.cycle``."""
+    plant_config = config.plants[preset]
+    recorder = Recorder(ExcitationController(excitation))
+    traj = closed_loop(VehiclePlant(plant_config), recorder, config.cycle, config.run_length_s(preset))
+    commands = np.column_stack([traj.signals["clutch_command"], traj.signals["fan_speed_command"],
+                                traj.signals["ags_command"]])
+    return Record(recorder.measurements, commands)
+
+
+def structured_config(mpc: MPCConfig, plant_config: PlantConfig) -> MPCConfig:
+    """``mpc`` with the structured model and the preset's displacement-control calibration."""
+    d = plant_config.displacement_control
+    model = dataclasses.replace(
+        mpc.model, structure="plant", displacement_regulated=d.regulated,
+        displacement_min_fraction=plant_config.compressor.min_displacement_fraction,
+        displacement_proportional_gain_per_k=d.proportional_gain_per_k,
+        displacement_integral_gain_per_k_s=d.integral_gain_per_k_s,
+        displacement_suction_setpoint_kpa=d.suction_pressure_setpoint_kpa,
+        displacement_suction_proportional_gain_per_kpa=d.suction_proportional_gain_per_kpa,
+        displacement_suction_integral_gain_per_kpa_s=d.suction_integral_gain_per_kpa_s)
+    return dataclasses.replace(mpc, model=model)
+
+
+def build_model(mpc: MPCConfig, plant_config: PlantConfig):
+    reference_k = plant_config.displacement_control.evaporator_air_reference_c + KELVIN
+    if mpc.model.structure == "plant":
+        return StructuredModel(mpc, plant_config.refrigerant.fluid, reference_k)
+    return PredictionModel(mpc, plant_config.refrigerant.fluid)
+
+
+def integrator_estimates(model, record: Record, sample_time_s: float) -> list[float | None]:
+    """The controller's displacement-integrator estimate at each k (before k's update), as
+    :class:`mpc.controller.SLMPCController` keeps it; None for the paper model."""
+    if not isinstance(model, StructuredModel):
+        return [None] * len(record)
+    estimate = DisplacementEstimate(model)
+    out = []
+    for m in record.measurements:
+        out.append(estimate.integrator)
+        estimate.update(model.state(m, estimate.integrator), sample_time_s)
+    return out
+
+
+def predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record, starts: np.ndarray,
+                horizon: int) -> np.ndarray:
+    """Rollouts from each start: array (starts, horizon, 4) of [T_eao sensed K, W_total W, p_c
+    kPa, p_e kPa] at steps k+1 .. k+horizon (NaN past the record's end)."""
+    model = build_model(mpc, plant_config)
+    dt = mpc.horizon.sample_time_s
+    integrators = integrator_estimates(model, record, dt)
+    out = np.full((len(starts), horizon, 4), np.nan)
+    for row, k in zip(out, starts):
+        k = int(k)
+        n = min(horizon, len(record) - 1 - k)
+        start = rollout_start(model, record.measurements[k], integrators[k],
+                              record.commands[max(k - 1, 0)], mpc.horizon.output_bias_correction)
+        states, outputs = rollout(start, record.commands[k:k + n], dt)
+        row[:n, :2] = outputs
+        row[:n, 2:] = states[:, :2]
+    return out
+
+
+def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record,
+                           starts: np.ndarray, horizon: int) -> np.ndarray:
+    """The MPC's own prediction (``horizon.free_response = "linear"``): one linearization at k,
+    discretized, propagated under the recorded moves; same layout as :func:`predictions`."""
+    from mpc.qp import discretize
+    model = build_model(mpc, plant_config)
+    h = mpc.horizon
+    integrators = integrator_estimates(model, record, h.sample_time_s)
+    method = "zoh" if isinstance(model, StructuredModel) else h.discretization
+    out = np.full((len(starts), horizon, 4), np.nan)
+    for row, k in zip(out, starts):
+        k = int(k)
+        u_op = record.commands[max(k - 1, 0)]
+        start = rollout_start(model, record.measurements[k], integrators[k], u_op, h.output_bias_correction)
+        lin = start.evaluate(start.x0, u_op)
+        a_d, b_d, drift = discretize(lin, h.sample_time_s, method)
+        dx = np.zeros(len(start.x0))
+        for i in range(min(horizon, len(record) - 1 - k)):
+            du = record.commands[k + i] - u_op
+            dx = a_d @ dx + b_d @ du + drift
+            row[i, :2] = lin.g + lin.C @ dx + lin.D @ du + start.output_bias
+            row[i, 2:] = start.x0[:2] + dx[:2]
+    return out
+
+
+def observed(record: Record, starts: np.ndarray, horizon: int) -> np.ndarray:
+    """What the sensors reported at k+1 .. k+horizon, same layout as :func:`predictions`."""
+    out = np.full((len(starts), horizon, 4), np.nan)
+    for row, k in zip(out, starts):
+        seg = record.observed[int(k) + 1:int(k) + 1 + horizon]
+        row[:len(seg)] = seg
+    return out
+
+
+def persistence(record: Record, starts: np.ndarray, horizon: int) -> np.ndarray:
+    """The last measured value held over the horizon."""
+    return np.repeat(record.observed[starts][:, None, :], horizon, axis=1)
+
+
+def error_table(predicted: np.ndarray, actual: np.ndarray, label: str) -> list[dict]:
+    """RMS errors at the report horizons, one row per horizon."""
+    rows = []
+    for n in REPORT_HORIZONS:
+        if n > predicted.shape[1]:
+            continue
+        e = predicted[:, n - 1, :] - actual[:, n - 1, :]
+        ok = np.isfinite(e).all(axis=1)
+        rms = np.sqrt(np.mean(e[ok] ** 2, axis=0)) if ok.any() else np.full(4, np.nan)
+        rows.append({"predictor": label, "steps": n, **dict(zip(ERROR_COLUMNS, rms.tolist()))})
+    return rows
+
+
+def with_model(mpc: MPCConfig, values: dict[str, float]) -> MPCConfig:
+    return dataclasses.replace(mpc, model=dataclasses.replace(mpc.model, **values))
+
+
+def _bounds(mpc: MPCConfig, free: tuple[str, ...], nominal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Log-ratio bounds: FIT_RANGE either way, inside each parameter's configuration range."""
+    fields = {f.name: f for f in dataclasses.fields(type(mpc.model))}
+    lo, hi = [], []
+    for name, value in zip(free, nominal):
+        meta = fields[name].metadata
+        lo.append(max(-math.log(FIT_RANGE), math.log(max(meta.get("lo", 0.0), 1e-12) / value)))
+        hi.append(min(math.log(FIT_RANGE), math.log(meta.get("hi", math.inf) / value)))
+    return np.array(lo), np.array(hi)
+
+
+def residual_function(mpc: MPCConfig, plant_config: PlantConfig, record: Record,
+                      starts: np.ndarray, horizon: int, free: tuple[str, ...] = FREE_PARAMETERS):
+    """r(log_ratio): scaled T_eao and W_T prediction errors over the windows, with the free
+    parameters at nominal x exp(log_ratio)."""
+    nominal = np.array([getattr(mpc.model, k) for k in free], dtype=float)
+    actual = observed(record, starts, horizon)[:, :, :2]
+    scales = np.array(FIT_SCALES)
+
+    def residuals(log_ratio):
+        values = dict(zip(free, (nominal * np.exp(log_ratio)).tolist()))
+        pred = predictions(with_model(mpc, values), plant_config, record, starts, horizon)[:, :, :2]
+        r = ((pred - actual) / scales).ravel()
+        return np.where(np.isfinite(r), r, 0.0)
+    return residuals, nominal
+
+
+def fit(mpc: MPCConfig, plant_config: PlantConfig, record: Record, starts: np.ndarray, horizon: int,
+        free: tuple[str, ...] = FREE_PARAMETERS, max_evaluations: int = 60):
+    """Multi-step least squares over ``free``: (fitted values, scipy result, log bounds, cost
+    at nominal)."""
+    from scipy.optimize import least_squares
+    residuals, nominal = residual_function(mpc, plant_config, record, starts, horizon, free)
+    lo, hi = _bounds(mpc, free, nominal)
+    x0 = np.clip(np.zeros(len(free)), lo, hi)
+    cost_nominal = 0.5 * float(np.sum(residuals(x0) ** 2))
+    result = least_squares(residuals, x0, bounds=(lo, hi), diff_step=1e-3, max_nfev=max_evaluations)
+    return dict(zip(free, (nominal * np.exp(result.x)).tolist())), result, (lo, hi), cost_nominal
+
+
+@dataclass
+class Identification:
+    preset: str
+    cycle: str
+    model: dict[str, object]    # the fitted [model] table (structure, calibration, free values)
+    errors: pd.DataFrame        # held-out RMS errors, one row per predictor and horizon
+    at_bounds: list[str]        # free parameters that ended on a bound of their range
+    train_windows: int
+    test_windows: int
+    cost_before: float
+    cost_after: float
+
+    def improvement(self, predictor: str, against: str, column: str, steps: int) -> float:
+        """1 - error(predictor) / error(against) at ``steps``: 0.3 means 30 % below."""
+        e = self.errors.set_index(["predictor", "steps"])[column]
+        return 1.0 - float(e[(predictor, steps)]) / float(e[(against, steps)])
+
+
+def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int = 30,
+             window_every_s: int = 10, train_share: float = 0.6,
+             excitation: Excitation = Excitation(), max_evaluations: int = 60) -> Identification:
+    """Excite, fit on the first ``train_share`` of the run, validate on the rest."""
+    preset = preset or config.preset
+    plant_config = config.plants[preset]
+    record = excite(config, preset, excitation)
+    n = len(record)
+    longest = max(REPORT_HORIZONS)
+    split = int(train_share * n)
+    settle = int(config.study.settled_from_s)  # the pull-down is not what the MPC predicts
+    train = np.arange(settle, split - horizon, window_every_s)
+    test = np.arange(split, n - 1 - longest, max(1, window_every_s // 2))
+    if len(train) < len(FREE_PARAMETERS) or len(test) == 0:
+        raise ValueError(f"cycle {config.cycle.name!r} is too short to identify on ({n} s): it needs "
+                         f"{settle + 2 * longest + horizon} s or more")
+    before = structured_config(config.mpc, plant_config)
+    values, result, (lo, hi), cost_nominal = fit(before, plant_config, record, train, horizon,
+                                                 max_evaluations=max_evaluations)
+    after = with_model(before, values)
+    paper = dataclasses.replace(config.mpc, model=dataclasses.replace(config.mpc.model, structure="paper"))
+    actual = observed(record, test, longest)
+    rows = error_table(persistence(record, test, longest), actual, "persistence")
+    for label, mpc in (("paper", paper), ("before", before), ("after", after)):
+        rows += error_table(predictions(mpc, plant_config, record, test, longest), actual, label)
+    for label, mpc in (("paper, linearized", paper), ("after, linearized", after)):
+        rows += error_table(linearized_predictions(mpc, plant_config, record, test, longest), actual, label)
+    at_bounds = [k for k, r, a, b in zip(FREE_PARAMETERS, result.x, lo, hi) if min(r - a, b - r) < 1e-3]
+    model = {k: getattr(after.model, k) for k in
+             ("structure", "displacement_regulated", "displacement_min_fraction",
+              "displacement_proportional_gain_per_k", "displacement_integral_gain_per_k_s",
+              "displacement_suction_setpoint_kpa", "displacement_suction_proportional_gain_per_kpa",
+              "displacement_suction_integral_gain_per_kpa_s")}
+    model.update(values)
+    return Identification(preset, config.cycle.name, model, pd.DataFrame(rows), at_bounds,
+                          len(train), len(test), 2 * cost_nominal, 2 * float(result.cost))
+
+
+def model_toml(ident: Identification, command: str) -> str:
+    """The fitted ``[model]`` table as TOML the MPC loads."""
+    lines = [f"# Identified by `{command}` (deterministic: seeded excitation, least squares).",
+             f"# Preset {ident.preset!r}, cycle {ident.cycle!r}: {ident.train_windows} training windows, "
+             f"{ident.test_windows} held-out windows.",
+             f"# Scaled cost {ident.cost_before:.6g} before, {ident.cost_after:.6g} after.",
+             "[model]"]
+    for k, v in ident.model.items():
+        lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {float(v)!r}")
+    return "\n".join(lines) + "\n"

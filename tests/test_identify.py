@@ -1,0 +1,178 @@
+"""Identification: excitation data, simulation-error fit, shipped per-preset models, loading."""
+
+import dataclasses
+import math
+import tomllib
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from mpc.controller import SLMPCController
+from mpc.qp import discretize, predict
+from mpc.rollout import rollout, rollout_start
+from plant.configuration import ConfigError
+from study.cli import app
+from study.config import SHIPPED_IDENTIFIED, load_config
+from study.identify import (FREE_PARAMETERS, REPORT_HORIZONS, build_model, excite, fit, identify,
+                            model_toml, predictions, structured_config, with_model)
+from study.runner import run_one
+from study.simulation import metrics
+
+
+@pytest.fixture(scope="module")
+def udds():
+    config = load_config(None, cycle="udds")
+    return config, excite(config, "external")
+
+
+def test_excitation_moves_every_actuator_and_is_seeded(udds):
+    config, record = udds
+    commands = record.commands
+    assert set(np.unique(commands[:, 0])) == {0.0, 1.0}
+    assert len(np.unique(commands[:, 1])) >= 4 and len(np.unique(commands[:, 2])) == 3
+    again = excite(config, "external")
+    assert np.array_equal(again.commands, commands) and np.array_equal(again.observed, record.observed)
+
+
+def test_identification_recovers_known_parameters_from_model_data(udds):
+    """Data the model itself generated with known parameters: the fit from nominal finds them."""
+    config, record = udds
+    plant = config.plants["external"]
+    nominal = structured_config(config.mpc, plant)
+    truth = {k: getattr(nominal.model, k) * r for k, r in zip(FREE_PARAMETERS, (1.3, 0.8, 1.2, 0.75, 1.1, 1.25))}
+    horizon = 30
+    starts = np.arange(100, 100 + 8 * horizon, horizon)   # disjoint windows: one consistent record
+    synthetic = dataclasses.replace(record)
+    synthetic.observed = record.observed.copy()
+    generated = predictions(with_model(nominal, truth), plant, record, starts, horizon)
+    for k, window in zip(starts, generated):
+        synthetic.observed[k + 1:k + 1 + horizon, :] = window
+    values, result, _bounds, cost_nominal = fit(nominal, plant, synthetic, starts, horizon, max_evaluations=40)
+    assert cost_nominal > 1.0 and result.cost < 1e-6 * cost_nominal
+    for name in FREE_PARAMETERS:
+        assert values[name] == pytest.approx(truth[name], rel=2e-3), name
+
+
+def test_rollout_matches_a_finer_integration(udds):
+    """The 0.2-s Euler sub-step is converged: within 0.1 K and 100 W (the fast transient just after a command step) of a 0.02-s one over 30 s."""
+    config, record = udds
+    plant = config.plants["external"]
+    mpc = structured_config(config.mpc, plant)
+    model = build_model(mpc, plant)
+    start = rollout_start(model, record.measurements[300], 0.3, record.commands[299], True)
+    _, coarse = rollout(start, record.commands[300:330], 1.0)
+    _, fine = rollout(start, record.commands[300:330], 1.0, substep_s=0.02)
+    assert np.max(np.abs(coarse[:, 0] - fine[:, 0])) < 0.1
+    assert np.max(np.abs(coarse[:, 1] - fine[:, 1])) < 100.0
+
+
+def shipped_errors(preset):
+    return pd.read_csv(SHIPPED_IDENTIFIED / f"{preset}-errors.csv").set_index(["predictor", "steps"])
+
+
+@pytest.mark.parametrize("preset", ["external", "mechanical", "paper-baseline"])
+def test_shipped_models_beat_persistence_and_the_paper_model(preset):
+    e = shipped_errors(preset)
+    assert sorted(e.index.get_level_values("steps").unique()) == list(REPORT_HORIZONS)
+    for column in ("t_eao_rms_k", "power_rms_w"):
+        for steps in (10, 30):
+            after = e.loc[("after", steps), column]
+            assert after <= 0.7 * e.loc[("persistence", steps), column], (column, steps)
+            assert after < e.loc[("paper", steps), column], (column, steps)
+
+
+def test_paper_baseline_identifies_as_mechanical():
+    """Same compressor and valve; only the baseline's fan/AGS rule differs, which excitation overrides."""
+    a = tomllib.loads((SHIPPED_IDENTIFIED / "mechanical.toml").read_text())["model"]
+    b = tomllib.loads((SHIPPED_IDENTIFIED / "paper-baseline.toml").read_text())["model"]
+    assert a == b
+
+
+@pytest.mark.slow
+def test_shipped_external_model_is_what_identify_writes():
+    """Regenerate the shipped default: deterministic, equal to the file to 1e-6."""
+    config = load_config(None, cycle="udds")
+    result = identify(config, "external")
+    shipped = tomllib.loads((SHIPPED_IDENTIFIED / "external.toml").read_text())["model"]
+    fresh = tomllib.loads(model_toml(result, "test"))["model"]
+    assert shipped.keys() == fresh.keys()
+    for key, value in shipped.items():
+        if isinstance(value, str):
+            assert fresh[key] == value
+        else:
+            assert fresh[key] == pytest.approx(value, rel=1e-6), key
+
+
+def test_identify_command_writes_a_model_the_mpc_loads(tmp_path):
+    out = tmp_path / "cfg" / "identified"
+    result = CliRunner().invoke(app, ["identify", "--evaluations", "1", "--output", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "below persistence" in result.output and "held-out windows" in result.output
+    (tmp_path / "cfg" / "mpc.toml").write_text('[horizon]\ndiscretization = "zoh"\n[model]\nidentified = true\n')
+    config = load_config(tmp_path / "cfg")
+    own = tomllib.loads((out / "external.toml").read_text())["model"]
+    mpc = config.mpc_for("external")
+    assert mpc.model.structure == "plant"
+    assert mpc.model.condenser_air_ua_w_per_k == pytest.approx(own["condenser_air_ua_w_per_k"])
+    assert config.hash() != load_config(None).hash()
+
+
+def test_identified_models_load_per_preset_and_enter_the_hash(tmp_path):
+    (tmp_path / "mpc.toml").write_text('[horizon]\ndiscretization = "zoh"\n[model]\nidentified = true\n')
+    (tmp_path / "study.toml").write_text('presets = ["external", "mechanical"]\n')
+    config = load_config(tmp_path)
+    assert config.mpc_for("external").model.displacement_regulated == "outlet_air"
+    assert config.mpc_for("mechanical").model.displacement_regulated == "suction_pressure"
+    assert config.mpc.model.structure == "paper"   # the table itself is untouched
+    assert "identified_models" in config.as_dict()
+    traj = run_one(dataclasses.replace(config, study=dataclasses.replace(config.study, presets=("mechanical",))),
+                   "full", preset="mechanical")
+    m = metrics(traj)
+    assert math.isfinite(m["energy_total_kj"]) and m["rmse_settled_c"] < 5.0
+
+
+def test_a_bad_identified_model_is_refused_naming_its_file(tmp_path):
+    (tmp_path / "mpc.toml").write_text('[model]\nidentified = true\n')
+    (tmp_path / "identified").mkdir()
+    bad = tmp_path / "identified" / "external.toml"
+    bad.write_text("[model]\ncompressor_efficiency = 7.0\n")
+    with pytest.raises(ConfigError, match="compressor_efficiency"):
+        load_config(tmp_path)
+    bad.write_text("[horizon]\nprediction_steps = 3\n")
+    with pytest.raises(ConfigError, match="external.toml: expected only a \\[model\\] table"):
+        load_config(tmp_path)
+
+
+def test_a_free_response_replaces_only_the_constant_column(udds):
+    """Given the linearization's own inputs-held prediction as the free response, the QP is the
+    linear one exactly; the nonlinear rollout changes the constant and keeps the moves' terms."""
+    config, record = udds
+    plant = config.plants["external"]
+    ctl = SLMPCController(config.mpc, scenario="full", clutch="relaxed", reference_c=4.0,
+                          refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
+    m = record.measurements[300]
+    ctl.build(record.measurements[299])
+    qp_linear, u_op = ctl.build(m)
+    x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
+    lin = ctl.model.evaluate(x_op, u_op, m.theta)
+    a_d, b_d, drift = discretize(lin, 1.0, config.mpc.horizon.discretization)
+    X, Y = predict(a_d, b_d, drift, lin, ctl.layout, ctl.moves)
+    bias = np.array([m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1]])
+    nz = ctl.layout.n_z
+    same = ctl.builder.build(lin, x_op, u_op, ctl.reference_k, a_d, b_d, drift, bias, None,
+                             (X[:, :, nz] + x_op, Y[:, :, nz] + bias))
+    for name in ("P", "q", "A", "l", "u"):
+        assert np.allclose(getattr(same, name), getattr(qp_linear, name), rtol=1e-12, atol=1e-9), name
+    start = rollout_start(ctl.model, m, None, u_op, True)
+    states, outputs = rollout(start, np.tile(u_op, (ctl.layout.prediction_steps, 1)), 1.0)
+    other = ctl.builder.build(lin, x_op, u_op, ctl.reference_k, a_d, b_d, drift, bias, None, (states, outputs))
+    assert np.allclose(other.P, qp_linear.P) and not np.allclose(other.q, qp_linear.q)
+
+
+def test_nonlinear_free_response_runs_closed_loop(tmp_path):
+    (tmp_path / "mpc.toml").write_text('[horizon]\nfree_response = "nonlinear"\n')
+    (tmp_path / "plant.toml").write_text("[simulation]\nrun_length_s = 90\n")
+    m = metrics(run_one(load_config(tmp_path), "full"))
+    assert m["rmse_settled_c"] < 3.0
