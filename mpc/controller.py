@@ -27,7 +27,7 @@ from mpc.model import PredictionModel
 from mpc.structured import DisplacementEstimate, StructuredModel
 from mpc.parameters import MPCConfig
 from mpc.rollout import rollout, rollout_start
-from mpc.qp import (SCENARIO_INPUTS, QPBuilder, discretize, minimal_slack, objective,
+from mpc.qp import (SCENARIO_INPUTS, SETPOINT, QPBuilder, discretize, minimal_slack, objective,
                     slack_used_kpa)
 from mpc.solver import DAQPAdapter, OSQPAdapter
 from plant.baseline import baseline_fan_speed
@@ -59,6 +59,10 @@ class SLMPCController:
         self.preview = (np.asarray(preview_speeds_mps, dtype=float)
                         if config.horizon.speed_preview else None)
         self.structured = config.model.structure == "plant"
+        if SETPOINT in SCENARIO_INPUTS[scenario] and not self.structured:
+            raise ValueError(f"scenario {scenario!r} commands the displacement set-point, which only the "
+                             "structured model predicts: set model.structure = 'plant' (or "
+                             "model.identified = true) and horizon.discretization = 'zoh'")
         if self.structured:
             self.model = StructuredModel(config, refrigerant, self.reference_k)
             if config.horizon.discretization != "zoh":
@@ -86,7 +90,7 @@ class SLMPCController:
     def operating_point(self, m: Measurements) -> np.ndarray:
         """u_op: last applied for commanded inputs, this step's baseline logic otherwise."""
         fan = baseline_fan_speed(self.baseline_logic, m.condenser_pressure_kpa, m.vehicle_speed_mps)
-        baseline = np.array([1.0, fan, self.baseline_logic.ags_open_fraction])
+        baseline = np.array([1.0, fan, self.baseline_logic.ags_open_fraction, 0.0])
         if self.last_applied is None:
             self.last_applied = baseline.copy()
         u_op = baseline.copy()
@@ -99,11 +103,11 @@ class SLMPCController:
         u_op = self.operating_point(m)
         if self.structured:
             x_op = self.model.state(m, self.displacement.integrator)
-            mu = self.model.flow_per_stroke(m, self.displacement.integrator)
+            mu = self.model.flow_per_stroke(m, self.displacement.integrator, u_op[SETPOINT])
             lin = self.model.evaluate(x_op, u_op, m.theta, mu, m.evaporator_pressure_kpa)
             self.displacement_integrator_at_k = self.displacement.integrator
             # The vehicle's controller integrates this step's error too: keep in step with it.
-            self.displacement.update(x_op, self.config.horizon.sample_time_s)
+            self.displacement.update(x_op, self.config.horizon.sample_time_s, u_op[SETPOINT])
         else:
             x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
             lin = self.model.evaluate(x_op, u_op, m.theta)
@@ -159,7 +163,8 @@ class SLMPCController:
             slack = 0.0
         self.last_applied = u
         elapsed = time.perf_counter() - started
-        return (Commands(int(u[0]), float(u[1]), float(u[2])),
+        offset_k = float(u[SETPOINT]) * self.config.constraints.setpoint_offset_max_k
+        return (Commands(int(u[0]), float(u[1]), float(u[2]), offset_k),
                 StepStatus(solver_status=status, qp_failed=not ok, slack_kpa=float(slack),
                            controller_time_s=elapsed, relaxed_clutch=relaxed))
 

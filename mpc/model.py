@@ -80,9 +80,9 @@ class Linearization:
     f: np.ndarray   # (n_x,) state rates; the first two are dp_c/dt, dp_e/dt [kPa/s]
     g: np.ndarray   # (2,) [K, W]
     A: np.ndarray   # (n_x, n_x) d f / d x
-    B: np.ndarray   # (n_x, 3) d f / d u
+    B: np.ndarray   # (n_x, 4) d f / d u, u = [pi_c, N_hat, X, s] (s: set-point offset fraction)
     C: np.ndarray   # (2, n_x) d g / d x
-    D: np.ndarray   # (2, 3) d g / d u
+    D: np.ndarray   # (2, 4) d g / d u
     E: np.ndarray | None = None   # (n_x,) d f / d v, for a speed preview
     F: np.ndarray | None = None   # (2,) d g / d v
 
@@ -156,18 +156,20 @@ class PredictionModel:
              pi_c * dmdot * (h_in_c - h_l) / cap_c],
             [pi_c * mdot * dh_l / cap_e,
              (-g_e * dt_e + pi_c * dmdot * (h_l - h_in_comp)) / cap_e - num_e * dcap_e / cap_e ** 2]])
+        # The set-point offset (column 4) acts through the vehicle's displacement control,
+        # which eqs. (6)-(9) do not model: zero here (full-setpoint needs the structured model).
         B = np.array([
             [mdot * (h_in_c - h_l) / cap_c, -dg_c * dq_dfan * (t_c - t_in_c) / cap_c,
-             -dg_c * dq_dags * (t_c - t_in_c) / cap_c],
-            [mdot * (h_l - h_in_comp) / cap_e, 0.0, 0.0]])
+             -dg_c * dq_dags * (t_c - t_in_c) / cap_c, 0.0],
+            [mdot * (h_l - h_in_comp) / cap_e, 0.0, 0.0, 0.0]])
         C = np.array([
             [0.0, dt_e * (1.0 - exp_ntu_e)],
             [pi_c * mdot * ddh_pc / eta, pi_c * (mdot * ddh_pe + dmdot * dh_s) / eta]])
         fan_power_per_fan = (dq_dfan * fan * fan + 2.0 * q_c * fan) * dp_fan / m.fan_efficiency
         D = np.array([
-            [0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0, 0.0],
             [mdot * dh_s / eta + m.compressor_parasitic_power_w, fan_power_per_fan + drag_k * dq_dfan,
-             dq_dags * dp_fan * fan * fan / m.fan_efficiency + drag_k * dq_dags]])
+             dq_dags * dp_fan * fan * fan / m.fan_efficiency + drag_k * dq_dags, 0.0]])
         d_pc, d_power = speed_partials(m, v, fan, ags, dg_c, t_c, t_in_c, cap_c)
         return Linearization(np.array([f1, f2]), np.array([g1, g2]), A, B, C, D,
                              np.array([d_pc, 0.0]), np.array([0.0, d_power]))

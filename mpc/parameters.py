@@ -21,7 +21,7 @@ class Horizon:
     prediction_steps: int = param(60, "steps", lo=1, hi=300, source="60 s: the condenser and cabin respond over tens of seconds; with the paper's n_p = 10 a fan/AGS cut pays within the horizon and the compressor pays it back later (+14 to +35 % energy with a perfect model, DESIGN.md); paper 3.4.2: 10")
     control_steps: int = param(2, "steps", lo=1, hi=10, source="paper 3.4.2: control horizon 2")
     sample_time_s: float = param(1.0, "s", lo=0.1, hi=10, source="paper 3.4.2: T_s = 1 s")
-    discretization: str = param("euler", "-", choices=("euler", "zoh"), source="paper eqs. 3-5 (forward Euler); eq. A9 exact ZOH as an option")
+    discretization: str = param("zoh", "-", choices=("euler", "zoh"), source="exact ZOH (eq. A9): the structured model's refrigerant-side pressure is too fast for 1-s Euler steps; 'euler': the paper's eqs. 3-5 (configs/paper)")
     output_bias_correction: bool = param(True, "-", source="offset-free feedback: measured minus modelled y held over the horizon; false = the paper's literal model outputs")
     move_blocks: tuple[int, ...] = param((1, 2, 4, 8, 15, 30), "steps", lo=1, hi=1000, source="move blocking: 1-s moves first, doubling blocks after, six moves over 60 s (the QP stays 6 moves per input); empty = control_steps single-step moves (the paper's)")
     pressure_check_every_steps: int = param(5, "steps", lo=1, hi=100, source="soft pressure bounds (31) on every 5th predicted step (and the first 5 and the last): the pressures move over tens of seconds; 1 = every step (the paper's)")
@@ -57,6 +57,7 @@ class Weights:
     k_ags: float = param(0.0, "-", lo=0, hi=1e6, source="0: with reference 0 it pulls the AGS shut; its drag is already in W_total (paper: 1)")
     k_dfan: float = param(2000.0, "-", lo=0, hi=1e6, source="fan move weight: the smallest of 30, 100, 300, 1000, 2000 that keeps the fan within 4 direction changes a minute after pull-down on SC03 (README 'Cost terms'; paper: 1)")
     k_dags: float = param(2000.0, "-", lo=0, hi=1e6, source="AGS move weight, as k_dfan (paper: 1)")
+    k_dsetpoint: float = param(2000.0, "-", lo=0, hi=1e6, source="full-setpoint scenario: move weight on the set-point offset fraction s, as k_dfan per full range (beyond the paper); no magnitude term, as for fan and AGS")
     energy_cost: str = param("quadratic", "-", choices=("quadratic", "linear"), source="K_W on (W/s_W)^2 with reference 0 (the paper's) or K_W on W/s_W (economic: energy is the integral of power)")
 
 
@@ -75,6 +76,7 @@ class Constraints:
     condenser_pressure_max_kpa: float = param(3000.0, "kPa", lo=0, hi=5000, source="eq. 31")
     slack_weight_quadratic: float = param(1e4, "1/MPa^2", lo=0, hi=1e12, source="heavy penalty: soft bounds bind only when the plant forces it")
     slack_weight_linear: float = param(1e3, "1/MPa", lo=0, hi=1e12, source="exact-penalty term: slack stays 0 while the bound can be met")
+    setpoint_offset_max_k: float = param(9.0, "K", lo=0.1, hi=20, source="full-setpoint scenario: the largest displacement set-point offset, s = 1 (T_ref 4 degC up to 13 degC: the evaporator-target span of climate controls with externally controlled compressors, max-A/C to economy; the set-point peer's grid spans the same)")
 
     def __post_init__(self):
         if self.evaporator_pressure_min_kpa >= self.evaporator_pressure_max_kpa:
@@ -115,8 +117,8 @@ class PredictionModel:
     momentum_loss_fraction: float = param(1.0, "-", lo=0, hi=1, source="share of extra cooling-flow ram momentum lost (Delta C_d)")
     air_density_kg_per_m3: float = param(1.15, "kg/m3", lo=0.5, hi=1.5, source="rho_a at 35 degC")
     air_specific_heat_j_per_kg_k: float = param(1006.0, "J/(kg K)", lo=900, hi=1100, source="c_p,air")
-    identified: bool = param(False, "-", source="true: each preset's controller uses that preset's identified [model] table (identified/<preset>.toml in the configuration directory, else the shipped mpc/identified/<preset>.toml), as `acstudy identify` writes it")
-    structure: str = param("paper", "-", choices=("paper", "plant"), source="'paper': the 2-state eqs. (6)-(9); 'plant': five states with the vehicle's displacement control, coil wall and sensor lag (mpc/structured.py)")
+    identified: bool = param(True, "-", source="true: each preset's controller uses that preset's identified [model] table (identified/<preset>.toml in the configuration directory, else the shipped mpc/identified/<preset>.toml), as `acstudy identify` writes it")
+    structure: str = param("plant", "-", choices=("paper", "plant"), source="'plant': five states with the vehicle's displacement control, coil wall and sensor lag (mpc/structured.py), identified per preset; 'paper': the 2-state eqs. (6)-(9) (configs/paper)")
     evaporator_refrigerant_ua_w_per_k: float = param(1800.0, "W/K", lo=1, hi=1e5, source="'plant' structure: wall-to-refrigerant UA of a boiling evaporator, typical")
     sensor_time_constant_s: float = param(1.0, "s", lo=0.01, hi=30, source="'plant' structure: outlet-air thermistor lag, typical")
     displacement_regulated: str = param("outlet_air", "-", choices=("outlet_air", "suction_pressure"), source="'plant' structure: what the vehicle's displacement control holds (external: outlet air; mechanical valve: suction pressure)")

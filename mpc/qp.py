@@ -28,8 +28,12 @@ import numpy as np
 from mpc.model import Linearization
 from mpc.parameters import MPCConfig
 
-INPUT_NAMES = ("clutch", "fan", "ags")
-SCENARIO_INPUTS = {"clutch-only": (0,), "full": (0, 1, 2)}
+#: u = [pi_c, N_hat, X, s]: the paper's three actuators (eq. 28) and, beyond the paper, the
+#: displacement set-point offset as a fraction s of ``constraints.setpoint_offset_max_k``.
+INPUT_NAMES = ("clutch", "fan", "ags", "setpoint")
+N_INPUTS = len(INPUT_NAMES)
+SETPOINT = 3
+SCENARIO_INPUTS = {"clutch-only": (0,), "full": (0, 1, 2), "full-setpoint": (0, 1, 2, 3)}
 
 
 @dataclass(frozen=True)
@@ -41,7 +45,7 @@ class Layout:
     (0, 1, 3, 7, 15, 30) holds each move over a block of growing length. ``pressure_steps``
     are the predicted steps (0-based, p_{i+1}) whose soft pressure bounds (31) are imposed.
     """
-    inputs: tuple[int, ...]          # indices into u = [pi_c, N_hat, X] the MPC commands
+    inputs: tuple[int, ...]          # indices into u = [pi_c, N_hat, X, s] the MPC commands
     prediction_steps: int
     move_times: tuple[int, ...]
     pressure_steps: tuple[int, ...] = ()
@@ -101,9 +105,9 @@ class Layout:
         return step * len(self.inputs) + self.inputs.index(input_index)
 
     def cumulative_moves(self) -> np.ndarray:
-        """M (n_p, 3, n_z): du_i = u_i - u_op as a linear map of z (each move held from its
-        move time on)."""
-        m = np.zeros((self.prediction_steps, 3, self.n_z))
+        """M (n_p, N_INPUTS, n_z): du_i = u_i - u_op as a linear map of z (each move held from
+        its move time on)."""
+        m = np.zeros((self.prediction_steps, N_INPUTS, self.n_z))
         for i in range(self.prediction_steps):
             for j, t in enumerate(self.move_times):
                 if t <= i:
@@ -141,10 +145,11 @@ def discretize(lin: Linearization, sample_time_s: float, method: str):
         return a_d, sample_time_s * lin.B, sample_time_s * lin.f
     # Exact ZOH of dx' = A dx + B du + f via one augmented matrix exponential (works for
     # singular A too): expm([[A, B, f], [0, 0, 0]] T) = [[A_d, B_d, d], [0, I, 0]].
-    n = np.zeros((nx + 4, nx + 4))
-    n[:nx, :nx], n[:nx, nx:nx + 3], n[:nx, nx + 3] = lin.A, lin.B, lin.f
+    nu = lin.B.shape[1]
+    n = np.zeros((nx + nu + 1, nx + nu + 1))
+    n[:nx, :nx], n[:nx, nx:nx + nu], n[:nx, nx + nu] = lin.A, lin.B, lin.f
     e = expm_small(n * sample_time_s)
-    return e[:nx, :nx], e[:nx, nx:nx + 3], e[:nx, nx + 3]
+    return e[:nx, :nx], e[:nx, nx:nx + nu], e[:nx, nx + nu]
 
 
 def discretize_speed(lin: Linearization, sample_time_s: float, method: str) -> np.ndarray:
@@ -263,8 +268,8 @@ class QPBuilder:
         n_p, nz, nc = layout.prediction_steps, layout.n_z, layout.control_steps
         self.moves = layout.cumulative_moves()
         na = len(layout.inputs)
-        magnitude = {0: w.k_pic, 1: w.k_fan, 2: w.k_ags}
-        rate = {0: w.k_dpic, 1: w.k_dfan, 2: w.k_dags}
+        magnitude = {0: w.k_pic, 1: w.k_fan, 2: w.k_ags, 3: 0.0}
+        rate = {0: w.k_dpic, 1: w.k_dfan, 2: w.k_dags, 3: w.k_dsetpoint}
         # Stage weights count per reference horizon (the paper's 10 steps), so a weight keeps
         # its meaning against the per-move weights whatever the prediction horizon.
         stage = config.horizon.reference_horizon_steps / n_p

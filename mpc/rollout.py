@@ -41,7 +41,8 @@ def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float
     theta, p_meas = m.theta, m.evaporator_pressure_kpa
     if isinstance(model, StructuredModel):
         x0 = model.state(m, integrator)
-        mu = model.flow_per_stroke(m, integrator)
+        setpoint = float(u_previous[3]) if len(u_previous) > 3 else 0.0
+        mu = model.flow_per_stroke(m, integrator, setpoint)
 
         def evaluate(x, u):
             return model.evaluate(x, u, theta, mu, p_meas)
@@ -59,7 +60,7 @@ def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float
 
 def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
             substep_s: float = ROLLOUT_SUBSTEP_S) -> tuple[np.ndarray, np.ndarray]:
-    """States x_{k+1..k+n} and outputs y_{k+1..k+n} under ``commands`` (n, 3), u_{k+i} held over
+    """States x_{k+1..k+n} and outputs y_{k+1..k+n} under ``commands`` (n, 3 or 4), u_{k+i} held over
     step i. The output at k+i+1 is g(x_{k+i+1}, u_{k+i}) + bias: what the sensors report at the
     end of the step the command was applied in."""
     n = len(commands)

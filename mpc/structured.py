@@ -50,11 +50,9 @@ class DisplacementEstimate:
         self.model = model
         self.integrator = model.params.displacement_min_fraction
 
-    def error(self, x) -> float:
-        return self.model.control_error(x)
-
-    def update(self, x, dt_s: float) -> None:
-        e = self.model.control_error(x)
+    def update(self, x, dt_s: float, setpoint_fraction: float = 0.0) -> None:
+        """One step of the law, with the set-point offset fraction s applied over it."""
+        e, _ = self.model.control_error(x, setpoint_fraction)
         self.integrator += dt_s * self.model.integrator_rate(e, self.integrator)
 
 
@@ -71,14 +69,30 @@ class StructuredModel:
         self.fits = model_fits(config, refrigerant, 0.0)
         self.rho_cp = m.air_density_kg_per_m3 * m.air_specific_heat_j_per_kg_k
         self.suction = m.displacement_regulated == "suction_pressure"
+        self.offset_max_k = config.constraints.setpoint_offset_max_k
 
     # --- the vehicle's displacement control law ----------------------------------------------
 
-    def control_error(self, x) -> float:
-        """e of the law: sensed air minus T_set [K], or suction pressure minus p_set [kPa]."""
+    def control_error(self, x, setpoint_fraction: float = 0.0) -> tuple[float, float]:
+        """e of the law and de/ds: sensed air minus T_set [K], or suction pressure minus p_set
+        [kPa], with the set-point shifted by s x ``setpoint_offset_max_k`` kelvin (for the
+        suction valve: p_set at T_sat(p_set) + offset, as the vehicle's ``setpoint``)."""
+        offset = setpoint_fraction * self.offset_max_k
         if self.suction:
-            return float(x[PE]) - self.params.displacement_suction_setpoint_kpa
-        return float(x[TS]) - self.reference_k
+            p_set, dp_dt = self.suction_setpoint(offset)
+            return float(x[PE]) - p_set, -dp_dt * self.offset_max_k
+        return float(x[TS]) - self.reference_k - offset, -self.offset_max_k
+
+    def suction_setpoint(self, offset_k: float) -> tuple[float, float]:
+        """p_set(offset) [kPa] and dp_set/d offset [kPa/K]: the model's saturation fit inverted
+        by Newton steps from the base set-point."""
+        fit = self.fits.evaporator_saturation_k
+        p = self.params.displacement_suction_setpoint_kpa
+        t_target = fit.value_and_slope(p)[0] + offset_k
+        for _ in range(4 if offset_k else 0):
+            t, slope = fit.value_and_slope(p)
+            p -= (t - t_target) / slope
+        return p, 1.0 / fit.value_and_slope(p)[1]
 
     def gain(self) -> tuple[float, float]:
         m = self.params
@@ -115,10 +129,10 @@ class StructuredModel:
         return np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa, wall,
                          m.evaporator_air_out_k, integrator])
 
-    def flow_per_stroke(self, measurements, integrator: float) -> float:
+    def flow_per_stroke(self, measurements, integrator: float, setpoint_fraction: float = 0.0) -> float:
         """mu_meas [kg/s per unit stroke]: theta_1 over the estimated stroke."""
         x = self.state(measurements, integrator)
-        stroke, _ = self.stroke(self.control_error(x), integrator)
+        stroke, _ = self.stroke(self.control_error(x, setpoint_fraction)[0], integrator)
         return measurements.refrigerant_flow_kg_per_s / stroke
 
     # --- dynamics ------------------------------------------------------------------------------
@@ -133,11 +147,12 @@ class StructuredModel:
         """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10) at (x, u, theta)."""
         p_c, p_e, t_w, t_s, integ = (float(v) for v in x)
         pi_c, fan, ags = float(u[0]), float(u[1]), float(u[2])
+        s_frac = float(u[3]) if len(u) > 3 else 0.0
         _flow, q_e, t_in_c, t_in_e, h_in_c, v, h_in_comp = (float(t) for t in theta)
         m, fits = self.params, self.fits
 
         # The displacement law and the engaged flow m_e = D mu(p_e).
-        e = self.control_error(x)
+        e, de_ds = self.control_error(x, s_frac)
         stroke, inside = self.stroke(e, integ)
         kp, ki = self.gain()
         rho_meas, _ = fits.evaporator_vapour_density.value_and_slope(measured_evaporator_pressure_kpa)
@@ -191,11 +206,16 @@ class StructuredModel:
         if f[INTEGRATOR] != 0.0:  # d(dI/dt)/dx = K_i de/dx while the integrator runs
             A[INTEGRATOR] = ki * de
 
-        B = np.zeros((N_STATES, 3))
+        B = np.zeros((N_STATES, 4))
+        dm_ds = mu * inside * kp * de_ds    # d m_e / d s: the law strokes against the new set-point
         B[PC, 0] = m_e * (h_in_c - h_l) / cap_c
         B[PC, 1] = -dg_c * dq_dfan * (t_c - t_in_c) / cap_c
         B[PC, 2] = -dg_c * dq_dags * (t_c - t_in_c) / cap_c
         B[PE, 0] = m_e * (h_l - h_in_comp) / cap_e
+        B[PC, 3] = (h_in_c - h_l) * pi_c * dm_ds / cap_c
+        B[PE, 3] = (h_l - h_in_comp) * pi_c * dm_ds / cap_e
+        if f[INTEGRATOR] != 0.0:
+            B[INTEGRATOR, 3] = ki * de_ds
 
         # Outputs: sensed air and eq. (9) power.
         dh_s, ddh_pc, ddh_pe = fits.isentropic_rise.value_and_gradient(p_c, p_e)
@@ -210,7 +230,8 @@ class StructuredModel:
         C[1, PC] += pi_c * m_e * ddh_pc / eta
         C[1, PE] += pi_c * m_e * ddh_pe / eta
         fan_power_per_fan = (dq_dfan * fan * fan + 2.0 * q_c * fan) * m.fan_max_total_pressure_pa / m.fan_efficiency
-        D = np.zeros((2, 3))
+        D = np.zeros((2, 4))
+        D[1, 3] = pi_c * dh_s * dm_ds / eta
         D[1, 0] = m_e * dh_s / eta + m.compressor_parasitic_power_w
         D[1, 1] = fan_power_per_fan + drag_k * dq_dfan
         D[1, 2] = dq_dags * m.fan_max_total_pressure_pa * fan * fan / m.fan_efficiency + drag_k * dq_dags

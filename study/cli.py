@@ -45,9 +45,10 @@ class ControllerName(str, Enum):
     setpoint = "setpoint"
     clutch_only = "clutch-only"
     full = "full"
+    full_setpoint = "full-setpoint"
 
 
-MPC_CONTROLLERS = (ControllerName.clutch_only, ControllerName.full)
+MPC_CONTROLLERS = (ControllerName.clutch_only, ControllerName.full, ControllerName.full_setpoint)
 
 
 class ClutchTreatment(str, Enum):

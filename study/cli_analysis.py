@@ -23,7 +23,8 @@ from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, ControllerNa
                        pd_options, write_output)
 
 
-BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "clutch-only-exact", "full-exact")
+BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "full-setpoint",
+               "clutch-only-exact", "full-exact", "full-setpoint-exact")
 
 
 @app.command()
@@ -64,7 +65,7 @@ def bench(
         label = f"{case} [{resolved.mpc.solver.backend}]" if controller in MPC_CONTROLLERS else case
         line = (f"{label:<20} {resolved.cycle.name} closed loop wall: median {statistics.median(walls):.3f} s "
                 f"(min {min(walls):.3f}, max {max(walls):.3f}, n={repeats})")
-        if controller in ("clutch-only", "full"):
+        if controller in MPC_CONTROLLERS:
             line += (f"; controller per step: median {statistics.median(ctl_med):.3f} ms, "
                      f"p95 {statistics.median(ctl_p95):.3f} ms")
         typer.echo(line)
@@ -134,7 +135,7 @@ def sweep(
     if weight not in bounds:
         fail(f"--weight {weight!r}: expected k_tair, k_w or k_dpic")
     if controller not in MPC_CONTROLLERS:
-        fail("--controller: a weight sweep needs an MPC controller (clutch-only or full)")
+        fail("--controller: a weight sweep needs an MPC controller (clutch-only, full or full-setpoint)")
     base = {}
     for item in (part.strip() for part in fixed.split(",") if part.strip()):
         name, equals, value = (part.strip() for part in item.partition("="))

@@ -41,6 +41,12 @@ class ResolvedConfig:
     #: preset -> its identified ``[model]`` table (``model.identified = true`` only)
     identified_models: dict[str, dict] = field(default_factory=dict)
 
+    def __post_init__(self):
+        # The embedded defaults load the shipped identified models, as load_config(None) does.
+        if self.mpc.model.identified and not self.identified_models:
+            object.__setattr__(self, "identified_models",
+                               {name: identified_model(None, name) for name in self.plants})
+
     @property
     def plant(self) -> PlantConfig:
         return self.plants[self.study.presets[0]]

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from study.paper import BASELINE, POINTS_OF_INTEREST
+from study.parameters import MPC_SCENARIOS
 
 #: The two comfort measures a front or budget can be taken over.
 RMSE_KINDS = {"whole": "rmse_c", "settled": "rmse_settled_c"}
@@ -23,7 +24,7 @@ RMSE_KINDS = {"whole": "rmse_c", "settled": "rmse_settled_c"}
 COMFORT_BUDGETS_K = (0.0, 0.1, 0.25, 0.5, 1.0)
 #: Display order of controller families; "(exact)" variants follow their relaxed family.
 FAMILY_ORDER = ("baseline", "thermostat", "setpoint", "clutch-only", "clutch-only (exact)",
-                "full", "full (exact)")
+                "full", "full (exact)", "full-setpoint", "full-setpoint (exact)")
 PEER_FAMILIES = ("baseline", "thermostat", "setpoint")
 #: "Usable" runs keep the whole-cycle RMSE within this factor of the baseline's (Table 2b).
 USABLE_RMSE_FACTOR = 1.25
@@ -152,9 +153,9 @@ def preset_findings(preset: str, ok: pd.DataFrame, study) -> PresetFindings:
         return PresetFindings(preset, None, runs, empty, empty, empty, empty)
     references = {kind: (study.hypervolume_reference_rmse_c, float(baseline.energy_total_kj),
                          study.hypervolume_reference_clutch_per_min) for kind in RMSE_KINDS}
-    mpc = runs[runs.scenario.isin(("clutch-only", "full")) & (runs.clutch == "relaxed")]
+    mpc = runs[runs.scenario.isin(MPC_SCENARIOS) & (runs.clutch == "relaxed")]
     if mpc.empty:
-        mpc = runs[runs.scenario.isin(("clutch-only", "full"))]
+        mpc = runs[runs.scenario.isin(MPC_SCENARIOS)]
     usable = mpc[mpc.rmse_c <= USABLE_RMSE_FACTOR * baseline.rmse_c]
     freq, tol = study.poi_clutch_frequencies_per_min, study.poi_tolerance_per_min
     return PresetFindings(preset, baseline, runs, hypervolumes(runs, references),

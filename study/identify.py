@@ -122,7 +122,7 @@ class Recorder:
 class Record:
     """What a controller saw and commanded: measurements at k, commands applied from k."""
     measurements: list[Measurements]
-    commands: np.ndarray                       # (n, 3) clutch, fan, AGS as commanded
+    commands: np.ndarray                       # (n, 4) clutch, fan, AGS, set-point fraction
     observed: np.ndarray = field(init=False)   # (n, 4) T_eao sensed K, W_total W, p_c, p_e kPa
 
     def __post_init__(self):
@@ -138,8 +138,10 @@ def excite(config: ResolvedConfig, preset: str, excitation: Excitation = Excitat
     plant_config = config.plants[preset]
     recorder = Recorder(ExcitationController(excitation))
     traj = closed_loop(VehiclePlant(plant_config), recorder, config.cycle, config.run_length_s(preset))
+    # u = [pi_c, N_hat, X, s]: the excitation leaves the displacement set-point at its base
+    # (s = 0); the set-point acts through the known control law, with nothing to fit.
     commands = np.column_stack([traj.signals["clutch_command"], traj.signals["fan_speed_command"],
-                                traj.signals["ags_command"]])
+                                traj.signals["ags_command"], np.zeros(len(traj.signals["ags_command"]))])
     return Record(recorder.measurements, commands)
 
 

@@ -11,8 +11,9 @@ import numpy as np
 from plant.configuration import param, section
 from plant.presets import DEFAULT_PRESET, PRESETS
 
-#: SLMPC scenarios of the paper (3.4.5): LHS samples of the three weights, per clutch treatment.
-MPC_SCENARIOS = ("clutch-only", "full")
+#: SLMPC scenarios: the paper's (3.4.5) and, beyond it, full control that also commands the
+#: displacement set-point; LHS samples of the three weights, per clutch treatment.
+MPC_SCENARIOS = ("clutch-only", "full", "full-setpoint")
 #: Rule-based peer families, each run over a grid of its own parameters.
 PEER_SCENARIOS = ("thermostat", "setpoint")
 SCENARIOS = MPC_SCENARIOS + PEER_SCENARIOS
@@ -87,7 +88,7 @@ class Peers:
 @dataclass(frozen=True)
 class StudyConfig:
     name: str = param("default", "-", source="output folder name under outputs/")
-    scenarios: tuple[str, ...] = param(SCENARIOS, "-", choices=SCENARIOS, source="paper 3.4.5 (clutch-only, full) and the rule-based peers beside them")
+    scenarios: tuple[str, ...] = param(SCENARIOS, "-", choices=SCENARIOS, source="paper 3.4.5 (clutch-only, full), full control that also commands the displacement set-point (full-setpoint, beyond the paper) and the rule-based peers beside them")
     presets: tuple[str, ...] = param((DEFAULT_PRESET,), "-", choices=tuple(PRESETS), source="plant presets the study runs on (--preset overrides)")
     cycle: str = param("sc03", "-", source="drive cycle: a bundled name (sc03, udds, hwfet, us06) or a CSV path (--cycle overrides)")
     settled_from_s: float = param(SETTLED_FROM_S, "s", lo=0, hi=1e5, source="settled comfort is scored from this fixed time on (the first minute is the pull-down)")

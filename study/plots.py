@@ -17,7 +17,8 @@ from study.schema import heading
 #: One colour per controller family, the same in every figure.
 FAMILY_COLORS = {"baseline": "#222222", "thermostat": "#2ca02c", "setpoint": "#ff7f0e",
                  "clutch-only": "#1f77b4", "clutch-only (exact)": "#0b3d6b",
-                 "full": "#d62728", "full (exact)": "#7a1010"}
+                 "full": "#d62728", "full (exact)": "#7a1010",
+                 "full-setpoint": "#9467bd", "full-setpoint (exact)": "#4b2a6b"}
 #: Colour of legend entries that explain a line style or marker shape, not a family.
 KEY_COLOR = "#666666"
 

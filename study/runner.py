@@ -4,7 +4,7 @@ This is what every task of the study executes; it takes configuration values onl
 own objects (no shared mutable state with other workers) and returns a trajectory.
 
 A controller is named by its family (``baseline``, the rule-based peers ``thermostat`` and
-``setpoint``, the SLMPC scenarios ``clutch-only`` and ``full``), a clutch treatment for the
+``setpoint``, the SLMPC scenarios ``clutch-only``, ``full`` and ``full-setpoint``), a clutch treatment for the
 SLMPC, and a dict of the family's own parameters: the three studied weights for the SLMPC
 (``k_tair``, ``k_w``, ``k_dpic``), ``upper_band_k``, ``lower_band_k``, ``min_on_s``,
 ``min_off_s`` for the thermostat, ``setpoint_offset_k`` for the set-point shift. Parameters are
@@ -34,6 +34,7 @@ FAMILY_PARAMETERS = {
     "setpoint": tuple(f.name for f in dataclasses.fields(SetpointSettings)),
     "clutch-only": ("k_tair", "k_w", "k_dpic"),
     "full": ("k_tair", "k_w", "k_dpic"),
+    "full-setpoint": ("k_tair", "k_w", "k_dpic"),
 }
 #: Every parameter column a study row can carry, in display order.
 PARAMETER_COLUMNS = tuple(c.name for c in PARAMETERS)
@@ -68,12 +69,15 @@ def make_controller(config: ResolvedConfig, controller: str, clutch: str = "rela
 
     mpc = config.mpc_for(preset)
     weights = from_mapping(type(mpc.weights), parameters, file="MPC weights", base=mpc.weights)
-    return SLMPCController(
-        dataclasses.replace(mpc, weights=weights), scenario=controller, clutch=clutch,
-        reference_c=plant.displacement_control.evaporator_air_reference_c,
-        refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline,
-        preview_speeds_mps=(np.array(config.cycle.per_second(int(round(config.run_length_s(preset)))))
-                            if mpc.horizon.speed_preview else None))
+    try:
+        return SLMPCController(
+            dataclasses.replace(mpc, weights=weights), scenario=controller, clutch=clutch,
+            reference_c=plant.displacement_control.evaporator_air_reference_c,
+            refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline,
+            preview_speeds_mps=(np.array(config.cycle.per_second(int(round(config.run_length_s(preset)))))
+                                if mpc.horizon.speed_preview else None))
+    except ValueError as exc:
+        raise ConfigError(f"controller {controller!r}: {exc}") from None
 
 
 def run_one(config: ResolvedConfig, controller: str, clutch: str = "relaxed",

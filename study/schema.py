@@ -54,6 +54,7 @@ METRICS = (
     Column("fan_travel", "fan command travel", "", ".1f"),
     Column("fan_reversals_per_min", "fan direction changes, settled", "1/min", ".2f"),
     Column("ags_travel", "AGS command travel", "", ".1f"),
+    Column("setpoint_offset_mean_k", "displacement set-point offset, mean", "K", ".2f"),
     Column("ags_reversals_per_min", "AGS direction changes, settled", "1/min", ".2f"),
     Column("qp_failures", "QP failures", "", "d"),
     Column("slack_steps", "steps using pressure slack", "", "d"),

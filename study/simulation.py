@@ -91,7 +91,7 @@ def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
                m.refrigerant_flow_kg_per_s, s[T_CAB] - KELVIN, m.evaporator_air_in_k - KELVIN,
                m.condenser_air_in_k - KELVIN, float(st.qp_failed), st.slack_kpa,
                st.controller_time_s, st.relaxed_clutch, rec.clutch_applied, s[CUTOUT],
-               s[FROST_CUTOUT])
+               s[FROST_CUTOUT], u.displacement_setpoint_offset_k)
         for name, value in zip(SIGNALS, row):
             cols[name][k] = value
         status_col.append(st.solver_status)
@@ -111,7 +111,7 @@ SIGNALS = ("time_s", "vehicle_speed_mps", "evaporator_air_sensed_c", "evaporator
            "compressor_flow_kg_per_s", "valve_flow_kg_per_s", "refrigerant_flow_if_engaged_kg_per_s",
            "cabin_air_c", "evaporator_air_in_c", "condenser_air_in_c", "qp_failed", "slack_kpa",
            "controller_time_s", "relaxed_clutch", "clutch_applied", "high_pressure_cutout_open",
-           "frost_cutout_open")
+           "frost_cutout_open", "setpoint_offset_command_k")
 
 
 def _direction_changes(command: np.ndarray, deadband: float = DIRECTION_DEADBAND) -> int:
@@ -180,6 +180,7 @@ def metrics(traj: Trajectory, *, settled_from_s: float = SETTLED_FROM_S,
         "fan_reversals_per_min": _direction_changes(fan[settled]) / settled_minutes,
         "ags_travel": float(np.sum(np.abs(np.diff(ags)))),
         "ags_reversals_per_min": _direction_changes(ags[settled]) / settled_minutes,
+        "setpoint_offset_mean_k": float(np.mean(s["setpoint_offset_command_k"])),
         "qp_failures": int(np.sum(s["qp_failed"])),
         "slack_steps": int(np.count_nonzero(slack > SLACK_USE_THRESHOLD_KPA)),
         "max_slack_kpa": float(np.max(slack)) if slack.size else 0.0,

@@ -125,7 +125,9 @@ def test_identified_models_load_per_preset_and_enter_the_hash(tmp_path):
     config = load_config(tmp_path)
     assert config.mpc_for("external").model.displacement_regulated == "outlet_air"
     assert config.mpc_for("mechanical").model.displacement_regulated == "suction_pressure"
-    assert config.mpc.model.structure == "paper"   # the table itself is untouched
+    shipped = tomllib.loads((SHIPPED_IDENTIFIED / "mechanical.toml").read_text())["model"]
+    assert config.mpc_for("mechanical").model.condenser_air_ua_w_per_k == shipped["condenser_air_ua_w_per_k"]
+    assert config.mpc.model.condenser_air_ua_w_per_k != shipped["condenser_air_ua_w_per_k"]  # nominal
     assert "identified_models" in config.as_dict()
     traj = run_one(dataclasses.replace(config, study=dataclasses.replace(config.study, presets=("mechanical",))),
                    "full", preset="mechanical")
@@ -150,14 +152,17 @@ def test_a_free_response_replaces_only_the_constant_column(udds):
     linear one exactly; the nonlinear rollout changes the constant and keeps the moves' terms."""
     config, record = udds
     plant = config.plants["external"]
-    ctl = SLMPCController(config.mpc, scenario="full", clutch="relaxed", reference_c=4.0,
+    paper_model = dataclasses.replace(
+        config.mpc, model=dataclasses.replace(config.mpc.model, structure="paper", identified=False),
+        horizon=dataclasses.replace(config.mpc.horizon, discretization="euler"))
+    ctl = SLMPCController(paper_model, scenario="full", clutch="relaxed", reference_c=4.0,
                           refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
     m = record.measurements[300]
     ctl.build(record.measurements[299])
     qp_linear, u_op = ctl.build(m)
     x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
     lin = ctl.model.evaluate(x_op, u_op, m.theta)
-    a_d, b_d, drift = discretize(lin, 1.0, config.mpc.horizon.discretization)
+    a_d, b_d, drift = discretize(lin, 1.0, "euler")
     X, Y = predict(a_d, b_d, drift, lin, ctl.layout, ctl.moves)
     bias = np.array([m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1]])
     nz = ctl.layout.n_z

@@ -19,7 +19,7 @@ def random_points(n, seed=3):
     rng = np.random.default_rng(seed)
     for _ in range(n):
         x = np.array([rng.uniform(800, 2800), rng.uniform(150, 900)])
-        u = np.array([rng.uniform(0, 1), rng.uniform(0.05, 1), rng.uniform(0, 1)])
+        u = np.array([rng.uniform(0, 1), rng.uniform(0.05, 1), rng.uniform(0, 1), rng.uniform(0, 1)])
         theta = np.array([rng.uniform(0.005, 0.08), rng.uniform(0.05, 0.15), rng.uniform(300, 320),
                           rng.uniform(290, 320), rng.uniform(4.1e5, 4.6e5), rng.uniform(0.5, 30),
                           rng.uniform(3.95e5, 4.2e5)])
@@ -49,7 +49,7 @@ def test_jacobians_match_central_differences(model):
     for x, u, theta, p_meas in random_points(25):
         lin = model.evaluate(x, u, theta, p_meas)
         hx = np.array([1e-3, 1e-3])
-        hu = np.array([1e-6, 1e-6, 1e-6])
+        hu = np.full(4, 1e-6)
         assert_close(lin.A, central_difference(lambda z: model.dynamics(z, u, theta, p_meas), x, hx))
         assert_close(lin.B, central_difference(lambda z: model.dynamics(x, z, theta, p_meas), u, hu))
         assert_close(lin.C, central_difference(lambda z: model.outputs(z, u, theta, p_meas), x, hx))
@@ -97,7 +97,7 @@ def test_structured_model_jacobians_match_central_differences(regulated):
     for x2, u, theta, p_meas in random_points(40, seed=5):
         wall = rng.uniform(275, 290)
         # Keep the displacement law strictly inside its bounds so it is differentiable.
-        e = model.control_error(np.array([x2[0], x2[1], wall, wall + 0.5, 0.0]))
+        e, _ = model.control_error(np.array([x2[0], x2[1], wall, wall + 0.5, 0.0]), u[3])
         kp, _ = model.gain()
         integ = rng.uniform(0.1, 0.9) - kp * e
         x = np.array([x2[0], x2[1], wall, wall + 0.5, integ])
@@ -108,7 +108,7 @@ def test_structured_model_jacobians_match_central_differences(regulated):
             continue
         checked += 1
         hx = np.array([1e-3, 1e-3, 1e-4, 1e-4, 1e-6])
-        hu = np.array([1e-6, 1e-6, 1e-6])
+        hu = np.full(4, 1e-6)
         assert_close(lin.A, central_difference(lambda z: model.evaluate(z, u, theta, mu, p_meas).f, x, hx))
         assert_close(lin.B, central_difference(lambda z: model.evaluate(x, z, theta, mu, p_meas).f, u, hu))
         assert_close(lin.C, central_difference(lambda z: model.evaluate(z, u, theta, mu, p_meas).g, x, hx))

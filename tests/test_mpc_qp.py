@@ -16,8 +16,16 @@ from plant.interface import Measurements
 from plant.parameters import BaselineLogic
 
 
+#: The default formulation (60-s horizon, move blocking, cost terms) with the paper's model:
+#: these tests draw random, mutually inconsistent measurements, which only the paper's model
+#: (pressures alone) takes as a state. The structured default is tested on plant data below.
+PAPER_MODEL = dataclasses.replace(
+    MPCConfig(), model=dataclasses.replace(MPCConfig().model, structure="paper", identified=False),
+    horizon=dataclasses.replace(MPCConfig().horizon, discretization="euler"))
+
+
 def controller(scenario="full", clutch="relaxed", config=None, **weights):
-    cfg = config or MPCConfig()
+    cfg = config or PAPER_MODEL
     if weights:
         cfg = dataclasses.replace(cfg, weights=dataclasses.replace(cfg.weights, **weights))
     return SLMPCController(cfg, scenario=scenario, clutch=clutch, reference_c=4.0,
@@ -289,7 +297,7 @@ def test_speed_preview_prediction_equals_stepping_with_the_previewed_speed():
 
 
 def test_speed_preview_needs_the_cycle():
-    cfg = dataclasses.replace(MPCConfig(), horizon=dataclasses.replace(MPCConfig().horizon, speed_preview=True))
+    cfg = dataclasses.replace(PAPER_MODEL, horizon=dataclasses.replace(PAPER_MODEL.horizon, speed_preview=True))
     with pytest.raises(ValueError, match="speed_preview"):
         controller("full", config=cfg)
     ctl = SLMPCController(cfg, scenario="full", clutch="relaxed", reference_c=4.0, refrigerant="R134a",
@@ -307,7 +315,7 @@ def test_daqp_backend_gives_osqps_solutions(formulation):
     """[solver] backend = "daqp": the same minimiser as OSQP (polished) and as a dense KKT
     solve on its own active set, on the paper's QPs and the default move-blocked ones."""
     rng = np.random.default_rng(11)
-    base = PAPER_MPC if formulation == "paper" else MPCConfig()
+    base = PAPER_MPC if formulation == "paper" else PAPER_MODEL
     for _ in range(8):
         weights = dict(k_tair=rng.uniform(1, 50), k_w=rng.uniform(1, 50), k_dpic=rng.uniform(1, 1000))
         last = np.array([rng.integers(0, 2), rng.uniform(0, 1), rng.uniform(0, 1)], dtype=float)
@@ -337,3 +345,33 @@ def test_daqp_backend_closed_loop_equals_osqp():
     a, b = metrics(run_one(cfg, "full")), metrics(run_one(fast, "full"))
     for key in ("energy_total_kj", "rmse_c", "rmse_settled_c", "clutch_changes_per_min"):
         assert b[key] == pytest.approx(a[key], rel=1e-9), key
+
+
+@pytest.mark.parametrize("scenario", ["full", "full-setpoint"])
+def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scenario):
+    """The default controller (identified structured model) on measurements of a real run:
+    every sampled QP solves, and OSQP and DAQP reach the same optimum."""
+    from study.config import ResolvedConfig
+    from study.identify import Recorder
+    from study.simulation import closed_loop
+    from plant.baseline import BaselineController
+    from plant.vehicle import VehiclePlant
+    cfg = ResolvedConfig()
+    plant = cfg.plants["external"]
+    recorder = Recorder(BaselineController(plant.baseline))
+    closed_loop(VehiclePlant(plant), recorder, cfg.cycle, 200)
+    mpc = cfg.mpc_for("external")
+    osqp_ctl = SLMPCController(mpc, scenario=scenario, clutch="relaxed", reference_c=4.0,
+                               refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
+    daqp_ctl = SLMPCController(dataclasses.replace(mpc, solver=DAQP), scenario=scenario, clutch="relaxed",
+                               reference_c=4.0, refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
+    for k, m in enumerate(recorder.measurements):
+        qp, _ = osqp_ctl.build(m)
+        qp2, _ = daqp_ctl.build(m)
+        if k % 20:
+            continue
+        osqp_ctl.solver.load(qp)
+        daqp_ctl.solver.load(qp2)
+        a, b = osqp_ctl.solver.solve(), daqp_ctl.solver.solve()
+        assert a.ok and b.ok, (k, a.status, b.status)
+        assert objective(qp2, b.z) == pytest.approx(objective(qp, a.z), rel=1e-6, abs=1e-6)
