@@ -203,10 +203,18 @@ def power_sums(a_d: np.ndarray, n: int) -> np.ndarray:
     """S_0..S_n with S_k = sum_{j<k} A_d^j (S_0 = 0): the response to a held move."""
     nx = a_d.shape[0]
     if nx != 2:
+        # A^0 .. A^{n-1} by doubling (A^{j+m} = A^j A^m for a block of j at once: ~log2 n
+        # batched products instead of n), then S_k = cumulative sums.
+        powers = np.empty((n, nx, nx))
+        powers[0] = np.eye(nx)
+        filled, a_pow = 1, a_d
+        while filled < n:
+            take = min(filled, n - filled)
+            np.matmul(powers[:take], a_pow, out=powers[filled:filled + take])
+            filled += take
+            a_pow = a_pow @ a_pow
         s = np.zeros((n + 1, nx, nx))
-        eye = np.eye(nx)
-        for k in range(1, n + 1):
-            s[k] = eye + a_d @ s[k - 1]
+        np.cumsum(powers, axis=0, out=s[1:])
         return s
     # 2 x 2 (the paper's model): by Cayley-Hamilton A^j = a_j I + b_j A with
     # a_{j+1} = -det(A) b_j and b_{j+1} = a_j + tr(A) b_j, so S_k = (sum a) I + (sum b) A.
@@ -299,6 +307,7 @@ class QPBuilder:
             self.rows[r + i, col] = 1.0
         wts.append(np.full(4, cons.slack_weight_quadratic))
         self.weights = np.concatenate(wts)
+        self.weighted = np.flatnonzero(self.weights)
         self.linear_slack = np.zeros(nz)
         self.linear_slack[slack_cols] = cons.slack_weight_linear
         # Constraint matrix: input-bound rows are constant; pressure rows are filled per step.
@@ -357,11 +366,14 @@ class QPBuilder:
         rows[3 * n_p:4 * n_p] = X[:, 1, :] / sp
         for r, k in self.magnitude_rows:
             rows[r:r + n_p, nz] = float(u_op[k])
-        a_r, b_r = rows[:, :nz], rows[:, nz]
-        wa = a_r * self.weights[:, None]
+        # Only weighted rows enter the cost (the default zeroes the pressure-deviation and
+        # input-magnitude terms): the same P, q and constant with fewer products.
+        a_r, b_r = rows[self.weighted, :nz], rows[self.weighted, nz]
+        w = self.weights[self.weighted]
+        wa = a_r * w[:, None]
         P = 2.0 * (a_r.T @ wa)
         q = 2.0 * (wa.T @ b_r) + self.linear_slack
-        constant = float(b_r @ (self.weights * b_r))
+        constant = float(b_r @ (w * b_r))
         if self.linear_energy:  # economic cost: K_W sum_i W_i / s_W (power is >= 0)
             power = rows[n_p:2 * n_p]
             q = q + self.energy_linear_weight * power[:, :nz].sum(axis=0)

@@ -375,3 +375,14 @@ def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scena
         a, b = osqp_ctl.solver.solve(), daqp_ctl.solver.solve()
         assert a.ok and b.ok, (k, a.status, b.status)
         assert objective(qp2, b.z) == pytest.approx(objective(qp, a.z), rel=1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize("nx, n", [(2, 60), (5, 1), (5, 7), (5, 60), (6, 61)])
+def test_power_sums_equal_the_recursion(nx, n):
+    """S_k = I + A S_{k-1}, computed by Cayley-Hamilton (2 x 2) or doubling (larger)."""
+    from mpc.qp import power_sums
+    a = np.random.default_rng(nx * n).normal(size=(nx, nx)) * 0.3
+    ref = np.zeros((n + 1, nx, nx))
+    for k in range(1, n + 1):
+        ref[k] = np.eye(nx) + a @ ref[k - 1]
+    np.testing.assert_allclose(power_sums(a, n), ref, rtol=1e-12, atol=1e-12)
