@@ -36,6 +36,9 @@ from plant.parameters import BaselineLogic
 
 KELVIN = 273.15
 CLUTCH = 0
+#: Phases of a controller step that ``phase_times`` records: model evaluation and
+#: discretization, prediction and QP assembly, solver update and solve (exact: every pattern).
+PHASES = ("linearize", "qp_build", "solve")
 
 
 class SLMPCController:
@@ -84,6 +87,8 @@ class SLMPCController:
         self.last_qp = None
         self.last_solution = None
         self.displacement = DisplacementEstimate(self.model) if self.structured else None
+        #: seconds per step of each phase (``acstudy bench`` reports their medians)
+        self.phase_times: dict[str, list[float]] = {phase: [] for phase in PHASES}
 
     # --- one step ----------------------------------------------------------------------------
 
@@ -100,6 +105,7 @@ class SLMPCController:
 
     def build(self, m: Measurements):
         """Linearize, discretize and build this step's QP (no solve)."""
+        started = time.perf_counter()
         u_op = self.operating_point(m)
         if self.structured:
             x_op = self.model.state(m, self.displacement.integrator)
@@ -114,6 +120,7 @@ class SLMPCController:
             self.displacement_integrator_at_k = None
         h = self.config.horizon
         a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
+        linearized = time.perf_counter()
         bias = (0.0, 0.0)
         if h.output_bias_correction:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
@@ -124,6 +131,8 @@ class SLMPCController:
             free = rollout(start, np.tile(u_op, (self.layout.prediction_steps, 1)), h.sample_time_s)
         qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
                                 self.speed_deviation(m), free)
+        self.phase_times["linearize"].append(linearized - started)
+        self.phase_times["qp_build"].append(time.perf_counter() - linearized)
         return qp, u_op
 
     def speed_deviation(self, m: Measurements) -> np.ndarray | None:
@@ -143,12 +152,14 @@ class SLMPCController:
         """Solve this step's QP, round the clutch and return the first move (or hold the last
         input if the solve failed); ``started`` is when the step began (for its timing)."""
         self.last_qp = qp
+        solving = time.perf_counter()
         self.solver.load(qp)
         if self.clutch == "relaxed":
             sol = self.solver.solve()
             ok, status, z = sol.ok, sol.status, sol.z
         else:
             ok, status, z = self._solve_exact(qp, u_op)
+        self.phase_times["solve"].append(time.perf_counter() - solving)
         relaxed = float("nan")
         self.last_solution = z if ok else None
         if ok:

@@ -13,6 +13,7 @@ from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
+import numpy as np
 import typer
 
 from plant.configuration import ConfigError
@@ -36,9 +37,14 @@ def bench(
     config: ConfigOpt = None,
     backend: Annotated[Optional[str], typer.Option(help="QP solver for the MPC cases: osqp or daqp (default: mpc.toml's solver.backend)")] = None,
 ):
-    """Time closed loops and MPC steps; prints medians (the machine is shared and noisy)."""
-    from study.runner import run_one
-    from study.simulation import metrics
+    """Time closed loops and MPC steps, per phase; prints medians (the machine is shared and noisy).
+
+    Phases per control step: the plant and the loop around it (wall time minus the controller's),
+    and for the SLMPC its linearization (model, Jacobians, discretization), QP build (prediction
+    and cost) and solve."""
+    from plant.vehicle import VehiclePlant
+    from study.runner import make_controller, run_one
+    from study.simulation import closed_loop, metrics
 
     chosen = [c.strip() for c in cases.split(",") if c.strip()]
     for case in chosen:
@@ -55,13 +61,21 @@ def bench(
         controller = case.removesuffix("-exact")
         clutch = "exact" if case.endswith("-exact") else "relaxed"
         walls, ctl_med, ctl_p95 = [], [], []
+        phases: dict[str, list[float]] = {}
         for _ in range(repeats):
+            plant = VehiclePlant(resolved.plant)
+            ctl = make_controller(resolved, controller, clutch)
             t0 = time.perf_counter()
-            traj = run_one(resolved, controller, clutch)
+            traj = closed_loop(plant, ctl, resolved.cycle, resolved.run_length_s())
             walls.append(time.perf_counter() - t0)
             m = metrics(traj)
             ctl_med.append(m["controller_time_median_ms"])
             ctl_p95.append(m["controller_time_p95_ms"])
+            steps = len(traj.signals["time_s"])
+            loop_s = walls[-1] - float(np.sum(traj.signals["controller_time_s"]))
+            phases.setdefault("plant+loop", []).append(1e3 * loop_s / steps)
+            for phase, times in getattr(ctl, "phase_times", {}).items():
+                phases.setdefault(phase, []).append(1e3 * statistics.median(times))
         label = f"{case} [{resolved.mpc.solver.backend}]" if controller in MPC_CONTROLLERS else case
         line = (f"{label:<20} {resolved.cycle.name} closed loop wall: median {statistics.median(walls):.3f} s "
                 f"(min {min(walls):.3f}, max {max(walls):.3f}, n={repeats})")
@@ -69,6 +83,8 @@ def bench(
             line += (f"; controller per step: median {statistics.median(ctl_med):.3f} ms, "
                      f"p95 {statistics.median(ctl_p95):.3f} ms")
         typer.echo(line)
+        typer.echo("  per step, median [ms]: " + ", ".join(f"{phase} {statistics.median(v):.3f}"
+                                                         for phase, v in phases.items()))
         sys.stdout.flush()
 
 

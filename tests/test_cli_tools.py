@@ -77,6 +77,23 @@ def test_bench_reports_medians():
     result = runner.invoke(app, ["bench", "--cases", "baseline", "--repeats", "1"])
     assert result.exit_code == 0 and "median" in result.output
     assert runner.invoke(app, ["bench", "--cases", "warp", "--repeats", "1"]).exit_code == 2
+    assert runner.invoke(app, ["bench", "--backend", "cplex"]).exit_code == 2
+
+
+def test_bench_reports_each_phase_and_both_backends(tmp_path):
+    """Per-phase medians (plant+loop, linearize, qp_build, solve) that add up to the step."""
+    import re
+    cfg = short_config(tmp_path, 60)
+    for backend in ("osqp", "daqp"):
+        result = runner.invoke(app, ["bench", "--cases", "full", "--repeats", "1", "--backend", backend,
+                                     "--config", str(cfg)])
+        assert result.exit_code == 0, result.output
+        assert f"full [{backend}]" in result.output
+        phases = dict(re.findall(r"(plant\+loop|linearize|qp_build|solve) ([0-9.]+)", result.output))
+        assert set(phases) == {"plant+loop", "linearize", "qp_build", "solve"}
+        step = float(re.search(r"controller per step: median ([0-9.]+) ms", result.output).group(1))
+        inside = sum(float(phases[p]) for p in ("linearize", "qp_build", "solve"))
+        assert 0.5 * step < inside <= 1.05 * step + 0.05
 
 
 def test_table1_lists_every_preset_beside_the_paper(tmp_path):
