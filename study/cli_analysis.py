@@ -276,15 +276,23 @@ def identify(
 ):
     """Fit the structured prediction model on excitation data; print held-out RMS prediction
     errors (1, 10, 30, 60 steps) against persistence and the paper model."""
-    from study.identify import ERROR_COLUMNS, identify as run_identification, model_toml
+    from study.identify import ERROR_COLUMNS, FREE_PARAMETERS, identify as run_identification, model_toml
 
     resolved = load_inputs(config, preset, cycle)
     for name in resolved.study.presets:
         typer.echo(f"identifying preset {name!r} on {resolved.cycle.name} "
-                   f"(up to {evaluations} rollouts of every training window; about a minute)...")
+                   f"(up to {evaluations} least-squares evaluations, each rolling the model out over every "
+                   "training window; about a minute)...")
         started = time.perf_counter()
+
+        def progress(calls, cost, started=started):
+            # one line per Jacobian's worth of rollouts (one per free parameter, plus the point)
+            if calls % (len(FREE_PARAMETERS) + 1) == 1:
+                typer.echo(f"  rollout {calls}: scaled cost {cost:.4g} "
+                           f"({time.perf_counter() - started:.0f} s)", err=True)
+
         try:
-            result = run_identification(resolved, name, max_evaluations=evaluations)
+            result = run_identification(resolved, name, max_evaluations=evaluations, progress=progress)
         except ValueError as exc:
             fail(str(exc))
         typer.echo(f"fitted in {time.perf_counter() - started:.0f} s: scaled cost {result.cost_before:.4g} "

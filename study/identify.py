@@ -282,11 +282,19 @@ def residual_function(mpc: MPCConfig, plant_config: PlantConfig, record: Record,
 
 
 def fit(mpc: MPCConfig, plant_config: PlantConfig, record: Record, starts: np.ndarray, horizon: int,
-        free: tuple[str, ...] = FREE_PARAMETERS, max_evaluations: int = 60):
+        free: tuple[str, ...] = FREE_PARAMETERS, max_evaluations: int = 60, progress=None):
     """Multi-step least squares over ``free``: (fitted values, scipy result, log bounds, cost
-    at nominal)."""
+    at nominal). ``progress(evaluations, cost)`` is called after every rollout of the windows."""
     from scipy.optimize import least_squares
-    residuals, nominal = residual_function(mpc, plant_config, record, starts, horizon, free)
+    rollouts, nominal = residual_function(mpc, plant_config, record, starts, horizon, free)
+    calls = [0]
+
+    def residuals(log_ratio):
+        r = rollouts(log_ratio)
+        calls[0] += 1
+        if progress is not None:
+            progress(calls[0], float(r @ r))   # the scaled sum of squares, as cost_before/after
+        return r
     lo, hi = _bounds(mpc, free, nominal)
     x0 = np.clip(np.zeros(len(free)), lo, hi)
     cost_nominal = 0.5 * float(np.sum(residuals(x0) ** 2))
@@ -314,8 +322,10 @@ class Identification:
 
 def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int = 30,
              window_every_s: int = 10, train_share: float = 0.6,
-             excitation: Excitation = Excitation(), max_evaluations: int = 60) -> Identification:
-    """Excite, fit on the first ``train_share`` of the run, validate on the rest."""
+             excitation: Excitation = Excitation(), max_evaluations: int = 60,
+             progress=None) -> Identification:
+    """Excite, fit on the first ``train_share`` of the run, validate on the rest.
+    ``progress(evaluations, cost)``: see :func:`fit`."""
     preset = preset or config.preset
     plant_config = config.plants[preset]
     record = excite(config, preset, excitation)
@@ -330,7 +340,7 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
                          f"{settle + 2 * longest + horizon} s or more")
     before = structured_config(config.mpc, plant_config)
     values, result, (lo, hi), cost_nominal = fit(before, plant_config, record, train, horizon,
-                                                 max_evaluations=max_evaluations)
+                                                 max_evaluations=max_evaluations, progress=progress)
     after = with_model(before, values)
     paper = dataclasses.replace(config.mpc, model=dataclasses.replace(config.mpc.model, structure="paper"))
     actual = observed(record, test, longest)
