@@ -117,7 +117,7 @@ class PredictionModel:
     momentum_loss_fraction: float = param(1.0, "-", lo=0, hi=1, source="share of extra cooling-flow ram momentum lost (Delta C_d)")
     air_density_kg_per_m3: float = param(1.15, "kg/m3", lo=0.5, hi=1.5, source="rho_a at 35 degC")
     air_specific_heat_j_per_kg_k: float = param(1006.0, "J/(kg K)", lo=900, hi=1100, source="c_p,air")
-    identified: bool = param(True, "-", source="true: each preset's controller uses that preset's identified [model] table (identified/<preset>.toml in the configuration directory, else the shipped mpc/identified/<preset>.toml), as `acstudy identify` writes it")
+    identified: bool = param(True, "-", source="true (with structure 'plant'): each preset's controller replaces this table's values with that preset's identified [model] table (identified/<preset>.toml in the configuration directory, else the shipped mpc/identified/<preset>.toml), as `acstudy identify` writes it; `acstudy config --section mpc` lists them; false: these values")
     structure: str = param("plant", "-", choices=("paper", "plant"), source="'plant': five states with the vehicle's displacement control, coil wall and sensor lag (mpc/structured.py), identified per preset; 'paper': the 2-state eqs. (6)-(9) (configs/paper)")
     evaporator_refrigerant_ua_w_per_k: float = param(1800.0, "W/K", lo=1, hi=1e5, source="'plant' structure: wall-to-refrigerant UA of a boiling evaporator, typical")
     sensor_time_constant_s: float = param(1.0, "s", lo=0.01, hi=30, source="'plant' structure: outlet-air thermistor lag, typical")

@@ -184,8 +184,8 @@ EXPM_SCALED_NORM = 0.5
 def expm_small(m: np.ndarray) -> np.ndarray:
     """Matrix exponential of a small matrix by scaling and squaring a Taylor polynomial.
 
-    scipy's expm costs ~0.5 ms on the 9 x 9 augmented matrix of the structured model (its
-    Pade machinery is made for large matrices); this is ~20 matrix products of 9 x 9.
+    scipy's expm costs ~0.5 ms on the 10 x 10 augmented matrix of the structured model (its
+    Pade machinery is made for large matrices); this is ~20 matrix products of 10 x 10.
     """
     norm = float(np.max(np.sum(np.abs(m), axis=0)))
     squarings = max(0, int(np.ceil(np.log2(norm / EXPM_SCALED_NORM)))) if norm > 0 else 0

@@ -200,11 +200,18 @@ def show_config(config: ConfigOpt = None, preset: PresetOpt = None,
                 section: Annotated[str, typer.Option(help="plant, mpc or study")] = "plant"):
     """Print one section of the resolved configuration as TOML, with units and sources.
 
-    The plant section is the one of the preset named (default: the study's first)."""
+    The plant section is the one of the preset named (default: the study's first). With
+    model.identified on, the mpc section ends with that preset's identified values as comments."""
     if section not in ("plant", "mpc", "study"):
         fail(f"--section {section!r}: expected plant, mpc or study")
     resolved = load_inputs(config, preset)
     typer.echo(to_toml(getattr(resolved, section)), nl=False)
+    table = resolved.identified_models.get(resolved.preset) if section == "mpc" else None
+    if table:
+        typer.echo(f"# model.identified = true: preset {resolved.preset!r}'s controller replaces these "
+                   "[model] values with its identified table:")
+        for key, value in table.items():
+            typer.echo(f"#   {key} = {value!r}")
 
 
 def pd_options():
@@ -226,9 +233,19 @@ def study_store(resolved, out: Optional[Path]):
     return StudyStore(out if out is not None else Path("outputs") / resolved.study.name)
 
 
+def check_scenarios(resolved) -> None:
+    """Exit 2 before a study writes anything if a scenario cannot run with its controller."""
+    from study.config import check_study_scenarios
+    try:
+        check_study_scenarios(resolved)
+    except ConfigError as exc:
+        fail(str(exc))
+
+
 def do_sample(resolved, store) -> None:
     from study.sampling import draw_samples
     from study.store import StudyError, samples_sha256
+    check_scenarios(resolved)
     sampling = resolved.study.sampling
     samples = draw_samples(sampling)
     try:
@@ -257,6 +274,7 @@ def sample(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt =
 def do_run(resolved, store, workers, backend, scheduler, retry_failed=False) -> int:
     from study.run import run_study
     from study.store import StudyError
+    check_scenarios(resolved)
     received = []
 
     def interrupt(signum, frame):
@@ -367,6 +385,7 @@ def study(
     """The main job: sample, run and report the default study into outputs/<name>/."""
     from study.store import StudyError
     resolved = load_inputs(config, preset, cycle)
+    check_scenarios(resolved)
     store = study_store(resolved, out)
     try:
         with store.lock("study"):  # one lock over all three steps: no writer slips in between

@@ -272,7 +272,7 @@ def identify(
     preset: PresetOpt = None,
     cycle: Annotated[Optional[str], typer.Option("--cycle", help="excitation drive cycle (bundled name or CSV); default UDDS, so SC03 stays an evaluation cycle")] = "udds",
     output: Annotated[Path, typer.Option(help="folder for <preset>.toml (the fitted [model] table) and <preset>-errors.csv")] = Path("outputs/identify"),
-    evaluations: Annotated[int, typer.Option(min=1, max=10000, help="least-squares evaluations (each rolls the model out over every training window)")] = 60,
+    evaluations: Annotated[int, typer.Option(min=1, max=10000, help="least-squares evaluations (scipy's max_nfev); each rolls the model out over every training window, and each also takes one rollout per free parameter for its finite-difference Jacobian")] = 60,
 ):
     """Fit the structured prediction model on excitation data; print held-out RMS prediction
     errors (1, 10, 30, 60 steps) against persistence and the paper model."""
@@ -281,13 +281,14 @@ def identify(
     resolved = load_inputs(config, preset, cycle)
     for name in resolved.study.presets:
         typer.echo(f"identifying preset {name!r} on {resolved.cycle.name} "
-                   f"(up to {evaluations} least-squares evaluations, each rolling the model out over every "
-                   "training window; about a minute)...")
+                   f"(up to {evaluations} least-squares evaluations, {len(FREE_PARAMETERS) + 1} rollouts of "
+                   "every training window each; about a minute)...")
         started = time.perf_counter()
 
         def progress(calls, cost, started=started):
-            # one line per Jacobian's worth of rollouts (one per free parameter, plus the point)
-            if calls % (len(FREE_PARAMETERS) + 1) == 1:
+            # the nominal point, then each least-squares point (each followed by one rollout per
+            # free parameter for its finite-difference Jacobian)
+            if calls == 1 or (calls - 2) % (len(FREE_PARAMETERS) + 1) == 0:
                 typer.echo(f"  rollout {calls}: scaled cost {cost:.4g} "
                            f"({time.perf_counter() - started:.0f} s)", err=True)
 
@@ -305,7 +306,9 @@ def identify(
                            f"below persistence, {100 * result.improvement('after', 'paper', column, steps):.1f} % below the paper model")
         if result.at_bounds:
             typer.echo(f"  warning: ended on a bound of its fit range: {', '.join(result.at_bounds)}")
-        command = f"acstudy identify --preset {name} --cycle {resolved.cycle.name.lower()}"
+        command = f"acstudy identify --preset {name} --cycle {cycle}"
+        command += (f" --config {config}" if config is not None else "") + \
+            (f" --evaluations {evaluations}" if evaluations != 60 else "")
         write_output(output / f"{name}.toml", model_toml(result, command).encode())
         write_output(output / f"{name}-errors.csv", result.errors.to_csv(index=False).encode())
         typer.echo(f"wrote {output / f'{name}.toml'} and {output / f'{name}-errors.csv'}")

@@ -43,7 +43,7 @@ class ResolvedConfig:
 
     def __post_init__(self):
         # The embedded defaults load the shipped identified models, as load_config(None) does.
-        if self.mpc.model.identified and not self.identified_models:
+        if self.mpc.model.identified and self.mpc.model.structure == "plant" and not self.identified_models:
             object.__setattr__(self, "identified_models",
                                {name: identified_model(None, name) for name in self.plants})
 
@@ -111,15 +111,34 @@ def load_config(directory: Path | None, *, preset: str | None = None,
     plants = {name: from_mapping(PlantConfig, plant_table, file=plant_file, base=preset_config(name))
               for name in study.presets}
     drive_cycle = resolve_cycle(cycle if cycle is not None else study.cycle)
-    identified = ({name: identified_model(directory, name) for name in study.presets}
-                  if mpc.model.identified else {})
+    # The identified table replaces [model]'s values (identified = false keeps one's own); a
+    # structure set to "paper" takes none (identified tables are the structured model's).
+    identified = {}
+    if mpc.model.identified and mpc.model.structure == "plant":
+        identified = {name: identified_model(directory, name) for name in study.presets}
     resolved = ResolvedConfig(plants=plants, mpc=mpc, study=study, cycle=drive_cycle,
                               identified_models=identified)
-    for name in identified:
-        resolved.mpc_for(name)  # a bad identified table fails here, naming its file
+    mpc_file = str(files.get("mpc.toml", "<defaults>"))
     for name in plants:
         resolved.run_length_s(name)  # DriveCycleError if past the cycle's end
+        mpc_name = resolved.mpc_for(name)
+        if mpc_name.model.structure == "plant" and mpc_name.horizon.discretization != "zoh":
+            raise ConfigError(
+                f"{mpc_file}: key 'horizon.discretization' must be 'zoh' with the structured model "
+                "(model.structure = 'plant', the default; its refrigerant-side pressure is too fast "
+                "for 1-s Euler steps); use 'euler' with model.structure = 'paper'")
     return resolved
+
+
+def check_study_scenarios(resolved: ResolvedConfig) -> None:
+    """Refuse, before a study samples or runs, scenarios its controller cannot run."""
+    for name in resolved.plants:
+        if "full-setpoint" in resolved.study.scenarios and resolved.mpc_for(name).model.structure != "plant":
+            raise ConfigError(
+                "study.toml: scenario 'full-setpoint' commands the displacement set-point, which only "
+                "the structured model predicts, but mpc.toml sets model.structure = 'paper'; drop "
+                "'full-setpoint' from study.toml's scenarios (configs/paper/study.toml does) or use "
+                "the structured model")
 
 
 def identified_model(directory: Path | None, preset: str) -> dict:
@@ -139,4 +158,5 @@ def identified_model(directory: Path | None, preset: str) -> dict:
     model = dict(table["model"])
     if "identified" in model:
         raise ConfigError(f"{path}: key 'model.identified' does not belong in an identified model")
+    from_mapping(MPCConfig, {"model": model}, file=str(path))  # bad keys or values, naming the file
     return model

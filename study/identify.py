@@ -331,18 +331,30 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
     record = excite(config, preset, excitation)
     n = len(record)
     longest = max(REPORT_HORIZONS)
-    split = int(train_share * n)
     settle = int(config.study.settled_from_s)  # the pull-down is not what the MPC predicts
-    train = np.arange(settle, split - horizon, window_every_s)
-    test = np.arange(split, n - 1 - longest, max(1, window_every_s // 2))
-    if len(train) < len(FREE_PARAMETERS) or len(test) == 0:
+
+    def windows(length: int):
+        split = int(train_share * length)
+        return (np.arange(settle, split - horizon, window_every_s),
+                np.arange(split, length - 1 - longest, max(1, window_every_s // 2)))
+
+    def enough(length: int) -> bool:  # a training window per free parameter, one held out
+        train, test = windows(length)
+        return len(train) >= len(FREE_PARAMETERS) and len(test) > 0
+
+    if not enough(n):
+        need = next(m for m in range(n + 1, 100 * n + 1000) if enough(m))
         raise ValueError(f"cycle {config.cycle.name!r} is too short to identify on ({n} s): it needs "
-                         f"{settle + 2 * longest + horizon} s or more")
+                         f"{need} s or more")
+    train, test = windows(n)
     before = structured_config(config.mpc, plant_config)
     values, result, (lo, hi), cost_nominal = fit(before, plant_config, record, train, horizon,
                                                  max_evaluations=max_evaluations, progress=progress)
     after = with_model(before, values)
-    paper = dataclasses.replace(config.mpc, model=dataclasses.replace(config.mpc.model, structure="paper"))
+    # The paper's model as configs/paper runs it: its nominal values, Euler steps when linearized.
+    paper = dataclasses.replace(
+        config.mpc, model=dataclasses.replace(config.mpc.model, structure="paper", identified=False),
+        horizon=dataclasses.replace(config.mpc.horizon, discretization="euler"))
     actual = observed(record, test, longest)
     rows = error_table(persistence(record, test, longest), actual, "persistence")
     for label, mpc in (("paper", paper), ("before", before), ("after", after)):

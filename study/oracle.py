@@ -102,6 +102,9 @@ class OracleController:
 def oracle_run(config: ResolvedConfig, scenario: str, parameters: dict | None = None,
                preset: str | None = None) -> Trajectory:
     """Closed loop of the oracle for one SLMPC scenario and weight set."""
+    if scenario not in ("clutch-only", "full"):
+        raise ValueError(f"the oracle rolls out the paper's three actuators; scenario {scenario!r} "
+                         "is not supported (clutch-only or full)")
     preset = preset or config.preset
     plant = VehiclePlant(config.plants[preset])
     slmpc = make_controller(config, scenario, "relaxed", parameters, preset)

@@ -140,7 +140,7 @@ def test_a_bad_identified_model_is_refused_naming_its_file(tmp_path):
     (tmp_path / "identified").mkdir()
     bad = tmp_path / "identified" / "external.toml"
     bad.write_text("[model]\ncompressor_efficiency = 7.0\n")
-    with pytest.raises(ConfigError, match="compressor_efficiency"):
+    with pytest.raises(ConfigError, match=r"identified/external\.toml.*compressor_efficiency"):
         load_config(tmp_path)
     bad.write_text("[horizon]\nprediction_steps = 3\n")
     with pytest.raises(ConfigError, match="external.toml: expected only a \\[model\\] table"):
@@ -181,3 +181,47 @@ def test_nonlinear_free_response_runs_closed_loop(tmp_path):
     (tmp_path / "plant.toml").write_text("[simulation]\nrun_length_s = 90\n")
     m = metrics(run_one(load_config(tmp_path), "full"))
     assert m["rmse_settled_c"] < 3.0
+
+
+def test_the_paper_structure_takes_no_identified_model_and_euler_needs_it(tmp_path):
+    (tmp_path / "mpc.toml").write_text('[horizon]\ndiscretization = "euler"\n[model]\nstructure = "paper"\n')
+    config = load_config(tmp_path)
+    assert config.identified_models == {} and config.mpc_for("external").model.structure == "paper"
+    (tmp_path / "mpc.toml").write_text('[horizon]\ndiscretization = "euler"\n')
+    with pytest.raises(ConfigError, match=r"mpc\.toml: key 'horizon\.discretization' must be 'zoh'"):
+        load_config(tmp_path)
+
+
+def test_config_lists_the_identified_values_it_applies():
+    result = CliRunner().invoke(app, ["config", "--section", "mpc", "--preset", "mechanical"])
+    assert result.exit_code == 0
+    shipped = tomllib.loads((SHIPPED_IDENTIFIED / "mechanical.toml").read_text())["model"]
+    assert f"#   condenser_air_ua_w_per_k = {shipped['condenser_air_ua_w_per_k']!r}" in result.output
+    tomllib.loads(result.output)  # still valid TOML
+
+
+def test_a_study_of_full_setpoint_with_the_paper_model_is_refused_before_writing(tmp_path):
+    cfg = tmp_path / "cfg"
+    cfg.mkdir()
+    (cfg / "mpc.toml").write_text('[horizon]\ndiscretization = "euler"\n[model]\nstructure = "paper"\n')
+    out = tmp_path / "study"
+    for command in (["study"], ["sample"], ["run"]):
+        result = CliRunner().invoke(app, command + ["--config", str(cfg), "--out", str(out)])
+        assert result.exit_code == 2, result.output
+        assert "scenario 'full-setpoint'" in result.output
+        assert not out.exists()
+
+
+def test_identify_says_how_long_a_cycle_it_needs(tmp_path):
+    short = tmp_path / "short.csv"
+    short.write_text("time_s,speed_mps\n0,0\n230,10\n")
+    result = CliRunner().invoke(app, ["identify", "--cycle", str(short), "--output", str(tmp_path / "o")])
+    assert result.exit_code == 2 and "needs 235 s or more" in result.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_oracle_refuses_the_setpoint_scenario():
+    from study.config import ResolvedConfig
+    from study.oracle import oracle_run
+    with pytest.raises(ValueError, match="full-setpoint"):
+        oracle_run(ResolvedConfig(), "full-setpoint")
