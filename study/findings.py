@@ -121,7 +121,7 @@ def points_of_interest(results: pd.DataFrame, baseline: pd.Series, frequencies, 
     """Per SLMPC family and paper frequency: the lowest-energy run within +-tolerance of it."""
     rows = []
     for poi, f in enumerate(frequencies, start=1):
-        for scenario in ("full", "clutch-only"):
+        for scenario in ("full", "clutch-only", "full-setpoint"):
             pool = results[(results.scenario == scenario)
                            & ((results.clutch_changes_per_min - f).abs() <= tolerance + 1e-9)]
             paper = POINTS_OF_INTEREST.get(poi, {}).get(scenario)

@@ -25,6 +25,8 @@ KEY_COLOR = "#666666"
 PANELS = ("Vehicle speed [m/s]", "Evaporator air out [°C]",
           "Pressures [kPa]: p_c solid, p_e dotted", "Clutch π_c [-]",
           "Fan N̂ solid, AGS X dotted [-]", "Power W_total [kW]")
+#: Shown below the others when a run moved the displacement set-point (full-setpoint).
+SETPOINT_PANEL = "Displacement set-point offset [K]"
 PALETTE = ["#444444", "#1f77b4", "#d62728", "#2ca02c", "#9467bd"]
 #: Legend entries of the two line styles shared by the pressure and fan/AGS panels.
 LINE_STYLES = (("solid", "solid: p_c, fan N̂"), ("dot", "dotted: p_e, AGS X"))
@@ -41,8 +43,11 @@ def timeseries_figure(runs: dict[str, pd.DataFrame], reference_c: float, title: 
     """One column of stacked panels comparing named runs (label -> trajectory frame); ``colors``
     maps a label to its colour (default: the family colour of a label that names a family, else
     a fixed palette in order)."""
-    fig = make_subplots(rows=len(PANELS), cols=1, shared_xaxes=True, vertical_spacing=0.035,
-                        subplot_titles=PANELS)
+    offsets = any("setpoint_offset_command_k" in df and (df["setpoint_offset_command_k"] != 0).any()
+                  for df in runs.values())
+    panels = PANELS + ((SETPOINT_PANEL,) if offsets else ())
+    fig = make_subplots(rows=len(panels), cols=1, shared_xaxes=True, vertical_spacing=0.035,
+                        subplot_titles=panels)
     first = next(iter(runs.values()))
     fig.add_trace(go.Scatter(x=first["time_s"], y=first["vehicle_speed_mps"], name="vehicle speed",
                              showlegend=False, line=dict(color="#888888", width=1.2)), 1, 1)
@@ -62,16 +67,20 @@ def timeseries_figure(runs: dict[str, pd.DataFrame], reference_c: float, title: 
         fig.add_trace(go.Scatter(x=t, y=df["ags_command"], name=f"{label} X", **dotted), 5, 1)
         fig.add_trace(go.Scatter(x=t, y=df["total_power_w"] / 1000.0, name=f"{label} W_total",
                                  showlegend=False, **common), 6, 1)
+        if offsets and "setpoint_offset_command_k" in df:
+            fig.add_trace(go.Scatter(x=t, y=df["setpoint_offset_command_k"], name=f"{label} offset",
+                                     showlegend=False, **common), 7, 1)
     fig.add_trace(go.Scatter(x=first["time_s"], y=[reference_c] * len(first), name="T_ref",
                              line=dict(color="black", dash="dash", width=1)), 2, 1)
     for dash, name in LINE_STYLES:
         fig.add_trace(_legend_key(name, mode="lines", line=dict(color=KEY_COLOR, width=1.3, dash=dash)), 3, 1)
     fig.update_yaxes(range=[-0.05, 1.05], tickvals=[0, 1], ticktext=["0 off", "1 on"], row=4, col=1)
     fig.update_yaxes(range=[-0.05, 1.05], tickvals=[0, 0.5, 1], row=5, col=1)
-    fig.update_xaxes(title_text="time [s]", row=len(PANELS), col=1)
+    fig.update_xaxes(title_text="time [s]", row=len(panels), col=1)
     # The legend sits above the first panel's title (y > 1 + that title's height / plot height)
     # and below the figure title, in the top margin.
-    fig.update_layout(title=dict(text=title, y=0.995, yanchor="top"), height=TIMESERIES_HEIGHT_PX,
+    height = round(TIMESERIES_HEIGHT_PX * len(panels) / len(PANELS))
+    fig.update_layout(title=dict(text=title, y=0.995, yanchor="top"), height=height,
                       template="plotly_white", margin=dict(t=120, b=60),
                       legend=dict(orientation="h", yanchor="bottom", y=1.035, x=0, xanchor="left"))
     return fig

@@ -78,8 +78,9 @@ def poi_timeseries(found: PresetFindings, store: StudyStore, reference_c: float)
             label = f"{r.scenario} ({r.task_id})"
             runs[label] = frames[frames.task_id == r.task_id]
             colors[label] = FAMILY_COLORS[r.scenario]
-        fig = timeseries_figure(runs, reference_c, f"Preset {found.preset}, POI {poi}: baseline vs clutch-only vs "
-                                f"full (cf. the paper's Figure {5 if poi == 2 else 6})", colors=colors)
+        shown = " vs ".join(["baseline"] + sorted(set(picks.scenario)))
+        fig = timeseries_figure(runs, reference_c, f"Preset {found.preset}, POI {poi}: {shown} "
+                                f"(cf. the paper's Figure {5 if poi == 2 else 6})", colors=colors)
         figures.append((f"{found.preset}-poi-{poi}", fig))
     return figures
 

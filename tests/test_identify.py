@@ -225,3 +225,20 @@ def test_the_oracle_refuses_the_setpoint_scenario():
     from study.oracle import oracle_run
     with pytest.raises(ValueError, match="full-setpoint"):
         oracle_run(ResolvedConfig(), "full-setpoint")
+
+
+def test_the_setpoint_offset_gets_its_own_panel_only_when_it_moves(tmp_path):
+    """full-setpoint's commanded offset is recorded, in [0, setpoint_offset_max_k], and plotted."""
+    from study.plots import PANELS, SETPOINT_PANEL, timeseries_figure
+    (tmp_path / "plant.toml").write_text("[simulation]\nrun_length_s = 120\n")
+    config = load_config(tmp_path)
+    moved = run_one(config, "full-setpoint").to_frame()
+    held = run_one(config, "full").to_frame()
+    offset = moved["setpoint_offset_command_k"]
+    assert offset.max() > 0.5 and offset.min() >= 0.0
+    assert offset.max() <= config.mpc.constraints.setpoint_offset_max_k + 1e-9
+    assert (held["setpoint_offset_command_k"] == 0).all()
+    titles = [a.text for a in timeseries_figure({"full-setpoint": moved}, 4.0, "t").layout.annotations]
+    assert titles[-1] == SETPOINT_PANEL
+    titles = [a.text for a in timeseries_figure({"full": held}, 4.0, "t").layout.annotations]
+    assert titles == list(PANELS)
