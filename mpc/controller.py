@@ -87,6 +87,7 @@ class SLMPCController:
         self.last_qp = None
         self.last_solution = None
         self.displacement = DisplacementEstimate(self.model) if self.structured else None
+        self._x_op = None   # the structured state of the step being built, until it is applied
         #: seconds per step of each phase (``acstudy bench`` reports their medians)
         self.phase_times: dict[str, list[float]] = {phase: [] for phase in PHASES}
 
@@ -112,8 +113,7 @@ class SLMPCController:
             mu = self.model.flow_per_stroke(m, self.displacement.integrator, u_op[SETPOINT])
             lin = self.model.evaluate(x_op, u_op, m.theta, mu, m.evaporator_pressure_kpa)
             self.displacement_integrator_at_k = self.displacement.integrator
-            # The vehicle's controller integrates this step's error too: keep in step with it.
-            self.displacement.update(x_op, self.config.horizon.sample_time_s, u_op[SETPOINT])
+            self._x_op = x_op   # the estimate integrates this step's error once the set-point is chosen
         else:
             x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
             lin = self.model.evaluate(x_op, u_op, m.theta)
@@ -173,6 +173,11 @@ class SLMPCController:
             u = u_op.copy()
             slack = 0.0
         self.last_applied = u
+        if self._x_op is not None:
+            # The vehicle's controller integrates this step's error with the set-point just
+            # applied: keep in step with it (once per built step; an oracle's QP has none).
+            self.displacement.update(self._x_op, self.config.horizon.sample_time_s, u[SETPOINT])
+            self._x_op = None
         elapsed = time.perf_counter() - started
         offset_k = float(u[SETPOINT]) * self.config.constraints.setpoint_offset_max_k
         return (Commands(int(u[0]), float(u[1]), float(u[2]), offset_k),
