@@ -108,16 +108,14 @@ class SLMPCController:
         """Linearize, discretize and build this step's QP (no solve)."""
         started = time.perf_counter()
         u_op = self.operating_point(m)
+        # The model at the measured state, theta held (the structured model's wall and
+        # displacement integrator estimated), as a rollout starts from it.
+        start = rollout_start(self.model, m, self.displacement.integrator if self.structured else None,
+                              u_op, False)
+        x_op = start.x0
+        lin = start.evaluate(x_op, u_op)
         if self.structured:
-            x_op = self.model.state(m, self.displacement.integrator)
-            mu = self.model.flow_per_stroke(m, self.displacement.integrator, u_op[SETPOINT])
-            lin = self.model.evaluate(x_op, u_op, m.theta, mu, m.evaporator_pressure_kpa)
-            self.displacement_integrator_at_k = self.displacement.integrator
             self._x_op = x_op   # the estimate integrates this step's error once the set-point is chosen
-        else:
-            x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
-            lin = self.model.evaluate(x_op, u_op, m.theta)
-            self.displacement_integrator_at_k = None
         h = self.config.horizon
         a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
         linearized = time.perf_counter()
@@ -126,7 +124,6 @@ class SLMPCController:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
         free = None
         if h.free_response == "nonlinear":
-            start = rollout_start(self.model, m, self.displacement_integrator_at_k, u_op, False)
             start.output_bias = np.asarray(bias, dtype=float)
             free = rollout(start, np.tile(u_op, (self.layout.prediction_steps, 1)), h.sample_time_s)
         qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,

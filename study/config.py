@@ -43,9 +43,8 @@ class ResolvedConfig:
 
     def __post_init__(self):
         # The embedded defaults load the shipped identified models, as load_config(None) does.
-        if self.mpc.model.identified and self.mpc.model.structure == "plant" and not self.identified_models:
-            object.__setattr__(self, "identified_models",
-                               {name: identified_model(None, name) for name in self.plants})
+        if not self.identified_models:
+            object.__setattr__(self, "identified_models", identified_models(self.mpc, self.plants, None))
 
     @property
     def plant(self) -> PlantConfig:
@@ -113,9 +112,7 @@ def load_config(directory: Path | None, *, preset: str | None = None,
     drive_cycle = resolve_cycle(cycle if cycle is not None else study.cycle)
     # The identified table replaces [model]'s values (identified = false keeps one's own); a
     # structure set to "paper" takes none (identified tables are the structured model's).
-    identified = {}
-    if mpc.model.identified and mpc.model.structure == "plant":
-        identified = {name: identified_model(directory, name) for name in study.presets}
+    identified = identified_models(mpc, study.presets, directory)
     resolved = ResolvedConfig(plants=plants, mpc=mpc, study=study, cycle=drive_cycle,
                               identified_models=identified)
     mpc_file = str(files.get("mpc.toml", "<defaults>"))
@@ -139,6 +136,14 @@ def check_study_scenarios(resolved: ResolvedConfig) -> None:
                 "the structured model predicts, but mpc.toml sets model.structure = 'paper'; drop "
                 "'full-setpoint' from study.toml's scenarios (configs/paper/study.toml does) or use "
                 "the structured model")
+
+
+def identified_models(mpc: MPCConfig, presets, directory: Path | None) -> dict[str, dict]:
+    """Each preset's identified ``[model]`` table, or none unless ``model.identified`` is on with
+    the structured model."""
+    if not (mpc.model.identified and mpc.model.structure == "plant"):
+        return {}
+    return {name: identified_model(directory, name) for name in presets}
 
 
 def identified_model(directory: Path | None, preset: str) -> dict:
