@@ -25,6 +25,7 @@ from functools import cached_property
 
 import numpy as np
 
+from mpc import kernels
 from mpc.model import Linearization
 from mpc.parameters import MPCConfig
 
@@ -73,7 +74,12 @@ class Layout:
     def response_index(self) -> np.ndarray:
         """(n_p, moves) index i - t_m (clipped at 0, where S_0 = 0) of the held-move response."""
         steps = np.arange(1, self.prediction_steps + 1)[:, None] - np.asarray(self.move_times)[None, :]
-        return np.clip(steps, 0, None)
+        return np.ascontiguousarray(np.clip(steps, 0, None), dtype=np.int64)
+
+    @cached_property
+    def input_array(self) -> np.ndarray:
+        """The commanded inputs' indices into u, as an integer array (for compiled kernels)."""
+        return np.asarray(self.inputs, dtype=np.int64)
 
     @property
     def n_moves(self) -> int:
@@ -138,18 +144,13 @@ class Layout:
 
 
 def discretize(lin: Linearization, sample_time_s: float, method: str):
-    """A_d, B_d and the drift d per step of the deviation model (eqs. 3-5, or A9)."""
-    nx = lin.A.shape[0]
-    if method == "euler":
-        a_d = np.eye(nx) + sample_time_s * lin.A
-        return a_d, sample_time_s * lin.B, sample_time_s * lin.f
-    # Exact ZOH of dx' = A dx + B du + f via one augmented matrix exponential (works for
-    # singular A too): expm([[A, B, f], [0, 0, 0]] T) = [[A_d, B_d, d], [0, I, 0]].
-    nu = lin.B.shape[1]
-    n = np.zeros((nx + nu + 1, nx + nu + 1))
-    n[:nx, :nx], n[:nx, nx:nx + nu], n[:nx, nx + nu] = lin.A, lin.B, lin.f
-    e = expm_small(n * sample_time_s)
-    return e[:nx, :nx], e[:nx, nx:nx + nu], e[:nx, nx + nu]
+    """A_d, B_d and the drift d per step of the deviation model (eqs. 3-5, or A9).
+
+    Exact ZOH of dx' = A dx + B du + f via one augmented matrix exponential (works for singular
+    A too): expm([[A, B, f], [0, 0, 0]] T) = [[A_d, B_d, d], [0, I, 0]] (compiled,
+    :func:`mpc.kernels.discretize`)."""
+    return kernels.discretize(np.ascontiguousarray(lin.A, dtype=float), np.ascontiguousarray(lin.B, dtype=float),
+                              np.ascontiguousarray(lin.f, dtype=float), float(sample_time_s), method != "euler")
 
 
 def discretize_speed(lin: Linearization, sample_time_s: float, method: str) -> np.ndarray:
@@ -160,7 +161,7 @@ def discretize_speed(lin: Linearization, sample_time_s: float, method: str) -> n
         return sample_time_s * lin.E
     n = np.zeros((nx + 1, nx + 1))
     n[:nx, :nx], n[:nx, nx] = lin.A, lin.E
-    return expm_small(n * sample_time_s)[:nx, nx]
+    return kernels.expm_small(n * sample_time_s)[:nx, nx]
 
 
 def add_speed_preview(X: np.ndarray, Y: np.ndarray, a_d: np.ndarray, e_d: np.ndarray,
@@ -175,83 +176,21 @@ def add_speed_preview(X: np.ndarray, Y: np.ndarray, a_d: np.ndarray, e_d: np.nda
         Y[i, :, nz] += lin.C @ dx + lin.F * dv
 
 
-#: Taylor order and the norm each scaled matrix is brought under in :func:`expm_small`:
-#: the truncation error is below ||X||^(order+1) / (order+1)! ~ 1e-12 for ||X|| <= 1/2.
-EXPM_TAYLOR_ORDER = 10
-EXPM_SCALED_NORM = 0.5
-
-
-def expm_small(m: np.ndarray) -> np.ndarray:
-    """Matrix exponential of a small matrix by scaling and squaring a Taylor polynomial.
-
-    scipy's expm costs ~0.5 ms on the 10 x 10 augmented matrix of the structured model (its
-    Pade machinery is made for large matrices); this is ~20 matrix products of 10 x 10.
-    """
-    norm = float(np.max(np.sum(np.abs(m), axis=0)))
-    squarings = max(0, int(np.ceil(np.log2(norm / EXPM_SCALED_NORM)))) if norm > 0 else 0
-    x = m / (2.0 ** squarings)
-    eye = np.eye(m.shape[0])
-    e = eye.copy()
-    for k in range(EXPM_TAYLOR_ORDER, 0, -1):  # Horner: I + X/1 (I + X/2 (I + ...))
-        e = eye + (x @ e) / k
-    for _ in range(squarings):
-        e = e @ e
-    return e
-
-
-def power_sums(a_d: np.ndarray, n: int) -> np.ndarray:
-    """S_0..S_n with S_k = sum_{j<k} A_d^j (S_0 = 0): the response to a held move."""
-    nx = a_d.shape[0]
-    if nx != 2:
-        # A^0 .. A^{n-1} by doubling (A^{j+m} = A^j A^m for a block of j at once: ~log2 n
-        # batched products instead of n), then S_k = cumulative sums.
-        powers = np.empty((n, nx, nx))
-        powers[0] = np.eye(nx)
-        filled, a_pow = 1, a_d
-        while filled < n:
-            take = min(filled, n - filled)
-            np.matmul(powers[:take], a_pow, out=powers[filled:filled + take])
-            filled += take
-            a_pow = a_pow @ a_pow
-        s = np.zeros((n + 1, nx, nx))
-        np.cumsum(powers, axis=0, out=s[1:])
-        return s
-    # 2 x 2 (the paper's model): by Cayley-Hamilton A^j = a_j I + b_j A with
-    # a_{j+1} = -det(A) b_j and b_{j+1} = a_j + tr(A) b_j, so S_k = (sum a) I + (sum b) A.
-    tr = float(a_d[0, 0] + a_d[1, 1])
-    det = float(a_d[0, 0] * a_d[1, 1] - a_d[0, 1] * a_d[1, 0])
-    a_coef = np.empty(n + 1)
-    b_coef = np.empty(n + 1)
-    a_j, b_j = 1.0, 0.0
-    for j in range(n + 1):
-        a_coef[j], b_coef[j] = a_j, b_j
-        a_j, b_j = -det * b_j, a_j + tr * b_j
-    sa = np.concatenate(([0.0], np.cumsum(a_coef[:n])))
-    sb = np.concatenate(([0.0], np.cumsum(b_coef[:n])))
-    s = sb[:, None, None] * a_d[None, :, :]
-    s[:, 0, 0] += sa
-    s[:, 1, 1] += sa
-    return s
-
-
 def predict(a_d, b_d, drift, lin: Linearization, layout: Layout, moves: np.ndarray):
     """Affine maps z -> dx_i and z -> y_i for i = 1..n_p, each as (coefficients | constant).
 
     With moves du_m held from step m on (control horizon), the deviation model gives
-    dx_i = sum_m S_{i-t_m} B_d du_m + S_i d (S as in :func:`power_sums`), and
-    y_i = g + C dx_i + D du_{i-1} (eq. 14). Returns X (n_p, n_x, n_z + 1), Y (n_p, 2, n_z + 1).
+    dx_i = sum_m S_{i-t_m} B_d du_m + S_i d with S_k = sum_{j<k} A_d^j (S_0 = 0), and
+    y_i = g + C dx_i + D du_{i-1} (eq. 14). Returns X (n_p, n_x, n_z + 1), Y (n_p, 2, n_z + 1),
+    computed by the compiled :func:`mpc.kernels.predict`.
     """
-    n_p, nz, nc = layout.prediction_steps, layout.n_z, layout.control_steps
-    na, nx = len(layout.inputs), a_d.shape[0]
-    s = power_sums(a_d, n_p)
-    sb = s @ b_d[:, list(layout.inputs)]                      # (n_p+1, n_x, na)
-    blocks = sb[layout.response_index]                        # (n_p, nc, n_x, na), S_{i-t_m}
-    X = np.zeros((n_p, nx, nz + 1))
-    X[:, :, :nc * na] = blocks.transpose(0, 2, 1, 3).reshape(n_p, nx, nc * na)
-    X[:, :, nz] = s[1:] @ drift
-    Y = np.matmul(lin.C, X)
-    Y[:, :, :nz] += np.matmul(lin.D, moves)
-    Y[:, :, nz] += lin.g
+    n_p, nz, nx = layout.prediction_steps, layout.n_z, a_d.shape[0]
+    X = np.empty((n_p, nx, nz + 1))
+    Y = np.empty((n_p, 2, nz + 1))
+    kernels.predict(np.ascontiguousarray(a_d), np.ascontiguousarray(b_d), np.ascontiguousarray(drift, dtype=float),
+                    np.ascontiguousarray(lin.C, dtype=float), np.ascontiguousarray(lin.D, dtype=float),
+                    np.ascontiguousarray(lin.g, dtype=float), layout.input_array, layout.response_index,
+                    moves, X, Y)
     return X, Y
 
 
@@ -326,6 +265,14 @@ class QPBuilder:
         self.input_rows = [(layout.move_index(j, k), k) for j in range(nc) for k in layout.inputs]
         self.p_min = np.array([cons.condenser_pressure_min_kpa, cons.evaporator_pressure_min_kpa])
         self.p_max = np.array([cons.condenser_pressure_max_kpa, cons.evaporator_pressure_max_kpa])
+        # The same index sets as integer arrays, for the compiled assembly.
+        self._magnitude_start = np.array([r for r, _ in self.magnitude_rows], dtype=np.int64)
+        self._magnitude_input = np.array([k for _, k in self.magnitude_rows], dtype=np.int64)
+        self._input_rows = np.array([r for r, _ in self.input_rows], dtype=np.int64)
+        self._input_index = np.array([k for _, k in self.input_rows], dtype=np.int64)
+        self.checks = self.checks.astype(np.int64)
+        self.pressure_rows = np.ascontiguousarray(self.pressure_rows.reshape(-1, 2), dtype=np.int64)
+        self.weighted = self.weighted.astype(np.int64)
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
               output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None,
@@ -356,41 +303,23 @@ class QPBuilder:
         """The QP of any prediction given as affine maps of z: X (n_p, >= 2, n_z + 1) the state
         deviations from ``x_op`` (pressures first), Y (n_p, 2, n_z + 1) the outputs."""
         layout, sc = self.layout, self.config.scaling
-        n_p, nz = layout.prediction_steps, layout.n_z
-        st, sw, sp = sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa
-        rows = self.rows
-        rows[0:n_p] = Y[:, 0, :] / st
-        rows[0:n_p, nz] -= reference_k / st
-        rows[n_p:2 * n_p] = Y[:, 1, :] / sw
-        rows[2 * n_p:3 * n_p] = X[:, 0, :] / sp
-        rows[3 * n_p:4 * n_p] = X[:, 1, :] / sp
-        for r, k in self.magnitude_rows:
-            rows[r:r + n_p, nz] = float(u_op[k])
+        nz = layout.n_z
+        P = np.empty((nz, nz))
+        q = np.empty(nz)
+        A = np.empty((layout.n_rows, nz))
+        lo = np.empty(layout.n_rows)
+        hi = np.empty(layout.n_rows)
         # Only weighted rows enter the cost (the default zeroes the pressure-deviation and
-        # input-magnitude terms): the same P, q and constant with fewer products.
-        a_r, b_r = rows[self.weighted, :nz], rows[self.weighted, nz]
-        w = self.weights[self.weighted]
-        wa = a_r * w[:, None]
-        P = 2.0 * (a_r.T @ wa)
-        q = 2.0 * (wa.T @ b_r) + self.linear_slack
-        constant = float(b_r @ (w * b_r))
-        if self.linear_energy:  # economic cost: K_W sum_i W_i / s_W (power is >= 0)
-            power = rows[n_p:2 * n_p]
-            q = q + self.energy_linear_weight * power[:, :nz].sum(axis=0)
-            constant += self.energy_linear_weight * float(power[:, nz].sum())
-
-        A = self.A.copy()
-        lo = np.zeros(layout.n_rows)
-        hi = np.zeros(layout.n_rows)
-        for r, k in self.input_rows:  # hard input bounds (30): 0 <= u_op + cumulative move <= 1
-            lo[r], hi[r] = -float(u_op[k]), 1.0 - float(u_op[k])
-        Xc = X[self.checks, :2]   # the pressures are the first two states of either model
-        const = (Xc[:, :, nz] + np.asarray(x_op[:2], dtype=float)[None, :]) / sp   # (checks, 2)
-        A[self.pressure_rows, :layout.n_moves] = Xc[:, :, :layout.n_moves] / sp
-        lo[self.pressure_rows] = self.p_min[None, :] / sp - const      # soft bounds (31), MPa
-        hi[self.pressure_rows] = self.p_max[None, :] / sp - const
-        lo[-4:], hi[-4:] = 0.0, np.inf
-        return QPData(P, q, A, lo, hi, constant)
+        # input-magnitude terms): P = 2 A_r' W A_r, q = 2 A_r' W b + linear slack.
+        constant = kernels.assemble(
+            np.ascontiguousarray(X[:, :2], dtype=float), np.ascontiguousarray(Y, dtype=float),
+            np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(reference_k),
+            sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa, self.rows,
+            self._magnitude_start, self._magnitude_input, self.weighted, self.weights,
+            self.linear_slack, float(self.energy_linear_weight), self.A, self._input_rows,
+            self._input_index, self.checks, self.pressure_rows, self.p_min, self.p_max,
+            layout.n_moves, P, q, A, lo, hi)
+        return QPData(P, q, A, lo, hi, float(constant))
 
 
 def objective(qp: QPData, z: np.ndarray) -> float:

@@ -377,12 +377,51 @@ def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scena
         assert objective(qp2, b.z) == pytest.approx(objective(qp, a.z), rel=1e-6, abs=1e-6)
 
 
-@pytest.mark.parametrize("nx, n", [(2, 60), (5, 1), (5, 7), (5, 60), (6, 61)])
-def test_power_sums_equal_the_recursion(nx, n):
-    """S_k = I + A S_{k-1}, computed by Cayley-Hamilton (2 x 2) or doubling (larger)."""
-    from mpc.qp import power_sums
-    a = np.random.default_rng(nx * n).normal(size=(nx, nx)) * 0.3
-    ref = np.zeros((n + 1, nx, nx))
-    for k in range(1, n + 1):
-        ref[k] = np.eye(nx) + a @ ref[k - 1]
-    np.testing.assert_allclose(power_sums(a, n), ref, rtol=1e-12, atol=1e-12)
+@pytest.mark.parametrize("energy_cost", ["quadratic", "linear"])
+def test_compiled_qp_assembly_equals_the_cost_term_by_term(energy_cost):
+    """The compiled P, q, constant and pressure rows (mpc/kernels.py) against the cost of
+    eq. (13) and the soft bounds (31) written out term by term on the predicted trajectory,
+    with the magnitude and pressure-deviation terms switched on so every row kind is used."""
+    from mpc.qp import predict
+    rng = np.random.default_rng(11)
+    cfg = dataclasses.replace(PAPER_MODEL, weights=dataclasses.replace(
+        PAPER_MODEL.weights, k_pc=3.0, k_pe=2.0, k_fan=1.5, k_ags=0.5, k_pic=0.7, energy_cost=energy_cost))
+    ctl = controller("full", config=cfg)
+    w, sc, cons, lay = cfg.weights, cfg.scaling, cfg.constraints, ctl.layout
+    stage = cfg.horizon.reference_horizon_steps / lay.prediction_steps
+    for _ in range(4):
+        ctl.last_applied = np.array([1.0, rng.uniform(0, 1), rng.uniform(0, 1)])
+        m = random_measurements(rng)
+        qp, u_op = ctl.build(m)
+        x0 = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
+        lin = ctl.model.evaluate(x0, u_op, m.theta)
+        X, Y = predict(*discretize(lin, 1.0, "euler"), lin, lay, ctl.moves)
+        Y[:, :, -1] += np.array([m.evaporator_air_out_k, m.total_power_w]) - lin.g   # output bias
+        z = rng.uniform(-0.3, 0.3, lay.n_z)
+        z[lay.n_moves:] = rng.uniform(0, 0.2, 4)
+        zc = np.append(z, 1.0)
+        cost = 0.0
+        for i in range(lay.prediction_steps):
+            t_air, power = Y[i] @ zc
+            dp_c, dp_e = X[i, :2] @ zc
+            cost += stage * w.k_tair * ((t_air - ctl.reference_k) / sc.temperature_scale_k) ** 2
+            cost += stage * w.k_w * (power / sc.power_scale_w if energy_cost == "linear"
+                                     else (power / sc.power_scale_w) ** 2)
+            cost += stage * (w.k_pc * (dp_c / sc.pressure_scale_kpa) ** 2 + w.k_pe * (dp_e / sc.pressure_scale_kpa) ** 2)
+            u_prev = u_op[:3] + ctl.moves[i, :3] @ z
+            cost += stage * (w.k_pic * u_prev[0] ** 2 + w.k_fan * u_prev[1] ** 2 + w.k_ags * u_prev[2] ** 2)
+        rate = {0: w.k_dpic, 1: w.k_dfan, 2: w.k_dags}
+        for j in range(lay.control_steps):
+            for k in lay.inputs:
+                cost += rate[k] * z[lay.move_index(j, k)] ** 2
+        slack = z[lay.n_moves:]
+        cost += cons.slack_weight_quadratic * float(slack @ slack) + cons.slack_weight_linear * float(slack.sum())
+        assert objective(qp, z) == pytest.approx(cost, rel=1e-10)
+        az = qp.A @ z
+        for c, i in enumerate(lay.pressure_steps):
+            for which, (low, high) in enumerate(lay.slack):
+                p_mpa = (X[i, which] @ zc + x0[which]) / sc.pressure_scale_kpa
+                bound_lo = (cons.condenser_pressure_min_kpa, cons.evaporator_pressure_min_kpa)[which]
+                r = lay.pressure_row(c, which)
+                assert az[r] - qp.l[r] == pytest.approx(p_mpa + z[low] - z[high] - bound_lo / sc.pressure_scale_kpa,
+                                                        rel=1e-10, abs=1e-12)

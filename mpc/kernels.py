@@ -1,0 +1,195 @@
+"""Compiled kernels of the controller step: discretization, prediction and QP assembly.
+
+The same arithmetic as the numpy reference in :mod:`mpc.qp` (``discretize``, ``predict``,
+``QPBuilder.build_from_prediction``), written as explicit loops over small matrices and
+compiled by numba with its on-disk cache (``cache=True``): compilation is paid once per machine
+(``acstudy bench`` states it), not once per process. A per-step QP of the default full control
+is 60 predicted steps x 5 states x 22 decision variables; in numpy its ~60 array calls cost
+~0.45 ms of interpreter overhead for ~0.1 M flops, compiled it is a few tens of microseconds.
+
+Floating point: the loops sum in a fixed order, numpy's matmul in BLAS order, so the two agree
+to rounding (~1e-15 relative on the QP; tests/test_mpc_kernels.py), not bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+#: Taylor order and the norm each scaled matrix is brought under (as :func:`mpc.qp.expm_small`).
+EXPM_TAYLOR_ORDER = 10
+EXPM_SCALED_NORM = 0.5
+
+
+@njit(cache=True)
+def _matmul(a, b, out):
+    n, k = a.shape
+    m = b.shape[1]
+    for i in range(n):
+        for j in range(m):
+            acc = 0.0
+            for r in range(k):
+                acc += a[i, r] * b[r, j]
+            out[i, j] = acc
+
+
+@njit(cache=True)
+def expm_small(m):
+    """Matrix exponential by scaling and squaring a Taylor polynomial (Horner form)."""
+    n = m.shape[0]
+    norm = 0.0
+    for j in range(n):
+        col = 0.0
+        for i in range(n):
+            col += abs(m[i, j])
+        norm = max(norm, col)
+    squarings = 0
+    if norm > 0.0:
+        squarings = max(0, int(math.ceil(math.log2(norm / EXPM_SCALED_NORM))))
+    x = m / (2.0 ** squarings)
+    e = np.eye(n)
+    tmp = np.empty((n, n))
+    for k in range(EXPM_TAYLOR_ORDER, 0, -1):   # I + X/1 (I + X/2 (I + ...))
+        _matmul(x, e, tmp)
+        for i in range(n):
+            for j in range(n):
+                e[i, j] = tmp[i, j] / k + (1.0 if i == j else 0.0)
+    for _ in range(squarings):
+        _matmul(e, e, tmp)
+        e[:, :] = tmp
+    return e
+
+
+@njit(cache=True)
+def discretize(a, b, f, sample_time_s, exact):
+    """A_d, B_d and drift d (eqs. 3-5 Euler, or exact ZOH eq. A9 by one augmented exponential)."""
+    nx, nu = b.shape
+    if not exact:
+        return np.eye(nx) + sample_time_s * a, sample_time_s * b, sample_time_s * f
+    n = nx + nu + 1
+    aug = np.zeros((n, n))
+    aug[:nx, :nx] = a * sample_time_s
+    aug[:nx, nx:nx + nu] = b * sample_time_s
+    aug[:nx, nx + nu] = f * sample_time_s
+    e = expm_small(aug)
+    return e[:nx, :nx].copy(), e[:nx, nx:nx + nu].copy(), e[:nx, nx + nu].copy()
+
+
+@njit(cache=True)
+def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_out):
+    """Fill X (n_p, n_x, n_z + 1) and Y (n_p, 2, n_z + 1), as :func:`mpc.qp.predict`.
+
+    dx_i = sum_m S_{i-t_m} B_d du_m + S_i d with S_k = sum_{j<k} A_d^j, and
+    y_i = g + C dx_i + D du_{i-1}; ``moves`` (n_p, 4, n_z) is du_i as a map of z.
+    """
+    n_p, nx, ncol = x_out.shape
+    nz = ncol - 1
+    na = inputs.shape[0]
+    nc = response_index.shape[1]
+    # S_0..S_n and S_k B_d for the commanded inputs.
+    s = np.zeros((n_p + 1, nx, nx))
+    power = np.eye(nx)
+    nxt = np.empty((nx, nx))
+    for k in range(1, n_p + 1):
+        s[k] = s[k - 1] + power
+        _matmul(power, a_d, nxt)
+        power[:, :] = nxt
+    sb = np.zeros((n_p + 1, nx, na))
+    for k in range(n_p + 1):
+        for i in range(nx):
+            for a in range(na):
+                acc = 0.0
+                for r in range(nx):
+                    acc += s[k, i, r] * b_d[r, inputs[a]]
+                sb[k, i, a] = acc
+    x_out[:, :, :] = 0.0
+    for i in range(n_p):
+        for m in range(nc):
+            src = response_index[i, m]
+            for a in range(na):
+                col = m * na + a
+                for r in range(nx):
+                    x_out[i, r, col] = sb[src, r, a]
+        for r in range(nx):
+            acc = 0.0
+            for q in range(nx):
+                acc += s[i + 1, r, q] * drift[q]
+            x_out[i, r, nz] = acc
+    n_in = d.shape[1]
+    for i in range(n_p):
+        for o in range(2):
+            for col in range(ncol):
+                acc = 0.0
+                for r in range(nx):
+                    acc += c[o, r] * x_out[i, r, col]
+                if col < nz:
+                    for k in range(n_in):
+                        acc += d[o, k] * moves[i, k, col]
+                else:
+                    acc += g[o]
+                y_out[i, o, col] = acc
+
+
+@njit(cache=True)
+def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_scale, pressure_scale,
+             rows, magnitude_start, magnitude_input, weighted, weights, linear_slack, linear_energy_weight,
+             a_const, input_rows, input_index, checks, pressure_rows, p_min, p_max, n_moves,
+             p_out, q_out, a_out, lo_out, hi_out):
+    """Fill P, q, A, l, u of the condensed QP from a prediction, as
+    :meth:`mpc.qp.QPBuilder.build_from_prediction`; returns the cost constant."""
+    n_p = x_pred.shape[0]
+    nz = x_pred.shape[2] - 1
+    for i in range(n_p):
+        for col in range(nz + 1):
+            rows[i, col] = y_pred[i, 0, col] / temperature_scale
+            rows[n_p + i, col] = y_pred[i, 1, col] / power_scale
+            rows[2 * n_p + i, col] = x_pred[i, 0, col] / pressure_scale
+            rows[3 * n_p + i, col] = x_pred[i, 1, col] / pressure_scale
+        rows[i, nz] -= reference_k / temperature_scale
+    for j in range(magnitude_start.shape[0]):
+        for i in range(n_p):
+            rows[magnitude_start[j] + i, nz] = u_op[magnitude_input[j]]
+    # P = 2 sum_r w_r a_r a_r', q = 2 sum_r w_r b_r a_r + linear slack, constant = sum_r w_r b_r^2
+    p_out[:, :] = 0.0
+    q_out[:] = linear_slack
+    constant = 0.0
+    for idx in range(weighted.shape[0]):
+        r = weighted[idx]
+        w = weights[r]
+        b = rows[r, nz]
+        constant += w * b * b
+        for i in range(nz):
+            wa = 2.0 * w * rows[r, i]
+            if wa == 0.0:
+                continue
+            q_out[i] += wa * b
+            for j in range(nz):
+                p_out[i, j] += wa * rows[r, j]
+    if linear_energy_weight != 0.0:   # economic cost: K_W sum_i W_i / s_W
+        for i in range(n_p):
+            for col in range(nz):
+                q_out[col] += linear_energy_weight * rows[n_p + i, col]
+            constant += linear_energy_weight * rows[n_p + i, nz]
+    a_out[:, :] = a_const
+    lo_out[:] = 0.0
+    hi_out[:] = 0.0
+    for j in range(input_rows.shape[0]):   # hard input bounds (30)
+        r = input_rows[j]
+        lo_out[r] = -u_op[input_index[j]]
+        hi_out[r] = 1.0 - u_op[input_index[j]]
+    for c in range(checks.shape[0]):       # soft pressure bounds (31), MPa
+        i = checks[c]
+        for which in range(2):
+            r = pressure_rows[c, which]
+            for col in range(n_moves):
+                a_out[r, col] = x_pred[i, which, col] / pressure_scale
+            const = (x_pred[i, which, nz] + x_op[which]) / pressure_scale
+            lo_out[r] = p_min[which] / pressure_scale - const
+            hi_out[r] = p_max[which] / pressure_scale - const
+    n_rows = lo_out.shape[0]
+    for r in range(n_rows - 4, n_rows):
+        lo_out[r] = 0.0
+        hi_out[r] = np.inf
+    return constant
