@@ -3,17 +3,32 @@ supply-air loads, cabin humidity, and the engine-off soak that heats it before t
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import numpy as np
+from numba import njit
 
 from plant.parameters import Cabin
 from plant.properties import AIR_SPECIFIC_HEAT_J_PER_KG_K, air_density_kg_per_m3
-from plant.results import make_result
 
 
-class CabinRates(NamedTuple):
-    air_k_per_s: float
-    interior_k_per_s: float
-    humidity_ratio_per_s: float
+#: Entries of :attr:`CabinModel.parameters`, the array the compiled plant reads.
+(CB_INTERIOR_AIR_UA, CB_BODY_UA, CB_AMBIENT_K, CB_OCCUPANT_HEAT_W, CB_SOLAR_TO_AIR_W,
+ CB_SOLAR_TO_INTERIOR_W, CB_AIR_HEAT_CAPACITY, CB_INTERIOR_HEAT_CAPACITY, CB_AIR_MASS_KG) = range(9)
+
+
+@njit(cache=True)
+def cabin_rates(p, air_k, interior_k, humidity_ratio, supply_air_k, supply_mass_flow_kg_per_s,
+                supply_humidity_in, condensed_kg_per_kg):
+    """Cabin air and interior temperature rates [K/s] and humidity-ratio rate [1/s]: supply air
+    at the evaporator outlet, interior surface node, shell, occupants, solar."""
+    q_int_air = p[CB_INTERIOR_AIR_UA] * (interior_k - air_k)
+    dt_air = (supply_mass_flow_kg_per_s * AIR_SPECIFIC_HEAT_J_PER_KG_K * (supply_air_k - air_k)
+              + q_int_air + p[CB_BODY_UA] * (p[CB_AMBIENT_K] - air_k)
+              + p[CB_OCCUPANT_HEAT_W] + p[CB_SOLAR_TO_AIR_W]) / p[CB_AIR_HEAT_CAPACITY]
+    dt_int = (p[CB_SOLAR_TO_INTERIOR_W] - q_int_air) / p[CB_INTERIOR_HEAT_CAPACITY]
+    # Cabin moisture: supply air leaves the coil drier by `condensed`; no occupant moisture.
+    dw = supply_mass_flow_kg_per_s * (supply_humidity_in - condensed_kg_per_kg - humidity_ratio) \
+        / p[CB_AIR_MASS_KG]
+    return dt_air, dt_int, dw
 
 
 class CabinModel:
@@ -30,21 +45,10 @@ class CabinModel:
         self.solar_to_air_w = config.solar_fraction_to_air * self.solar_w
         self.solar_to_interior_w = (1.0 - config.solar_fraction_to_air) * self.solar_w
         self.occupant_heat_w = config.occupants * config.sensible_heat_per_occupant_w
-
-    def rates(self, air_k: float, interior_k: float, humidity_ratio: float, supply_air_k: float,
-              supply_mass_flow_kg_per_s: float, supply_humidity_in: float,
-              condensed_kg_per_kg: float) -> CabinRates:
-        """Supply air at the evaporator outlet, interior surface node, shell, occupants, solar."""
-        cab = self.config
-        q_int_air = cab.interior_air_ua_w_per_k * (interior_k - air_k)
-        dt_air = (supply_mass_flow_kg_per_s * AIR_SPECIFIC_HEAT_J_PER_KG_K * (supply_air_k - air_k)
-                  + q_int_air + cab.body_ua_w_per_k * (self.ambient_k - air_k)
-                  + self.occupant_heat_w + self.solar_to_air_w) / self.air_heat_capacity_j_per_k
-        dt_int = (self.solar_to_interior_w - q_int_air) / cab.interior_heat_capacity_j_per_k
-        # Cabin moisture: supply air leaves the coil drier by `condensed`; no occupant moisture.
-        dw = supply_mass_flow_kg_per_s * (supply_humidity_in - condensed_kg_per_kg - humidity_ratio) \
-            / self.air_mass_kg
-        return make_result(CabinRates, (dt_air, dt_int, dw))
+        self.parameters = np.array([config.interior_air_ua_w_per_k, config.body_ua_w_per_k, ambient_k,
+                                    self.occupant_heat_w, self.solar_to_air_w, self.solar_to_interior_w,
+                                    self.air_heat_capacity_j_per_k, config.interior_heat_capacity_j_per_k,
+                                    self.air_mass_kg], dtype=float)
 
     def soaked(self, start_k: float, duration_s: float) -> tuple[float, float]:
         """Cabin air and interior temperatures [K] after an engine-off soak (blower off)."""

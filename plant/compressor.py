@@ -12,11 +12,12 @@ on the evaporator outlet air (externally controlled compressor) or on the suctio
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+
+import numpy as np
+from numba import njit
 
 from plant.parameters import Compressor, DisplacementControl
-from plant.properties import KELVIN, RefrigerantTables
-from plant.results import make_result
+from plant.properties import KELVIN, RefrigerantTables, isentropic_rise
 
 CM3_M3 = 1e-6
 SECONDS_PER_MINUTE = 60.0
@@ -25,20 +26,42 @@ SECONDS_PER_MINUTE = 60.0
 MIN_VOLUMETRIC_EFFICIENCY = 0.05
 
 
-class CompressorFlow(NamedTuple):
-    """Compressor flows, discharge state and powers at one instant."""
-    flow_if_engaged_kg_per_s: float  # theta's m_dot_ref: what an engaged compressor would deliver
-    flow_kg_per_s: float
-    discharge_enthalpy_j_per_kg: float
-    fluid_power_w: float  # work done on the refrigerant
-    shaft_power_w: float  # fluid work plus parasitic drag and clutch coil
+#: Entries of :attr:`CompressorModel.parameters`, the array the compiled plant reads.
+CM_DISPLACEMENT_M3, CM_VOLUMETRIC_AT_UNIT_RATIO, CM_VOLUMETRIC_DROP_PER_RATIO, CM_ISENTROPIC_EFFICIENCY = range(4)
+#: Fields :func:`compressor_flow` returns, in order: theta's m_dot_ref (what an engaged
+#: compressor would deliver), the flow, the discharge enthalpy, the work done on the refrigerant
+#: and the shaft power (fluid work plus parasitic drag and clutch coil).
+COMPRESSOR_FIELDS = ("flow_if_engaged_kg_per_s", "flow_kg_per_s", "discharge_enthalpy_j_per_kg",
+                     "fluid_power_w", "shaft_power_w")
+
+
+@njit(cache=True)
+def compressor_flow(p, rise_table, rise_grid, discharge_kpa, suction_kpa, saturation_k, suction_k,
+                    suction_density, suction_enthalpy, displacement_fraction, clutch_engagement,
+                    speed_rpm, parasitic_power_w):
+    """Flows, discharge state and powers of :data:`COMPRESSOR_FIELDS`; ``p`` is
+    :attr:`CompressorModel.parameters`, ``rise_table``/``rise_grid`` the refrigerant tables'
+    isentropic rise."""
+    ratio = discharge_kpa / suction_kpa
+    eta_vol = max(p[CM_VOLUMETRIC_AT_UNIT_RATIO] - p[CM_VOLUMETRIC_DROP_PER_RATIO] * (ratio - 1.0),
+                  MIN_VOLUMETRIC_EFFICIENCY)
+    mdot_would = (displacement_fraction * p[CM_DISPLACEMENT_M3] * speed_rpm / SECONDS_PER_MINUTE
+                  * suction_density * eta_vol)
+    mdot = clutch_engagement * mdot_would
+    # Isentropic rise from saturated vapour, scaled to the superheated suction (ideal gas).
+    dh = isentropic_rise(rise_table, rise_grid, suction_kpa, discharge_kpa) * suction_k / saturation_k \
+        / p[CM_ISENTROPIC_EFFICIENCY]
+    w_fluid = mdot * dh
+    return mdot_would, mdot, suction_enthalpy + dh, w_fluid, w_fluid + clutch_engagement * parasitic_power_w
 
 
 class CompressorModel:
-    def __init__(self, config: Compressor, tables: RefrigerantTables):
+    def __init__(self, config: Compressor):
         self.config = config
         self.displacement_m3 = config.max_displacement_cm3 * CM3_M3
-        self.isentropic_rise = tables.isentropic_rise
+        self.parameters = np.array([self.displacement_m3, config.volumetric_efficiency_at_unit_ratio,
+                                    config.volumetric_efficiency_drop_per_ratio,
+                                    config.isentropic_efficiency], dtype=float)
 
     def parasitic_power_w(self, speed_rpm: float) -> float:
         """Power an engaged compressor draws whatever its stroke: friction torque and clutch coil."""
@@ -46,29 +69,15 @@ class CompressorModel:
         # torque x speed, rpm -> rad/s by pi / 30
         return cm.min_stroke_drag_torque_n_m * speed_rpm * math.pi / 30.0 + cm.clutch_coil_power_w
 
-    def flow(self, discharge_kpa: float, suction_kpa: float, saturation_k: float,
-             suction_k: float, suction_density: float, suction_enthalpy: float,
-             displacement_fraction: float, clutch_engagement: float, speed_rpm: float,
-             parasitic_power_w: float) -> CompressorFlow:
-        cm = self.config
-        ratio = discharge_kpa / suction_kpa
-        eta_vol = max(cm.volumetric_efficiency_at_unit_ratio
-                      - cm.volumetric_efficiency_drop_per_ratio * (ratio - 1.0),
-                      MIN_VOLUMETRIC_EFFICIENCY)
-        mdot_would = (displacement_fraction * self.displacement_m3 * speed_rpm / SECONDS_PER_MINUTE
-                      * suction_density * eta_vol)
-        mdot = clutch_engagement * mdot_would
-        # Isentropic rise from saturated vapour, scaled to the superheated suction (ideal gas).
-        dh = self.isentropic_rise(suction_kpa, discharge_kpa) * suction_k / saturation_k \
-            / cm.isentropic_efficiency
-        w_fluid = mdot * dh
-        return make_result(CompressorFlow, (mdot_would, mdot, suction_enthalpy + dh, w_fluid,
-                                            w_fluid + clutch_engagement * parasitic_power_w))
 
-
-class DisplacementCommand(NamedTuple):
-    fraction: float  # stroke the control valve asks for, within [min, 1]
-    integrator_rate_per_s: float  # zero while the command is saturated the same way (anti-windup)
+@njit(cache=True)
+def displacement_command(proportional_gain, integral_gain, min_fraction, measured, setpoint, integrator):
+    """The displacement PI's stroke command within [min, 1] and its integrator rate [1/s], zero
+    while the command is saturated the same way (conditional-integration anti-windup)."""
+    error = measured - setpoint
+    raw = proportional_gain * error + integrator
+    windup = (raw > 1.0 and error > 0.0) or (raw < min_fraction and error < 0.0)
+    return min(max(raw, min_fraction), 1.0), 0.0 if windup else integral_gain * error
 
 
 class DisplacementController:
@@ -100,11 +109,3 @@ class DisplacementController:
             return self.base_setpoint + offset_k
         t_sat = self.tables.saturation_row(self.base_setpoint)[0]
         return self.tables.saturation_pressure_kpa(t_sat + offset_k)
-
-    def command(self, measured: float, setpoint: float, integrator: float) -> DisplacementCommand:
-        error = measured - setpoint
-        raw = self.proportional_gain * error + integrator
-        d_min = self.min_fraction
-        windup = (raw > 1.0 and error > 0.0) or (raw < d_min and error < 0.0)
-        return make_result(DisplacementCommand, (min(max(raw, d_min), 1.0),
-                                                 0.0 if windup else self.integral_gain * error))

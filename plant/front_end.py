@@ -9,8 +9,10 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
+from numba import njit
+
 from plant.parameters import Fan, FrontEnd
-from plant.results import make_result
 
 # Paper eq. (7): condenser air flow Q_c [m3/s] from fan N_hat, vehicle speed v [m/s], AGS X.
 Q_C_FAN = 0.07722
@@ -20,12 +22,14 @@ Q_C_AGS_FAN = 0.2039
 Q_C_AGS_SPEED = 0.002671
 
 
+@njit(cache=True)
 def condenser_air_flow_m3_per_s(fan_speed: float, ags_opening: float, speed_mps: float) -> float:
     """Condenser air flow Q_c [m3/s], paper eq. (7)."""
     return (Q_C_FAN * fan_speed + Q_C_SPEED * speed_mps + Q_C_SPEED_SQ * speed_mps * speed_mps
             + Q_C_AGS_FAN * ags_opening * fan_speed + Q_C_AGS_SPEED * ags_opening * speed_mps)
 
 
+@njit(cache=True)
 def drag_coefficient_increase(air_flow_m3_per_s: float, closed_off_flow_m3_per_s: float,
                               speed_mps: float, frontal_area_m2: float,
                               momentum_loss_fraction: float) -> float:
@@ -48,15 +52,26 @@ class FrontEndSpeed(NamedTuple):
     drag_power_per_cd_w: float  # 1/2 rho_a A_fr v^3, eq. (9) without Delta C_d
 
 
-class FrontEndFlow(NamedTuple):
-    """Condenser air flow Q_c, fan electric power and underhood drag power at one instant."""
-    condenser_air_flow_m3_per_s: float
-    fan_power_w: float
-    drag_power_w: float
+#: Entries of :attr:`FrontEndModel.parameters`, the array the compiled plant reads.
+FAN_PRESSURE_PA, FAN_EFFICIENCY, FRONTAL_AREA_M2, MOMENTUM_LOSS_FRACTION = range(4)
+N_FRONT_END_PARAMETERS = 4
+
+
+@njit(cache=True)
+def front_end_flow(p, fan_speed, ags_opening, speed_mps, closed_off_flow_m3_per_s, drag_power_per_cd_w):
+    """Condenser air flow Q_c [m3/s] (eq. 7), fan electric power Q_c dp_t / eta_fan with
+    dp_t ~ N_hat^2 [W] and underhood drag power (eq. 9) [W] at one instant; ``p`` is
+    :attr:`FrontEndModel.parameters`."""
+    q_c = condenser_air_flow_m3_per_s(fan_speed, ags_opening, speed_mps)
+    w_fan = q_c * p[FAN_PRESSURE_PA] * fan_speed * fan_speed / p[FAN_EFFICIENCY]
+    d_cd = drag_coefficient_increase(q_c, closed_off_flow_m3_per_s, speed_mps, p[FRONTAL_AREA_M2],
+                                     p[MOMENTUM_LOSS_FRACTION])
+    return q_c, w_fan, drag_power_per_cd_w * d_cd
 
 
 class FrontEndModel:
-    """Fan laws and drag of the front end; ``at_speed`` once per control step, then ``flow``."""
+    """Fan laws and drag of the front end; ``at_speed`` once per control step, then
+    :func:`front_end_flow` per sub-step."""
 
     def __init__(self, fan: Fan, front_end: FrontEnd, ambient_density_kg_per_m3: float):
         self.fan_pressure_pa = fan.max_total_pressure_pa
@@ -64,16 +79,10 @@ class FrontEndModel:
         self.frontal_area_m2 = front_end.frontal_area_m2
         self.momentum_loss_fraction = front_end.momentum_loss_fraction
         self.ambient_density_kg_per_m3 = ambient_density_kg_per_m3
+        self.parameters = np.array([self.fan_pressure_pa, self.fan_efficiency, self.frontal_area_m2,
+                                    self.momentum_loss_fraction], dtype=float)
 
     def at_speed(self, speed_mps: float) -> FrontEndSpeed:
         return FrontEndSpeed(
             speed_mps, condenser_air_flow_m3_per_s(0.0, 0.0, speed_mps),
             0.5 * self.ambient_density_kg_per_m3 * self.frontal_area_m2 * speed_mps ** 3)
-
-    def flow(self, fan_speed: float, ags_opening: float, at: FrontEndSpeed) -> FrontEndFlow:
-        """Q_c (eq. 7), fan power Q_c dp_t / eta_fan with dp_t ~ N_hat^2, drag (eq. 9)."""
-        q_c = condenser_air_flow_m3_per_s(fan_speed, ags_opening, at.speed_mps)
-        w_fan = q_c * self.fan_pressure_pa * fan_speed * fan_speed / self.fan_efficiency
-        d_cd = drag_coefficient_increase(q_c, at.closed_off_flow_m3_per_s, at.speed_mps,
-                                         self.frontal_area_m2, self.momentum_loss_fraction)
-        return make_result(FrontEndFlow, (q_c, w_fan, at.drag_power_per_cd_w * d_cd))

@@ -1,7 +1,7 @@
 """Refrigerant and moist-air properties.
 
 Saturation properties come from CoolProp (HEOS backend), tabulated once per fluid on a uniform
-pressure grid so the plant's inner loop interpolates plain Python floats instead of calling
+pressure grid so the plant's compiled inner loop interpolates arrays instead of calling
 CoolProp (~3-30 us a call). The tables are cached on disk (:mod:`plant.property_cache`), so
 CoolProp is imported only to build them. ``tests/test_properties.py`` checks them against
 CoolProp.
@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from plant.property_cache import cached_arrays
 
@@ -107,20 +108,17 @@ class RefrigerantTables:
         self.p_min_kpa = float(self.pressure_kpa[0])
         self.p_max_kpa = float(self.pressure_kpa[-1])
         self.columns = {k: arrays[k] for k in SATURATION_FIELDS}
-        n = len(self.pressure_kpa)
-        # Row-major list of tuples: one index computation serves all fields in the hot loop.
-        self._rows = [tuple(float(self.columns[k][i]) for k in SATURATION_FIELDS) for i in range(n)]
-        self._inv_step = 1.0 / TABLE_STEP_KPA
+        # Row-major (n, 12): one index computation serves all fields in the compiled plant.
+        self.rows = np.ascontiguousarray(np.column_stack([self.columns[k] for k in SATURATION_FIELDS]))
+        self.inverse_step_per_kpa = 1.0 / TABLE_STEP_KPA
         suction, discharge = arrays["isentropic_suction_kpa"], arrays["isentropic_discharge_kpa"]
         self.isentropic_suction_kpa = suction
         self.isentropic_discharge_kpa = discharge
-        self.isentropic_rise_table = arrays["isentropic_rise"]
-        self._ise_rows = [list(map(float, r)) for r in self.isentropic_rise_table]
-        self._ise_s0, self._ise_ds = float(suction[0]), float(suction[1] - suction[0])
-        self._ise_d0, self._ise_dd = float(discharge[0]), float(discharge[1] - discharge[0])
-        # Highest interpolation coordinates: just inside the last cell.
-        self._ise_xi_top = len(self._ise_rows) - 1.000001
-        self._ise_xj_top = len(self._ise_rows[0]) - 1.000001
+        self.isentropic_rise_table = np.ascontiguousarray(arrays["isentropic_rise"], dtype=float)
+        n_suction, n_discharge = self.isentropic_rise_table.shape
+        self.isentropic_grid = np.array([suction[0], suction[1] - suction[0], discharge[0],
+                                         discharge[1] - discharge[0], n_suction - 1.000001,
+                                         n_discharge - 1.000001], dtype=float)
 
     def in_range(self, p_kpa: float) -> bool:
         return self.p_min_kpa <= p_kpa <= self.p_max_kpa
@@ -130,22 +128,7 @@ class RefrigerantTables:
 
         Pressures outside the table are clamped to its ends; callers check :meth:`in_range`.
         """
-        x = (p_kpa - self.p_min_kpa) * self._inv_step
-        last = len(self._rows) - 2
-        i = int(x)
-        if i < 0:
-            i, x = 0, 0.0
-        elif i > last:
-            i, x = last, float(last + 1)
-        f = x - i
-        g = 1.0 - f
-        # Unrolled over the 12 fields: the plant calls this twice per sub-step, and the
-        # unrolled form takes a third of the time of a generator over zip(a, b).
-        a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11 = self._rows[i]
-        b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11 = self._rows[i + 1]
-        return (g * a0 + f * b0, g * a1 + f * b1, g * a2 + f * b2, g * a3 + f * b3,
-                g * a4 + f * b4, g * a5 + f * b5, g * a6 + f * b6, g * a7 + f * b7,
-                g * a8 + f * b8, g * a9 + f * b9, g * a10 + f * b10, g * a11 + f * b11)
+        return saturation_row(self.rows, self.p_min_kpa, self.inverse_step_per_kpa, p_kpa)
 
     def saturation_pressure_kpa(self, t_k: float) -> float:
         """Saturation pressure [kPa] at temperature ``t_k`` (linear in the T_sat column)."""
@@ -156,21 +139,50 @@ class RefrigerantTables:
 
     def isentropic_rise(self, suction_kpa: float, discharge_kpa: float) -> float:
         """Isentropic enthalpy rise [J/kg] from saturated vapour at ``suction_kpa`` (bilinear)."""
-        if discharge_kpa <= suction_kpa:
-            return 0.0
-        rows = self._ise_rows
-        # Clamped to the grid (conditional expressions: min/max calls dominate otherwise).
-        xi = (suction_kpa - self._ise_s0) / self._ise_ds
-        xi = 0.0 if xi < 0.0 else self._ise_xi_top if xi > self._ise_xi_top else xi
-        xj = (discharge_kpa - self._ise_d0) / self._ise_dd
-        xj = 0.0 if xj < 0.0 else self._ise_xj_top if xj > self._ise_xj_top else xj
-        i, j = int(xi), int(xj)
-        fi, fj = xi - i, xj - j
-        r0, r1 = rows[i], rows[i + 1]
-        low = r0[j] + fj * (r0[j + 1] - r0[j])
-        high = r1[j] + fj * (r1[j + 1] - r1[j])
-        rise = low + fi * (high - low)
-        return rise if rise > 0.0 else 0.0
+        return isentropic_rise(self.isentropic_rise_table, self.isentropic_grid, suction_kpa, discharge_kpa)
+
+
+@njit(cache=True)
+def saturation_row(rows, p_min_kpa, inv_step_per_kpa, p_kpa):
+    """Saturation fields (order of ``SATURATION_FIELDS``) at ``p_kpa``, linear between the rows
+    of the table ``rows`` (n, 12); clamped to the table's ends."""
+    x = (p_kpa - p_min_kpa) * inv_step_per_kpa
+    last = rows.shape[0] - 2
+    i = int(x)
+    if i < 0:
+        i, x = 0, 0.0
+    elif i > last:
+        i, x = last, float(last + 1)
+    f = x - i
+    g = 1.0 - f
+    a, b = rows[i], rows[i + 1]
+    return (g * a[0] + f * b[0], g * a[1] + f * b[1], g * a[2] + f * b[2], g * a[3] + f * b[3],
+            g * a[4] + f * b[4], g * a[5] + f * b[5], g * a[6] + f * b[6], g * a[7] + f * b[7],
+            g * a[8] + f * b[8], g * a[9] + f * b[9], g * a[10] + f * b[10], g * a[11] + f * b[11])
+
+
+#: Entries of ``RefrigerantTables.isentropic_grid``: first suction pressure and step, first
+#: discharge pressure and step [kPa], and the highest interpolation coordinates (just inside
+#: the last cell).
+ISE_S0, ISE_DS, ISE_D0, ISE_DD, ISE_XI_TOP, ISE_XJ_TOP = range(6)
+
+
+@njit(cache=True)
+def isentropic_rise(table, grid, suction_kpa, discharge_kpa):
+    """Isentropic enthalpy rise [J/kg] from saturated vapour at ``suction_kpa`` to
+    ``discharge_kpa``, bilinear in ``table`` (suction x discharge), clamped to the grid."""
+    if discharge_kpa <= suction_kpa:
+        return 0.0
+    xi = (suction_kpa - grid[ISE_S0]) / grid[ISE_DS]
+    xi = 0.0 if xi < 0.0 else grid[ISE_XI_TOP] if xi > grid[ISE_XI_TOP] else xi
+    xj = (discharge_kpa - grid[ISE_D0]) / grid[ISE_DD]
+    xj = 0.0 if xj < 0.0 else grid[ISE_XJ_TOP] if xj > grid[ISE_XJ_TOP] else xj
+    i, j = int(xi), int(xj)
+    fi, fj = xi - i, xj - j
+    low = table[i, j] + fj * (table[i, j + 1] - table[i, j])
+    high = table[i + 1, j] + fj * (table[i + 1, j + 1] - table[i + 1, j])
+    rise = low + fi * (high - low)
+    return rise if rise > 0.0 else 0.0
 
 
 @lru_cache(maxsize=4)
@@ -195,11 +207,13 @@ WATER_LATENT_HEAT_J_PER_KG = 2.47e6
 WATER_AIR_MOLAR_RATIO = 0.62198
 
 
+@njit(cache=True)
 def air_density_kg_per_m3(temperature_k: float, pressure_kpa: float) -> float:
     """Dry-air density from the ideal-gas law."""
     return pressure_kpa * 1000.0 / (AIR_GAS_CONSTANT_J_PER_KG_K * temperature_k)
 
 
+@njit(cache=True)
 def water_saturation_pressure_kpa(temperature_k: float) -> float:
     """Saturation pressure of water over liquid (Magnus-Tetens, Alduchov & Eskridge 1996)."""
     t_c = temperature_k - KELVIN

@@ -21,8 +21,10 @@ Richer than the controller's prediction model on purpose:
 * actuator realism: fan spin-up lag, AGS rate limit, clutch engagement lag, sensor lag.
 
 Components live in their own modules (front_end, heat_exchangers, compressor, expansion_valve,
-cabin), each returning a NamedTuple of named results; this module holds the state vector,
-composes the components and joins them by the refrigerant mass and energy balances.
+cabin), each a compiled function on its model's ``parameters`` array; :mod:`plant.kernel` composes
+them, joins them by the refrigerant mass and energy balances and runs the sub-step loop. This
+module packs the parameters and tables into arrays once, holds the state vector and turns the
+kernel's status codes into errors.
 
 Integration: explicit Euler with ``simulation.substeps_per_second`` sub-steps per 1-s control
 step; first-order actuators use their exact discrete response. Units: pressure kPa, temperature
@@ -36,27 +38,26 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from plant.cabin import CabinModel, CabinRates
-from plant.compressor import CompressorFlow, CompressorModel, DisplacementController
+import numpy as np
+
+from plant import kernel
+from plant.cabin import CabinModel
+from plant.compressor import CompressorModel, DisplacementController
 from plant.configuration import ConfigError
 from plant.errors import NonPhysicalStateError
-from plant.expansion_valve import ExpansionValveModel, ValveFlow
-from plant.front_end import (FrontEndFlow, FrontEndModel, FrontEndSpeed,
-                             condenser_air_flow_m3_per_s, drag_coefficient_increase)
-from plant.heat_exchangers import (CondenserModel, CondenserState, EvaporatorModel,
-                                   EvaporatorState, stored_energy_j,
-                                   two_phase_pressure_rate_kpa_per_s)
+from plant.expansion_valve import ExpansionValveModel
+from plant.front_end import FrontEndModel, condenser_air_flow_m3_per_s, drag_coefficient_increase
+from plant.heat_exchangers import CondenserModel, EvaporatorModel, stored_energy_j
 from plant.interface import Commands, Measurements
+from plant.kernel import (AGS, CLUTCH, CUTOUT, DISP, FAN, FROST_CUTOUT, I_DISP, M_C, P_C, P_E, T_BULB,
+                          T_CAB, T_INT, T_SENSOR, TW_C, TW_E, W_CAB)
 from plant.parameters import PlantConfig
 from plant.properties import KELVIN, air_density_kg_per_m3, humidity_ratio, refrigerant_tables
-from plant.results import make_result
 
-__all__ = ["KELVIN", "STATE_NAMES", "NonPhysicalStateError", "StepRecord", "VehiclePlant",
+__all__ = ["AGS", "CLUTCH", "CUTOUT", "DISP", "FAN", "FROST_CUTOUT", "I_DISP", "M_C", "P_C", "P_E",
+           "T_BULB", "T_CAB", "T_INT", "T_SENSOR", "TW_C", "TW_E", "W_CAB", "KELVIN", "STATE_NAMES", "NonPhysicalStateError", "StepRecord", "VehiclePlant",
            "condenser_air_flow_m3_per_s", "drag_coefficient_increase"]
 
-# Indices of the state vector.
-(P_C, M_C, TW_C, P_E, TW_E, T_CAB, T_INT, T_BULB, I_DISP, DISP, FAN, AGS, CLUTCH,
- T_SENSOR, W_CAB, CUTOUT, FROST_CUTOUT) = range(17)
 STATE_NAMES = ("condenser_pressure_kpa", "condenser_refrigerant_mass_kg", "condenser_wall_k",
                "evaporator_pressure_kpa", "evaporator_wall_k", "cabin_air_k", "cabin_interior_k",
                "txv_bulb_k", "displacement_integrator", "displacement_fraction",
@@ -85,20 +86,9 @@ class Conditions(NamedTuple):
     compressor_parasitic_w: float
     condenser_air_in_k: float
     condenser_air_density_kg_per_m3: float
-    front_end: FrontEndSpeed
-
-
-class Evaluation(NamedTuple):
-    """Every component's result at one state, and the refrigerant balances that couple them."""
-    front_end: FrontEndFlow
-    condenser: CondenserState
-    evaporator: EvaporatorState
-    compressor: CompressorFlow
-    valve: ValveFlow
-    cabin: CabinRates
-    condenser_pressure_rate_kpa_per_s: float
-    condenser_mass_rate_kg_per_s: float
-    evaporator_pressure_rate_kpa_per_s: float
+    speed_mps: float
+    closed_off_flow_m3_per_s: float  # Q_c with the fan off and the AGS closed
+    drag_power_per_cd_w: float  # 1/2 rho_a A_fr v^3, eq. (9) without Delta C_d
 
 
 class VehiclePlant:
@@ -121,7 +111,7 @@ class VehiclePlant:
         self.evaporator = EvaporatorModel(c.evaporator, c.blower.air_flow_m3_per_s,
                                           c.blower.recirculation_fraction, self.t_amb, self.w_amb,
                                           self.p_atm)
-        self.compressor = CompressorModel(c.compressor, self.tables)
+        self.compressor = CompressorModel(c.compressor)
         self.displacement = DisplacementController(c.displacement_control,
                                                    c.compressor.min_displacement_fraction,
                                                    self.tables)
@@ -140,8 +130,41 @@ class VehiclePlant:
         self.a_bulb = 1.0 - math.exp(-dt / c.expansion_valve.txv_bulb_time_constant_s)
         self.a_sensor = 1.0 - math.exp(-dt / c.sensor.evaporator_air_time_constant_s)
         self.ags_step = c.front_end.ags_rate_per_s * dt
-        self.state: list[float] = []
+        cm, disp = c.compressor, self.displacement
+        tab = self.tables
+        values = {"charge_kg": self.charge, "table_min_kpa": tab.p_min_kpa, "table_max_kpa": tab.p_max_kpa,
+                  "table_inverse_step_per_kpa": tab.inverse_step_per_kpa, "substep_s": dt,
+                  "substeps": self.n_sub, "bulb_response": self.a_bulb, "displacement_response": self.a_disp,
+                  "fan_response": self.a_fan, "clutch_response": self.a_clutch,
+                  "sensor_response": self.a_sensor, "ags_step": self.ags_step,
+                  "cutout_kpa": cm.high_pressure_cutout_kpa, "cutout_reset_kpa": cm.high_pressure_reset_kpa,
+                  "frost_protection": 1.0 if self.frost_protection else 0.0,
+                  "frost_release_k": self.frost_release_k, "frost_engage_k": self.frost_engage_k,
+                  "displacement_proportional_gain": disp.proportional_gain,
+                  "displacement_integral_gain": disp.integral_gain,
+                  "displacement_min_fraction": disp.min_fraction,
+                  "displacement_sensed_state": self.displacement_sensed}
+        # The arrays the compiled kernel reads: plant-level values, each component's
+        # parameters, the refrigerant tables.
+        self._arrays = (np.array([values[k] for k in kernel.PLANT_FIELDS], dtype=float),
+                        self.front_end.parameters, self.condenser.parameters, self.evaporator.parameters,
+                        self.compressor.parameters, self.valve.parameters, self.cabin.parameters,
+                        tab.rows, tab.isentropic_rise_table, tab.isentropic_grid)
+        self._signals = np.zeros(kernel.N_SIGNALS)
+        self._record = np.zeros(len(kernel.RECORD_FIELDS))
+        self._state = np.zeros(kernel.N_STATES)
+        self._conditions_speed = float("nan")   # the speed ``_conditions`` is for
+        self._conditions = np.zeros(len(kernel.CONDITION_FIELDS))
         self.time_s = 0.0
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state vector (:data:`STATE_NAMES`), advanced in place."""
+        return self._state
+
+    @state.setter
+    def state(self, values) -> None:
+        self._state = np.array(values, dtype=float)
 
     # --- powertrain --------------------------------------------------------------------------
 
@@ -158,7 +181,14 @@ class VehiclePlant:
         air_in_k = self.condenser.air_in_k(speed_mps)
         return Conditions(rpm, self.compressor.parasitic_power_w(rpm), air_in_k,
                           self.condenser.air_in_density_kg_per_m3(air_in_k),
-                          self.front_end.at_speed(speed_mps))
+                          *self.front_end.at_speed(speed_mps))
+
+    def _condition_array(self, speed_mps: float) -> np.ndarray:
+        """:meth:`conditions` as the kernel's array; measure and advance of one step share it."""
+        if speed_mps != self._conditions_speed:
+            self._conditions_speed = speed_mps
+            self._conditions = np.array(self.conditions(speed_mps), dtype=float)
+        return self._conditions
 
     # --- initial state -----------------------------------------------------------------------
 
@@ -201,42 +231,24 @@ class VehiclePlant:
 
     # --- physics -----------------------------------------------------------------------------
 
-    def _evaluate(self, s: list[float], at: Conditions) -> Evaluation:
-        """All components at state ``s`` and the refrigerant balances joining them."""
-        tab = self.tables
-        p_c, p_e = s[P_C], s[P_E]
-        if not (tab.p_min_kpa < p_e and p_c < tab.p_max_kpa and p_e < tab.p_max_kpa):
+    def _raise_for(self, status: int, s: np.ndarray) -> None:
+        """The error a kernel status code stands for (nothing for OK)."""
+        if status == kernel.OFF_TABLE:
+            tab = self.tables
             raise NonPhysicalStateError(
-                f"pressure off the property tables: p_c = {p_c:.0f} kPa, p_e = {p_e:.0f} kPa "
+                f"pressure off the property tables: p_c = {s[P_C]:.0f} kPa, p_e = {s[P_E]:.0f} kPa "
                 f"(table {tab.p_min_kpa:.0f}-{tab.p_max_kpa:.0f} kPa)")
-        sat_c = tab.saturation_row(p_c)
-        sat_e = tab.saturation_row(p_e)
-        front = self.front_end.flow(s[FAN], s[AGS], at.front_end)
-        cond = self.condenser.state(sat_c, s[M_C], s[TW_C], at.condenser_air_in_k,
-                                    front.condenser_air_flow_m3_per_s,
-                                    at.condenser_air_density_kg_per_m3)
-        evap = self.evaporator.state(sat_e, self.charge - s[M_C], s[TW_E], s[T_CAB], s[W_CAB])
-        comp = self.compressor.flow(p_c, p_e, sat_e[0], evap.suction_temperature_k,
-                                    evap.suction_density_kg_per_m3, evap.outlet_enthalpy_j_per_kg,
-                                    s[DISP], s[CLUTCH], at.compressor_speed_rpm,
-                                    at.compressor_parasitic_w)
-        valve = self.valve.flow(p_c, p_e, sat_e[0], s[T_BULB], cond.outlet_density_kg_per_m3)
-        cabin = self.cabin.rates(s[T_CAB], s[T_INT], s[W_CAB], evap.air_out_k,
-                                 evap.air_mass_flow_kg_per_s, evap.air_in_humidity_ratio,
-                                 evap.condensed_water_kg_per_kg_air)
-        # Refrigerant mass and energy balances of the two volumes -> pressure rates (eq. 6).
-        mdot_comp, mdot_valve = comp.flow_kg_per_s, valve.flow_kg_per_s
-        h_valve = cond.outlet_enthalpy_j_per_kg
-        du_c = mdot_comp * comp.discharge_enthalpy_j_per_kg - mdot_valve * h_valve \
-            - cond.refrigerant_to_wall_w
-        dm_c = mdot_comp - mdot_valve
-        du_e = mdot_valve * h_valve + evap.wall_to_refrigerant_w \
-            - mdot_comp * evap.outlet_enthalpy_j_per_kg
-        dp_c = two_phase_pressure_rate_kpa_per_s(du_c, dm_c, cond.void_fraction, sat_c,
-                                                 self.condenser.volume_m3)
-        dp_e = two_phase_pressure_rate_kpa_per_s(du_e, -dm_c, evap.void_fraction, sat_e,
-                                                 self.evaporator.volume_m3)
-        return make_result(Evaluation, (front, cond, evap, comp, valve, cabin, dp_c, dm_c, dp_e))
+        if status in (kernel.CONDENSER_NOT_TWO_PHASE, kernel.EVAPORATOR_NOT_TWO_PHASE):
+            name = "condenser" if status == kernel.CONDENSER_NOT_TWO_PHASE else "evaporator"
+            gamma = self._signals[kernel.SG_STATUS_VALUE]
+            raise NonPhysicalStateError(f"{name} left the two-phase region: void fraction {gamma:.3f}")
+
+    def signals(self, speed_mps: float) -> dict[str, float]:
+        """Every component's signal at the present state (:data:`plant.kernel.SIGNAL_FIELDS`)."""
+        out = self._signals
+        status = kernel.evaluate(self._state, *self._arrays, self._condition_array(speed_mps), out)
+        self._raise_for(status, self._state)
+        return dict(zip(kernel.SIGNAL_FIELDS[:-1], out[:-1].tolist()))
 
     def stored_energy_j(self) -> float:
         """Internal energy of refrigerant (both volumes) and of the two walls [J]."""
@@ -251,106 +263,50 @@ class VehiclePlant:
 
     def measure(self, speed_mps: float) -> Measurements:
         """Measurements y, x, theta at the present state for vehicle speed ``speed_mps``."""
-        s = self.state
-        at = self.conditions(speed_mps)
-        e = self._evaluate(s, at)
+        s = self._state
+        at = self._condition_array(speed_mps)
+        e = self._signals
+        self._raise_for(kernel.evaluate(s, *self._arrays, at, e), s)
         return Measurements(
-            time_s=self.time_s, evaporator_air_out_k=s[T_SENSOR],
-            total_power_w=e.compressor.shaft_power_w + e.front_end.fan_power_w
-            + e.front_end.drag_power_w,
-            condenser_pressure_kpa=s[P_C], evaporator_pressure_kpa=s[P_E],
-            refrigerant_flow_kg_per_s=e.compressor.flow_if_engaged_kg_per_s,
+            time_s=self.time_s, evaporator_air_out_k=float(s[T_SENSOR]),
+            total_power_w=float(e[kernel.SG_COMPRESSOR_POWER] + e[kernel.SG_FAN_POWER]
+                                + e[kernel.SG_DRAG_POWER]),
+            condenser_pressure_kpa=float(s[P_C]), evaporator_pressure_kpa=float(s[P_E]),
+            refrigerant_flow_kg_per_s=float(e[kernel.SG_FLOW_IF_ENGAGED]),
             evaporator_air_flow_m3_per_s=self.config.blower.air_flow_m3_per_s,
-            condenser_air_in_k=at.condenser_air_in_k, evaporator_air_in_k=e.evaporator.air_in_k,
-            condenser_inlet_enthalpy_j_per_kg=e.compressor.discharge_enthalpy_j_per_kg,
+            condenser_air_in_k=float(at[kernel.CN_AIR_IN]), evaporator_air_in_k=float(e[kernel.SG_EVAP_AIR_IN]),
+            condenser_inlet_enthalpy_j_per_kg=float(e[kernel.SG_DISCHARGE_H]),
             vehicle_speed_mps=speed_mps,
-            compressor_inlet_enthalpy_j_per_kg=e.evaporator.outlet_enthalpy_j_per_kg)
+            compressor_inlet_enthalpy_j_per_kg=float(e[kernel.SG_EVAP_H_OUT]))
 
     def diagnostics(self, speed_mps: float) -> dict[str, float]:
         """Internal signals at the present state (for trajectories and tests, not controllers)."""
-        at = self.conditions(speed_mps)
-        e = self._evaluate(self.state, at)
-        cond, evap = e.condenser, e.evaporator
-        return {"evaporator_air_out_k": evap.air_out_k,
-                "suction_temperature_k": evap.suction_temperature_k,
-                "superheat_k": evap.suction_temperature_k - self.tables.saturation_row(self.state[P_E])[0],
-                "subcooling_k": cond.subcooling_k,
-                "condenser_void_fraction": cond.void_fraction,
-                "evaporator_void_fraction": evap.void_fraction,
-                "condenser_air_flow_m3_per_s": e.front_end.condenser_air_flow_m3_per_s,
-                "compressor_speed_rpm": at.compressor_speed_rpm,
-                "condenser_heat_w": cond.air_heat_w, "evaporator_heat_w": evap.air_heat_w,
-                "compressor_power_w": e.compressor.shaft_power_w,
-                "fan_power_w": e.front_end.fan_power_w, "drag_power_w": e.front_end.drag_power_w,
-                "refrigerant_flow_kg_per_s": e.compressor.flow_kg_per_s,
-                "valve_flow_kg_per_s": e.valve.flow_kg_per_s}
+        e = self.signals(speed_mps)
+        return {"evaporator_air_out_k": e["evaporator_air_out_k"],
+                "suction_temperature_k": e["suction_temperature_k"],
+                "superheat_k": e["suction_temperature_k"] - e["evaporator_saturation_k"],
+                "subcooling_k": e["subcooling_k"],
+                "condenser_void_fraction": e["condenser_void_fraction"],
+                "evaporator_void_fraction": e["evaporator_void_fraction"],
+                "condenser_air_flow_m3_per_s": e["condenser_air_flow_m3_per_s"],
+                "compressor_speed_rpm": self.conditions(speed_mps).compressor_speed_rpm,
+                "condenser_heat_w": e["condenser_heat_w"], "evaporator_heat_w": e["evaporator_heat_w"],
+                "compressor_power_w": e["compressor_power_w"],
+                "fan_power_w": e["fan_power_w"], "drag_power_w": e["drag_power_w"],
+                "refrigerant_flow_kg_per_s": e["refrigerant_flow_kg_per_s"],
+                "valve_flow_kg_per_s": e["valve_flow_kg_per_s"]}
 
     def advance(self, commands: Commands, speed_mps: float) -> StepRecord:
         """Integrate one 1-s control step holding ``commands`` and ``speed_mps``."""
-        cm = self.config.compressor
-        cutout_kpa, reset_kpa = cm.high_pressure_cutout_kpa, cm.high_pressure_reset_kpa
-        s = self.state
-        dt, n = self.dt, self.n_sub
-        at = self.conditions(speed_mps)
+        s = self._state
         clutch_cmd = 1.0 if commands.clutch_command else 0.0
         fan_cmd = min(max(commands.fan_speed_command, 0.0), 1.0)
         ags_cmd = min(max(commands.ags_command, 0.0), 1.0)
-        displacement = self.displacement.command
         setpoint = self.displacement.setpoint(commands.displacement_setpoint_offset_k)
-        sensed = self.displacement_sensed
-        frost_protection = self.frost_protection
-        evaluate = self._evaluate
-        a_bulb, a_disp, a_fan, a_clutch, a_sensor = (self.a_bulb, self.a_disp, self.a_fan,
-                                                     self.a_clutch, self.a_sensor)
-        ags_step = self.ags_step
-        e_comp = e_fan = e_drag = e_cond = e_evap = e_fluid = m_comp = m_valve = 0.0
-        t_out_e = s[T_SENSOR]
-        for _ in range(n):
-            e = evaluate(s, at)
-            front, cond, evap, comp, cabin = e.front_end, e.condenser, e.evaporator, e.compressor, e.cabin
-            t_out_e = evap.air_out_k
-            # Built-in displacement PI with conditional-integration anti-windup.
-            disp = displacement(s[sensed], setpoint, s[I_DISP])
-            s[I_DISP] += disp.integrator_rate_per_s * dt
-            s[P_C] += e.condenser_pressure_rate_kpa_per_s * dt
-            s[M_C] += e.condenser_mass_rate_kg_per_s * dt
-            s[TW_C] += cond.wall_rate_k_per_s * dt
-            s[P_E] += e.evaporator_pressure_rate_kpa_per_s * dt
-            s[TW_E] += evap.wall_rate_k_per_s * dt
-            s[T_CAB] += cabin.air_k_per_s * dt
-            s[T_INT] += cabin.interior_k_per_s * dt
-            s[W_CAB] += cabin.humidity_ratio_per_s * dt
-            s[T_BULB] += (evap.suction_temperature_k - s[T_BULB]) * a_bulb
-            s[DISP] += (disp.fraction - s[DISP]) * a_disp
-            s[FAN] += (fan_cmd - s[FAN]) * a_fan
-            step = ags_cmd - s[AGS]
-            s[AGS] += max(-ags_step, min(ags_step, step))
-            # High-pressure safety switch: opens the clutch whatever the controller says.
-            if s[P_C] > cutout_kpa:
-                s[CUTOUT] = 1.0
-            elif s[CUTOUT] and s[P_C] < reset_kpa:
-                s[CUTOUT] = 0.0
-            # Frost switch on the evaporator fin temperature: a latch with hysteresis.
-            if frost_protection:
-                if s[TW_E] < self.frost_release_k:
-                    s[FROST_CUTOUT] = 1.0
-                elif s[FROST_CUTOUT] and s[TW_E] > self.frost_engage_k:
-                    s[FROST_CUTOUT] = 0.0
-            s[CLUTCH] += (clutch_cmd * (1.0 - s[CUTOUT]) * (1.0 - s[FROST_CUTOUT]) - s[CLUTCH]) \
-                * a_clutch
-            s[T_SENSOR] += (t_out_e - s[T_SENSOR]) * a_sensor
-            e_comp += comp.shaft_power_w
-            e_fan += front.fan_power_w
-            e_drag += front.drag_power_w
-            e_cond += cond.air_heat_w
-            e_evap += evap.air_heat_w
-            e_fluid += comp.fluid_power_w
-            m_comp += comp.flow_kg_per_s
-            m_valve += e.valve.flow_kg_per_s
-        if not all(math.isfinite(x) for x in s):
+        status = kernel.advance(s, *self._arrays, self._condition_array(speed_mps), clutch_cmd,
+                                fan_cmd, ags_cmd, float(setpoint), self._signals, self._record)
+        if status == kernel.NON_FINITE:
             raise NonPhysicalStateError(f"non-finite plant state at t = {self.time_s + 1:.0f} s")
+        self._raise_for(status, s)
         self.time_s += 1.0
-        inv = 1.0 / n
-        applied = clutch_cmd * (1.0 - s[CUTOUT]) * (1.0 - s[FROST_CUTOUT])
-        return StepRecord(e_comp * inv, e_fan * inv, e_drag * inv, e_cond * inv, e_evap * inv,
-                          e_fluid * inv, m_comp * inv, m_valve * inv, t_out_e, applied)
+        return StepRecord(*self._record.tolist())

@@ -71,7 +71,7 @@ def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
     speeds = cycle.per_second(n)
     plant.reset()
     controller.reset()
-    cols = {name: np.empty(n) for name in SIGNALS}
+    rows = []
     status_col = []
     e_start = plant.stored_energy_j()
     started = time.perf_counter()
@@ -92,10 +92,11 @@ def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
                m.condenser_air_in_k - KELVIN, float(st.qp_failed), st.slack_kpa,
                st.controller_time_s, st.relaxed_clutch, rec.clutch_applied, s[CUTOUT],
                s[FROST_CUTOUT], u.displacement_setpoint_offset_k)
-        for name, value in zip(SIGNALS, row):
-            cols[name][k] = value
+        rows.append(row)
         status_col.append(st.solver_status)
     wall = time.perf_counter() - started
+    table = np.array(rows, dtype=float).reshape(n, len(SIGNALS))
+    cols = {name: table[:, i].copy() for i, name in enumerate(SIGNALS)}
     cols["solver_status"] = np.array(status_col, dtype=object)
     return Trajectory(signals=cols, reference_c=plant.t_ref - KELVIN, run_length_s=float(n),
                       wall_time_s=wall, stored_energy_start_j=e_start,

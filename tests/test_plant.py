@@ -10,7 +10,7 @@ from plant.configuration import ConfigError, from_mapping
 from plant.drive_cycle import DriveCycle, sc03
 from plant.interface import Commands
 from plant.parameters import PlantConfig
-from plant.vehicle import (DISP, FROST_CUTOUT, KELVIN, P_E, STATE_NAMES, TW_E, VehiclePlant,
+from plant.vehicle import (AGS, DISP, FAN, FROST_CUTOUT, KELVIN, P_E, STATE_NAMES, TW_E, VehiclePlant,
                            condenser_air_flow_m3_per_s)
 from study.analysis import HoldCommands as Hold
 from study.simulation import closed_loop, metrics
@@ -221,20 +221,25 @@ def test_commands_keep_their_positional_fields_and_default_to_no_shift():
     assert u.displacement_setpoint_offset_k == 0.0
 
 
-def test_every_component_result_carries_all_its_fields():
-    # The sub-step loop builds results with tuple.__new__ (plant.results), which skips the
-    # field-count check of the NamedTuple constructor: check it here for every result.
+def test_compiled_evaluation_names_every_signal_and_joins_the_components():
+    """plant.kernel.evaluate writes every signal it names, and its balances are the components':
+    the condenser's mass rate is compressor flow minus valve flow, the fan power is the front
+    end's at the present fan speed and AGS opening."""
+    from plant.front_end import front_end_flow
+    from plant.kernel import SIGNAL_FIELDS
     plant = VehiclePlant(from_mapping(PlantConfig, MECHANICAL))
     plant.reset()
     for _ in range(30):
         plant.advance(Commands(1, 0.5, 1.0), 10.0)
-    evaluation = plant._evaluate(plant.state, plant.conditions(10.0))
-    results = [evaluation, *(r for r in evaluation if isinstance(r, tuple)),
-               plant.displacement.command(300.0, 290.0, 0.1)]
-    assert len(results) == 8
-    for result in results:
-        assert len(result) == len(type(result)._fields), type(result).__name__
-        assert all(math.isfinite(x) for x in result if not isinstance(x, tuple)), type(result).__name__
+    signals = plant.signals(10.0)
+    assert set(signals) == set(SIGNAL_FIELDS) - {"status_value"}
+    assert all(math.isfinite(v) for v in signals.values())
+    assert signals["condenser_mass_rate_kg_per_s"] == pytest.approx(
+        signals["refrigerant_flow_kg_per_s"] - signals["valve_flow_kg_per_s"], rel=1e-12)
+    at = plant.conditions(10.0)
+    q_c, fan_w, drag_w = front_end_flow(plant.front_end.parameters, plant.state[FAN], plant.state[AGS],
+                                        10.0, at.closed_off_flow_m3_per_s, at.drag_power_per_cd_w)
+    assert (signals["condenser_air_flow_m3_per_s"], signals["fan_power_w"], signals["drag_power_w"]) == (q_c, fan_w, drag_w)
 
 
 def test_frost_releases_are_counted_apart_from_high_pressure_cutouts():

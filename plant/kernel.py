@@ -1,0 +1,203 @@
+"""The plant's compiled core: every component at one state, and the sub-step loop of a control step.
+
+:func:`evaluate` composes the components' compiled physics (front end, condenser, evaporator,
+compressor, expansion valve, cabin) at a state and joins them by the refrigerant mass and energy
+balances; :func:`advance` integrates one 1-s control step of explicit-Euler sub-steps with the
+displacement PI, the actuator lags and the safety latches. :class:`plant.vehicle.VehiclePlant`
+packs the parameters once into arrays (each component's ``parameters``, the refrigerant tables,
+and :data:`PLANT_FIELDS` here) and calls these with the state vector in place.
+
+numba compiles them with its on-disk cache (``cache=True``), so a machine compiles once (a few
+seconds, stated by ``acstudy bench``); the arithmetic is the same expression by expression as the
+interpreted plant it replaced, and the closed-loop results agree with it to rounding.
+
+A non-physical state is reported by a status code (:data:`OK`, :data:`OFF_TABLE`,
+:data:`CONDENSER_NOT_TWO_PHASE`, :data:`EVAPORATOR_NOT_TWO_PHASE`, :data:`NON_FINITE` after a step),
+which the plant turns into
+:class:`plant.errors.NonPhysicalStateError` with the offending values.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from plant.cabin import cabin_rates
+from plant.compressor import compressor_flow, displacement_command
+from plant.expansion_valve import valve_flow
+from plant.front_end import front_end_flow
+from plant.heat_exchangers import (CD_VOLUME_M3, EV_VOLUME_M3, condenser_state, evaporator_state,
+                                   two_phase_pressure_rate_kpa_per_s)
+from plant.properties import saturation_row
+
+# Indices of the state vector.
+(P_C, M_C, TW_C, P_E, TW_E, T_CAB, T_INT, T_BULB, I_DISP, DISP, FAN, AGS, CLUTCH,
+ T_SENSOR, W_CAB, CUTOUT, FROST_CUTOUT) = range(17)
+N_STATES = 17
+
+#: Entries of the plant-level parameter array (:meth:`plant.vehicle.VehiclePlant` builds it).
+PLANT_FIELDS = ("charge_kg", "table_min_kpa", "table_max_kpa", "table_inverse_step_per_kpa",
+                "substep_s", "substeps", "bulb_response", "displacement_response", "fan_response",
+                "clutch_response", "sensor_response", "ags_step", "cutout_kpa", "cutout_reset_kpa",
+                "frost_protection", "frost_release_k", "frost_engage_k", "displacement_proportional_gain",
+                "displacement_integral_gain", "displacement_min_fraction", "displacement_sensed_state")
+(PL_CHARGE, PL_TABLE_MIN, PL_TABLE_MAX, PL_TABLE_INV_STEP, PL_SUBSTEP_S, PL_SUBSTEPS,
+ PL_BULB_RESPONSE, PL_DISP_RESPONSE, PL_FAN_RESPONSE, PL_CLUTCH_RESPONSE, PL_SENSOR_RESPONSE,
+ PL_AGS_STEP, PL_CUTOUT_KPA, PL_RESET_KPA, PL_FROST_PROTECTION, PL_FROST_RELEASE_K,
+ PL_FROST_ENGAGE_K, PL_DISP_KP, PL_DISP_KI, PL_DISP_MIN, PL_DISP_SENSED) = range(len(PLANT_FIELDS))
+
+#: Entries of the per-control-step conditions array (what one vehicle speed fixes).
+CONDITION_FIELDS = ("compressor_speed_rpm", "compressor_parasitic_w", "condenser_air_in_k",
+                    "condenser_air_density_kg_per_m3", "speed_mps", "closed_off_flow_m3_per_s",
+                    "drag_power_per_cd_w")
+(CN_RPM, CN_PARASITIC, CN_AIR_IN, CN_AIR_DENSITY, CN_SPEED, CN_CLOSED_OFF, CN_DRAG_PER_CD) = range(7)
+
+#: Signals :func:`evaluate` writes, in order.
+SIGNAL_FIELDS = ("condenser_air_flow_m3_per_s", "fan_power_w", "drag_power_w",
+                 "condenser_void_fraction", "condenser_outlet_enthalpy_j_per_kg", "subcooling_k",
+                 "condenser_heat_w", "condenser_wall_rate_k_per_s",
+                 "evaporator_void_fraction", "superheat_k", "suction_temperature_k",
+                 "evaporator_outlet_enthalpy_j_per_kg", "evaporator_air_in_k", "evaporator_air_out_k",
+                 "evaporator_heat_w", "evaporator_wall_rate_k_per_s",
+                 "flow_if_engaged_kg_per_s", "refrigerant_flow_kg_per_s", "discharge_enthalpy_j_per_kg",
+                 "fluid_power_w", "compressor_power_w", "valve_flow_kg_per_s",
+                 "cabin_air_rate_k_per_s", "cabin_interior_rate_k_per_s", "cabin_humidity_rate_per_s",
+                 "condenser_pressure_rate_kpa_per_s", "condenser_mass_rate_kg_per_s",
+                 "evaporator_pressure_rate_kpa_per_s", "evaporator_saturation_k", "status_value")
+(SG_Q_C, SG_FAN_POWER, SG_DRAG_POWER, SG_COND_VOID, SG_COND_H_OUT, SG_SUBCOOLING, SG_COND_HEAT,
+ SG_COND_WALL_RATE, SG_EVAP_VOID, SG_SUPERHEAT, SG_SUCTION_T, SG_EVAP_H_OUT, SG_EVAP_AIR_IN,
+ SG_EVAP_AIR_OUT, SG_EVAP_HEAT, SG_EVAP_WALL_RATE, SG_FLOW_IF_ENGAGED, SG_FLOW, SG_DISCHARGE_H,
+ SG_FLUID_POWER, SG_COMPRESSOR_POWER, SG_VALVE_FLOW, SG_CABIN_AIR_RATE, SG_CABIN_INTERIOR_RATE,
+ SG_CABIN_HUMIDITY_RATE, SG_DP_C, SG_DM_C, SG_DP_E, SG_EVAP_SATURATION_K, SG_STATUS_VALUE) = range(len(SIGNAL_FIELDS))
+N_SIGNALS = len(SIGNAL_FIELDS)
+
+#: Fields of the per-control-step record :func:`advance` writes: powers and heats are step
+#: means, the outlet air and the applied clutch at step end (as :class:`plant.vehicle.StepRecord`).
+RECORD_FIELDS = ("compressor_power_w", "fan_power_w", "drag_power_w", "condenser_heat_w",
+                 "evaporator_heat_w", "refrigerant_work_w", "compressor_flow_kg_per_s",
+                 "valve_flow_kg_per_s", "evaporator_air_out_k", "clutch_applied")
+
+#: Status codes of :func:`evaluate` and :func:`advance`.
+OK, OFF_TABLE, CONDENSER_NOT_TWO_PHASE, EVAPORATOR_NOT_TWO_PHASE, NON_FINITE = range(5)
+
+
+@njit(cache=True)
+def evaluate(s, plant_p, front_p, cond_p, evap_p, comp_p, valve_p, cabin_p, rows, rise_table,
+             rise_grid, at, out):
+    """All components at state ``s`` and the refrigerant balances joining them, into ``out``
+    (:data:`SIGNAL_FIELDS`); returns a status code (the void fraction that left (0, 1) in
+    ``out[SG_STATUS_VALUE]``)."""
+    p_c, p_e = s[P_C], s[P_E]
+    if not (plant_p[PL_TABLE_MIN] < p_e and p_c < plant_p[PL_TABLE_MAX] and p_e < plant_p[PL_TABLE_MAX]):
+        return OFF_TABLE
+    sat_c = saturation_row(rows, plant_p[PL_TABLE_MIN], plant_p[PL_TABLE_INV_STEP], p_c)
+    sat_e = saturation_row(rows, plant_p[PL_TABLE_MIN], plant_p[PL_TABLE_INV_STEP], p_e)
+    q_c, w_fan, w_drag = front_end_flow(front_p, s[FAN], s[AGS], at[CN_SPEED], at[CN_CLOSED_OFF],
+                                        at[CN_DRAG_PER_CD])
+    cond = condenser_state(cond_p, sat_c, s[M_C], s[TW_C], at[CN_AIR_IN], q_c, at[CN_AIR_DENSITY])
+    if not 0.0 < cond[0] < 1.0:
+        out[SG_STATUS_VALUE] = cond[0]
+        return CONDENSER_NOT_TWO_PHASE
+    evap = evaporator_state(evap_p, sat_e, plant_p[PL_CHARGE] - s[M_C], s[TW_E], s[T_CAB], s[W_CAB])
+    if not 0.0 < evap[0] < 1.0:
+        out[SG_STATUS_VALUE] = evap[0]
+        return EVAPORATOR_NOT_TWO_PHASE
+    # evap: void, superheat, suction T, h_out, suction density, wall->ref, air heat, air in,
+    # air out, air mass flow, air-in humidity, condensed water, wall rate
+    comp = compressor_flow(comp_p, rise_table, rise_grid, p_c, p_e, sat_e[0], evap[2], evap[4], evap[3],
+                           s[DISP], s[CLUTCH], at[CN_RPM], at[CN_PARASITIC])
+    # cond: void, h_out, rho_out, subcooling, ref->wall, air heat, wall rate
+    valve = valve_flow(valve_p, p_c, p_e, sat_e[0], s[T_BULB], cond[2])
+    cabin = cabin_rates(cabin_p, s[T_CAB], s[T_INT], s[W_CAB], evap[8], evap[9], evap[10], evap[11])
+    # Refrigerant mass and energy balances of the two volumes -> pressure rates (eq. 6).
+    mdot_comp, mdot_valve = comp[1], valve[1]
+    h_valve = cond[1]
+    du_c = mdot_comp * comp[2] - mdot_valve * h_valve - cond[4]
+    dm_c = mdot_comp - mdot_valve
+    du_e = mdot_valve * h_valve + evap[5] - mdot_comp * evap[3]
+    out[SG_Q_C], out[SG_FAN_POWER], out[SG_DRAG_POWER] = q_c, w_fan, w_drag
+    out[SG_COND_VOID], out[SG_COND_H_OUT], out[SG_SUBCOOLING] = cond[0], cond[1], cond[3]
+    out[SG_COND_HEAT], out[SG_COND_WALL_RATE] = cond[5], cond[6]
+    out[SG_EVAP_VOID], out[SG_SUPERHEAT], out[SG_SUCTION_T] = evap[0], evap[1], evap[2]
+    out[SG_EVAP_H_OUT], out[SG_EVAP_AIR_IN], out[SG_EVAP_AIR_OUT] = evap[3], evap[7], evap[8]
+    out[SG_EVAP_HEAT], out[SG_EVAP_WALL_RATE] = evap[6], evap[12]
+    out[SG_FLOW_IF_ENGAGED], out[SG_FLOW], out[SG_DISCHARGE_H] = comp[0], comp[1], comp[2]
+    out[SG_FLUID_POWER], out[SG_COMPRESSOR_POWER], out[SG_VALVE_FLOW] = comp[3], comp[4], valve[1]
+    out[SG_CABIN_AIR_RATE], out[SG_CABIN_INTERIOR_RATE], out[SG_CABIN_HUMIDITY_RATE] = cabin
+    out[SG_DP_C] = two_phase_pressure_rate_kpa_per_s(du_c, dm_c, cond[0], sat_c, cond_p[CD_VOLUME_M3])
+    out[SG_DM_C] = dm_c
+    out[SG_DP_E] = two_phase_pressure_rate_kpa_per_s(du_e, -dm_c, evap[0], sat_e, evap_p[EV_VOLUME_M3])
+    out[SG_EVAP_SATURATION_K] = sat_e[0]
+    return OK
+
+
+@njit(cache=True)
+def advance(s, plant_p, front_p, cond_p, evap_p, comp_p, valve_p, cabin_p, rows, rise_table, rise_grid,
+            at, clutch_cmd, fan_cmd, ags_cmd, setpoint, signals, record):
+    """Integrate one control step in place on ``s`` holding the commands (clutch 0/1, fan and
+    AGS clamped to [0, 1], the displacement set-point) and the conditions ``at``; writes
+    :data:`RECORD_FIELDS` into ``record`` and returns a status code (``signals`` holds the
+    failing evaluation's values)."""
+    dt = plant_p[PL_SUBSTEP_S]
+    n = int(plant_p[PL_SUBSTEPS])
+    a_bulb, a_disp, a_fan = plant_p[PL_BULB_RESPONSE], plant_p[PL_DISP_RESPONSE], plant_p[PL_FAN_RESPONSE]
+    a_clutch, a_sensor, ags_step = plant_p[PL_CLUTCH_RESPONSE], plant_p[PL_SENSOR_RESPONSE], plant_p[PL_AGS_STEP]
+    cutout_kpa, reset_kpa = plant_p[PL_CUTOUT_KPA], plant_p[PL_RESET_KPA]
+    frost_protection = plant_p[PL_FROST_PROTECTION] != 0.0
+    sensed = int(plant_p[PL_DISP_SENSED])
+    e_comp = e_fan = e_drag = e_cond = e_evap = e_fluid = m_comp = m_valve = 0.0
+    t_out_e = s[T_SENSOR]
+    for _ in range(n):
+        status = evaluate(s, plant_p, front_p, cond_p, evap_p, comp_p, valve_p, cabin_p, rows,
+                          rise_table, rise_grid, at, signals)
+        if status != OK:
+            return status
+        t_out_e = signals[SG_EVAP_AIR_OUT]
+        # Built-in displacement PI with conditional-integration anti-windup.
+        fraction, integrator_rate = displacement_command(plant_p[PL_DISP_KP], plant_p[PL_DISP_KI],
+                                                         plant_p[PL_DISP_MIN], s[sensed], setpoint, s[I_DISP])
+        s[I_DISP] += integrator_rate * dt
+        s[P_C] += signals[SG_DP_C] * dt
+        s[M_C] += signals[SG_DM_C] * dt
+        s[TW_C] += signals[SG_COND_WALL_RATE] * dt
+        s[P_E] += signals[SG_DP_E] * dt
+        s[TW_E] += signals[SG_EVAP_WALL_RATE] * dt
+        s[T_CAB] += signals[SG_CABIN_AIR_RATE] * dt
+        s[T_INT] += signals[SG_CABIN_INTERIOR_RATE] * dt
+        s[W_CAB] += signals[SG_CABIN_HUMIDITY_RATE] * dt
+        s[T_BULB] += (signals[SG_SUCTION_T] - s[T_BULB]) * a_bulb
+        s[DISP] += (fraction - s[DISP]) * a_disp
+        s[FAN] += (fan_cmd - s[FAN]) * a_fan
+        step = ags_cmd - s[AGS]
+        s[AGS] += max(-ags_step, min(ags_step, step))
+        # High-pressure safety switch: opens the clutch whatever the controller says.
+        if s[P_C] > cutout_kpa:
+            s[CUTOUT] = 1.0
+        elif s[CUTOUT] != 0.0 and s[P_C] < reset_kpa:
+            s[CUTOUT] = 0.0
+        # Frost switch on the evaporator fin temperature: a latch with hysteresis.
+        if frost_protection:
+            if s[TW_E] < plant_p[PL_FROST_RELEASE_K]:
+                s[FROST_CUTOUT] = 1.0
+            elif s[FROST_CUTOUT] != 0.0 and s[TW_E] > plant_p[PL_FROST_ENGAGE_K]:
+                s[FROST_CUTOUT] = 0.0
+        s[CLUTCH] += (clutch_cmd * (1.0 - s[CUTOUT]) * (1.0 - s[FROST_CUTOUT]) - s[CLUTCH]) * a_clutch
+        s[T_SENSOR] += (t_out_e - s[T_SENSOR]) * a_sensor
+        e_comp += signals[SG_COMPRESSOR_POWER]
+        e_fan += signals[SG_FAN_POWER]
+        e_drag += signals[SG_DRAG_POWER]
+        e_cond += signals[SG_COND_HEAT]
+        e_evap += signals[SG_EVAP_HEAT]
+        e_fluid += signals[SG_FLUID_POWER]
+        m_comp += signals[SG_FLOW]
+        m_valve += signals[SG_VALVE_FLOW]
+    inv = 1.0 / n
+    record[0], record[1], record[2] = e_comp * inv, e_fan * inv, e_drag * inv
+    record[3], record[4], record[5] = e_cond * inv, e_evap * inv, e_fluid * inv
+    record[6], record[7], record[8] = m_comp * inv, m_valve * inv, t_out_e
+    record[9] = clutch_cmd * (1.0 - s[CUTOUT]) * (1.0 - s[FROST_CUTOUT])
+    for i in range(s.shape[0]):
+        if not math.isfinite(s[i]):
+            return NON_FINITE
+    return OK
