@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from numba import njit
 
 from plant.property_cache import cached_arrays
 
@@ -32,11 +33,7 @@ class LogPressureCubic:
         return cls(tuple(float(v) for v in c))
 
     def value_and_slope(self, p_kpa: float) -> tuple[float, float]:
-        c0, c1, c2, c3 = self.coefficients
-        z = math.log(p_kpa)
-        value = c0 + z * (c1 + z * (c2 + z * c3))
-        slope = (c1 + z * (2.0 * c2 + 3.0 * z * c3)) / p_kpa
-        return value, slope
+        return log_cubic(np.array(self.coefficients), p_kpa)
 
 
 @dataclass(frozen=True)
@@ -49,9 +46,7 @@ class LogLogCubic:
         return cls(LogPressureCubic.fit(p_kpa, np.log(y)))
 
     def value_and_slope(self, p_kpa: float) -> tuple[float, float]:
-        log_y, dlog_dp = self.log_fit.value_and_slope(p_kpa)
-        y = math.exp(log_y)
-        return y, y * dlog_dp
+        return log_log_cubic(np.array(self.log_fit.coefficients), p_kpa)
 
 
 @dataclass(frozen=True)
@@ -63,15 +58,37 @@ class IsentropicRiseFit:
     coefficients: tuple[float, float, float, float]
 
     def value_and_gradient(self, p_c: float, p_e: float) -> tuple[float, float, float]:
-        a1, a2, a3, a4 = self.coefficients
-        if p_c <= p_e:
-            return 0.0, 0.0, 0.0
-        L = math.log(p_c / p_e)
-        pe = p_e / 1000.0
-        value = L * (a1 + a2 * L + a3 * pe + a4 * L * pe)
-        d_dL = a1 + 2.0 * a2 * L + a3 * pe + 2.0 * a4 * L * pe
-        d_dpe_direct = L * (a3 + a4 * L) / 1000.0
-        return value, d_dL / p_c, -d_dL / p_e + d_dpe_direct
+        return isentropic_rise_fit(np.array(self.coefficients), p_c, p_e)
+
+
+@njit(cache=True)
+def log_cubic(c, p_kpa):
+    """y(p) = sum_k c_k (ln p)^k and dy/dp (:class:`LogPressureCubic`; compiled, for the models)."""
+    z = math.log(p_kpa)
+    value = c[0] + z * (c[1] + z * (c[2] + z * c[3]))
+    slope = (c[1] + z * (2.0 * c[2] + 3.0 * z * c[3])) / p_kpa
+    return value, slope
+
+
+@njit(cache=True)
+def log_log_cubic(c, p_kpa):
+    """y(p) = exp(sum_k c_k (ln p)^k) and dy/dp (:class:`LogLogCubic`)."""
+    log_y, dlog_dp = log_cubic(c, p_kpa)
+    y = math.exp(log_y)
+    return y, y * dlog_dp
+
+
+@njit(cache=True)
+def isentropic_rise_fit(a, p_c, p_e):
+    """dh_s and its partials d/dp_c, d/dp_e (:class:`IsentropicRiseFit`)."""
+    if p_c <= p_e:
+        return 0.0, 0.0, 0.0
+    L = math.log(p_c / p_e)
+    pe = p_e / 1000.0
+    value = L * (a[0] + a[1] * L + a[2] * pe + a[3] * L * pe)
+    d_dL = a[0] + 2.0 * a[1] * L + a[2] * pe + 2.0 * a[3] * L * pe
+    d_dpe_direct = L * (a[2] + a[3] * L) / 1000.0
+    return value, d_dL / p_c, -d_dL / p_e + d_dpe_direct
 
 
 @dataclass(frozen=True)
@@ -84,6 +101,22 @@ class PropertyFits:
     evaporator_capacitance: LogPressureCubic
     evaporator_vapour_density: LogLogCubic  # saturated vapour, kg/m3 (suction density)
     isentropic_rise: IsentropicRiseFit
+
+    def table(self) -> np.ndarray:
+        """The coefficients as rows (order of :data:`FIT_ROWS`), for the compiled models."""
+        return np.array([self.condenser_saturation_k.coefficients, self.condenser_liquid_enthalpy.coefficients,
+                         self.condenser_capacitance.coefficients, self.evaporator_saturation_k.coefficients,
+                         self.evaporator_capacitance.coefficients, self.evaporator_vapour_density.log_fit.coefficients,
+                         self.isentropic_rise.coefficients], dtype=float)
+
+
+#: Rows of :meth:`PropertyFits.table` (the vapour density row is its log fit's).
+FIT_ROWS = ("condenser_saturation_k", "condenser_liquid_enthalpy", "condenser_capacitance",
+            "evaporator_saturation_k", "evaporator_capacitance", "evaporator_vapour_density",
+            "isentropic_rise")
+(FIT_CONDENSER_SATURATION, FIT_CONDENSER_LIQUID_ENTHALPY, FIT_CONDENSER_CAPACITANCE,
+ FIT_EVAPORATOR_SATURATION, FIT_EVAPORATOR_CAPACITANCE, FIT_EVAPORATOR_VAPOUR_DENSITY,
+ FIT_ISENTROPIC_RISE) = range(len(FIT_ROWS))
 
 
 def saturation_data(fluid: str, p_kpa: np.ndarray) -> dict[str, np.ndarray]:

@@ -88,23 +88,38 @@ def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_ou
     nz = ncol - 1
     na = inputs.shape[0]
     nc = response_index.shape[1]
-    # S_0..S_n and S_k B_d for the commanded inputs.
-    s = np.zeros((n_p + 1, nx, nx))
+    n_in = d.shape[1]
+    # S_k B_d (commanded inputs), C S_k B_d and S_k d for k = 0..n_p, with S_{k+1} = S_k + A_d^k.
+    s = np.zeros((nx, nx))
     power = np.eye(nx)
     nxt = np.empty((nx, nx))
+    sb = np.zeros((n_p + 1, nx, na))
+    csb = np.zeros((n_p + 1, 2, na))
+    sd = np.zeros((n_p + 1, nx))
     for k in range(1, n_p + 1):
-        s[k] = s[k - 1] + power
+        for i in range(nx):
+            for j in range(nx):
+                s[i, j] += power[i, j]
         _matmul(power, a_d, nxt)
         power[:, :] = nxt
-    sb = np.zeros((n_p + 1, nx, na))
-    for k in range(n_p + 1):
         for i in range(nx):
+            acc_d = 0.0
+            for r in range(nx):
+                acc_d += s[i, r] * drift[r]
+            sd[k, i] = acc_d
             for a in range(na):
                 acc = 0.0
                 for r in range(nx):
-                    acc += s[k, i, r] * b_d[r, inputs[a]]
+                    acc += s[i, r] * b_d[r, inputs[a]]
                 sb[k, i, a] = acc
+        for o in range(2):
+            for a in range(na):
+                acc = 0.0
+                for r in range(nx):
+                    acc += c[o, r] * sb[k, r, a]
+                csb[k, o, a] = acc
     x_out[:, :, :] = 0.0
+    y_out[:, :, :] = 0.0
     for i in range(n_p):
         for m in range(nc):
             src = response_index[i, m]
@@ -112,24 +127,18 @@ def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_ou
                 col = m * na + a
                 for r in range(nx):
                     x_out[i, r, col] = sb[src, r, a]
-        for r in range(nx):
-            acc = 0.0
-            for q in range(nx):
-                acc += s[i + 1, r, q] * drift[q]
-            x_out[i, r, nz] = acc
-    n_in = d.shape[1]
-    for i in range(n_p):
-        for o in range(2):
-            for col in range(ncol):
-                acc = 0.0
-                for r in range(nx):
-                    acc += c[o, r] * x_out[i, r, col]
-                if col < nz:
+                for o in range(2):
+                    acc = csb[src, o, a]
                     for k in range(n_in):
                         acc += d[o, k] * moves[i, k, col]
-                else:
-                    acc += g[o]
-                y_out[i, o, col] = acc
+                    y_out[i, o, col] = acc
+        for r in range(nx):
+            x_out[i, r, nz] = sd[i + 1, r]
+        for o in range(2):
+            acc = 0.0
+            for r in range(nx):
+                acc += c[o, r] * sd[i + 1, r]
+            y_out[i, o, nz] = acc + g[o]
 
 
 @njit(cache=True)

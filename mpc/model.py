@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from mpc.fits import PropertyFits, property_fits
 from mpc.parameters import MPCConfig
@@ -37,6 +38,7 @@ Q_C_FAN, Q_C_SPEED, Q_C_SPEED_SQ, Q_C_AGS_FAN, Q_C_AGS_SPEED = 0.07722, 0.01057,
 MIN_AIR_FLOW_M3_PER_S = 1e-6
 
 
+@njit(cache=True)
 def conductance(rho_cp: float, exponent: float, flow: float, ua_ref: float,
                 flow_ref: float) -> tuple[float, float]:
     """G(Q) = rho c_p Q (1 - exp(-NTU)) [W/K] and dG/dQ, NTU = UA(Q) / (rho c_p Q) (eq. 6),
@@ -61,15 +63,16 @@ def model_fits(config: MPCConfig, refrigerant: str, evaporator_wall_j_per_k: flo
         m.evaporator_volume_l * 1e-3, m.evaporator_void_fraction, evaporator_wall_j_per_k)
 
 
-def speed_partials(params, v: float, fan: float, ags: float, dg_c: float, t_c: float,
-                   t_in_c: float, cap_c: float) -> tuple[float, float]:
+@njit(cache=True)
+def speed_partials(air_density_kg_per_m3, momentum_loss_fraction, fan_max_total_pressure_pa, fan_efficiency,
+                   v, fan, ags, dg_c, t_c, t_in_c, cap_c):
     """d(dp_c/dt)/dv [kPa/s per m/s] and dW_total/dv [W per m/s] through eq. (7)'s air flow,
     the fan law and eq. (9)'s drag: what a speed preview changes in the prediction."""
     dq_dv = Q_C_SPEED + 2.0 * Q_C_SPEED_SQ * v + Q_C_AGS_SPEED * ags
     d_pc = -dg_c * dq_dv * (t_c - t_in_c) / cap_c
-    rho_loss = params.air_density_kg_per_m3 * params.momentum_loss_fraction
+    rho_loss = air_density_kg_per_m3 * momentum_loss_fraction
     extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
-    d_power = (dq_dv * params.fan_max_total_pressure_pa * fan * fan / params.fan_efficiency
+    d_power = (dq_dv * fan_max_total_pressure_pa * fan * fan / fan_efficiency
                + 2.0 * rho_loss * v * extra_flow + rho_loss * v * v * Q_C_AGS_SPEED * ags)
     return d_pc, d_power
 
@@ -170,7 +173,9 @@ class PredictionModel:
             [0.0, 0.0, 0.0, 0.0],
             [mdot * dh_s / eta + m.compressor_parasitic_power_w, fan_power_per_fan + drag_k * dq_dfan,
              dq_dags * dp_fan * fan * fan / m.fan_efficiency + drag_k * dq_dags, 0.0]])
-        d_pc, d_power = speed_partials(m, v, fan, ags, dg_c, t_c, t_in_c, cap_c)
+        d_pc, d_power = speed_partials(m.air_density_kg_per_m3, m.momentum_loss_fraction,
+                                       m.fan_max_total_pressure_pa, m.fan_efficiency,
+                                       v, fan, ags, dg_c, t_c, t_in_c, cap_c)
         return Linearization(np.array([f1, f2]), np.array([g1, g2]), A, B, C, D,
                              np.array([d_pc, 0.0]), np.array([0.0, d_power]))
 

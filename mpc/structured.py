@@ -21,14 +21,18 @@ Outputs y = [T_s, W_total] (eq. 29, with eq. 9 power). The unmeasured wall and i
 estimated each step: the integrator by running the same control law on the measured sensor
 temperature (:class:`DisplacementEstimate`), the wall from the measured outlet air by inverting
 the air-side map. Parameters are in ``[model]`` of ``mpc.toml`` (identified by ``acstudy
-identify``).
+identify``). The model's equations are compiled (numba, on-disk cache): the controller
+linearizes it every step and ``acstudy identify`` rolls it out thousands of times.
 """
 
 from __future__ import annotations
 
-
 import numpy as np
+from numba import njit
 
+from mpc.fits import (FIT_CONDENSER_CAPACITANCE, FIT_CONDENSER_LIQUID_ENTHALPY, FIT_CONDENSER_SATURATION,
+                      FIT_EVAPORATOR_CAPACITANCE, FIT_EVAPORATOR_SATURATION, FIT_EVAPORATOR_VAPOUR_DENSITY,
+                      FIT_ISENTROPIC_RISE, isentropic_rise_fit, log_cubic, log_log_cubic)
 from mpc.model import (MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED,
                        Q_C_SPEED_SQ, Linearization, conductance, model_fits, speed_partials)
 from mpc.parameters import MPCConfig
@@ -36,6 +40,13 @@ from mpc.parameters import MPCConfig
 #: State indices of the structured model.
 PC, PE, TW, TS, INTEGRATOR = range(5)
 N_STATES = 5
+
+#: Entries of :attr:`StructuredModel.parameters`, the array the compiled model reads.
+(SP_RHO_CP, SP_FLOW_EXPONENT, SP_CONDENSER_AIR_UA, SP_CONDENSER_AIR_REFERENCE_FLOW, SP_EVAPORATOR_AIR_UA,
+ SP_EVAPORATOR_AIR_REFERENCE_FLOW, SP_REFRIGERANT_UA, SP_WALL_HEAT_CAPACITY, SP_SENSOR_TIME_CONSTANT,
+ SP_COMPRESSOR_EFFICIENCY, SP_COMPRESSOR_PARASITIC_W, SP_FAN_PRESSURE_PA, SP_FAN_EFFICIENCY, SP_AIR_DENSITY,
+ SP_MOMENTUM_LOSS, SP_SUCTION, SP_PROPORTIONAL_GAIN, SP_INTEGRAL_GAIN, SP_MIN_STROKE, SP_REFERENCE_K,
+ SP_OFFSET_MAX_K, SP_SUCTION_SETPOINT_KPA) = range(22)
 
 
 class DisplacementEstimate:
@@ -56,8 +67,168 @@ class DisplacementEstimate:
         self.integrator += dt_s * self.model.integrator_rate(e, self.integrator)
 
 
+# --- the vehicle's displacement control law (compiled) -----------------------------------------
+
+@njit(cache=True)
+def suction_setpoint(p, fits, offset_k):
+    """p_set(offset) [kPa] and dp_set/d offset [kPa/K]: the model's saturation fit inverted by
+    Newton steps from the base set-point."""
+    fit = fits[FIT_EVAPORATOR_SATURATION]
+    p_set = p[SP_SUCTION_SETPOINT_KPA]
+    t_target = log_cubic(fit, p_set)[0] + offset_k
+    for _ in range(4 if offset_k != 0.0 else 0):
+        t, slope = log_cubic(fit, p_set)
+        p_set -= (t - t_target) / slope
+    return p_set, 1.0 / log_cubic(fit, p_set)[1]
+
+
+@njit(cache=True)
+def control_error(p, fits, x, setpoint_fraction):
+    """e of the law and de/ds: sensed air minus T_set [K], or suction pressure minus p_set
+    [kPa], with the set-point shifted by s x offset_max kelvin (for the suction valve: p_set at
+    T_sat(p_set) + offset, as the vehicle's ``setpoint``)."""
+    offset = setpoint_fraction * p[SP_OFFSET_MAX_K]
+    if p[SP_SUCTION] != 0.0:
+        p_set, dp_dt = suction_setpoint(p, fits, offset)
+        return x[PE] - p_set, -dp_dt * p[SP_OFFSET_MAX_K]
+    return x[TS] - p[SP_REFERENCE_K] - offset, -p[SP_OFFSET_MAX_K]
+
+
+@njit(cache=True)
+def stroke(p, e, integrator):
+    """D = clamp(K_p e + I, D_min, 1) and dD/draw (1 inside the bounds, else 0)."""
+    raw = p[SP_PROPORTIONAL_GAIN] * e + integrator
+    d_min = p[SP_MIN_STROKE]
+    if raw <= d_min:
+        return d_min, 0.0
+    if raw >= 1.0:
+        return 1.0, 0.0
+    return raw, 1.0
+
+
+@njit(cache=True)
+def integrator_rate(p, e, integrator):
+    """dI/dt = K_i e, frozen while the law saturates outward (conditional integration)."""
+    raw = p[SP_PROPORTIONAL_GAIN] * e + integrator
+    if (raw > 1.0 and e > 0.0) or (raw < p[SP_MIN_STROKE] and e < 0.0):
+        return 0.0
+    return p[SP_INTEGRAL_GAIN] * e
+
+
+@njit(cache=True)
+def evaporator_air(p, q_e):
+    """Evaporator air conductance G_e [W/K] and exp(-NTU_e) at blower flow ``q_e``."""
+    rho_cp = p[SP_RHO_CP]
+    g_e, _ = conductance(rho_cp, p[SP_FLOW_EXPONENT], q_e, p[SP_EVAPORATOR_AIR_UA],
+                         p[SP_EVAPORATOR_AIR_REFERENCE_FLOW])
+    return g_e, 1.0 - g_e / (rho_cp * max(q_e, MIN_AIR_FLOW_M3_PER_S))
+
+
+@njit(cache=True)
+def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa):
+    """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10), E and F (speed), at
+    (x, u = [pi_c, N_hat, X, s], theta)."""
+    p_c, p_e, t_w, integ = x[PC], x[PE], x[TW], x[INTEGRATOR]
+    t_s = x[TS]
+    pi_c, fan, ags, s_frac = u[0], u[1], u[2], u[3]
+    q_e, t_in_c, t_in_e, h_in_c, v, h_in_comp = theta[1], theta[2], theta[3], theta[4], theta[5], theta[6]
+    suction = p[SP_SUCTION] != 0.0
+
+    # The displacement law and the engaged flow m_e = D mu(p_e).
+    e, de_ds = control_error(p, fits, x, s_frac)
+    d_stroke, inside = stroke(p, e, integ)
+    kp, ki = p[SP_PROPORTIONAL_GAIN], p[SP_INTEGRAL_GAIN]
+    rho_meas, _ = log_log_cubic(fits[FIT_EVAPORATOR_VAPOUR_DENSITY], measured_evaporator_pressure_kpa)
+    rho, drho = log_log_cubic(fits[FIT_EVAPORATOR_VAPOUR_DENSITY], p_e)
+    mu, dmu = flow_per_stroke * rho / rho_meas, flow_per_stroke * drho / rho_meas
+    m_e = d_stroke * mu
+    dm_e = np.zeros(N_STATES)          # d m_e / d x
+    dm_e[PE] = d_stroke * dmu
+    de = np.zeros(N_STATES)            # d e / d x
+    de[PE if suction else TS] = 1.0
+    dm_e += mu * inside * (kp * de)
+    dm_e[INTEGRATOR] += mu * inside
+    flow = pi_c * m_e
+
+    # Condenser: eq. (6) with eq. (7) air flow.
+    q_c = Q_C_FAN * fan + Q_C_SPEED * v + Q_C_SPEED_SQ * v * v + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
+    dq_dfan = Q_C_FAN + Q_C_AGS_FAN * ags
+    dq_dags = Q_C_AGS_FAN * fan + Q_C_AGS_SPEED * v
+    g_c, dg_c = conductance(p[SP_RHO_CP], p[SP_FLOW_EXPONENT], q_c, p[SP_CONDENSER_AIR_UA],
+                            p[SP_CONDENSER_AIR_REFERENCE_FLOW])
+    t_c, dt_c = log_cubic(fits[FIT_CONDENSER_SATURATION], p_c)
+    h_l, dh_l = log_cubic(fits[FIT_CONDENSER_LIQUID_ENTHALPY], p_c)
+    cap_c, dcap_c = log_cubic(fits[FIT_CONDENSER_CAPACITANCE], p_c)
+    num_c = -g_c * (t_c - t_in_c) + flow * (h_in_c - h_l)
+
+    # Evaporator refrigerant, wall, outlet air and sensor.
+    t_e, dt_e = log_cubic(fits[FIT_EVAPORATOR_SATURATION], p_e)
+    cap_e, dcap_e = log_cubic(fits[FIT_EVAPORATOR_CAPACITANCE], p_e)
+    ua_r = p[SP_REFRIGERANT_UA]
+    q_ref = ua_r * (t_w - t_e)
+    num_e = q_ref + flow * (h_l - h_in_comp)
+    g_e, eps = evaporator_air(p, q_e)
+    c_w = p[SP_WALL_HEAT_CAPACITY]
+    t_out = t_w + (t_in_e - t_w) * eps
+    tau = p[SP_SENSOR_TIME_CONSTANT]
+
+    f = np.array([num_c / cap_c, num_e / cap_e, (g_e * (t_in_e - t_w) - q_ref) / c_w,
+                  (t_out - t_s) / tau, integrator_rate(p, e, integ)])
+
+    A = np.zeros((N_STATES, N_STATES))
+    A[PC] = (h_in_c - h_l) * pi_c * dm_e / cap_c
+    A[PC, PC] += (-g_c * dt_c - flow * dh_l) / cap_c - num_c * dcap_c / cap_c ** 2
+    A[PE] = (h_l - h_in_comp) * pi_c * dm_e / cap_e
+    A[PE, PC] += flow * dh_l / cap_e
+    A[PE, PE] += -ua_r * dt_e / cap_e - num_e * dcap_e / cap_e ** 2
+    A[PE, TW] += ua_r / cap_e
+    A[TW, PE] = ua_r * dt_e / c_w
+    A[TW, TW] = (-g_e - ua_r) / c_w
+    A[TS, TW] = (1.0 - eps) / tau
+    A[TS, TS] = -1.0 / tau
+    if f[INTEGRATOR] != 0.0:  # d(dI/dt)/dx = K_i de/dx while the integrator runs
+        A[INTEGRATOR] = ki * de
+
+    B = np.zeros((N_STATES, 4))
+    dm_ds = mu * inside * kp * de_ds    # d m_e / d s: the law strokes against the new set-point
+    B[PC, 0] = m_e * (h_in_c - h_l) / cap_c
+    B[PC, 1] = -dg_c * dq_dfan * (t_c - t_in_c) / cap_c
+    B[PC, 2] = -dg_c * dq_dags * (t_c - t_in_c) / cap_c
+    B[PE, 0] = m_e * (h_l - h_in_comp) / cap_e
+    B[PC, 3] = (h_in_c - h_l) * pi_c * dm_ds / cap_c
+    B[PE, 3] = (h_l - h_in_comp) * pi_c * dm_ds / cap_e
+    if f[INTEGRATOR] != 0.0:
+        B[INTEGRATOR, 3] = ki * de_ds
+
+    # Outputs: sensed air and eq. (9) power.
+    dh_s, ddh_pc, ddh_pe = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], p_c, p_e)
+    eta = p[SP_COMPRESSOR_EFFICIENCY]
+    fan_pressure, fan_efficiency = p[SP_FAN_PRESSURE_PA], p[SP_FAN_EFFICIENCY]
+    w_fan = q_c * fan_pressure * fan * fan / fan_efficiency
+    drag_k = p[SP_AIR_DENSITY] * v * v * p[SP_MOMENTUM_LOSS]
+    extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
+    g = np.array([t_s, pi_c * (m_e * dh_s / eta + p[SP_COMPRESSOR_PARASITIC_W]) + w_fan + drag_k * extra_flow])
+    C = np.zeros((2, N_STATES))
+    C[0, TS] = 1.0
+    C[1] = pi_c * dh_s * dm_e / eta
+    C[1, PC] += pi_c * m_e * ddh_pc / eta
+    C[1, PE] += pi_c * m_e * ddh_pe / eta
+    fan_power_per_fan = (dq_dfan * fan * fan + 2.0 * q_c * fan) * fan_pressure / fan_efficiency
+    D = np.zeros((2, 4))
+    D[1, 3] = pi_c * dh_s * dm_ds / eta
+    D[1, 0] = m_e * dh_s / eta + p[SP_COMPRESSOR_PARASITIC_W]
+    D[1, 1] = fan_power_per_fan + drag_k * dq_dfan
+    D[1, 2] = dq_dags * fan_pressure * fan * fan / fan_efficiency + drag_k * dq_dags
+    d_pc, d_power = speed_partials(p[SP_AIR_DENSITY], p[SP_MOMENTUM_LOSS], fan_pressure, fan_efficiency,
+                                   v, fan, ags, dg_c, t_c, t_in_c, cap_c)
+    e_v = np.zeros(N_STATES)
+    e_v[PC] = d_pc
+    return f, g, A, B, C, D, e_v, np.array([0.0, d_power])
+
+
 class StructuredModel:
-    """The five-state model with the plant's structure; ``evaluate`` gives f, g and Jacobians."""
+    """The five-state model with the plant's structure; ``evaluate`` gives f, g and Jacobians
+    (the compiled :func:`evaluate` on this model's :attr:`parameters` and fit table)."""
 
     n_states = N_STATES
 
@@ -67,32 +238,38 @@ class StructuredModel:
         self.reference_k = reference_k
         # The wall is a state here, so the evaporator's pressure capacitance holds refrigerant only.
         self.fits = model_fits(config, refrigerant, 0.0)
+        self.fit_table = self.fits.table()
         self.rho_cp = m.air_density_kg_per_m3 * m.air_specific_heat_j_per_kg_k
         self.suction = m.displacement_regulated == "suction_pressure"
         self.offset_max_k = config.constraints.setpoint_offset_max_k
+        kp, ki = self.gain()
+        values = {SP_RHO_CP: self.rho_cp, SP_FLOW_EXPONENT: m.air_side_flow_exponent,
+                  SP_CONDENSER_AIR_UA: m.condenser_air_ua_w_per_k,
+                  SP_CONDENSER_AIR_REFERENCE_FLOW: m.condenser_air_reference_flow_m3_per_s,
+                  SP_EVAPORATOR_AIR_UA: m.evaporator_air_ua_w_per_k,
+                  SP_EVAPORATOR_AIR_REFERENCE_FLOW: m.evaporator_air_reference_flow_m3_per_s,
+                  SP_REFRIGERANT_UA: m.evaporator_refrigerant_ua_w_per_k,
+                  SP_WALL_HEAT_CAPACITY: m.evaporator_wall_heat_capacity_j_per_k,
+                  SP_SENSOR_TIME_CONSTANT: m.sensor_time_constant_s,
+                  SP_COMPRESSOR_EFFICIENCY: m.compressor_efficiency,
+                  SP_COMPRESSOR_PARASITIC_W: m.compressor_parasitic_power_w,
+                  SP_FAN_PRESSURE_PA: m.fan_max_total_pressure_pa, SP_FAN_EFFICIENCY: m.fan_efficiency,
+                  SP_AIR_DENSITY: m.air_density_kg_per_m3, SP_MOMENTUM_LOSS: m.momentum_loss_fraction,
+                  SP_SUCTION: 1.0 if self.suction else 0.0, SP_PROPORTIONAL_GAIN: kp, SP_INTEGRAL_GAIN: ki,
+                  SP_MIN_STROKE: m.displacement_min_fraction, SP_REFERENCE_K: reference_k,
+                  SP_OFFSET_MAX_K: self.offset_max_k,
+                  SP_SUCTION_SETPOINT_KPA: m.displacement_suction_setpoint_kpa}
+        self.parameters = np.array([values[i] for i in range(len(values))], dtype=float)
 
     # --- the vehicle's displacement control law ----------------------------------------------
 
     def control_error(self, x, setpoint_fraction: float = 0.0) -> tuple[float, float]:
-        """e of the law and de/ds: sensed air minus T_set [K], or suction pressure minus p_set
-        [kPa], with the set-point shifted by s x ``setpoint_offset_max_k`` kelvin (for the
-        suction valve: p_set at T_sat(p_set) + offset, as the vehicle's ``setpoint``)."""
-        offset = setpoint_fraction * self.offset_max_k
-        if self.suction:
-            p_set, dp_dt = self.suction_setpoint(offset)
-            return float(x[PE]) - p_set, -dp_dt * self.offset_max_k
-        return float(x[TS]) - self.reference_k - offset, -self.offset_max_k
+        """e of the law and de/ds (:func:`control_error`)."""
+        return control_error(self.parameters, self.fit_table, np.asarray(x, dtype=float), float(setpoint_fraction))
 
     def suction_setpoint(self, offset_k: float) -> tuple[float, float]:
-        """p_set(offset) [kPa] and dp_set/d offset [kPa/K]: the model's saturation fit inverted
-        by Newton steps from the base set-point."""
-        fit = self.fits.evaporator_saturation_k
-        p = self.params.displacement_suction_setpoint_kpa
-        t_target = fit.value_and_slope(p)[0] + offset_k
-        for _ in range(4 if offset_k else 0):
-            t, slope = fit.value_and_slope(p)
-            p -= (t - t_target) / slope
-        return p, 1.0 / fit.value_and_slope(p)[1]
+        """p_set(offset) [kPa] and dp_set/d offset [kPa/K] (:func:`suction_setpoint`)."""
+        return suction_setpoint(self.parameters, self.fit_table, float(offset_k))
 
     def gain(self) -> tuple[float, float]:
         m = self.params
@@ -101,29 +278,18 @@ class StructuredModel:
         return m.displacement_proportional_gain_per_k, m.displacement_integral_gain_per_k_s
 
     def stroke(self, e: float, integrator: float) -> tuple[float, float]:
-        """D = clamp(K_p e + I, D_min, 1) and dD/draw (1 inside the bounds, else 0)."""
-        kp, _ = self.gain()
-        raw = kp * e + integrator
-        d_min = self.params.displacement_min_fraction
-        if raw <= d_min:
-            return d_min, 0.0
-        if raw >= 1.0:
-            return 1.0, 0.0
-        return raw, 1.0
+        """D = clamp(K_p e + I, D_min, 1) and dD/draw (:func:`stroke`)."""
+        return stroke(self.parameters, float(e), float(integrator))
 
     def integrator_rate(self, e: float, integrator: float) -> float:
-        kp, ki = self.gain()
-        raw = kp * e + integrator
-        if (raw > 1.0 and e > 0.0) or (raw < self.params.displacement_min_fraction and e < 0.0):
-            return 0.0
-        return ki * e
+        return integrator_rate(self.parameters, float(e), float(integrator))
 
     # --- state estimate from measurements ----------------------------------------------------
 
     def state(self, measurements, integrator: float) -> np.ndarray:
         """x from a measurement: the wall by inverting the air-side map at the sensed air."""
         m = measurements
-        _g_e, eps = self._evaporator_air(m.evaporator_air_flow_m3_per_s)
+        _g_e, eps = evaporator_air(self.parameters, m.evaporator_air_flow_m3_per_s)
         t_in = m.evaporator_air_in_k
         wall = (m.evaporator_air_out_k - eps * t_in) / (1.0 - eps)
         return np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa, wall,
@@ -132,110 +298,15 @@ class StructuredModel:
     def flow_per_stroke(self, measurements, integrator: float, setpoint_fraction: float = 0.0) -> float:
         """mu_meas [kg/s per unit stroke]: theta_1 over the estimated stroke."""
         x = self.state(measurements, integrator)
-        stroke, _ = self.stroke(self.control_error(x, setpoint_fraction)[0], integrator)
-        return measurements.refrigerant_flow_kg_per_s / stroke
+        d_stroke, _ = self.stroke(self.control_error(x, setpoint_fraction)[0], integrator)
+        return measurements.refrigerant_flow_kg_per_s / d_stroke
 
     # --- dynamics ------------------------------------------------------------------------------
 
-    def _evaporator_air(self, q_e: float) -> tuple[float, float]:
-        m = self.params
-        g_e, _ = conductance(self.rho_cp, m.air_side_flow_exponent, q_e, m.evaporator_air_ua_w_per_k,
-                             m.evaporator_air_reference_flow_m3_per_s)
-        return g_e, 1.0 - g_e / (self.rho_cp * max(q_e, MIN_AIR_FLOW_M3_PER_S))
-
     def evaluate(self, x, u, theta, flow_per_stroke: float, measured_evaporator_pressure_kpa: float) -> Linearization:
         """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10) at (x, u, theta)."""
-        p_c, p_e, t_w, t_s, integ = (float(v) for v in x)
-        pi_c, fan, ags = float(u[0]), float(u[1]), float(u[2])
-        s_frac = float(u[3]) if len(u) > 3 else 0.0
-        _flow, q_e, t_in_c, t_in_e, h_in_c, v, h_in_comp = (float(t) for t in theta)
-        m, fits = self.params, self.fits
-
-        # The displacement law and the engaged flow m_e = D mu(p_e).
-        e, de_ds = self.control_error(x, s_frac)
-        stroke, inside = self.stroke(e, integ)
-        kp, ki = self.gain()
-        rho_meas, _ = fits.evaporator_vapour_density.value_and_slope(measured_evaporator_pressure_kpa)
-        rho, drho = fits.evaporator_vapour_density.value_and_slope(p_e)
-        mu, dmu = flow_per_stroke * rho / rho_meas, flow_per_stroke * drho / rho_meas
-        m_e = stroke * mu
-        dm_e = np.zeros(N_STATES)          # d m_e / d x
-        dm_e[PE] = stroke * dmu
-        de = np.zeros(N_STATES)            # d e / d x
-        de[PE if self.suction else TS] = 1.0
-        dm_e += mu * inside * (kp * de)
-        dm_e[INTEGRATOR] += mu * inside
-        flow = pi_c * m_e
-
-        # Condenser: eq. (6) with eq. (7) air flow.
-        q_c = Q_C_FAN * fan + Q_C_SPEED * v + Q_C_SPEED_SQ * v * v + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
-        dq_dfan = Q_C_FAN + Q_C_AGS_FAN * ags
-        dq_dags = Q_C_AGS_FAN * fan + Q_C_AGS_SPEED * v
-        g_c, dg_c = conductance(self.rho_cp, m.air_side_flow_exponent, q_c, m.condenser_air_ua_w_per_k,
-                                m.condenser_air_reference_flow_m3_per_s)
-        t_c, dt_c = fits.condenser_saturation_k.value_and_slope(p_c)
-        h_l, dh_l = fits.condenser_liquid_enthalpy.value_and_slope(p_c)
-        cap_c, dcap_c = fits.condenser_capacitance.value_and_slope(p_c)
-        num_c = -g_c * (t_c - t_in_c) + flow * (h_in_c - h_l)
-
-        # Evaporator refrigerant, wall, outlet air and sensor.
-        t_e, dt_e = fits.evaporator_saturation_k.value_and_slope(p_e)
-        cap_e, dcap_e = fits.evaporator_capacitance.value_and_slope(p_e)
-        ua_r = m.evaporator_refrigerant_ua_w_per_k
-        q_ref = ua_r * (t_w - t_e)
-        num_e = q_ref + flow * (h_l - h_in_comp)
-        g_e, eps = self._evaporator_air(q_e)
-        c_w = m.evaporator_wall_heat_capacity_j_per_k
-        t_out = t_w + (t_in_e - t_w) * eps
-        tau = m.sensor_time_constant_s
-
-        f = np.array([num_c / cap_c, num_e / cap_e, (g_e * (t_in_e - t_w) - q_ref) / c_w,
-                      (t_out - t_s) / tau, self.integrator_rate(e, integ)])
-
-        A = np.zeros((N_STATES, N_STATES))
-        A[PC] = (h_in_c - h_l) * pi_c * dm_e / cap_c
-        A[PC, PC] += (-g_c * dt_c - flow * dh_l) / cap_c - num_c * dcap_c / cap_c ** 2
-        A[PE] = (h_l - h_in_comp) * pi_c * dm_e / cap_e
-        A[PE, PC] += flow * dh_l / cap_e
-        A[PE, PE] += -ua_r * dt_e / cap_e - num_e * dcap_e / cap_e ** 2
-        A[PE, TW] += ua_r / cap_e
-        A[TW, PE] = ua_r * dt_e / c_w
-        A[TW, TW] = (-g_e - ua_r) / c_w
-        A[TS, TW] = (1.0 - eps) / tau
-        A[TS, TS] = -1.0 / tau
-        if f[INTEGRATOR] != 0.0:  # d(dI/dt)/dx = K_i de/dx while the integrator runs
-            A[INTEGRATOR] = ki * de
-
-        B = np.zeros((N_STATES, 4))
-        dm_ds = mu * inside * kp * de_ds    # d m_e / d s: the law strokes against the new set-point
-        B[PC, 0] = m_e * (h_in_c - h_l) / cap_c
-        B[PC, 1] = -dg_c * dq_dfan * (t_c - t_in_c) / cap_c
-        B[PC, 2] = -dg_c * dq_dags * (t_c - t_in_c) / cap_c
-        B[PE, 0] = m_e * (h_l - h_in_comp) / cap_e
-        B[PC, 3] = (h_in_c - h_l) * pi_c * dm_ds / cap_c
-        B[PE, 3] = (h_l - h_in_comp) * pi_c * dm_ds / cap_e
-        if f[INTEGRATOR] != 0.0:
-            B[INTEGRATOR, 3] = ki * de_ds
-
-        # Outputs: sensed air and eq. (9) power.
-        dh_s, ddh_pc, ddh_pe = fits.isentropic_rise.value_and_gradient(p_c, p_e)
-        eta = m.compressor_efficiency
-        w_fan = q_c * m.fan_max_total_pressure_pa * fan * fan / m.fan_efficiency
-        drag_k = m.air_density_kg_per_m3 * v * v * m.momentum_loss_fraction
-        extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
-        g = np.array([t_s, pi_c * (m_e * dh_s / eta + m.compressor_parasitic_power_w) + w_fan + drag_k * extra_flow])
-        C = np.zeros((2, N_STATES))
-        C[0, TS] = 1.0
-        C[1] = pi_c * dh_s * dm_e / eta
-        C[1, PC] += pi_c * m_e * ddh_pc / eta
-        C[1, PE] += pi_c * m_e * ddh_pe / eta
-        fan_power_per_fan = (dq_dfan * fan * fan + 2.0 * q_c * fan) * m.fan_max_total_pressure_pa / m.fan_efficiency
-        D = np.zeros((2, 4))
-        D[1, 3] = pi_c * dh_s * dm_ds / eta
-        D[1, 0] = m_e * dh_s / eta + m.compressor_parasitic_power_w
-        D[1, 1] = fan_power_per_fan + drag_k * dq_dfan
-        D[1, 2] = dq_dags * m.fan_max_total_pressure_pa * fan * fan / m.fan_efficiency + drag_k * dq_dags
-        d_pc, d_power = speed_partials(m, v, fan, ags, dg_c, t_c, t_in_c, cap_c)
-        e_v = np.zeros(N_STATES)
-        e_v[PC] = d_pc
-        return Linearization(f, g, A, B, C, D, e_v, np.array([0.0, d_power]))
+        u4 = np.zeros(4)
+        u4[:len(u)] = u
+        return Linearization(*evaluate(self.parameters, self.fit_table, np.asarray(x, dtype=float), u4,
+                                       np.asarray(theta, dtype=float), float(flow_per_stroke),
+                                       float(measured_evaporator_pressure_kpa)))
