@@ -6,6 +6,7 @@ They register on :data:`study.cli.app`; ``study.cli`` imports this module at its
 from __future__ import annotations
 
 import dataclasses
+import os
 import statistics
 import sys
 import time
@@ -36,6 +37,7 @@ def bench(
     preset: PresetOpt = None,
     config: ConfigOpt = None,
     backend: Annotated[Optional[str], typer.Option(help="QP solver for the MPC cases: osqp or daqp (default: mpc.toml's solver.backend)")] = None,
+    compile_cost: Annotated[bool, typer.Option("--compile-cost", help="also time one full-control run in a fresh process with an empty numba cache (what a new machine pays once) and again with that cache warm")] = False,
 ):
     """Time closed loops and MPC steps, per phase; prints medians (the machine is shared and noisy).
 
@@ -56,6 +58,8 @@ def bench(
             fail(f"--backend {backend!r}: expected osqp or daqp")
         solver = dataclasses.replace(resolved.mpc.solver, backend=backend)
         resolved = dataclasses.replace(resolved, mpc=dataclasses.replace(resolved.mpc, solver=solver))
+    if compile_cost:
+        _compile_cost(config, preset, cycle)
     run_one(resolved, "baseline")  # warm-up: property tables, imports
     for case in chosen:
         controller = case.removesuffix("-exact")
@@ -86,6 +90,30 @@ def bench(
         typer.echo("  per step, median [ms]: " + ", ".join(f"{phase} {statistics.median(v):.3f}"
                                                          for phase, v in phases.items()))
         sys.stdout.flush()
+
+
+def _compile_cost(config, preset, cycle) -> None:
+    """Wall time of ``simulate --controller full`` in a new process, first with an empty numba
+    cache directory (every compiled kernel is compiled and cached), then with it warm."""
+    import subprocess
+    import tempfile
+    args = [sys.executable, "-m", "study", "simulate", "--controller", "full"]
+    for flag, value in (("--config", config), ("--preset", preset), ("--cycle", cycle)):
+        if value is not None:
+            args += [flag, str(value)]
+    with tempfile.TemporaryDirectory(prefix="acstudy-numba-cache-") as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        walls = []
+        for _ in ("cold", "warm"):
+            t0 = time.perf_counter()
+            done = subprocess.run(args, env=env, capture_output=True, text=True)
+            walls.append(time.perf_counter() - t0)
+            if done.returncode != 0:
+                fail(f"--compile-cost: the timed run failed: {done.stderr.strip().splitlines()[-1:]}")
+    typer.echo(f"compile cost: a full-control run in a new process takes {walls[0]:.1f} s with an empty "
+               f"numba cache (compiles the plant, model and QP kernels once per machine) and "
+               f"{walls[1]:.1f} s with the cache warm ({walls[0] - walls[1]:.1f} s of compilation)")
+    sys.stdout.flush()
 
 
 WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=512, help="parallel simulations (joblib)")]

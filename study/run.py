@@ -1,6 +1,9 @@
 """Running the study: per plant preset, the baseline, every LHS sample x SLMPC scenario x clutch
-treatment and every grid point of every rule-based peer family is one closed-loop task. Workers get configuration values, build their own plant and controller and
-return a flat row plus the trajectory; the parent writes each result the moment it arrives.
+treatment and every grid point of every rule-based peer family is one closed-loop task. Workers
+get configuration values and a batch of tasks (:data:`TASKS_PER_BATCH`: one message, one copy of
+the configuration per batch, not per task), build their own plant and controller per task and
+return a flat row plus the trajectory of each; the parent writes each batch's results the moment
+they arrive. A killed run loses at most the batches in flight.
 """
 
 from __future__ import annotations
@@ -55,6 +58,26 @@ def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
                     tasks.append(Task(f"{preset}.{scenario}-{clutch}-{int(row.sample_id):04d}", preset,
                                       scenario, clutch, int(row.sample_id), weights))
     return tasks
+
+
+#: Most tasks sent to a worker in one message. Small enough that a killed run loses little and
+#: progress stays live (a batch of SLMPC runs is ~3 s here), large enough that the per-message
+#: cost (pickling the configuration, the round trip) is paid per batch.
+TASKS_PER_BATCH = 8
+#: Batches per worker at least, so a small study still spreads over every worker.
+MIN_BATCHES_PER_WORKER = 4
+
+
+def batches(tasks: list, workers: int) -> list[list]:
+    """``tasks`` in consecutive batches of at most :data:`TASKS_PER_BATCH`, smaller when there
+    are too few tasks for :data:`MIN_BATCHES_PER_WORKER` batches per worker."""
+    size = max(1, min(TASKS_PER_BATCH, len(tasks) // (MIN_BATCHES_PER_WORKER * max(workers, 1))))
+    return [tasks[i:i + size] for i in range(0, len(tasks), size)]
+
+
+def execute_batch(config: ResolvedConfig, tasks: list[Task], config_hash: str) -> list:
+    """:func:`execute_task` for each task of a batch, in order."""
+    return [execute_task(config, task, config_hash) for task in tasks]
 
 
 def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
@@ -183,16 +206,17 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
         stream.write(f"--workers {workers}: only {len(pending)} task(s) to run, starting {len(pending)} worker(s)\n")
         workers = len(pending)
     if pending:
-        jobs = [(config, t, digest) for t in pending]
+        jobs = [(config, batch, digest) for batch in batches(pending, workers)]
         if backend == "dask" and not scheduler:
             raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
         try:
             with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
-                results = (dask_results(client, execute_task, jobs) if backend == "dask"
-                           else local_results(execute_task, jobs, workers))
-                for row, frame in results:
-                    finished[row["task_id"]] = store.write_task(row, frame)
-                    progress.update(row["status"] == "ok")
+                results = (dask_results(client, execute_batch, jobs) if backend == "dask"
+                           else local_results(execute_batch, jobs, workers))
+                for batch_results in results:
+                    for row, frame in batch_results:
+                        finished[row["task_id"]] = store.write_task(row, frame)
+                        progress.update(row["status"] == "ok")
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line
             interrupted = True
     progress.close()

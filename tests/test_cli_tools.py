@@ -96,6 +96,20 @@ def test_bench_reports_each_phase_and_both_backends(tmp_path):
         assert 0.5 * step < inside <= 1.05 * step + 0.05
 
 
+@pytest.mark.slow
+def test_bench_states_the_first_run_compile_cost(tmp_path):
+    """--compile-cost times a run against an empty numba cache and again warm: the cold run
+    compiles every kernel, so it is the slower, and both figures are printed."""
+    import re
+    cfg = short_config(tmp_path, 30)
+    result = runner.invoke(app, ["bench", "--compile-cost", "--cases", "baseline", "--repeats", "1",
+                                 "--config", str(cfg)])
+    assert result.exit_code == 0, result.output
+    cold, warm = map(float, re.search(r"takes ([0-9.]+) s with an empty numba cache .* and ([0-9.]+) s with "
+                                      r"the cache warm", result.output).groups())
+    assert cold > warm > 0.0
+
+
 def test_table1_lists_every_preset_beside_the_paper(tmp_path):
     csv = tmp_path / "t1.csv"
     result = runner.invoke(app, ["table1", "--config", str(short_config(tmp_path, 60)), "--csv", str(csv)])

@@ -248,6 +248,15 @@ def test_plan_covers_every_sample_scenario_and_clutch_treatment(tmp_path):
     assert tasks[0].scenario == "baseline" and tasks[0].task_id == "external.baseline"
 
 
+@pytest.mark.parametrize("n_tasks, workers, size", [(980, 2, 8), (17, 2, 2), (3, 2, 1), (0, 2, 1)])
+def test_workers_get_tasks_in_batches_that_cover_each_task_once(n_tasks, workers, size):
+    from study.run import TASKS_PER_BATCH, batches
+    tasks = list(range(n_tasks))
+    chunks = batches(tasks, workers)
+    assert [t for chunk in chunks for t in chunk] == tasks
+    assert all(len(c) == size for c in chunks[:-1]) and size <= TASKS_PER_BATCH
+
+
 @pytest.mark.parametrize("option", [["--cycle", "udds"], ["--cycle", "CSV"], ["--preset", "mechanical"]])
 def test_resume_with_another_cycle_or_preset_is_refused_and_files_untouched(tmp_path, finished_study, option):
     cfg, out = finished_study
