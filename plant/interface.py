@@ -4,6 +4,11 @@ Each 1-s control step the plant hands a controller :class:`Measurements` - outpu
 y = [T_air,out,e, W_total], states x = [p_c, p_e] and the parameter vector theta of the paper's
 eq. (8) - and the controller answers with :class:`Commands` u = [pi_c, N_hat, X] and a
 :class:`StepStatus`. Nothing else crosses: a controller never reads plant internals.
+
+A :class:`Plant` is what the closed loop drives: the bundled physics plant
+(:class:`plant.vehicle.VehiclePlant`) or a plant exported as an FMU (:class:`plant.fmu.FMUPlant`).
+It answers each step with a :class:`StepRecord` of the signals the metrics use; a signal a plant
+cannot give is NaN.
 """
 
 from __future__ import annotations
@@ -71,6 +76,45 @@ class StepStatus:
     slack_kpa: float = 0.0
     controller_time_s: float = 0.0
     relaxed_clutch: float = float("nan")
+
+
+@dataclass(frozen=True, slots=True)
+class StepRecord:
+    """Signals over one control step: powers, heats and flows are step means, the rest at step
+    end. NaN where a plant does not provide the signal (an FMU's map declares which it does)."""
+    compressor_power_w: float
+    fan_power_w: float
+    drag_power_w: float
+    condenser_heat_w: float
+    evaporator_heat_w: float
+    refrigerant_work_w: float
+    compressor_flow_kg_per_s: float
+    valve_flow_kg_per_s: float
+    evaporator_air_out_k: float
+    clutch_applied: float  # the controller's command after the high-pressure and frost switches
+    clutch_engagement: float
+    fan_speed: float
+    ags_opening: float
+    displacement_fraction: float
+    cabin_air_k: float
+    high_pressure_cutout_open: float
+    frost_cutout_open: float
+
+
+class Plant(Protocol):
+    """What :func:`study.simulation.closed_loop` needs of a plant: ``reset`` to the cycle's start,
+    then per 1-s step ``measure(v)`` and ``advance(u, v)``; the stored energy for the energy
+    balance (NaN if unknown) and the outlet-air reference the RMSE is taken against."""
+
+    reference_k: float
+
+    def reset(self) -> None: ...
+
+    def measure(self, speed_mps: float) -> Measurements: ...
+
+    def advance(self, commands: Commands, speed_mps: float) -> StepRecord: ...
+
+    def stored_energy_j(self) -> float: ...
 
 
 class Controller(Protocol):

@@ -48,7 +48,7 @@ from plant.errors import NonPhysicalStateError
 from plant.expansion_valve import ExpansionValveModel
 from plant.front_end import FrontEndModel, condenser_air_flow_m3_per_s, drag_coefficient_increase
 from plant.heat_exchangers import CondenserModel, EvaporatorModel, stored_energy_j
-from plant.interface import Commands, Measurements
+from plant.interface import Commands, Measurements, StepRecord
 from plant.kernel import (AGS, CLUTCH, CUTOUT, DISP, FAN, FROST_CUTOUT, I_DISP, M_C, P_C, P_E, T_BULB,
                           T_CAB, T_INT, T_SENSOR, TW_C, TW_E, W_CAB)
 from plant.parameters import PlantConfig
@@ -65,21 +65,6 @@ STATE_NAMES = ("condenser_pressure_kpa", "condenser_refrigerant_mass_kg", "conde
                "cabin_humidity_ratio", "high_pressure_cutout_open", "frost_cutout_open")
 
 
-@dataclass(frozen=True)
-class StepRecord:
-    """Signals over one control step: powers and heats are step means, states at step end."""
-    compressor_power_w: float
-    fan_power_w: float
-    drag_power_w: float
-    condenser_heat_w: float
-    evaporator_heat_w: float
-    refrigerant_work_w: float
-    compressor_flow_kg_per_s: float
-    valve_flow_kg_per_s: float
-    evaporator_air_out_k: float
-    clutch_applied: float  # the controller's command after the high-pressure and frost switches, at step end
-
-
 class Conditions(NamedTuple):
     """What one vehicle speed fixes for a whole control step."""
     compressor_speed_rpm: float
@@ -92,7 +77,8 @@ class Conditions(NamedTuple):
 
 
 class VehiclePlant:
-    """The vehicle A/C plant. ``reset()``, then per second ``measure(v)`` and ``advance(u, v)``."""
+    """The vehicle A/C plant (a :class:`plant.interface.Plant`). ``reset()``, then per second
+    ``measure(v)`` and ``advance(u, v)``."""
 
     def __init__(self, config: PlantConfig):
         self.config = config
@@ -106,6 +92,7 @@ class VehiclePlant:
         self.w_amb = humidity_ratio(self.t_amb, c.ambient.relative_humidity, self.p_atm)
         self.charge = c.refrigerant.charge_kg
         self.t_ref = c.displacement_control.evaporator_air_reference_c + KELVIN
+        self.reference_k = self.t_ref
         self.front_end = FrontEndModel(c.fan, c.front_end, air_density_kg_per_m3(self.t_amb, self.p_atm))
         self.condenser = CondenserModel(c.condenser, self.t_amb, self.p_atm)
         self.evaporator = EvaporatorModel(c.evaporator, c.blower.air_flow_m3_per_s,
@@ -309,4 +296,5 @@ class VehiclePlant:
             raise NonPhysicalStateError(f"non-finite plant state at t = {self.time_s + 1:.0f} s")
         self._raise_for(status, s)
         self.time_s += 1.0
-        return StepRecord(*self._record.tolist())
+        return StepRecord(*self._record.tolist(), s[CLUTCH], s[FAN], s[AGS], s[DISP], s[T_CAB],
+                          s[CUTOUT], s[FROST_CUTOUT])

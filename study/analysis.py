@@ -10,8 +10,8 @@ from joblib import Parallel, delayed
 from mpc.model import PredictionModel
 from plant.baseline import BaselineController
 from plant.drive_cycle import DriveCycle
-from plant.vehicle import P_C, P_E, VehiclePlant
 from study.config import ResolvedConfig
+from study.runner import make_plant
 from study.paper import BASELINE, POINTS_OF_INTEREST, table3_weight_sets
 from study.runner import run_one, score
 
@@ -56,7 +56,7 @@ def table2(config: ResolvedConfig, clutch: str = "relaxed", workers: int = 2) ->
 def one_step_mismatch(config: ResolvedConfig) -> pd.DataFrame:
     """Along a baseline run: the prediction model's forward-Euler one-step prediction of
     x_{k+1} = [p_c, p_e] and its outputs y_k against what the plant did (eqs. 3-6)."""
-    plant = VehiclePlant(config.plant)
+    plant = make_plant(config)
     controller = BaselineController(config.plant.baseline)
     model = PredictionModel(config.mpc, config.plant.refrigerant.fluid)
     n = int(round(config.run_length_s()))
@@ -71,8 +71,9 @@ def one_step_mismatch(config: ResolvedConfig) -> pd.DataFrame:
         lin = model.evaluate(x, [u.clutch_command, u.fan_speed_command, u.ags_command], m.theta)
         predicted = x + dt * lin.f
         plant.advance(u, speeds[k])
-        rows.append({"time_s": k, "condenser_pressure_kpa": plant.state[P_C],
-                     "evaporator_pressure_kpa": plant.state[P_E],
+        after = plant.measure(speeds[k])   # x_{k+1}: the pressures the step left
+        rows.append({"time_s": k, "condenser_pressure_kpa": after.condenser_pressure_kpa,
+                     "evaporator_pressure_kpa": after.evaporator_pressure_kpa,
                      "predicted_condenser_pressure_kpa": predicted[0],
                      "predicted_evaporator_pressure_kpa": predicted[1],
                      "measured_air_out_k": m.evaporator_air_out_k, "model_air_out_k": lin.g[0],
@@ -128,7 +129,7 @@ def plant_map(config: ResolvedConfig, speeds_mps, fans, ags_values, settle_s: fl
             for ags in ags_values:
                 row = {"speed_mps": v, "fan": fan, "ags": ags}
                 try:
-                    traj = closed_loop(VehiclePlant(config.plant), HoldCommands(1, fan, ags), cycle, n)
+                    traj = closed_loop(make_plant(config), HoldCommands(1, fan, ags), cycle, n)
                     tail = traj.to_frame().iloc[-int(average_s):].mean(numeric_only=True)
                     row.update({k: float(tail[k]) for k in (
                         "total_power_w", "compressor_power_w", "fan_power_w", "drag_power_w",

@@ -15,6 +15,7 @@ import typer
 from plant.configuration import ConfigError, to_toml
 from plant.drive_cycle import BUNDLED_CYCLES, DriveCycleError
 from plant.presets import PRESETS
+from plant.fmu import FMUError
 from plant.vehicle import NonPhysicalStateError
 
 # Plain click help (no Rich markup): a flag shows no value placeholder, and a unit in brackets
@@ -93,18 +94,33 @@ def write_output(path: Path, data: bytes) -> None:
 
 
 def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
-                cycle: Optional[str] = None):
-    """The resolved configuration (with ``--preset`` and ``--cycle`` applied), or exit 2."""
+                cycle: Optional[str] = None, plant: Optional[str] = None,
+                plant_map: Optional[Path] = None):
+    """The resolved configuration (with ``--preset``, ``--cycle`` and ``--plant`` applied), or exit 2."""
     from study.config import load_config
+    if plant is None and plant_map is not None:
+        fail("--plant-map applies only with --plant fmu:PATH.fmu")
     try:
-        return load_config(config_dir, preset=preset, cycle=cycle)
+        resolved = load_config(config_dir, preset=preset, cycle=cycle)
+        if plant is not None:
+            from plant.fmu import load_fmu_source
+            resolved = resolved.with_plant_source(load_fmu_source(plant, plant_map))
+        return resolved
     except (ConfigError, DriveCycleError) as exc:
         fail(str(exc))
+
+
+def refuse_fmu(plant: Optional[str], command: str, why: str) -> None:
+    """Exit 2 if ``--plant`` was given to a command that needs the bundled plant's internals."""
+    if plant is not None:
+        fail(f"{command} needs the bundled plant ({why}); --plant does not apply")
 
 
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="configuration directory (plant.toml, mpc.toml, study.toml); default: embedded defaults")]
 CycleOpt = Annotated[Optional[str], typer.Option("--cycle", help=f"drive cycle: a bundled name ({', '.join(BUNDLED_CYCLES)}) or a CSV path (time_s and speed_mph, speed_kph or speed_mps); default: study.toml's, SC03")]
 PresetOpt = Annotated[Optional[str], typer.Option("--preset", help=f"plant preset: {', '.join(PRESETS)}; default: study.toml's presets, 'external'")]
+PlantOpt = Annotated[Optional[str], typer.Option("--plant", help="fmu:PATH.fmu: run on an FMI 2.0 co-simulation FMU instead of the bundled plant (with --plant-map; README 'Use your own plant')")]
+PlantMapOpt = Annotated[Optional[Path], typer.Option("--plant-map", help="TOML mapping the FMU's variables and units to the plant interface (with --plant)")]
 KTairOpt = Annotated[Optional[float], typer.Option("--k-tair", help="SLMPC: K_Tair weight (default from mpc.toml)")]
 KWOpt = Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight (default from mpc.toml)")]
 KDpicOpt = Annotated[Optional[float], typer.Option("--k-dpic", help="SLMPC: K_dpi_c weight (default from mpc.toml)")]
@@ -139,14 +155,14 @@ def simulate(
     setpoint_offset: Annotated[Optional[float], typer.Option("--setpoint-offset", help="setpoint: shift of the displacement set-point [K] (default 3)")] = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
-    config: ConfigOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     out: Annotated[Optional[Path], typer.Option(help="write trajectory.parquet, metrics.json and plot.html here")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the metrics as one JSON object")] = False,
 ):
     """Run one closed-loop drive-cycle simulation and print its metrics."""
     from study.runner import FAMILY_PARAMETERS, run_one, score
 
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     given = {"k_tair": k_tair, "k_w": k_w, "k_dpic": k_dpic, "upper_band_k": upper_band,
              "lower_band_k": lower_band, "min_on_s": min_on, "min_off_s": min_off,
              "setpoint_offset_k": setpoint_offset}
@@ -157,11 +173,6 @@ def simulate(
     for name in parameters:
         if name not in FAMILY_PARAMETERS[controller.value]:
             fail(f"{option[name]} does not apply to --controller {controller.value}")
-    if out is not None:
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            fail(f"{out}: cannot create output directory: {exc.strerror}")
     try:
         traj = run_one(resolved, controller.value, clutch.value, parameters)
     except ConfigError as exc:
@@ -171,12 +182,18 @@ def simulate(
         fail(message)
     except NonPhysicalStateError as exc:
         fail(f"the plant left its physics: {exc}", code=1)
+    except FMUError as exc:
+        fail(str(exc))
     m = score(resolved, traj)
     is_mpc = controller in MPC_CONTROLLERS
     m.update(controller=controller.value, clutch=clutch.value if is_mpc else "-",
              parameters=parameters, preset=resolved.preset, cycle=resolved.cycle.name,
              cycle_sha256=resolved.cycle.sha256, config_hash=resolved.hash())
-    if out is not None:
+    if out is not None:  # created only now: a run that fails leaves nothing behind
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            fail(f"{out}: cannot create output directory: {exc.strerror}")
         from study.plots import standalone_html, timeseries_figure
         from study.store import parquet_bytes
         fig = timeseries_figure({controller.value: traj.to_frame()}, traj.reference_c,
@@ -264,10 +281,10 @@ def do_sample(resolved, store) -> None:
 
 
 @app.command()
-def sample(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
+def sample(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
            out: OutOpt = None):
     """Draw the Latin Hypercube weight samples (equation 37) into the study directory."""
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     do_sample(resolved, study_store(resolved, out))
 
 
@@ -308,7 +325,7 @@ def do_run(resolved, store, workers, backend, scheduler, retry_failed=False) -> 
 
 @app.command()
 def run(
-    config: ConfigOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     out: OutOpt = None,
@@ -329,7 +346,7 @@ def run(
             check_scheduler_address(scheduler)
         except StudyError as exc:
             fail(str(exc))
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     code = do_run(resolved, study_store(resolved, out), workers or resolved.study.workers,
                   backend, scheduler, retry_failed)
     raise typer.Exit(code)
@@ -367,16 +384,16 @@ def do_report(resolved, store) -> None:
 
 
 @app.command()
-def report(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
+def report(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
            out: OutOpt = None):
     """Write the study report (HTML, opens offline) and print its tables."""
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     do_report(resolved, study_store(resolved, out))
 
 
 @app.command()
 def study(
-    config: ConfigOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     out: OutOpt = None,
@@ -384,7 +401,7 @@ def study(
 ):
     """The main job: sample, run and report the default study into outputs/<name>/."""
     from study.store import StudyError
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     check_scenarios(resolved)
     store = study_store(resolved, out)
     try:

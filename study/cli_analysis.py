@@ -21,7 +21,7 @@ from plant.configuration import ConfigError
 from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
 from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, ControllerName, CycleOpt,
-                       KDpicOpt, KTairOpt, KWOpt, PresetOpt, app, fail, load_inputs, number, number_list,
+                       KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app, fail, load_inputs, refuse_fmu, number, number_list,
                        pd_options, write_output)
 
 
@@ -35,7 +35,7 @@ def bench(
     cases: Annotated[str, typer.Option(help=f"comma list of: {', '.join(BENCH_CASES)}")] = "baseline",
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
-    config: ConfigOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     backend: Annotated[Optional[str], typer.Option(help="QP solver for the MPC cases: osqp or daqp (default: mpc.toml's solver.backend)")] = None,
     compile_cost: Annotated[bool, typer.Option("--compile-cost", help="also time one full-control run in a fresh process with an empty numba cache (what a new machine pays once) and again with that cache warm")] = False,
 ):
@@ -44,15 +44,14 @@ def bench(
     Phases per control step: the plant and the loop around it (wall time minus the controller's),
     and for the SLMPC its linearization (model, Jacobians, discretization), QP build (prediction
     and cost) and solve."""
-    from plant.vehicle import VehiclePlant
-    from study.runner import make_controller, run_one
+    from study.runner import make_controller, make_plant, run_one
     from study.simulation import closed_loop, metrics
 
     chosen = [c.strip() for c in cases.split(",") if c.strip()]
     for case in chosen:
         if case not in BENCH_CASES:
             fail(f"--cases: unknown case {case!r}; expected a comma list of {', '.join(BENCH_CASES)}")
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     if backend is not None:
         if backend not in ("osqp", "daqp"):
             fail(f"--backend {backend!r}: expected osqp or daqp")
@@ -67,7 +66,7 @@ def bench(
         walls, ctl_med, ctl_p95 = [], [], []
         phases: dict[str, list[float]] = {}
         for _ in range(repeats):
-            plant = VehiclePlant(resolved.plant)
+            plant = make_plant(resolved)
             ctl = make_controller(resolved, controller, clutch)
             t0 = time.perf_counter()
             traj = closed_loop(plant, ctl, resolved.cycle, resolved.run_length_s())
@@ -122,7 +121,7 @@ WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=512, help="para
 @app.command()
 def table2(
     clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment")] = ClutchTreatment.relaxed,
-    config: ConfigOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     workers: WorkersOpt = 2,
@@ -132,7 +131,7 @@ def table2(
     from study.analysis import table2 as compute
     from study.tables import format_table2
 
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     frame = compute(resolved, clutch.value, workers)
     typer.echo(format_table2(frame, resolved))
     if csv is not None:
@@ -140,9 +139,10 @@ def table2(
 
 
 @app.command()
-def table1(config: ConfigOpt = None, cycle: CycleOpt = None,
+def table1(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None,
            csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None):
     """Table 1 on every plant preset: the baseline's metrics beside the paper's GT-Suite baseline."""
+    refuse_fmu(plant, "table1", "it compares the bundled presets with the paper's vehicle")
     from study.analysis import preset_baselines
     from study.schema import heading
 
@@ -165,7 +165,7 @@ def sweep(
     controller: Annotated[ControllerName, typer.Option()] = ControllerName.clutch_only,
     clutch: Annotated[ClutchTreatment, typer.Option()] = ClutchTreatment.relaxed,
     fixed: Annotated[str, typer.Option(help="other weights, e.g. 'k_tair=10,k_w=10,k_dpic=100'")] = "",
-    config: ConfigOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     workers: WorkersOpt = 2,
@@ -190,7 +190,7 @@ def sweep(
         lo, hi = bounds[name]
         base[name] = number(f"--fixed {name}", value, lo, hi, f"a weight in [{lo:g}, {hi:g}]")
     points = number_list("--values", values, *bounds[weight], f"{weight} weights")
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     jobs = [(controller.value, clutch.value, {**base, weight: v}) for v in points]
     try:
         results = run_weight_sets(resolved, jobs, workers)
@@ -211,7 +211,7 @@ def plant_map_command(
     fans: Annotated[str, typer.Option(help="comma list of fan speeds N_hat")] = "0,0.3,0.6,1",
     ags: Annotated[str, typer.Option(help="comma list of AGS openings X")] = "0,1",
     preset: PresetOpt = None,
-    config: ConfigOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
 ):
     """Steady plant operating points (clutch engaged, displacement control holding T_ref)."""
     from study.analysis import plant_map
@@ -219,7 +219,7 @@ def plant_map_command(
     lists = [number_list("--speeds", speeds, 0.0, MAX_SPEED_MPS, "speeds [m/s]"),
              number_list("--fans", fans, 0.0, 1.0, "fan speeds"),
              number_list("--ags", ags, 0.0, 1.0, "AGS openings")]
-    resolved = load_inputs(config, preset)
+    resolved = load_inputs(config, preset, None, plant, plant_map)
     frame = plant_map(resolved, *lists)
     typer.echo(f"{'v m/s':>6} {'N_hat':>6} {'X':>4} {'W_tot W':>8} {'comp W':>7} {'fan W':>6} {'drag W':>7} "
                f"{'p_c kPa':>8} {'p_e kPa':>8} {'T_eao C':>8} {'clutch':>6}")
@@ -246,10 +246,11 @@ def oracle(
     run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length; the oracle rolls the plant over the horizon for every move, about 0.3-0.7 s a step)")] = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
-    config: ConfigOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
 ):
     """The oracle bound: the SLMPC's cost with the plant itself as the prediction (perfect speed
     preview), beside the SLMPC on the same weights."""
+    refuse_fmu(plant, "oracle", "its prediction copies and rolls out the plant's state")
     from study.oracle import oracle_run, realized_cost
     from study.runner import run_one, score
     from study.schema import COLUMNS
@@ -283,11 +284,11 @@ def oracle(
 
 
 @app.command()
-def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None):
+def mismatch(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None):
     """How far the MPC's prediction model drifts from the plant, one step ahead, on a baseline run."""
     from study.analysis import mismatch_summary, one_step_mismatch
 
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     summary = mismatch_summary(one_step_mismatch(resolved))
     typer.echo("one-step (1 s, forward Euler) prediction error of the eq. (6)-(9) model after pull-down:")
     for key, value in summary.items():
@@ -296,7 +297,7 @@ def mismatch(config: ConfigOpt = None, cycle: CycleOpt = None, preset: PresetOpt
 
 @app.command()
 def identify(
-    config: ConfigOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     preset: PresetOpt = None,
     cycle: Annotated[Optional[str], typer.Option("--cycle", help="excitation drive cycle (bundled name or CSV); default UDDS, so SC03 stays an evaluation cycle")] = "udds",
     output: Annotated[Path, typer.Option(help="folder for <preset>.toml (the fitted [model] table) and <preset>-errors.csv")] = Path("outputs/identify"),
@@ -306,7 +307,7 @@ def identify(
     errors (1, 10, 30, 60 steps) against persistence and the paper model."""
     from study.identify import ERROR_COLUMNS, FREE_PARAMETERS, identify as run_identification, model_toml
 
-    resolved = load_inputs(config, preset, cycle)
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
     for name in resolved.study.presets:
         typer.echo(f"identifying preset {name!r} on {resolved.cycle.name} "
                    f"(up to {evaluations} least-squares evaluations, {len(FREE_PARAMETERS) + 1} rollouts of "

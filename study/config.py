@@ -18,6 +18,7 @@ import mpc as mpc_package
 from mpc.parameters import MPCConfig
 from plant.configuration import ConfigError, config_hash, from_mapping, load_section_file, load_toml, to_dict
 from plant.drive_cycle import DriveCycle, resolve_cycle, sc03
+from plant.fmu import FMUSource
 from plant.parameters import PlantConfig
 from plant.presets import DEFAULT_PRESET, preset_config
 from study.parameters import StudyConfig
@@ -40,6 +41,10 @@ class ResolvedConfig:
     cycle: DriveCycle = field(default_factory=sc03)
     #: preset -> its identified ``[model]`` table (``model.identified = true`` only)
     identified_models: dict[str, dict] = field(default_factory=dict)
+    #: an FMU that replaces the bundled plant (``--plant fmu:PATH --plant-map MAP``); the
+    #: preset's plant configuration then calibrates the controllers (baseline logic, T_ref,
+    #: refrigerant) and nothing else
+    plant_source: "FMUSource | None" = None
 
     def __post_init__(self):
         # The embedded defaults load the shipped identified models, as load_config(None) does.
@@ -58,6 +63,13 @@ class ResolvedConfig:
         """Seconds each run simulates (the cycle's own length unless configured)."""
         return self.cycle.run_length_s(self.plants[preset or self.preset].simulation.run_length_s)
 
+    def with_plant_source(self, source: "FMUSource") -> "ResolvedConfig":
+        """This configuration run on the FMU ``source``: one preset only (an FMU is one vehicle)."""
+        if len(self.plants) != 1:
+            raise ConfigError(f"--plant fmu:...: an FMU is one vehicle, but the study names presets "
+                              f"{', '.join(self.plants)}; choose one with --preset")
+        return dataclasses.replace(self, plant_source=source)
+
     def mpc_for(self, preset: str | None = None) -> MPCConfig:
         """The controller configuration of ``preset``: ``mpc`` with its identified model."""
         table = self.identified_models.get(preset or self.preset)
@@ -69,6 +81,8 @@ class ResolvedConfig:
         out = {"plants": {k: to_dict(v) for k, v in self.plants.items()}, "mpc": to_dict(self.mpc)}
         if self.identified_models:
             out["identified_models"] = self.identified_models
+        if self.plant_source is not None:
+            out["plant_source"] = self.plant_source.identity()
         return out
 
     def as_dict(self) -> dict:
@@ -129,6 +143,9 @@ def load_config(directory: Path | None, *, preset: str | None = None,
 
 def check_study_scenarios(resolved: ResolvedConfig) -> None:
     """Refuse, before a study samples or runs, scenarios its controller cannot run."""
+    if resolved.plant_source is not None:
+        for scenario in resolved.study.scenarios:
+            resolved.plant_source.check_controller(scenario)
     for name in resolved.plants:
         if "full-setpoint" in resolved.study.scenarios and resolved.mpc_for(name).model.structure != "plant":
             raise ConfigError(

@@ -35,8 +35,8 @@ from mpc.rollout import rollout, rollout_start
 from mpc.structured import DisplacementEstimate, StructuredModel
 from plant.interface import Commands, Measurements, StepStatus
 from plant.parameters import PlantConfig
-from plant.vehicle import VehiclePlant
 from study.config import ResolvedConfig
+from study.runner import make_plant
 from study.simulation import closed_loop
 
 KELVIN = 273.15
@@ -137,7 +137,7 @@ def excite(config: ResolvedConfig, preset: str, excitation: Excitation = Excitat
     """Closed loop of the excitation controller over ``config.cycle``."""
     plant_config = config.plants[preset]
     recorder = Recorder(ExcitationController(excitation))
-    traj = closed_loop(VehiclePlant(plant_config), recorder, config.cycle, config.run_length_s(preset))
+    traj = closed_loop(make_plant(config, preset), recorder, config.cycle, config.run_length_s(preset))
     # u = [pi_c, N_hat, X, s]: the excitation leaves the displacement set-point at its base
     # (s = 0); the set-point acts through the known control law, with nothing to fit.
     commands = np.column_stack([traj.signals["clutch_command"], traj.signals["fan_speed_command"],

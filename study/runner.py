@@ -20,6 +20,9 @@ import numpy as np
 from plant.baseline import BaselineController
 from plant.configuration import ConfigError, from_mapping
 from plant.peers import SetpointController, SetpointSettings, ThermostatController, ThermostatSettings
+from plant.fmu import FMUPlant
+from plant.interface import Plant
+from plant.properties import KELVIN
 from plant.vehicle import VehiclePlant
 from study.config import ResolvedConfig
 from study.parameters import MPC_SCENARIOS
@@ -55,6 +58,8 @@ def make_controller(config: ResolvedConfig, controller: str, clutch: str = "rela
         allowed = ", ".join(FAMILY_PARAMETERS[controller]) or "none"
         raise ConfigError(f"controller {controller!r}: unknown parameter {unknown[0]!r}; allowed: {allowed}")
     plant = config.plants[preset or config.preset]
+    if config.plant_source is not None:
+        config.plant_source.check_controller(controller)
     if controller == "baseline":
         return BaselineController(plant.baseline)
     try:
@@ -80,13 +85,24 @@ def make_controller(config: ResolvedConfig, controller: str, clutch: str = "rela
         raise ConfigError(f"controller {controller!r}: {exc}") from None
 
 
+def make_plant(config: ResolvedConfig, preset: str | None = None) -> Plant:
+    """The plant a run drives: the bundled plant of ``preset``, or the configuration's FMU."""
+    plant_config = config.plants[preset or config.preset]
+    if config.plant_source is None:
+        return VehiclePlant(plant_config)
+    return FMUPlant(config.plant_source, plant_config.displacement_control.evaporator_air_reference_c + KELVIN)
+
+
 def run_one(config: ResolvedConfig, controller: str, clutch: str = "relaxed",
             parameters: dict[str, float] | None = None, preset: str | None = None) -> Trajectory:
     """Closed loop of one controller on the configured cycle and preset, over the run length."""
     preset = preset or config.preset
-    plant = VehiclePlant(config.plants[preset])
     ctl = make_controller(config, controller, clutch, parameters, preset)
-    return closed_loop(plant, ctl, config.cycle, config.run_length_s(preset))
+    plant = make_plant(config, preset)
+    try:
+        return closed_loop(plant, ctl, config.cycle, config.run_length_s(preset))
+    finally:
+        getattr(plant, "close", lambda: None)()
 
 
 def score(config: ResolvedConfig, trajectory: Trajectory) -> dict[str, float]:

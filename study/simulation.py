@@ -25,8 +25,8 @@ import numpy as np
 import pandas as pd
 
 from plant.drive_cycle import DriveCycle
-from plant.interface import Controller
-from plant.vehicle import AGS, CLUTCH, CUTOUT, DISP, FAN, FROST_CUTOUT, KELVIN, T_CAB, VehiclePlant
+from plant.interface import Controller, Plant
+from plant.properties import KELVIN
 from study.parameters import SETTLED_FROM_S, WARM_BAND_K
 
 #: Distance to T_ref [K] that counts as "pulled down".
@@ -59,7 +59,7 @@ class Trajectory:
         return pd.DataFrame(self.signals)
 
 
-def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
+def closed_loop(plant: Plant, controller: Controller, cycle: DriveCycle,
                 run_length_s: float) -> Trajectory:
     """Simulate ``controller`` driving ``plant`` over the first ``run_length_s`` of ``cycle``.
 
@@ -80,25 +80,25 @@ def closed_loop(plant: VehiclePlant, controller: Controller, cycle: DriveCycle,
         m = plant.measure(v)
         u, st = controller.step(m)
         rec = plant.advance(u, v)
-        s = plant.state
         row = (k, v, m.evaporator_air_out_k - KELVIN, rec.evaporator_air_out_k - KELVIN,
                m.condenser_pressure_kpa, m.evaporator_pressure_kpa, u.clutch_command,
-               u.fan_speed_command, u.ags_command, s[CLUTCH], s[FAN], s[AGS], s[DISP],
+               u.fan_speed_command, u.ags_command, rec.clutch_engagement, rec.fan_speed,
+               rec.ags_opening, rec.displacement_fraction,
                rec.compressor_power_w, rec.fan_power_w, rec.drag_power_w,
                rec.compressor_power_w + rec.fan_power_w + rec.drag_power_w,
                rec.condenser_heat_w, rec.evaporator_heat_w, rec.refrigerant_work_w,
                rec.compressor_flow_kg_per_s, rec.valve_flow_kg_per_s,
-               m.refrigerant_flow_kg_per_s, s[T_CAB] - KELVIN, m.evaporator_air_in_k - KELVIN,
+               m.refrigerant_flow_kg_per_s, rec.cabin_air_k - KELVIN, m.evaporator_air_in_k - KELVIN,
                m.condenser_air_in_k - KELVIN, float(st.qp_failed), st.slack_kpa,
-               st.controller_time_s, st.relaxed_clutch, rec.clutch_applied, s[CUTOUT],
-               s[FROST_CUTOUT], u.displacement_setpoint_offset_k)
+               st.controller_time_s, st.relaxed_clutch, rec.clutch_applied, rec.high_pressure_cutout_open,
+               rec.frost_cutout_open, u.displacement_setpoint_offset_k)
         rows.append(row)
         status_col.append(st.solver_status)
     wall = time.perf_counter() - started
     table = np.array(rows, dtype=float).reshape(n, len(SIGNALS))
     cols = {name: table[:, i].copy() for i, name in enumerate(SIGNALS)}
     cols["solver_status"] = np.array(status_col, dtype=object)
-    return Trajectory(signals=cols, reference_c=plant.t_ref - KELVIN, run_length_s=float(n),
+    return Trajectory(signals=cols, reference_c=plant.reference_k - KELVIN, run_length_s=float(n),
                       wall_time_s=wall, stored_energy_start_j=e_start,
                       stored_energy_end_j=plant.stored_energy_j(),
                       controller_name=controller.name, cycle_name=cycle.name)

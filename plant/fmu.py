@@ -1,0 +1,410 @@
+"""A plant exported as an FMI 2.0 co-simulation FMU (GT-Suite, Dymola, AMESim, Simulink...), run
+with FMPy behind the :class:`plant.interface.Plant` protocol.
+
+A plant map (TOML) names, for each signal of the interface, the FMU variable that carries it
+and the unit it is in:
+
+    [inputs]         the commands (pi_c, N_hat, X, optionally the set-point offset) and the
+                     drive cycle's speed, FMU variables of causality "input"
+    [measurements]   y, x and theta of eq. (8), FMU variables of causality "output"
+    [signals]        the step signals the metrics use (powers, heats, actuator positions)
+
+Each entry is ``{ variable = "NAME", unit = "UNIT" }``, ``{ sum = ["A", "B"], unit = "UNIT" }``
+(a signal computed as the sum of FMU outputs, e.g. a total power), or ``"unavailable"``. Every
+measurement must be mapped or declared unavailable; a controller that needs an unavailable one
+refuses with its name (:data:`CONTROLLER_NEEDS`). Signals left out are NaN in the trajectory
+(the applied clutch defaults to the command). Units are converted to the interface's (kPa, K,
+W, kg/s, J/kg, m/s); an FMU variable that declares a unit must declare the map's.
+
+The communication step is 1 s, the control step. Each :meth:`FMUPlant.reset` instantiates the
+FMU afresh (a run starts from the FMU's own initial state), so parallel workers never share an
+instance. A failing FMI call raises :class:`FMUError` (a failed task row in a study, exit 2 in
+``simulate``). The FMU's model identifier, GUID and file hash, and the map's content, are part of
+the study's identity.
+"""
+
+from __future__ import annotations
+
+import atexit
+import hashlib
+import math
+import shutil
+import tempfile
+import tomllib
+import zipfile
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+from plant.configuration import ConfigError
+from plant.interface import Commands, Measurements, StepRecord
+from plant.properties import KELVIN
+
+#: The communication step [s]: the 1-s control step.
+COMMUNICATION_STEP_S = 1.0
+
+#: Accepted units per quantity: (scale, offset) from the unit to the interface's unit.
+UNITS = {
+    "temperature": {"K": (1.0, 0.0), "degC": (1.0, KELVIN)},
+    "temperature_difference": {"K": (1.0, 0.0)},
+    "pressure": {"kPa": (1.0, 0.0), "Pa": (1e-3, 0.0), "bar": (100.0, 0.0), "MPa": (1000.0, 0.0)},
+    "power": {"W": (1.0, 0.0), "kW": (1000.0, 0.0)},
+    "mass_flow": {"kg/s": (1.0, 0.0), "g/s": (1e-3, 0.0)},
+    "volume_flow": {"m3/s": (1.0, 0.0), "l/s": (1e-3, 0.0), "m3/h": (1.0 / 3600.0, 0.0)},
+    "specific_enthalpy": {"J/kg": (1.0, 0.0), "kJ/kg": (1000.0, 0.0)},
+    "speed": {"m/s": (1.0, 0.0), "km/h": (1.0 / 3.6, 0.0)},
+    "fraction": {"1": (1.0, 0.0)},
+    "energy": {"J": (1.0, 0.0), "kJ": (1000.0, 0.0)},
+}
+
+#: [inputs]: name -> (quantity, required).
+INPUTS = {"clutch_command": ("fraction", True), "fan_speed_command": ("fraction", True),
+          "ags_command": ("fraction", True), "vehicle_speed": ("speed", True),
+          "setpoint_offset": ("temperature_difference", False)}
+#: [measurements]: name -> quantity (every one mapped or declared "unavailable").
+MEASUREMENTS = {"evaporator_air_out": "temperature", "total_power": "power",
+                "condenser_pressure": "pressure", "evaporator_pressure": "pressure",
+                "refrigerant_flow": "mass_flow", "evaporator_air_flow": "volume_flow",
+                "condenser_air_in": "temperature", "evaporator_air_in": "temperature",
+                "condenser_inlet_enthalpy": "specific_enthalpy",
+                "compressor_inlet_enthalpy": "specific_enthalpy"}
+#: Measurements no controller can do without.
+REQUIRED_MEASUREMENTS = ("evaporator_air_out", "condenser_pressure", "evaporator_pressure")
+#: [signals]: name -> (quantity, required); ``stored_energy`` closes the energy balance.
+SIGNALS = {"compressor_power": ("power", True), "fan_power": ("power", True), "drag_power": ("power", True),
+           "condenser_heat": ("power", False), "evaporator_heat": ("power", False),
+           "refrigerant_work": ("power", False), "compressor_flow": ("mass_flow", False),
+           "valve_flow": ("mass_flow", False), "evaporator_air_out_true": ("temperature", False),
+           "clutch_applied": ("fraction", False), "clutch_engagement": ("fraction", False),
+           "fan_speed": ("fraction", False), "ags_opening": ("fraction", False),
+           "displacement_fraction": ("fraction", False), "cabin_air": ("temperature", False),
+           "high_pressure_cutout_open": ("fraction", False), "frost_cutout_open": ("fraction", False),
+           "stored_energy": ("energy", False)}
+
+#: What each controller family reads of the measurements, beyond the required ones.
+_THETA = ("total_power", "refrigerant_flow", "evaporator_air_flow", "condenser_air_in",
+          "evaporator_air_in", "condenser_inlet_enthalpy", "compressor_inlet_enthalpy")
+CONTROLLER_NEEDS = {"baseline": (), "thermostat": (), "setpoint": (), "clutch-only": _THETA,
+                    "full": _THETA, "full-setpoint": _THETA}
+
+
+class FMUError(RuntimeError):
+    """An FMI call failed while running (instantiate, doStep, get/set)."""
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One mapped interface signal: FMU variables summed, then converted to the interface unit."""
+    name: str
+    variables: tuple[str, ...]
+    unit: str
+    scale: float
+    offset: float
+
+
+@dataclass(frozen=True)
+class PlantMap:
+    """A validated plant map (see the module docstring)."""
+    path: str
+    inputs: dict[str, Signal]
+    measurements: dict[str, Signal]
+    unavailable: tuple[str, ...]
+    signals: dict[str, Signal]
+    text: str = field(repr=False)
+
+
+@dataclass(frozen=True)
+class FMUSource:
+    """An FMU and its map, checked against each other; ``identity`` enters the study's hash."""
+    fmu_path: str
+    plant_map: PlantMap
+    model_identifier: str
+    guid: str
+    sha256: str
+
+    def identity(self) -> dict:
+        return {"kind": "fmu", "model_identifier": self.model_identifier, "guid": self.guid,
+                "sha256": self.sha256, "plant_map": self.plant_map.text}
+
+    def check_controller(self, controller: str) -> None:
+        """Refuse a controller that needs a measurement the map declares unavailable."""
+        missing = [name for name in CONTROLLER_NEEDS.get(controller, ()) if name in self.plant_map.unavailable]
+        if missing:
+            raise ConfigError(f"controller {controller!r} needs the measurement '{missing[0]}', which the plant "
+                              f"map {self.plant_map.path} declares unavailable (the SLMPC predicts with theta "
+                              "of eq. 8); map it to an FMU output, or run baseline, thermostat or setpoint")
+        if controller == "full-setpoint" and "setpoint_offset" not in self.plant_map.inputs:
+            raise ConfigError(f"controller 'full-setpoint' commands the displacement set-point, but the plant map "
+                              f"{self.plant_map.path} maps no [inputs] setpoint_offset")
+
+
+def _signal(where: str, name: str, entry, quantity: str) -> Signal:
+    units = UNITS[quantity]
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{where}: key '{name}' must be {{ variable = \"NAME\", unit = \"UNIT\" }} or "
+                          f"{{ sum = [\"A\", \"B\"], unit = \"UNIT\" }}" + ('' if where.endswith("[inputs]") else
+                                                                          ' or "unavailable"'))
+    unknown = sorted(set(entry) - {"variable", "sum", "unit"})
+    if unknown:
+        raise ConfigError(f"{where}: key '{name}.{unknown[0]}' is not allowed; expected variable or sum, and unit")
+    if ("variable" in entry) == ("sum" in entry):
+        raise ConfigError(f"{where}: key '{name}' needs exactly one of 'variable' and 'sum'")
+    if "variable" in entry:
+        variables = (entry["variable"],)
+    else:
+        variables = tuple(entry["sum"]) if isinstance(entry["sum"], list) else ()
+        if where.endswith("[inputs]"):
+            raise ConfigError(f"{where}: key '{name}' is an input: it takes one 'variable', not a 'sum'")
+    if not variables or not all(isinstance(v, str) and v for v in variables):
+        raise ConfigError(f"{where}: key '{name}' must name FMU variables as non-empty strings")
+    unit = entry.get("unit")
+    if unit not in units:
+        raise ConfigError(f"{where}: key '{name}.unit' is {unit!r}; a {quantity.replace('_', ' ')} takes one of "
+                          f"{', '.join(repr(u) for u in units)}")
+    scale, offset = units[unit]
+    return Signal(name, variables, unit, scale, offset)
+
+
+def load_plant_map(path: Path) -> PlantMap:
+    """Parse and check a plant map file (not yet against an FMU)."""
+    where = str(path)
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot read the plant map: {exc.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML: {exc}") from None
+    extra = sorted(set(data) - {"inputs", "measurements", "signals"})
+    if extra:
+        raise ConfigError(f"{where}: table [{extra[0]}] is not allowed; expected [inputs], [measurements], [signals]")
+    tables = {k: data.get(k, {}) for k in ("inputs", "measurements", "signals")}
+    for key, table in tables.items():
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}: [{key}] must be a table")
+    for key, allowed in (("inputs", INPUTS), ("measurements", MEASUREMENTS), ("signals", SIGNALS)):
+        unknown = sorted(set(tables[key]) - set(allowed))
+        if unknown:
+            raise ConfigError(f"{where} [{key}]: unknown key '{unknown[0]}'; allowed: {', '.join(allowed)}")
+    inputs = {}
+    for name, (quantity, required) in INPUTS.items():
+        if name not in tables["inputs"]:
+            if required:
+                raise ConfigError(f"{where} [inputs]: key '{name}' is missing (the plant needs every command "
+                                  "and the vehicle speed)")
+            continue
+        inputs[name] = _signal(f"{where} [inputs]", name, tables["inputs"][name], quantity)
+    measurements, unavailable = {}, []
+    for name, quantity in MEASUREMENTS.items():
+        entry = tables["measurements"].get(name)
+        if entry is None:
+            raise ConfigError(f"{where} [measurements]: key '{name}' is missing; map it to an FMU output or "
+                              "declare it \"unavailable\"")
+        if entry == "unavailable":
+            if name in REQUIRED_MEASUREMENTS:
+                raise ConfigError(f"{where} [measurements]: key '{name}' cannot be unavailable: every "
+                                  "controller reads it")
+            unavailable.append(name)
+            continue
+        measurements[name] = _signal(f"{where} [measurements]", name, entry, quantity)
+    signals = {}
+    for name, (quantity, required) in SIGNALS.items():
+        entry = tables["signals"].get(name)
+        if entry is None or entry == "unavailable":
+            if required:
+                raise ConfigError(f"{where} [signals]: key '{name}' is missing (the energy metrics need "
+                                  "compressor, fan and drag power)")
+            continue
+        signals[name] = _signal(f"{where} [signals]", name, entry, quantity)
+    return PlantMap(where, inputs, measurements, tuple(unavailable), signals, text)
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def load_fmu_source(spec: str, map_path: Path | None) -> FMUSource:
+    """``--plant fmu:PATH`` and ``--plant-map MAP``: the FMU read, its platform binary found, and
+    every mapped variable checked for existence, type, causality and unit."""
+    import fmpy
+    from fmpy import platform as host_platform
+
+    if not spec.startswith("fmu:") or len(spec) == 4:
+        raise ConfigError(f"--plant {spec!r}: expected fmu:PATH.fmu (the bundled plant needs no --plant)")
+    if map_path is None:
+        raise ConfigError("--plant fmu:... needs --plant-map MAP.toml (which FMU variable is which signal)")
+    path = Path(spec[4:])
+    if not path.is_file():
+        raise ConfigError(f"--plant {spec!r}: {path}: no such file")
+    plant_map = load_plant_map(map_path)
+    try:
+        with zipfile.ZipFile(path) as archive:
+            names = set(archive.namelist())
+        description = fmpy.read_model_description(str(path), validate=False)
+    except Exception as exc:  # noqa: BLE001  (zipfile, lxml and fmpy raise many kinds)
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"{path}: not a readable FMU (corrupt, or not a zip holding modelDescription.xml): "
+                          f"{reason}") from None
+    if description.fmiVersion != "2.0":
+        raise ConfigError(f"{path}: FMI version {description.fmiVersion}; acstudy runs FMI 2.0 co-simulation FMUs")
+    if description.coSimulation is None:
+        raise ConfigError(f"{path}: not a co-simulation FMU (model exchange only); export it for co-simulation")
+    identifier = description.coSimulation.modelIdentifier
+    suffix = {"linux64": ".so", "darwin64": ".dylib", "win64": ".dll"}.get(host_platform, ".so")
+    binary = f"binaries/{host_platform}/{identifier}{suffix}"
+    if binary not in names:
+        present = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
+        raise ConfigError(f"{path}: no binary for this platform ({binary} is missing; the FMU has binaries for "
+                          f"{', '.join(present) or 'no platform'}): export it for {host_platform}")
+    variables = {v.name: v for v in description.modelVariables}
+    for section, table, causality in (("inputs", plant_map.inputs, "input"),
+                                      ("measurements", plant_map.measurements, "output"),
+                                      ("signals", plant_map.signals, "output")):
+        for signal in table.values():
+            for name in signal.variables:
+                where = f"{plant_map.path} [{section}] {signal.name}"
+                variable = variables.get(name)
+                if variable is None:
+                    close = [v for v in variables if v.lower() == name.lower()]
+                    hint = f" (did you mean {close[0]!r}?)" if close else ""
+                    raise ConfigError(f"{where}: the FMU {path.name} has no variable {name!r}{hint}")
+                if variable.type != "Real":
+                    raise ConfigError(f"{where}: FMU variable {name!r} is of type {variable.type}; expected Real")
+                if variable.causality != causality:
+                    raise ConfigError(f"{where}: FMU variable {name!r} has causality {variable.causality!r}; "
+                                      f"expected {causality!r}")
+                declared = variable.unit or (variable.declaredType.unit if variable.declaredType else None)
+                if declared and declared != signal.unit:
+                    raise ConfigError(f"{where}: unit mismatch: the FMU declares {declared!r} for {name!r}, "
+                                      f"the map says {signal.unit!r}")
+    return FMUSource(str(path.resolve()), plant_map, identifier, description.guid, _sha256(path))
+
+
+@lru_cache(maxsize=8)
+def _unpacked(fmu_path: str, sha256: str) -> tuple[str, object]:
+    """The FMU extracted once per process (removed at exit) and its model description."""
+    import fmpy
+    directory = tempfile.mkdtemp(prefix="acstudy-fmu-")
+    atexit.register(shutil.rmtree, directory, ignore_errors=True)
+    fmpy.extract(fmu_path, directory)
+    return directory, fmpy.read_model_description(directory, validate=False)
+
+
+class FMUPlant:
+    """An FMU behind the :class:`plant.interface.Plant` protocol (one FMU instance per run)."""
+
+    def __init__(self, source: FMUSource, reference_k: float, evaporator_air_flow_m3_per_s: float = math.nan):
+        self.source = source
+        self.reference_k = reference_k
+        self._directory, description = _unpacked(source.fmu_path, source.sha256)
+        self._description = description
+        refs = {v.name: v.valueReference for v in description.modelVariables}
+        pm = source.plant_map
+        self._inputs = {name: (refs[s.variables[0]], s) for name, s in pm.inputs.items()}
+        outputs = list(pm.measurements.values()) + list(pm.signals.values())
+        names = sorted({v for s in outputs for v in s.variables})
+        self._output_refs = [refs[n] for n in names]
+        self._output_index = {n: i for i, n in enumerate(names)}
+        self._fmu = None
+        self.time_s = 0.0
+
+    # --- FMI calls -------------------------------------------------------------------------------
+
+    def _call(self, what: str, fn, *args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except Exception as exc:  # noqa: BLE001  (fmpy raises its FMICallException, ctypes errors...)
+            raise FMUError(f"FMU {self.source.model_identifier}: {what} failed at t = {self.time_s:.0f} s "
+                           f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+
+    def _set_inputs(self, values: dict[str, float]) -> None:
+        refs, converted = [], []
+        for name, value in values.items():
+            if name in self._inputs:
+                ref, s = self._inputs[name]
+                refs.append(ref)
+                converted.append((value - s.offset) / s.scale)
+        self._call("fmi2SetReal", self._fmu.setReal, refs, converted)
+
+    def _read(self) -> dict[str, float]:
+        raw = self._call("fmi2GetReal", self._fmu.getReal, self._output_refs)
+        pm = self.source.plant_map
+        out = {}
+        for s in list(pm.measurements.values()) + list(pm.signals.values()):
+            out[s.name] = sum(raw[self._output_index[v]] for v in s.variables) * s.scale + s.offset
+        return out
+
+    # --- the Plant protocol ------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        from fmpy.fmi2 import FMU2Slave
+        self.close()
+        self.time_s = 0.0
+        d = self._description
+        fmu = FMU2Slave(guid=d.guid, unzipDirectory=self._directory,
+                        modelIdentifier=d.coSimulation.modelIdentifier, instanceName="acstudy")
+        self._call("fmi2Instantiate", fmu.instantiate)
+        self._fmu = fmu
+        self._call("fmi2SetupExperiment", fmu.setupExperiment, startTime=0.0)
+        self._call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
+        self._call("fmi2ExitInitializationMode", fmu.exitInitializationMode)
+
+    def close(self) -> None:
+        """Free the FMU instance (a new run instantiates a new one)."""
+        if self._fmu is not None:
+            fmu, self._fmu = self._fmu, None
+            try:
+                fmu.terminate()
+                fmu.freeInstance()
+            except Exception:  # noqa: BLE001  (an FMU that failed may refuse to terminate)
+                pass
+
+    def __del__(self):
+        self.close()
+
+    def measure(self, speed_mps: float) -> Measurements:
+        self._set_inputs({"vehicle_speed": speed_mps})
+        v = self._read()
+        nan = math.nan
+        return Measurements(
+            time_s=self.time_s, evaporator_air_out_k=v["evaporator_air_out"],
+            total_power_w=v.get("total_power", nan),
+            condenser_pressure_kpa=v["condenser_pressure"], evaporator_pressure_kpa=v["evaporator_pressure"],
+            refrigerant_flow_kg_per_s=v.get("refrigerant_flow", nan),
+            evaporator_air_flow_m3_per_s=v.get("evaporator_air_flow", nan),
+            condenser_air_in_k=v.get("condenser_air_in", nan), evaporator_air_in_k=v.get("evaporator_air_in", nan),
+            condenser_inlet_enthalpy_j_per_kg=v.get("condenser_inlet_enthalpy", nan),
+            vehicle_speed_mps=speed_mps,
+            compressor_inlet_enthalpy_j_per_kg=v.get("compressor_inlet_enthalpy", nan))
+
+    def advance(self, commands: Commands, speed_mps: float) -> StepRecord:
+        clutch = 1.0 if commands.clutch_command else 0.0
+        self._set_inputs({"clutch_command": clutch,
+                          "fan_speed_command": min(max(commands.fan_speed_command, 0.0), 1.0),
+                          "ags_command": min(max(commands.ags_command, 0.0), 1.0),
+                          "vehicle_speed": speed_mps,
+                          "setpoint_offset": commands.displacement_setpoint_offset_k})
+        self._call("fmi2DoStep", self._fmu.doStep, currentCommunicationPoint=self.time_s,
+                   communicationStepSize=COMMUNICATION_STEP_S)
+        self.time_s += COMMUNICATION_STEP_S
+        v = self._read()
+        nan = math.nan
+        g = v.get
+        return StepRecord(g("compressor_power"), g("fan_power"), g("drag_power"), g("condenser_heat", nan),
+                          g("evaporator_heat", nan), g("refrigerant_work", nan), g("compressor_flow", nan),
+                          g("valve_flow", nan), g("evaporator_air_out_true", v["evaporator_air_out"]),
+                          g("clutch_applied", clutch), g("clutch_engagement", nan), g("fan_speed", nan),
+                          g("ags_opening", nan), g("displacement_fraction", nan), g("cabin_air", nan),
+                          g("high_pressure_cutout_open", nan), g("frost_cutout_open", nan))
+
+    def stored_energy_j(self) -> float:
+        if "stored_energy" not in self.source.plant_map.signals:
+            return math.nan
+        if self._fmu is None:
+            self.reset()
+        return self._read()["stored_energy"]

@@ -1,0 +1,192 @@
+"""The FMU plant: the bundled plant exported with pythonfmu and run through FMPy must give the
+direct run's results; every way an FMU or its map can be wrong exits 2 with one line and writes
+nothing."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from study.cli import app
+
+pytest.importorskip("fmpy")
+pytest.importorskip("pythonfmu")
+
+runner = CliRunner()
+ROOT = Path(__file__).resolve().parents[1]
+SLAVE = ROOT / "tests" / "fmu" / "acstudy_vehicle_plant.py"
+MAP = ROOT / "configs" / "fmu" / "bundled-plant.toml"
+#: Metrics that time the run, not its physics.
+TIMING = {"wall_time_s", "controller_time_median_ms", "controller_time_p95_ms", "config_hash"}
+
+
+@pytest.fixture(scope="session")
+def bundled_fmu(tmp_path_factory) -> Path:
+    """The bundled plant as a co-simulation FMU, built once per test run."""
+    out = tmp_path_factory.mktemp("fmu")
+    subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(SLAVE), "-d", str(out)],
+                   check=True, capture_output=True)
+    return out / "AcstudyVehiclePlant.fmu"
+
+
+def short_config(tmp_path: Path, seconds: int) -> Path:
+    cfg = tmp_path / "cfg"
+    cfg.mkdir(exist_ok=True)
+    (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {seconds}\n")
+    return cfg
+
+
+def simulate(*args) -> dict:
+    result = runner.invoke(app, ["simulate", "--json", *args])
+    assert result.exit_code == 0, result.output
+    return json.loads(result.output)
+
+
+def rewritten(source: Path, target: Path, edit) -> Path:
+    """A copy of the FMU ``source`` with each member passed through ``edit(name, data)`` ->
+    (name, data) or None (dropped)."""
+    with zipfile.ZipFile(source) as src, zipfile.ZipFile(target, "w") as dst:
+        for info in src.infolist():
+            kept = edit(info.filename, src.read(info.filename))
+            if kept is not None:
+                dst.writestr(kept[0], kept[1])
+    return target
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["baseline", "full"])
+def test_bundled_plant_through_the_fmu_matches_the_direct_run(bundled_fmu, controller):
+    """Every metric within 1e-9 relative (units converted there and back: degC, bar, kJ/kg)."""
+    direct = simulate("--controller", controller)
+    through = simulate("--controller", controller, "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP))
+    for key, value in direct.items():
+        if key in TIMING or not isinstance(value, float):
+            continue
+        assert through[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
+    assert through["config_hash"] != direct["config_hash"]  # the FMU is part of the identity
+
+
+@pytest.mark.slow
+def test_small_study_runs_through_the_fmu_in_parallel_and_records_its_identity(tmp_path, bundled_fmu):
+    cfg = tmp_path / "cfg"
+    cfg.mkdir()
+    (cfg / "study.toml").write_text('name = "f"\nscenarios = ["clutch-only", "full"]\n[sampling]\nn_samples = 2\n')
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 40\n")
+    out = tmp_path / "study"
+    fmu = ["--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
+    for command in (["sample"], ["run", "--workers", "2"]):
+        result = runner.invoke(app, [*command, "--config", str(cfg), "--out", str(out), *fmu])
+        assert result.exit_code == 0, result.output
+    import pandas as pd
+    rows = pd.read_parquet(out / "results.parquet")
+    assert (rows.status == "ok").all() and len(rows) == 1 + 2 * 2   # baseline, 2 samples x 2 scenarios
+    identity = json.loads((out / "study.json").read_text())
+    assert "AcstudyVehiclePlant" in json.dumps(identity)
+    # The same study without the FMU is another configuration: refused, files untouched.
+    before = (out / "results.parquet").read_bytes()
+    again = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "1"])
+    assert again.exit_code == 2, again.output
+    assert (out / "results.parquet").read_bytes() == before
+
+
+def _bad_cases(tmp_path: Path, fmu: Path):
+    """(what, extra arguments, message fragment, environment) for each way the FMU path fails."""
+    text = MAP.read_text()
+
+    def map_with(old: str, new: str) -> Path:
+        path = tmp_path / f"map-{abs(hash(new))}.toml"
+        assert old in text
+        path.write_text(text.replace(old, new))
+        return path
+
+    corrupt = tmp_path / "corrupt.fmu"
+    corrupt.write_bytes(b"PK\x03\x04 this is not a zip archive")
+    foreign = rewritten(fmu, tmp_path / "foreign.fmu",
+                        lambda n, d: (n.replace("binaries/linux64/", "binaries/win64/"), d))
+    def declare_pascal(name, data):   # FMI 2: <ScalarVariable name="p_cond" ...><Real unit="Pa"/>
+        if name != "modelDescription.xml":
+            return name, data
+        head, tail = data.split(b'name="p_cond"', 1)
+        return name, head + b'name="p_cond"' + tail.replace(b"<Real/>", b'<Real unit="Pa"/>', 1)
+    pascal = rewritten(fmu, tmp_path / "units.fmu", declare_pascal)
+    return [
+        ("misnamed variable", ["--plant-map", str(map_with('"p_cond"', '"p_condenser"'))], "no variable 'p_condenser'", {}),
+        ("wrong causality", ["--plant-map", str(map_with('{ variable = "T_evap_air_out_sensed"',
+                                                         '{ variable = "fan_command"'))],
+         "causality 'input'; expected 'output'", {}),
+        ("unit mismatch in the map", ["--plant-map", str(map_with('"p_cond", unit = "bar"', '"p_cond", unit = "psi"'))],
+         "takes one of 'kPa'", {}),
+        ("unit mismatch with the FMU", ["--plant", f"fmu:{pascal}"], "unit mismatch: the FMU declares 'Pa'", {}),
+        ("corrupt FMU", ["--plant", f"fmu:{corrupt}"], "not a readable FMU", {}),
+        ("foreign platform", ["--plant", f"fmu:{foreign}"], "no binary for this platform", {}),
+        ("missing map entry", ["--plant-map", str(map_with('refrigerant_flow = { variable = "m_dot_ref_engaged", unit = "kg/s" }', ''))],
+         "key 'refrigerant_flow' is missing", {}),
+        ("doStep fails", [], "fmi2DoStep failed at t = 5 s", {"ACSTUDY_TEST_FMU_FAIL_AT_S": "5.5"}),
+    ]
+
+
+@pytest.mark.slow
+def test_each_bad_fmu_or_map_exits_2_with_one_line_and_writes_nothing(tmp_path, bundled_fmu, monkeypatch):
+    cfg = short_config(tmp_path, 30)
+    for what, extra, fragment, env in _bad_cases(tmp_path, bundled_fmu):
+        for key, value in env.items():
+            monkeypatch.setenv(key, value)
+        out = tmp_path / f"out-{what.replace(' ', '-')}"
+        args = ["simulate", "--config", str(cfg), "--out", str(out), "--plant", f"fmu:{bundled_fmu}",
+                "--plant-map", str(MAP)]
+        # a later --plant / --plant-map replaces the default one
+        result = runner.invoke(app, args + extra)
+        for key in env:
+            monkeypatch.delenv(key)
+        assert result.exit_code == 2 and fragment in result.output, (what, result.output)
+        assert len(result.output.strip().splitlines()) == 1, (what, result.output)
+        assert not any(out.iterdir()) if out.exists() else True, what
+    # load-time errors stop a study before it writes anything
+    study_out = tmp_path / "study"
+    result = runner.invoke(app, ["study", "--config", str(cfg), "--out", str(study_out),
+                                 "--plant", f"fmu:{tmp_path / 'corrupt.fmu'}", "--plant-map", str(MAP)])
+    assert result.exit_code == 2 and not study_out.exists(), result.output
+
+
+@pytest.mark.slow
+def test_a_failing_fmu_is_a_failed_task_row_not_a_dead_study(tmp_path, bundled_fmu, monkeypatch):
+    cfg = tmp_path / "cfg"
+    cfg.mkdir()
+    (cfg / "study.toml").write_text('name = "f"\nscenarios = ["full"]\n[sampling]\nn_samples = 2\n')
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 20\n")
+    monkeypatch.setenv("ACSTUDY_TEST_FMU_FAIL_AT_S", "10.5")
+    fmu = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
+    assert runner.invoke(app, ["sample", *fmu]).exit_code == 0
+    result = runner.invoke(app, ["run", "--workers", "1", *fmu])
+    assert result.exit_code == 1, result.output  # failed tasks: exit 1, every row written
+    import pandas as pd
+    rows = pd.read_parquet(tmp_path / "s" / "results.parquet")
+    assert (rows.status == "failed").all() and rows.error.str.contains("fmi2DoStep failed at t = 10 s").all()
+
+
+def test_an_slmpc_refuses_a_map_without_theta(tmp_path, bundled_fmu):
+    text = MAP.read_text().replace('condenser_inlet_enthalpy = { variable = "h_cond_in", unit = "kJ/kg" }',
+                                   'condenser_inlet_enthalpy = "unavailable"')
+    reduced = tmp_path / "reduced.toml"
+    reduced.write_text(text)
+    fmu = ["--plant", f"fmu:{bundled_fmu}", "--plant-map", str(reduced), "--config", str(short_config(tmp_path, 20))]
+    refused = runner.invoke(app, ["simulate", "--controller", "full", *fmu])
+    assert refused.exit_code == 2 and "needs the measurement 'condenser_inlet_enthalpy'" in refused.output
+    assert runner.invoke(app, ["simulate", "--controller", "thermostat", *fmu]).exit_code == 0
+
+
+def test_plant_options_are_checked_before_anything_runs(tmp_path):
+    cases = [(["simulate", "--plant", "gt:model"], "expected fmu:PATH.fmu"),
+             (["simulate", "--plant", f"fmu:{tmp_path / 'none.fmu'}", "--plant-map", str(MAP)], "no such file"),
+             (["simulate", "--plant-map", str(MAP)], "applies only with --plant"),
+             (["oracle", "--plant", "fmu:x.fmu"], "oracle needs the bundled plant"),
+             (["table1", "--plant", "fmu:x.fmu"], "table1 needs the bundled plant")]
+    for args, fragment in cases:
+        result = runner.invoke(app, args)
+        assert result.exit_code == 2 and fragment in result.output, (args, result.output)
