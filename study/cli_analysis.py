@@ -214,13 +214,13 @@ def plant_map_command(
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
 ):
     """Steady plant operating points (clutch engaged, displacement control holding T_ref)."""
-    from study.analysis import plant_map
+    from study.analysis import plant_map as steady_points
 
     lists = [number_list("--speeds", speeds, 0.0, MAX_SPEED_MPS, "speeds [m/s]"),
              number_list("--fans", fans, 0.0, 1.0, "fan speeds"),
              number_list("--ags", ags, 0.0, 1.0, "AGS openings")]
     resolved = load_inputs(config, preset, None, plant, plant_map)
-    frame = plant_map(resolved, *lists)
+    frame = steady_points(resolved, *lists)
     typer.echo(f"{'v m/s':>6} {'N_hat':>6} {'X':>4} {'W_tot W':>8} {'comp W':>7} {'fan W':>6} {'drag W':>7} "
                f"{'p_c kPa':>8} {'p_e kPa':>8} {'T_eao C':>8} {'clutch':>6}")
     for r in frame.itertuples():

@@ -181,6 +181,14 @@ def test_an_slmpc_refuses_a_map_without_theta(tmp_path, bundled_fmu):
     assert runner.invoke(app, ["simulate", "--controller", "thermostat", *fmu]).exit_code == 0
 
 
+def test_plant_map_and_bench_drive_the_fmu(bundled_fmu):
+    fmu = ["--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
+    steady = runner.invoke(app, ["plant-map", "--speeds", "10", "--fans", "0.5", "--ags", "1", *fmu])
+    assert steady.exit_code == 0 and len(steady.output.strip().splitlines()) == 2, steady.output
+    bench = runner.invoke(app, ["bench", "--cases", "baseline", "--repeats", "1", *fmu])
+    assert bench.exit_code == 0 and "median" in bench.output, bench.output
+
+
 def test_plant_options_are_checked_before_anything_runs(tmp_path):
     cases = [(["simulate", "--plant", "gt:model"], "expected fmu:PATH.fmu"),
              (["simulate", "--plant", f"fmu:{tmp_path / 'none.fmu'}", "--plant-map", str(MAP)], "no such file"),
