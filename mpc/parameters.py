@@ -59,6 +59,7 @@ class Weights:
     k_dags: float = param(2000.0, "-", lo=0, hi=1e6, source="AGS move weight, as k_dfan (paper: 1)")
     k_dsetpoint: float = param(2000.0, "-", lo=0, hi=1e6, source="full-setpoint scenario: move weight on the set-point offset fraction s, as k_dfan per full range (beyond the paper); no magnitude term, as for fan and AGS")
     energy_cost: str = param("quadratic", "-", choices=("quadratic", "linear"), source="K_W on (W/s_W)^2 with reference 0 (the paper's) or K_W on W/s_W (economic: energy is the integral of power)")
+    move_weight_reference_k_w: float = param(10.0, "-", lo=0, hi=1e6, source="k_dfan, k_dags and k_dsetpoint count per this K_W (they scale with K_W / this): what a fan or AGS move is worth is the energy it saves, so a weight sample trades energy, comfort and clutch wear, not actuator smoothness; 10 = the default K_W the move weights were chosen at; 0 = fixed move weights (configs/paper)")
 
 
 @dataclass(frozen=True)

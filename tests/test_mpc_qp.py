@@ -377,6 +377,21 @@ def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scena
         assert objective(qp2, b.z) == pytest.approx(objective(qp, a.z), rel=1e-6, abs=1e-6)
 
 
+def test_fan_and_ags_move_weights_count_per_unit_of_k_w():
+    """weights.move_weight_reference_k_w: the continuous inputs' move rows weigh k_d* K_W / ref
+    (0 keeps them fixed); the clutch's K_dpic is one of the study's knobs and never scales."""
+    for k_w, reference, factor in ((3.1, 10.0, 0.31), (35.0, 10.0, 3.5), (3.1, 0.0, 1.0)):
+        cfg = dataclasses.replace(PAPER_MODEL, weights=dataclasses.replace(
+            PAPER_MODEL.weights, k_w=k_w, k_dfan=2000.0, k_dags=500.0, k_dpic=100.0,
+            move_weight_reference_k_w=reference))
+        ctl = controller("full", config=cfg)
+        lay, b = ctl.layout, ctl.builder
+        first_move_row = 4 * lay.prediction_steps + 3 * lay.prediction_steps   # after stage and magnitude rows
+        for j in range(lay.control_steps):
+            for k, expected in ((0, 100.0), (1, 2000.0 * factor), (2, 500.0 * factor)):
+                assert b.weights[first_move_row + lay.move_index(j, k)] == pytest.approx(expected, rel=1e-12)
+
+
 @pytest.mark.parametrize("energy_cost", ["quadratic", "linear"])
 def test_compiled_qp_assembly_equals_the_cost_term_by_term(energy_cost):
     """The compiled P, q, constant and pressure rows (mpc/kernels.py) against the cost of
