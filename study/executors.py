@@ -35,21 +35,43 @@ def _exit_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
+class WorkerDied(RuntimeError):
+    """A local worker process died while running a job (killed, or crashed in native code such
+    as an FMU's binary): its job returned nothing."""
+
+
 def local_results(fn: Callable, jobs: list[tuple], workers: int) -> Iterator:
     """``fn(*args)`` for each job: in this process with one worker, else in loky processes
-    that die with this one. Closing the iterator early stops the workers."""
+    that die with this one. Closing the iterator early stops the workers; a worker that dies
+    raises :class:`WorkerDied` (the jobs that finished have been yielded)."""
     if workers == 1:
         for args in jobs:
             yield fn(*args)
         return
     from joblib import Parallel, delayed
+    from joblib.externals.loky.process_executor import TerminatedWorkerError
     parallel = Parallel(n_jobs=workers, backend="loky", return_as="generator_unordered", batch_size=1,
                         initializer=_exit_with_parent, initargs=(os.getpid(),))
     results = parallel(delayed(fn)(*args) for args in jobs)
     try:
         yield from results
+    except TerminatedWorkerError as exc:
+        raise WorkerDied(_exit_codes(exc)) from None
     finally:
         results.close()  # joblib aborts the remaining tasks and terminates the workers
+
+
+def _exit_codes(exc: Exception) -> str:
+    """The worker exit codes loky reports, e.g. 'SIGKILL(-9)', or its first line."""
+    import re
+    found = re.search(r"exit codes of the workers are \{([^}]*)\}", str(exc))
+    return f"exit code {found.group(1)}" if found else str(exc).splitlines()[0]
+
+
+def isolated_result(fn: Callable, args: tuple):
+    """``fn(*args)`` in a worker process of its own (loky's, reused while it lives); raises
+    :class:`WorkerDied` if that process dies."""
+    return next(local_results(fn, [args], 2))
 
 
 def check_scheduler_address(address: str) -> None:

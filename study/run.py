@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import pandas as pd
 
 from study.config import ResolvedConfig
-from study.executors import dask_client, dask_results, local_results
+from study.executors import WorkerDied, dask_client, dask_results, isolated_result, local_results
 from study.parameters import PEER_SCENARIOS
 from study.runner import PARAMETER_COLUMNS, run_one, score
 from study.sampling import draw_samples
@@ -80,14 +80,26 @@ def execute_batch(config: ResolvedConfig, tasks: list[Task], config_hash: str) -
     return [execute_task(config, task, config_hash) for task in tasks]
 
 
+def _task_row(config: ResolvedConfig, task: Task, config_hash: str) -> dict:
+    """The identifying columns of a task's result row."""
+    return {"task_id": task.task_id, "preset": task.preset, "scenario": task.scenario,
+            "clutch": task.clutch, "sample_id": task.sample_id,
+            **{k: task.parameters.get(k, math.nan) for k in PARAMETER_COLUMNS},
+            "cycle": config.cycle.name, "cycle_sha256": config.cycle.sha256,
+            "config_hash": config_hash, "host": socket.gethostname(), "pid": os.getpid()}
+
+
+def crashed_task_row(config: ResolvedConfig, task: Task, config_hash: str, reason: str) -> dict:
+    """The failed row of a task whose worker process died running it."""
+    return {**_task_row(config, task, config_hash), "status": "failed", "task_wall_time_s": math.nan,
+            "error": f"WorkerDied: the process running this task died ({reason}); with an FMU plant, "
+                     "a crash in its binary", "traceback": ""}
+
+
 def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
     """Run one task; never raises: a failure becomes a row with its message."""
     started = time.perf_counter()
-    row = {"task_id": task.task_id, "preset": task.preset, "scenario": task.scenario,
-           "clutch": task.clutch, "sample_id": task.sample_id,
-           **{k: task.parameters.get(k, math.nan) for k in PARAMETER_COLUMNS},
-           "cycle": config.cycle.name, "cycle_sha256": config.cycle.sha256,
-           "config_hash": config_hash, "host": socket.gethostname(), "pid": os.getpid()}
+    row = _task_row(config, task, config_hash)
     try:
         traj = run_one(config, task.scenario, task.clutch if task.clutch != "-" else "relaxed",
                        task.parameters, task.preset)
@@ -217,6 +229,22 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
                     for row, frame in batch_results:
                         finished[row["task_id"]] = store.write_task(row, frame)
                         progress.update(row["status"] == "ok")
+        except WorkerDied as exc:
+            # A worker's process died (e.g. a crash in an FMU's binary): run each unfinished task
+            # in a process of its own, and record the one whose process dies as a failed row.
+            remaining = [t for t in pending if t.task_id not in finished]
+            stream.write(f"a worker process died ({exc}); running the {len(remaining)} unfinished "
+                         "task(s) one at a time, each in its own process\n")
+            try:
+                for task in remaining:
+                    try:
+                        [(row, frame)] = isolated_result(execute_batch, (config, [task], digest))
+                    except WorkerDied as died:
+                        row, frame = crashed_task_row(config, task, digest, str(died)), None
+                    finished[row["task_id"]] = store.write_task(row, frame)
+                    progress.update(row["status"] == "ok")
+            except KeyboardInterrupt:
+                interrupted = True
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line
             interrupted = True
     progress.close()

@@ -170,6 +170,25 @@ def test_a_failing_fmu_is_a_failed_task_row_not_a_dead_study(tmp_path, bundled_f
     assert (rows.status == "failed").all() and rows.error.str.contains("fmi2DoStep failed at t = 10 s").all()
 
 
+@pytest.mark.slow
+def test_an_fmu_that_kills_its_worker_process_is_a_failed_row_not_a_dead_study(tmp_path, bundled_fmu, monkeypatch):
+    """The FMU's process dies mid-run (as on a segmentation fault in its binary): each unfinished
+    task is run again in a process of its own, and the ones whose process dies are failed rows."""
+    cfg = tmp_path / "cfg"
+    cfg.mkdir()
+    (cfg / "study.toml").write_text('name = "k"\nscenarios = ["full"]\n[sampling]\nn_samples = 1\n')
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 20\n")
+    fmu = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
+    assert runner.invoke(app, ["sample", *fmu]).exit_code == 0
+    monkeypatch.setenv("ACSTUDY_TEST_FMU_CRASH_AT_S", "10.5")
+    result = runner.invoke(app, ["run", "--workers", "2", *fmu])
+    assert result.exit_code == 1, result.output
+    import pandas as pd
+    rows = pd.read_parquet(tmp_path / "s" / "results.parquet")
+    assert len(rows) == 2 and (rows.status == "failed").all()
+    assert rows.error.str.contains("the process running this task died").all()
+
+
 def test_an_slmpc_refuses_a_map_without_theta(tmp_path, bundled_fmu):
     text = MAP.read_text().replace('condenser_inlet_enthalpy = { variable = "h_cond_in", unit = "kJ/kg" }',
                                    'condenser_inlet_enthalpy = "unavailable"')
@@ -187,6 +206,14 @@ def test_plant_map_and_bench_drive_the_fmu(bundled_fmu):
     assert steady.exit_code == 0 and len(steady.output.strip().splitlines()) == 2, steady.output
     bench = runner.invoke(app, ["bench", "--cases", "baseline", "--repeats", "1", *fmu])
     assert bench.exit_code == 0 and "median" in bench.output, bench.output
+
+
+@pytest.mark.slow
+def test_identify_excites_and_fits_on_the_fmu(tmp_path, bundled_fmu):
+    result = runner.invoke(app, ["identify", "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP),
+                                 "--evaluations", "1", "--output", str(tmp_path / "id")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "id" / "external.toml").is_file() and "below persistence" in result.output
 
 
 def test_plant_options_are_checked_before_anything_runs(tmp_path):

@@ -7,8 +7,9 @@ conversions are exercised; ``configs/fmu/bundled-plant.toml`` maps them.
 
 Measured outputs follow the inputs at the present communication point (the sensors read the
 state the last step left, at the speed just set); the step outputs are the last step's means.
-``ACSTUDY_TEST_FMU_FAIL_AT_S`` (environment) makes doStep fail from that time on, so the suite
-can check how a failing FMU is reported.
+``ACSTUDY_TEST_FMU_FAIL_AT_S`` (environment) makes doStep fail from that time on, and
+``ACSTUDY_TEST_FMU_CRASH_AT_S`` kills the process there (as a segmentation fault in an FMU's
+binary would), so the suite can check how a failing FMU is reported.
 """
 
 import os
@@ -55,6 +56,7 @@ class AcstudyVehiclePlant(Fmi2Slave):
         self.setpoint_offset = 0.0
         self.record = None
         self.fail_at_s = float(os.environ.get("ACSTUDY_TEST_FMU_FAIL_AT_S", "inf"))
+        self.crash_at_s = float(os.environ.get("ACSTUDY_TEST_FMU_CRASH_AT_S", "inf"))
         for name in ("compressor_clutch", "fan_command", "ags_command", "vehicle_speed", "setpoint_offset"):
             self.register_variable(Real(name, causality=Fmi2Causality.input))
         for name, (field, scale, offset) in MEASURED.items():
@@ -80,6 +82,8 @@ class AcstudyVehiclePlant(Fmi2Slave):
     def do_step(self, current_time, step_size):
         if current_time + step_size > self.fail_at_s:
             return False
+        if current_time + step_size > self.crash_at_s:
+            os.kill(os.getpid(), 9)
         from plant.interface import Commands
         commands = Commands(int(self.compressor_clutch >= 0.5), self.fan_command, self.ags_command,
                             self.setpoint_offset)
