@@ -141,6 +141,7 @@ class VehiclePlant:
         self._record = np.zeros(len(kernel.RECORD_FIELDS))
         self._state = np.zeros(kernel.N_STATES)
         self._conditions_speed = float("nan")   # the speed ``_conditions`` is for
+        self._blower_flow_m3_per_s = c.blower.air_flow_m3_per_s
         self._conditions = np.zeros(len(kernel.CONDITION_FIELDS))
         self.time_s = 0.0
 
@@ -250,21 +251,15 @@ class VehiclePlant:
 
     def measure(self, speed_mps: float) -> Measurements:
         """Measurements y, x, theta at the present state for vehicle speed ``speed_mps``."""
-        s = self._state
         at = self._condition_array(speed_mps)
-        e = self._signals
-        self._raise_for(kernel.evaluate(s, *self._arrays, at, e), s)
+        self._raise_for(kernel.evaluate(self._state, *self._arrays, at, self._signals), self._state)
+        s, e = self._state.tolist(), self._signals.tolist()   # Python floats, read once
         return Measurements(
-            time_s=self.time_s, evaporator_air_out_k=float(s[T_SENSOR]),
-            total_power_w=float(e[kernel.SG_COMPRESSOR_POWER] + e[kernel.SG_FAN_POWER]
-                                + e[kernel.SG_DRAG_POWER]),
-            condenser_pressure_kpa=float(s[P_C]), evaporator_pressure_kpa=float(s[P_E]),
-            refrigerant_flow_kg_per_s=float(e[kernel.SG_FLOW_IF_ENGAGED]),
-            evaporator_air_flow_m3_per_s=self.config.blower.air_flow_m3_per_s,
-            condenser_air_in_k=float(at[kernel.CN_AIR_IN]), evaporator_air_in_k=float(e[kernel.SG_EVAP_AIR_IN]),
-            condenser_inlet_enthalpy_j_per_kg=float(e[kernel.SG_DISCHARGE_H]),
-            vehicle_speed_mps=speed_mps,
-            compressor_inlet_enthalpy_j_per_kg=float(e[kernel.SG_EVAP_H_OUT]))
+            self.time_s, s[T_SENSOR],
+            e[kernel.SG_COMPRESSOR_POWER] + e[kernel.SG_FAN_POWER] + e[kernel.SG_DRAG_POWER],
+            s[P_C], s[P_E], e[kernel.SG_FLOW_IF_ENGAGED], self._blower_flow_m3_per_s,
+            float(at[kernel.CN_AIR_IN]), e[kernel.SG_EVAP_AIR_IN], e[kernel.SG_DISCHARGE_H],
+            speed_mps, e[kernel.SG_EVAP_H_OUT])
 
     def diagnostics(self, speed_mps: float) -> dict[str, float]:
         """Internal signals at the present state (for trajectories and tests, not controllers)."""
@@ -296,5 +291,6 @@ class VehiclePlant:
             raise NonPhysicalStateError(f"non-finite plant state at t = {self.time_s + 1:.0f} s")
         self._raise_for(status, s)
         self.time_s += 1.0
-        return StepRecord(*self._record.tolist(), s[CLUTCH], s[FAN], s[AGS], s[DISP], s[T_CAB],
-                          s[CUTOUT], s[FROST_CUTOUT])
+        x = s.tolist()
+        return StepRecord(*self._record.tolist(), x[CLUTCH], x[FAN], x[AGS], x[DISP], x[T_CAB],
+                          x[CUTOUT], x[FROST_CUTOUT])
