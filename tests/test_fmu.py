@@ -181,7 +181,13 @@ def test_an_fmu_that_kills_its_worker_process_is_a_failed_row_not_a_dead_study(t
     fmu = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
     assert runner.invoke(app, ["sample", *fmu]).exit_code == 0
     monkeypatch.setenv("ACSTUDY_TEST_FMU_CRASH_AT_S", "10.5")
-    result = runner.invoke(app, ["run", "--workers", "2", *fmu])
+    # Workers that an earlier test started do not see the variable: start fresh ones.
+    from joblib.externals.loky import get_reusable_executor
+    get_reusable_executor().shutdown(wait=True)
+    try:
+        result = runner.invoke(app, ["run", "--workers", "2", *fmu])
+    finally:  # and none of them, which do see it, serves a later test
+        get_reusable_executor().shutdown(wait=True)
     assert result.exit_code == 1, result.output
     import pandas as pd
     rows = pd.read_parquet(tmp_path / "s" / "results.parquet")
