@@ -25,7 +25,6 @@ the study's identity.
 
 from __future__ import annotations
 
-import atexit
 import hashlib
 import math
 import shutil
@@ -133,9 +132,16 @@ class FMUSource:
             raise ConfigError(f"controller {controller!r} needs the measurement '{missing[0]}', which the plant "
                               f"map {self.plant_map.path} declares unavailable (the SLMPC predicts with theta "
                               "of eq. 8); map it to an FMU output, or run baseline, thermostat or setpoint")
-        if controller == "full-setpoint" and "setpoint_offset" not in self.plant_map.inputs:
-            raise ConfigError(f"controller 'full-setpoint' commands the displacement set-point, but the plant map "
+        if controller in ("setpoint", "full-setpoint") and "setpoint_offset" not in self.plant_map.inputs:
+            raise ConfigError(f"controller {controller!r} commands the displacement set-point, but the plant map "
                               f"{self.plant_map.path} maps no [inputs] setpoint_offset")
+
+    def check_model_data(self, command: str) -> None:
+        """Refuse a command that fits or scores the MPC's model, which reads theta (eq. 8)."""
+        missing = [name for name in _THETA if name in self.plant_map.unavailable]
+        if missing:
+            raise ConfigError(f"{command} fits or scores the MPC's prediction model on theta (eq. 8), but the "
+                              f"plant map {self.plant_map.path} declares '{missing[0]}' unavailable")
 
 
 def _signal(where: str, name: str, entry, quantity: str) -> Signal:
@@ -155,10 +161,12 @@ def _signal(where: str, name: str, entry, quantity: str) -> Signal:
         variables = tuple(entry["sum"]) if isinstance(entry["sum"], list) else ()
         if where.endswith("[inputs]"):
             raise ConfigError(f"{where}: key '{name}' is an input: it takes one 'variable', not a 'sum'")
+        if quantity in ("temperature", "fraction"):
+            raise ConfigError(f"{where}: key '{name}' is a {quantity}: a sum of them means nothing; map one 'variable'")
     if not variables or not all(isinstance(v, str) and v for v in variables):
         raise ConfigError(f"{where}: key '{name}' must name FMU variables as non-empty strings")
     unit = entry.get("unit")
-    if unit not in units:
+    if not isinstance(unit, str) or unit not in units:
         raise ConfigError(f"{where}: key '{name}.unit' is {unit!r}; a {quantity.replace('_', ' ')} takes one of "
                           f"{', '.join(repr(u) for u in units)}")
     scale, offset = units[unit]
@@ -282,17 +290,58 @@ def load_fmu_source(spec: str, map_path: Path | None) -> FMUSource:
                 if declared and declared != signal.unit:
                     raise ConfigError(f"{where}: unit mismatch: the FMU declares {declared!r} for {name!r}, "
                                       f"the map says {signal.unit!r}")
-    return FMUSource(str(path.resolve()), plant_map, identifier, description.guid, _sha256(path))
+    _check_inputs_distinct(plant_map)
+    source = FMUSource(str(path.resolve()), plant_map, identifier, description.guid, _sha256(path))
+    try:
+        _loaded(source.fmu_path, source.sha256)
+    except Exception as exc:  # noqa: BLE001  (fmpy, ctypes: a missing runtime, a wrong architecture)
+        reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ConfigError(f"{path}: its binary {binary} cannot be loaded ({reason}): a runtime it needs "
+                          "is missing, or it was built for another machine") from None
+    return source
+
+
+def _check_inputs_distinct(plant_map: PlantMap) -> None:
+    """Two commands on one FMU input would overwrite each other."""
+    seen: dict[str, str] = {}
+    for name, signal in plant_map.inputs.items():
+        variable = signal.variables[0]
+        if variable in seen:
+            raise ConfigError(f"{plant_map.path} [inputs]: keys '{seen[variable]}' and '{name}' both map FMU "
+                              f"variable {variable!r}; each input needs its own")
+        seen[variable] = name
+
+
+def _extract_once(fmu_path: str, sha256: str) -> Path:
+    """The FMU extracted into the acstudy cache (``fmu/<sha256>``, shared by every process and
+    kept, so a killed worker leaves nothing behind); extracted atomically the first time."""
+    import fmpy
+    from plant.property_cache import cache_dir
+    target = cache_dir() / "fmu" / sha256
+    if (target / "modelDescription.xml").is_file():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{sha256[:12]}-", dir=target.parent))
+    fmpy.extract(fmu_path, str(staging))
+    try:
+        staging.rename(target)
+    except OSError:  # another process extracted it first
+        shutil.rmtree(staging, ignore_errors=True)
+    return target
 
 
 @lru_cache(maxsize=8)
-def _unpacked(fmu_path: str, sha256: str) -> tuple[str, object]:
-    """The FMU extracted once per process (removed at exit) and its model description."""
+def _loaded(fmu_path: str, sha256: str):
+    """The FMU's model description and its binary loaded, once per process: instances are
+    created and freed per run, the library is never unloaded (unloading a library that a
+    runtime such as an embedded interpreter still uses corrupts the heap at exit)."""
     import fmpy
-    directory = tempfile.mkdtemp(prefix="acstudy-fmu-")
-    atexit.register(shutil.rmtree, directory, ignore_errors=True)
-    fmpy.extract(fmu_path, directory)
-    return directory, fmpy.read_model_description(directory, validate=False)
+    from fmpy.fmi2 import FMU2Slave
+    directory = _extract_once(fmu_path, sha256)
+    description = fmpy.read_model_description(str(directory), validate=False)
+    slave = FMU2Slave(guid=description.guid, unzipDirectory=str(directory),
+                      modelIdentifier=description.coSimulation.modelIdentifier, instanceName="acstudy")
+    return description, slave
 
 
 class FMUPlant:
@@ -301,8 +350,7 @@ class FMUPlant:
     def __init__(self, source: FMUSource, reference_k: float, evaporator_air_flow_m3_per_s: float = math.nan):
         self.source = source
         self.reference_k = reference_k
-        self._directory, description = _unpacked(source.fmu_path, source.sha256)
-        self._description = description
+        description, self._slave = _loaded(source.fmu_path, source.sha256)
         refs = {v.name: v.valueReference for v in description.modelVariables}
         pm = source.plant_map
         self._inputs = {name: (refs[s.variables[0]], s) for name, s in pm.inputs.items()}
@@ -342,12 +390,9 @@ class FMUPlant:
     # --- the Plant protocol ------------------------------------------------------------------------
 
     def reset(self) -> None:
-        from fmpy.fmi2 import FMU2Slave
         self.close()
         self.time_s = 0.0
-        d = self._description
-        fmu = FMU2Slave(guid=d.guid, unzipDirectory=self._directory,
-                        modelIdentifier=d.coSimulation.modelIdentifier, instanceName="acstudy")
+        fmu = self._slave
         self._call("fmi2Instantiate", fmu.instantiate)
         self._fmu = fmu
         self._call("fmi2SetupExperiment", fmu.setupExperiment, startTime=0.0)
@@ -355,13 +400,17 @@ class FMUPlant:
         self._call("fmi2ExitInitializationMode", fmu.exitInitializationMode)
 
     def close(self) -> None:
-        """Free the FMU instance (a new run instantiates a new one)."""
+        """Terminate and free the FMU instance (a new run instantiates a new one); the library
+        stays loaded for the next."""
         if self._fmu is not None:
             fmu, self._fmu = self._fmu, None
             try:
                 fmu.terminate()
-                fmu.freeInstance()
             except Exception:  # noqa: BLE001  (an FMU that failed may refuse to terminate)
+                pass
+            try:
+                fmu.fmi2FreeInstance(fmu.component)
+            except Exception:  # noqa: BLE001
                 pass
 
     def __del__(self):
@@ -370,6 +419,12 @@ class FMUPlant:
     def measure(self, speed_mps: float) -> Measurements:
         self._set_inputs({"vehicle_speed": speed_mps})
         v = self._read()
+        for name in ("condenser_pressure", "evaporator_pressure", "evaporator_air_out"):
+            if not v[name] > 0.0:   # also NaN
+                unit = "kPa" if name.endswith("pressure") else "K"
+                raise FMUError(f"FMU {self.source.model_identifier}: {name} = {v[name]:g} {unit} at t = "
+                               f"{self.time_s:.0f} s; expected a positive absolute value (is the map's unit "
+                               "right, or does the FMU report gauge pressure?)")
         nan = math.nan
         return Measurements(
             time_s=self.time_s, evaporator_air_out_k=v["evaporator_air_out"],

@@ -148,11 +148,14 @@ def saturation_row(rows, p_min_kpa, inv_step_per_kpa, p_kpa):
     of the table ``rows`` (n, 12); clamped to the table's ends."""
     x = (p_kpa - p_min_kpa) * inv_step_per_kpa
     last = rows.shape[0] - 2
-    i = int(x)
-    if i < 0:
-        i, x = 0, 0.0
-    elif i > last:
-        i, x = last, float(last + 1)
+    if x != x:   # NaN in, NaN out (compiled int() of NaN is undefined)
+        nan = math.nan
+        return (nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
+    if x < 0.0:
+        x = 0.0
+    elif x > last + 1:
+        x = float(last + 1)
+    i = min(int(x), last)
     f = x - i
     g = 1.0 - f
     a, b = rows[i], rows[i + 1]
@@ -171,6 +174,8 @@ ISE_S0, ISE_DS, ISE_D0, ISE_DD, ISE_XI_TOP, ISE_XJ_TOP = range(6)
 def isentropic_rise(table, grid, suction_kpa, discharge_kpa):
     """Isentropic enthalpy rise [J/kg] from saturated vapour at ``suction_kpa`` to
     ``discharge_kpa``, bilinear in ``table`` (suction x discharge), clamped to the grid."""
+    if not (suction_kpa == suction_kpa and discharge_kpa == discharge_kpa):
+        return math.nan   # NaN in, NaN out
     if discharge_kpa <= suction_kpa:
         return 0.0
     xi = (suction_kpa - grid[ISE_S0]) / grid[ISE_DS]

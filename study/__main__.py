@@ -1,5 +1,5 @@
 """``python -m study`` runs the acstudy command line."""
 
-from study.cli import app
+from study.cli import main
 
-app()
+main()

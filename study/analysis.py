@@ -118,6 +118,7 @@ def plant_map(config: ResolvedConfig, speeds_mps, fans, ags_values, settle_s: fl
               average_s: float = 60.0) -> pd.DataFrame:
     """Steady operating points of the plant at constant speed, clutch engaged, the built-in
     displacement controller holding T_ref: powers and pressures per (speed, fan, AGS)."""
+    from plant.fmu import FMUError
     from plant.vehicle import NonPhysicalStateError
     from study.simulation import closed_loop
     rows = []
@@ -135,7 +136,7 @@ def plant_map(config: ResolvedConfig, speeds_mps, fans, ags_values, settle_s: fl
                         "total_power_w", "compressor_power_w", "fan_power_w", "drag_power_w",
                         "condenser_pressure_kpa", "evaporator_pressure_kpa", "evaporator_air_out_c",
                         "displacement_fraction", "clutch_applied")})
-                except NonPhysicalStateError as exc:
+                except (NonPhysicalStateError, FMUError) as exc:
                     row["error"] = str(exc)
                 rows.append(row)
     return pd.DataFrame(rows)

@@ -110,10 +110,30 @@ def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
         fail(str(exc))
 
 
-def refuse_fmu(plant: Optional[str], command: str, why: str) -> None:
-    """Exit 2 if ``--plant`` was given to a command that needs the bundled plant's internals."""
-    if plant is not None:
-        fail(f"{command} needs the bundled plant ({why}); --plant does not apply")
+def refuse_fmu(plant: Optional[str], command: str, why: str, plant_map: Optional[Path] = None) -> None:
+    """Exit 2 if ``--plant`` (or ``--plant-map``) was given to a command that needs the bundled
+    plant's internals."""
+    if plant is not None or plant_map is not None:
+        fail(f"{command} needs the bundled plant ({why}); --plant and --plant-map do not apply")
+
+
+def require_model_data(resolved, command: str) -> None:
+    """Exit 2 if the run's FMU map declares unavailable the theta that ``command`` fits or scores."""
+    if resolved.plant_source is not None:
+        try:
+            resolved.plant_source.check_model_data(command)
+        except ConfigError as exc:
+            fail(str(exc))
+
+
+def main() -> None:
+    """The console entry point: :data:`app`, with a configuration or FMU failure that a command
+    does not catch itself (e.g. deep inside ``sweep`` or ``table2``) reported in one line, exit 2."""
+    try:
+        app()
+    except (ConfigError, FMUError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise SystemExit(EXIT_BAD_INPUT) from None
 
 
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="configuration directory (plant.toml, mpc.toml, study.toml); default: embedded defaults")]
@@ -416,10 +436,6 @@ def study(
 
 # The analysis commands live beside this module; importing it registers them on ``app``.
 from study import cli_analysis  # noqa: E402,F401
-
-def main() -> None:  # pragma: no cover - console entry point
-    app()
-
 
 if __name__ == "__main__":  # pragma: no cover - python -m study.cli
     main()

@@ -21,8 +21,8 @@ from plant.configuration import ConfigError
 from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
 from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, ControllerName, CycleOpt,
-                       KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app, fail, load_inputs, refuse_fmu, number, number_list,
-                       pd_options, write_output)
+                       KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app, fail, load_inputs,
+                       number, number_list, pd_options, refuse_fmu, require_model_data, write_output)
 
 
 BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "full-setpoint",
@@ -58,7 +58,7 @@ def bench(
         solver = dataclasses.replace(resolved.mpc.solver, backend=backend)
         resolved = dataclasses.replace(resolved, mpc=dataclasses.replace(resolved.mpc, solver=solver))
     if compile_cost:
-        _compile_cost(config, preset, cycle)
+        _compile_cost(config, preset, cycle, plant, plant_map)
     run_one(resolved, "baseline")  # warm-up: property tables, imports
     for case in chosen:
         controller = case.removesuffix("-exact")
@@ -91,13 +91,14 @@ def bench(
         sys.stdout.flush()
 
 
-def _compile_cost(config, preset, cycle) -> None:
+def _compile_cost(config, preset, cycle, plant=None, plant_map=None) -> None:
     """Wall time of ``simulate --controller full`` in a new process, first with an empty numba
     cache directory (every compiled kernel is compiled and cached), then with it warm."""
     import subprocess
     import tempfile
     args = [sys.executable, "-m", "study", "simulate", "--controller", "full"]
-    for flag, value in (("--config", config), ("--preset", preset), ("--cycle", cycle)):
+    for flag, value in (("--config", config), ("--preset", preset), ("--cycle", cycle), ("--plant", plant),
+                        ("--plant-map", plant_map)):
         if value is not None:
             args += [flag, str(value)]
     with tempfile.TemporaryDirectory(prefix="acstudy-numba-cache-") as cache:
@@ -142,7 +143,7 @@ def table2(
 def table1(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None,
            csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None):
     """Table 1 on every plant preset: the baseline's metrics beside the paper's GT-Suite baseline."""
-    refuse_fmu(plant, "table1", "it compares the bundled presets with the paper's vehicle")
+    refuse_fmu(plant, "table1", "it compares the bundled presets with the paper's vehicle", plant_map)
     from study.analysis import preset_baselines
     from study.schema import heading
 
@@ -250,7 +251,7 @@ def oracle(
 ):
     """The oracle bound: the SLMPC's cost with the plant itself as the prediction (perfect speed
     preview), beside the SLMPC on the same weights."""
-    refuse_fmu(plant, "oracle", "its prediction copies and rolls out the plant's state")
+    refuse_fmu(plant, "oracle", "its prediction copies and rolls out the plant's state", plant_map)
     from study.oracle import oracle_run, realized_cost
     from study.runner import run_one, score
     from study.schema import COLUMNS
@@ -289,6 +290,7 @@ def mismatch(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantM
     from study.analysis import mismatch_summary, one_step_mismatch
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
+    require_model_data(resolved, "mismatch")
     summary = mismatch_summary(one_step_mismatch(resolved))
     typer.echo("one-step (1 s, forward Euler) prediction error of the eq. (6)-(9) model after pull-down:")
     for key, value in summary.items():
@@ -308,6 +310,7 @@ def identify(
     from study.identify import ERROR_COLUMNS, FREE_PARAMETERS, identify as run_identification, model_toml
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
+    require_model_data(resolved, "identify")
     for name in resolved.study.presets:
         typer.echo(f"identifying preset {name!r} on {resolved.cycle.name} "
                    f"(up to {evaluations} least-squares evaluations, {len(FREE_PARAMETERS) + 1} rollouts of "

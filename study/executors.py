@@ -74,6 +74,13 @@ def isolated_result(fn: Callable, args: tuple):
     return next(local_results(fn, [args], 2))
 
 
+def isolated_results(fn: Callable, jobs: list[tuple]) -> Iterator:
+    """One worker, but not this process: each job in turn in a worker process (an FMU plant
+    that crashes must not take the study's own process with it)."""
+    for args in jobs:
+        yield isolated_result(fn, args)
+
+
 def check_scheduler_address(address: str) -> None:
     """A one-line error unless ``address`` is a Dask scheduler address with a host and port."""
     from distributed.comm.addressing import get_address_host_port
@@ -117,11 +124,15 @@ def dask_client(address: str):
 
 def dask_results(client, fn: Callable, jobs: list[tuple]) -> Iterator:
     """``fn(*args)`` for each job on the cluster's workers (never in this process)."""
-    from distributed import as_completed
+    from distributed import KilledWorker, as_completed
     futures = [client.submit(fn, *args, pure=False) for args in jobs]
     try:
         for future in as_completed(futures, loop=client.loop):
-            yield future.result()
+            try:
+                yield future.result()
+            except KilledWorker as exc:  # the job's worker died each time Dask tried it
+                client.cancel(futures)
+                raise WorkerDied(f"Dask worker killed: {str(exc).splitlines()[0]}") from None
     except (CancelledError, OSError) as exc:  # the scheduler went away: futures are cancelled
         reason = str(exc).splitlines()[0]
         raise StudyError(f"lost the Dask scheduler at {client.scheduler.address} ({reason}); finished "

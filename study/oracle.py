@@ -116,7 +116,8 @@ def oracle_run(config: ResolvedConfig, scenario: str, parameters: dict | None = 
 def realized_cost(config: ResolvedConfig, trajectory: Trajectory, parameters: dict | None = None) -> float:
     """The SLMPC's stage cost summed over the run on what actually happened: K_Tair on the
     sensed outlet air's deviation, K_W on power (quadratic or linear as configured), K_dpi_c,
-    K_dN, K_dX on the applied moves; the same scaling and per-10-step stage weight."""
+    K_dN, K_dX on the applied moves (these two per unit of K_W, as the QP counts them); the same
+    scaling and per-10-step stage weight."""
     w = config.mpc.weights
     k = {**{"k_tair": w.k_tair, "k_w": w.k_w, "k_dpic": w.k_dpic}, **(parameters or {})}
     sc, h = config.mpc.scaling, config.mpc.horizon
@@ -125,7 +126,9 @@ def realized_cost(config: ResolvedConfig, trajectory: Trajectory, parameters: di
     err = (s["evaporator_air_sensed_c"] - trajectory.reference_c) / sc.temperature_scale_k
     power = s["total_power_w"] / sc.power_scale_w
     energy = power if w.energy_cost == "linear" else power ** 2
-    moves = (k["k_dpic"] * np.diff(s["clutch_command"]) ** 2 + w.k_dfan * np.diff(s["fan_speed_command"]) ** 2
-             + w.k_dags * np.diff(s["ags_command"]) ** 2)
+    # The continuous inputs' move weights count per unit of K_W, as in the QP (mpc/qp.py).
+    per_k_w = k["k_w"] / w.move_weight_reference_k_w if w.move_weight_reference_k_w > 0 else 1.0
+    moves = (k["k_dpic"] * np.diff(s["clutch_command"]) ** 2
+             + per_k_w * (w.k_dfan * np.diff(s["fan_speed_command"]) ** 2 + w.k_dags * np.diff(s["ags_command"]) ** 2))
     return float(stage * np.sum(k["k_tair"] * err ** 2 + k["k_w"] * energy) + np.sum(moves))
 

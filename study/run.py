@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import pandas as pd
 
 from study.config import ResolvedConfig
-from study.executors import WorkerDied, dask_client, dask_results, isolated_result, local_results
+from study.executors import (WorkerDied, dask_client, dask_results, isolated_result, isolated_results,
+                             local_results)
 from study.parameters import PEER_SCENARIOS
 from study.runner import PARAMETER_COLUMNS, run_one, score
 from study.sampling import draw_samples
@@ -223,8 +224,12 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
             raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
         try:
             with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
-                results = (dask_results(client, execute_batch, jobs) if backend == "dask"
-                           else local_results(execute_batch, jobs, workers))
+                if backend == "dask":
+                    results = dask_results(client, execute_batch, jobs)
+                elif workers == 1 and config.plant_source is not None:
+                    results = isolated_results(execute_batch, jobs)   # an FMU runs outside this process
+                else:
+                    results = local_results(execute_batch, jobs, workers)
                 for batch_results in results:
                     for row, frame in batch_results:
                         finished[row["task_id"]] = store.write_task(row, frame)

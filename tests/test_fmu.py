@@ -10,6 +10,7 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -33,6 +34,16 @@ def bundled_fmu(tmp_path_factory) -> Path:
     subprocess.run([sys.executable, "-m", "pythonfmu", "build", "-f", str(SLAVE), "-d", str(out)],
                    check=True, capture_output=True)
     return out / "AcstudyVehiclePlant.fmu"
+
+
+@pytest.fixture
+def fresh_workers():
+    """Worker processes see the environment they were started with: a test that sets one for the
+    FMU starts fresh loky workers, and leaves none behind for later tests."""
+    from joblib.externals.loky import get_reusable_executor
+    get_reusable_executor().shutdown(wait=True)
+    yield
+    get_reusable_executor().shutdown(wait=True)
 
 
 def short_config(tmp_path: Path, seconds: int) -> Path:
@@ -99,8 +110,11 @@ def _bad_cases(tmp_path: Path, fmu: Path):
     """(what, extra arguments, message fragment, environment) for each way the FMU path fails."""
     text = MAP.read_text()
 
+    made = []
+
     def map_with(old: str, new: str) -> Path:
-        path = tmp_path / f"map-{abs(hash(new))}.toml"
+        made.append(new)
+        path = tmp_path / f"map-{len(made)}.toml"
         assert old in text
         path.write_text(text.replace(old, new))
         return path
@@ -115,6 +129,8 @@ def _bad_cases(tmp_path: Path, fmu: Path):
         head, tail = data.split(b'name="p_cond"', 1)
         return name, head + b'name="p_cond"' + tail.replace(b"<Real/>", b'<Real unit="Pa"/>', 1)
     pascal = rewritten(fmu, tmp_path / "units.fmu", declare_pascal)
+    broken = rewritten(fmu, tmp_path / "broken.fmu",
+                       lambda n, d: (n, b"\x7fELF not really" if n.startswith("binaries/") and n.endswith(".so") else d))
     return [
         ("misnamed variable", ["--plant-map", str(map_with('"p_cond"', '"p_condenser"'))], "no variable 'p_condenser'", {}),
         ("wrong causality", ["--plant-map", str(map_with('{ variable = "T_evap_air_out_sensed"',
@@ -128,6 +144,14 @@ def _bad_cases(tmp_path: Path, fmu: Path):
         ("missing map entry", ["--plant-map", str(map_with('refrigerant_flow = { variable = "m_dot_ref_engaged", unit = "kg/s" }', ''))],
          "key 'refrigerant_flow' is missing", {}),
         ("doStep fails", [], "fmi2DoStep failed at t = 5 s", {"ACSTUDY_TEST_FMU_FAIL_AT_S": "5.5"}),
+        ("unloadable binary", ["--plant", f"fmu:{broken}"], "cannot be loaded", {}),
+        ("unit not a string", ["--plant-map", str(map_with('"p_cond", unit = "bar"', '"p_cond", unit = ["bar"]'))],
+         "takes one of 'kPa'", {}),
+        ("one variable for two inputs", ["--plant-map", str(map_with('{ variable = "ags_command"', '{ variable = "fan_command"'))],
+         "both map FMU variable 'fan_command'", {}),
+        ("sum of temperatures", ["--plant-map", str(map_with('{ variable = "T_cond_air_in", unit = "degC" }',
+                                                             '{ sum = ["T_cond_air_in", "T_evap_air_in"], unit = "degC" }'))],
+         "a sum of them means nothing", {}),
     ]
 
 
@@ -155,7 +179,7 @@ def test_each_bad_fmu_or_map_exits_2_with_one_line_and_writes_nothing(tmp_path, 
 
 
 @pytest.mark.slow
-def test_a_failing_fmu_is_a_failed_task_row_not_a_dead_study(tmp_path, bundled_fmu, monkeypatch):
+def test_a_failing_fmu_is_a_failed_task_row_not_a_dead_study(tmp_path, bundled_fmu, monkeypatch, fresh_workers):
     cfg = tmp_path / "cfg"
     cfg.mkdir()
     (cfg / "study.toml").write_text('name = "f"\nscenarios = ["full"]\n[sampling]\nn_samples = 2\n')
@@ -171,7 +195,8 @@ def test_a_failing_fmu_is_a_failed_task_row_not_a_dead_study(tmp_path, bundled_f
 
 
 @pytest.mark.slow
-def test_an_fmu_that_kills_its_worker_process_is_a_failed_row_not_a_dead_study(tmp_path, bundled_fmu, monkeypatch):
+def test_an_fmu_that_kills_its_worker_process_is_a_failed_row_not_a_dead_study(tmp_path, bundled_fmu, monkeypatch,
+                                                                              fresh_workers):
     """The FMU's process dies mid-run (as on a segmentation fault in its binary): each unfinished
     task is run again in a process of its own, and the ones whose process dies are failed rows."""
     cfg = tmp_path / "cfg"
@@ -181,18 +206,54 @@ def test_an_fmu_that_kills_its_worker_process_is_a_failed_row_not_a_dead_study(t
     fmu = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
     assert runner.invoke(app, ["sample", *fmu]).exit_code == 0
     monkeypatch.setenv("ACSTUDY_TEST_FMU_CRASH_AT_S", "10.5")
-    # Workers that an earlier test started do not see the variable: start fresh ones.
-    from joblib.externals.loky import get_reusable_executor
-    get_reusable_executor().shutdown(wait=True)
-    try:
-        result = runner.invoke(app, ["run", "--workers", "2", *fmu])
-    finally:  # and none of them, which do see it, serves a later test
-        get_reusable_executor().shutdown(wait=True)
+    result = runner.invoke(app, ["run", "--workers", "2", *fmu])
     assert result.exit_code == 1, result.output
     import pandas as pd
     rows = pd.read_parquet(tmp_path / "s" / "results.parquet")
     assert len(rows) == 2 and (rows.status == "failed").all()
     assert rows.error.str.contains("the process running this task died").all()
+
+
+@pytest.mark.slow
+def test_a_dask_worker_killed_by_the_fmu_ends_in_failed_rows_not_a_traceback(tmp_path, bundled_fmu, monkeypatch,
+                                                                             fresh_workers):
+    """Dask gives up on a job whose worker keeps dying (KilledWorker): the study runs the unfinished
+    tasks here, each in a process of its own, and records the crashing ones as failed rows."""
+    distributed = pytest.importorskip("distributed")
+    cfg = tmp_path / "cfg"
+    cfg.mkdir()
+    (cfg / "study.toml").write_text('name = "d"\nscenarios = ["full"]\n[sampling]\nn_samples = 1\n')
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 20\n")
+    fmu = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
+    assert runner.invoke(app, ["sample", *fmu]).exit_code == 0
+    monkeypatch.setenv("ACSTUDY_TEST_FMU_CRASH_AT_S", "10.5")
+    monkeypatch.setenv("DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES", "0")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        result = runner.invoke(app, ["run", "--backend", "dask", "--scheduler", cluster.scheduler_address, *fmu])
+    assert result.exit_code == 1, result.output
+    rows = pd.read_parquet(tmp_path / "s" / "results.parquet")
+    assert len(rows) == 2 and rows.error.str.contains("the process running this task died").all()
+
+
+def test_the_setpoint_peer_refuses_a_map_without_the_setpoint_input(tmp_path, bundled_fmu):
+    reduced = tmp_path / "nosetpoint.toml"
+    reduced.write_text(MAP.read_text().replace('setpoint_offset = { variable = "setpoint_offset", unit = "K" }', ""))
+    args = ["simulate", "--controller", "setpoint", "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(reduced)]
+    refused = runner.invoke(app, args)
+    assert refused.exit_code == 2 and "maps no [inputs] setpoint_offset" in refused.output, refused.output
+
+
+@pytest.mark.slow
+def test_fmu_failures_deep_in_a_command_are_one_line_exit_2(tmp_path, bundled_fmu):
+    """The console entry point reports what a command does not catch itself (here an FMU whose
+    doStep fails inside mismatch's baseline run) in one line."""
+    import os
+    env = {**os.environ, "ACSTUDY_TEST_FMU_FAIL_AT_S": "5.5"}
+    done = subprocess.run([sys.executable, "-m", "study", "mismatch", "--plant", f"fmu:{bundled_fmu}",
+                           "--plant-map", str(MAP)], capture_output=True, text=True, env=env)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip().splitlines() == [done.stderr.strip()] and "fmi2DoStep failed" in done.stderr
 
 
 def test_an_slmpc_refuses_a_map_without_theta(tmp_path, bundled_fmu):
@@ -203,6 +264,9 @@ def test_an_slmpc_refuses_a_map_without_theta(tmp_path, bundled_fmu):
     fmu = ["--plant", f"fmu:{bundled_fmu}", "--plant-map", str(reduced), "--config", str(short_config(tmp_path, 20))]
     refused = runner.invoke(app, ["simulate", "--controller", "full", *fmu])
     assert refused.exit_code == 2 and "needs the measurement 'condenser_inlet_enthalpy'" in refused.output
+    for command in ("identify", "mismatch"):   # both fit or score the MPC's model on theta
+        result = runner.invoke(app, [command, *fmu])
+        assert result.exit_code == 2 and "declares 'condenser_inlet_enthalpy' unavailable" in result.output, result.output
     assert runner.invoke(app, ["simulate", "--controller", "thermostat", *fmu]).exit_code == 0
 
 

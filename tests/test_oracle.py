@@ -56,6 +56,10 @@ def test_oracle_run_and_realized_cost_are_consistent():
     cost = realized_cost(cfg, traj)
     assert np.isfinite(cost) and cost > 0
     assert realized_cost(cfg, traj, {"k_w": 0.0, "k_dpic": 0.0}) < cost
+    # Without K_Tair and K_dpi_c every remaining term (energy, fan and AGS moves) is K_W times
+    # something, the moves per unit of K_W as the QP counts them: the cost is linear in K_W.
+    only_k_w = lambda k_w: realized_cost(cfg, traj, {"k_tair": 0.0, "k_dpic": 0.0, "k_w": k_w})  # noqa: E731
+    assert only_k_w(20.0) == pytest.approx(2.0 * only_k_w(10.0), rel=1e-12)
 
 
 def test_oracle_command_prints_both_and_refuses_a_run_past_the_cycle():
