@@ -53,6 +53,18 @@ def short_config(tmp_path: Path, seconds: int) -> Path:
     return cfg
 
 
+def sampled_study(tmp_path: Path, fmu: Path, *, scenarios: str = '"full"', n_samples: int = 1,
+                  run_length_s: int = 20) -> list[str]:
+    """A small study's configuration, sampled for the FMU ``fmu``: the arguments that run it."""
+    cfg = tmp_path / "cfg"
+    cfg.mkdir()
+    (cfg / "study.toml").write_text(f'name = "f"\nscenarios = [{scenarios}]\n[sampling]\nn_samples = {n_samples}\n')
+    (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length_s}\n")
+    args = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{fmu}", "--plant-map", str(MAP)]
+    assert runner.invoke(app, ["sample", *args]).exit_code == 0
+    return args
+
+
 def simulate(*args) -> dict:
     result = runner.invoke(app, ["simulate", "--json", *args])
     assert result.exit_code == 0, result.output
@@ -94,7 +106,6 @@ def test_small_study_runs_through_the_fmu_in_parallel_and_records_its_identity(t
     for command in (["sample"], ["run", "--workers", "2"]):
         result = runner.invoke(app, [*command, "--config", str(cfg), "--out", str(out), *fmu])
         assert result.exit_code == 0, result.output
-    import pandas as pd
     rows = pd.read_parquet(out / "results.parquet")
     assert (rows.status == "ok").all() and len(rows) == 1 + 2 * 2   # baseline, 2 samples x 2 scenarios
     identity = json.loads((out / "study.json").read_text())
@@ -180,16 +191,10 @@ def test_each_bad_fmu_or_map_exits_2_with_one_line_and_writes_nothing(tmp_path, 
 
 @pytest.mark.slow
 def test_a_failing_fmu_is_a_failed_task_row_not_a_dead_study(tmp_path, bundled_fmu, monkeypatch, fresh_workers):
-    cfg = tmp_path / "cfg"
-    cfg.mkdir()
-    (cfg / "study.toml").write_text('name = "f"\nscenarios = ["full"]\n[sampling]\nn_samples = 2\n')
-    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 20\n")
+    fmu = sampled_study(tmp_path, bundled_fmu, n_samples=2)
     monkeypatch.setenv("ACSTUDY_TEST_FMU_FAIL_AT_S", "10.5")
-    fmu = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
-    assert runner.invoke(app, ["sample", *fmu]).exit_code == 0
     result = runner.invoke(app, ["run", "--workers", "1", *fmu])
     assert result.exit_code == 1, result.output  # failed tasks: exit 1, every row written
-    import pandas as pd
     rows = pd.read_parquet(tmp_path / "s" / "results.parquet")
     assert (rows.status == "failed").all() and rows.error.str.contains("fmi2DoStep failed at t = 10 s").all()
 
@@ -199,16 +204,10 @@ def test_an_fmu_that_kills_its_worker_process_is_a_failed_row_not_a_dead_study(t
                                                                               fresh_workers):
     """The FMU's process dies mid-run (as on a segmentation fault in its binary): each unfinished
     task is run again in a process of its own, and the ones whose process dies are failed rows."""
-    cfg = tmp_path / "cfg"
-    cfg.mkdir()
-    (cfg / "study.toml").write_text('name = "k"\nscenarios = ["full"]\n[sampling]\nn_samples = 1\n')
-    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 20\n")
-    fmu = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
-    assert runner.invoke(app, ["sample", *fmu]).exit_code == 0
+    fmu = sampled_study(tmp_path, bundled_fmu)
     monkeypatch.setenv("ACSTUDY_TEST_FMU_CRASH_AT_S", "10.5")
     result = runner.invoke(app, ["run", "--workers", "2", *fmu])
     assert result.exit_code == 1, result.output
-    import pandas as pd
     rows = pd.read_parquet(tmp_path / "s" / "results.parquet")
     assert len(rows) == 2 and (rows.status == "failed").all()
     assert rows.error.str.contains("the process running this task died").all()
@@ -220,12 +219,7 @@ def test_a_dask_worker_killed_by_the_fmu_ends_in_failed_rows_not_a_traceback(tmp
     """Dask gives up on a job whose worker keeps dying (KilledWorker): the study runs the unfinished
     tasks here, each in a process of its own, and records the crashing ones as failed rows."""
     distributed = pytest.importorskip("distributed")
-    cfg = tmp_path / "cfg"
-    cfg.mkdir()
-    (cfg / "study.toml").write_text('name = "d"\nscenarios = ["full"]\n[sampling]\nn_samples = 1\n')
-    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 20\n")
-    fmu = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]
-    assert runner.invoke(app, ["sample", *fmu]).exit_code == 0
+    fmu = sampled_study(tmp_path, bundled_fmu)
     monkeypatch.setenv("ACSTUDY_TEST_FMU_CRASH_AT_S", "10.5")
     monkeypatch.setenv("DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES", "0")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1",
