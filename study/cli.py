@@ -104,6 +104,7 @@ def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
         resolved = load_config(config_dir, preset=preset, cycle=cycle)
         if plant is not None:
             from plant.fmu import load_fmu_source
+            resolved.check_one_vehicle()   # before the FMU is read and its binary loaded
             resolved = resolved.with_plant_source(load_fmu_source(plant, plant_map))
         return resolved
     except (ConfigError, DriveCycleError) as exc:

@@ -63,11 +63,15 @@ class ResolvedConfig:
         """Seconds each run simulates (the cycle's own length unless configured)."""
         return self.cycle.run_length_s(self.plants[preset or self.preset].simulation.run_length_s)
 
-    def with_plant_source(self, source: "FMUSource") -> "ResolvedConfig":
-        """This configuration run on the FMU ``source``: one preset only (an FMU is one vehicle)."""
+    def check_one_vehicle(self) -> None:
+        """An FMU is one vehicle: refuse a configuration that names several presets."""
         if len(self.plants) != 1:
             raise ConfigError(f"--plant fmu:...: an FMU is one vehicle, but the study names presets "
                               f"{', '.join(self.plants)}; choose one with --preset")
+
+    def with_plant_source(self, source: "FMUSource") -> "ResolvedConfig":
+        """This configuration run on the FMU ``source`` (one preset only)."""
+        self.check_one_vehicle()
         return dataclasses.replace(self, plant_source=source)
 
     def mpc_for(self, preset: str | None = None) -> MPCConfig:

@@ -285,7 +285,15 @@ def test_plant_options_are_checked_before_anything_runs(tmp_path):
              (["simulate", "--plant", f"fmu:{tmp_path / 'none.fmu'}", "--plant-map", str(MAP)], "no such file"),
              (["simulate", "--plant-map", str(MAP)], "applies only with --plant"),
              (["oracle", "--plant", "fmu:x.fmu"], "oracle needs the bundled plant"),
-             (["table1", "--plant", "fmu:x.fmu"], "table1 needs the bundled plant")]
+             (["table1", "--plant", "fmu:x.fmu"], "table1 needs the bundled plant"),
+             (["oracle", "--plant-map", str(MAP)], "oracle needs the bundled plant")]
+    presets = tmp_path / "presets"
+    presets.mkdir()
+    (presets / "study.toml").write_text('presets = ["external", "mechanical"]\n')
+    cases.append((["study", "--config", str(presets), "--out", str(tmp_path / "two"), "--plant",
+                   f"fmu:{tmp_path / 'x.fmu'}", "--plant-map", str(MAP)], "an FMU is one vehicle"))
+    (tmp_path / "x.fmu").write_bytes(b"")
     for args, fragment in cases:
         result = runner.invoke(app, args)
         assert result.exit_code == 2 and fragment in result.output, (args, result.output)
+    assert not (tmp_path / "two").exists()
