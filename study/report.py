@@ -238,8 +238,13 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
     for found in data.findings.values():
         head, *rest = summary_sentences(found, s["cycle"])
         parts.append(f"<p>{esc(head)}</p><ul>" + "".join(f"<li>{esc(t)}</li>" for t in rest) + "</ul>")
-    parts.append("</div><p class='note'>Every number labelled <b>ours</b> was computed by acstudy on its own "
-                 "physics plant; numbers labelled <b>paper</b> are quoted from the paper (GT-Suite plant, SC03). "
+    source = config.plant_source
+    plant_text = ("its own physics plant" if source is None else
+                  f"the FMU plant {esc(source.model_identifier)} (GUID {esc(source.guid)}, file sha256 "
+                  f"<code>{source.sha256[:16]}</code>, map {esc(source.plant_map.path)}), its controllers "
+                  f"calibrated by preset {esc(config.preset)}")
+    parts.append("</div><p class='note'>Every number labelled <b>ours</b> was computed by acstudy on "
+                 f"{plant_text}; numbers labelled <b>paper</b> are quoted from the paper (GT-Suite plant, SC03). "
                  "Settled RMSE: every 1-s sample from "
                  f"{config.study.settled_from_s:.0f} s on (a fixed time; the first minute is the pull-down from the "
                  "soaked cabin, the same for every controller).</p>")

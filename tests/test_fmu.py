@@ -110,6 +110,9 @@ def test_small_study_runs_through_the_fmu_in_parallel_and_records_its_identity(t
     assert (rows.status == "ok").all() and len(rows) == 1 + 2 * 2   # baseline, 2 samples x 2 scenarios
     identity = json.loads((out / "study.json").read_text())
     assert "AcstudyVehiclePlant" in json.dumps(identity)
+    report = runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out), *fmu])
+    assert report.exit_code == 0, report.output
+    assert "the FMU plant AcstudyVehiclePlant" in (out / "report.html").read_text()
     # The same study without the FMU is another configuration: refused, files untouched.
     before = (out / "results.parquet").read_bytes()
     again = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "1"])
