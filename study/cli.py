@@ -207,8 +207,10 @@ def simulate(
         fail(str(exc))
     m = score(resolved, traj)
     is_mpc = controller in MPC_CONTROLLERS
+    plant_name = ("bundled" if resolved.plant_source is None
+                  else f"fmu:{resolved.plant_source.model_identifier}")
     m.update(controller=controller.value, clutch=clutch.value if is_mpc else "-",
-             parameters=parameters, preset=resolved.preset, cycle=resolved.cycle.name,
+             parameters=parameters, plant=plant_name, preset=resolved.preset, cycle=resolved.cycle.name,
              cycle_sha256=resolved.cycle.sha256, config_hash=resolved.hash())
     if out is not None:  # created only now: a run that fails leaves nothing behind
         try:
@@ -225,8 +227,9 @@ def simulate(
     if as_json:
         typer.echo(json.dumps(json_ready(m)))
     else:
-        typer.echo(f"{controller.value} on {resolved.cycle.name} ({m['run_length_s']:.0f} s), preset "
-                   f"{resolved.preset}, config {m['config_hash']}"
+        typer.echo(f"{controller.value} on {resolved.cycle.name} ({m['run_length_s']:.0f} s), "
+                   + (f"plant {plant_name}, " if resolved.plant_source is not None else "")
+                   + f"preset {resolved.preset}, config {m['config_hash']}"
                    + (f", {parameters}" if parameters else ""))
         typer.echo(format_metrics(m, mpc=is_mpc))
         if out is not None:

@@ -93,6 +93,7 @@ def test_bundled_plant_through_the_fmu_matches_the_direct_run(bundled_fmu, contr
             continue
         assert through[key] == pytest.approx(value, rel=1e-9, abs=1e-12), key
     assert through["config_hash"] != direct["config_hash"]  # the FMU is part of the identity
+    assert (direct["plant"], through["plant"]) == ("bundled", "fmu:AcstudyVehiclePlant")
 
 
 @pytest.mark.slow
