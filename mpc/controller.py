@@ -36,8 +36,9 @@ from plant.parameters import BaselineLogic
 
 KELVIN = 273.15
 CLUTCH = 0
-#: Phases of a controller step that ``phase_times`` records: model evaluation and
-#: discretization, prediction and QP assembly, solver update and solve (exact: every pattern).
+#: Phases of a controller step that ``phase_times`` records: model evaluation (state estimate,
+#: Jacobians), discretization with prediction and QP assembly, solver update and solve (exact:
+#: every pattern).
 PHASES = ("linearize", "qp_build", "solve")
 
 
@@ -117,17 +118,20 @@ class SLMPCController:
         if self.structured:
             self._x_op = x_op   # the estimate integrates this step's error once the set-point is chosen
         h = self.config.horizon
-        a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
         linearized = time.perf_counter()
         bias = (0.0, 0.0)
         if h.output_bias_correction:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
-        free = None
-        if h.free_response == "nonlinear":
-            start.output_bias = np.asarray(bias, dtype=float)
-            free = rollout(start, np.tile(u_op, (self.layout.prediction_steps, 1)), h.sample_time_s)
-        qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
-                                self.speed_deviation(m), free)
+        if h.free_response == "linear" and self.preview is None:   # the default: one compiled call
+            qp = self.builder.build_linearized(lin, x_op, u_op, self.reference_k, bias)
+        else:
+            a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
+            free = None
+            if h.free_response == "nonlinear":
+                start.output_bias = np.asarray(bias, dtype=float)
+                free = rollout(start, np.tile(u_op, (self.layout.prediction_steps, 1)), h.sample_time_s)
+            qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
+                                    self.speed_deviation(m), free)
         self.phase_times["linearize"].append(linearized - started)
         self.phase_times["qp_build"].append(time.perf_counter() - linearized)
         return qp, u_op

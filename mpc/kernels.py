@@ -202,3 +202,23 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
         lo_out[r] = 0.0
         hi_out[r] = np.inf
     return constant
+
+
+@njit(cache=True)
+def build_qp(a, b, f, c, d, g, bias, sample_time_s, exact, inputs, response_index, moves, x_buf, y_buf,
+             x_op, u_op, reference_k, temperature_scale, power_scale, pressure_scale, rows, magnitude_start,
+             magnitude_input, weighted, weights, linear_slack, linear_energy_weight, a_const, input_rows,
+             input_index, checks, pressure_rows, p_min, p_max, n_moves, p_out, q_out, a_out, lo_out, hi_out):
+    """One controller step's QP from the linearization in one call: :func:`discretize`,
+    :func:`predict` into the buffers, the output bias on every predicted output, :func:`assemble`
+    (the same arithmetic as calling them one by one); returns the cost constant."""
+    a_d, b_d, drift = discretize(a, b, f, sample_time_s, exact)
+    predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_buf, y_buf)
+    nz = x_buf.shape[2] - 1
+    for i in range(y_buf.shape[0]):
+        y_buf[i, 0, nz] += bias[0]
+        y_buf[i, 1, nz] += bias[1]
+    return assemble(x_buf, y_buf, x_op, u_op, reference_k, temperature_scale, power_scale, pressure_scale,
+                    rows, magnitude_start, magnitude_input, weighted, weights, linear_slack, linear_energy_weight,
+                    a_const, input_rows, input_index, checks, pressure_rows, p_min, p_max, n_moves,
+                    p_out, q_out, a_out, lo_out, hi_out)

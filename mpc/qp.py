@@ -275,6 +275,7 @@ class QPBuilder:
         self.checks = self.checks.astype(np.int64)
         self.pressure_rows = np.ascontiguousarray(self.pressure_rows.reshape(-1, 2), dtype=np.int64)
         self.weighted = self.weighted.astype(np.int64)
+        self._x_buf = self._y_buf = None   # prediction buffers of build_linearized
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
               output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None,
@@ -299,6 +300,27 @@ class QPBuilder:
                               lin, speed_deviation)
         Y[:, :, self.layout.n_z] += np.asarray(output_bias, dtype=float)
         return self.build_from_prediction(X, Y, x_op, u_op, reference_k)
+
+    def build_linearized(self, lin: Linearization, x_op, u_op, reference_k: float, output_bias) -> QPData:
+        """This step's QP straight from the linearization (no preview, linear free response), in
+        one compiled call (:func:`mpc.kernels.build_qp`): the same QP as :func:`discretize` then
+        :meth:`build`."""
+        layout, sc, h = self.layout, self.config.scaling, self.config.horizon
+        nz, nx = layout.n_z, lin.A.shape[0]
+        if self._x_buf is None or self._x_buf.shape[1] != nx:
+            self._x_buf = np.empty((layout.prediction_steps, nx, nz + 1))
+            self._y_buf = np.empty((layout.prediction_steps, 2, nz + 1))
+        P, q = np.empty((nz, nz)), np.empty(nz)
+        A, lo, hi = np.empty((layout.n_rows, nz)), np.empty(layout.n_rows), np.empty(layout.n_rows)
+        constant = kernels.build_qp(
+            lin.A, lin.B, lin.f, lin.C, lin.D, lin.g, np.asarray(output_bias, dtype=float), float(h.sample_time_s),
+            h.discretization != "euler", layout.input_array, layout.response_index, self.moves, self._x_buf,
+            self._y_buf, np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(reference_k),
+            sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa, self.rows, self._magnitude_start,
+            self._magnitude_input, self.weighted, self.weights, self.linear_slack, float(self.energy_linear_weight),
+            self.A, self._input_rows, self._input_index, self.checks, self.pressure_rows, self.p_min, self.p_max,
+            layout.n_moves, P, q, A, lo, hi)
+        return QPData(P, q, A, lo, hi, float(constant))
 
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,
                               reference_k: float) -> QPData:

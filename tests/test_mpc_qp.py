@@ -377,6 +377,27 @@ def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scena
         assert objective(qp2, b.z) == pytest.approx(objective(qp, a.z), rel=1e-6, abs=1e-6)
 
 
+@pytest.mark.parametrize("method", ["euler", "zoh"])
+def test_the_one_call_qp_equals_discretize_then_build(method):
+    """QPBuilder.build_linearized (the controller's default path, one compiled call) gives the QP
+    that discretize() and build() give step by step."""
+    cfg = dataclasses.replace(PAPER_MODEL, horizon=dataclasses.replace(PAPER_MODEL.horizon, discretization=method))
+    ctl = controller("full", config=cfg)
+    rng = np.random.default_rng(21)
+    for _ in range(3):
+        m = random_measurements(rng)
+        u_op = np.array([1.0, rng.uniform(0, 1), rng.uniform(0, 1), 0.0])
+        x0 = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
+        lin = ctl.model.evaluate(x0, u_op, m.theta)
+        bias = (rng.normal(), rng.normal() * 100)
+        one = ctl.builder.build_linearized(lin, x0, u_op, ctl.reference_k, bias)
+        a_d, b_d, d = discretize(lin, 1.0, method)
+        steps = ctl.builder.build(lin, x0, u_op, ctl.reference_k, a_d, b_d, d, bias)
+        for name in ("P", "q", "A", "l", "u"):
+            np.testing.assert_array_equal(getattr(one, name), getattr(steps, name))
+        assert one.constant == steps.constant
+
+
 def test_fan_and_ags_move_weights_count_per_unit_of_k_w():
     """weights.move_weight_reference_k_w: the continuous inputs' move rows weigh k_d* K_W / ref
     (0 keeps them fixed); the clutch's K_dpic is one of the study's knobs and never scales."""
