@@ -1,14 +1,16 @@
 """Compiled kernels of the controller step: discretization, prediction and QP assembly.
 
-The same arithmetic as the numpy reference in :mod:`mpc.qp` (``discretize``, ``predict``,
-``QPBuilder.build_from_prediction``), written as explicit loops over small matrices and
-compiled by numba with its on-disk cache (``cache=True``): compilation is paid once per machine
-(``acstudy bench`` states it), not once per process. A per-step QP of the default full control
-is 60 predicted steps x 5 states x 22 decision variables; in numpy its ~60 array calls cost
-~0.45 ms of interpreter overhead for ~0.1 M flops, compiled it is a few tens of microseconds.
+What :mod:`mpc.qp` calls (``discretize``, ``predict``, ``QPBuilder.build_linearized`` and
+``build_from_prediction``), written as explicit loops over small matrices and compiled by numba
+with its on-disk cache (``cache=True``): compilation is paid once per machine (``acstudy bench
+--compile-cost`` states it), not once per process. A per-step QP of the default full control is
+60 predicted steps x 5 states x 22 decision variables; as numpy array calls its interpreter
+overhead was ~0.45 ms for ~0.1 M flops, compiled it is a few tens of microseconds.
 
-Floating point: the loops sum in a fixed order, numpy's matmul in BLAS order, so the two agree
-to rounding (~1e-15 relative on the QP; tests/test_mpc_kernels.py), not bit for bit.
+Floating point: the loops sum in a fixed order where the numpy version they replaced summed in
+BLAS order, so closed-loop metrics agree with it to rounding (4e-11 relative), not bit for bit.
+tests/test_mpc_qp.py checks the prediction against stepping the model, the cost term by term
+and the one-call QP against the staged one.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
-#: Taylor order and the norm each scaled matrix is brought under (as :func:`mpc.qp.expm_small`).
+#: Taylor order and the norm each scaled matrix is brought under in :func:`expm_small`: the
+#: truncation error is below ||X||^(order+1) / (order+1)! ~ 1e-12 for ||X|| <= 1/2.
 EXPM_TAYLOR_ORDER = 10
 EXPM_SCALED_NORM = 0.5
 
@@ -79,7 +82,7 @@ def discretize(a, b, f, sample_time_s, exact):
 
 @njit(cache=True)
 def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_out):
-    """Fill X (n_p, n_x, n_z + 1) and Y (n_p, 2, n_z + 1), as :func:`mpc.qp.predict`.
+    """Fill X (n_p, n_x, n_z + 1) and Y (n_p, 2, n_z + 1) for :func:`mpc.qp.predict`.
 
     dx_i = sum_m S_{i-t_m} B_d du_m + S_i d with S_k = sum_{j<k} A_d^j, and
     y_i = g + C dx_i + D du_{i-1}; ``moves`` (n_p, 4, n_z) is du_i as a map of z.
@@ -147,7 +150,7 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
              a_const, input_rows, input_index, checks, pressure_rows, p_min, p_max, n_moves,
              p_out, q_out, a_out, lo_out, hi_out):
     """Fill P, q, A, l, u of the condensed QP from a prediction, as
-    :meth:`mpc.qp.QPBuilder.build_from_prediction`; returns the cost constant."""
+    :meth:`mpc.qp.QPBuilder.build_from_prediction` needs; returns the cost constant."""
     n_p = x_pred.shape[0]
     nz = x_pred.shape[2] - 1
     for i in range(n_p):

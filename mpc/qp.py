@@ -248,7 +248,7 @@ class QPBuilder:
             self.rows[r + i, col] = 1.0
         wts.append(np.full(4, cons.slack_weight_quadratic))
         self.weights = np.concatenate(wts)
-        self.weighted = np.flatnonzero(self.weights)
+        self.weighted = np.flatnonzero(self.weights).astype(np.int64)
         self.linear_slack = np.zeros(nz)
         self.linear_slack[slack_cols] = cons.slack_weight_linear
         # Constraint matrix: input-bound rows are constant; pressure rows are filled per step.
@@ -256,9 +256,9 @@ class QPBuilder:
         for j, t in enumerate(layout.move_times):
             for k in layout.inputs:
                 self.A[layout.move_index(j, k)] = self.moves[t, k]
-        self.checks = np.asarray(layout.pressure_steps)
+        self.checks = np.asarray(layout.pressure_steps, dtype=np.int64)
         self.pressure_rows = np.array([[layout.pressure_row(i, w) for w in range(2)]
-                                       for i in range(len(layout.pressure_steps))])
+                                       for i in range(len(layout.pressure_steps))], dtype=np.int64).reshape(-1, 2)
         for which, (low, high) in enumerate(layout.slack):
             self.A[self.pressure_rows[:, which], low] = 1.0    # p + s- - s+ in [p_min, p_max]
             self.A[self.pressure_rows[:, which], high] = -1.0
@@ -267,14 +267,17 @@ class QPBuilder:
         self.input_rows = [(layout.move_index(j, k), k) for j in range(nc) for k in layout.inputs]
         self.p_min = np.array([cons.condenser_pressure_min_kpa, cons.evaporator_pressure_min_kpa])
         self.p_max = np.array([cons.condenser_pressure_max_kpa, cons.evaporator_pressure_max_kpa])
-        # The same index sets as integer arrays, for the compiled assembly.
-        self._magnitude_start = np.array([r for r, _ in self.magnitude_rows], dtype=np.int64)
-        self._magnitude_input = np.array([k for _, k in self.magnitude_rows], dtype=np.int64)
-        self._input_rows = np.array([r for r, _ in self.input_rows], dtype=np.int64)
-        self._input_index = np.array([k for _, k in self.input_rows], dtype=np.int64)
-        self.checks = self.checks.astype(np.int64)
-        self.pressure_rows = np.ascontiguousarray(self.pressure_rows.reshape(-1, 2), dtype=np.int64)
-        self.weighted = self.weighted.astype(np.int64)
+        # What the compiled assembly reads besides the prediction, the same every step: the
+        # scalings, the residual rows and weights, the constraint matrix and its index sets.
+        sc = config.scaling
+        self._assembly = (
+            sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa, self.rows,
+            np.array([r for r, _ in self.magnitude_rows], dtype=np.int64),
+            np.array([k for _, k in self.magnitude_rows], dtype=np.int64),
+            self.weighted, self.weights, self.linear_slack, float(self.energy_linear_weight), self.A,
+            np.array([r for r, _ in self.input_rows], dtype=np.int64),
+            np.array([k for _, k in self.input_rows], dtype=np.int64),
+            self.checks, self.pressure_rows, self.p_min, self.p_max, layout.n_moves)
         self._x_buf = self._y_buf = None   # prediction buffers of build_linearized
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
@@ -305,45 +308,36 @@ class QPBuilder:
         """This step's QP straight from the linearization (no preview, linear free response), in
         one compiled call (:func:`mpc.kernels.build_qp`): the same QP as :func:`discretize` then
         :meth:`build`."""
-        layout, sc, h = self.layout, self.config.scaling, self.config.horizon
+        layout, h = self.layout, self.config.horizon
         nz, nx = layout.n_z, lin.A.shape[0]
         if self._x_buf is None or self._x_buf.shape[1] != nx:
             self._x_buf = np.empty((layout.prediction_steps, nx, nz + 1))
             self._y_buf = np.empty((layout.prediction_steps, 2, nz + 1))
-        P, q = np.empty((nz, nz)), np.empty(nz)
-        A, lo, hi = np.empty((layout.n_rows, nz)), np.empty(layout.n_rows), np.empty(layout.n_rows)
+        out = self._new_qp_arrays()
         constant = kernels.build_qp(
             lin.A, lin.B, lin.f, lin.C, lin.D, lin.g, np.asarray(output_bias, dtype=float), float(h.sample_time_s),
             h.discretization != "euler", layout.input_array, layout.response_index, self.moves, self._x_buf,
             self._y_buf, np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(reference_k),
-            sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa, self.rows, self._magnitude_start,
-            self._magnitude_input, self.weighted, self.weights, self.linear_slack, float(self.energy_linear_weight),
-            self.A, self._input_rows, self._input_index, self.checks, self.pressure_rows, self.p_min, self.p_max,
-            layout.n_moves, P, q, A, lo, hi)
-        return QPData(P, q, A, lo, hi, float(constant))
+            *self._assembly, *out)
+        return QPData(*out, float(constant))
 
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,
                               reference_k: float) -> QPData:
         """The QP of any prediction given as affine maps of z: X (n_p, >= 2, n_z + 1) the state
-        deviations from ``x_op`` (pressures first), Y (n_p, 2, n_z + 1) the outputs."""
-        layout, sc = self.layout, self.config.scaling
-        nz = layout.n_z
-        P = np.empty((nz, nz))
-        q = np.empty(nz)
-        A = np.empty((layout.n_rows, nz))
-        lo = np.empty(layout.n_rows)
-        hi = np.empty(layout.n_rows)
-        # Only weighted rows enter the cost (the default zeroes the pressure-deviation and
-        # input-magnitude terms): P = 2 A_r' W A_r, q = 2 A_r' W b + linear slack.
+        deviations from ``x_op`` (pressures first), Y (n_p, 2, n_z + 1) the outputs. Only
+        weighted rows enter the cost (the default zeroes the pressure-deviation and
+        input-magnitude terms): P = 2 A_r' W A_r, q = 2 A_r' W b + linear slack."""
+        out = self._new_qp_arrays()
         constant = kernels.assemble(
-            np.ascontiguousarray(X[:, :2], dtype=float), np.ascontiguousarray(Y, dtype=float),
+            np.ascontiguousarray(X, dtype=float), np.ascontiguousarray(Y, dtype=float),
             np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(reference_k),
-            sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa, self.rows,
-            self._magnitude_start, self._magnitude_input, self.weighted, self.weights,
-            self.linear_slack, float(self.energy_linear_weight), self.A, self._input_rows,
-            self._input_index, self.checks, self.pressure_rows, self.p_min, self.p_max,
-            layout.n_moves, P, q, A, lo, hi)
-        return QPData(P, q, A, lo, hi, float(constant))
+            *self._assembly, *out)
+        return QPData(*out, float(constant))
+
+    def _new_qp_arrays(self) -> tuple[np.ndarray, ...]:
+        """Fresh P, q, A, l, u for the compiled assembly to fill (a step's QP outlives the step)."""
+        nz, rows = self.layout.n_z, self.layout.n_rows
+        return np.empty((nz, nz)), np.empty(nz), np.empty((rows, nz)), np.empty(rows), np.empty(rows)
 
 
 def objective(qp: QPData, z: np.ndarray) -> float:

@@ -42,7 +42,7 @@ def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float
     if isinstance(model, StructuredModel):
         x0 = model.state(m, integrator)
         setpoint = float(u_previous[3]) if len(u_previous) > 3 else 0.0
-        mu = model.flow_per_stroke(m, integrator, setpoint)
+        mu = model.flow_per_stroke(m, x0, setpoint)
 
         def evaluate(x, u):
             return model.evaluate(x, u, theta, mu, p_meas)

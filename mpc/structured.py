@@ -295,10 +295,10 @@ class StructuredModel:
         return np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa, wall,
                          m.evaporator_air_out_k, integrator])
 
-    def flow_per_stroke(self, measurements, integrator: float, setpoint_fraction: float = 0.0) -> float:
-        """mu_meas [kg/s per unit stroke]: theta_1 over the estimated stroke."""
-        x = self.state(measurements, integrator)
-        d_stroke, _ = self.stroke(self.control_error(x, setpoint_fraction)[0], integrator)
+    def flow_per_stroke(self, measurements, x, setpoint_fraction: float = 0.0) -> float:
+        """mu_meas [kg/s per unit stroke]: theta_1 over the stroke the law gives at ``x``, the
+        :meth:`state` of that measurement."""
+        d_stroke, _ = self.stroke(self.control_error(x, setpoint_fraction)[0], x[INTEGRATOR])
         return measurements.refrigerant_flow_kg_per_s / d_stroke
 
     # --- dynamics ------------------------------------------------------------------------------

@@ -347,7 +347,7 @@ def _loaded(fmu_path: str, sha256: str):
 class FMUPlant:
     """An FMU behind the :class:`plant.interface.Plant` protocol (one FMU instance per run)."""
 
-    def __init__(self, source: FMUSource, reference_k: float, evaporator_air_flow_m3_per_s: float = math.nan):
+    def __init__(self, source: FMUSource, reference_k: float):
         self.source = source
         self.reference_k = reference_k
         description, self._slave = _loaded(source.fmu_path, source.sha256)
@@ -357,7 +357,9 @@ class FMUPlant:
         outputs = list(pm.measurements.values()) + list(pm.signals.values())
         names = sorted({v for s in outputs for v in s.variables})
         self._output_refs = [refs[n] for n in names]
-        self._output_index = {n: i for i, n in enumerate(names)}
+        index = {n: i for i, n in enumerate(names)}
+        # Each mapped signal: its name, the positions of its FMU outputs in one getReal, its unit.
+        self._outputs = [(s.name, tuple(index[v] for v in s.variables), s.scale, s.offset) for s in outputs]
         self._fmu = None
         self.time_s = 0.0
 
@@ -381,11 +383,8 @@ class FMUPlant:
 
     def _read(self) -> dict[str, float]:
         raw = self._call("fmi2GetReal", self._fmu.getReal, self._output_refs)
-        pm = self.source.plant_map
-        out = {}
-        for s in list(pm.measurements.values()) + list(pm.signals.values()):
-            out[s.name] = sum(raw[self._output_index[v]] for v in s.variables) * s.scale + s.offset
-        return out
+        return {name: sum(raw[i] for i in positions) * scale + offset
+                for name, positions, scale, offset in self._outputs}
 
     # --- the Plant protocol ------------------------------------------------------------------------
 

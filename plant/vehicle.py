@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import bisect
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -91,8 +90,7 @@ class VehiclePlant:
         self.p_atm = c.ambient.pressure_kpa
         self.w_amb = humidity_ratio(self.t_amb, c.ambient.relative_humidity, self.p_atm)
         self.charge = c.refrigerant.charge_kg
-        self.t_ref = c.displacement_control.evaporator_air_reference_c + KELVIN
-        self.reference_k = self.t_ref
+        self.reference_k = c.displacement_control.evaporator_air_reference_c + KELVIN
         self.front_end = FrontEndModel(c.fan, c.front_end, air_density_kg_per_m3(self.t_amb, self.p_atm))
         self.condenser = CondenserModel(c.condenser, self.t_amb, self.p_atm)
         self.evaporator = EvaporatorModel(c.evaporator, c.blower.air_flow_m3_per_s,
@@ -221,6 +219,8 @@ class VehiclePlant:
 
     def _raise_for(self, status: int, s: np.ndarray) -> None:
         """The error a kernel status code stands for (nothing for OK)."""
+        if status == kernel.NON_FINITE:
+            raise NonPhysicalStateError(f"non-finite plant state at t = {self.time_s + 1:.0f} s")
         if status == kernel.OFF_TABLE:
             tab = self.tables
             raise NonPhysicalStateError(
@@ -271,7 +271,7 @@ class VehiclePlant:
                 "condenser_void_fraction": e["condenser_void_fraction"],
                 "evaporator_void_fraction": e["evaporator_void_fraction"],
                 "condenser_air_flow_m3_per_s": e["condenser_air_flow_m3_per_s"],
-                "compressor_speed_rpm": self.conditions(speed_mps).compressor_speed_rpm,
+                "compressor_speed_rpm": float(self._condition_array(speed_mps)[kernel.CN_RPM]),
                 "condenser_heat_w": e["condenser_heat_w"], "evaporator_heat_w": e["evaporator_heat_w"],
                 "compressor_power_w": e["compressor_power_w"],
                 "fan_power_w": e["fan_power_w"], "drag_power_w": e["drag_power_w"],
@@ -287,8 +287,6 @@ class VehiclePlant:
         setpoint = self.displacement.setpoint(commands.displacement_setpoint_offset_k)
         status = kernel.advance(s, *self._arrays, self._condition_array(speed_mps), clutch_cmd,
                                 fan_cmd, ags_cmd, float(setpoint), self._signals, self._record)
-        if status == kernel.NON_FINITE:
-            raise NonPhysicalStateError(f"non-finite plant state at t = {self.time_s + 1:.0f} s")
         self._raise_for(status, s)
         self.time_s += 1.0
         x = s.tolist()

@@ -135,7 +135,6 @@ class Record:
 
 def excite(config: ResolvedConfig, preset: str, excitation: Excitation = Excitation()) -> Record:
     """Closed loop of the excitation controller over ``config.cycle``."""
-    plant_config = config.plants[preset]
     recorder = Recorder(ExcitationController(excitation))
     traj = closed_loop(make_plant(config, preset), recorder, config.cycle, config.run_length_s(preset))
     # u = [pi_c, N_hat, X, s]: the excitation leaves the displacement set-point at its base
