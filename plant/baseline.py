@@ -8,7 +8,7 @@ GT-Suite's logic did.
 
 from __future__ import annotations
 
-from plant.interface import Commands, Measurements, StepStatus
+from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.parameters import BaselineLogic
 
 
@@ -40,4 +40,4 @@ class BaselineController:
 
     def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
         fan = baseline_fan_speed(self.logic, m.condenser_pressure_kpa, m.vehicle_speed_mps)
-        return Commands(1, fan, self.logic.ags_open_fraction), StepStatus()
+        return Commands(1, fan, self.logic.ags_open_fraction), NO_SOLVE

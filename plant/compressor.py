@@ -11,8 +11,6 @@ on the evaporator outlet air (externally controlled compressor) or on the suctio
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
@@ -62,12 +60,6 @@ class CompressorModel:
         self.parameters = np.array([self.displacement_m3, config.volumetric_efficiency_at_unit_ratio,
                                     config.volumetric_efficiency_drop_per_ratio,
                                     config.isentropic_efficiency], dtype=float)
-
-    def parasitic_power_w(self, speed_rpm: float) -> float:
-        """Power an engaged compressor draws whatever its stroke: friction torque and clutch coil."""
-        cm = self.config
-        # torque x speed, rpm -> rad/s by pi / 30
-        return cm.min_stroke_drag_torque_n_m * speed_rpm * math.pi / 30.0 + cm.clutch_coil_power_w
 
 
 @njit(cache=True)

@@ -7,8 +7,6 @@ the extra underhood flow an open AGS and a running fan cause costs aerodynamic d
 
 from __future__ import annotations
 
-from typing import NamedTuple
-
 import numpy as np
 from numba import njit
 
@@ -45,13 +43,6 @@ def drag_coefficient_increase(air_flow_m3_per_s: float, closed_off_flow_m3_per_s
     return min(2.0 * momentum_loss_fraction * extra / (frontal_area_m2 * speed_mps), ram_limit)
 
 
-class FrontEndSpeed(NamedTuple):
-    """What the front end's physics needs of one vehicle speed (held over a control step)."""
-    speed_mps: float
-    closed_off_flow_m3_per_s: float  # Q_c with the fan off and the AGS closed
-    drag_power_per_cd_w: float  # 1/2 rho_a A_fr v^3, eq. (9) without Delta C_d
-
-
 #: Entries of :attr:`FrontEndModel.parameters`, the array the compiled plant reads.
 FAN_PRESSURE_PA, FAN_EFFICIENCY, FRONTAL_AREA_M2, MOMENTUM_LOSS_FRACTION = range(4)
 N_FRONT_END_PARAMETERS = 4
@@ -70,8 +61,8 @@ def front_end_flow(p, fan_speed, ags_opening, speed_mps, closed_off_flow_m3_per_
 
 
 class FrontEndModel:
-    """Fan laws and drag of the front end; ``at_speed`` once per control step, then
-    :func:`front_end_flow` per sub-step."""
+    """Fan laws and drag of the front end: :func:`front_end_flow` per sub-step on
+    :attr:`parameters` (what a speed fixes for a control step: :func:`plant.kernel.conditions`)."""
 
     def __init__(self, fan: Fan, front_end: FrontEnd, ambient_density_kg_per_m3: float):
         self.fan_pressure_pa = fan.max_total_pressure_pa
@@ -81,8 +72,3 @@ class FrontEndModel:
         self.ambient_density_kg_per_m3 = ambient_density_kg_per_m3
         self.parameters = np.array([self.fan_pressure_pa, self.fan_efficiency, self.frontal_area_m2,
                                     self.momentum_loss_fraction], dtype=float)
-
-    def at_speed(self, speed_mps: float) -> FrontEndSpeed:
-        return FrontEndSpeed(
-            speed_mps, condenser_air_flow_m3_per_s(0.0, 0.0, speed_mps),
-            0.5 * self.ambient_density_kg_per_m3 * self.frontal_area_m2 * speed_mps ** 3)

@@ -118,15 +118,6 @@ class CondenserModel:
             config.flooded_area_loss, core.natural_convection_ua_w_per_k, core.air_side_ua_w_per_k,
             core.air_reference_flow_m3_per_s, core.air_side_flow_exponent], dtype=float)
 
-    def air_in_k(self, speed_mps: float) -> float:
-        """Air temperature at the condenser face: ambient plus hot-air recirculation at low speed."""
-        cd = self.config
-        return self.ambient_k + cd.underhood_recirculation_rise_k / (
-            1.0 + speed_mps / cd.recirculation_reference_speed_mps)
-
-    def air_in_density_kg_per_m3(self, air_in_k: float) -> float:
-        return air_density_kg_per_m3(air_in_k, self.ambient_pressure_kpa)
-
 
 #: Entries of :attr:`EvaporatorModel.parameters`, the array the compiled plant reads.
 (EV_VOLUME_M3, EV_WALL_HEAT_CAPACITY, EV_LIQUID_DRY_OUT, EV_MAX_SUPERHEAT_K, EV_LIQUID_WET_OUTLET,

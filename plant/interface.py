@@ -9,16 +9,18 @@ A :class:`Plant` is what the closed loop drives: the bundled physics plant
 (:class:`plant.vehicle.VehiclePlant`) or a plant exported as an FMU (:class:`plant.fmu.FMUPlant`).
 It answers each step with a :class:`StepRecord` of the signals the metrics use; a signal a plant
 cannot give is NaN.
+
+The four per-step values are named tuples: immutable like frozen dataclasses, and built in
+under 1 us where a frozen dataclass of 12-17 fields takes 3-4 us - per step, four of them, in a
+loop whose whole budget is ~15 us (``acstudy bench``). Change one with ``value._replace(...)``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 
-@dataclass(frozen=True, slots=True)
-class Measurements:
+class Measurements(NamedTuple):
     """What the vehicle's sensors and energy-management model report each control step.
 
     y (eq. 29): ``evaporator_air_out_k`` (T_air,out,e, sensed), ``total_power_w`` (W_total).
@@ -51,8 +53,7 @@ class Measurements:
                 self.compressor_inlet_enthalpy_j_per_kg)
 
 
-@dataclass(frozen=True, slots=True)
-class Commands:
+class Commands(NamedTuple):
     """Actuator commands u (eq. 28): clutch pi_c in {0, 1}, fan N_hat and AGS X in [0, 1].
 
     ``displacement_setpoint_offset_k`` (beyond the paper, default 0) shifts the set-point of
@@ -68,8 +69,7 @@ class Commands:
     displacement_setpoint_offset_k: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class StepStatus:
+class StepStatus(NamedTuple):
     """What a controller reports about one step (all zero for rule-based controllers)."""
     solver_status: str = "none"
     qp_failed: bool = False
@@ -78,8 +78,11 @@ class StepStatus:
     relaxed_clutch: float = float("nan")
 
 
-@dataclass(frozen=True, slots=True)
-class StepRecord:
+#: The status of a step no optimiser ran in (rule-based controllers), built once.
+NO_SOLVE = StepStatus()
+
+
+class StepRecord(NamedTuple):
     """Signals over one control step: powers, heats and flows are step means, the rest at step
     end. NaN where a plant does not provide the signal (an FMU's map declares which it does)."""
     compressor_power_w: float

@@ -26,26 +26,54 @@ from numba import njit
 from plant.cabin import cabin_rates
 from plant.compressor import compressor_flow, displacement_command
 from plant.expansion_valve import valve_flow
-from plant.front_end import front_end_flow
+from plant.front_end import condenser_air_flow_m3_per_s, front_end_flow
 from plant.heat_exchangers import (CD_VOLUME_M3, EV_VOLUME_M3, condenser_state, evaporator_state,
                                    two_phase_pressure_rate_kpa_per_s)
-from plant.properties import saturation_row
+from plant.properties import air_density_kg_per_m3, saturation_row
 
 # Indices of the state vector.
 (P_C, M_C, TW_C, P_E, TW_E, T_CAB, T_INT, T_BULB, I_DISP, DISP, FAN, AGS, CLUTCH,
  T_SENSOR, W_CAB, CUTOUT, FROST_CUTOUT) = range(17)
 N_STATES = 17
 
-#: Entries of the plant-level parameter array (:meth:`plant.vehicle.VehiclePlant` builds it).
+#: The one parameter array the kernels read (:meth:`plant.vehicle.VehiclePlant` packs it, one
+#: array rather than one per component: each array argument costs a compiled call ~0.1 us).
+#: It starts with these plant-level values; the ``*_at`` entries are where each block starts,
+#: each block ending where the next starts: the components' ``parameters`` (front end, condenser,
+#: evaporator, compressor, expansion valve, cabin), :data:`CONDITION_PARAMETERS`, the upshift
+#: speeds [m/s] and the gear ratios of the powertrain.
 PLANT_FIELDS = ("charge_kg", "table_min_kpa", "table_max_kpa", "table_inverse_step_per_kpa",
                 "substep_s", "substeps", "bulb_response", "displacement_response", "fan_response",
                 "clutch_response", "sensor_response", "ags_step", "cutout_kpa", "cutout_reset_kpa",
                 "frost_protection", "frost_release_k", "frost_engage_k", "displacement_proportional_gain",
-                "displacement_integral_gain", "displacement_min_fraction", "displacement_sensed_state")
+                "displacement_integral_gain", "displacement_min_fraction", "displacement_sensed_state",
+                "blower_flow_m3_per_s", "front_end_at", "condenser_at", "evaporator_at", "compressor_at",
+                "valve_at", "cabin_at", "conditions_at", "shift_speeds_at", "gear_ratios_at", "end_at")
 (PL_CHARGE, PL_TABLE_MIN, PL_TABLE_MAX, PL_TABLE_INV_STEP, PL_SUBSTEP_S, PL_SUBSTEPS,
  PL_BULB_RESPONSE, PL_DISP_RESPONSE, PL_FAN_RESPONSE, PL_CLUTCH_RESPONSE, PL_SENSOR_RESPONSE,
  PL_AGS_STEP, PL_CUTOUT_KPA, PL_RESET_KPA, PL_FROST_PROTECTION, PL_FROST_RELEASE_K,
- PL_FROST_ENGAGE_K, PL_DISP_KP, PL_DISP_KI, PL_DISP_MIN, PL_DISP_SENSED) = range(len(PLANT_FIELDS))
+ PL_FROST_ENGAGE_K, PL_DISP_KP, PL_DISP_KI, PL_DISP_MIN, PL_DISP_SENSED, PL_BLOWER_FLOW,
+ PL_FRONT_END_AT, PL_CONDENSER_AT, PL_EVAPORATOR_AT, PL_COMPRESSOR_AT, PL_VALVE_AT, PL_CABIN_AT,
+ PL_CONDITIONS_AT, PL_SHIFT_SPEEDS_AT, PL_GEAR_RATIOS_AT, PL_END_AT) = range(len(PLANT_FIELDS))
+#: The blocks after the plant-level values, in order (their ``*_at`` fields follow each other).
+PARAMETER_BLOCKS = ("front_end", "condenser", "evaporator", "compressor", "valve", "cabin", "conditions",
+                    "shift_speeds", "gear_ratios")
+
+
+@njit(cache=True)
+def block(params, at_field):
+    """The parameter block starting at ``params[at_field]`` (a view)."""
+    return params[int(params[at_field]):int(params[at_field + 1])]
+
+#: Entries of the array :func:`conditions` reads (:meth:`plant.vehicle.VehiclePlant` builds it):
+#: the powertrain, the engaged compressor's drag, the condenser face air and the front end.
+CONDITION_PARAMETERS = ("idle_speed_rpm", "wheel_radius_m", "final_drive_ratio", "compressor_pulley_ratio",
+                        "min_stroke_drag_torque_n_m", "clutch_coil_power_w", "ambient_k",
+                        "underhood_recirculation_rise_k", "recirculation_reference_speed_mps",
+                        "ambient_pressure_kpa", "ambient_density_kg_per_m3", "frontal_area_m2")
+(CP_IDLE_RPM, CP_WHEEL_RADIUS_M, CP_FINAL_DRIVE, CP_PULLEY_RATIO, CP_DRAG_TORQUE_N_M, CP_COIL_POWER_W,
+ CP_AMBIENT_K, CP_RECIRCULATION_RISE_K, CP_RECIRCULATION_SPEED_MPS, CP_AMBIENT_PRESSURE_KPA,
+ CP_AMBIENT_DENSITY, CP_FRONTAL_AREA_M2) = range(len(CONDITION_PARAMETERS))
 
 #: Entries of the per-control-step conditions array (what one vehicle speed fixes).
 CONDITION_FIELDS = ("compressor_speed_rpm", "compressor_parasitic_w", "condenser_air_in_k",
@@ -72,22 +100,56 @@ SIGNAL_FIELDS = ("condenser_air_flow_m3_per_s", "fan_power_w", "drag_power_w",
  SG_CABIN_HUMIDITY_RATE, SG_DP_C, SG_DM_C, SG_DP_E, SG_EVAP_SATURATION_K, SG_STATUS_VALUE) = range(len(SIGNAL_FIELDS))
 N_SIGNALS = len(SIGNAL_FIELDS)
 
-#: Fields of the per-control-step record :func:`advance` writes: powers and heats are step
-#: means, the outlet air and the applied clutch at step end (as :class:`plant.vehicle.StepRecord`).
+#: Fields of the per-control-step record :func:`advance` writes, those of
+#: :class:`plant.interface.StepRecord` in its order: powers and heats are step means, the rest
+#: at step end.
 RECORD_FIELDS = ("compressor_power_w", "fan_power_w", "drag_power_w", "condenser_heat_w",
                  "evaporator_heat_w", "refrigerant_work_w", "compressor_flow_kg_per_s",
-                 "valve_flow_kg_per_s", "evaporator_air_out_k", "clutch_applied")
+                 "valve_flow_kg_per_s", "evaporator_air_out_k", "clutch_applied", "clutch_engagement",
+                 "fan_speed", "ags_opening", "displacement_fraction", "cabin_air_k",
+                 "high_pressure_cutout_open", "frost_cutout_open")
 
 #: Status codes of :func:`evaluate` and :func:`advance`.
 OK, OFF_TABLE, CONDENSER_NOT_TWO_PHASE, EVAPORATOR_NOT_TWO_PHASE, NON_FINITE = range(5)
 
 
 @njit(cache=True)
-def evaluate(s, plant_p, front_p, cond_p, evap_p, comp_p, valve_p, cabin_p, rows, rise_table,
-             rise_grid, at, out):
+def conditions(params, speed_mps, out):
+    """What vehicle speed ``speed_mps`` fixes for a control step, into ``out``
+    (:data:`CONDITION_FIELDS`)."""
+    cp = block(params, PL_CONDITIONS_AT)
+    shift_speeds_mps = block(params, PL_SHIFT_SPEEDS_AT)
+    gear_ratios = block(params, PL_GEAR_RATIOS_AT)
+    # Engine speed through the gear schedule (the gear is the number of upshift speeds passed),
+    # never below idle; the compressor turns at the pulley ratio.
+    gear = 0
+    while gear < shift_speeds_mps.shape[0] and shift_speeds_mps[gear] <= speed_mps:
+        gear += 1
+    wheel_rpm = speed_mps / cp[CP_WHEEL_RADIUS_M] * 60.0 / (2.0 * math.pi)
+    rpm = max(cp[CP_IDLE_RPM], wheel_rpm * gear_ratios[gear] * cp[CP_FINAL_DRIVE]) * cp[CP_PULLEY_RATIO]
+    out[CN_RPM] = rpm
+    # An engaged compressor's drag whatever its stroke: friction torque x speed (rpm -> rad/s
+    # by pi / 30) and the clutch coil.
+    out[CN_PARASITIC] = cp[CP_DRAG_TORQUE_N_M] * rpm * math.pi / 30.0 + cp[CP_COIL_POWER_W]
+    # Condenser face air: ambient plus hot-air recirculation at low speed.
+    air_in_k = cp[CP_AMBIENT_K] + cp[CP_RECIRCULATION_RISE_K] / (1.0 + speed_mps / cp[CP_RECIRCULATION_SPEED_MPS])
+    out[CN_AIR_IN] = air_in_k
+    out[CN_AIR_DENSITY] = air_density_kg_per_m3(air_in_k, cp[CP_AMBIENT_PRESSURE_KPA])
+    out[CN_SPEED] = speed_mps
+    out[CN_CLOSED_OFF] = condenser_air_flow_m3_per_s(0.0, 0.0, speed_mps)
+    # 1/2 rho_a A_fr v^3: eq. (9)'s drag power per unit Delta C_d.
+    # (math.pow as Python's float ** int: the same rounding as the interpreted plant had.)
+    out[CN_DRAG_PER_CD] = 0.5 * cp[CP_AMBIENT_DENSITY] * cp[CP_FRONTAL_AREA_M2] * math.pow(speed_mps, 3.0)
+
+
+@njit(cache=True)
+def evaluate(s, plant_p, rows, rise_table, rise_grid, at, out):
     """All components at state ``s`` and the refrigerant balances joining them, into ``out``
     (:data:`SIGNAL_FIELDS`); returns a status code (the void fraction that left (0, 1) in
-    ``out[SG_STATUS_VALUE]``)."""
+    ``out[SG_STATUS_VALUE]``). ``plant_p`` is the packed parameter array (:data:`PLANT_FIELDS`)."""
+    front_p, cond_p = block(plant_p, PL_FRONT_END_AT), block(plant_p, PL_CONDENSER_AT)
+    evap_p, comp_p = block(plant_p, PL_EVAPORATOR_AT), block(plant_p, PL_COMPRESSOR_AT)
+    valve_p, cabin_p = block(plant_p, PL_VALVE_AT), block(plant_p, PL_CABIN_AT)
     p_c, p_e = s[P_C], s[P_E]
     if not (plant_p[PL_TABLE_MIN] < p_e and p_c < plant_p[PL_TABLE_MAX] and p_e < plant_p[PL_TABLE_MAX]):
         return OFF_TABLE
@@ -133,8 +195,8 @@ def evaluate(s, plant_p, front_p, cond_p, evap_p, comp_p, valve_p, cabin_p, rows
 
 
 @njit(cache=True)
-def advance(s, plant_p, front_p, cond_p, evap_p, comp_p, valve_p, cabin_p, rows, rise_table, rise_grid,
-            at, clutch_cmd, fan_cmd, ags_cmd, setpoint, signals, record):
+def advance(s, plant_p, rows, rise_table, rise_grid, at, clutch_cmd, fan_cmd, ags_cmd, setpoint, signals,
+            record):
     """Integrate one control step in place on ``s`` holding the commands (clutch 0/1, fan and
     AGS clamped to [0, 1], the displacement set-point) and the conditions ``at``; writes
     :data:`RECORD_FIELDS` into ``record`` and returns a status code (``signals`` holds the
@@ -149,8 +211,7 @@ def advance(s, plant_p, front_p, cond_p, evap_p, comp_p, valve_p, cabin_p, rows,
     e_comp = e_fan = e_drag = e_cond = e_evap = e_fluid = m_comp = m_valve = 0.0
     t_out_e = s[T_SENSOR]
     for _ in range(n):
-        status = evaluate(s, plant_p, front_p, cond_p, evap_p, comp_p, valve_p, cabin_p, rows,
-                          rise_table, rise_grid, at, signals)
+        status = evaluate(s, plant_p, rows, rise_table, rise_grid, at, signals)
         if status != OK:
             return status
         t_out_e = signals[SG_EVAP_AIR_OUT]
@@ -197,7 +258,33 @@ def advance(s, plant_p, front_p, cond_p, evap_p, comp_p, valve_p, cabin_p, rows,
     record[3], record[4], record[5] = e_cond * inv, e_evap * inv, e_fluid * inv
     record[6], record[7], record[8] = m_comp * inv, m_valve * inv, t_out_e
     record[9] = clutch_cmd * (1.0 - s[CUTOUT]) * (1.0 - s[FROST_CUTOUT])
+    record[10], record[11], record[12], record[13] = s[CLUTCH], s[FAN], s[AGS], s[DISP]
+    record[14], record[15], record[16] = s[T_CAB], s[CUTOUT], s[FROST_CUTOUT]
     for i in range(s.shape[0]):
         if not math.isfinite(s[i]):
             return NON_FINITE
+    return OK
+
+
+#: Entries :func:`measure` writes: :class:`plant.interface.Measurements` in its order.
+MEASUREMENT_FIELDS = ("time_s", "evaporator_air_out_k", "total_power_w", "condenser_pressure_kpa",
+                      "evaporator_pressure_kpa", "refrigerant_flow_kg_per_s", "evaporator_air_flow_m3_per_s",
+                      "condenser_air_in_k", "evaporator_air_in_k", "condenser_inlet_enthalpy_j_per_kg",
+                      "vehicle_speed_mps", "compressor_inlet_enthalpy_j_per_kg")
+
+
+@njit(cache=True)
+def measure(s, plant_p, rows, rise_table, rise_grid, time_s, speed_mps, at, signals, out):
+    """What the sensors report at state ``s`` and vehicle speed ``speed_mps``: the conditions of
+    that speed into ``at``, every signal into ``signals`` and :data:`MEASUREMENT_FIELDS` into
+    ``out``; returns :func:`evaluate`'s status code."""
+    conditions(plant_p, speed_mps, at)
+    status = evaluate(s, plant_p, rows, rise_table, rise_grid, at, signals)
+    if status != OK:
+        return status
+    out[0], out[1] = time_s, s[T_SENSOR]
+    out[2] = signals[SG_COMPRESSOR_POWER] + signals[SG_FAN_POWER] + signals[SG_DRAG_POWER]
+    out[3], out[4], out[5] = s[P_C], s[P_E], signals[SG_FLOW_IF_ENGAGED]
+    out[6], out[7], out[8] = plant_p[PL_BLOWER_FLOW], at[CN_AIR_IN], signals[SG_EVAP_AIR_IN]
+    out[9], out[10], out[11] = signals[SG_DISCHARGE_H], speed_mps, signals[SG_EVAP_H_OUT]
     return OK

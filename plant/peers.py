@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 from plant.baseline import baseline_fan_speed
-from plant.interface import Commands, Measurements, StepStatus
+from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.parameters import BaselineLogic
 
 KELVIN = 273.15
@@ -89,7 +89,7 @@ class ThermostatController:
             self.engaged, self.since_change_s = 1, 0.0
         self.since_change_s += 1.0  # one control step
         fan = baseline_fan_speed(self.logic, m.condenser_pressure_kpa, m.vehicle_speed_mps)
-        return Commands(self.engaged, fan, self.logic.ags_open_fraction), StepStatus()
+        return Commands(self.engaged, fan, self.logic.ags_open_fraction), NO_SOLVE
 
 
 class SetpointController:
@@ -107,4 +107,4 @@ class SetpointController:
     def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
         fan = baseline_fan_speed(self.logic, m.condenser_pressure_kpa, m.vehicle_speed_mps)
         return (Commands(1, fan, self.logic.ags_open_fraction, self.settings.setpoint_offset_k),
-                StepStatus())
+                NO_SOLVE)

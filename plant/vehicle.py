@@ -33,7 +33,6 @@ K, enthalpy J/kg, power W, mass kg.
 
 from __future__ import annotations
 
-import bisect
 import math
 from typing import NamedTuple
 
@@ -129,17 +128,38 @@ class VehiclePlant:
                   "displacement_integral_gain": disp.integral_gain,
                   "displacement_min_fraction": disp.min_fraction,
                   "displacement_sensed_state": self.displacement_sensed}
-        # The arrays the compiled kernel reads: plant-level values, each component's
-        # parameters, the refrigerant tables.
-        self._arrays = (np.array([values[k] for k in kernel.PLANT_FIELDS], dtype=float),
-                        self.front_end.parameters, self.condenser.parameters, self.evaporator.parameters,
-                        self.compressor.parameters, self.valve.parameters, self.cabin.parameters,
-                        tab.rows, tab.isentropic_rise_table, tab.isentropic_grid)
+        pt = c.powertrain
+        condition_values = {
+            "idle_speed_rpm": pt.idle_speed_rpm, "wheel_radius_m": pt.wheel_radius_m,
+            "final_drive_ratio": pt.final_drive_ratio, "compressor_pulley_ratio": pt.compressor_pulley_ratio,
+            "min_stroke_drag_torque_n_m": cm.min_stroke_drag_torque_n_m, "clutch_coil_power_w": cm.clutch_coil_power_w,
+            "ambient_k": self.t_amb, "underhood_recirculation_rise_k": c.condenser.underhood_recirculation_rise_k,
+            "recirculation_reference_speed_mps": c.condenser.recirculation_reference_speed_mps,
+            "ambient_pressure_kpa": self.p_atm, "ambient_density_kg_per_m3": self.front_end.ambient_density_kg_per_m3,
+            "frontal_area_m2": self.front_end.frontal_area_m2}
+        blocks = {"front_end": self.front_end.parameters, "condenser": self.condenser.parameters,
+                  "evaporator": self.evaporator.parameters, "compressor": self.compressor.parameters,
+                  "valve": self.valve.parameters, "cabin": self.cabin.parameters,
+                  "conditions": np.array([condition_values[k] for k in kernel.CONDITION_PARAMETERS], dtype=float),
+                  "shift_speeds": np.array(pt.shift_speeds_mps, dtype=float),
+                  "gear_ratios": np.array(pt.gear_ratios, dtype=float)}
+        values["blower_flow_m3_per_s"] = c.blower.air_flow_m3_per_s
+        start = len(kernel.PLANT_FIELDS)
+        for name in kernel.PARAMETER_BLOCKS:
+            values[f"{name}_at"] = start
+            start += len(blocks[name])
+        values["end_at"] = start
+        # What the compiled kernels read: the packed parameters (kernel.PLANT_FIELDS) and the
+        # refrigerant tables.
+        self.parameters = np.concatenate([np.array([values[k] for k in kernel.PLANT_FIELDS], dtype=float)]
+                                         + [blocks[name] for name in kernel.PARAMETER_BLOCKS])
+        self._arrays = (self.parameters, tab.rows, tab.isentropic_rise_table, tab.isentropic_grid)
         self._signals = np.zeros(kernel.N_SIGNALS)
         self._record = np.zeros(len(kernel.RECORD_FIELDS))
+        self._measured = np.zeros(len(kernel.MEASUREMENT_FIELDS))
+        self._base_setpoint = float(self.displacement.setpoint(0.0))
         self._state = np.zeros(kernel.N_STATES)
         self._conditions_speed = float("nan")   # the speed ``_conditions`` is for
-        self._blower_flow_m3_per_s = c.blower.air_flow_m3_per_s
         self._conditions = np.zeros(len(kernel.CONDITION_FIELDS))
         self.time_s = 0.0
 
@@ -152,28 +172,20 @@ class VehiclePlant:
     def state(self, values) -> None:
         self._state = np.array(values, dtype=float)
 
-    # --- powertrain --------------------------------------------------------------------------
-
-    def engine_speed_rpm(self, speed_mps: float) -> float:
-        """Engine speed from vehicle speed through the gear schedule, never below idle."""
-        pt = self.config.powertrain
-        gear = bisect.bisect_right(pt.shift_speeds_mps, speed_mps)
-        wheel_rpm = speed_mps / pt.wheel_radius_m * 60.0 / (2.0 * math.pi)
-        return max(pt.idle_speed_rpm, wheel_rpm * pt.gear_ratios[gear] * pt.final_drive_ratio)
+    # --- per-step conditions -------------------------------------------------------------
 
     def conditions(self, speed_mps: float) -> Conditions:
-        """Compressor speed, condenser inlet air and front-end terms at vehicle speed ``speed_mps``."""
-        rpm = self.engine_speed_rpm(speed_mps) * self.config.powertrain.compressor_pulley_ratio
-        air_in_k = self.condenser.air_in_k(speed_mps)
-        return Conditions(rpm, self.compressor.parasitic_power_w(rpm), air_in_k,
-                          self.condenser.air_in_density_kg_per_m3(air_in_k),
-                          *self.front_end.at_speed(speed_mps))
+        """Compressor speed, condenser inlet air and front-end terms at vehicle speed ``speed_mps``
+        (compiled: :func:`plant.kernel.conditions`)."""
+        out = np.empty(len(kernel.CONDITION_FIELDS))
+        kernel.conditions(self.parameters, float(speed_mps), out)
+        return Conditions(*out.tolist())
 
     def _condition_array(self, speed_mps: float) -> np.ndarray:
         """:meth:`conditions` as the kernel's array; measure and advance of one step share it."""
         if speed_mps != self._conditions_speed:
             self._conditions_speed = speed_mps
-            self._conditions = np.array(self.conditions(speed_mps), dtype=float)
+            kernel.conditions(self.parameters, speed_mps, self._conditions)
         return self._conditions
 
     # --- initial state -----------------------------------------------------------------------
@@ -251,15 +263,12 @@ class VehiclePlant:
 
     def measure(self, speed_mps: float) -> Measurements:
         """Measurements y, x, theta at the present state for vehicle speed ``speed_mps``."""
-        at = self._condition_array(speed_mps)
-        self._raise_for(kernel.evaluate(self._state, *self._arrays, at, self._signals), self._state)
-        s, e = self._state.tolist(), self._signals.tolist()   # Python floats, read once
-        return Measurements(
-            self.time_s, s[T_SENSOR],
-            e[kernel.SG_COMPRESSOR_POWER] + e[kernel.SG_FAN_POWER] + e[kernel.SG_DRAG_POWER],
-            s[P_C], s[P_E], e[kernel.SG_FLOW_IF_ENGAGED], self._blower_flow_m3_per_s,
-            float(at[kernel.CN_AIR_IN]), e[kernel.SG_EVAP_AIR_IN], e[kernel.SG_DISCHARGE_H],
-            speed_mps, e[kernel.SG_EVAP_H_OUT])
+        status = kernel.measure(self._state, *self._arrays, self.time_s, speed_mps, self._conditions,
+                                self._signals, self._measured)
+        self._conditions_speed = speed_mps
+        if status != kernel.OK:
+            self._raise_for(status, self._state)
+        return Measurements(*self._measured.tolist())
 
     def diagnostics(self, speed_mps: float) -> dict[str, float]:
         """Internal signals at the present state (for trajectories and tests, not controllers)."""
@@ -284,11 +293,11 @@ class VehiclePlant:
         clutch_cmd = 1.0 if commands.clutch_command else 0.0
         fan_cmd = min(max(commands.fan_speed_command, 0.0), 1.0)
         ags_cmd = min(max(commands.ags_command, 0.0), 1.0)
-        setpoint = self.displacement.setpoint(commands.displacement_setpoint_offset_k)
+        offset_k = commands.displacement_setpoint_offset_k
+        setpoint = self._base_setpoint if offset_k == 0.0 else float(self.displacement.setpoint(offset_k))
         status = kernel.advance(s, *self._arrays, self._condition_array(speed_mps), clutch_cmd,
-                                fan_cmd, ags_cmd, float(setpoint), self._signals, self._record)
-        self._raise_for(status, s)
+                                fan_cmd, ags_cmd, setpoint, self._signals, self._record)
+        if status != kernel.OK:
+            self._raise_for(status, s)
         self.time_s += 1.0
-        x = s.tolist()
-        return StepRecord(*self._record.tolist(), x[CLUTCH], x[FAN], x[AGS], x[DISP], x[T_CAB],
-                          x[CUTOUT], x[FROST_CUTOUT])
+        return StepRecord(*self._record.tolist())

@@ -110,8 +110,8 @@ class HoldCommands:
         pass
 
     def step(self, measurements):
-        from plant.interface import StepStatus
-        return self.commands, StepStatus()
+        from plant.interface import NO_SOLVE
+        return self.commands, NO_SOLVE
 
 
 def plant_map(config: ResolvedConfig, speeds_mps, fans, ags_values, settle_s: float = 400.0,

@@ -33,7 +33,7 @@ from mpc.model import PredictionModel
 from mpc.parameters import MPCConfig
 from mpc.rollout import rollout, rollout_start
 from mpc.structured import DisplacementEstimate, StructuredModel
-from plant.interface import Commands, Measurements, StepStatus
+from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.parameters import PlantConfig
 from study.config import ResolvedConfig
 from study.runner import make_plant
@@ -99,7 +99,7 @@ class ExcitationController:
         self.clutch_left -= 1
         self.fan_left -= 1
         self.ags_left -= 1
-        return Commands(self.clutch, self.fan, self.ags), StepStatus()
+        return Commands(self.clutch, self.fan, self.ags), NO_SOLVE
 
 
 class Recorder:

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 
 from plant.drive_cycle import DriveCycle
-from plant.interface import Controller, Plant
+from plant.interface import Commands, Controller, Measurements, Plant, StepRecord, StepStatus
 from plant.properties import KELVIN
 from study.parameters import SETTLED_FROM_S, WARM_BAND_K
 
@@ -71,33 +71,20 @@ def closed_loop(plant: Plant, controller: Controller, cycle: DriveCycle,
     speeds = cycle.per_second(n)
     plant.reset()
     controller.reset()
-    rows = []
-    status_col = []
+    measured, commanded, statuses, recorded = [], [], [], []
     e_start = plant.stored_energy_j()
     started = time.perf_counter()
     for k in range(n):
         v = speeds[k]
         m = plant.measure(v)
         u, st = controller.step(m)
-        rec = plant.advance(u, v)
-        row = (k, v, m.evaporator_air_out_k - KELVIN, rec.evaporator_air_out_k - KELVIN,
-               m.condenser_pressure_kpa, m.evaporator_pressure_kpa, u.clutch_command,
-               u.fan_speed_command, u.ags_command, rec.clutch_engagement, rec.fan_speed,
-               rec.ags_opening, rec.displacement_fraction,
-               rec.compressor_power_w, rec.fan_power_w, rec.drag_power_w,
-               rec.compressor_power_w + rec.fan_power_w + rec.drag_power_w,
-               rec.condenser_heat_w, rec.evaporator_heat_w, rec.refrigerant_work_w,
-               rec.compressor_flow_kg_per_s, rec.valve_flow_kg_per_s,
-               m.refrigerant_flow_kg_per_s, rec.cabin_air_k - KELVIN, m.evaporator_air_in_k - KELVIN,
-               m.condenser_air_in_k - KELVIN, float(st.qp_failed), st.slack_kpa,
-               st.controller_time_s, st.relaxed_clutch, rec.clutch_applied, rec.high_pressure_cutout_open,
-               rec.frost_cutout_open, u.displacement_setpoint_offset_k)
-        rows.append(row)
-        status_col.append(st.solver_status)
+        measured.append(m)
+        commanded.append(u)
+        statuses.append(st)
+        recorded.append(plant.advance(u, v))
     wall = time.perf_counter() - started
-    table = np.array(rows, dtype=float).reshape(n, len(SIGNALS))
-    cols = {name: table[:, i].copy() for i, name in enumerate(SIGNALS)}
-    cols["solver_status"] = np.array(status_col, dtype=object)
+    cols = _signal_columns(np.arange(n, dtype=float), np.asarray(speeds[:n], dtype=float),
+                           measured, commanded, statuses, recorded)
     return Trajectory(signals=cols, reference_c=plant.reference_k - KELVIN, run_length_s=float(n),
                       wall_time_s=wall, stored_energy_start_j=e_start,
                       stored_energy_end_j=plant.stored_energy_j(),
@@ -113,6 +100,49 @@ SIGNALS = ("time_s", "vehicle_speed_mps", "evaporator_air_sensed_c", "evaporator
            "cabin_air_c", "evaporator_air_in_c", "condenser_air_in_c", "qp_failed", "slack_kpa",
            "controller_time_s", "relaxed_clutch", "clutch_applied", "high_pressure_cutout_open",
            "frost_cutout_open", "setpoint_offset_command_k")
+
+
+def _signal_columns(time_s: np.ndarray, speed_mps: np.ndarray, measured: list[Measurements],
+                    commanded: list[Commands], statuses: list[StepStatus],
+                    recorded: list[StepRecord]) -> dict[str, np.ndarray]:
+    """:data:`SIGNALS` (and ``solver_status``) from a run's per-step named tuples, a column at a
+    time: the loop only keeps what crossed the interface."""
+    n = len(time_s)
+
+    def table(rows, fields, text=()):   # transposed by zip: a column per field
+        columns = zip(*rows) if rows else ((),) * len(fields)
+        return {name: np.array(column, dtype=object if name in text else float).reshape(n)
+                for name, column in zip(fields, columns)}
+
+    m = table(measured, Measurements._fields)
+    u = table(commanded, Commands._fields)
+    r = table(recorded, StepRecord._fields)
+    st = table(statuses, StepStatus._fields, text=("solver_status",))
+    cols = {
+        "time_s": time_s, "vehicle_speed_mps": speed_mps,
+        "evaporator_air_sensed_c": m["evaporator_air_out_k"] - KELVIN,
+        "evaporator_air_out_c": r["evaporator_air_out_k"] - KELVIN,
+        "condenser_pressure_kpa": m["condenser_pressure_kpa"], "evaporator_pressure_kpa": m["evaporator_pressure_kpa"],
+        "clutch_command": u["clutch_command"], "fan_speed_command": u["fan_speed_command"],
+        "ags_command": u["ags_command"],
+        **{name: r[name] for name in ("clutch_engagement", "fan_speed", "ags_opening", "displacement_fraction",
+                                      "compressor_power_w", "fan_power_w", "drag_power_w")},
+        "total_power_w": r["compressor_power_w"] + r["fan_power_w"] + r["drag_power_w"],
+        **{name: r[name] for name in ("condenser_heat_w", "evaporator_heat_w", "refrigerant_work_w",
+                                      "compressor_flow_kg_per_s", "valve_flow_kg_per_s")},
+        "refrigerant_flow_if_engaged_kg_per_s": m["refrigerant_flow_kg_per_s"],
+        "cabin_air_c": r["cabin_air_k"] - KELVIN,
+        "evaporator_air_in_c": m["evaporator_air_in_k"] - KELVIN,
+        "condenser_air_in_c": m["condenser_air_in_k"] - KELVIN,
+        "qp_failed": st["qp_failed"], "slack_kpa": st["slack_kpa"],
+        "controller_time_s": st["controller_time_s"], "relaxed_clutch": st["relaxed_clutch"],
+        "clutch_applied": r["clutch_applied"], "high_pressure_cutout_open": r["high_pressure_cutout_open"],
+        "frost_cutout_open": r["frost_cutout_open"],
+        "setpoint_offset_command_k": u["displacement_setpoint_offset_k"],
+    }
+    assert tuple(cols) == SIGNALS
+    cols["solver_status"] = st["solver_status"]
+    return cols
 
 
 def _direction_changes(command: np.ndarray, deadband: float = DIRECTION_DEADBAND) -> int:

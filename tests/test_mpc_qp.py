@@ -302,7 +302,7 @@ def test_speed_preview_needs_the_cycle():
         controller("full", config=cfg)
     ctl = SLMPCController(cfg, scenario="full", clutch="relaxed", reference_c=4.0, refrigerant="R134a",
                           baseline_logic=BaselineLogic(), preview_speeds_mps=np.arange(30.0))
-    m = dataclasses.replace(random_measurements(np.random.default_rng(1)), time_s=25.0, vehicle_speed_mps=25.0)
+    m = random_measurements(np.random.default_rng(1))._replace(time_s=25.0, vehicle_speed_mps=25.0)
     dv = ctl.speed_deviation(m)
     assert len(dv) == ctl.layout.prediction_steps and list(dv[:5]) == [0, 1, 2, 3, 4] and dv[-1] == 4.0
 
