@@ -109,6 +109,17 @@ class SLMPCController:
         """Linearize, discretize and build this step's QP (no solve)."""
         started = time.perf_counter()
         u_op = self.operating_point(m)
+        h = self.config.horizon
+        if self.structured and h.free_response == "linear" and self.preview is None:
+            # The default: state estimate, Jacobians and QP in one compiled call (its time is
+            # the qp_build phase; linearize is the operating point and the measurement array).
+            measured = np.array(m, dtype=float)
+            linearized = time.perf_counter()
+            qp, self._x_op = self.builder.build_measured(self.model, measured, self.displacement.integrator,
+                                                         u_op, self.reference_k, h.output_bias_correction)
+            self.phase_times["linearize"].append(linearized - started)
+            self.phase_times["qp_build"].append(time.perf_counter() - linearized)
+            return qp, u_op
         # The model at the measured state, theta held (the structured model's wall and
         # displacement integrator estimated), as a rollout starts from it.
         start = rollout_start(self.model, m, self.displacement.integrator if self.structured else None,
@@ -117,7 +128,6 @@ class SLMPCController:
         lin = start.evaluate(x_op, u_op)
         if self.structured:
             self._x_op = x_op   # the estimate integrates this step's error once the set-point is chosen
-        h = self.config.horizon
         linearized = time.perf_counter()
         bias = (0.0, 0.0)
         if h.output_bias_correction:

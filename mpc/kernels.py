@@ -39,59 +39,87 @@ def _matmul(a, b, out):
 
 
 @njit(cache=True)
-def expm_small(m):
-    """Matrix exponential by scaling and squaring a Taylor polynomial (Horner form)."""
-    n = m.shape[0]
+def expm_top(top):
+    """The first rows of expm(M) for the square M whose first rows are ``top`` (k x n) and whose
+    other rows are zero, as in the augmented matrix of exact ZOH: scaling and squaring a Taylor
+    polynomial (Horner form), on those rows only.
+
+    Below ``top`` every power of M is zero, so every product keeps [0 I] there, and a product's
+    first rows are sum_{r<k} a_ir b_rj, plus a_ij itself in the columns j >= k of that identity
+    (summed last, as the full n x n product sums them: the same results bit for bit, in a
+    quarter of the arithmetic)."""
+    k_rows, n = top.shape
     norm = 0.0
     for j in range(n):
         col = 0.0
-        for i in range(n):
-            col += abs(m[i, j])
+        for i in range(k_rows):
+            col += abs(top[i, j])
         norm = max(norm, col)
     squarings = 0
     if norm > 0.0:
         squarings = max(0, int(math.ceil(math.log2(norm / EXPM_SCALED_NORM))))
-    x = m / (2.0 ** squarings)
-    e = np.eye(n)
-    tmp = np.empty((n, n))
+    x = top / (2.0 ** squarings)
+    e = np.zeros((k_rows, n))
+    for i in range(k_rows):
+        e[i, i] = 1.0
+    tmp = np.empty((k_rows, n))
     for k in range(EXPM_TAYLOR_ORDER, 0, -1):   # I + X/1 (I + X/2 (I + ...))
-        _matmul(x, e, tmp)
-        for i in range(n):
+        _top_product(x, e, tmp)
+        for i in range(k_rows):
             for j in range(n):
                 e[i, j] = tmp[i, j] / k + (1.0 if i == j else 0.0)
     for _ in range(squarings):
-        _matmul(e, e, tmp)
+        _top_product(e, e, tmp)
         e[:, :] = tmp
     return e
 
 
 @njit(cache=True)
+def _top_product(a, b, out):
+    """First rows of [[a], [0 I]] @ [[b], [0 I]] (see :func:`expm_top`)."""
+    k_rows, n = a.shape
+    for i in range(k_rows):
+        for j in range(n):
+            acc = 0.0
+            for r in range(k_rows):
+                acc += a[i, r] * b[r, j]
+            if j >= k_rows:
+                acc += a[i, j]
+            out[i, j] = acc
+
+
+@njit(cache=True)
 def discretize(a, b, f, sample_time_s, exact):
-    """A_d, B_d and drift d (eqs. 3-5 Euler, or exact ZOH eq. A9 by one augmented exponential)."""
+    """A_d, B_d and drift d (eqs. 3-5 Euler, or exact ZOH eq. A9 by one augmented exponential,
+    expm([[A, B, f], [0, 0, 0]] T) = [[A_d, B_d, d], [0, I, 0]])."""
     nx, nu = b.shape
     if not exact:
         return np.eye(nx) + sample_time_s * a, sample_time_s * b, sample_time_s * f
-    n = nx + nu + 1
-    aug = np.zeros((n, n))
-    aug[:nx, :nx] = a * sample_time_s
-    aug[:nx, nx:nx + nu] = b * sample_time_s
-    aug[:nx, nx + nu] = f * sample_time_s
-    e = expm_small(aug)
-    return e[:nx, :nx].copy(), e[:nx, nx:nx + nu].copy(), e[:nx, nx + nu].copy()
+    top = np.empty((nx, nx + nu + 1))
+    for i in range(nx):
+        for j in range(nx):
+            top[i, j] = a[i, j] * sample_time_s
+        for j in range(nu):
+            top[i, nx + j] = b[i, j] * sample_time_s
+        top[i, nx + nu] = f[i] * sample_time_s
+    e = expm_top(top)
+    return e[:, :nx].copy(), e[:, nx:nx + nu].copy(), e[:, nx + nu].copy()
 
 
 @njit(cache=True)
 def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_out):
-    """Fill X (n_p, n_x, n_z + 1) and Y (n_p, 2, n_z + 1) for :func:`mpc.qp.predict`.
+    """Fill X (n_p, n_kept, n_z + 1) and Y (n_p, 2, n_z + 1) for :func:`mpc.qp.predict`.
 
     dx_i = sum_m S_{i-t_m} B_d du_m + S_i d with S_k = sum_{j<k} A_d^j, and
-    y_i = g + C dx_i + D du_{i-1}; ``moves`` (n_p, 4, n_z) is du_i as a map of z.
+    y_i = g + C dx_i + D du_{i-1}; ``moves`` (n_p, 4, n_z) is du_i as a map of z
+    (:meth:`mpc.qp.Layout.cumulative_moves`: a move's column moves its own input only). X keeps
+    the first n_kept <= n_x states (the QP reads only the two pressures).
     """
-    n_p, nx, ncol = x_out.shape
+    n_p, n_kept, ncol = x_out.shape
+    nx = a_d.shape[0]
     nz = ncol - 1
     na = inputs.shape[0]
     nc = response_index.shape[1]
-    n_in = d.shape[1]
     # S_k B_d (commanded inputs), C S_k B_d and S_k d for k = 0..n_p, with S_{k+1} = S_k + A_d^k.
     s = np.zeros((nx, nx))
     power = np.eye(nx)
@@ -121,21 +149,19 @@ def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_ou
                 for r in range(nx):
                     acc += c[o, r] * sb[k, r, a]
                 csb[k, o, a] = acc
-    x_out[:, :, :] = 0.0
-    y_out[:, :, :] = 0.0
+    x_out[:, :, nc * na:nz] = 0.0   # the slacks' columns; every other entry is written below
+    y_out[:, :, nc * na:nz] = 0.0
     for i in range(n_p):
         for m in range(nc):
             src = response_index[i, m]
             for a in range(na):
                 col = m * na + a
-                for r in range(nx):
+                for r in range(n_kept):
                     x_out[i, r, col] = sb[src, r, a]
+                k = inputs[a]   # column col moves input k only: the other inputs' terms are 0
                 for o in range(2):
-                    acc = csb[src, o, a]
-                    for k in range(n_in):
-                        acc += d[o, k] * moves[i, k, col]
-                    y_out[i, o, col] = acc
-        for r in range(nx):
+                    y_out[i, o, col] = csb[src, o, a] + d[o, k] * moves[i, k, col]
+        for r in range(n_kept):
             x_out[i, r, nz] = sd[i + 1, r]
         for o in range(2):
             acc = 0.0

@@ -159,9 +159,9 @@ def discretize_speed(lin: Linearization, sample_time_s: float, method: str) -> n
     nx = lin.A.shape[0]
     if method == "euler":
         return sample_time_s * lin.E
-    n = np.zeros((nx + 1, nx + 1))
-    n[:nx, :nx], n[:nx, nx] = lin.A, lin.E
-    return kernels.expm_small(n * sample_time_s)[:nx, nx]
+    top = np.empty((nx, nx + 1))
+    top[:, :nx], top[:, nx] = lin.A, lin.E
+    return kernels.expm_top(top * sample_time_s)[:, nx]
 
 
 def add_speed_preview(X: np.ndarray, Y: np.ndarray, a_d: np.ndarray, e_d: np.ndarray,
@@ -309,10 +309,7 @@ class QPBuilder:
         one compiled call (:func:`mpc.kernels.build_qp`): the same QP as :func:`discretize` then
         :meth:`build`."""
         layout, h = self.layout, self.config.horizon
-        nz, nx = layout.n_z, lin.A.shape[0]
-        if self._x_buf is None or self._x_buf.shape[1] != nx:
-            self._x_buf = np.empty((layout.prediction_steps, nx, nz + 1))
-            self._y_buf = np.empty((layout.prediction_steps, 2, nz + 1))
+        self._prediction_buffers()
         out = self._new_qp_arrays()
         constant = kernels.build_qp(
             lin.A, lin.B, lin.f, lin.C, lin.D, lin.g, np.asarray(output_bias, dtype=float), float(h.sample_time_s),
@@ -320,6 +317,23 @@ class QPBuilder:
             self._y_buf, np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(reference_k),
             *self._assembly, *out)
         return QPData(*out, float(constant))
+
+    def build_measured(self, model, measured: np.ndarray, integrator: float, u_op: np.ndarray,
+                       reference_k: float, bias_correction: bool) -> tuple[QPData, np.ndarray]:
+        """This step's QP and the state estimate x_op straight from the measurement array, for the
+        structured model (``model``, a :class:`mpc.structured.StructuredModel`) with the default
+        linear free response and no preview: :func:`mpc.structured.qp_step`, one compiled call,
+        the same QP as linearizing and then :meth:`build_linearized`."""
+        from mpc.structured import qp_step   # mpc.structured imports this module's kernels
+
+        layout, h = self.layout, self.config.horizon
+        self._prediction_buffers()
+        out = self._new_qp_arrays()
+        x_op, constant = qp_step(
+            model.parameters, model.fit_table, measured, float(integrator), u_op, bias_correction,
+            float(h.sample_time_s), h.discretization != "euler", layout.input_array, layout.response_index,
+            self.moves, self._x_buf, self._y_buf, float(reference_k), *self._assembly, *out)
+        return QPData(*out, float(constant)), x_op
 
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,
                               reference_k: float) -> QPData:
@@ -333,6 +347,13 @@ class QPBuilder:
             np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(reference_k),
             *self._assembly, *out)
         return QPData(*out, float(constant))
+
+    def _prediction_buffers(self) -> None:
+        """The predicted pressures and outputs the one-call builders fill (the QP reads the two
+        pressures of the predicted states)."""
+        if self._x_buf is None:
+            shape = (self.layout.prediction_steps, 2, self.layout.n_z + 1)
+            self._x_buf, self._y_buf = np.empty(shape), np.empty(shape)
 
     def _new_qp_arrays(self) -> tuple[np.ndarray, ...]:
         """Fresh P, q, A, l, u for the compiled assembly to fill (a step's QP outlives the step)."""

@@ -35,7 +35,18 @@ from mpc.fits import (FIT_CONDENSER_CAPACITANCE, FIT_CONDENSER_LIQUID_ENTHALPY, 
                       FIT_ISENTROPIC_RISE, isentropic_rise_fit, log_cubic, log_log_cubic)
 from mpc.model import (MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED,
                        Q_C_SPEED_SQ, Linearization, conductance, model_fits, speed_partials)
+from mpc import kernels
 from mpc.parameters import MPCConfig
+from plant.interface import Measurements
+
+#: Positions in a :class:`plant.interface.Measurements` as an array (:func:`qp_step` reads it);
+#: theta (eq. 8) is the seven entries from the engaged flow on, in the paper's order.
+(M_AIR_OUT, M_PC, M_PE, M_FLOW, M_AIR_FLOW, M_AIR_IN) = (
+    Measurements._fields.index(name) for name in ("evaporator_air_out_k", "condenser_pressure_kpa",
+                                                   "evaporator_pressure_kpa", "refrigerant_flow_kg_per_s",
+                                                   "evaporator_air_flow_m3_per_s", "evaporator_air_in_k"))
+M_POWER = Measurements._fields.index("total_power_w")
+M_THETA = M_FLOW   # theta = measured[M_THETA:M_THETA + 7]
 
 #: State indices of the structured model.
 PC, PE, TW, TS, INTEGRATOR = range(5)
@@ -224,6 +235,41 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     e_v = np.zeros(N_STATES)
     e_v[PC] = d_pc
     return f, g, A, B, C, D, e_v, np.array([0.0, d_power])
+
+
+@njit(cache=True)
+def measured_state(p, fits, measured, integrator, setpoint_fraction):
+    """x from a measurement array (:meth:`StructuredModel.state`) and mu_meas, theta_1 over the
+    stroke the law gives there (:meth:`StructuredModel.flow_per_stroke`)."""
+    _g_e, eps = evaporator_air(p, measured[M_AIR_FLOW])
+    t_out = measured[M_AIR_OUT]
+    wall = (t_out - eps * measured[M_AIR_IN]) / (1.0 - eps)
+    x = np.array([measured[M_PC], measured[M_PE], wall, t_out, integrator])
+    d_stroke, _ = stroke(p, control_error(p, fits, x, setpoint_fraction)[0], x[INTEGRATOR])
+    return x, measured[M_FLOW] / d_stroke
+
+
+@njit(cache=True)
+def qp_step(p, fits, measured, integrator, u_op, bias_correction, sample_time_s, exact, inputs,
+            response_index, moves, x_buf, y_buf, reference_k, temperature_scale, power_scale, pressure_scale,
+            rows, magnitude_start, magnitude_input, weighted, weights, linear_slack, linear_energy_weight,
+            a_const, input_rows, input_index, checks, pressure_rows, p_min, p_max, n_moves,
+            p_out, q_out, a_out, lo_out, hi_out):
+    """A controller step's QP from the measurement array in one call: the state estimate, the
+    model and its Jacobians at (x, u_op) (theta held), the output bias (measured minus modelled
+    y) and :func:`mpc.kernels.build_qp`, the arithmetic of those steps one by one. Returns the
+    state x_op and the cost constant."""
+    x, mu = measured_state(p, fits, measured, integrator, u_op[3])
+    f, g, a, b, c, d, _e, _f = evaluate(p, fits, x, u_op, measured[M_THETA:M_THETA + 7], mu, measured[M_PE])
+    bias = np.zeros(2)
+    if bias_correction:
+        bias[0], bias[1] = measured[M_AIR_OUT] - g[0], measured[M_POWER] - g[1]
+    constant = kernels.build_qp(
+        a, b, f, c, d, g, bias, sample_time_s, exact, inputs, response_index, moves, x_buf, y_buf, x[:2], u_op,
+        reference_k, temperature_scale, power_scale, pressure_scale, rows, magnitude_start, magnitude_input,
+        weighted, weights, linear_slack, linear_energy_weight, a_const, input_rows, input_index, checks,
+        pressure_rows, p_min, p_max, n_moves, p_out, q_out, a_out, lo_out, hi_out)
+    return x, constant
 
 
 class StructuredModel:

@@ -461,3 +461,36 @@ def test_compiled_qp_assembly_equals_the_cost_term_by_term(energy_cost):
                 r = lay.pressure_row(c, which)
                 assert az[r] - qp.l[r] == pytest.approx(p_mpa + z[low] - z[high] - bound_lo / sc.pressure_scale_kpa,
                                                         rel=1e-10, abs=1e-12)
+
+
+@pytest.mark.parametrize("scenario", ["full", "full-setpoint"])
+def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scenario):
+    """QPBuilder.build_measured (the default controller's step: state estimate, Jacobians, bias
+    and QP in one compiled call) gives, bit for bit, the QP and state of the staged path:
+    rollout_start's estimate, the model's evaluate, the output bias and build_linearized."""
+    from mpc.rollout import rollout_start
+    from plant.baseline import BaselineController
+    from plant.vehicle import VehiclePlant
+    from study.config import ResolvedConfig
+    from study.identify import Recorder
+    from study.simulation import closed_loop
+    cfg = ResolvedConfig()
+    plant = cfg.plants["external"]
+    recorder = Recorder(BaselineController(plant.baseline))
+    closed_loop(VehiclePlant(plant), recorder, cfg.cycle, 120)
+    ctl = SLMPCController(cfg.mpc_for("external"), scenario=scenario, clutch="relaxed", reference_c=4.0,
+                          refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
+    rng = np.random.default_rng(5)
+    for m in recorder.measurements[::10]:
+        u_op = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(0, 1)])
+        integrator = rng.uniform(0.05, 1.0)
+        one, x_one = ctl.builder.build_measured(ctl.model, np.array(m, dtype=float), integrator, u_op,
+                                                ctl.reference_k, True)
+        start = rollout_start(ctl.model, m, integrator, u_op, False)
+        lin = start.evaluate(start.x0, u_op)
+        bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
+        steps = ctl.builder.build_linearized(lin, start.x0, u_op, ctl.reference_k, bias)
+        np.testing.assert_array_equal(x_one, start.x0)
+        for name in ("P", "q", "A", "l", "u"):
+            np.testing.assert_array_equal(getattr(one, name), getattr(steps, name))
+        assert one.constant == steps.constant
