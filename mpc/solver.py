@@ -84,10 +84,11 @@ class DAQPAdapter:
     """The same three calls on DAQP, a dense dual active-set solver (``[solver] backend = "daqp"``).
 
     The QPs here are dense and small (tens of variables), which is DAQP's ground: on SC03's
-    596 full-control QPs it solves in ~0.04 ms against OSQP's ~0.5 ms, with the same solutions
-    to 1e-14 (``acstudy bench``, tests/test_mpc_qp.py). Active-set solutions are exact, so
-    ``eps_*``, ``max_iter`` and ``polishing`` (OSQP's) do not apply. Infinite bounds become
-    +-1e30, DAQP's "no bound".
+    596 full-control QPs it solves in ~0.02 ms against OSQP's ~0.3 ms, with the same solutions
+    to 1e-14 (``acstudy bench``, tests/test_mpc_qp.py). One ``daqp.Model`` workspace per run:
+    set up on the first QP, then updated in place (DAQP copies the data), each solve starting
+    from the last active set. Active-set solutions are exact, so ``eps_*``, ``max_iter`` and
+    ``polishing`` (OSQP's) do not apply. Infinite bounds become +-1e30, DAQP's "no bound".
     """
 
     #: DAQP's value for an absent bound.
@@ -97,25 +98,22 @@ class DAQPAdapter:
 
     def __init__(self, layout: Layout, settings: Solver):
         import daqp  # an installed core dependency; imported here so OSQP-only use never loads it
-        self._daqp = daqp
         self.layout, self.settings = layout, settings
-        self._qp: QPData | None = None
-        self._lower = self._upper = None
+        self._model = daqp.Model()
+        self._set_up = False
 
     def load(self, qp: QPData) -> None:
-        self._qp = qp
-        self._lower = np.maximum(qp.l, -self.NO_BOUND)
-        self._upper = np.minimum(qp.u, self.NO_BOUND)
+        lower, upper = np.maximum(qp.l, -self.NO_BOUND), np.minimum(qp.u, self.NO_BOUND)
+        if self._set_up:
+            self._model.update(H=qp.P, f=qp.q, A=qp.A, bupper=upper, blower=lower)
+            return
+        self._model.setup(qp.P, qp.q, qp.A, upper, lower, np.zeros(len(upper), dtype=np.intc))
+        self._set_up = True
 
     def update_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
-        self._lower = np.maximum(lower, -self.NO_BOUND)
-        self._upper = np.minimum(upper, self.NO_BOUND)
+        self._model.update(bupper=np.minimum(upper, self.NO_BOUND), blower=np.maximum(lower, -self.NO_BOUND))
 
     def solve(self) -> Solution:
-        from ctypes import c_int
-        qp = self._qp
-        sense = np.zeros(len(self._upper), dtype=c_int)
-        x, fval, flag, info = self._daqp.solve(np.ascontiguousarray(qp.P), np.ascontiguousarray(qp.q),
-                                               np.ascontiguousarray(qp.A), self._upper, self._lower, sense)
+        x, fval, flag, info = self._model.solve()
         ok = flag in self.SOLVED and np.all(np.isfinite(x))
         return Solution(bool(ok), f"daqp exit flag {flag}", np.array(x), float(fval), np.array(info["lam"]))
