@@ -27,8 +27,7 @@ from mpc.model import PredictionModel
 from mpc.structured import DisplacementEstimate, StructuredModel
 from mpc.parameters import MPCConfig
 from mpc.rollout import rollout, rollout_start
-from mpc.qp import (SCENARIO_INPUTS, SETPOINT, QPBuilder, discretize, minimal_slack, objective,
-                    slack_used_kpa)
+from mpc.qp import SCENARIO_INPUTS, SETPOINT, QPBuilder, discretize, minimal_slack, objective
 from mpc.solver import DAQPAdapter, OSQPAdapter
 from plant.baseline import baseline_fan_speed
 from plant.interface import Commands, Measurements, StepStatus
@@ -79,6 +78,9 @@ class SLMPCController:
         self.builder = QPBuilder(config, self.layout)
         self.moves = self.builder.moves
         self.patterns = list(itertools.product((0.0, 1.0), repeat=self.layout.control_steps))
+        #: (input, its first move's index in z) per commanded input, and the slacks' indices
+        self._first_moves = [(k, self.layout.move_index(0, k)) for k in self.layout.inputs]
+        self._slack_columns = [c for pair in self.layout.slack for c in pair]
         self.reset()
 
     def reset(self) -> None:
@@ -97,13 +99,13 @@ class SLMPCController:
     def operating_point(self, m: Measurements) -> np.ndarray:
         """u_op: last applied for commanded inputs, this step's baseline logic otherwise."""
         fan = baseline_fan_speed(self.baseline_logic, m.condenser_pressure_kpa, m.vehicle_speed_mps)
-        baseline = np.array([1.0, fan, self.baseline_logic.ags_open_fraction, 0.0])
+        u_op = [1.0, fan, self.baseline_logic.ags_open_fraction, 0.0]
         if self.last_applied is None:
-            self.last_applied = baseline.copy()
-        u_op = baseline.copy()
+            self.last_applied = np.array(u_op)
+        last = self.last_applied.tolist()
         for k in self.layout.inputs:
-            u_op[k] = self.last_applied[k]
-        return u_op
+            u_op[k] = last[k]
+        return np.array(u_op)
 
     def build(self, m: Measurements):
         """Linearize, discretize and build this step's QP (no solve)."""
@@ -173,27 +175,26 @@ class SLMPCController:
         self.phase_times["solve"].append(time.perf_counter() - solving)
         relaxed = float("nan")
         self.last_solution = z if ok else None
+        u = u_op.tolist()
         if ok:
-            u = u_op.copy()
-            for k in self.layout.inputs:
-                u[k] = min(max(u_op[k] + z[self.layout.move_index(0, k)], 0.0), 1.0)
+            moves = z.tolist()
+            for k, first_move in self._first_moves:
+                u[k] = min(max(u[k] + moves[first_move], 0.0), 1.0)
             relaxed = u[CLUTCH]
             u[CLUTCH] = 1.0 if u[CLUTCH] >= self.config.solver.rounding_threshold else 0.0
-            slack = slack_used_kpa(self.layout, z, self.config.scaling.pressure_scale_kpa)
+            slack = max(0.0, *(moves[c] for c in self._slack_columns)) * self.config.scaling.pressure_scale_kpa
         else:  # hold the last applied commanded inputs; baseline logic keeps the others
-            u = u_op.copy()
             slack = 0.0
-        self.last_applied = u
+        self.last_applied = np.array(u)
         if self._x_op is not None:
             # The vehicle's controller integrates this step's error with the set-point just
             # applied: keep in step with it (once per built step; an oracle's QP has none).
             self.displacement.update(self._x_op, self.config.horizon.sample_time_s, u[SETPOINT])
             self._x_op = None
         elapsed = time.perf_counter() - started
-        offset_k = float(u[SETPOINT]) * self.config.constraints.setpoint_offset_max_k
-        return (Commands(int(u[0]), float(u[1]), float(u[2]), offset_k),
-                StepStatus(solver_status=status, qp_failed=not ok, slack_kpa=float(slack),
-                           controller_time_s=elapsed, relaxed_clutch=relaxed))
+        offset_k = u[SETPOINT] * self.config.constraints.setpoint_offset_max_k
+        return (Commands(int(u[0]), u[1], u[2], offset_k),
+                StepStatus(status, not ok, slack, elapsed, relaxed))
 
     def _solve_exact(self, qp, u_op):
         """Enumerate clutch patterns over the control horizon; keep the cheapest feasible.

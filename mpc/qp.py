@@ -28,6 +28,7 @@ import numpy as np
 from mpc import kernels
 from mpc.model import Linearization
 from mpc.parameters import MPCConfig
+from mpc.structured import qp_step
 
 #: u = [pi_c, N_hat, X, s]: the paper's three actuators (eq. 28) and, beyond the paper, the
 #: displacement set-point offset as a fraction s of ``constraints.setpoint_offset_max_k``.
@@ -278,7 +279,8 @@ class QPBuilder:
             np.array([r for r, _ in self.input_rows], dtype=np.int64),
             np.array([k for _, k in self.input_rows], dtype=np.int64),
             self.checks, self.pressure_rows, self.p_min, self.p_max, layout.n_moves)
-        self._x_buf = self._y_buf = None   # prediction buffers of build_linearized
+        self._x_buf = self._y_buf = None   # prediction buffers of the one-call builders
+        self._step_arguments = None
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
               output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None,
@@ -324,16 +326,15 @@ class QPBuilder:
         structured model (``model``, a :class:`mpc.structured.StructuredModel`) with the default
         linear free response and no preview: :func:`mpc.structured.qp_step`, one compiled call,
         the same QP as linearizing and then :meth:`build_linearized`."""
-        from mpc.structured import qp_step   # mpc.structured imports this module's kernels
-
-        layout, h = self.layout, self.config.horizon
         self._prediction_buffers()
+        if self._step_arguments is None:   # what qp_step reads besides this step's data
+            h, layout = self.config.horizon, self.layout
+            self._step_arguments = (float(h.sample_time_s), h.discretization != "euler", layout.input_array,
+                                    layout.response_index, self.moves, self._x_buf, self._y_buf)
         out = self._new_qp_arrays()
-        x_op, constant = qp_step(
-            model.parameters, model.fit_table, measured, float(integrator), u_op, bias_correction,
-            float(h.sample_time_s), h.discretization != "euler", layout.input_array, layout.response_index,
-            self.moves, self._x_buf, self._y_buf, float(reference_k), *self._assembly, *out)
-        return QPData(*out, float(constant)), x_op
+        x_op, constant = qp_step(model.parameters, model.fit_table, measured, integrator, u_op, bias_correction,
+                                 *self._step_arguments, reference_k, *self._assembly, *out)
+        return QPData(*out, constant), x_op
 
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,
                               reference_k: float) -> QPData:
@@ -377,8 +378,3 @@ def minimal_slack(qp: QPData, layout: Layout, z: np.ndarray) -> np.ndarray:
         z[low] = max(0.0, float(np.max(qp.l[rows] - p)))
         z[high] = max(0.0, float(np.max(p - qp.u[rows])))
     return z
-
-
-def slack_used_kpa(layout: Layout, z: np.ndarray, pressure_scale_kpa: float) -> float:
-    """Largest slack in a solution [kPa]."""
-    return max(0.0, *(float(z[c]) for pair in layout.slack for c in pair)) * pressure_scale_kpa

@@ -74,8 +74,9 @@ class DisplacementEstimate:
 
     def update(self, x, dt_s: float, setpoint_fraction: float = 0.0) -> None:
         """One step of the law, with the set-point offset fraction s applied over it."""
-        e, _ = self.model.control_error(x, setpoint_fraction)
-        self.integrator += dt_s * self.model.integrator_rate(e, self.integrator)
+        m = self.model
+        self.integrator = integrated(m.parameters, m.fit_table, np.asarray(x, dtype=float), float(dt_s),
+                                     float(setpoint_fraction), float(self.integrator))
 
 
 # --- the vehicle's displacement control law (compiled) -----------------------------------------
@@ -124,6 +125,13 @@ def integrator_rate(p, e, integrator):
     if (raw > 1.0 and e > 0.0) or (raw < p[SP_MIN_STROKE] and e < 0.0):
         return 0.0
     return p[SP_INTEGRAL_GAIN] * e
+
+
+@njit(cache=True)
+def integrated(p, fits, x, dt_s, setpoint_fraction, integrator):
+    """The integrator after one step of ``dt_s`` of the law at ``x`` (explicit Euler)."""
+    e, _ = control_error(p, fits, x, setpoint_fraction)
+    return integrator + dt_s * integrator_rate(p, e, integrator)
 
 
 @njit(cache=True)
@@ -326,9 +334,6 @@ class StructuredModel:
     def stroke(self, e: float, integrator: float) -> tuple[float, float]:
         """D = clamp(K_p e + I, D_min, 1) and dD/draw (:func:`stroke`)."""
         return stroke(self.parameters, float(e), float(integrator))
-
-    def integrator_rate(self, e: float, integrator: float) -> float:
-        return integrator_rate(self.parameters, float(e), float(integrator))
 
     # --- state estimate from measurements ----------------------------------------------------
 
