@@ -13,16 +13,25 @@ import os
 from pathlib import Path
 
 
-def _compiled_cache_dir() -> Path:
-    from plant.property_cache import cache_dir
-    root = Path(__file__).resolve().parents[1]
+#: The packages whose compiled functions share the cache (and call each other).
+COMPILED_PACKAGES = ("plant", "mpc")
+
+
+def sources_digest(root: Path) -> str:
+    """16 hex digits of SHA-256 over the names and bytes of ``root``'s compiled packages' modules."""
     digest = hashlib.sha256()
-    for package in ("plant", "mpc"):
+    for package in COMPILED_PACKAGES:
         for source in sorted((root / package).glob("*.py")):
-            digest.update(source.name.encode() + b"\0" + source.read_bytes())
-    return cache_dir() / "numba" / digest.hexdigest()[:16]
+            digest.update(f"{package}/{source.name}".encode() + b"\0" + source.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def compiled_cache_dir() -> Path:
+    """Where numba caches this install's compiled code: <acstudy cache>/numba/<sources digest>."""
+    from plant.property_cache import cache_dir
+    return cache_dir() / "numba" / sources_digest(Path(__file__).resolve().parents[1])
 
 
 if not os.environ.get("NUMBA_CACHE_DIR"):
     from numba.core import config as _numba_config
-    _numba_config.CACHE_DIR = str(_compiled_cache_dir())
+    _numba_config.CACHE_DIR = str(compiled_cache_dir())

@@ -252,3 +252,32 @@ def test_frost_releases_are_counted_apart_from_high_pressure_cutouts():
     m = metrics(traj)
     assert m["frost_cutouts"] >= 5 and m["high_pressure_cutouts"] == 0
     assert m["clutch_changes"] >= 2 * m["frost_cutouts"] - 1
+
+
+def test_step_conditions_follow_the_gear_schedule_and_the_front_end_physics():
+    """plant.kernel.conditions: the engine turns at idle when stopped and never below it, the
+    compressor at the pulley ratio; each upshift speed drops the engine speed; the engaged
+    compressor's drag is friction torque x speed plus the coil; the condenser face air cools
+    toward ambient with speed; the drag power per unit Delta C_d is 1/2 rho_a A_fr v^3."""
+    config = from_mapping(PlantConfig, {})
+    plant = VehiclePlant(config)
+    pt, cm = config.powertrain, config.compressor
+    stopped = plant.conditions(0.0)
+    assert stopped.compressor_speed_rpm == pytest.approx(pt.idle_speed_rpm * pt.compressor_pulley_ratio)
+    assert stopped.drag_power_per_cd_w == 0.0
+    for shift in pt.shift_speeds_mps:
+        below, above = plant.conditions(shift - 1e-6), plant.conditions(shift)
+        assert above.compressor_speed_rpm < below.compressor_speed_rpm   # the next gear is taller
+    speeds = np.linspace(0.0, 35.0, 141)
+    at = [plant.conditions(v) for v in speeds]
+    assert min(c.compressor_speed_rpm for c in at) >= pt.idle_speed_rpm * pt.compressor_pulley_ratio - 1e-9
+    for v, c in zip(speeds, at):
+        assert c.speed_mps == v
+        assert c.compressor_parasitic_w == pytest.approx(
+            cm.min_stroke_drag_torque_n_m * c.compressor_speed_rpm * 2 * math.pi / 60 + cm.clutch_coil_power_w)
+        assert c.drag_power_per_cd_w == pytest.approx(
+            0.5 * plant.front_end.ambient_density_kg_per_m3 * plant.front_end.frontal_area_m2 * v ** 3, rel=1e-12)
+    faces = [c.condenser_air_in_k for c in at]
+    assert all(b < a for a, b in zip(faces, faces[1:])) and faces[-1] > plant.t_amb
+    assert plant.conditions(0.0).condenser_air_in_k == pytest.approx(
+        plant.t_amb + config.condenser.underhood_recirculation_rise_k)

@@ -1,5 +1,7 @@
 """The on-disk cache of CoolProp-derived arrays: hits equal rebuilds, damage is repaired."""
 
+import os
+
 import numpy as np
 
 from plant import property_cache
@@ -48,3 +50,24 @@ def test_cached_tables_equal_a_fresh_coolprop_build(tmp_path, monkeypatch):
     np.testing.assert_array_equal(again.columns["h_g"], fresh["h_g"])
     np.testing.assert_array_equal(again.isentropic_rise_table, fresh["isentropic_rise"])
     assert cached.saturation(500.0) == again.saturation(500.0)
+
+
+def test_compiled_code_is_cached_per_version_of_the_plant_and_mpc_sources(tmp_path):
+    """numba checks a cached function against its own file only; acstudy keys the whole cache
+    by the sources of both packages, so an edit to any module (a kernel another file inlines)
+    compiles afresh, and an unchanged tree finds its cache again."""
+    import shutil
+    from pathlib import Path
+    import numba.core.config
+    import plant
+    root = Path(plant.__file__).resolve().parents[1]
+    if not os.environ.get("NUMBA_CACHE_DIR"):
+        assert numba.core.config.CACHE_DIR == str(plant.compiled_cache_dir())
+        assert Path(numba.core.config.CACHE_DIR).parent == property_cache.cache_dir() / "numba"
+    for package in plant.COMPILED_PACKAGES:
+        shutil.copytree(root / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__", "data", "presets", "identified"))
+    before = plant.sources_digest(tmp_path)
+    assert before == plant.sources_digest(root)
+    kernels = tmp_path / "mpc" / "kernels.py"
+    kernels.write_text(kernels.read_text() + "\n# an edit\n")
+    assert plant.sources_digest(tmp_path) != before
