@@ -50,12 +50,18 @@ class OSQPAdapter:
         self._p_shape, self._a_shape = p_mask.shape, a_mask.shape
         self._solver: osqp.OSQP | None = None
 
-    def _setup(self, qp: QPData) -> None:
-        s = self.settings
+    def matrices(self, qp: QPData) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """P (upper triangle) and A of ``qp`` as CSC matrices on the structural pattern; their
+        ``data`` is what an in-place update passes as Px and Ax."""
         p = sp.csc_matrix((qp.P[self._p_rows, self._p_cols], self._p_rows, self._p_indptr),
                           shape=self._p_shape)
         a = sp.csc_matrix((qp.A[self._a_rows, self._a_cols], self._a_rows, self._a_indptr),
                           shape=self._a_shape)
+        return p, a
+
+    def _setup(self, qp: QPData) -> None:
+        s = self.settings
+        p, a = self.matrices(qp)
         self._solver = osqp.OSQP()
         self._solver.setup(p, qp.q, a, qp.l, qp.u, verbose=False, warm_starting=True,
                            polishing=s.polishing, eps_abs=s.eps_abs, eps_rel=s.eps_rel,
