@@ -106,9 +106,7 @@ def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
                        task.parameters, task.preset)
         row.update(score(config, traj))
         row.update(status="ok", error="")
-        frame = traj.to_frame()
-        frame.insert(0, "task_id", task.task_id)
-        frame["solver_status"] = frame["solver_status"].astype(str)
+        frame = traj.to_table(task.task_id)
     except Exception as exc:  # recorded, never retried forever
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}",
                    traceback=traceback.format_exc(limit=3))

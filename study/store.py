@@ -64,10 +64,11 @@ def samples_sha256(samples: pd.DataFrame) -> str:
     return table_sha256(pa.Table.from_pandas(samples, preserve_index=False))
 
 
-def parquet_bytes(frame: pd.DataFrame, *, with_digest: bool = False) -> bytes:
-    """A frame as Parquet; ``with_digest`` stores table_sha256 in the file so a reader can tell
-    that what it read is what was written (a damaged data page or footer changes the digest)."""
-    table = pa.Table.from_pandas(frame, preserve_index=False)
+def parquet_bytes(frame: pd.DataFrame | pa.Table, *, with_digest: bool = False) -> bytes:
+    """A frame (or an Arrow table) as Parquet; ``with_digest`` stores table_sha256 in the file so
+    a reader can tell that what it read is what was written (a damaged data page or footer
+    changes the digest)."""
+    table = frame if isinstance(frame, pa.Table) else pa.Table.from_pandas(frame, preserve_index=False)
     if with_digest:
         table = table.replace_schema_metadata({**(table.schema.metadata or {}),
                                                ROW_DIGEST_KEY: table_sha256(table).encode()})
@@ -288,9 +289,10 @@ class StudyStore:
         return stored
 
     # tasks
-    def write_task(self, row: dict, trajectory: pd.DataFrame | None) -> pd.DataFrame:
+    def write_task(self, row: dict, trajectory: pd.DataFrame | pa.Table | None) -> pd.DataFrame:
         """Trajectory first, then the row naming the trajectory's SHA-256: a row on disk means the
-        task is complete. Returns the row as written."""
+        task is complete. Returns the row as written. The row goes to Arrow straight from its
+        values (``from_pylist``: the column types pandas would infer, in a tenth of the time)."""
         with self.lock():
             series = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
             if trajectory is not None:
@@ -300,9 +302,11 @@ class StudyStore:
             else:  # a failed task has no trajectory; drop one left by an earlier attempt
                 series.unlink(missing_ok=True)
                 row = {**row, "timeseries_sha256": ""}
-            frame = pd.DataFrame([row])
-            write_file(self.task_path(row["task_id"]), parquet_bytes(frame, with_digest=True))
-            return frame
+            table = pa.Table.from_pylist([row])
+            table = table.cast(pa.schema([pa.field(f.name, pa.large_string()) if f.type == pa.string() else f
+                                          for f in table.schema]))   # the string type pandas writes
+            write_file(self.task_path(row["task_id"]), parquet_bytes(table, with_digest=True))
+            return pd.DataFrame([row])
 
     def read_task_file(self, path: Path) -> pd.DataFrame:
         """One task's row, checked: readable, the bytes read are the bytes written (a SHA-256 of
