@@ -37,7 +37,8 @@ KELVIN = 273.15
 CLUTCH = 0
 #: Phases of a controller step that ``phase_times`` records: model evaluation (state estimate,
 #: Jacobians), discretization with prediction and QP assembly, solver update and solve (exact:
-#: every pattern).
+#: every pattern). On the default path (structured model, linear free response) the model
+#: evaluation is inside the QP build's one compiled call; linearize is then the operating point.
 PHASES = ("linearize", "qp_build", "solve")
 
 

@@ -42,8 +42,9 @@ def bench(
     """Time closed loops and MPC steps, per phase; prints medians (the machine is shared and noisy).
 
     Phases per control step: the plant and the loop around it (wall time minus the controller's),
-    and for the SLMPC its linearization (model, Jacobians, discretization), QP build (prediction
-    and cost) and solve."""
+    and for the SLMPC its linearization, QP build and solve (with the default structured model
+    the model, its Jacobians and the discretization are one compiled call with the QP build,
+    so linearize is only the operating point; mpc.controller.PHASES)."""
     from study.runner import make_controller, make_plant, run_one
     from study.simulation import closed_loop, metrics
 
