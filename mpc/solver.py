@@ -90,8 +90,8 @@ class DAQPAdapter:
     """The same three calls on DAQP, a dense dual active-set solver (``[solver] backend = "daqp"``).
 
     The QPs here are dense and small (tens of variables), which is DAQP's ground: on SC03's
-    596 full-control QPs it solves in ~0.02 ms against OSQP's ~0.3 ms, with the same solutions
-    to 1e-14 (``acstudy bench``, tests/test_mpc_qp.py). One ``daqp.Model`` workspace per run:
+    596 full-control QPs it updates and solves in ~0.04 ms a step against OSQP's ~0.34 ms, with
+    the same solutions to 1e-14 (``acstudy bench``, tests/test_mpc_qp.py). One ``daqp.Model`` workspace per run:
     set up on the first QP, then updated in place (DAQP copies the data), each solve starting
     from the last active set. Active-set solutions are exact, so ``eps_*``, ``max_iter`` and
     ``polishing`` (OSQP's) do not apply. Infinite bounds become +-1e30, DAQP's "no bound".
@@ -107,19 +107,29 @@ class DAQPAdapter:
         self.layout, self.settings = layout, settings
         self._model = daqp.Model()
         self._set_up = False
+        self._refused = 0   # the negative code of a setup or update DAQP refused (0: none)
 
     def load(self, qp: QPData) -> None:
         lower, upper = np.maximum(qp.l, -self.NO_BOUND), np.minimum(qp.u, self.NO_BOUND)
         if self._set_up:
-            self._model.update(H=qp.P, f=qp.q, A=qp.A, bupper=upper, blower=lower)
+            self._refused = min(self._model.update(H=qp.P, f=qp.q, A=qp.A, bupper=upper, blower=lower), 0)
             return
-        self._model.setup(qp.P, qp.q, qp.A, upper, lower, np.zeros(len(upper), dtype=np.intc))
-        self._set_up = True
+        flag, _setup_time = self._model.setup(qp.P, qp.q, qp.A, upper, lower, np.zeros(len(upper), dtype=np.intc))
+        self._set_up = flag > 0     # a refused first QP (e.g. an indefinite P) sets up again next step
+        self._refused = 0 if self._set_up else min(flag, -1)
 
     def update_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
-        self._model.update(bupper=np.minimum(upper, self.NO_BOUND), blower=np.maximum(lower, -self.NO_BOUND))
+        if self._set_up:
+            self._refused = min(self._model.update(bupper=np.minimum(upper, self.NO_BOUND),
+                                                   blower=np.maximum(lower, -self.NO_BOUND)), 0)
 
     def solve(self) -> Solution:
+        """Solve what :meth:`load` put in. Data DAQP refused (crossing bounds, an indefinite P:
+        a negative code from setup or update) is a failed solve, as the solve's own failures are:
+        the controller holds its last input."""
+        if self._refused < 0 or not self._set_up:
+            n = self.layout.n_z
+            return Solution(False, f"daqp exit flag {self._refused}", np.full(n, np.nan), float("nan"))
         x, fval, flag, info = self._model.solve()
         ok = flag in self.SOLVED and np.all(np.isfinite(x))
         return Solution(bool(ok), f"daqp exit flag {flag}", np.array(x), float(fval), np.array(info["lam"]))

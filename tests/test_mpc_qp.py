@@ -379,8 +379,8 @@ def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scena
 
 @pytest.mark.parametrize("method", ["euler", "zoh"])
 def test_the_one_call_qp_equals_discretize_then_build(method):
-    """QPBuilder.build_linearized (the controller's default path, one compiled call) gives the QP
-    that discretize() and build() give step by step."""
+    """QPBuilder.build_linearized (the paper model's path, one compiled call) gives the QP that
+    discretize() and build() give step by step."""
     cfg = dataclasses.replace(PAPER_MODEL, horizon=dataclasses.replace(PAPER_MODEL.horizon, discretization=method))
     ctl = controller("full", config=cfg)
     rng = np.random.default_rng(21)
@@ -494,3 +494,28 @@ def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scena
         for name in ("P", "q", "A", "l", "u"):
             np.testing.assert_array_equal(getattr(one, name), getattr(steps, name))
         assert one.constant == steps.constant
+
+
+def test_daqp_refusals_are_failed_solves_and_the_next_qp_solves():
+    """Data DAQP refuses is a failed solve the controller can hold through, never an exception
+    or a wrong answer: an indefinite first P (setup refused, set up again on the next QP) and
+    crossing bounds (update refused)."""
+    from mpc.qp import QPData
+    from mpc.solver import DAQPAdapter
+    layout = PAPER_MODEL.horizon.layout((0,))
+    n, rows = layout.n_z, layout.n_rows
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(rows, n))
+    good = QPData(np.eye(n) * 2.0, -np.ones(n), a, np.full(rows, -10.0), np.full(rows, 10.0), 0.0)
+    indefinite = QPData(-np.eye(n), good.q, a, good.l, good.u, 0.0)
+    crossing = QPData(good.P, good.q, a, good.l, np.full(rows, -20.0), 0.0)
+    solver = DAQPAdapter(layout, DAQP)
+    solver.load(indefinite)
+    refused = solver.solve()
+    assert not refused.ok and "-" in refused.status
+    for qp, ok in ((good, True), (crossing, False), (good, True)):
+        solver.load(qp)
+        solution = solver.solve()
+        assert solution.ok == ok, qp
+        if ok:   # P = 2I, q = -1: the unconstrained optimum z = 1/2, inside these bounds
+            np.testing.assert_allclose(solution.z, 0.5, atol=1e-12)
