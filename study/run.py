@@ -24,7 +24,7 @@ from study.executors import (WorkerDied, dask_client, dask_results, isolated_res
 from study.parameters import PEER_SCENARIOS
 from study.runner import PARAMETER_COLUMNS, run_one, score
 from study.sampling import draw_samples
-from study.store import StudyError, StudyStore, samples_sha256
+from study.store import StudyError, StudyStore, samples_sha256, trajectory_table
 
 
 @dataclass(frozen=True)
@@ -106,7 +106,7 @@ def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
                        task.parameters, task.preset)
         row.update(score(config, traj))
         row.update(status="ok", error="")
-        frame = traj.to_table(task.task_id)
+        frame = trajectory_table(task.task_id, traj)
     except Exception as exc:  # recorded, never retried forever
         row.update(status="failed", error=f"{type(exc).__name__}: {exc}",
                    traceback=traceback.format_exc(limit=3))

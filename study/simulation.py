@@ -58,17 +58,6 @@ class Trajectory:
     def to_frame(self) -> pd.DataFrame:
         return pd.DataFrame(self.signals)
 
-    def to_table(self, task_id: str):
-        """The trajectory as an Arrow table led by a ``task_id`` column, as a study stores it
-        (straight from the arrays: converting the pandas frame cost 2.5 ms a task)."""
-        import pyarrow as pa
-        n = len(self.signals["time_s"])
-        columns = {"task_id": pa.array([task_id] * n, type=pa.large_string())}   # pandas' string type
-        for name, values in self.signals.items():
-            columns[name] = (pa.array(values.astype(str), type=pa.large_string()) if name == "solver_status"
-                             else pa.array(values))
-        return pa.table(columns)
-
 
 def closed_loop(plant: Plant, controller: Controller, cycle: DriveCycle,
                 run_length_s: float) -> Trajectory:

@@ -64,6 +64,30 @@ def samples_sha256(samples: pd.DataFrame) -> str:
     return table_sha256(pa.Table.from_pandas(samples, preserve_index=False))
 
 
+#: The Arrow string type pandas writes (string or large_string, by pandas version). Tables built
+#: straight from values (:func:`trajectory_table`, task rows) use it, with NaN as null as pandas
+#: converts it, so a study's files agree in types and digests whichever way they were written.
+PANDAS_STRING = pa.Table.from_pandas(pd.DataFrame({"s": ["x"]}), preserve_index=False).schema.field("s").type
+
+
+def _arrow(values) -> pa.Array:
+    """A column as pandas would give it to Arrow: NaN is null, strings are :data:`PANDAS_STRING`."""
+    column = pa.array(values, from_pandas=True)
+    return column.cast(PANDAS_STRING) if column.type in (pa.string(), pa.large_string()) else column
+
+
+def trajectory_table(task_id: str, trajectory) -> pa.Table:
+    """A run's trajectory (:class:`study.simulation.Trajectory`) as the study stores it: a
+    ``task_id`` column, then its signals, straight from the arrays (through a pandas frame it
+    cost 2.5 ms a task, in the parent)."""
+    signals = trajectory.signals
+    n = len(signals["time_s"])
+    columns = {"task_id": _arrow([task_id] * n)}
+    for name, values in signals.items():
+        columns[name] = _arrow(values.astype(str) if name == "solver_status" else values)
+    return pa.table(columns)
+
+
 def parquet_bytes(frame: pd.DataFrame | pa.Table, *, with_digest: bool = False) -> bytes:
     """A frame (or an Arrow table) as Parquet; ``with_digest`` stores table_sha256 in the file so
     a reader can tell that what it read is what was written (a damaged data page or footer
@@ -292,7 +316,7 @@ class StudyStore:
     def write_task(self, row: dict, trajectory: pd.DataFrame | pa.Table | None) -> pd.DataFrame:
         """Trajectory first, then the row naming the trajectory's SHA-256: a row on disk means the
         task is complete. Returns the row as written. The row goes to Arrow straight from its
-        values (``from_pylist``: the column types pandas would infer, in a tenth of the time)."""
+        values, as pandas would convert them (:func:`_arrow`), in a tenth of the time."""
         with self.lock():
             series = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
             if trajectory is not None:
@@ -302,9 +326,8 @@ class StudyStore:
             else:  # a failed task has no trajectory; drop one left by an earlier attempt
                 series.unlink(missing_ok=True)
                 row = {**row, "timeseries_sha256": ""}
-            table = pa.Table.from_pylist([row])
-            table = table.cast(pa.schema([pa.field(f.name, pa.large_string()) if f.type == pa.string() else f
-                                          for f in table.schema]))   # the string type pandas writes
+            table = pa.table({name: pa.array([value], type=pa.float64(), from_pandas=True)   # NaN: a null double
+                              if isinstance(value, float) else _arrow([value]) for name, value in row.items()})
             write_file(self.task_path(row["task_id"]), parquet_bytes(table, with_digest=True))
             return pd.DataFrame([row])
 
