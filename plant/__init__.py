@@ -4,8 +4,11 @@ numba checks a cached function against its own source file only, not against the
 calls in other files, so after an edit to ``mpc/kernels.py`` a cached ``mpc.structured.qp_step``
 would run the old kernels it inlined (measured: a stale entry also broke the array returns of
 the edited function). The compiled code of :mod:`plant` and :mod:`mpc` is therefore cached under
-``<acstudy cache>/numba/<hash of both packages' sources>``: any change to either compiles afresh
-once, and an unchanged install reuses the cache. ``NUMBA_CACHE_DIR`` set by the user wins.
+a directory named by a digest of both packages' sources: ``<acstudy cache>/numba/<digest>``, or
+``$NUMBA_CACHE_DIR/acstudy-<digest>`` when that is set. Any change to either package compiles
+afresh once; an unchanged install reuses its cache. If neither can be created, a directory in
+the system's temporary folder (still keyed by the digest) is used. This sets numba's cache
+location for the whole process (numba has one).
 """
 
 import hashlib
@@ -27,11 +30,28 @@ def sources_digest(root: Path) -> str:
 
 
 def compiled_cache_dir() -> Path:
-    """Where numba caches this install's compiled code: <acstudy cache>/numba/<sources digest>."""
+    """Where numba caches this install's compiled code: ``$NUMBA_CACHE_DIR/acstudy-<digest>`` if
+    that is set, else ``<acstudy cache>/numba/<digest>``."""
+    digest = sources_digest(Path(__file__).resolve().parents[1])
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return Path(os.environ["NUMBA_CACHE_DIR"]) / f"acstudy-{digest}"
     from plant.property_cache import cache_dir
-    return cache_dir() / "numba" / sources_digest(Path(__file__).resolve().parents[1])
+    return cache_dir() / "numba" / digest
 
 
-if not os.environ.get("NUMBA_CACHE_DIR"):
-    from numba.core import config as _numba_config
-    _numba_config.CACHE_DIR = str(compiled_cache_dir())
+def _point_numba_cache() -> None:
+    import tempfile
+    from numba.core import config
+    preferred = compiled_cache_dir()
+    fallback = Path(tempfile.gettempdir()) / "acstudy-numba" / preferred.name.removeprefix("acstudy-")
+    for directory in (preferred, fallback):
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        if os.access(directory, os.W_OK):
+            config.CACHE_DIR = str(directory)
+            return
+
+
+_point_numba_cache()

@@ -61,8 +61,8 @@ def test_compiled_code_is_cached_per_version_of_the_plant_and_mpc_sources(tmp_pa
     import numba.core.config
     import plant
     root = Path(plant.__file__).resolve().parents[1]
+    assert numba.core.config.CACHE_DIR == str(plant.compiled_cache_dir())
     if not os.environ.get("NUMBA_CACHE_DIR"):
-        assert numba.core.config.CACHE_DIR == str(plant.compiled_cache_dir())
         assert Path(numba.core.config.CACHE_DIR).parent == property_cache.cache_dir() / "numba"
     for package in plant.COMPILED_PACKAGES:
         shutil.copytree(root / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__", "data", "presets", "identified"))
