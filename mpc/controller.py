@@ -135,7 +135,7 @@ class SLMPCController:
         bias = (0.0, 0.0)
         if h.output_bias_correction:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
-        if h.free_response == "linear" and self.preview is None:   # the default: one compiled call
+        if h.free_response == "linear" and self.preview is None:   # the paper's model: one compiled call
             qp = self.builder.build_linearized(lin, x_op, u_op, self.reference_k, bias)
         else:
             a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)

@@ -1,11 +1,13 @@
 """Compiled kernels of the controller step: discretization, prediction and QP assembly.
 
-What :mod:`mpc.qp` calls (``discretize``, ``predict``, ``QPBuilder.build_linearized`` and
-``build_from_prediction``), written as explicit loops over small matrices and compiled by numba
-with its on-disk cache (``cache=True``): compilation is paid once per machine (``acstudy bench
+What :mod:`mpc.qp` calls (``discretize``, ``predict``, ``build_qp`` for
+``QPBuilder.build_linearized`` and ``assemble`` for ``build_from_prediction``) and what the
+default controller step (:func:`mpc.structured.qp_step`) calls after the model, written as
+explicit loops over small matrices and compiled by numba with its on-disk cache (``cache=True``,
+plant/__init__.py): compilation is paid once per machine and version (``acstudy bench
 --compile-cost`` states it), not once per process. A per-step QP of the default full control is
 60 predicted steps x 5 states x 22 decision variables; as numpy array calls its interpreter
-overhead was ~0.45 ms for ~0.1 M flops, compiled it is a few tens of microseconds.
+overhead was ~0.45 ms for ~0.1 M flops, compiled it is ~0.05 ms.
 
 Floating point: the loops sum in a fixed order where the numpy version they replaced summed in
 BLAS order, so closed-loop metrics agree with it to rounding (4e-11 relative), not bit for bit.

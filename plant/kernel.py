@@ -3,13 +3,16 @@
 :func:`evaluate` composes the components' compiled physics (front end, condenser, evaporator,
 compressor, expansion valve, cabin) at a state and joins them by the refrigerant mass and energy
 balances; :func:`advance` integrates one 1-s control step of explicit-Euler sub-steps with the
-displacement PI, the actuator lags and the safety latches. :class:`plant.vehicle.VehiclePlant`
-packs the parameters once into arrays (each component's ``parameters``, the refrigerant tables,
-and :data:`PLANT_FIELDS` here) and calls these with the state vector in place.
+displacement PI, the actuator lags and the safety latches. :func:`conditions` gives
+what a vehicle speed fixes for a step and :func:`measure` what the sensors report.
+:class:`plant.vehicle.VehiclePlant` packs the parameters once into one array (:data:`PLANT_FIELDS`
+and each component's ``parameters`` after it) and calls these with the refrigerant tables and
+the state vector in place.
 
-numba compiles them with its on-disk cache (``cache=True``), so a machine compiles once (a few
-seconds, stated by ``acstudy bench``); the arithmetic is the same expression by expression as the
-interpreted plant it replaced, and the closed-loop results agree with it to rounding.
+numba compiles them with its on-disk cache (``cache=True``, plant/__init__.py), so a machine
+compiles once (``acstudy bench --compile-cost`` states it); the arithmetic is the same
+expression by expression as the interpreted plant it replaced, and the closed-loop results
+equal its results bit for bit.
 
 A non-physical state is reported by a status code (:data:`OK`, :data:`OFF_TABLE`,
 :data:`CONDENSER_NOT_TWO_PHASE`, :data:`EVAPORATOR_NOT_TWO_PHASE`, :data:`NON_FINITE` after a step),

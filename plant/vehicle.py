@@ -182,7 +182,8 @@ class VehiclePlant:
         return Conditions(*out.tolist())
 
     def _condition_array(self, speed_mps: float) -> np.ndarray:
-        """:meth:`conditions` as the kernel's array; measure and advance of one step share it."""
+        """:meth:`conditions` as the kernel's array, computed again only for a new speed (measure
+        computes it for its speed, and advance at that speed reuses it)."""
         if speed_mps != self._conditions_speed:
             self._conditions_speed = speed_mps
             kernel.conditions(self.parameters, speed_mps, self._conditions)

@@ -281,3 +281,12 @@ def test_step_conditions_follow_the_gear_schedule_and_the_front_end_physics():
     assert all(b < a for a, b in zip(faces, faces[1:])) and faces[-1] > plant.t_amb
     assert plant.conditions(0.0).condenser_air_in_k == pytest.approx(
         plant.t_amb + config.condenser.underhood_recirculation_rise_k)
+
+
+def test_kernel_records_are_the_interface_records_field_for_field():
+    """plant.kernel.measure and advance write Measurements and StepRecord in their field order
+    (VehiclePlant builds both straight from the arrays)."""
+    from plant import kernel
+    from plant.interface import Measurements, StepRecord
+    assert kernel.MEASUREMENT_FIELDS == Measurements._fields
+    assert kernel.RECORD_FIELDS == StepRecord._fields
