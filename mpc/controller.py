@@ -27,7 +27,8 @@ from mpc.model import PredictionModel
 from mpc.structured import DisplacementEstimate, StructuredModel
 from mpc.parameters import MPCConfig
 from mpc.rollout import rollout, rollout_start
-from mpc.qp import SCENARIO_INPUTS, SETPOINT, QPBuilder, discretize, minimal_slack, objective
+from mpc.qp import (SCENARIO_INPUTS, SETPOINT, QPBuilder, discretize, minimal_slack, objective,
+                    pressure_bounds)
 from mpc.solver import DAQPAdapter, OSQPAdapter
 from plant.baseline import baseline_fan_speed
 from plant.interface import Commands, Measurements, StepStatus
@@ -82,6 +83,7 @@ class SLMPCController:
         #: (input, its first move's index in z) per commanded input, and the slacks' indices
         self._first_moves = [(k, self.layout.move_index(0, k)) for k in self.layout.inputs]
         self._slack_columns = [c for pair in self.layout.slack for c in pair]
+        self._clutch_moves = [self.layout.move_index(j, CLUTCH) for j in range(self.layout.control_steps)]
         self.reset()
 
     def reset(self) -> None:
@@ -224,15 +226,16 @@ class SLMPCController:
     def _pattern_moves(self, pattern, u_op) -> np.ndarray:
         z = np.zeros(self.layout.n_z)
         level = u_op[CLUTCH]
-        for j, value in enumerate(pattern):
-            z[self.layout.move_index(j, CLUTCH)] = value - level
+        for index, value in zip(self._clutch_moves, pattern):
+            z[index] = value - level
             level = value
         return z
 
     def _solve_exact_clutch_only(self, qp, u_op):
         best_z, best_cost = None, np.inf
+        bounds = pressure_bounds(qp, self.layout)   # the same rows for every pattern
         for pattern in self.patterns:
-            z = minimal_slack(qp, self.layout, self._pattern_moves(pattern, u_op))
+            z = minimal_slack(qp, self.layout, self._pattern_moves(pattern, u_op), bounds)
             cost = objective(qp, z)
             if cost < best_cost:
                 best_z, best_cost = z, cost
