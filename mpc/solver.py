@@ -107,29 +107,33 @@ class DAQPAdapter:
         self.layout, self.settings = layout, settings
         self._model = daqp.Model()
         self._set_up = False
-        self._refused = 0   # the negative code of a setup or update DAQP refused (0: none)
+        # Negative codes of data DAQP refused (0: none): of the QP :meth:`load` put in (every solve
+        # of that QP fails, whatever bounds follow) and of the bounds set since.
+        self._load_refused = self._bounds_refused = 0
 
     def load(self, qp: QPData) -> None:
         lower, upper = np.maximum(qp.l, -self.NO_BOUND), np.minimum(qp.u, self.NO_BOUND)
+        self._bounds_refused = 0
         if self._set_up:
-            self._refused = min(self._model.update(H=qp.P, f=qp.q, A=qp.A, bupper=upper, blower=lower), 0)
+            self._load_refused = min(self._model.update(H=qp.P, f=qp.q, A=qp.A, bupper=upper, blower=lower), 0)
             return
         flag, _setup_time = self._model.setup(qp.P, qp.q, qp.A, upper, lower, np.zeros(len(upper), dtype=np.intc))
-        self._set_up = flag > 0     # a refused first QP (e.g. an indefinite P) sets up again next step
-        self._refused = 0 if self._set_up else min(flag, -1)
+        self._set_up = flag >= 0     # a refused first QP (e.g. an indefinite P) sets up again next step
+        self._load_refused = 0 if self._set_up else min(flag, -1)
 
     def update_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
-        if self._set_up:
-            self._refused = min(self._model.update(bupper=np.minimum(upper, self.NO_BOUND),
-                                                   blower=np.maximum(lower, -self.NO_BOUND)), 0)
+        if self._set_up and not self._load_refused:
+            self._bounds_refused = min(self._model.update(bupper=np.minimum(upper, self.NO_BOUND),
+                                                          blower=np.maximum(lower, -self.NO_BOUND)), 0)
 
     def solve(self) -> Solution:
         """Solve what :meth:`load` put in. Data DAQP refused (crossing bounds, an indefinite P:
         a negative code from setup or update) is a failed solve, as the solve's own failures are:
         the controller holds its last input."""
-        if self._refused < 0 or not self._set_up:
+        refused = self._load_refused or self._bounds_refused
+        if refused < 0 or not self._set_up:
             n = self.layout.n_z
-            return Solution(False, f"daqp exit flag {self._refused}", np.full(n, np.nan), float("nan"))
+            return Solution(False, f"daqp exit flag {refused}", np.full(n, np.nan), float("nan"))
         x, fval, flag, info = self._model.solve()
         ok = flag in self.SOLVED and np.all(np.isfinite(x))
         return Solution(bool(ok), f"daqp exit flag {flag}", np.array(x), float(fval), np.array(info["lam"]))

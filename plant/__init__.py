@@ -6,9 +6,9 @@ would run the old kernels it inlined (measured: a stale entry also broke the arr
 the edited function). The compiled code of :mod:`plant` and :mod:`mpc` is therefore cached under
 a directory named by a digest of both packages' sources: ``<acstudy cache>/numba/<digest>``, or
 ``$NUMBA_CACHE_DIR/acstudy-<digest>`` when that is set. Any change to either package compiles
-afresh once; an unchanged install reuses its cache. If neither can be created, a directory in
-the system's temporary folder (still keyed by the digest) is used. This sets numba's cache
-location for the whole process (numba has one).
+afresh once; an unchanged install reuses its cache. If that cannot be written, a per-user,
+private folder in the system's temporary folder (still keyed by the digest) is used. This sets
+numba's cache location for the whole process (numba has one).
 """
 
 import hashlib
@@ -39,19 +39,38 @@ def compiled_cache_dir() -> Path:
     return cache_dir() / "numba" / digest
 
 
-def _point_numba_cache() -> None:
+def _writable(directory: Path) -> bool:
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(directory, os.W_OK)
+
+
+def _private_fallback(digest: str) -> Path | None:
+    """A keyed cache in the temporary folder that only this user can write (numba's cache files
+    are pickles: a folder another user could write into would let them plant code), or a fresh
+    private folder for this process if that cannot be had."""
+    import stat
     import tempfile
+    try:
+        user = getattr(os, "getuid", lambda: "user")()
+        root = Path(tempfile.gettempdir()) / f"acstudy-numba-{user}"
+        root.mkdir(mode=0o700, exist_ok=True)
+        info = root.stat()
+        if info.st_uid == user and not info.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and _writable(root / digest):
+            return root / digest
+        return Path(tempfile.mkdtemp(prefix=f"acstudy-numba-{digest}-"))
+    except (OSError, TypeError):
+        return None
+
+
+def _point_numba_cache() -> None:
     from numba.core import config
     preferred = compiled_cache_dir()
-    fallback = Path(tempfile.gettempdir()) / "acstudy-numba" / preferred.name.removeprefix("acstudy-")
-    for directory in (preferred, fallback):
-        try:
-            directory.mkdir(parents=True, exist_ok=True)
-        except OSError:
-            continue
-        if os.access(directory, os.W_OK):
-            config.CACHE_DIR = str(directory)
-            return
+    chosen = preferred if _writable(preferred) else _private_fallback(preferred.name.removeprefix("acstudy-"))
+    if chosen is not None:   # else (no writable folder at all) numba keeps its own choice
+        config.CACHE_DIR = str(chosen)
 
 
 _point_numba_cache()

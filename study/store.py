@@ -25,6 +25,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -326,8 +327,9 @@ class StudyStore:
             else:  # a failed task has no trajectory; drop one left by an earlier attempt
                 series.unlink(missing_ok=True)
                 row = {**row, "timeseries_sha256": ""}
-            table = pa.table({name: pa.array([value], type=pa.float64(), from_pandas=True)   # NaN: a null double
-                              if isinstance(value, float) else _arrow([value]) for name, value in row.items()})
+            table = pa.table({name: pa.array(np.asarray([value]), from_pandas=True)   # NaN: a null float
+                              if isinstance(value, (float, np.floating)) else _arrow([value])
+                              for name, value in row.items()})
             write_file(self.task_path(row["task_id"]), parquet_bytes(table, with_digest=True))
             return pd.DataFrame([row])
 

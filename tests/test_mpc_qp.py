@@ -519,3 +519,28 @@ def test_daqp_refusals_are_failed_solves_and_the_next_qp_solves():
         assert solution.ok == ok, qp
         if ok:   # P = 2I, q = -1: the unconstrained optimum z = 1/2, inside these bounds
             np.testing.assert_allclose(solution.z, 0.5, atol=1e-12)
+
+
+def test_daqp_bounds_refused_in_a_clutch_pattern_fail_that_pattern_only():
+    """The exact clutch sets each pattern's bounds on one loaded QP: crossing bounds fail their
+    pattern, the next pattern's good bounds solve; after a refused load (an indefinite P) no
+    pattern solves until the next QP is loaded."""
+    from mpc.qp import QPData
+    from mpc.solver import DAQPAdapter
+    layout = PAPER_MODEL.horizon.layout((0,))
+    n, rows = layout.n_z, layout.n_rows
+    a = np.random.default_rng(4).normal(size=(rows, n))
+    good = QPData(np.eye(n) * 2.0, -np.ones(n), a, np.full(rows, -10.0), np.full(rows, 10.0), 0.0)
+    solver = DAQPAdapter(layout, DAQP)
+    solver.load(good)
+    solver.update_bounds(good.l, np.full(rows, -20.0))
+    assert not solver.solve().ok
+    solver.update_bounds(good.l, good.u)
+    solution = solver.solve()
+    assert solution.ok
+    np.testing.assert_allclose(solution.z, 0.5, atol=1e-12)
+    solver.load(QPData(-np.eye(n), good.q, a, good.l, good.u, 0.0))
+    solver.update_bounds(good.l, good.u)
+    assert not solver.solve().ok
+    solver.load(good)
+    assert solver.solve().ok

@@ -71,3 +71,29 @@ def test_compiled_code_is_cached_per_version_of_the_plant_and_mpc_sources(tmp_pa
     kernels = tmp_path / "mpc" / "kernels.py"
     kernels.write_text(kernels.read_text() + "\n# an edit\n")
     assert plant.sources_digest(tmp_path) != before
+
+
+def test_compiled_code_cache_falls_back_to_a_private_keyed_folder(tmp_path, monkeypatch):
+    """With the acstudy cache unwritable, numba's cache goes to a folder of the temporary folder
+    that only this user can write (the cache holds pickles), still keyed by the sources."""
+    import stat
+    from pathlib import Path
+    import numba.core.config
+    import plant
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("ACSTUDY_CACHE_DIR", str(blocker / "cache"))
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    monkeypatch.setenv("TMPDIR", str(tmp_path))
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", None)
+    previous = numba.core.config.CACHE_DIR
+    try:
+        plant._point_numba_cache()
+        chosen = Path(numba.core.config.CACHE_DIR)
+    finally:
+        numba.core.config.CACHE_DIR = previous
+    digest = plant.compiled_cache_dir().name
+    assert chosen == tmp_path / f"acstudy-numba-{os.getuid()}" / digest
+    mode = chosen.parent.stat().st_mode
+    assert not mode & (stat.S_IWGRP | stat.S_IWOTH | stat.S_IRWXO)
