@@ -115,18 +115,22 @@ class SLMPCController:
         started = time.perf_counter()
         u_op = self.operating_point(m)
         h = self.config.horizon
-        if self.structured and h.free_response == "linear" and self.preview is None:
+        if h.free_response == "linear" and self.preview is None:
             # The default: state estimate, Jacobians and QP in one compiled call (its time is
             # the qp_build phase; linearize is the operating point and the measurement array).
             measured = np.array(m, dtype=float)
             linearized = time.perf_counter()
-            qp, self._x_op = self.builder.build_measured(self.model, measured, self.displacement.integrator,
-                                                         u_op, self.reference_k, h.output_bias_correction)
+            integrator = self.displacement.integrator if self.structured else 0.0
+            qp, x_op = self.builder.build_measured(self.model, measured, integrator, u_op, self.reference_k,
+                                                   h.output_bias_correction)
+            if self.structured:
+                self._x_op = x_op   # the estimate integrates this step's error once the set-point is chosen
             self.phase_times["linearize"].append(linearized - started)
             self.phase_times["qp_build"].append(time.perf_counter() - linearized)
             return qp, u_op
-        # The model at the measured state, theta held (the structured model's wall and
-        # displacement integrator estimated), as a rollout starts from it.
+        # A nonlinear free response or a speed preview: the model at the measured state, theta
+        # held (the structured model's wall and displacement integrator estimated), as a rollout
+        # starts from it, then the staged build.
         start = rollout_start(self.model, m, self.displacement.integrator if self.structured else None,
                               u_op, False)
         x_op = start.x0
@@ -137,16 +141,13 @@ class SLMPCController:
         bias = (0.0, 0.0)
         if h.output_bias_correction:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
-        if h.free_response == "linear" and self.preview is None:   # the paper's model: one compiled call
-            qp = self.builder.build_linearized(lin, x_op, u_op, self.reference_k, bias)
-        else:
-            a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
-            free = None
-            if h.free_response == "nonlinear":
-                start.output_bias = np.asarray(bias, dtype=float)
-                free = rollout(start, np.tile(u_op, (self.layout.prediction_steps, 1)), h.sample_time_s)
-            qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
-                                    self.speed_deviation(m), free)
+        a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
+        free = None
+        if h.free_response == "nonlinear":
+            start.output_bias = np.asarray(bias, dtype=float)
+            free = rollout(start, np.tile(u_op, (self.layout.prediction_steps, 1)), h.sample_time_s)
+        qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
+                                self.speed_deviation(m), free)
         self.phase_times["linearize"].append(linearized - started)
         self.phase_times["qp_build"].append(time.perf_counter() - linearized)
         return qp, u_op

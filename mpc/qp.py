@@ -28,7 +28,6 @@ import numpy as np
 from mpc import kernels
 from mpc.model import Linearization
 from mpc.parameters import MPCConfig
-from mpc.structured import qp_step
 
 #: u = [pi_c, N_hat, X, s]: the paper's three actuators (eq. 28) and, beyond the paper, the
 #: displacement set-point offset as a fraction s of ``constraints.setpoint_offset_max_k``.
@@ -322,18 +321,18 @@ class QPBuilder:
 
     def build_measured(self, model, measured: np.ndarray, integrator: float, u_op: np.ndarray,
                        reference_k: float, bias_correction: bool) -> tuple[QPData, np.ndarray]:
-        """This step's QP and the state estimate x_op straight from the measurement array, for the
-        structured model (``model``, a :class:`mpc.structured.StructuredModel`) with the default
-        linear free response and no preview: :func:`mpc.structured.qp_step`, one compiled call,
-        the same QP as linearizing and then :meth:`build_linearized`."""
+        """This step's QP and the state estimate x_op straight from the measurement array, with
+        the linear free response and no preview (the default): the model's ``step_kernel``
+        (:func:`mpc.structured.qp_step`, :func:`mpc.model.qp_step`), one compiled call, the same
+        QP as linearizing and then :meth:`build_linearized`."""
         self._prediction_buffers()
         if self._step_arguments is None:   # what qp_step reads besides this step's data
             h, layout = self.config.horizon, self.layout
             self._step_arguments = (float(h.sample_time_s), h.discretization != "euler", layout.input_array,
                                     layout.response_index, self.moves, self._x_buf, self._y_buf)
         out = self._new_qp_arrays()
-        x_op, constant = qp_step(model.parameters, model.fit_table, measured, integrator, u_op, bias_correction,
-                                 *self._step_arguments, reference_k, *self._assembly, *out)
+        x_op, constant = model.step_kernel(model.parameters, model.fit_table, measured, integrator, u_op,
+                                           bias_correction, *self._step_arguments, reference_k, *self._assembly, *out)
         return QPData(*out, constant), x_op
 
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,

@@ -33,20 +33,11 @@ from numba import njit
 from mpc.fits import (FIT_CONDENSER_CAPACITANCE, FIT_CONDENSER_LIQUID_ENTHALPY, FIT_CONDENSER_SATURATION,
                       FIT_EVAPORATOR_CAPACITANCE, FIT_EVAPORATOR_SATURATION, FIT_EVAPORATOR_VAPOUR_DENSITY,
                       FIT_ISENTROPIC_RISE, isentropic_rise_fit, log_cubic, log_log_cubic)
-from mpc.model import (MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED,
-                       Q_C_SPEED_SQ, Linearization, conductance, model_fits, speed_partials)
+from mpc.model import (M_AIR_FLOW, M_AIR_IN, M_AIR_OUT, M_FLOW, M_PC, M_PE, M_POWER, M_THETA,
+                       MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED, Q_C_SPEED_SQ,
+                       Linearization, conductance, model_fits, speed_partials)
 from mpc import kernels
 from mpc.parameters import MPCConfig
-from plant.interface import Measurements
-
-#: Positions in a :class:`plant.interface.Measurements` as an array (:func:`qp_step` reads it);
-#: theta (eq. 8) is the seven entries from the engaged flow on, in the paper's order.
-(M_AIR_OUT, M_PC, M_PE, M_FLOW, M_AIR_FLOW, M_AIR_IN) = (
-    Measurements._fields.index(name) for name in ("evaporator_air_out_k", "condenser_pressure_kpa",
-                                                   "evaporator_pressure_kpa", "refrigerant_flow_kg_per_s",
-                                                   "evaporator_air_flow_m3_per_s", "evaporator_air_in_k"))
-M_POWER = Measurements._fields.index("total_power_w")
-M_THETA = M_FLOW   # theta = measured[M_THETA:M_THETA + 7]
 
 #: State indices of the structured model.
 PC, PE, TW, TS, INTEGRATOR = range(5)
@@ -285,6 +276,8 @@ class StructuredModel:
     (the compiled :func:`evaluate` on this model's :attr:`parameters` and fit table)."""
 
     n_states = N_STATES
+    #: The controller step's one compiled call (:meth:`mpc.qp.QPBuilder.build_measured`).
+    step_kernel = staticmethod(qp_step)
 
     def __init__(self, config: MPCConfig, refrigerant: str, reference_k: float):
         m = config.model

@@ -544,3 +544,26 @@ def test_daqp_bounds_refused_in_a_clutch_pattern_fail_that_pattern_only():
     assert not solver.solve().ok
     solver.load(good)
     assert solver.solve().ok
+
+
+@pytest.mark.parametrize("method", ["euler", "zoh"])
+def test_the_one_call_paper_model_step_equals_linearize_then_build(method):
+    """For eqs. (6)-(9) too, QPBuilder.build_measured (mpc.model.qp_step) gives bit for bit the
+    QP of the staged path: the measured pressures as the state, the model's evaluate, the output
+    bias and build_linearized."""
+    from mpc.rollout import rollout_start
+    cfg = dataclasses.replace(PAPER_MODEL, horizon=dataclasses.replace(PAPER_MODEL.horizon, discretization=method))
+    ctl = controller("full", config=cfg)
+    rng = np.random.default_rng(8)
+    for _ in range(4):
+        m = random_measurements(rng)
+        u_op = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), 0.0])
+        one, x_one = ctl.builder.build_measured(ctl.model, np.array(m, dtype=float), 0.0, u_op, ctl.reference_k, True)
+        start = rollout_start(ctl.model, m, None, u_op, False)
+        lin = start.evaluate(start.x0, u_op)
+        bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
+        steps = ctl.builder.build_linearized(lin, start.x0, u_op, ctl.reference_k, bias)
+        np.testing.assert_array_equal(x_one, start.x0)
+        for name in ("P", "q", "A", "l", "u"):
+            np.testing.assert_array_equal(getattr(one, name), getattr(steps, name))
+        assert one.constant == steps.constant
