@@ -236,8 +236,8 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
 
 
 @njit(cache=True)
-def build_qp(a, b, f, c, d, g, bias, sample_time_s, exact, inputs, response_index, moves, x_buf, y_buf,
-             x_op, u_op, reference_k, temperature_scale, power_scale, pressure_scale, rows, magnitude_start,
+def build_qp(a, b, f, c, d, g, bias, x_op, u_op, sample_time_s, exact, inputs, response_index, moves, x_buf,
+             y_buf, reference_k, temperature_scale, power_scale, pressure_scale, rows, magnitude_start,
              magnitude_input, weighted, weights, linear_slack, linear_energy_weight, a_const, input_rows,
              input_index, checks, pressure_rows, p_min, p_max, n_moves, p_out, q_out, a_out, lo_out, hi_out):
     """One controller step's QP from the linearization in one call: :func:`discretize`,
@@ -253,3 +253,14 @@ def build_qp(a, b, f, c, d, g, bias, sample_time_s, exact, inputs, response_inde
                     rows, magnitude_start, magnitude_input, weighted, weights, linear_slack, linear_energy_weight,
                     a_const, input_rows, input_index, checks, pressure_rows, p_min, p_max, n_moves,
                     p_out, q_out, a_out, lo_out, hi_out)
+
+
+@njit(cache=True)
+def measured_qp(a, b, f, c, d, g, x_op, u_op, measured_air_out_k, measured_power_w, bias_correction, build):
+    """:func:`build_qp` with the output bias of this step's measurement (measured minus modelled
+    y, when ``bias_correction``): how both models' ``qp_step`` end. ``build`` is the rest of
+    build_qp's arguments, from ``sample_time_s`` on (:meth:`mpc.qp.QPBuilder.build_measured`)."""
+    bias = np.zeros(2)
+    if bias_correction:
+        bias[0], bias[1] = measured_air_out_k - g[0], measured_power_w - g[1]
+    return build_qp(a, b, f, c, d, g, bias, x_op, u_op, *build)

@@ -313,10 +313,10 @@ class QPBuilder:
         self._prediction_buffers()
         out = self._new_qp_arrays()
         constant = kernels.build_qp(
-            lin.A, lin.B, lin.f, lin.C, lin.D, lin.g, np.asarray(output_bias, dtype=float), float(h.sample_time_s),
+            lin.A, lin.B, lin.f, lin.C, lin.D, lin.g, np.asarray(output_bias, dtype=float),
+            np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(h.sample_time_s),
             h.discretization != "euler", layout.input_array, layout.response_index, self.moves, self._x_buf,
-            self._y_buf, np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(reference_k),
-            *self._assembly, *out)
+            self._y_buf, float(reference_k), *self._assembly, *out)
         return QPData(*out, float(constant))
 
     def build_measured(self, model, measured: np.ndarray, integrator: float, u_op: np.ndarray,
@@ -332,7 +332,7 @@ class QPBuilder:
                                     layout.response_index, self.moves, self._x_buf, self._y_buf)
         out = self._new_qp_arrays()
         x_op, constant = model.step_kernel(model.parameters, model.fit_table, measured, integrator, u_op,
-                                           bias_correction, *self._step_arguments, reference_k, *self._assembly, *out)
+                                           bias_correction, self._step_arguments + (reference_k,) + self._assembly + out)
         return QPData(*out, constant), x_op
 
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,

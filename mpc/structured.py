@@ -249,26 +249,15 @@ def measured_state(p, fits, measured, integrator, setpoint_fraction):
 
 
 @njit(cache=True)
-def qp_step(p, fits, measured, integrator, u_op, bias_correction, sample_time_s, exact, inputs,
-            response_index, moves, x_buf, y_buf, reference_k, temperature_scale, power_scale, pressure_scale,
-            rows, magnitude_start, magnitude_input, weighted, weights, linear_slack, linear_energy_weight,
-            a_const, input_rows, input_index, checks, pressure_rows, p_min, p_max, n_moves,
-            p_out, q_out, a_out, lo_out, hi_out):
+def qp_step(p, fits, measured, integrator, u_op, bias_correction, build):
     """A controller step's QP from the measurement array in one call: the state estimate, the
-    model and its Jacobians at (x, u_op) (theta held), the output bias (measured minus modelled
-    y) and :func:`mpc.kernels.build_qp`, the arithmetic of those steps one by one. Returns the
-    state x_op and the cost constant."""
+    model and its Jacobians at (x, u_op) (theta held), then :func:`mpc.kernels.measured_qp` (the
+    output bias and the QP), the arithmetic of those steps one by one. Returns the state x_op
+    and the cost constant."""
     x, mu = measured_state(p, fits, measured, integrator, u_op[3])
     f, g, a, b, c, d, _e, _f = evaluate(p, fits, x, u_op, measured[M_THETA:M_THETA + 7], mu, measured[M_PE])
-    bias = np.zeros(2)
-    if bias_correction:
-        bias[0], bias[1] = measured[M_AIR_OUT] - g[0], measured[M_POWER] - g[1]
-    constant = kernels.build_qp(
-        a, b, f, c, d, g, bias, sample_time_s, exact, inputs, response_index, moves, x_buf, y_buf, x[:2], u_op,
-        reference_k, temperature_scale, power_scale, pressure_scale, rows, magnitude_start, magnitude_input,
-        weighted, weights, linear_slack, linear_energy_weight, a_const, input_rows, input_index, checks,
-        pressure_rows, p_min, p_max, n_moves, p_out, q_out, a_out, lo_out, hi_out)
-    return x, constant
+    return x, kernels.measured_qp(a, b, f, c, d, g, x[:2], u_op, measured[M_AIR_OUT], measured[M_POWER],
+                                  bias_correction, build)
 
 
 class StructuredModel:

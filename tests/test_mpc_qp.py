@@ -377,6 +377,26 @@ def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scena
         assert objective(qp2, b.z) == pytest.approx(objective(qp, a.z), rel=1e-6, abs=1e-6)
 
 
+def assert_one_call_step_is_the_staged_one(ctl, m, integrator, u_op):
+    """QPBuilder.build_measured (the controller's one compiled call) against the staged path:
+    rollout_start's estimate, the model's evaluate, the output bias and build_linearized."""
+    from mpc.rollout import rollout_start
+    one, x_one = ctl.builder.build_measured(ctl.model, np.array(m, dtype=float), integrator or 0.0, u_op,
+                                            ctl.reference_k, True)
+    start = rollout_start(ctl.model, m, integrator, u_op, False)
+    lin = start.evaluate(start.x0, u_op)
+    bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
+    np.testing.assert_array_equal(x_one, start.x0)
+    assert_same_qp(one, ctl.builder.build_linearized(lin, start.x0, u_op, ctl.reference_k, bias))
+
+
+def assert_same_qp(one, other):
+    """Two QPs equal bit for bit."""
+    for name in ("P", "q", "A", "l", "u"):
+        np.testing.assert_array_equal(getattr(one, name), getattr(other, name))
+    assert one.constant == other.constant
+
+
 @pytest.mark.parametrize("method", ["euler", "zoh"])
 def test_the_one_call_qp_equals_discretize_then_build(method):
     """QPBuilder.build_linearized (the paper model's path, one compiled call) gives the QP that
@@ -393,9 +413,7 @@ def test_the_one_call_qp_equals_discretize_then_build(method):
         one = ctl.builder.build_linearized(lin, x0, u_op, ctl.reference_k, bias)
         a_d, b_d, d = discretize(lin, 1.0, method)
         steps = ctl.builder.build(lin, x0, u_op, ctl.reference_k, a_d, b_d, d, bias)
-        for name in ("P", "q", "A", "l", "u"):
-            np.testing.assert_array_equal(getattr(one, name), getattr(steps, name))
-        assert one.constant == steps.constant
+        assert_same_qp(one, steps)
 
 
 def test_fan_and_ags_move_weights_count_per_unit_of_k_w():
@@ -468,7 +486,6 @@ def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scena
     """QPBuilder.build_measured (the default controller's step: state estimate, Jacobians, bias
     and QP in one compiled call) gives, bit for bit, the QP and state of the staged path:
     rollout_start's estimate, the model's evaluate, the output bias and build_linearized."""
-    from mpc.rollout import rollout_start
     from plant.baseline import BaselineController
     from plant.vehicle import VehiclePlant
     from study.config import ResolvedConfig
@@ -484,16 +501,7 @@ def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scena
     for m in recorder.measurements[::10]:
         u_op = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(0, 1)])
         integrator = rng.uniform(0.05, 1.0)
-        one, x_one = ctl.builder.build_measured(ctl.model, np.array(m, dtype=float), integrator, u_op,
-                                                ctl.reference_k, True)
-        start = rollout_start(ctl.model, m, integrator, u_op, False)
-        lin = start.evaluate(start.x0, u_op)
-        bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
-        steps = ctl.builder.build_linearized(lin, start.x0, u_op, ctl.reference_k, bias)
-        np.testing.assert_array_equal(x_one, start.x0)
-        for name in ("P", "q", "A", "l", "u"):
-            np.testing.assert_array_equal(getattr(one, name), getattr(steps, name))
-        assert one.constant == steps.constant
+        assert_one_call_step_is_the_staged_one(ctl, m, integrator, u_op)
 
 
 def test_daqp_refusals_are_failed_solves_and_the_next_qp_solves():
@@ -551,19 +559,10 @@ def test_the_one_call_paper_model_step_equals_linearize_then_build(method):
     """For eqs. (6)-(9) too, QPBuilder.build_measured (mpc.model.qp_step) gives bit for bit the
     QP of the staged path: the measured pressures as the state, the model's evaluate, the output
     bias and build_linearized."""
-    from mpc.rollout import rollout_start
     cfg = dataclasses.replace(PAPER_MODEL, horizon=dataclasses.replace(PAPER_MODEL.horizon, discretization=method))
     ctl = controller("full", config=cfg)
     rng = np.random.default_rng(8)
     for _ in range(4):
         m = random_measurements(rng)
         u_op = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), 0.0])
-        one, x_one = ctl.builder.build_measured(ctl.model, np.array(m, dtype=float), 0.0, u_op, ctl.reference_k, True)
-        start = rollout_start(ctl.model, m, None, u_op, False)
-        lin = start.evaluate(start.x0, u_op)
-        bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
-        steps = ctl.builder.build_linearized(lin, start.x0, u_op, ctl.reference_k, bias)
-        np.testing.assert_array_equal(x_one, start.x0)
-        for name in ("P", "q", "A", "l", "u"):
-            np.testing.assert_array_equal(getattr(one, name), getattr(steps, name))
-        assert one.constant == steps.constant
+        assert_one_call_step_is_the_staged_one(ctl, m, None, u_op)
