@@ -266,7 +266,8 @@ def session_members(session: int) -> list[int]:
 
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
 def test_a_killed_run_leaves_no_workers_and_an_interrupted_one_ends_cleanly(tmp_path, sig):
-    cfg = study_config(tmp_path, n_samples=8, run_length=596)
+    # 25 tasks of ~0.2 s on two workers: the signal lands while tasks run, however fast they got
+    cfg = study_config(tmp_path, n_samples=24, run_length=596)
     out = tmp_path / "signalled"
     assert invoke("sample", cfg, out).exit_code == 0
     proc = start_run(cfg, out, "--workers", "2")
@@ -290,7 +291,7 @@ def test_a_killed_run_leaves_no_workers_and_an_interrupted_one_ends_cleanly(tmp_
     assert sum("error:" in line for line in err.splitlines()) == 1 and "Traceback" not in err
     store = StudyStore(out)
     scan = store.scan_tasks()
-    assert scan.invalid == {} and 1 <= len(scan.rows) < 9
+    assert scan.invalid == {} and 1 <= len(scan.rows) < 25
     assert sorted(pd.read_parquet(out / "results.parquet").task_id) == sorted(scan.rows)
     assert store.read_run_log()[-1]["interrupted"] is True
 
@@ -384,4 +385,4 @@ def test_a_scheduler_without_workers_or_one_that_dies_is_one_line_exit_2(finishe
     assert result.exit_code == 2 and "lost the Dask scheduler" in result.output, result.output
     assert "run again to resume" in result.output
     scan = StudyStore(out).scan_tasks()
-    assert scan.invalid == {} and 1 <= len(scan.rows) < 9
+    assert scan.invalid == {} and 1 <= len(scan.rows) < 25
