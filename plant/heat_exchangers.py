@@ -103,13 +103,10 @@ def condenser_state(p, saturation, mass_kg, wall_k, air_in_k, air_flow_m3_per_s,
 class CondenserModel:
     """Condenser: liquid inventory sets outlet state and condensing area; eq. (7) air flow."""
 
-    def __init__(self, config: Condenser, ambient_k: float, ambient_pressure_kpa: float):
+    def __init__(self, config: Condenser):
         core = config.core
-        self.config = config
         self.volume_m3 = core.refrigerant_volume_l * LITRE_M3
         self.wall_heat_capacity_j_per_k = core.wall_mass_kg * core.wall_specific_heat_j_per_kg_k
-        self.ambient_k = ambient_k
-        self.ambient_pressure_kpa = ambient_pressure_kpa
         self.subcooling_span = (config.liquid_fraction_full_subcooling
                                 - config.liquid_fraction_saturated_outlet)
         self.parameters = np.array([

@@ -91,7 +91,7 @@ class VehiclePlant:
         self.charge = c.refrigerant.charge_kg
         self.reference_k = c.displacement_control.evaporator_air_reference_c + KELVIN
         self.front_end = FrontEndModel(c.fan, c.front_end, air_density_kg_per_m3(self.t_amb, self.p_atm))
-        self.condenser = CondenserModel(c.condenser, self.t_amb, self.p_atm)
+        self.condenser = CondenserModel(c.condenser)
         self.evaporator = EvaporatorModel(c.evaporator, c.blower.air_flow_m3_per_s,
                                           c.blower.recirculation_fraction, self.t_amb, self.w_amb,
                                           self.p_atm)
@@ -157,7 +157,6 @@ class VehiclePlant:
         self._signals = np.zeros(kernel.N_SIGNALS)
         self._record = np.zeros(len(kernel.RECORD_FIELDS))
         self._measured = np.zeros(len(kernel.MEASUREMENT_FIELDS))
-        self._base_setpoint = float(self.displacement.setpoint(0.0))
         self._state = np.zeros(kernel.N_STATES)
         self._conditions_speed = float("nan")   # the speed ``_conditions`` is for
         self._conditions = np.zeros(len(kernel.CONDITION_FIELDS))
@@ -294,8 +293,7 @@ class VehiclePlant:
         clutch_cmd = 1.0 if commands.clutch_command else 0.0
         fan_cmd = min(max(commands.fan_speed_command, 0.0), 1.0)
         ags_cmd = min(max(commands.ags_command, 0.0), 1.0)
-        offset_k = commands.displacement_setpoint_offset_k
-        setpoint = self._base_setpoint if offset_k == 0.0 else float(self.displacement.setpoint(offset_k))
+        setpoint = float(self.displacement.setpoint(commands.displacement_setpoint_offset_k))
         status = kernel.advance(s, *self._arrays, self._condition_array(speed_mps), clutch_cmd,
                                 fan_cmd, ags_cmd, setpoint, self._signals, self._record)
         if status != kernel.OK:
