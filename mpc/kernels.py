@@ -1,8 +1,8 @@
 """Compiled kernels of the controller step: discretization, prediction and QP assembly.
 
-What :mod:`mpc.qp` calls (``discretize``, ``predict``, ``build_qp`` for
-``QPBuilder.build_linearized`` and ``assemble`` for ``build_from_prediction``) and what the
-default controller step (:func:`mpc.structured.qp_step`) calls after the model, written as
+What :mod:`mpc.qp` calls (``discretize``, ``predict``, ``assemble`` for
+``QPBuilder.build_from_prediction``) and what the controller step's one call (the models'
+``qp_step``) runs after the model (``measured_qp``, ``build_qp``), written as
 explicit loops over small matrices and compiled by numba with its on-disk cache (``cache=True``,
 plant/__init__.py): compilation is paid once per machine and version (``acstudy bench
 --compile-cost`` states it), not once per process. A per-step QP of the default full control is

@@ -278,8 +278,11 @@ class QPBuilder:
             np.array([r for r, _ in self.input_rows], dtype=np.int64),
             np.array([k for _, k in self.input_rows], dtype=np.int64),
             self.checks, self.pressure_rows, self.p_min, self.p_max, layout.n_moves)
-        self._x_buf = self._y_buf = None   # prediction buffers of the one-call builders
-        self._step_arguments = None
+        # What the one-call step reads besides this step's data, from the sample time to the
+        # buffers it predicts the pressures and outputs into (the QP reads two of the states).
+        h, shape = config.horizon, (n_p, 2, nz + 1)
+        self._step_arguments = (float(h.sample_time_s), h.discretization != "euler", layout.input_array,
+                                layout.response_index, self.moves, np.empty(shape), np.empty(shape))
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
               output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None,
@@ -305,31 +308,12 @@ class QPBuilder:
         Y[:, :, self.layout.n_z] += np.asarray(output_bias, dtype=float)
         return self.build_from_prediction(X, Y, x_op, u_op, reference_k)
 
-    def build_linearized(self, lin: Linearization, x_op, u_op, reference_k: float, output_bias) -> QPData:
-        """This step's QP straight from the linearization (no preview, linear free response), in
-        one compiled call (:func:`mpc.kernels.build_qp`): the same QP as :func:`discretize` then
-        :meth:`build`."""
-        layout, h = self.layout, self.config.horizon
-        self._prediction_buffers()
-        out = self._new_qp_arrays()
-        constant = kernels.build_qp(
-            lin.A, lin.B, lin.f, lin.C, lin.D, lin.g, np.asarray(output_bias, dtype=float),
-            np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(h.sample_time_s),
-            h.discretization != "euler", layout.input_array, layout.response_index, self.moves, self._x_buf,
-            self._y_buf, float(reference_k), *self._assembly, *out)
-        return QPData(*out, float(constant))
-
     def build_measured(self, model, measured: np.ndarray, integrator: float, u_op: np.ndarray,
                        reference_k: float, bias_correction: bool) -> tuple[QPData, np.ndarray]:
         """This step's QP and the state estimate x_op straight from the measurement array, with
         the linear free response and no preview (the default): the model's ``step_kernel``
         (:func:`mpc.structured.qp_step`, :func:`mpc.model.qp_step`), one compiled call, the same
-        QP as linearizing and then :meth:`build_linearized`."""
-        self._prediction_buffers()
-        if self._step_arguments is None:   # what qp_step reads besides this step's data
-            h, layout = self.config.horizon, self.layout
-            self._step_arguments = (float(h.sample_time_s), h.discretization != "euler", layout.input_array,
-                                    layout.response_index, self.moves, self._x_buf, self._y_buf)
+        QP as linearizing, :func:`discretize` and then :meth:`build`."""
         out = self._new_qp_arrays()
         x_op, constant = model.step_kernel(model.parameters, model.fit_table, measured, integrator, u_op,
                                            bias_correction, self._step_arguments + (reference_k,) + self._assembly + out)
@@ -347,13 +331,6 @@ class QPBuilder:
             np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(reference_k),
             *self._assembly, *out)
         return QPData(*out, float(constant))
-
-    def _prediction_buffers(self) -> None:
-        """The predicted pressures and outputs the one-call builders fill (the QP reads the two
-        pressures of the predicted states)."""
-        if self._x_buf is None:
-            shape = (self.layout.prediction_steps, 2, self.layout.n_z + 1)
-            self._x_buf, self._y_buf = np.empty(shape), np.empty(shape)
 
     def _new_qp_arrays(self) -> tuple[np.ndarray, ...]:
         """Fresh P, q, A, l, u for the compiled assembly to fill (a step's QP outlives the step)."""

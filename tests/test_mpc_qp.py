@@ -379,15 +379,17 @@ def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scena
 
 def assert_one_call_step_is_the_staged_one(ctl, m, integrator, u_op):
     """QPBuilder.build_measured (the controller's one compiled call) against the staged path:
-    rollout_start's estimate, the model's evaluate, the output bias and build_linearized."""
+    rollout_start's estimate, the model's evaluate, the output bias, discretize() and build()."""
     from mpc.rollout import rollout_start
     one, x_one = ctl.builder.build_measured(ctl.model, np.array(m, dtype=float), integrator or 0.0, u_op,
                                             ctl.reference_k, True)
     start = rollout_start(ctl.model, m, integrator, u_op, False)
     lin = start.evaluate(start.x0, u_op)
     bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
+    h = ctl.config.horizon
+    a_d, b_d, d = discretize(lin, h.sample_time_s, h.discretization)
     np.testing.assert_array_equal(x_one, start.x0)
-    assert_same_qp(one, ctl.builder.build_linearized(lin, start.x0, u_op, ctl.reference_k, bias))
+    assert_same_qp(one, ctl.builder.build(lin, start.x0, u_op, ctl.reference_k, a_d, b_d, d, bias))
 
 
 def assert_same_qp(one, other):
@@ -395,25 +397,6 @@ def assert_same_qp(one, other):
     for name in ("P", "q", "A", "l", "u"):
         np.testing.assert_array_equal(getattr(one, name), getattr(other, name))
     assert one.constant == other.constant
-
-
-@pytest.mark.parametrize("method", ["euler", "zoh"])
-def test_the_one_call_qp_equals_discretize_then_build(method):
-    """QPBuilder.build_linearized (the paper model's path, one compiled call) gives the QP that
-    discretize() and build() give step by step."""
-    cfg = dataclasses.replace(PAPER_MODEL, horizon=dataclasses.replace(PAPER_MODEL.horizon, discretization=method))
-    ctl = controller("full", config=cfg)
-    rng = np.random.default_rng(21)
-    for _ in range(3):
-        m = random_measurements(rng)
-        u_op = np.array([1.0, rng.uniform(0, 1), rng.uniform(0, 1), 0.0])
-        x0 = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
-        lin = ctl.model.evaluate(x0, u_op, m.theta)
-        bias = (rng.normal(), rng.normal() * 100)
-        one = ctl.builder.build_linearized(lin, x0, u_op, ctl.reference_k, bias)
-        a_d, b_d, d = discretize(lin, 1.0, method)
-        steps = ctl.builder.build(lin, x0, u_op, ctl.reference_k, a_d, b_d, d, bias)
-        assert_same_qp(one, steps)
 
 
 def test_fan_and_ags_move_weights_count_per_unit_of_k_w():
@@ -485,7 +468,7 @@ def test_compiled_qp_assembly_equals_the_cost_term_by_term(energy_cost):
 def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scenario):
     """QPBuilder.build_measured (the default controller's step: state estimate, Jacobians, bias
     and QP in one compiled call) gives, bit for bit, the QP and state of the staged path:
-    rollout_start's estimate, the model's evaluate, the output bias and build_linearized."""
+    rollout_start's estimate, the model's evaluate, the output bias, discretize() and build()."""
     from plant.baseline import BaselineController
     from plant.vehicle import VehiclePlant
     from study.config import ResolvedConfig
@@ -557,8 +540,8 @@ def test_daqp_bounds_refused_in_a_clutch_pattern_fail_that_pattern_only():
 @pytest.mark.parametrize("method", ["euler", "zoh"])
 def test_the_one_call_paper_model_step_equals_linearize_then_build(method):
     """For eqs. (6)-(9) too, QPBuilder.build_measured (mpc.model.qp_step) gives bit for bit the
-    QP of the staged path: the measured pressures as the state, the model's evaluate, the output
-    bias and build_linearized."""
+    QP of the staged path, with Euler (the paper's) and exact ZOH: the measured pressures as the
+    state, the model's evaluate, the output bias, discretize() and build()."""
     cfg = dataclasses.replace(PAPER_MODEL, horizon=dataclasses.replace(PAPER_MODEL.horizon, discretization=method))
     ctl = controller("full", config=cfg)
     rng = np.random.default_rng(8)
