@@ -9,6 +9,7 @@ import logging
 import os
 import threading
 import time
+import warnings
 from concurrent.futures import CancelledError
 from contextlib import contextmanager
 from typing import Callable, Iterator
@@ -58,7 +59,9 @@ def local_results(fn: Callable, jobs: list[tuple], workers: int) -> Iterator:
     except TerminatedWorkerError as exc:
         raise WorkerDied(_exit_codes(exc)) from None
     finally:
-        results.close()  # joblib aborts the remaining tasks and terminates the workers
+        with warnings.catch_warnings():   # cancelling what is left is what closing early asks for
+            warnings.filterwarnings("ignore", message=r"\d+ tasks which were still being processed", category=UserWarning)
+            results.close()  # joblib aborts the remaining tasks and terminates the workers
 
 
 def _exit_codes(exc: Exception) -> str:

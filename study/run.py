@@ -13,7 +13,7 @@ import os
 import socket
 import time
 import traceback
-from contextlib import nullcontext
+from contextlib import closing, nullcontext
 from dataclasses import dataclass
 
 import pandas as pd
@@ -228,10 +228,11 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
                     results = isolated_results(execute_batch, jobs)   # an FMU runs outside this process
                 else:
                     results = local_results(execute_batch, jobs, workers)
-                for batch_results in results:
-                    for row, frame in batch_results:
-                        finished[row["task_id"]] = store.write_task(row, frame)
-                        progress.update(row["status"] == "ok")
+                with closing(results):   # an interrupt stops the workers here, not when collected
+                    for batch_results in results:
+                        for row, frame in batch_results:
+                            finished[row["task_id"]] = store.write_task(row, frame)
+                            progress.update(row["status"] == "ok")
         except WorkerDied as exc:
             # A worker's process died (e.g. a crash in an FMU's binary): run each unfinished task
             # in a process of its own, and record the one whose process dies as a failed row.
