@@ -11,6 +11,10 @@ overhead was ~0.45 ms for ~0.1 M flops, compiled it is ~0.05 ms.
 
 Floating point: the loops sum in a fixed order where the numpy version they replaced summed in
 BLAS order, so closed-loop metrics agree with it to rounding (4e-11 relative), not bit for bit.
+The prediction's step-response recursion and the assembly's reciprocal scales (both half the
+arithmetic of what they replaced) moved the default study's metrics by at most 2.2e-9 relative
+(AGS travel, one task of 980; energy and comfort by <= 3.4e-11), and its largest pressure slacks,
+where they are roundoff (< 1e-6 kPa), by up to 1.2e-8 kPa.
 tests/test_mpc_qp.py checks the prediction against stepping the model, the cost term by term
 and the one-call QP against the staged one.
 """
@@ -116,41 +120,38 @@ def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_ou
     y_i = g + C dx_i + D du_{i-1}; ``moves`` (n_p, 4, n_z) is du_i as a map of z
     (:meth:`mpc.qp.Layout.cumulative_moves`: a move's column moves its own input only). X keeps
     the first n_kept <= n_x states (the QP reads only the two pressures).
+
+    S_k [B_c | d] (B_c: the commanded inputs' columns) accumulates the step responses
+    A_d^j [B_c | d], each one product of A_d with the last: n_x (n_a + 1) columns a step instead
+    of A_d's powers and then S_k times [B_c | d] (half the arithmetic; the same sums in another
+    order, 4e-15 relative on SC03's predictions).
     """
     n_p, n_kept, ncol = x_out.shape
     nx = a_d.shape[0]
     nz = ncol - 1
     na = inputs.shape[0]
     nc = response_index.shape[1]
-    # S_k B_d (commanded inputs), C S_k B_d and S_k d for k = 0..n_p, with S_{k+1} = S_k + A_d^k.
-    s = np.zeros((nx, nx))
-    power = np.eye(nx)
-    nxt = np.empty((nx, nx))
-    sb = np.zeros((n_p + 1, nx, na))
-    csb = np.zeros((n_p + 1, 2, na))
-    sd = np.zeros((n_p + 1, nx))
+    width = na + 1                       # the commanded inputs' columns of B_d, then d
+    response = np.empty((nx, width))     # A_d^k [B_c | d]
+    for i in range(nx):
+        for a in range(na):
+            response[i, a] = b_d[i, inputs[a]]
+        response[i, na] = drift[i]
+    following = np.empty((nx, width))
+    s = np.zeros((n_p + 1, nx, width))   # S_k [B_c | d], k = 0..n_p (S_0 = 0)
+    cs = np.zeros((n_p + 1, 2, width))   # C S_k [B_c | d]
     for k in range(1, n_p + 1):
         for i in range(nx):
-            for j in range(nx):
-                s[i, j] += power[i, j]
-        _matmul(power, a_d, nxt)
-        power[:, :] = nxt
-        for i in range(nx):
-            acc_d = 0.0
-            for r in range(nx):
-                acc_d += s[i, r] * drift[r]
-            sd[k, i] = acc_d
-            for a in range(na):
-                acc = 0.0
-                for r in range(nx):
-                    acc += s[i, r] * b_d[r, inputs[a]]
-                sb[k, i, a] = acc
+            for j in range(width):
+                s[k, i, j] = s[k - 1, i, j] + response[i, j]
         for o in range(2):
-            for a in range(na):
+            for j in range(width):
                 acc = 0.0
                 for r in range(nx):
-                    acc += c[o, r] * sb[k, r, a]
-                csb[k, o, a] = acc
+                    acc += c[o, r] * s[k, r, j]
+                cs[k, o, j] = acc
+        _matmul(a_d, response, following)
+        response[:, :] = following
     x_out[:, :, nc * na:nz] = 0.0   # the slacks' columns; every other entry is written below
     y_out[:, :, nc * na:nz] = 0.0
     for i in range(n_p):
@@ -159,17 +160,14 @@ def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_ou
             for a in range(na):
                 col = m * na + a
                 for r in range(n_kept):
-                    x_out[i, r, col] = sb[src, r, a]
+                    x_out[i, r, col] = s[src, r, a]
                 k = inputs[a]   # column col moves input k only: the other inputs' terms are 0
                 for o in range(2):
-                    y_out[i, o, col] = csb[src, o, a] + d[o, k] * moves[i, k, col]
+                    y_out[i, o, col] = cs[src, o, a] + d[o, k] * moves[i, k, col]
         for r in range(n_kept):
-            x_out[i, r, nz] = sd[i + 1, r]
+            x_out[i, r, nz] = s[i + 1, r, na]
         for o in range(2):
-            acc = 0.0
-            for r in range(nx):
-                acc += c[o, r] * sd[i + 1, r]
-            y_out[i, o, nz] = acc + g[o]
+            y_out[i, o, nz] = cs[i + 1, o, na] + g[o]
 
 
 @njit(cache=True)
@@ -181,13 +179,19 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
     :meth:`mpc.qp.QPBuilder.build_from_prediction` needs; returns the cost constant."""
     n_p = x_pred.shape[0]
     nz = x_pred.shape[2] - 1
+    # Scaled residual rows (times the reciprocal scales: a multiply costs a fraction of a
+    # divide); the pressure-deviation rows only when their weights (K_pc, K_pe) count.
+    per_temperature, per_power, per_pressure = 1.0 / temperature_scale, 1.0 / power_scale, 1.0 / pressure_scale
+    pressure_rows_weighted = weights[2 * n_p] != 0.0 or weights[3 * n_p] != 0.0
     for i in range(n_p):
         for col in range(nz + 1):
-            rows[i, col] = y_pred[i, 0, col] / temperature_scale
-            rows[n_p + i, col] = y_pred[i, 1, col] / power_scale
-            rows[2 * n_p + i, col] = x_pred[i, 0, col] / pressure_scale
-            rows[3 * n_p + i, col] = x_pred[i, 1, col] / pressure_scale
-        rows[i, nz] -= reference_k / temperature_scale
+            rows[i, col] = y_pred[i, 0, col] * per_temperature
+            rows[n_p + i, col] = y_pred[i, 1, col] * per_power
+        if pressure_rows_weighted:
+            for col in range(nz + 1):
+                rows[2 * n_p + i, col] = x_pred[i, 0, col] * per_pressure
+                rows[3 * n_p + i, col] = x_pred[i, 1, col] * per_pressure
+        rows[i, nz] -= reference_k * per_temperature
     for j in range(magnitude_start.shape[0]):
         for i in range(n_p):
             rows[magnitude_start[j] + i, nz] = u_op[magnitude_input[j]]
@@ -224,10 +228,10 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
         for which in range(2):
             r = pressure_rows[c, which]
             for col in range(n_moves):
-                a_out[r, col] = x_pred[i, which, col] / pressure_scale
-            const = (x_pred[i, which, nz] + x_op[which]) / pressure_scale
-            lo_out[r] = p_min[which] / pressure_scale - const
-            hi_out[r] = p_max[which] / pressure_scale - const
+                a_out[r, col] = x_pred[i, which, col] * per_pressure
+            const = (x_pred[i, which, nz] + x_op[which]) * per_pressure
+            lo_out[r] = p_min[which] * per_pressure - const
+            hi_out[r] = p_max[which] * per_pressure - const
     n_rows = lo_out.shape[0]
     for r in range(n_rows - 4, n_rows):
         lo_out[r] = 0.0
@@ -264,3 +268,13 @@ def measured_qp(a, b, f, c, d, g, x_op, u_op, measured_air_out_k, measured_power
     if bias_correction:
         bias[0], bias[1] = measured_air_out_k - g[0], measured_power_w - g[1]
     return build_qp(a, b, f, c, d, g, bias, x_op, u_op, *build)
+
+
+@njit(cache=True)
+def gather(dense, rows, cols):
+    """dense[rows, cols] (a sparse pattern's values in its order: OSQP's Px and Ax), without
+    numpy's fancy-indexing cost per step."""
+    out = np.empty(rows.shape[0])
+    for k in range(rows.shape[0]):
+        out[k] = dense[rows[k], cols[k]]
+    return out

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import NamedTuple
 
 import numpy as np
 
@@ -194,9 +195,9 @@ def predict(a_d, b_d, drift, lin: Linearization, layout: Layout, moves: np.ndarr
     return X, Y
 
 
-@dataclass(frozen=True)
-class QPData:
-    """Dense QP: minimise 1/2 z'Pz + q'z s.t. l <= A z <= u (plus the constant of the cost)."""
+class QPData(NamedTuple):
+    """Dense QP: minimise 1/2 z'Pz + q'z s.t. l <= A z <= u (plus the constant of the cost).
+    A named tuple: one is built every controller step."""
     P: np.ndarray
     q: np.ndarray
     A: np.ndarray

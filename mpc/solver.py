@@ -7,12 +7,14 @@ raises (``raise_error=False``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from typing import NamedTuple
 
 import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from mpc.kernels import gather
 from mpc.parameters import Solver
 from mpc.qp import Layout, QPData
 
@@ -20,13 +22,19 @@ from mpc.qp import Layout, QPData
 OSQP_SOLVED = 1
 
 
-@dataclass(frozen=True)
-class Solution:
+class Solution(NamedTuple):
     ok: bool
     status: str
     z: np.ndarray
     objective: float  # 1/2 z'Pz + q'z (without the cost constant)
     dual: np.ndarray | None = None  # OSQP's y: P z + q + A' y = 0, y > 0 on active upper bounds
+
+
+def finite(z: np.ndarray) -> bool:
+    """Whether every entry of a solution is finite: the dot product z'z is NaN or infinite if
+    any entry is (or if one is beyond 1e154, which no move bounded to [-1, 1] and no pressure
+    slack in MPa comes near), at a quarter of ``np.all(np.isfinite(z))``'s cost a step."""
+    return math.isfinite(float(z.dot(z)))
 
 
 def _pattern(mask: np.ndarray):
@@ -72,15 +80,15 @@ class OSQPAdapter:
         if self._solver is None:
             self._setup(qp)
             return
-        self._solver.update(q=qp.q, l=qp.l, u=qp.u, Px=qp.P[self._p_rows, self._p_cols],
-                            Ax=qp.A[self._a_rows, self._a_cols])
+        self._solver.update(q=qp.q, l=qp.l, u=qp.u, Px=gather(qp.P, self._p_rows, self._p_cols),
+                            Ax=gather(qp.A, self._a_rows, self._a_cols))
 
     def update_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
         self._solver.update(l=lower, u=upper)
 
     def solve(self) -> Solution:
         res = self._solver.solve(raise_error=False)
-        ok = res.info.status_val == OSQP_SOLVED and res.x is not None and np.all(np.isfinite(res.x))
+        ok = res.info.status_val == OSQP_SOLVED and res.x is not None and finite(res.x)
         z = np.array(res.x) if res.x is not None else np.full(self.layout.n_z, np.nan)
         dual = np.array(res.y) if res.y is not None else None
         return Solution(bool(ok), str(res.info.status), z, float(res.info.obj_val), dual)
@@ -107,12 +115,20 @@ class DAQPAdapter:
         self.layout, self.settings = layout, settings
         self._model = daqp.Model()
         self._set_up = False
+        # The bounds with +-inf as DAQP's +-NO_BOUND, written in place each step (DAQP reads them
+        # at each update; one pair of buffers for the run).
+        self._upper, self._lower = np.empty(layout.n_rows), np.empty(layout.n_rows)
         # Negative codes of data DAQP refused (0: none): of the QP :meth:`load` put in (every solve
         # of that QP fails, whatever bounds follow) and of the bounds set since.
         self._load_refused = self._bounds_refused = 0
 
+    def _bounds(self, lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        np.maximum(lower, -self.NO_BOUND, out=self._lower)
+        np.minimum(upper, self.NO_BOUND, out=self._upper)
+        return self._lower, self._upper
+
     def load(self, qp: QPData) -> None:
-        lower, upper = np.maximum(qp.l, -self.NO_BOUND), np.minimum(qp.u, self.NO_BOUND)
+        lower, upper = self._bounds(qp.l, qp.u)
         self._bounds_refused = 0
         if self._set_up:
             self._load_refused = min(self._model.update(H=qp.P, f=qp.q, A=qp.A, bupper=upper, blower=lower), 0)
@@ -123,8 +139,8 @@ class DAQPAdapter:
 
     def update_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
         if self._set_up and not self._load_refused:
-            self._bounds_refused = min(self._model.update(bupper=np.minimum(upper, self.NO_BOUND),
-                                                          blower=np.maximum(lower, -self.NO_BOUND)), 0)
+            lower, upper = self._bounds(lower, upper)
+            self._bounds_refused = min(self._model.update(bupper=upper, blower=lower), 0)
 
     def solve(self) -> Solution:
         """Solve what :meth:`load` put in. Data DAQP refused (crossing bounds, an indefinite P:
@@ -134,6 +150,6 @@ class DAQPAdapter:
         if refused < 0 or not self._set_up:
             n = self.layout.n_z
             return Solution(False, f"daqp exit flag {refused}", np.full(n, np.nan), float("nan"))
-        x, fval, flag, info = self._model.solve()
-        ok = flag in self.SOLVED and np.all(np.isfinite(x))
-        return Solution(bool(ok), f"daqp exit flag {flag}", np.array(x), float(fval), np.array(info["lam"]))
+        x, fval, flag, info = self._model.solve()   # x and info["lam"] are DAQP's fresh copies
+        ok = flag in self.SOLVED and finite(x)
+        return Solution(ok, f"daqp exit flag {flag}", x, float(fval), info["lam"])

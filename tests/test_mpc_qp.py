@@ -512,6 +512,19 @@ def test_daqp_refusals_are_failed_solves_and_the_next_qp_solves():
             np.testing.assert_allclose(solution.z, 0.5, atol=1e-12)
 
 
+def test_a_solution_with_a_nan_or_infinite_entry_is_not_finite():
+    """The adapters' check of a solution (:func:`mpc.solver.finite`) fails a NaN or an infinite
+    entry anywhere and passes any solution of bounded moves and slacks."""
+    from mpc.solver import finite
+    z = np.linspace(-1.0, 1.0, 22)
+    assert finite(z) and finite(np.zeros(22)) and finite(z * 1e100)
+    for bad in (np.nan, np.inf, -np.inf):
+        for index in (0, 11, 21):
+            broken = z.copy()
+            broken[index] = bad
+            assert not finite(broken), (bad, index)
+
+
 def test_daqp_bounds_refused_in_a_clutch_pattern_fail_that_pattern_only():
     """The exact clutch sets each pattern's bounds on one loaded QP: crossing bounds fail their
     pattern, the next pattern's good bounds solve; after a refused load (an indefinite P) no
