@@ -151,23 +151,31 @@ def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_ou
                     acc += c[o, r] * s[k, r, j]
                 cs[k, o, j] = acc
         _matmul(a_d, response, following)
-        response[:, :] = following
-    x_out[:, :, nc * na:nz] = 0.0   # the slacks' columns; every other entry is written below
-    y_out[:, :, nc * na:nz] = 0.0
+        response, following = following, response
+    # X and Y row by row (contiguous writes); a move's column moves its own input only, so the
+    # other inputs' terms of its D du are 0; the slacks' columns are 0.
     for i in range(n_p):
-        for m in range(nc):
-            src = response_index[i, m]
-            for a in range(na):
-                col = m * na + a
-                for r in range(n_kept):
-                    x_out[i, r, col] = s[src, r, a]
-                k = inputs[a]   # column col moves input k only: the other inputs' terms are 0
-                for o in range(2):
-                    y_out[i, o, col] = cs[src, o, a] + d[o, k] * moves[i, k, col]
         for r in range(n_kept):
-            x_out[i, r, nz] = s[i + 1, r, na]
+            row = x_out[i, r]
+            for m in range(nc):
+                response_row = s[response_index[i, m], r]
+                for a in range(na):
+                    row[m * na + a] = response_row[a]
+            for col in range(nc * na, nz):
+                row[col] = 0.0
+            row[nz] = s[i + 1, r, na]
+        held = moves[i]
         for o in range(2):
-            y_out[i, o, nz] = cs[i + 1, o, na] + g[o]
+            row = y_out[i, o]
+            for m in range(nc):
+                response_row = cs[response_index[i, m], o]
+                for a in range(na):
+                    k = inputs[a]
+                    col = m * na + a
+                    row[col] = response_row[a] + d[o, k] * held[k, col]
+            for col in range(nc * na, nz):
+                row[col] = 0.0
+            row[nz] = cs[i + 1, o, na] + g[o]
 
 
 @njit(cache=True)
