@@ -27,8 +27,8 @@ from mpc.model import PredictionModel
 from mpc.structured import DisplacementEstimate, StructuredModel
 from mpc.parameters import MPCConfig
 from mpc.rollout import rollout, rollout_start
-from mpc.qp import (SCENARIO_INPUTS, SETPOINT, QPBuilder, discretize, minimal_slack, objective,
-                    pressure_bounds)
+from mpc import kernels
+from mpc.qp import SCENARIO_INPUTS, SETPOINT, QPBuilder, discretize, minimal_slack, objective
 from mpc.solver import DAQPAdapter, OSQPAdapter
 from plant.baseline import baseline_fan_speed
 from plant.interface import Commands, Measurements, StepStatus
@@ -84,6 +84,11 @@ class SLMPCController:
         self._first_moves = [(k, self.layout.move_index(0, k)) for k in self.layout.inputs]
         self._slack_columns = [c for pair in self.layout.slack for c in pair]
         self._clutch_moves = [self.layout.move_index(j, CLUTCH) for j in range(self.layout.control_steps)]
+        # What the exact clutch-only enumeration reads: the patterns' clutch levels, the clutch
+        # moves' and the slacks' indices in z.
+        self._pattern_levels = np.array(self.patterns, dtype=float).reshape(len(self.patterns), -1)
+        self._clutch_move_array = np.array(self._clutch_moves, dtype=np.int64)
+        self._slack_pairs = np.array(self.layout.slack, dtype=np.int64)
         self.reset()
 
     def reset(self) -> None:
@@ -170,8 +175,8 @@ class SLMPCController:
         input if the solve failed); ``started`` is when the step began (for its timing)."""
         self.last_qp = qp
         solving = time.perf_counter()
-        self.solver.load(qp)
         if self.clutch == "relaxed":
+            self.solver.load(qp)
             sol = self.solver.solve()
             ok, status, z = sol.ok, sol.status, sol.z
         else:
@@ -207,7 +212,8 @@ class SLMPCController:
         and their optimum is the least feasible slack: each pattern is evaluated in closed form.
         """
         if self.layout.inputs == (CLUTCH,):
-            return self._solve_exact_clutch_only(qp, u_op)
+            return self._solve_exact_clutch_only(qp, u_op)   # closed form: no QP solver
+        self.solver.load(qp)
         best = None
         statuses = []
         for pattern in self.patterns:
@@ -224,23 +230,13 @@ class SLMPCController:
             return False, "|".join(sorted(set(statuses))), None
         return True, "solved", best.z
 
-    def _pattern_moves(self, pattern, u_op) -> np.ndarray:
-        z = np.zeros(self.layout.n_z)
-        level = u_op[CLUTCH]
-        for index, value in zip(self._clutch_moves, pattern):
-            z[index] = value - level
-            level = value
-        return z
-
     def _solve_exact_clutch_only(self, qp, u_op):
-        best_z, best_cost = None, np.inf
-        bounds = pressure_bounds(qp, self.layout)   # the same rows for every pattern
-        for pattern in self.patterns:
-            z = minimal_slack(qp, self.layout, self._pattern_moves(pattern, u_op), bounds)
-            cost = objective(qp, z)
-            if cost < best_cost:
-                best_z, best_cost = z, cost
-        return True, "solved", best_z
+        """Every clutch pattern in closed form, in one compiled call
+        (:func:`mpc.kernels.cheapest_clutch_pattern`)."""
+        z = kernels.cheapest_clutch_pattern(qp.P, qp.q, qp.constant, qp.A, qp.l, qp.u, self.builder.pressure_rows,
+                                            self._slack_pairs, self._clutch_move_array, float(u_op[CLUTCH]),
+                                            self._pattern_levels)
+        return True, "solved", z
 
     # --- analysis helpers (tests, reports) -------------------------------------------------
 

@@ -286,3 +286,50 @@ def gather(dense, rows, cols):
     for k in range(rows.shape[0]):
         out[k] = dense[rows[k], cols[k]]
     return out
+
+
+@njit(cache=True)
+def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slacks, clutch_moves, clutch_level,
+                            patterns):
+    """The exact clutch of clutch-only control: with the clutch the only commanded input, a
+    clutch pattern fixes every move, and each slack's optimum is the least its pressure rows
+    need (the slack cost is increasing and separable; :func:`mpc.qp.minimal_slack`). Returns
+    the z of the cheapest pattern by J(z) = 1/2 z'Pz + q'z + constant (the first of equals).
+
+    ``patterns`` (n_patterns, n_moves): the clutch level of each move; ``clutch_level`` the
+    applied level before the first; ``pressure_rows`` (checks, 2) and ``slacks`` (2, 2: low,
+    high) per pressure (condenser, evaporator)."""
+    nz = q.shape[0]
+    n_moves = clutch_moves.shape[0]
+    best = np.zeros(nz)
+    z = np.empty(nz)
+    best_cost = np.inf
+    for k in range(patterns.shape[0]):
+        z[:] = 0.0
+        level = clutch_level
+        for j in range(n_moves):
+            z[clutch_moves[j]] = patterns[k, j] - level
+            level = patterns[k, j]
+        for which in range(2):   # p + s- - s+ in [l, u]: s- >= l - p, s+ >= p - u
+            least_low, least_high = 0.0, 0.0
+            for c in range(pressure_rows.shape[0]):
+                r = pressure_rows[c, which]
+                pressure = 0.0
+                for j in range(n_moves):
+                    pressure += a[r, clutch_moves[j]] * z[clutch_moves[j]]
+                least_low = max(least_low, lower[r] - pressure)
+                least_high = max(least_high, pressure - upper[r])
+            z[slacks[which, 0]] = least_low
+            z[slacks[which, 1]] = least_high
+        cost = constant
+        for i in range(nz):
+            if z[i] == 0.0:
+                continue
+            row = 0.0
+            for j in range(nz):
+                row += p[i, j] * z[j]
+            cost += z[i] * (0.5 * row + q[i])
+        if cost < best_cost:
+            best_cost = cost
+            best[:] = z
+    return best

@@ -344,26 +344,14 @@ def objective(qp: QPData, z: np.ndarray) -> float:
     return float(0.5 * z @ qp.P @ z + qp.q @ z + qp.constant)
 
 
-def pressure_bounds(qp: QPData, layout: Layout) -> tuple:
-    """Per pressure (condenser, evaporator): its soft-bound rows' move coefficients, their lower
-    and upper bounds and its two slacks' indices; what :func:`minimal_slack` reads, the same
-    for every z of one QP (the exact clutch takes them once for all its patterns)."""
-    nm = layout.n_moves
-    bounds = []
-    for which, (low, high) in enumerate(layout.slack):
-        rows = [layout.pressure_row(i, which) for i in range(len(layout.pressure_steps))]
-        bounds.append((qp.A[rows, :nm], qp.l[rows], qp.u[rows], low, high))
-    return tuple(bounds)
-
-
-def minimal_slack(qp: QPData, layout: Layout, z: np.ndarray, bounds: tuple | None = None) -> np.ndarray:
+def minimal_slack(qp: QPData, layout: Layout, z: np.ndarray) -> np.ndarray:
     """Copy of z with every slack set to the least value its pressure rows need (the optimum
-    for fixed moves: the slack cost is increasing and separable); ``bounds`` is
-    :func:`pressure_bounds` of this QP, if already taken."""
+    for fixed moves: the slack cost is increasing and separable)."""
     z = z.copy()
     nm = layout.n_moves
-    for a_moves, lower, upper, low, high in bounds or pressure_bounds(qp, layout):
-        p = a_moves @ z[:nm]
-        z[low] = max(0.0, float(np.max(lower - p)))
-        z[high] = max(0.0, float(np.max(p - upper)))
+    for which, (low, high) in enumerate(layout.slack):
+        rows = [layout.pressure_row(i, which) for i in range(len(layout.pressure_steps))]
+        p = qp.A[rows, :nm] @ z[:nm]
+        z[low] = max(0.0, float(np.max(qp.l[rows] - p)))
+        z[high] = max(0.0, float(np.max(p - qp.u[rows])))
     return z

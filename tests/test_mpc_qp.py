@@ -154,10 +154,44 @@ def test_exact_clutch_is_never_worse_than_relaxed_and_rounded():
         qp, u_op = relaxed.build(m)
         relaxed.solver.load(qp)
         rounded_cost = relaxed.rounded_objective(qp, relaxed.solver.solve().z)
-        exact.solver.load(qp)
-        ok, _, z = exact._solve_exact(qp, u_op)
+        ok, _, z = exact._solve_exact(qp, u_op)   # loads the QP itself
         assert ok
         assert objective(qp, z) <= rounded_cost + 1e-6 * max(1.0, abs(rounded_cost))
+
+
+@pytest.mark.parametrize("horizon", ["paper", "blocked"])
+def test_compiled_exact_clutch_only_is_the_cheapest_pattern_by_enumeration(horizon):
+    """The compiled exact clutch of clutch-only control picks, among all 2^n clutch patterns,
+    the one an independent enumeration finds cheapest: each pattern's moves, its least slacks
+    (:func:`mpc.qp.minimal_slack`) and J(z) by numpy; pressure-forced slacks included."""
+    import itertools
+    from mpc.qp import minimal_slack
+    rng = np.random.default_rng(17)
+    cfg = PAPER_MODEL   # six blocked moves (64 patterns) over 60 steps; the paper's: 2 moves over 10
+    if horizon == "paper":
+        cfg = dataclasses.replace(cfg, horizon=dataclasses.replace(cfg.horizon, prediction_steps=10, control_steps=2,
+                                                                   move_blocks=()))
+    tight = dataclasses.replace(cfg, constraints=dataclasses.replace(cfg.constraints, condenser_pressure_max_kpa=1500.0))
+    forced = 0
+    for trial in range(30):
+        base = tight if trial % 3 == 0 else cfg
+        weights = dict(k_tair=rng.uniform(1, 50), k_w=rng.uniform(1, 50), k_dpic=rng.uniform(1, 1000))
+        ctl = controller("clutch-only", "exact", config=base, **weights)
+        ctl.last_applied = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), 0.0])
+        qp, u_op = ctl.build(random_measurements(rng))
+        ok, _, z = ctl._solve_exact(qp, u_op)
+        costs = []
+        for pattern in itertools.product((0.0, 1.0), repeat=ctl.layout.control_steps):
+            moves = np.zeros(ctl.layout.n_z)
+            moves[ctl._clutch_moves] = np.diff(np.concatenate([[u_op[0]], pattern]))
+            costs.append(objective(qp, minimal_slack(qp, ctl.layout, moves)))
+        best = int(np.argmin(costs))
+        levels = u_op[0] + np.cumsum(z[ctl._clutch_moves])
+        assert ok and objective(qp, z) == pytest.approx(costs[best], rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(z, minimal_slack(qp, ctl.layout, z), atol=0, rtol=0)
+        assert set(np.round(levels, 12)) <= {0.0, 1.0}
+        forced += bool(np.any(z[ctl._slack_columns] > 0))
+    assert forced >= 3   # the tight condenser bound makes some patterns pay slack
 
 
 def test_zoh_is_exact_and_euler_is_first_order():
