@@ -28,8 +28,12 @@ from study.runner import make_controller, make_plant  # noqa: E402
 from study.simulation import closed_loop  # noqa: E402
 
 #: The settings tried besides the defaults (each on top of mpc.toml's solver section).
+#: ``warm_start_solution`` is not an OSQP setting: each solve starts from the last step's
+#: (polished) solution and duals instead of OSQP's own last iterate.
 VARIANTS = ({}, {"check_termination": 5}, {"check_termination": 5, "adaptive_rho": False},
-            {"check_termination": 5, "alpha": 1.8}, {"rho": 1.0}, {"rho": 0.01}, {"scaling": 1},
+            {"check_termination": 5, "alpha": 1.8}, {"check_termination": 1},
+            {"check_termination": 1, "adaptive_rho": False}, {"rho": 1.0}, {"rho": 0.01}, {"scaling": 1},
+            {"warm_start_solution": True}, {"warm_start_solution": True, "check_termination": 1, "adaptive_rho": False},
             {"polishing": False}, {"eps_abs": 1e-4, "eps_rel": 1e-4})
 
 
@@ -68,7 +72,8 @@ def main() -> None:
         settings = dict(verbose=False, warm_starting=True, polishing=solver.polishing, eps_abs=solver.eps_abs,
                         eps_rel=solver.eps_rel, max_iter=solver.max_iter)
         settings.update(variant)
-        workspace, iterations, run_ms, distance = None, [], [], 0.0
+        from_solution = settings.pop("warm_start_solution", False)
+        workspace, iterations, run_ms, distance, last = None, [], [], 0.0, None
         for qp, z_ref in zip(qps, reference):
             p, a = pattern.matrices(qp)
             if workspace is None:
@@ -76,7 +81,10 @@ def main() -> None:
                 workspace.setup(p, qp.q, a, qp.l, qp.u, **settings)
             else:
                 workspace.update(q=qp.q, l=qp.l, u=qp.u, Px=p.data, Ax=a.data)
+                if from_solution:
+                    workspace.warm_start(x=last[0], y=last[1])
             result = workspace.solve(raise_error=False)
+            last = (np.array(result.x), np.array(result.y))
             iterations.append(result.info.iter)
             run_ms.append(1e3 * result.info.run_time)
             distance = max(distance, float(np.max(np.abs(np.asarray(result.x) - z_ref))))

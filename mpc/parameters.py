@@ -88,7 +88,7 @@ class Constraints:
 
 @dataclass(frozen=True)
 class Solver:
-    backend: str = param("osqp", "-", choices=("osqp", "daqp"), source="QP solver: OSQP (operator splitting, with polishing) or DAQP (dense dual active set; the same solutions, ~8x faster solves on these small dense QPs: 0.041 against 0.343 ms a step for the default full control, `acstudy bench --backend daqp`)")
+    backend: str = param("osqp", "-", choices=("osqp", "daqp"), source="QP solver: OSQP (operator splitting, with polishing) or DAQP (dense dual active set; the same solutions, ~10x faster solves on these small dense QPs: 0.034 against 0.327 ms a step for the default full control, `acstudy bench --backend daqp`)")
     eps_abs: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP absolute tolerance (polishing refines active solutions further)")
     eps_rel: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP relative tolerance")
     max_iter: int = param(4000, "-", lo=10, hi=1000000, source="OSQP iteration cap")

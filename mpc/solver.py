@@ -98,7 +98,7 @@ class DAQPAdapter:
     """The same three calls on DAQP, a dense dual active-set solver (``[solver] backend = "daqp"``).
 
     The QPs here are dense and small (tens of variables), which is DAQP's ground: on SC03's
-    596 full-control QPs it updates and solves in ~0.04 ms a step against OSQP's ~0.34 ms, with
+    596 full-control QPs it updates and solves in ~0.034 ms a step against OSQP's ~0.33 ms, with
     the same solutions to 1e-14 (``acstudy bench``, tests/test_mpc_qp.py). One ``daqp.Model`` workspace per run:
     set up on the first QP, then updated in place (DAQP copies the data), each solve starting
     from the last active set. Active-set solutions are exact, so ``eps_*``, ``max_iter`` and
