@@ -19,6 +19,7 @@ on at max at t = 0 (SC03), and the MPC takes over from there.
 from __future__ import annotations
 
 import itertools
+import math
 import time
 
 import numpy as np
@@ -232,10 +233,13 @@ class SLMPCController:
 
     def _solve_exact_clutch_only(self, qp, u_op):
         """Every clutch pattern in closed form, in one compiled call
-        (:func:`mpc.kernels.cheapest_clutch_pattern`)."""
-        z = kernels.cheapest_clutch_pattern(qp.P, qp.q, qp.constant, qp.A, qp.l, qp.u, self.builder.pressure_rows,
-                                            self._slack_pairs, self._clutch_move_array, float(u_op[CLUTCH]),
-                                            self._pattern_levels)
+        (:func:`mpc.kernels.cheapest_clutch_pattern`; the clutch's moves are all of z's moves
+        here). Non-finite QP data (no finite cost, a NaN pressure bound) is a failed solve."""
+        z, cost = kernels.cheapest_clutch_pattern(qp.P, qp.q, qp.constant, qp.A, qp.l, qp.u,
+                                                  self.builder.pressure_rows, self._slack_pairs,
+                                                  self._clutch_move_array, float(u_op[CLUTCH]), self._pattern_levels)
+        if not math.isfinite(cost):
+            return False, "non-finite QP data", None
         return True, "solved", z
 
     # --- analysis helpers (tests, reports) -------------------------------------------------

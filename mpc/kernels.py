@@ -1,22 +1,25 @@
 """Compiled kernels of the controller step: discretization, prediction and QP assembly.
 
 What :mod:`mpc.qp` calls (``discretize``, ``predict``, ``assemble`` for
-``QPBuilder.build_from_prediction``) and what the controller step's one call (the models'
-``qp_step``) runs after the model (``measured_qp``, ``build_qp``), written as
+``QPBuilder.build_from_prediction``), what the controller step's one call (the models'
+``qp_step``) runs after the model (``measured_qp``, ``build_qp``), the exact clutch of clutch-only
+control (``cheapest_clutch_pattern``) and OSQP's sparse values (``gather``), written as
 explicit loops over small matrices and compiled by numba with its on-disk cache (``cache=True``,
 plant/__init__.py): compilation is paid once per machine and version (``acstudy bench
 --compile-cost`` states it), not once per process. A per-step QP of the default full control is
 60 predicted steps x 5 states x 22 decision variables; as numpy array calls its interpreter
-overhead was ~0.45 ms for ~0.1 M flops, compiled it is ~0.05 ms.
+overhead was ~0.45 ms for ~0.1 M flops, compiled it is ~0.04 ms.
 
 Floating point: the loops sum in a fixed order where the numpy version they replaced summed in
 BLAS order, so closed-loop metrics agree with it to rounding (4e-11 relative), not bit for bit.
-The prediction's step-response recursion and the assembly's reciprocal scales (both half the
-arithmetic of what they replaced) moved the default study's metrics by at most 2.2e-9 relative
-(AGS travel, one task of 980; energy and comfort by <= 3.4e-11), and its largest pressure slacks,
-where they are roundoff (< 1e-6 kPa), by up to 1.2e-8 kPa.
-tests/test_mpc_qp.py checks the prediction against stepping the model, the cost term by term
-and the one-call QP against the staged one.
+Two later changes round differently: the prediction's step-response recursion (the same sums in
+another order, half the products) and the assembly's reciprocal scales (a multiply where a
+divide was). Against the commit before them, the default study's metrics moved by at most
+2.2e-9 relative (AGS travel, one task of 980; energy and comfort by <= 3.4e-11) and the paper
+study's by at most 1.2e-7 (fan energy, one task of 601); the largest pressure slacks, where they
+are roundoff (< 3e-6 kPa), by up to 1.5e-7 kPa.
+tests/test_mpc_qp.py checks the prediction against stepping the model, the cost term by term,
+the one-call QP against the staged one and the exact clutch against an enumeration in numpy.
 """
 
 from __future__ import annotations
@@ -190,7 +193,9 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
     # Scaled residual rows (times the reciprocal scales: a multiply costs a fraction of a
     # divide); the pressure-deviation rows only when their weights (K_pc, K_pe) count.
     per_temperature, per_power, per_pressure = 1.0 / temperature_scale, 1.0 / power_scale, 1.0 / pressure_scale
-    pressure_rows_weighted = weights[2 * n_p] != 0.0 or weights[3 * n_p] != 0.0
+    pressure_rows_weighted = False
+    for r in range(2 * n_p, 4 * n_p):
+        pressure_rows_weighted = pressure_rows_weighted or weights[r] != 0.0
     for i in range(n_p):
         for col in range(nz + 1):
             rows[i, col] = y_pred[i, 0, col] * per_temperature
@@ -291,10 +296,13 @@ def gather(dense, rows, cols):
 @njit(cache=True)
 def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slacks, clutch_moves, clutch_level,
                             patterns):
-    """The exact clutch of clutch-only control: with the clutch the only commanded input, a
-    clutch pattern fixes every move, and each slack's optimum is the least its pressure rows
-    need (the slack cost is increasing and separable; :func:`mpc.qp.minimal_slack`). Returns
-    the z of the cheapest pattern by J(z) = 1/2 z'Pz + q'z + constant (the first of equals).
+    """The exact clutch of clutch-only control: with the clutch the only commanded input (its
+    moves are all of z's moves), a clutch pattern fixes every move, and each slack's optimum is
+    the least its pressure rows need (the slack cost is increasing and separable;
+    :func:`mpc.qp.minimal_slack`). Returns the z of the cheapest pattern by
+    J(z) = 1/2 z'Pz + q'z + constant (the first of equals) and its cost; the cost is NaN (the
+    caller's failed solve) if P, q, the constant or the pressure rows' coefficients are not
+    finite, a pressure bound is NaN, or no pattern has a finite cost.
 
     ``patterns`` (n_patterns, n_moves): the clutch level of each move; ``clutch_level`` the
     applied level before the first; ``pressure_rows`` (checks, 2) and ``slacks`` (2, 2: low,
@@ -304,6 +312,24 @@ def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slac
     best = np.zeros(nz)
     z = np.empty(nz)
     best_cost = np.inf
+    # Data the enumeration reads must be numbers: a NaN would be skipped by max() or by a zero
+    # move, and some pattern would look finite.
+    if not math.isfinite(constant):
+        return best, np.nan
+    for i in range(nz):
+        if not math.isfinite(q[i]):
+            return best, np.nan
+        for j in range(nz):
+            if not math.isfinite(p[i, j]):
+                return best, np.nan
+    for c in range(pressure_rows.shape[0]):
+        for which in range(2):
+            r = pressure_rows[c, which]
+            if math.isnan(lower[r]) or math.isnan(upper[r]):
+                return best, np.nan
+            for j in range(n_moves):
+                if not math.isfinite(a[r, clutch_moves[j]]):
+                    return best, np.nan
     for k in range(patterns.shape[0]):
         z[:] = 0.0
         level = clutch_level
@@ -332,4 +358,6 @@ def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slac
         if cost < best_cost:
             best_cost = cost
             best[:] = z
-    return best
+    if not math.isfinite(best_cost):
+        return best, np.nan
+    return best, best_cost

@@ -100,9 +100,15 @@ class DAQPAdapter:
     The QPs here are dense and small (tens of variables), which is DAQP's ground: on SC03's
     596 full-control QPs it updates and solves in ~0.034 ms a step against OSQP's ~0.33 ms, with
     the same solutions to 1e-14 (``acstudy bench``, tests/test_mpc_qp.py). One ``daqp.Model`` workspace per run:
-    set up on the first QP, then updated in place (DAQP copies the data), each solve starting
-    from the last active set. Active-set solutions are exact, so ``eps_*``, ``max_iter`` and
-    ``polishing`` (OSQP's) do not apply. Infinite bounds become +-1e30, DAQP's "no bound".
+    set up on the first QP, then updated in place, each solve starting from the last active set.
+    Active-set solutions are exact, so ``eps_*``, ``max_iter`` and ``polishing`` (OSQP's) do not
+    apply. Infinite bounds become +-1e30, DAQP's "no bound".
+
+    DAQP does not copy the data: its workspace keeps the arrays last passed in (contiguous
+    float64 ones as they are) and reads the bounds again at *every* update. The bounds live in
+    two buffers of this adapter, so every setup and update here passes both, written just
+    before; an update of H, f or A alone would read whatever bounds the buffers last held.
+    Its solutions (x and the duals) are fresh copies (daqp 0.11's ``Model.solve``; tested).
     """
 
     #: DAQP's value for an absent bound.

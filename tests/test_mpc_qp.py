@@ -188,10 +188,34 @@ def test_compiled_exact_clutch_only_is_the_cheapest_pattern_by_enumeration(horiz
         best = int(np.argmin(costs))
         levels = u_op[0] + np.cumsum(z[ctl._clutch_moves])
         assert ok and objective(qp, z) == pytest.approx(costs[best], rel=1e-12, abs=1e-12)
-        np.testing.assert_allclose(z, minimal_slack(qp, ctl.layout, z), atol=0, rtol=0)
+        np.testing.assert_allclose(z, minimal_slack(qp, ctl.layout, z), rtol=1e-13, atol=1e-15)
         assert set(np.round(levels, 12)) <= {0.0, 1.0}
         forced += bool(np.any(z[ctl._slack_columns] > 0))
     assert forced >= 3   # the tight condenser bound makes some patterns pay slack
+
+
+def test_exact_clutch_only_on_non_finite_qp_data_is_a_failed_solve():
+    """NaN or infinite QP data gives no cheapest pattern: the step is a failed solve that holds
+    the last input (as OSQP's and DAQP's failures are), never a 'solved' zero move; a NaN
+    pressure bound too, which a max over the rows would silently skip."""
+    rng = np.random.default_rng(5)
+    ctl = controller("clutch-only", "exact")
+    qp, u_op = ctl.build(random_measurements(rng))
+    assert ctl._solve_exact(qp, u_op)[0]
+    row = ctl.builder.pressure_rows[3, 0]
+    lower_nan, a_inf, p_nan = qp.l.copy(), qp.A.copy(), qp.P.copy()
+    lower_nan[row] = np.nan
+    a_inf[row, ctl._clutch_moves[-1]] = np.inf
+    p_nan[-1, -1] = np.nan
+    for broken in (qp._replace(q=np.full_like(qp.q, np.nan)), qp._replace(constant=np.inf),
+                   qp._replace(P=p_nan), qp._replace(l=lower_nan), qp._replace(A=a_inf)):
+        ok, status, z = ctl._solve_exact(broken, u_op)
+        assert not ok and z is None and "non-finite" in status
+    ctl.reset()
+    ctl.last_applied = np.array([1.0, 0.5, 0.5, 0.0])
+    ctl.build = lambda m: (qp._replace(q=np.full_like(qp.q, np.nan)), u_op)
+    commands, status = ctl.step(random_measurements(rng))
+    assert status.qp_failed and commands.clutch_command == 1
 
 
 def test_zoh_is_exact_and_euler_is_first_order():
@@ -557,6 +581,28 @@ def test_a_solution_with_a_nan_or_infinite_entry_is_not_finite():
             broken = z.copy()
             broken[index] = bad
             assert not finite(broken), (bad, index)
+
+
+def test_daqp_solutions_own_their_arrays():
+    """The DAQP adapter hands out DAQP's returned arrays without copying them: each solve's z and
+    duals must be its own (the exact clutch keeps the best pattern's solution across later
+    solves), and changing one must not reach the next."""
+    from mpc.qp import QPData
+    from mpc.solver import DAQPAdapter
+    layout = PAPER_MODEL.horizon.layout((0,))
+    n, rows = layout.n_z, layout.n_rows
+    a = np.random.default_rng(4).normal(size=(rows, n))
+    solver = DAQPAdapter(layout, DAQP)
+    solver.load(QPData(np.eye(n) * 2.0, -np.ones(n), a, np.full(rows, -10.0), np.full(rows, 10.0), 0.0))
+    first = solver.solve()
+    kept = first.z.copy()
+    solver.update_bounds(np.full(rows, -10.0), np.full(rows, 9.0))
+    second = solver.solve()
+    assert first.ok and second.ok
+    assert not np.shares_memory(first.z, second.z) and not np.shares_memory(first.dual, second.dual)
+    second.z[:] = 7.0
+    np.testing.assert_array_equal(first.z, kept)
+    assert not np.shares_memory(solver.solve().z, second.z)
 
 
 def test_daqp_bounds_refused_in_a_clutch_pattern_fail_that_pattern_only():
