@@ -252,6 +252,12 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line
             interrupted = True
     progress.close()
+    if interrupted:
+        # An interrupt between a task file's (atomic) write and its entry here leaves that task
+        # on disk only: take the intact files of the tasks not recorded, so results.parquet
+        # lists every task kept.
+        unrecorded = [t.task_id for t in pending if t.task_id not in finished]
+        finished.update(store.scan_tasks(digest, unrecorded).rows)
     rows = store.consolidate([finished[t.task_id] for t in tasks if t.task_id in finished])
     store.log_run({"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_time_s": time.perf_counter() - started,
                    "tasks_run": progress.done - progress.started_with, "failed": progress.failed,

@@ -296,6 +296,32 @@ def test_a_killed_run_leaves_no_workers_and_an_interrupted_one_ends_cleanly(tmp_
     assert store.read_run_log()[-1]["interrupted"] is True
 
 
+def test_an_interrupt_right_after_a_task_file_is_written_keeps_that_task_in_the_results(tmp_path, monkeypatch):
+    """The race behind a rare SIGINT failure: the interrupt lands after a task's file is on
+    disk but before the run recorded it. results.parquet must still list every task kept, and
+    the rerun runs only the rest."""
+    cfg = study_config(tmp_path)
+    out = tmp_path / "study"
+    assert invoke("sample", cfg, out).exit_code == 0
+    real, calls = StudyStore.write_task, []
+
+    def written_then_interrupted(self, row, trajectory):
+        calls.append(row["task_id"])
+        frame = real(self, row, trajectory)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return frame
+
+    monkeypatch.setattr(StudyStore, "write_task", written_then_interrupted)
+    result = invoke("run", cfg, out, "--workers", "1")
+    assert result.exit_code != 0 and "interrupted with 2 of 3 tasks done" in result.output, result.output
+    monkeypatch.setattr(StudyStore, "write_task", real)
+    kept = sorted(StudyStore(out).scan_tasks().rows)
+    assert kept == sorted(calls) and sorted(pd.read_parquet(out / "results.parquet").task_id) == kept
+    result = invoke("run", cfg, out, "--workers", "1")
+    assert result.exit_code == 0 and len(pd.read_parquet(out / "results.parquet")) == 3, result.output
+
+
 # --- 6. failed tasks run again on request -----------------------------------------------
 
 def test_retry_failed_runs_the_failed_tasks_again(finished, monkeypatch):
