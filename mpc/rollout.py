@@ -40,9 +40,8 @@ def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float
     the output bias)."""
     theta, p_meas = m.theta, m.evaporator_pressure_kpa
     if isinstance(model, StructuredModel):
-        x0 = model.state(m, integrator)
         setpoint = float(u_previous[3]) if len(u_previous) > 3 else 0.0
-        mu = model.flow_per_stroke(m, x0, setpoint)
+        x0, mu = model.estimate(m, integrator, setpoint)
 
         def evaluate(x, u):
             return model.evaluate(x, u, theta, mu, p_meas)

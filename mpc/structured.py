@@ -238,8 +238,8 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
 
 @njit(cache=True)
 def measured_state(p, fits, measured, integrator, setpoint_fraction):
-    """x from a measurement array (:meth:`StructuredModel.state`) and mu_meas, theta_1 over the
-    stroke the law gives there (:meth:`StructuredModel.flow_per_stroke`)."""
+    """x from a measurement array, the wall by inverting the air-side map at the sensed air, and
+    mu_meas, theta_1 over the stroke the law gives there (:meth:`StructuredModel.estimate`)."""
     _g_e, eps = evaporator_air(p, measured[M_AIR_FLOW])
     t_out = measured[M_AIR_OUT]
     wall = (t_out - eps * measured[M_AIR_IN]) / (1.0 - eps)
@@ -320,19 +320,15 @@ class StructuredModel:
     # --- state estimate from measurements ----------------------------------------------------
 
     def state(self, measurements, integrator: float) -> np.ndarray:
-        """x from a measurement: the wall by inverting the air-side map at the sensed air."""
-        m = measurements
-        _g_e, eps = evaporator_air(self.parameters, m.evaporator_air_flow_m3_per_s)
-        t_in = m.evaporator_air_in_k
-        wall = (m.evaporator_air_out_k - eps * t_in) / (1.0 - eps)
-        return np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa, wall,
-                         m.evaporator_air_out_k, integrator])
+        """x from a measurement: the wall by inverting the air-side map at the sensed air
+        (:func:`measured_state`)."""
+        return self.estimate(measurements, integrator)[0]
 
-    def flow_per_stroke(self, measurements, x, setpoint_fraction: float = 0.0) -> float:
-        """mu_meas [kg/s per unit stroke]: theta_1 over the stroke the law gives at ``x``, the
-        :meth:`state` of that measurement."""
-        d_stroke, _ = self.stroke(self.control_error(x, setpoint_fraction)[0], x[INTEGRATOR])
-        return measurements.refrigerant_flow_kg_per_s / d_stroke
+    def estimate(self, measurements, integrator: float, setpoint_fraction: float = 0.0) -> tuple[np.ndarray, float]:
+        """:meth:`state` of a measurement and mu_meas [kg/s per unit stroke], theta_1 over the
+        stroke the law gives there (:func:`measured_state`, as the controller step's one call)."""
+        return measured_state(self.parameters, self.fit_table, np.array(measurements, dtype=float),
+                              float(integrator), float(setpoint_fraction))
 
     # --- dynamics ------------------------------------------------------------------------------
 
