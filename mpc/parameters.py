@@ -18,7 +18,7 @@ from plant.configuration import param, section
 
 @dataclass(frozen=True)
 class Horizon:
-    prediction_steps: int = param(60, "steps", lo=1, hi=300, source="60 s: the condenser and cabin respond over tens of seconds; with the paper's n_p = 10 a fan/AGS cut pays within the horizon and the compressor pays it back later (+14 to +35 % energy with a perfect model, DESIGN.md); paper 3.4.2: 10")
+    prediction_steps: int = param(60, "steps", lo=1, hi=300, source="60 s: the condenser and cabin respond over tens of seconds; with the paper's n_p = 10 a fan/AGS cut pays within the horizon and the compressor pays it back after it; paper 3.4.2: 10")
     control_steps: int = param(2, "steps", lo=1, hi=10, source="paper 3.4.2: control horizon 2")
     sample_time_s: float = param(1.0, "s", lo=0.1, hi=10, source="paper 3.4.2: T_s = 1 s")
     discretization: str = param("zoh", "-", choices=("euler", "zoh"), source="exact ZOH (eq. A9): the structured model's refrigerant-side pressure is too fast for 1-s Euler steps; 'euler': the paper's eqs. 3-5 (configs/paper)")
@@ -88,7 +88,7 @@ class Constraints:
 
 @dataclass(frozen=True)
 class Solver:
-    backend: str = param("osqp", "-", choices=("osqp", "daqp"), source="QP solver: OSQP (operator splitting, with polishing) or DAQP (dense dual active set; the same solutions, ~10x faster solves on these small dense QPs: 0.034 against 0.327 ms a step for the default full control, `acstudy bench --backend daqp`)")
+    backend: str = param("daqp", "-", choices=("osqp", "daqp"), source="QP solver: DAQP (dense dual active set, the default: exact active-set solutions, ~4x faster controller steps on these small dense QPs, README 'Speed') or OSQP (operator splitting with polishing, the checked alternative; the same solutions to ~1e-9 in the study metrics, tests/test_solvers.py)")
     eps_abs: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP absolute tolerance (polishing refines active solutions further)")
     eps_rel: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP relative tolerance")
     max_iter: int = param(4000, "-", lo=10, hi=1000000, source="OSQP iteration cap")

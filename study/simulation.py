@@ -10,7 +10,7 @@ v_k, the controller returns commands, and the plant integrates one second holdin
               ^                        +------------+
               | v(t) from the drive cycle
 
-Metrics follow ``../shared/DESIGN.md``: T_eao RMSE (eq. 36) over the whole run and settled
+Metrics (README "Controllers, plant presets and drive cycles", comfort metrics): T_eao RMSE (eq. 36) over the whole run and settled
 (after a fixed pull-down time), W_T and its parts, clutch changes per minute of the run's own
 length, fan/AGS travel and reversals.
 """
@@ -154,7 +154,7 @@ def _direction_changes(command: np.ndarray, deadband: float = DIRECTION_DEADBAND
 
 def metrics(traj: Trajectory, *, settled_from_s: float = SETTLED_FROM_S,
             warm_band_k: float = WARM_BAND_K) -> dict[str, float]:
-    """Run metrics (DESIGN.md "Metrics"): RMSE, energies, clutch frequency, bookkeeping.
+    """Run metrics (the module docstring): RMSE, energies, clutch frequency, bookkeeping.
 
     Settled comfort: the RMSE and the outlet-air mean/min/max over samples at
     t >= ``settled_from_s`` (a fixed time, the same for every controller), and the seconds in

@@ -280,7 +280,8 @@ def test_soft_pressure_bound_yields_only_when_forced_and_is_reported():
 
 
 def test_failed_solves_hold_the_last_input_and_are_counted():
-    traj = run_mpc("full", mpc_overrides={"solver": {"max_iter": 10, "polishing": False, "eps_abs": 1e-12, "eps_rel": 1e-12}}, seconds=60)
+    """OSQP (selectable) capped at 10 iterations fails most solves; the loop holds the last input."""
+    traj = run_mpc("full", mpc_overrides={"solver": {"backend": "osqp", "max_iter": 10, "polishing": False, "eps_abs": 1e-12, "eps_rel": 1e-12}}, seconds=60)
     df = traj.to_frame()
     failed = df[df.qp_failed == 1]
     assert len(failed) > 30  # the run goes on
@@ -394,15 +395,25 @@ def test_daqp_backend_gives_osqps_solutions(formulation):
 
 
 @pytest.mark.slow
-def test_daqp_backend_closed_loop_equals_osqp():
+@pytest.mark.parametrize("scenario", ["full", "clutch-only"])
+def test_osqp_stays_a_checked_path_beside_the_default_daqp(scenario):
+    """DAQP is the default solver; OSQP, the reference it is checked against, runs the same SC03
+    closed loop to the same metrics. Measured: the worst relative difference over every metric is
+    1.2e-11 (the largest pressure slack, a roundoff-level value), 0 in energy, RMSE and clutch
+    changes to 1e-12; the tolerance is 1e-9 relative, 1e-9 absolute for values near zero."""
     from study.config import ResolvedConfig
     from study.runner import run_one
     from study.simulation import metrics
     cfg = ResolvedConfig()
-    fast = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, solver=DAQP))
-    a, b = metrics(run_one(cfg, "full")), metrics(run_one(fast, "full"))
-    for key in ("energy_total_kj", "rmse_c", "rmse_settled_c", "clutch_changes_per_min"):
-        assert b[key] == pytest.approx(a[key], rel=1e-9), key
+    assert cfg.mpc.solver.backend == "daqp"
+    on_osqp = dataclasses.replace(cfg, mpc=dataclasses.replace(
+        cfg.mpc, solver=dataclasses.replace(cfg.mpc.solver, backend="osqp")))
+    daqp, osqp = metrics(run_one(cfg, scenario)), metrics(run_one(on_osqp, scenario))
+    assert daqp["qp_failures"] == osqp["qp_failures"] == 0
+    for key, value in daqp.items():
+        if key in ("wall_time_s", "controller_time_median_ms", "controller_time_p95_ms"):
+            continue  # wall-clock figures, not results
+        assert osqp[key] == pytest.approx(value, rel=1e-9, abs=1e-9, nan_ok=True), key
 
 
 @pytest.mark.parametrize("scenario", ["full", "full-setpoint"])
