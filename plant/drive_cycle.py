@@ -34,6 +34,11 @@ SPEED_COLUMNS = {"speed_mph": MPH_TO_MPS, "speed_kph": KPH_TO_MPS, "speed_mps": 
 MAX_SPEED_MPS = 150.0
 
 
+#: The closed loop's control step [s]: the controller acts and the speed is read once a second
+#: (the paper's T_s = 1 s); a run shorter than one step has nothing to simulate.
+CONTROL_STEP_S = 1.0
+
+
 class DriveCycleError(ValueError):
     """A drive-cycle file is missing, malformed or physically impossible."""
 
@@ -87,7 +92,15 @@ class DriveCycle:
             DriveCycleError: if ``configured_s`` runs past the cycle's last sample.
         """
         if configured_s == 0.0:
+            if self.length_s < CONTROL_STEP_S:
+                raise DriveCycleError(
+                    f"cycle {self.name} lasts {self.length_s:g} s, shorter than one {CONTROL_STEP_S:g}-s "
+                    "control step: nothing to simulate; give a cycle of at least 1 s")
             return self.length_s
+        if configured_s < CONTROL_STEP_S:
+            raise DriveCycleError(
+                f"simulation.run_length_s = {configured_s:g} s is shorter than one {CONTROL_STEP_S:g}-s "
+                "control step; use at least 1 s, or 0 for the cycle's own length")
         if configured_s > self.duration_s:
             raise DriveCycleError(
                 f"simulation.run_length_s = {configured_s:g} s runs past the end of cycle "

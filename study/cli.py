@@ -106,9 +106,16 @@ def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
             from plant.fmu import load_fmu_source
             resolved.check_one_vehicle()   # before the FMU is read and its binary loaded
             resolved = resolved.with_plant_source(load_fmu_source(plant, plant_map))
-        return resolved
     except (ConfigError, DriveCycleError) as exc:
         fail(str(exc))
+    return resolved
+
+
+def warn_short_run(resolved) -> None:
+    """After a run's results: one line on stderr if its runs end before the settled window."""
+    warning = resolved.short_run_warning()
+    if warning:
+        typer.echo(warning, err=True)
 
 
 def refuse_fmu(plant: Optional[str], command: str, why: str, plant_map: Optional[Path] = None) -> None:
@@ -234,6 +241,7 @@ def simulate(
         typer.echo(format_metrics(m, mpc=is_mpc))
         if out is not None:
             typer.echo(f"wrote {out}/trajectory.parquet, metrics.json, plot.html")
+    warn_short_run(resolved)
 
 
 @app.command("config")
@@ -340,6 +348,7 @@ def do_run(resolved, store, workers, backend, scheduler, retry_failed=False) -> 
     ok = len(rows) - len(failed)
     typer.echo(f"{store.root}: {ok} tasks ok, {len(failed)} failed "
                f"({time.perf_counter() - started:.1f} s this run)")
+    warn_short_run(resolved)
     for r in failed.itertuples():
         typer.echo(f"  failed {r.task_id}: {r.error}", err=True)
     if len(failed):

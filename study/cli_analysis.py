@@ -22,7 +22,7 @@ from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
 from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, ControllerName, CycleOpt,
                        KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app, fail, load_inputs,
-                       number, number_list, pd_options, refuse_fmu, require_model_data, write_output)
+                       number, number_list, pd_options, refuse_fmu, require_model_data, warn_short_run, write_output)
 
 
 BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "full-setpoint",
@@ -245,7 +245,7 @@ def oracle(
     k_tair: KTairOpt = None,
     k_w: KWOpt = None,
     k_dpic: KDpicOpt = None,
-    run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length; the oracle rolls the plant over the horizon for every move, about 0.3-0.7 s a step)")] = None,
+    run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length; the oracle rolls the plant over the horizon for every move, about 0.02 s a step: ~13 s for SC03)")] = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
@@ -283,6 +283,7 @@ def oracle(
         typer.echo(f"{label:8} {costs[label]:>10.2f} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.2f} "
                    f"{settled:>8} {m['clutch_changes_per_min']:>6.2f}")
     typer.echo(f"the SLMPC's realized cost is {100 * (costs['SLMPC'] / costs['oracle'] - 1):+.1f} % against the oracle's")
+    warn_short_run(resolved)
 
 
 @app.command()

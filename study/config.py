@@ -17,7 +17,7 @@ from pathlib import Path
 import mpc as mpc_package
 from mpc.parameters import MPCConfig
 from plant.configuration import ConfigError, config_hash, from_mapping, load_section_file, load_toml, to_dict
-from plant.drive_cycle import DriveCycle, resolve_cycle, sc03
+from plant.drive_cycle import DriveCycle, DriveCycleError, resolve_cycle, sc03
 from plant.fmu import FMUSource
 from plant.parameters import PlantConfig
 from plant.presets import DEFAULT_PRESET, preset_config
@@ -62,6 +62,18 @@ class ResolvedConfig:
     def run_length_s(self, preset: str | None = None) -> float:
         """Seconds each run simulates (the cycle's own length unless configured)."""
         return self.cycle.run_length_s(self.plants[preset or self.preset].simulation.run_length_s)
+
+    def short_run_warning(self) -> str | None:
+        """One line if a run ends before ``study.settled_from_s`` (its settled window is empty),
+        saying how its settled metrics are then reported; None otherwise."""
+        lengths = {self.run_length_s(name) for name in self.plants}
+        shortest = min(lengths)
+        if shortest > self.study.settled_from_s:
+            return None
+        return (f"warning: runs last {shortest:g} s, not past study.settled_from_s = "
+                f"{self.study.settled_from_s:g} s: the settled metrics (settled RMSE, air and pressure "
+                "ranges) are reported as NaN (null in JSON and Parquet), seconds warm and the settled "
+                "fan/AGS reversals as 0")
 
     def check_one_vehicle(self) -> None:
         """An FMU is one vehicle: refuse a configuration that names several presets."""
@@ -135,7 +147,12 @@ def load_config(directory: Path | None, *, preset: str | None = None,
                               identified_models=identified)
     mpc_file = str(files.get("mpc.toml", "<defaults>"))
     for name in plants:
-        resolved.run_length_s(name)  # DriveCycleError if past the cycle's end
+        try:
+            resolved.run_length_s(name)  # DriveCycleError if under one step or past the cycle's end
+        except DriveCycleError as exc:
+            if plant_table.get("simulation", {}).get("run_length_s") is None:
+                raise  # the cycle itself is too short: its own message names it
+            raise DriveCycleError(f"{plant_file}: {exc}") from None
         mpc_name = resolved.mpc_for(name)
         if mpc_name.model.structure == "plant" and mpc_name.horizon.discretization != "zoh":
             raise ConfigError(

@@ -1,0 +1,76 @@
+"""Misuse found by trying the tool as a new user would: short runs, output folders, records that
+rerun, the scored model, one-line option errors, empty peer grids. Each ends in one line
+'error: ...' (exit 2) or, where the run is valid, in a result and at most one warning line."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from study.cli import app
+
+runner = CliRunner()
+
+
+def refused(args: list, *fragments: str) -> str:
+    """Run the CLI; assert exit 2 and one 'error:' line on stderr holding ``fragments``."""
+    result = runner.invoke(app, [str(a) for a in args])
+    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert "Traceback" not in result.output
+    for fragment in fragments:
+        assert fragment in lines[0], (fragment, lines[0])
+    return lines[0]
+
+
+def config_dir(tmp_path: Path, **files: str) -> Path:
+    cfg = tmp_path / "cfg"
+    cfg.mkdir(exist_ok=True)
+    for name, text in files.items():
+        (cfg / f"{name}.toml").write_text(text)
+    return cfg
+
+
+# --- short runs ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("seconds", ["-5", "0.4"])
+def test_oracle_refuses_a_run_shorter_than_one_control_step(seconds):
+    refused(["oracle", "--run-length", seconds], f"--run-length = {seconds} s", "one 1-s control step")
+
+
+def test_plant_toml_run_shorter_than_one_step_is_refused_naming_the_file(tmp_path):
+    cfg = config_dir(tmp_path, plant="[simulation]\nrun_length_s = 0.4\n")
+    refused(["simulate", "--config", cfg], str(cfg / "plant.toml"), "simulation.run_length_s = 0.4 s",
+            "at least 1 s")
+
+
+def test_a_cycle_shorter_than_one_step_is_refused_naming_it(tmp_path):
+    csv = tmp_path / "blip.csv"
+    csv.write_text("time_s,speed_mph\n0,0\n0.3,1\n")
+    refused(["simulate", "--cycle", csv], "cycle blip lasts 0.3 s", "control step")
+
+
+def test_a_run_inside_the_pulldown_warns_once_how_settled_metrics_are_reported(tmp_path):
+    cfg = config_dir(tmp_path, plant="[simulation]\nrun_length_s = 30\n")
+    result = runner.invoke(app, ["simulate", "--json", "--config", str(cfg)])
+    assert result.exit_code == 0, result.output
+    warning = result.stderr.strip().splitlines()
+    assert len(warning) == 1 and warning[0].startswith("warning: runs last 30 s"), result.stderr
+    assert "study.settled_from_s = 60 s" in warning[0] and "NaN" in warning[0]
+    m = json.loads(result.stdout)
+    # What the warning says is what the record holds.
+    assert m["rmse_settled_c"] is None and m["settled_air_mean_c"] is None
+    assert m["settled_max_condenser_pressure_kpa"] is None
+    assert m["seconds_warm_s"] == 0 and m["fan_reversals_per_min"] == 0 and m["ags_reversals_per_min"] == 0
+    assert m["rmse_c"] > 0
+
+
+def test_a_run_past_the_pulldown_does_not_warn(tmp_path):
+    cfg = config_dir(tmp_path, plant="[simulation]\nrun_length_s = 61\n")
+    result = runner.invoke(app, ["simulate", "--json", "--config", str(cfg)])
+    assert result.exit_code == 0 and result.stderr == "", result.output
+    assert json.loads(result.stdout)["rmse_settled_c"] is not None
