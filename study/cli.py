@@ -86,11 +86,34 @@ def number_list(option: str, text: str, lo: float, hi: float, what: str) -> list
 
 def write_output(path: Path, data: bytes) -> None:
     """Write one output file atomically, or exit 2 naming it (read-only folder, full disk)."""
-    from study.store import StudyError, write_file
+    write_outputs({path: data})
+
+
+def write_outputs(files: dict[Path, bytes]) -> None:
+    """Write every output file or none, or exit 2 naming the one that failed."""
+    from study.store import StudyError, write_files
     try:
-        write_file(path, data)
+        write_files(files)
     except StudyError as exc:
         fail(str(exc))
+
+
+def check_writable_folder(option: str, folder: Path) -> None:
+    """Exit 2 before any work if ``folder`` (or, when it does not exist yet, the nearest folder
+    above it, where it would be made) cannot take a new file: a probe file is made and removed,
+    which also catches a read-only file system and a path through a file. Makes nothing."""
+    import tempfile
+    existing = folder
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        fail(f"{option} {folder}: {existing} is not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as exc:
+        fail(f"{option} {folder}: cannot write in {existing} ({exc.strerror or exc}); make it writable "
+             "or write elsewhere")
 
 
 def load_inputs(config_dir: Optional[Path], preset: Optional[str] = None,
@@ -201,6 +224,8 @@ def simulate(
     for name in parameters:
         if name not in FAMILY_PARAMETERS[controller.value]:
             fail(f"{option[name]} does not apply to --controller {controller.value}")
+    if out is not None:
+        check_writable_folder("--out", out)
     try:
         traj = run_one(resolved, controller.value, clutch.value, parameters)
     except ConfigError as exc:
@@ -228,9 +253,9 @@ def simulate(
         from study.store import parquet_bytes
         fig = timeseries_figure({controller.value: traj.to_frame()}, traj.reference_c,
                                 f"{controller.value} on {resolved.cycle.name}, preset {resolved.preset}")
-        write_output(out / "trajectory.parquet", parquet_bytes(traj.to_frame()))
-        write_output(out / "metrics.json", json.dumps(json_ready(m), indent=2).encode())
-        write_output(out / "plot.html", standalone_html(fig).encode())
+        write_outputs({out / "trajectory.parquet": parquet_bytes(traj.to_frame()),
+                       out / "metrics.json": json.dumps(json_ready(m), indent=2).encode(),
+                       out / "plot.html": standalone_html(fig).encode()})
     if as_json:
         typer.echo(json.dumps(json_ready(m)))
     else:

@@ -20,9 +20,9 @@ import typer
 from plant.configuration import ConfigError
 from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
-from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, ControllerName, CycleOpt,
+from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, check_writable_folder, ControllerName, CycleOpt,
                        KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app, fail, load_inputs,
-                       number, number_list, pd_options, refuse_fmu, require_model_data, warn_short_run, write_output)
+                       number, number_list, pd_options, refuse_fmu, require_model_data, warn_short_run, write_output, write_outputs)
 
 
 BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "full-setpoint",
@@ -134,6 +134,8 @@ def table2(
     from study.tables import format_table2
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
+    if csv is not None:
+        check_writable_folder("--csv", csv.parent)
     frame = compute(resolved, clutch.value, workers)
     typer.echo(format_table2(frame, resolved))
     if csv is not None:
@@ -145,6 +147,8 @@ def table1(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
            csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None):
     """Table 1 on every plant preset: the baseline's metrics beside the paper's GT-Suite baseline."""
     refuse_fmu(plant, "table1", "it compares the bundled presets with the paper's vehicle", plant_map)
+    if csv is not None:
+        check_writable_folder("--csv", csv.parent)
     from study.analysis import preset_baselines
     from study.schema import heading
 
@@ -313,6 +317,7 @@ def identify(
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     require_model_data(resolved, "identify")
+    check_writable_folder("--output", output)
     for name in resolved.study.presets:
         typer.echo(f"identifying preset {name!r} on {resolved.cycle.name} "
                    f"(up to {evaluations} least-squares evaluations, {len(FREE_PARAMETERS) + 1} rollouts of "
@@ -343,6 +348,6 @@ def identify(
         command = f"acstudy identify --preset {name} --cycle {cycle}"
         command += (f" --config {config}" if config is not None else "") + \
             (f" --evaluations {evaluations}" if evaluations != 60 else "")
-        write_output(output / f"{name}.toml", model_toml(result, command).encode())
-        write_output(output / f"{name}-errors.csv", result.errors.to_csv(index=False).encode())
+        write_outputs({output / f"{name}.toml": model_toml(result, command).encode(),
+                       output / f"{name}-errors.csv": result.errors.to_csv(index=False).encode()})
         typer.echo(f"wrote {output / f'{name}.toml'} and {output / f'{name}-errors.csv'}")

@@ -30,7 +30,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from plant.files import atomic_write_bytes
+from plant.files import atomic_write_all, atomic_write_bytes
 from study.config import ResolvedConfig
 
 
@@ -107,8 +107,21 @@ def write_file(path: Path, data: bytes) -> None:
     try:
         atomic_write_bytes(path, data)
     except OSError as exc:
-        raise StudyError(f"{path}: cannot write ({exc.strerror or exc}); make the folder writable, free "
-                         "disk space, or write elsewhere (--out)") from exc
+        raise cannot_write(path, exc) from exc
+
+
+def cannot_write(path: Path | str, exc: OSError) -> StudyError:
+    return StudyError(f"{path}: cannot write ({exc.strerror or exc}); make the folder writable, free "
+                      "disk space, or write elsewhere (--out)")
+
+
+def write_files(files: dict[Path, bytes]) -> None:
+    """Write every file of ``files`` or none (e.g. one run's outputs); a failure is a StudyError
+    naming the file that could not be written, and no file of ``files`` is left changed."""
+    try:
+        atomic_write_all(files)
+    except OSError as exc:
+        raise cannot_write(exc.filename, exc) from exc
 
 
 def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:

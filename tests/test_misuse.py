@@ -74,3 +74,54 @@ def test_a_run_past_the_pulldown_does_not_warn(tmp_path):
     result = runner.invoke(app, ["simulate", "--json", "--config", str(cfg)])
     assert result.exit_code == 0 and result.stderr == "", result.output
     assert json.loads(result.stdout)["rmse_settled_c"] is not None
+
+
+# --- output folders -----------------------------------------------------------------------------
+
+def test_simulate_out_on_a_full_disk_writes_all_or_nothing(tmp_path, monkeypatch):
+    """The disk fills while the second of the three files is written: none of them is left."""
+    import errno
+    import os
+
+    import plant.files
+    staged = plant.files._staged
+    calls = []
+
+    def fills_up(path, data):
+        calls.append(path.name)
+        if len(calls) == 2:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return staged(path, data)
+
+    monkeypatch.setattr("plant.files._staged", fills_up)
+    cfg = config_dir(tmp_path, plant="[simulation]\nrun_length_s = 5\n")
+    out = tmp_path / "sim"
+    out.mkdir()
+    (out / "metrics.json").write_text("an earlier run's")
+    refused(["simulate", "--config", cfg, "--out", out], f"{out / 'metrics.json'}: cannot write (No space")
+    assert calls == ["trajectory.parquet", "metrics.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["metrics.json"]
+    assert (out / "metrics.json").read_text() == "an earlier run's"
+
+
+def test_simulate_out_through_a_file_is_refused_before_the_run(tmp_path, monkeypatch):
+    """--out is checked before the simulation: the closed loop never starts."""
+    monkeypatch.setattr("study.runner.closed_loop", lambda *a, **k: pytest.fail("the run started"))
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    refused(["simulate", "--out", blocker / "sim"], "--out", "is not a folder")
+
+
+def test_simulate_out_on_a_read_only_file_system_is_refused_before_the_run(tmp_path, monkeypatch):
+    import errno
+    import os
+    import tempfile
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr("study.runner.closed_loop", lambda *a, **k: pytest.fail("the run started"))
+    monkeypatch.setattr(tempfile, "TemporaryFile", read_only)
+    refused(["simulate", "--out", tmp_path / "new" / "sim"], "--out", f"cannot write in {tmp_path}",
+            "Read-only file system")
+    assert not (tmp_path / "new").exists()

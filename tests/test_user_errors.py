@@ -155,7 +155,7 @@ def test_report_on_a_folder_that_cannot_be_written_names_the_path(finished, monk
 
 @pytest.mark.parametrize("code", [errno.ENOSPC, errno.EROFS, errno.EACCES])
 def test_simulate_out_on_a_folder_that_cannot_be_written_names_the_path(tmp_path, monkeypatch, code):
-    monkeypatch.setattr("study.store.atomic_write_bytes", failing_writer(code))
+    monkeypatch.setattr("plant.files._staged", failing_writer(code))
     out = tmp_path / "sim"
     refused(["simulate", "--config", study_config(tmp_path), "--out", out],
             f"{out / 'trajectory.parquet'}: cannot write ({os.strerror(code)})")
