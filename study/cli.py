@@ -211,7 +211,7 @@ def simulate(
     as_json: Annotated[bool, typer.Option("--json", help="print the metrics as one JSON object")] = False,
 ):
     """Run one closed-loop drive-cycle simulation and print its metrics."""
-    from study.runner import FAMILY_PARAMETERS, run_one, score
+    from study.runner import FAMILY_PARAMETERS, parameters_in_effect, run_one, score
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     given = {"k_tair": k_tair, "k_w": k_w, "k_dpic": k_dpic, "upper_band_k": upper_band,
@@ -241,9 +241,13 @@ def simulate(
     is_mpc = controller in MPC_CONTROLLERS
     plant_name = ("bundled" if resolved.plant_source is None
                   else f"fmu:{resolved.plant_source.model_identifier}")
+    # Every parameter and setting in effect, at full precision: ResolvedConfig.from_record and
+    # run_one rerun the record exactly (tests/test_misuse.py).
     m.update(controller=controller.value, clutch=clutch.value if is_mpc else "-",
-             parameters=parameters, plant=plant_name, preset=resolved.preset, cycle=resolved.cycle.name,
-             cycle_sha256=resolved.cycle.sha256, config_hash=resolved.hash())
+             parameters=parameters_in_effect(resolved, controller.value, parameters),
+             plant=plant_name, preset=resolved.preset, cycle=resolved.cycle.name,
+             cycle_sha256=resolved.cycle.sha256, config_hash=resolved.hash(),
+             configuration=resolved.as_dict())
     if out is not None:  # created only now: a run that fails leaves nothing behind
         try:
             out.mkdir(parents=True, exist_ok=True)
@@ -262,7 +266,7 @@ def simulate(
         typer.echo(f"{controller.value} on {resolved.cycle.name} ({m['run_length_s']:.0f} s), "
                    + (f"plant {plant_name}, " if resolved.plant_source is not None else "")
                    + f"preset {resolved.preset}, config {m['config_hash']}"
-                   + (f", {parameters}" if parameters else ""))
+                   + "".join(f", {k} = {float(v)!r}" for k, v in m["parameters"].items()))
         typer.echo(format_metrics(m, mpc=is_mpc))
         if out is not None:
             typer.echo(f"wrote {out}/trajectory.parquet, metrics.json, plot.html")

@@ -104,6 +104,37 @@ class ResolvedConfig:
     def as_dict(self) -> dict:
         return {**self._identity(), "study": to_dict(self.study), "cycle": self.cycle.identity()}
 
+    @classmethod
+    def from_record(cls, record: dict, *, cycle: DriveCycle | None = None,
+                    source: str = "the record") -> "ResolvedConfig":
+        """The configuration of a printed or stored run again: ``record`` is :meth:`as_dict`'s
+        output (``simulate --json``'s ``configuration``, ``study.json``'s ``config``). A bundled
+        cycle is found by its name; another is passed as ``cycle``. Either way its content hash
+        must be the recorded one.
+
+        Raises:
+            ConfigError: a record that is not a whole configuration, an FMU plant (rerun it with
+                ``--plant``), or a cycle whose content differs from the recorded one.
+        """
+        try:
+            if "plant_source" in record:
+                raise ConfigError(f"{source}: ran on an FMU plant; rerun it with --plant and --plant-map")
+            plants = {name: from_mapping(PlantConfig, table, file=source, prefix=f"plants.{name}.")
+                      for name, table in record["plants"].items()}
+            mpc = from_mapping(MPCConfig, record["mpc"], file=source, prefix="mpc.")
+            study = from_mapping(StudyConfig, record["study"], file=source, prefix="study.")
+            recorded_cycle = record["cycle"]
+            drive_cycle = cycle if cycle is not None else resolve_cycle(recorded_cycle["name"])
+        except (KeyError, TypeError, AttributeError) as exc:
+            raise ConfigError(f"{source}: not a whole acstudy configuration (missing {exc})") from None
+        except DriveCycleError as exc:
+            raise ConfigError(f"{source}: cycle {recorded_cycle.get('name')!r}: {exc}; pass the cycle") from None
+        if drive_cycle.sha256 != recorded_cycle.get("sha256"):
+            raise ConfigError(f"{source}: cycle {drive_cycle.name} has content {drive_cycle.sha256}, the run "
+                              f"had {recorded_cycle.get('sha256')}")
+        return cls(plants=plants, mpc=mpc, study=study, cycle=drive_cycle,
+                   identified_models=record.get("identified_models", {}))
+
     def hash(self) -> str:
         """Hash of what determines results: plant (each preset) and controller configuration,
         the drive cycle's content, the study's sampling, scenarios and peers (not the worker

@@ -85,6 +85,19 @@ def make_controller(config: ResolvedConfig, controller: str, clutch: str = "rela
         raise ConfigError(f"controller {controller!r}: {exc}") from None
 
 
+def parameters_in_effect(config: ResolvedConfig, controller: str, parameters: dict[str, float] | None = None,
+                         preset: str | None = None) -> dict[str, float]:
+    """Every parameter of ``controller``'s family as a run uses it: ``parameters`` over the
+    family's defaults (a peer's settings, the SLMPC's studied weights from ``mpc.toml``)."""
+    parameters = dict(parameters or {})
+    if controller == "thermostat":
+        return dataclasses.asdict(ThermostatSettings(**parameters))
+    if controller == "setpoint":
+        return dataclasses.asdict(SetpointSettings(**parameters))
+    weights = config.mpc_for(preset).weights
+    return {name: float(parameters.get(name, getattr(weights, name))) for name in FAMILY_PARAMETERS[controller]}
+
+
 def make_plant(config: ResolvedConfig, preset: str | None = None) -> Plant:
     """The plant a run drives: the bundled plant of ``preset``, or the configuration's FMU."""
     plant_config = config.plants[preset or config.preset]

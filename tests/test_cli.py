@@ -65,6 +65,6 @@ def test_a_pulldown_that_never_happens_reads_never(tmp_path):
     line = next(l for l in result.output.splitlines() if l.startswith("within 3 K of T_ref"))
     assert line.split()[-1] == "never"
     assert "controller median" not in result.output  # SLMPC-only lines stay hidden for rule-based runs
-    m = json.loads(runner.invoke(app, ["simulate", "--config", str(tmp_path), "--json"]).output,
+    m = json.loads(runner.invoke(app, ["simulate", "--config", str(tmp_path), "--json"]).stdout,
                    parse_constant=lambda name: pytest.fail(f"{name} is not JSON"))
     assert m["pulldown_time_s"] is None

@@ -125,3 +125,70 @@ def test_simulate_out_on_a_read_only_file_system_is_refused_before_the_run(tmp_p
     refused(["simulate", "--out", tmp_path / "new" / "sim"], "--out", f"cannot write in {tmp_path}",
             "Read-only file system")
     assert not (tmp_path / "new").exists()
+
+
+# --- records that rerun -------------------------------------------------------------------------
+
+RESULTS = ("energy_total_kj", "rmse_c", "clutch_changes", "fan_travel", "ags_travel", "max_slack_kpa")
+
+
+def rerun(record: dict, controller: str, clutch: str, parameters: dict) -> dict:
+    from study.config import ResolvedConfig
+    from study.runner import run_one, score
+    config = ResolvedConfig.from_record(record)
+    return score(config, run_one(config, controller, clutch, parameters))
+
+
+@pytest.mark.parametrize("args", [
+    ["--controller", "full", "--k-w", "12.345678901234567"],
+    ["--controller", "thermostat", "--upper-band", "0.3"],
+])
+def test_a_printed_simulate_record_reruns_exactly(tmp_path, args):
+    """Weights off the defaults, an mpc.toml setting and a plant setting, all in the record."""
+    cfg = config_dir(tmp_path, plant="[simulation]\nrun_length_s = 25\n[cabin]\nglazing_area_m2 = 2.6125\n",
+                     mpc="[weights]\nk_dfan = 777.0\n")
+    result = runner.invoke(app, ["simulate", "--json", "--config", str(cfg), *args])
+    assert result.exit_code == 0, result.output
+    record = json.loads(result.stdout)
+    configuration = record["configuration"]
+    assert configuration["mpc"]["weights"]["k_dfan"] == 777.0
+    assert configuration["plants"]["external"]["cabin"]["glazing_area_m2"] == 2.6125
+    if record["controller"] == "full":  # every studied weight in effect, the given one at full precision
+        assert record["parameters"] == {"k_tair": 10.0, "k_w": 12.345678901234567, "k_dpic": 100.0}
+    else:
+        assert record["parameters"] == {"upper_band_k": 0.3, "lower_band_k": 0.0, "min_on_s": 0.0, "min_off_s": 0.0}
+    again = rerun(configuration, record["controller"], record["clutch"] if record["clutch"] != "-" else "relaxed",
+                  record["parameters"])
+    for key in RESULTS:
+        assert again[key] == record[key], key
+    from study.config import ResolvedConfig
+    assert ResolvedConfig.from_record(configuration).hash() == record["config_hash"]
+
+
+def test_a_study_row_reruns_exactly_from_study_json(tmp_path):
+    cfg = config_dir(tmp_path, study='name = "r"\nscenarios = ["full", "thermostat"]\n[sampling]\nn_samples = 2\n'
+                     '[peers.thermostat]\nupper_band_k = [0.5]\nlower_band_k = [0.25]\n',
+                     plant="[simulation]\nrun_length_s = 20\n")
+    out = tmp_path / "study"
+    for command in (["sample"], ["run", "--workers", "1"]):
+        result = runner.invoke(app, [*command, "--config", str(cfg), "--out", str(out)])
+        assert result.exit_code == 0, result.output
+    import pandas as pd
+    from study.runner import PARAMETER_COLUMNS, FAMILY_PARAMETERS
+    record = json.loads((out / "study.json").read_text())["config"]
+    rows = pd.read_parquet(out / "results.parquet")
+    for row in rows[rows.scenario.isin(["full", "thermostat"])].itertuples():
+        parameters = {k: getattr(row, k) for k in FAMILY_PARAMETERS[row.scenario]}
+        assert set(FAMILY_PARAMETERS[row.scenario]) <= set(PARAMETER_COLUMNS)
+        again = rerun(record, row.scenario, row.clutch if row.clutch != "-" else "relaxed", parameters)
+        for key in RESULTS:
+            assert again[key] == getattr(row, key), (row.task_id, key)
+
+
+def test_a_record_of_another_cycle_content_is_refused():
+    from plant.configuration import ConfigError
+    from study.config import ResolvedConfig, load_config
+    record = load_config(None).as_dict()
+    record["cycle"]["sha256"] = "0" * 16
+    with pytest.raises(ConfigError, match="cycle SC03 has content"):
+        ResolvedConfig.from_record(record)
