@@ -3,17 +3,21 @@ and the prediction model's one-step mismatch against the plant."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 from joblib import Parallel, delayed
 
-from mpc.model import PredictionModel
+from mpc.parameters import MPCConfig
 from plant.baseline import BaselineController
 from plant.drive_cycle import DriveCycle
 from study.config import ResolvedConfig
-from study.runner import make_plant
+from mpc.rollout import rollout_start
+from study.identify import Record, Recorder, build_model, integrator_estimates, linearized_predictions, observed
 from study.paper import BASELINE, POINTS_OF_INTEREST, table3_weight_sets
-from study.runner import run_one, score
+from study.runner import make_plant, run_one, score
+from study.simulation import closed_loop
 
 SUMMARY_METRICS = ("rmse_c", "rmse_settled_c", "seconds_warm_s", "energy_total_kj",
                    "clutch_changes_per_min", "energy_compressor_kj",
@@ -53,49 +57,88 @@ def table2(config: ResolvedConfig, clutch: str = "relaxed", workers: int = 2) ->
     return frame
 
 
-def one_step_mismatch(config: ResolvedConfig) -> pd.DataFrame:
-    """Along a baseline run: the prediction model's forward-Euler one-step prediction of
-    x_{k+1} = [p_c, p_e] and its outputs y_k against what the plant did (eqs. 3-6)."""
+#: The prediction models ``acstudy mismatch --model`` scores: the configuration's own, or either
+#: structure by name.
+MISMATCH_MODELS = ("config", "plant", "paper")
+
+
+def mismatch_model(config: ResolvedConfig, model: str = "config") -> tuple[MPCConfig, str]:
+    """The controller configuration whose prediction model ``mismatch`` scores, and its name.
+
+    ``config``: the model the configuration's controller uses (``mpc_for`` the preset, so the
+    identified table where ``model.identified`` is on); ``plant`` / ``paper``: that structure,
+    with the preset's identified table for ``plant`` and the nominal ``[model]`` values of
+    eqs. (6)-(9) for ``paper``.
+    """
+    if model not in MISMATCH_MODELS:
+        raise ValueError(f"model {model!r}: expected one of {', '.join(MISMATCH_MODELS)}")
+    mpc = config.mpc_for()
+    if model == "paper" and mpc.model.structure != "paper":
+        mpc = dataclasses.replace(config.mpc, model=dataclasses.replace(config.mpc.model, structure="paper",
+                                                                         identified=False))
+    elif model == "plant" and mpc.model.structure != "plant":
+        base = dataclasses.replace(config.mpc, model=dataclasses.replace(config.mpc.model, structure="plant",
+                                                                         identified=True),
+                                   horizon=dataclasses.replace(config.mpc.horizon, discretization="zoh"))
+        mpc = dataclasses.replace(config, mpc=base, identified_models={}).mpc_for()
+    if mpc.model.structure == "plant":
+        source = "identified" if config.identified_models.get(config.preset) and mpc.model.identified else "nominal"
+        name = f"plant: the 5-state structured model, {source} [model] values for preset {config.preset!r}"
+    else:
+        name = "paper: the 2-state model of eqs. (6)-(9), nominal [model] values"
+    return mpc, f"{name}, {mpc.horizon.discretization} discretization"
+
+
+def one_step_mismatch(config: ResolvedConfig, model: str = "config") -> pd.DataFrame:
+    """Along a baseline run: the one-step prediction the MPC's QP uses (the linearization at k,
+    discretized, with the output-bias correction as configured) of y = [T_eao, W_total] and
+    x = [p_c, p_e] at k+1 against what the plant reported, and the raw model outputs at k
+    (before any bias correction) against the measured ones."""
+    mpc, _ = mismatch_model(config, model)
+    plant_config = config.plant
+    recorder = Recorder(BaselineController(plant_config.baseline))
     plant = make_plant(config)
-    controller = BaselineController(config.plant.baseline)
-    model = PredictionModel(config.mpc, config.plant.refrigerant.fluid)
-    n = int(round(config.run_length_s()))
-    speeds = config.cycle.per_second(n)
-    plant.reset()
-    rows = []
-    dt = config.mpc.horizon.sample_time_s
-    for k in range(n):
-        m = plant.measure(speeds[k])
-        u, _ = controller.step(m)
-        x = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
-        lin = model.evaluate(x, [u.clutch_command, u.fan_speed_command, u.ags_command], m.theta)
-        predicted = x + dt * lin.f
-        plant.advance(u, speeds[k])
-        after = plant.measure(speeds[k])   # x_{k+1}: the pressures the step left
-        rows.append({"time_s": k, "condenser_pressure_kpa": after.condenser_pressure_kpa,
-                     "evaporator_pressure_kpa": after.evaporator_pressure_kpa,
-                     "predicted_condenser_pressure_kpa": predicted[0],
-                     "predicted_evaporator_pressure_kpa": predicted[1],
-                     "measured_air_out_k": m.evaporator_air_out_k, "model_air_out_k": lin.g[0],
-                     "measured_power_w": m.total_power_w, "model_power_w": lin.g[1]})
-    return pd.DataFrame(rows)
+    try:
+        traj = closed_loop(plant, recorder, config.cycle, config.run_length_s())
+    finally:
+        getattr(plant, "close", lambda: None)()
+    signals = traj.signals
+    commands = np.column_stack([signals["clutch_command"], signals["fan_speed_command"],
+                                signals["ags_command"], np.zeros(len(signals["ags_command"]))])
+    record = Record(recorder.measurements, commands)
+    starts = np.arange(len(record) - 1)
+    predicted = linearized_predictions(mpc, plant_config, record, starts, 1)[:, 0, :]
+    actual = observed(record, starts, 1)[:, 0, :]
+    prediction_model = build_model(mpc, plant_config)
+    integrators = integrator_estimates(prediction_model, record, mpc.horizon.sample_time_s)
+    raw = np.empty((len(starts), 2))
+    for k in starts:  # the model's outputs at k, without the bias correction that hides their offset
+        u_previous = record.commands[max(k - 1, 0)]
+        start = rollout_start(prediction_model, record.measurements[k], integrators[k], u_previous, False)
+        raw[k] = start.evaluate(start.x0, u_previous).g
+    return pd.DataFrame({
+        "time_s": starts.astype(float),
+        "condenser_pressure_kpa": actual[:, 2], "predicted_condenser_pressure_kpa": predicted[:, 2],
+        "evaporator_pressure_kpa": actual[:, 3], "predicted_evaporator_pressure_kpa": predicted[:, 3],
+        "air_out_k": actual[:, 0], "predicted_air_out_k": predicted[:, 0],
+        "power_w": actual[:, 1], "predicted_power_w": predicted[:, 1],
+        "measured_air_out_k": record.observed[starts, 0], "model_air_out_k": raw[:, 0],
+        "measured_power_w": record.observed[starts, 1], "model_power_w": raw[:, 1]})
 
 
 def mismatch_summary(frame: pd.DataFrame, after_s: float = 60.0) -> dict[str, float]:
-    """RMS and mean errors of the one-step predictions (after pull-down)."""
+    """RMS one-step errors, the mean 1-s changes they compare with, and the raw output biases
+    (after pull-down)."""
     f = frame[frame.time_s >= after_s]
-    e_pc = f.predicted_condenser_pressure_kpa - f.condenser_pressure_kpa
-    e_pe = f.predicted_evaporator_pressure_kpa - f.evaporator_pressure_kpa
-    step_pc = f.condenser_pressure_kpa.diff().abs().mean()
-    step_pe = f.evaporator_pressure_kpa.diff().abs().mean()
-    return {
-        "condenser_pressure_rms_kpa": float(np.sqrt(np.mean(e_pc ** 2))),
-        "evaporator_pressure_rms_kpa": float(np.sqrt(np.mean(e_pe ** 2))),
-        "condenser_pressure_mean_step_kpa": float(step_pc),
-        "evaporator_pressure_mean_step_kpa": float(step_pe),
-        "air_out_bias_k": float((f.model_air_out_k - f.measured_air_out_k).mean()),
-        "power_bias_w": float((f.model_power_w - f.measured_power_w).mean()),
-    }
+    out = {}
+    for signal, unit in (("condenser_pressure", "kpa"), ("evaporator_pressure", "kpa"),
+                         ("air_out", "k"), ("power", "w")):
+        error = f[f"predicted_{signal}_{unit}"] - f[f"{signal}_{unit}"]
+        out[f"{signal}_rms_{unit}"] = float(np.sqrt(np.mean(error ** 2)))
+        out[f"{signal}_mean_step_{unit}"] = float(f[f"{signal}_{unit}"].diff().abs().mean())
+    out["air_out_bias_k"] = float((f.model_air_out_k - f.measured_air_out_k).mean())
+    out["power_bias_w"] = float((f.model_power_w - f.measured_power_w).mean())
+    return out
 
 
 class HoldCommands:
@@ -120,7 +163,6 @@ def plant_map(config: ResolvedConfig, speeds_mps, fans, ags_values, settle_s: fl
     displacement controller holding T_ref: powers and pressures per (speed, fan, AGS)."""
     from plant.fmu import FMUError
     from plant.vehicle import NonPhysicalStateError
-    from study.simulation import closed_loop
     rows = []
     n = int(settle_s)
     for v in speeds_mps:

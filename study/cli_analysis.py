@@ -290,15 +290,26 @@ def oracle(
     warn_short_run(resolved)
 
 
+class MismatchModel(str, Enum):
+    config = "config"
+    plant = "plant"
+    paper = "paper"
+
+
 @app.command()
-def mismatch(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None):
-    """How far the MPC's prediction model drifts from the plant, one step ahead, on a baseline run."""
-    from study.analysis import mismatch_summary, one_step_mismatch
+def mismatch(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
+             model: Annotated[MismatchModel, typer.Option(help="the prediction model to score: the configuration's controller's (config), the structured model (plant) or the paper's eqs. (6)-(9) (paper)")] = MismatchModel.config):
+    """How far the MPC's prediction drifts from the plant, one step ahead, on a baseline run."""
+    from study.analysis import mismatch_model, mismatch_summary, one_step_mismatch
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     require_model_data(resolved, "mismatch")
-    summary = mismatch_summary(one_step_mismatch(resolved))
-    typer.echo("one-step (1 s, forward Euler) prediction error of the eq. (6)-(9) model after pull-down:")
+    _, name = mismatch_model(resolved, model.value)
+    summary = mismatch_summary(one_step_mismatch(resolved, model.value))
+    typer.echo(f"model {name}")
+    typer.echo(f"one-step (1 s) prediction error, as the QP predicts, on a baseline run of {resolved.cycle.name} "
+               "after pull-down, beside the mean 1-s change; raw output bias (model minus measured, before "
+               "the bias correction):")
     for key, value in summary.items():
         typer.echo(f"  {key:<36} {value:10.2f}")
 

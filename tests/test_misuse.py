@@ -192,3 +192,27 @@ def test_a_record_of_another_cycle_content_is_refused():
     record["cycle"]["sha256"] = "0" * 16
     with pytest.raises(ConfigError, match="cycle SC03 has content"):
         ResolvedConfig.from_record(record)
+
+
+# --- mismatch scores the model the configuration selects ----------------------------------------
+
+def mismatch(*args: str) -> tuple[str, dict]:
+    result = runner.invoke(app, ["mismatch", *args])
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    return lines[0], {l.split()[0]: float(l.split()[1]) for l in lines[2:]}
+
+
+def test_mismatch_scores_the_default_controllers_model_and_names_it():
+    REPO = Path(__file__).resolve().parents[1]
+    default_name, default = mismatch()
+    assert default_name.startswith("model plant: the 5-state structured model, identified")
+    paper_name, paper = mismatch("--model", "paper")
+    assert paper_name.startswith("model paper: the 2-state model")
+    assert mismatch("--model", "plant")[1] == default
+    # The structured model reads the outlet air off its sensed state; the paper's is ~5 K off.
+    assert abs(default["air_out_bias_k"]) < 0.1 < 3 < abs(paper["air_out_bias_k"])
+    assert default["evaporator_pressure_rms_kpa"] != paper["evaporator_pressure_rms_kpa"]
+    # configs/paper's controller uses the paper's model, with its Euler steps.
+    config_name, _ = mismatch("--config", str(REPO / "configs" / "paper"))
+    assert config_name.startswith("model paper:") and config_name.endswith("euler discretization")

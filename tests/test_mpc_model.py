@@ -76,7 +76,7 @@ def test_clutch_cools_and_costs_power(model):
 
 
 def test_one_step_mismatch_against_the_plant_is_bounded_and_reported(default_config):
-    summary = mismatch_summary(one_step_mismatch(default_config))
+    summary = mismatch_summary(one_step_mismatch(default_config, model="paper"))
     print("one-step mismatch:", summary)
     # The model drifts, but by no more than a few typical 1-s pressure steps.
     assert summary["condenser_pressure_rms_kpa"] < 5 * summary["condenser_pressure_mean_step_kpa"]
