@@ -211,3 +211,10 @@ def to_toml(obj: Any) -> str:
 
     emit(obj, "")
     return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def did_you_mean(value: str, allowed) -> str:
+    """'; did you mean 'x'?' for the closest of ``allowed`` to a misspelled ``value``, or ''."""
+    import difflib
+    close = difflib.get_close_matches(str(value).lower(), [str(a) for a in allowed], n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from plant.configuration import did_you_mean
+
 MPH_TO_MPS = 0.44704  # exact, by definition of the international mile
 KPH_TO_MPS = 1.0 / 3.6
 
@@ -211,7 +213,8 @@ def resolve_cycle(spec: str | Path | None) -> DriveCycle:
     path = Path(text)
     if not path.is_file():
         raise DriveCycleError(f"--cycle {text!r}: neither a bundled cycle "
-                              f"({', '.join(BUNDLED_CYCLES)}) nor an existing CSV file")
+                              f"({', '.join(BUNDLED_CYCLES)}) nor an existing CSV file"
+                              + did_you_mean(text, BUNDLED_CYCLES))
     return load_drive_cycle(path)
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 from importlib import resources
 from importlib.resources.abc import Traversable
 
-from plant.configuration import ConfigError, from_mapping, load_toml
+from plant.configuration import ConfigError, did_you_mean, from_mapping, load_toml
 from plant.parameters import PlantConfig
 
 PRESETS: dict[str, str] = {
@@ -24,7 +24,8 @@ DEFAULT_PRESET = "external"
 def preset_file(name: str) -> Traversable:
     """The shipped TOML overlay of preset ``name``; an unknown name is a :class:`ConfigError`."""
     if name not in PRESETS:
-        raise ConfigError(f"unknown plant preset {name!r}; expected one of {', '.join(PRESETS)}")
+        raise ConfigError(f"unknown plant preset {name!r}; expected one of {', '.join(PRESETS)}"
+                          + did_you_mean(name, PRESETS))
     return resources.files("plant") / "presets" / f"{name}.toml"
 
 

@@ -216,3 +216,40 @@ def test_mismatch_scores_the_default_controllers_model_and_names_it():
     # configs/paper's controller uses the paper's model, with its Euler steps.
     config_name, _ = mismatch("--config", str(REPO / "configs" / "paper"))
     assert config_name.startswith("model paper:") and config_name.endswith("euler discretization")
+
+
+# --- one-line option errors ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("args, expected", [
+    (["simulate", "--controller", "ful"], "--controller 'ful': expected one of baseline, thermostat, setpoint, "
+                                          "clutch-only, full, full-setpoint; did you mean 'full'?"),
+    (["simulate", "--clutch=exakt"], "--clutch 'exakt': expected one of relaxed, exact; did you mean 'exact'?"),
+    (["simulate", "--preset", "mechanicl"], "did you mean 'mechanical'?"),
+    (["simulate", "--cycle", "uds"], "did you mean 'udds'?"),
+    (["simulate", "--k-w", "abc"], "--k-w 'abc': not a number"),
+    (["run", "--workers", "0"], "--workers '0': expected at least 1"),
+    (["table2", "--workers", "two"], "--workers 'two': not an integer"),
+    (["simulate", "--k-ww", "3"], "no such option --k-ww; did you mean --k-w?"),
+    (["simlate"], "no such command 'simlate'; expected one of simulate,"),
+    (["sweep"], "missing option --weight (see 'acstudy sweep --help')"),
+])
+def test_bad_option_values_are_one_line_naming_the_option_and_what_is_allowed(args, expected):
+    line = refused(args, expected)
+    assert "Value error" not in line and "Usage:" not in line
+
+
+def test_the_console_entry_point_prints_the_same_one_line(tmp_path):
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-m", "study", "simulate", "--controller", "ful"],
+                          capture_output=True, text=True)
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.strip().splitlines() == [
+        "error: --controller 'ful': expected one of baseline, thermostat, setpoint, clutch-only, full, "
+        "full-setpoint; did you mean 'full'?"]
+
+
+def test_help_and_no_arguments_still_show_the_help():
+    assert runner.invoke(app, ["--help"]).exit_code == 0
+    bare = runner.invoke(app, [])
+    assert "Usage: " in bare.output and "simulate" in bare.output

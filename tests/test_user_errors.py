@@ -219,7 +219,7 @@ def test_a_charge_that_does_not_fit_says_which_way_and_the_range_that_fits(tmp_p
     for inside in (low * 1.01, high * 0.99):  # the range stated is the one the plant accepts
         (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = 5\n[refrigerant]\ncharge_kg = {inside}\n")
         result = runner.invoke(app, ["simulate", "--config", str(cfg), "--json"])
-        assert "charge_kg" not in result.output, result.output
+        assert "charge_kg" not in result.stderr, result.output  # the record on stdout names every key
 
 
 # --- 9. more workers than tasks ------------------------------------------------------------------
