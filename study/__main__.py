@@ -1,5 +1,5 @@
 """``python -m study`` runs the acstudy command line."""
 
-from study.cli import main
+from study.console import main
 
 main()

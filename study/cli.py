@@ -86,6 +86,20 @@ class OneLineErrors(typer.core.TyperGroup):
     as one line 'error: ...' naming the option, the value and what is allowed, exit 2, instead of
     a usage block (and, with Rich, a box)."""
 
+    def invoke(self, ctx):
+        # An interrupt that a command does not handle itself (e.g. while run still imports its
+        # pipeline, or during a simulate) ends like one it handles: one line, status 130, where
+        # typer would exit silently. Every output is written atomically, so none is half-written.
+        from study import console
+        if console.started():
+            typer.echo("error: interrupted while acstudy was starting; nothing was run or written", err=True)
+            raise typer.Exit(128 + signal.SIGINT)
+        try:
+            return super().invoke(ctx)
+        except KeyboardInterrupt:
+            typer.echo("error: interrupted; no output was left half-written", err=True)
+            raise typer.Exit(128 + signal.SIGINT) from None
+
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         import sys
         args = list(sys.argv[1:] if args is None else args)
@@ -102,7 +116,7 @@ class OneLineErrors(typer.core.TyperGroup):
             if not standalone_mode:
                 raise
             sys.exit(code)
-        except click_api.exceptions.Abort:
+        except typer.Abort:
             if not standalone_mode:
                 raise
             typer.echo("aborted", err=True)

@@ -253,3 +253,27 @@ def test_help_and_no_arguments_still_show_the_help():
     assert runner.invoke(app, ["--help"]).exit_code == 0
     bare = runner.invoke(app, [])
     assert "Usage: " in bare.output and "simulate" in bare.output
+
+
+# --- Ctrl-C while the command line loads ----------------------------------------------------------
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay_s", [0.15, 0.4, 0.8])
+def test_an_interrupt_while_acstudy_starts_is_one_line_and_status_130(tmp_path, delay_s):
+    """SIGINT at a few moments of the ~1-s start-up (imports of numpy, numba, typer, the plant,
+    then run's own imports): never a traceback, always status 130 and one line."""
+    import signal
+    import subprocess
+    import sys
+    import time
+    proc = subprocess.Popen([sys.executable, "-m", "study", "run", "--out", str(tmp_path / "s")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    time.sleep(delay_s)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    if proc.returncode == 2:  # start-up finished first on a fast machine: run refused the empty folder
+        pytest.skip(f"acstudy started within {delay_s} s: {err.strip()}")
+    assert proc.returncode == 130, (proc.returncode, err)
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("error: interrupted")
+    assert not (tmp_path / "s").exists()
