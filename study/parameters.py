@@ -57,6 +57,16 @@ class ThermostatGrid:
     min_on_s: float = param(0.0, "s", lo=0, hi=600, source="minimum clutch on time (0 = none)")
     min_off_s: float = param(0.0, "s", lo=0, hi=600, source="minimum clutch off time (0 = none)")
 
+    def __post_init__(self):
+        for key in ("upper_band_k", "lower_band_k"):
+            if not getattr(self, key):
+                raise ValueError(f"key 'peers.thermostat.{key}' is empty: the thermostat peer would have no "
+                                 "runs; give at least one band [K]")
+        if not self.points():
+            raise ValueError(f"keys 'peers.thermostat.upper_band_k' {list(self.upper_band_k)} and "
+                             f"'lower_band_k' {list(self.lower_band_k)} make no band wider than 0 K (upper + "
+                             "lower > 0), so the thermostat peer would have no runs; give a band above 0")
+
     def points(self) -> list[dict[str, float]]:
         return [{"upper_band_k": up, "lower_band_k": lo, "min_on_s": self.min_on_s,
                  "min_off_s": self.min_off_s}

@@ -277,3 +277,22 @@ def test_an_interrupt_while_acstudy_starts_is_one_line_and_status_130(tmp_path, 
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert err.startswith("error: interrupted")
     assert not (tmp_path / "s").exists()
+
+
+# --- empty peer grids -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("grid, fragments", [
+    ("upper_band_k = []", ("key 'peers.thermostat.upper_band_k' is empty", "no runs")),
+    ("lower_band_k = []", ("key 'peers.thermostat.lower_band_k' is empty",)),
+    ("upper_band_k = [0]\nlower_band_k = [0]", ("make no band wider than 0 K", "no runs")),
+])
+@pytest.mark.parametrize("command", ["sample", "study"])
+def test_an_empty_thermostat_grid_is_refused_before_anything_runs(tmp_path, grid, fragments, command):
+    cfg = config_dir(tmp_path, study=f'name = "e"\nscenarios = ["thermostat"]\n[peers.thermostat]\n{grid}\n')
+    refused([command, "--config", cfg, "--out", tmp_path / "s"], str(cfg / "study.toml"), *fragments)
+    assert not (tmp_path / "s").exists()
+
+
+def test_a_thermostat_grid_with_one_band_above_zero_runs_that_band():
+    from study.parameters import ThermostatGrid
+    assert [p["upper_band_k"] for p in ThermostatGrid(upper_band_k=(0.0, 0.5), lower_band_k=(0.0,)).points()] == [0.5]
