@@ -157,6 +157,13 @@ class ControllerName(str, Enum):
 MPC_CONTROLLERS = (ControllerName.clutch_only, ControllerName.full, ControllerName.full_setpoint)
 
 
+class SLMPCName(str, Enum):
+    """The controller families that have MPC weights (what ``sweep`` can sweep)."""
+    clutch_only = "clutch-only"
+    full = "full"
+    full_setpoint = "full-setpoint"
+
+
 class ClutchTreatment(str, Enum):
     relaxed = "relaxed"
     exact = "exact"

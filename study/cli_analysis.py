@@ -20,7 +20,7 @@ import typer
 from plant.configuration import ConfigError
 from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
-from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, check_writable_folder, ControllerName, CycleOpt,
+from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, SLMPCName, check_writable_folder, ControllerName, CycleOpt,
                        KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app, fail, load_inputs,
                        number, number_list, pd_options, refuse_fmu, require_model_data, warn_short_run, write_output, write_outputs)
 
@@ -129,7 +129,8 @@ def table2(
     workers: WorkersOpt = 2,
     csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None,
 ):
-    """Our metrics at the paper's Table 3 weights, beside the paper's Table 2."""
+    """The paper's Table 3 weight sets replayed on this plant, beside the paper's Table 2 results
+    (the report's Table 2 instead picks POIs from the study's samples)."""
     from study.analysis import table2 as compute
     from study.tables import format_table2
 
@@ -168,7 +169,7 @@ def table1(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
 def sweep(
     weight: Annotated[str, typer.Option(help="k_tair, k_w or k_dpic")],
     values: Annotated[str, typer.Option(help="comma list of values")],
-    controller: Annotated[ControllerName, typer.Option()] = ControllerName.clutch_only,
+    controller: Annotated[SLMPCName, typer.Option(help="the SLMPC scenario whose weight is swept")] = SLMPCName.clutch_only,
     clutch: Annotated[ClutchTreatment, typer.Option()] = ClutchTreatment.relaxed,
     fixed: Annotated[str, typer.Option(help="other weights, e.g. 'k_tair=10,k_w=10,k_dpic=100'")] = "",
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
@@ -184,8 +185,6 @@ def sweep(
               if f.name in ("k_tair", "k_w", "k_dpic")}
     if weight not in bounds:
         fail(f"--weight {weight!r}: expected k_tair, k_w or k_dpic")
-    if controller not in MPC_CONTROLLERS:
-        fail("--controller: a weight sweep needs an MPC controller (clutch-only, full or full-setpoint)")
     base = {}
     for item in (part.strip() for part in fixed.split(",") if part.strip()):
         name, equals, value = (part.strip() for part in item.partition("="))
@@ -352,8 +351,8 @@ def identify(
         typer.echo(result.errors.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
         for column in ERROR_COLUMNS[:2]:
             for steps in (10, 30):
-                typer.echo(f"  {column} at {steps} steps: {100 * result.improvement('after', 'persistence', column, steps):.1f} % "
-                           f"below persistence, {100 * result.improvement('after', 'paper', column, steps):.1f} % below the paper model")
+                typer.echo(f"  {column} at {steps} steps: {100 * result.improvement('identified', 'persistence', column, steps):.1f} % "
+                           f"below persistence, {100 * result.improvement('identified', 'paper', column, steps):.1f} % below the paper model")
         if result.at_bounds:
             typer.echo(f"  warning: ended on a bound of its fit range: {', '.join(result.at_bounds)}")
         command = f"acstudy identify --preset {name} --cycle {cycle}"

@@ -12,7 +12,7 @@
    [nominal / FIT_RANGE, nominal x FIT_RANGE]; validate on the held-out rest.
 4. Report 1-, 10-, 30- and 60-step RMS errors of T_eao (sensed), W_T, p_c and p_e for
    persistence (the last measured value held), the paper-structure model of eqs. (6)-(9), and
-   the structured model before and after, and - as the MPC predicts by default - both models
+   the structured model with its nominal and its identified values, and - as the MPC predicts by default - both models
    linearized once at k; write the fitted ``[model]`` table as TOML.
 
 The vehicle's displacement-control calibration (what it regulates, its gains and set-point) is
@@ -356,9 +356,9 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
         horizon=dataclasses.replace(config.mpc.horizon, discretization="euler"))
     actual = observed(record, test, longest)
     rows = error_table(persistence(record, test, longest), actual, "persistence")
-    for label, mpc in (("paper", paper), ("before", before), ("after", after)):
+    for label, mpc in (("paper", paper), ("nominal", before), ("identified", after)):
         rows += error_table(predictions(mpc, plant_config, record, test, longest), actual, label)
-    for label, mpc in (("paper, linearized", paper), ("after, linearized", after)):
+    for label, mpc in (("paper, linearized", paper), ("identified, linearized", after)):
         rows += error_table(linearized_predictions(mpc, plant_config, record, test, longest), actual, label)
     at_bounds = [k for k, r, a, b in zip(FREE_PARAMETERS, result.x, lo, hi) if min(r - a, b - r) < 1e-3]
     model = {k: getattr(after.model, k) for k in
@@ -376,7 +376,7 @@ def model_toml(ident: Identification, command: str) -> str:
     lines = [f"# Identified by `{command}` (deterministic: seeded excitation, least squares).",
              f"# Preset {ident.preset!r}, cycle {ident.cycle!r}: {ident.train_windows} training windows, "
              f"{ident.test_windows} held-out windows.",
-             f"# Scaled cost {ident.cost_before:.6g} before, {ident.cost_after:.6g} after.",
+             f"# Scaled cost {ident.cost_before:.6g} with the nominal values, {ident.cost_after:.6g} identified.",
              "[model]"]
     for k, v in ident.model.items():
         lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {float(v)!r}")

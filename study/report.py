@@ -294,9 +294,11 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
                   _html_table(found.hypervolume)]
         if not found.poi.empty:
             tol = config.study.poi_tolerance_per_min
-            parts += [f"<h2>Table 2, preset {esc(preset)}: points of interest</h2>",
+            parts += [f"<h2>Table 2 from the study's samples, preset {esc(preset)}: points of interest</h2>",
                       f"<p class='note'>At each of the paper's clutch frequencies: the lowest-energy SLMPC run among "
-                      f"those within ±{tol:.2f} changes/min of it. Ours first, the paper's below.</p>",
+                      f"the study's samples within ±{tol:.2f} changes/min of it, as the paper picked its POIs. Ours "
+                      "first, the paper's below. (<code>acstudy table2</code> instead replays the paper's Table 3 "
+                      "weights on this plant.)</p>",
                       _html_table(found.poi.reindex(columns=POI_COLUMNS)),
                       "<p class='note'>The paper's Table 2 (GT-Suite plant):</p>",
                       _html_table(found.poi.reindex(columns=PAPER_COLUMNS))]

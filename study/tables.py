@@ -14,10 +14,12 @@ def _num(value, fmt):
 
 
 def format_table2(frame: pd.DataFrame, config) -> str:
-    """Table 2 layout: per POI and scenario, ours beside the paper's (SC03, GT-Suite)."""
-    lines = [f"Table 2 at the paper's Table 3 weights - ours (acstudy plant, preset {config.preset}, "
+    """The paper's Table 3 weight sets replayed on our plant (``acstudy table2``): per POI and
+    scenario, ours beside the paper's Table 2 results (SC03, GT-Suite). Not the report's Table 2,
+    which picks its POIs from the study's own samples by clutch frequency."""
+    lines = [f"The paper's Table 3 weights replayed - ours (acstudy plant, preset {config.preset}, "
              f"{config.cycle.name}, clutch changes per minute over {config.run_length_s():.0f} s) "
-             "vs paper (GT-Suite, SC03)",
+             "vs the paper's Table 2 (GT-Suite, SC03)",
              f"{'POI':<9}{'scenario':<13}{'K_Tair':>7}{'K_W':>7}{'K_dpic':>8} | "
              f"{'RMSE':>6}{'W_T kJ':>9}{'n/min':>7}{'dE %':>7} | {'RMSE':>6}{'W_T kJ':>9}{'n/min':>7}{'dE %':>7}"]
     for _, r in frame.iterrows():

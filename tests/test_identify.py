@@ -78,7 +78,7 @@ def test_shipped_models_beat_persistence_and_the_paper_model(preset):
     assert sorted(e.index.get_level_values("steps").unique()) == list(REPORT_HORIZONS)
     for column in ("t_eao_rms_k", "power_rms_w"):
         for steps in (10, 30):
-            after = e.loc[("after", steps), column]
+            after = e.loc[("identified", steps), column]
             assert after <= 0.7 * e.loc[("persistence", steps), column], (column, steps)
             assert after < e.loc[("paper", steps), column], (column, steps)
 

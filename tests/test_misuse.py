@@ -296,3 +296,13 @@ def test_an_empty_thermostat_grid_is_refused_before_anything_runs(tmp_path, grid
 def test_a_thermostat_grid_with_one_band_above_zero_runs_that_band():
     from study.parameters import ThermostatGrid
     assert [p["upper_band_k"] for p in ThermostatGrid(upper_band_k=(0.0, 0.5), lower_band_k=(0.0,)).points()] == [0.5]
+
+
+def test_sc03_by_name_runs_596_s_and_its_file_by_path_600_s_as_the_readme_says():
+    from plant.drive_cycle import resolve_cycle
+    path = Path(__file__).resolve().parents[1] / "plant" / "data" / "sc03.csv"
+    assert resolve_cycle("sc03").run_length_s() == 596.0
+    assert resolve_cycle(str(path)).run_length_s() == 600.0
+    assert resolve_cycle(str(path)).run_length_s(596.0) == 596.0
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert "`--cycle sc03` runs the published\n596 s" in readme and "runs to its last time stamp, 600 s" in readme
