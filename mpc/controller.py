@@ -2,7 +2,7 @@
 
 Each step: linearize the prediction model at the measured state and the last applied input
 (eq. 10), discretize (Euler eqs. 3-5, or exact ZOH eq. A9), build the condensed Delta-u QP
-(eqs. 12-26), solve it with OSQP, apply the first move.
+(eqs. 12-26), solve it with DAQP (the default) or OSQP ([solver] backend), apply the first move.
 
 Scenarios (3.4.5): ``clutch-only`` commands pi_c while fan and AGS follow the vehicle's baseline
 logic (held over the horizon as known inputs); ``full`` commands all three.

@@ -1,6 +1,7 @@
-"""OSQP behind a three-call adapter: set up once on a structural pattern, update in place, solve.
+"""The QP solvers behind one three-call adapter (load, solve, and a status read every step):
+DAQP, the default (``[solver] backend = "daqp"``), and OSQP, the checked alternative.
 
-The sparsity of P and A comes from :meth:`mpc.qp.Layout.structural_masks`, so a Jacobian entry
+OSQP is set up once on a structural pattern, updated in place and solved. The sparsity of P and A comes from :meth:`mpc.qp.Layout.structural_masks`, so a Jacobian entry
 that happens to be zero never changes the pattern; every solve reads the status and never
 raises (``raise_error=False``).
 """
@@ -95,7 +96,7 @@ class OSQPAdapter:
 
 
 class DAQPAdapter:
-    """The same three calls on DAQP, a dense dual active-set solver (``[solver] backend = "daqp"``).
+    """The same three calls on DAQP, a dense dual active-set solver (the default backend).
 
     The QPs here are dense and small (tens of variables), which is DAQP's ground: on SC03's
     596 full-control QPs it updates and solves in ~0.034 ms a step against OSQP's ~0.33 ms, with
