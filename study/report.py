@@ -42,12 +42,10 @@ class ReportData:
 
 def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
     from study.run import plan_tasks
-    rows = store.read_results()
-    if "status" not in rows:
-        raise StudyError(f"{store.root}: results have no status column; not an acstudy study")
+    planned = [t.task_id for t in plan_tasks(config, store.read_samples())]
+    rows = store.verified_results(config.hash(), planned)
     ok = rows[rows.status == "ok"].copy()
     failed = rows[rows.status != "ok"].copy()
-    planned = [t.task_id for t in plan_tasks(config, store.read_samples())]
     missing = sorted(set(planned) - set(rows.task_id))
     findings = {p: preset_findings(p, ok, config.study) for p in config.study.presets}
     wall = rows["task_wall_time_s"]

@@ -1,6 +1,8 @@
 """The study directory on disk. Every write is atomic (temporary file + rename), so a study
 killed at any moment leaves only whole files and resumes where it stopped. Every writer holds the
 directory's exclusive advisory lock (``study.lock``), so two processes never write one study.
+The task files are the record; results.parquet is derived from them and verified against them (by
+its manifest) before it is believed.
 
 Layout of ``outputs/<name>/``::
 
@@ -9,7 +11,8 @@ Layout of ``outputs/<name>/``::
     samples.parquet             LHS samples: unit-cube coordinates and scaled weights
     tasks/<task_id>.parquet     one result row per finished task (present and intact = done)
     timeseries/preset=<p>/scenario=<s>/<task_id>.parquet   per-second trajectory (hive-partitioned)
-    results.parquet             all task rows, consolidated after each run
+    results.parquet             all task rows, consolidated after each run (derived: rebuilt when stale)
+    results.manifest.json       SHA-256 of results.parquet and of the task files it was consolidated from
     report.html, table*.csv     written by ``acstudy report``
 """
 
@@ -20,6 +23,7 @@ import hashlib
 import json
 import os
 import socket
+import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -115,6 +119,10 @@ def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
     write_file(path, parquet_bytes(frame))
 
 
+def _warn(line: str) -> None:
+    print(line, file=sys.stderr)
+
+
 class StudyStore:
     """Read and write one study directory."""
 
@@ -146,6 +154,10 @@ class StudyStore:
     @property
     def results_path(self) -> Path:
         return self.root / "results.parquet"
+
+    @property
+    def results_manifest_path(self) -> Path:
+        return self.root / "results.manifest.json"
 
     @property
     def run_log_path(self) -> Path:
@@ -389,24 +401,100 @@ class StudyStore:
         rows = list(self.scan_tasks().rows.values())
         return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
+    def task_files_sha256(self) -> tuple[str, int]:
+        """SHA-256 over the name and bytes of every file in tasks/ (damaged ones too), and their
+        count: what results.parquet was consolidated from. Reading ~1000 small files and hashing
+        them costs tens of milliseconds, so every report can afford it."""
+        digest, count = hashlib.sha256(), 0
+        names = sorted(e.name for e in os.scandir(self.tasks_dir) if e.name.endswith(".parquet")) \
+            if self.tasks_dir.is_dir() else []
+        for name in names:
+            try:
+                content = hashlib.sha256((self.tasks_dir / name).read_bytes()).hexdigest()
+            except OSError as exc:
+                content = f"unreadable: {exc.strerror}"
+            digest.update(f"{name}\0{content}\n".encode())
+            count += 1
+        return digest.hexdigest(), count
+
     def consolidate(self, rows: list[pd.DataFrame] | None = None) -> pd.DataFrame:
-        """Write results.parquet from ``rows`` (one-row frames; default: every intact task file)."""
+        """Write results.parquet from ``rows`` (one-row frames; default: every intact task file),
+        then results.manifest.json: the SHA-256 of results.parquet and of the task files. A
+        process stopped between the two leaves a manifest that no longer matches, so the next
+        reader rebuilds results.parquet instead of trusting it."""
         if rows is None:
             frame = self.read_task_rows()
         else:
             frame = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
         if not frame.empty:
             with self.lock():
-                atomic_write_parquet(self.results_path, frame)
+                data = parquet_bytes(frame)
+                write_file(self.results_path, data)
+                tasks_sha256, count = self.task_files_sha256()
+                manifest = {"results_sha256": hashlib.sha256(data).hexdigest(), "rows": len(frame),
+                            "task_files_sha256": tasks_sha256, "task_files": count}
+                write_file(self.results_manifest_path, json.dumps(manifest, indent=2).encode())
         return frame
 
-    def read_results(self) -> pd.DataFrame:
-        if self.results_path.exists():
-            return pd.read_parquet(self.results_path)
-        rows = self.read_task_rows()
-        if rows.empty:
-            raise StudyError(f"{self.root}: no results; run 'acstudy run' first")
-        return rows
+    def results_problem(self) -> str | None:
+        """Why results.parquet is not the consolidation of the task files now in tasks/ (None if
+        it is): absent, no manifest, its bytes not those written (truncated, edited, another
+        study's), or consolidated from other task files (stale: a run stopped before
+        consolidating; or another study's with its manifest)."""
+        if not self.results_path.exists():
+            return "absent"
+        try:
+            manifest = json.loads(self.results_manifest_path.read_bytes())
+            recorded, rows = manifest["results_sha256"], manifest["rows"]
+            tasks_recorded, files = manifest["task_files_sha256"], manifest["task_files"]
+        except FileNotFoundError:
+            return f"has no manifest ({self.results_manifest_path.name}) to verify it by"
+        except (OSError, ValueError, TypeError, KeyError) as exc:
+            return f"its manifest {self.results_manifest_path.name} is unreadable ({type(exc).__name__})"
+        try:
+            data = self.results_path.read_bytes()
+        except OSError as exc:
+            return f"unreadable ({exc.strerror})"
+        if hashlib.sha256(data).hexdigest() != recorded:
+            return ("differs from what acstudy wrote (SHA-256 mismatch: damaged, edited, or another "
+                    "study's)")
+        tasks_now, files_now = self.task_files_sha256()
+        if tasks_now != tasks_recorded:
+            return (f"holds {rows} rows consolidated from {files} task file(s) other than the {files_now} "
+                    "in tasks/ now (stale, or another study's)")
+        return None
+
+    def verified_results(self, config_hash: str, task_ids: list[str], warn=None) -> pd.DataFrame:
+        """The rows of results.parquet if it is the consolidation of the task files now on disk
+        and of configuration ``config_hash``; otherwise rebuilt from the intact task files of
+        ``task_ids`` (in that order, as a run writes it), with one line to ``warn`` saying why.
+        results.parquet is derived from the checksummed task files, so it is never trusted by
+        itself. Raises StudyError if there is nothing to rebuild it from."""
+        warn = warn or _warn
+        with self.lock():
+            problem = self.results_problem()
+            if problem is None:
+                try:
+                    frame = pd.read_parquet(self.results_path)
+                except Exception as exc:  # pyarrow raises several types for a damaged file
+                    problem = f"unreadable ({type(exc).__name__})"
+                else:
+                    if "config_hash" in frame and set(frame["config_hash"].astype(str)) == {config_hash}:
+                        return frame
+                    problem = f"holds rows of another configuration than {config_hash}"
+            scan = self.scan_tasks(config_hash, task_ids)
+            rows = [scan.rows[t] for t in task_ids if t in scan.rows]
+            if not rows:
+                if problem == "absent":
+                    raise StudyError(f"{self.root}: no results; run 'acstudy run' first")
+                raise StudyError(f"{self.results_path}: {problem}, and no intact task file of this study "
+                                 f"is left in {self.tasks_dir} to rebuild it from; run 'acstudy run'")
+            frame = self.consolidate(rows)
+            damaged = f"; {len(scan.invalid)} damaged task file(s) left out, 'acstudy run' runs them again" \
+                if scan.invalid else ""
+            warn(f"warning: {self.results_path}: {problem}; rebuilt it from the {len(rows)} intact task "
+                 f"file(s){damaged}")
+            return frame
 
     def read_timeseries(self, task_ids: list[str] | None = None) -> pd.DataFrame:
         """The per-second trajectories as one table (pyarrow dataset, scenario partition)."""

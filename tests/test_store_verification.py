@@ -1,0 +1,187 @@
+"""results.parquet is derived from the checksummed task files and is never trusted by itself:
+'report' verifies it against them (cheaply, by a manifest) and rebuilds it, or refuses in one
+line."""
+
+import shutil
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from study.cli import app
+from study.store import StudyStore
+
+runner = CliRunner()
+BASELINE = "external.baseline"
+
+
+def study_config(tmp_path: Path, n_samples=2, run_length=30, name="cfg") -> Path:
+    cfg = tmp_path / name
+    cfg.mkdir(exist_ok=True)
+    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = ["full"]\n[sampling]\nn_samples = {n_samples}\n')
+    (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length}\n")
+    return cfg
+
+
+def invoke(command: str, cfg: Path, out: Path, *extra: str):
+    return runner.invoke(app, [command, "--config", str(cfg), "--out", str(out), *extra])
+
+
+def snapshot(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def one_study(base: Path, n_samples: int, run_length: int = 30) -> tuple[Path, Path]:
+    cfg = study_config(base, n_samples, run_length, name=f"cfg{n_samples}-{run_length}")
+    out = base / f"study{n_samples}-{run_length}"
+    assert invoke("sample", cfg, out).exit_code == 0
+    result = invoke("run", cfg, out, "--workers", "1")
+    assert result.exit_code == 0, result.output
+    return cfg, out
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    """A finished 4-task study (baseline + 3 full samples, 30 s each) and another study's folder."""
+    base = tmp_path_factory.mktemp("built")
+    cfg, out = one_study(base, 3)
+    result = invoke("report", cfg, out)
+    assert result.exit_code == 0 and "warning" not in result.output, result.output
+    return (cfg, out), one_study(base, 2, run_length=31)
+
+
+@pytest.fixture
+def finished(built, tmp_path):
+    """A fresh copy of the finished study (copying changes no byte the manifest covers)."""
+    (cfg, out), _ = built
+    copy = tmp_path / "study"
+    shutil.copytree(out, copy)
+    return cfg, copy
+
+
+def task_energy(out: Path, task_id: str) -> float:
+    return float(StudyStore(out).read_task_file(out / "tasks" / f"{task_id}.parquet").energy_total_kj.iloc[0])
+
+
+def warnings_in(output: str) -> list[str]:
+    return [line for line in output.splitlines() if line.startswith("warning:")]
+
+
+# --- item 3: results.parquet verified against the task files, rebuilt or refused --------------
+
+def truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+
+
+def edit_baseline_energy_with_pandas(out: Path, built) -> None:
+    rows = pd.read_parquet(out / "results.parquet")
+    rows.loc[rows.task_id == BASELINE, "energy_total_kj"] = 999.0
+    rows.to_parquet(out / "results.parquet", index=False)
+
+
+def edit_baseline_energy_keeping_the_metadata(out: Path, built) -> None:
+    table = pq.read_table(out / "results.parquet")
+    energy = table.column("energy_total_kj").to_pylist()
+    energy[table.column("task_id").to_pylist().index(BASELINE)] = 999.0
+    index = table.column_names.index("energy_total_kj")
+    pq.write_table(table.set_column(index, "energy_total_kj", pa.array(energy)), out / "results.parquet")
+
+
+def another_studys_results(out: Path, built) -> None:
+    _, (_, other) = built
+    shutil.copy(other / "results.parquet", out / "results.parquet")
+
+
+def another_studys_results_and_manifest(out: Path, built) -> None:
+    another_studys_results(out, built)
+    shutil.copy(other_manifest(built), out / "results.manifest.json")
+
+
+def other_manifest(built) -> Path:
+    _, (_, other) = built
+    return other / "results.manifest.json"
+
+
+def stale_results(out: Path, built) -> None:
+    """results.parquet (and its manifest) as a run left it with 2 of the 4 tasks done: the run
+    that finished the rest was stopped before it consolidated them."""
+    store = StudyStore(out)
+    aside = out.parent / "aside"
+    aside.mkdir()
+    later = sorted((out / "tasks").glob("*.parquet"))[2:]
+    for path in later:
+        path.rename(aside / path.name)
+    store.consolidate([store.read_task_file(p) for p in sorted((out / "tasks").glob("*.parquet"))])
+    for path in later:
+        (aside / path.name).rename(path)
+
+
+@pytest.mark.parametrize("damage, fragment", [
+    (lambda out, built: truncate(out / "results.parquet"), "SHA-256 mismatch"),
+    (edit_baseline_energy_with_pandas, "SHA-256 mismatch"),
+    (edit_baseline_energy_keeping_the_metadata, "SHA-256 mismatch"),
+    (another_studys_results, "SHA-256 mismatch"),
+    (another_studys_results_and_manifest, "other than the 4 in tasks/ now"),
+    (stale_results, "holds 2 rows consolidated from 2 task file(s) other than the 4 in tasks/ now"),
+    (lambda out, built: (out / "results.manifest.json").unlink(), "has no manifest"),
+    (lambda out, built: (out / "results.parquet").unlink(), "absent"),
+], ids=["truncated", "edited-pandas", "edited-keeping-metadata", "another-study", "another-study-with-manifest",
+        "stale", "no-manifest", "absent"])
+def test_report_rebuilds_a_damaged_foreign_or_stale_results_file_from_the_task_files(finished, built, damage, fragment):
+    cfg, out = finished
+    intact = (out / "results.parquet").read_bytes()
+    damage(out, built)
+    result = invoke("report", cfg, out)
+    assert result.exit_code == 0, result.output
+    assert "Traceback" not in result.output and "partial study" not in result.output
+    [warning] = warnings_in(result.output)
+    assert f"{out / 'results.parquet'}: " in warning and fragment in warning, warning
+    assert "rebuilt it from the 4 intact task file(s)" in warning
+    # The rebuilt file is the one the run wrote, byte for byte, and the report's numbers are the task files'.
+    assert (out / "results.parquet").read_bytes() == intact
+    table1 = pd.read_csv(out / "table1.csv")
+    assert table1.energy_total_kj.iloc[1] == pytest.approx(task_energy(out, BASELINE))
+    assert StudyStore(out).results_problem() is None
+    # Verified now: the next report trusts it and says nothing.
+    again = invoke("report", cfg, out)
+    assert again.exit_code == 0 and warnings_in(again.output) == [], again.output
+
+
+def test_an_intact_results_file_is_trusted_without_rewriting(finished):
+    cfg, out = finished
+    (out / "report.html").unlink()
+    before = {n: (out / n).stat().st_mtime_ns for n in ("results.parquet", "results.manifest.json")}
+    result = invoke("report", cfg, out)
+    assert result.exit_code == 0 and warnings_in(result.output) == [], result.output
+    assert {n: (out / n).stat().st_mtime_ns for n in before} == before
+
+
+def test_a_damaged_task_file_is_left_out_of_the_rebuild_and_named(finished):
+    cfg, out = finished
+    truncate(out / "tasks" / "external.full-relaxed-0001.parquet")
+    result = invoke("report", cfg, out)
+    assert result.exit_code == 0, result.output
+    [warning] = warnings_in(result.output)
+    assert "rebuilt it from the 3 intact task file(s); 1 damaged task file(s) left out" in warning
+    assert "partial study: 1 tasks not run (external.full-relaxed-0001)" in result.output
+    assert sorted(pd.read_parquet(out / "results.parquet").task_id) == [
+        BASELINE, "external.full-relaxed-0000", "external.full-relaxed-0002"]
+
+
+@pytest.mark.parametrize("damage", [
+    lambda out: truncate(out / "results.parquet"),
+    lambda out: None,   # results.parquet intact, but it cannot be verified without its task files
+], ids=["truncated", "intact"])
+def test_results_without_task_files_to_verify_them_by_are_refused_in_one_line(finished, damage):
+    cfg, out = finished
+    damage(out)
+    shutil.rmtree(out / "tasks")
+    before = snapshot(out)
+    result = invoke("report", cfg, out)
+    assert result.exit_code == 2, result.output
+    assert result.output.count("\n") == 1 and result.output.startswith("error: ")
+    assert f"{out / 'results.parquet'}: " in result.output and "no intact task file" in result.output
+    assert snapshot(out) == before
