@@ -262,7 +262,8 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     store.log_run({"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_time_s": time.perf_counter() - started,
                    "tasks_run": progress.done - progress.started_with, "failed": progress.failed,
                    "workers": workers if backend != "dask" else None, "backend": backend,
-                   "scheduler": scheduler, "interrupted": interrupted})
+                   "scheduler": scheduler, "interrupted": interrupted},
+                  warn=lambda line: stream.write(line + "\n"))
     if interrupted:
         raise StudyInterrupted(f"{store.root}: interrupted with {len(finished)} of {len(tasks)} tasks done "
                                "and kept; run 'acstudy run' again to resume")

@@ -7,6 +7,7 @@ its manifest) before it is believed.
 Layout of ``outputs/<name>/``::
 
     study.lock                  who holds the lock now (pid, host, command); empty when free
+    runs.jsonl                  one line per run; a damaged one is set aside as runs.jsonl.damaged-<n>
     study.json                  resolved configuration, its hash and the samples' SHA-256
     samples.parquet             LHS samples: unit-cube coordinates and scaled weights
     tasks/<task_id>.parquet     one result row per finished task (present and intact = done)
@@ -163,22 +164,48 @@ class StudyStore:
     def run_log_path(self) -> Path:
         return self.root / "runs.jsonl"
 
-    def log_run(self, entry: dict) -> None:
+    def log_run(self, entry: dict, warn=None) -> None:
         """Append one line per 'acstudy run' (wall time, tasks run, workers, backend)."""
         with self.lock():
-            lines = self.run_log_path.read_text() if self.run_log_path.exists() else ""
+            lines = self._run_log_text(warn)
             write_file(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
 
-    def read_run_log(self) -> list[dict]:
-        if not self.run_log_path.exists():
-            return []
+    def read_run_log(self, warn=None) -> list[dict]:
+        """The run log's entries (lines that are not a JSON object are skipped)."""
         out = []
-        for line in self.run_log_path.read_text().splitlines():
+        for line in self._run_log_text(warn).splitlines():
             try:
-                out.append(json.loads(line))
+                entry = json.loads(line)
             except json.JSONDecodeError:
                 continue
+            if isinstance(entry, dict):
+                out.append(entry)
         return out
+
+    def _run_log_text(self, warn=None) -> str:
+        """runs.jsonl as text. A log that is not UTF-8 (damaged) is only a record of past runs:
+        it is renamed to runs.jsonl.damaged-<n> with one warning line, and a new log begins."""
+        try:
+            data = self.run_log_path.read_bytes()
+        except FileNotFoundError:
+            return ""
+        except OSError as exc:
+            raise StudyError(f"{self.run_log_path}: unreadable run log ({exc.strerror})") from exc
+        try:
+            return data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            with self.lock():
+                n = 1
+                while (aside := self.root / f"{self.run_log_path.name}.damaged-{n}").exists():
+                    n += 1
+                try:
+                    os.rename(self.run_log_path, aside)
+                except OSError as err:
+                    raise StudyError(f"{self.run_log_path}: damaged run log ({exc.reason} at byte {exc.start}), "
+                                     f"and it cannot be set aside ({err.strerror}); remove it") from err
+            (warn or _warn)(f"warning: {self.run_log_path}: damaged ({exc.reason} at byte {exc.start}); set "
+                            f"aside as {aside.name}, a new log begins")
+            return ""
 
     def task_path(self, task_id: str) -> Path:
         return self.tasks_dir / f"{task_id}.parquet"

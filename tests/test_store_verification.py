@@ -1,6 +1,6 @@
 """results.parquet is derived from the checksummed task files and is never trusted by itself:
 'report' verifies it against them (cheaply, by a manifest) and rebuilds it, or refuses in one
-line."""
+line. A damaged run log is one line, not a traceback."""
 
 import shutil
 from pathlib import Path
@@ -185,3 +185,26 @@ def test_results_without_task_files_to_verify_them_by_are_refused_in_one_line(fi
     assert result.output.count("\n") == 1 and result.output.startswith("error: ")
     assert f"{out / 'results.parquet'}: " in result.output and "no intact task file" in result.output
     assert snapshot(out) == before
+
+
+NOT_UTF8 = b'{"finished_at": "2024-01-01T00:00:00", "wall_time_s": 1.0}\n\xff\xfe\x80 not text\n'
+
+
+def test_a_run_log_that_is_not_utf8_is_set_aside_with_one_line(finished):
+    cfg, out = finished
+    (out / "runs.jsonl").write_bytes(NOT_UTF8)
+    (out / "tasks" / f"{BASELINE}.parquet").unlink()   # something for the run to do
+    result = invoke("run", cfg, out, "--workers", "1")
+    assert result.exit_code == 0 and "Traceback" not in result.output, result.output
+    [warning] = warnings_in(result.output)
+    assert f"{out / 'runs.jsonl'}: damaged" in warning and "set aside as runs.jsonl.damaged-1" in warning
+    assert (out / "runs.jsonl.damaged-1").read_bytes() == NOT_UTF8
+    assert len(StudyStore(out).read_run_log()) == 1 and len(pd.read_parquet(out / "results.parquet")) == 4
+    # The same for the report, and a second damaged log does not overwrite the first one set aside.
+    (out / "runs.jsonl").write_bytes(NOT_UTF8)
+    result = invoke("report", cfg, out)
+    assert result.exit_code == 0 and "Traceback" not in result.output, result.output
+    [warning] = warnings_in(result.output)
+    assert "set aside as runs.jsonl.damaged-2" in warning
+    assert (out / "runs.jsonl.damaged-1").exists() and not (out / "runs.jsonl").exists()
+    assert invoke("report", cfg, out).exit_code == 0
