@@ -387,6 +387,8 @@ def do_report(resolved, store) -> None:
         fail(str(exc))
     from study.findings import summary_sentences
     from study.report import equal_comfort_wide, formatted, table1_by_metric
+    for note in data.notes:
+        typer.echo(f"warning: {note}", err=True)
     for found in data.findings.values():
         typer.echo(" ".join(summary_sentences(found, resolved.cycle.name)) + "\n")
     if data.missing or len(data.failed):

@@ -13,7 +13,7 @@ series; the fuel-economy reading. The numbers come from :mod:`study.findings`.
 from __future__ import annotations
 
 import html
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
@@ -38,6 +38,7 @@ class ReportData:
     failed: pd.DataFrame
     missing: list[str]
     summary: dict
+    notes: list[str] = field(default_factory=list)   # what the report left out, and why
 
 
 def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
@@ -61,21 +62,35 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
 
 # --- figures ---------------------------------------------------------------------------
 
-def poi_timeseries(found: PresetFindings, store: StudyStore, reference_c: float) -> list[tuple[str, go.Figure]]:
+def poi_timeseries(found: PresetFindings, store: StudyStore, reference_c: float,
+                   notes: list[str] | None = None) -> list[tuple[str, go.Figure]]:
+    """The time-series figures of the POIs in :data:`TIMESERIES_POIS`.
+
+    A trajectory that is missing, unreadable or not what its row records skips its figure (the
+    other figures and every table stand: they come from the verified rows, not the trajectory
+    files); the reason, naming the file, is appended to ``notes`` for the report and the terminal.
+    The report does not refuse for it: 'acstudy run' finds the damaged trajectory and runs its
+    task again."""
     figures = []
     table = found.poi_usable
     if table.empty or "task_id" not in table:
         return figures
+    rows = found.runs.set_index("task_id", drop=False)
     base_id = found.baseline.task_id
     for poi in TIMESERIES_POIS:
         picks = table[(table.poi == poi) & table.task_id.notna()]
-        frames = store.read_timeseries([base_id] + list(picks.task_id))
-        runs = {"baseline": frames[frames.task_id == base_id]}
-        colors = {"baseline": FAMILY_COLORS["baseline"]}
-        for r in picks.itertuples():
-            label = f"{r.scenario} ({r.task_id})"
-            runs[label] = frames[frames.task_id == r.task_id]
-            colors[label] = FAMILY_COLORS[r.scenario]
+        try:
+            runs = {"baseline": store.read_trajectory(rows.loc[base_id])}
+            colors = {"baseline": FAMILY_COLORS["baseline"]}
+            for r in picks.itertuples():
+                label = f"{r.scenario} ({r.task_id})"
+                runs[label] = store.read_trajectory(rows.loc[r.task_id])
+                colors[label] = FAMILY_COLORS[r.scenario]
+        except StudyError as exc:
+            if notes is not None:
+                notes.append(f"time series of POI {poi}, preset {found.preset}, left out: {exc}; "
+                             "'acstudy run' runs its task again")
+            continue
         shown = " vs ".join(["baseline"] + sorted(set(picks.scenario)))
         fig = timeseries_figure(runs, reference_c, f"Preset {found.preset}, POI {poi}: {shown} "
                                 f"(cf. the paper's Figure {5 if poi == 2 else 6})", colors=colors)
@@ -305,7 +320,10 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
             parts += ["<h3>Table 3: weights of the points of interest</h3>",
                       _html_table(found.poi.reindex(columns=["poi", "scenario", "task_id", "k_tair", "k_w", "k_dpic",
                                                              "paper_k_tair", "paper_k_w", "paper_k_dpic"]))]
-        series = poi_timeseries(found, store, s["reference_c"])
+        notes = []
+        series = poi_timeseries(found, store, s["reference_c"], notes)
+        data.notes += notes
+        parts += [f"<p class='warn'>{esc(note)}</p>" for note in notes]
         if series:
             parts.append(f"<h2>Time series of Table 2b's POIs {TIMESERIES_POIS[0]} and {TIMESERIES_POIS[1]}, preset "
                          f"{esc(preset)}</h2>")

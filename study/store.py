@@ -523,10 +523,19 @@ class StudyStore:
                  f"file(s){damaged}")
             return frame
 
-    def read_timeseries(self, task_ids: list[str] | None = None) -> pd.DataFrame:
-        """The per-second trajectories as one table (pyarrow dataset, scenario partition)."""
-        import pyarrow.dataset as ds
-        dataset = ds.dataset(self.timeseries_dir, format="parquet", partitioning="hive")
-        flt = ds.field("task_id").isin(task_ids) if task_ids else None
-        return dataset.to_table(filter=flt).to_pandas()
-
+    def read_trajectory(self, row) -> pd.DataFrame:
+        """The trajectory of a result row (a task's ``preset``, ``scenario``, ``task_id`` and
+        ``timeseries_sha256``), checked against the SHA-256 its row records. Raises StudyError
+        naming the file if it is missing, unreadable or not what was written. Reads that one
+        file, not the whole dataset, so a damaged trajectory elsewhere does not matter."""
+        path = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise StudyError(f"{path}: trajectory unreadable ({exc.strerror})") from exc
+        if hashlib.sha256(data).hexdigest() != row["timeseries_sha256"]:
+            raise StudyError(f"{path}: trajectory differs from what was written (SHA-256 mismatch)")
+        try:
+            return pq.read_table(pa.BufferReader(data)).to_pandas()
+        except Exception as exc:  # pyarrow raises several types for a damaged file
+            raise StudyError(f"{path}: trajectory unreadable ({type(exc).__name__})") from exc

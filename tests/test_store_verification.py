@@ -1,6 +1,6 @@
 """results.parquet is derived from the checksummed task files and is never trusted by itself:
 'report' verifies it against them (cheaply, by a manifest) and rebuilds it, or refuses in one
-line. A damaged run log is one line, not a traceback."""
+line. A damaged run log or trajectory is one line, not a traceback."""
 
 import shutil
 from pathlib import Path
@@ -208,3 +208,33 @@ def test_a_run_log_that_is_not_utf8_is_set_aside_with_one_line(finished):
     assert "set aside as runs.jsonl.damaged-2" in warning
     assert (out / "runs.jsonl.damaged-1").exists() and not (out / "runs.jsonl").exists()
     assert invoke("report", cfg, out).exit_code == 0
+
+
+def trajectory(out: Path, task_id: str) -> Path:
+    scenario = "baseline" if task_id == BASELINE else "full"
+    return out / "timeseries" / "preset=external" / f"scenario={scenario}" / f"{task_id}.parquet"
+
+
+def not_in_a_figure(out: Path) -> str:
+    """A task whose trajectory no POI figure shows."""
+    shown = pd.read_csv(out / "table2b_usable.csv").query("poi in (2, 4)").task_id.dropna()
+    return sorted({p.stem for p in (out / "tasks").glob("*full*.parquet")} - set(shown))[0]
+
+
+@pytest.mark.parametrize("in_figure", [True, False], ids=["in-the-figures", "elsewhere"])
+@pytest.mark.parametrize("damage", [truncate, Path.unlink], ids=["truncated", "missing"])
+def test_a_damaged_trajectory_leaves_out_only_its_figures_with_one_line_each(finished, in_figure, damage):
+    cfg, out = finished
+    assert "Time series of Table 2b" in (out / "report.html").read_text()  # the study has POI figures
+    task_id = BASELINE if in_figure else not_in_a_figure(out)
+    damage(trajectory(out, task_id))
+    result = invoke("report", cfg, out)
+    assert result.exit_code == 0 and "Traceback" not in result.output, result.output
+    page = (out / "report.html").read_text()
+    if in_figure:   # the baseline is in every POI figure: each is left out, with a note naming the file
+        warnings = warnings_in(result.output)
+        assert len(warnings) == 2 and all(str(trajectory(out, task_id)) in w and "left out" in w
+                                          and "'acstudy run' runs its task again" in w for w in warnings)
+        assert "Time series of Table 2b" not in page and page.count("left out: ") == 2
+    else:           # in no figure: not even read
+        assert warnings_in(result.output) == [] and "Time series of Table 2b" in page
