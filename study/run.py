@@ -251,19 +251,30 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
                 interrupted = True
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line
             interrupted = True
-    progress.close()
-    if interrupted:
-        # An interrupt between a task file's (atomic) write and its entry here leaves that task
-        # on disk only: take the intact files of the tasks not recorded, so results.parquet
-        # lists every task kept.
-        unrecorded = [t.task_id for t in pending if t.task_id not in finished]
-        finished.update(store.scan_tasks(digest, unrecorded).rows)
-    rows = store.consolidate([finished[t.task_id] for t in tasks if t.task_id in finished])
-    store.log_run({"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_time_s": time.perf_counter() - started,
-                   "tasks_run": progress.done - progress.started_with, "failed": progress.failed,
-                   "workers": workers if backend != "dask" else None, "backend": backend,
-                   "scheduler": scheduler, "interrupted": interrupted},
-                  warn=lambda line: stream.write(line + "\n"))
+    # From here on an interrupt (only the first signal raises, see 'acstudy run') must not stop
+    # the consolidation: it is noted and the step done again, so results.parquet always lists
+    # every task kept. (A reader would notice a stale results.parquet and rebuild it, but a run
+    # that stops should leave its study consistent.)
+    while True:
+        try:
+            progress.close()
+            if interrupted:
+                # An interrupt between a task file's (atomic) write and its entry here leaves that
+                # task on disk only: take the intact files of the tasks not recorded.
+                unrecorded = [t.task_id for t in pending if t.task_id not in finished]
+                finished.update(store.scan_tasks(digest, unrecorded).rows)
+            rows = store.consolidate([finished[t.task_id] for t in tasks if t.task_id in finished])
+            break
+        except KeyboardInterrupt:
+            interrupted = True
+    entry = {"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_time_s": time.perf_counter() - started,
+             "tasks_run": progress.done - progress.started_with, "failed": progress.failed,
+             "workers": workers if backend != "dask" else None, "backend": backend,
+             "scheduler": scheduler, "interrupted": interrupted}
+    try:
+        store.log_run(entry, warn=lambda line: stream.write(line + "\n"))
+    except KeyboardInterrupt:  # the log is a record only; the results are consolidated
+        interrupted = True
     if interrupted:
         raise StudyInterrupted(f"{store.root}: interrupted with {len(finished)} of {len(tasks)} tasks done "
                                "and kept; run 'acstudy run' again to resume")

@@ -1,8 +1,14 @@
 """results.parquet is derived from the checksummed task files and is never trusted by itself:
 'report' verifies it against them (cheaply, by a manifest) and rebuilds it, or refuses in one
-line. A damaged run log or trajectory is one line, not a traceback."""
+line. A damaged run log or trajectory is one line, not a traceback. Consolidation survives an
+interrupt."""
 
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -238,3 +244,65 @@ def test_a_damaged_trajectory_leaves_out_only_its_figures_with_one_line_each(fin
         assert "Time series of Table 2b" not in page and page.count("left out: ") == 2
     else:           # in no figure: not even read
         assert warnings_in(result.output) == [] and "Time series of Table 2b" in page
+
+
+# --- item 12: consolidation survives an interrupt ----------------------------------------
+
+@pytest.mark.parametrize("where", ["progress-close", "consolidate", "log"])
+def test_an_interrupt_after_the_last_task_still_consolidates_every_task(finished, monkeypatch, where):
+    """The first Ctrl-C raises KeyboardInterrupt wherever the run is; right after the last task
+    file is written that is past the task loop (closing the progress bar, consolidating,
+    logging). results.parquet must still be written, from every task, and verify."""
+    import study.run as run_module
+    cfg, out = finished
+    (out / "results.parquet").unlink()
+    for path in sorted((out / "tasks").glob("*.parquet"))[2:]:
+        path.unlink()
+    targets = {"progress-close": (run_module.Progress, "close"), "consolidate": (StudyStore, "consolidate"),
+               "log": (StudyStore, "log_run")}
+    owner, name = targets[where]
+    real, calls = getattr(owner, name), []
+
+    def interrupted_once(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 1:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, interrupted_once)
+    result = invoke("run", cfg, out, "--workers", "1")
+    assert result.exit_code == 130 and "interrupted with 4 of 4 tasks done and kept" in result.output, result.output
+    assert len(pd.read_parquet(out / "results.parquet")) == 4
+    assert StudyStore(out).results_problem() is None
+
+
+def start_run(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "study", "run", "--config", str(cfg), "--out", str(out), *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+
+
+def wait_for_tasks(out: Path, count: int, proc: subprocess.Popen, timeout=90.0) -> None:
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if len(list((out / "tasks").glob("*.parquet"))) >= count:
+            return
+        time.sleep(0.005)
+    raise AssertionError(f"the run did not reach {count} finished tasks (exit {proc.poll()})")
+
+
+def test_ctrl_c_right_after_the_last_task_file_leaves_results_of_every_task(finished):
+    cfg, out = finished
+    (out / "results.parquet").unlink()
+    (out / "tasks" / "external.full-relaxed-0002.parquet").unlink()   # the last task of the plan
+    proc = start_run(cfg, out, "--workers", "1")
+    try:
+        wait_for_tasks(out, 4, proc)
+        os.kill(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode in (0, 130) and "Traceback" not in err, err
+    assert len(pd.read_parquet(out / "results.parquet")) == 4, err
+    assert StudyStore(out).results_problem() is None
