@@ -1,8 +1,8 @@
 """The study directory on disk. Every write is atomic (temporary file + rename), so a study
 killed at any moment leaves only whole files and resumes where it stopped. Every writer holds the
-directory's exclusive advisory lock (``study.lock``), so two processes never write one study.
-The task files are the record; results.parquet is derived from them and verified against them (by
-its manifest) before it is believed.
+directory's exclusive advisory lock (see :meth:`StudyStore.lock`), so two processes never write one
+study. The task files are the record; results.parquet is derived from them and verified against
+them (by its manifest) before it is believed.
 
 Layout of ``outputs/<name>/``::
 
@@ -19,6 +19,7 @@ Layout of ``outputs/<name>/``::
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import hashlib
 import json
@@ -107,13 +108,26 @@ def parquet_bytes(frame: pd.DataFrame | pa.Table, *, with_digest: bool = False) 
     return sink.getvalue().to_pybytes()
 
 
+#: What to do about a failed write, by its cause.
+WRITE_ADVICE = {
+    errno.ENOSPC: "free disk space, or write elsewhere (--out)",
+    errno.EDQUOT: "free disk space, or write elsewhere (--out)",
+    errno.EROFS: "make the folder writable, or write elsewhere (--out)",
+    errno.EACCES: "make the folder writable, or write elsewhere (--out)",
+    errno.EPERM: "make the folder writable, or write elsewhere (--out)",
+    errno.ENOENT: "its folder or temporary file was removed while it was being written: another process "
+                  "is changing this folder; stop it, then run again",
+}
+
+
 def write_file(path: Path, data: bytes) -> None:
-    """Write ``path`` atomically; a failure (read-only folder, full disk) is a StudyError naming it."""
+    """Write ``path`` atomically; a failure (read-only folder, full disk, a folder removed
+    under it) is a StudyError naming the file, the cause and what to do."""
     try:
         atomic_write_bytes(path, data)
     except OSError as exc:
-        raise StudyError(f"{path}: cannot write ({exc.strerror or exc}); make the folder writable, free "
-                         "disk space, or write elsewhere (--out)") from exc
+        advice = WRITE_ADVICE.get(exc.errno, "make the folder writable, free disk space, or write elsewhere (--out)")
+        raise StudyError(f"{path}: cannot write ({exc.strerror or exc}); {advice}") from exc
 
 
 def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
@@ -218,25 +232,26 @@ class StudyStore:
     def lock(self, command: str = "write"):
         """Hold the study's exclusive lock while writing (re-entrant within this store).
 
-        ``fcntl.flock`` on ``study.lock``: the kernel releases it when the holder exits, however it
-        dies, so a stale lock never blocks a resume. The holder writes who it is into the file,
-        so a refused writer can name it. Only the holder removes stale temporary files.
+        Two ``fcntl.flock`` locks, both released by the kernel when the holder exits, however it
+        dies, so a stale lock never blocks a resume: first on the study directory itself, which
+        no deleted or replaced ``study.lock`` can release; then on ``study.lock``, which on NFS is
+        also seen by other hosts (a directory's flock is local to one host there). The holder
+        writes who it is into ``study.lock``, so a refused writer can name it; it is emptied when
+        the lock is free. Only the holder removes stale temporary files.
         """
         if self._lock_fd is not None:
             yield
             return
         try:
             self.root.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)  # less the umask, like every output
         except OSError as exc:
             raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
+        folder = self._lock_folder()
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
-            os.close(fd)
-            raise StudyError(f"{self.root}: in use by {holder}; wait for it to finish or stop it, "
-                             "then run again") from None
+            fd = self._lock_file()
+        except BaseException:
+            os.close(folder)
+            raise
         holder = (f"acstudy {command} (pid {os.getpid()} on {socket.gethostname()}, "
                   f"since {time.strftime('%Y-%m-%dT%H:%M:%S')})")
         os.ftruncate(fd, 0)
@@ -247,7 +262,52 @@ class StudyStore:
         finally:
             self._lock_fd = None
             os.ftruncate(fd, 0)  # free again: the file names no holder
-            os.close(fd)         # closing the descriptor releases the lock
+            os.close(fd)         # closing the descriptors releases the locks
+            os.close(folder)
+
+    def _refused(self) -> StudyError:
+        try:
+            holder = self.lock_path.read_bytes().decode(errors="replace").strip()
+        except OSError:
+            holder = ""
+        return StudyError(f"{self.root}: in use by {holder or 'another process'}; wait for it to finish or "
+                          "stop it, then run again")
+
+    def _lock_folder(self) -> int:
+        """The study directory's descriptor, flocked; the lock a deleted study.lock cannot release."""
+        try:
+            fd = os.open(self.root, os.O_RDONLY | os.O_DIRECTORY)
+        except OSError as exc:
+            raise StudyError(f"{self.root}: cannot open the study directory ({exc.strerror})") from exc
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise self._refused() from None
+        except OSError:
+            pass  # a filesystem without flock on directories: study.lock's lock alone guards it
+        return fd
+
+    def _lock_file(self) -> int:
+        """study.lock's descriptor, flocked. If the path was removed or replaced between opening
+        and locking, the lock guards nothing: again."""
+        while True:
+            try:  # 0666 less the umask, like every output
+                fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+            except OSError as exc:
+                raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise self._refused() from None
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.lock_path))
+            except FileNotFoundError:
+                same = False
+            if same:
+                return fd
+            os.close(fd)
 
     # manifest and configuration guard
     def ensure_writable(self) -> None:

@@ -1,7 +1,7 @@
 """results.parquet is derived from the checksummed task files and is never trusted by itself:
 'report' verifies it against them (cheaply, by a manifest) and rebuilds it, or refuses in one
 line. A damaged run log or trajectory is one line, not a traceback. Consolidation survives an
-interrupt."""
+interrupt, and the lock survives a deleted study.lock."""
 
 import os
 import shutil
@@ -246,7 +246,7 @@ def test_a_damaged_trajectory_leaves_out_only_its_figures_with_one_line_each(fin
         assert warnings_in(result.output) == [] and "Time series of Table 2b" in page
 
 
-# --- item 12: consolidation survives an interrupt ----------------------------------------
+# --- item 12: consolidation survives an interrupt; the lock survives a deleted study.lock -----
 
 @pytest.mark.parametrize("where", ["progress-close", "consolidate", "log"])
 def test_an_interrupt_after_the_last_task_still_consolidates_every_task(finished, monkeypatch, where):
@@ -306,3 +306,37 @@ def test_ctrl_c_right_after_the_last_task_file_leaves_results_of_every_task(fini
     assert proc.returncode in (0, 130) and "Traceback" not in err, err
     assert len(pd.read_parquet(out / "results.parquet")) == 4, err
     assert StudyStore(out).results_problem() is None
+
+
+def test_deleting_study_lock_during_a_run_does_not_let_a_second_writer_in(tmp_path):
+    cfg = study_config(tmp_path, n_samples=10, run_length=596)
+    out = tmp_path / "busy"
+    assert invoke("sample", cfg, out).exit_code == 0
+    first = start_run(cfg, out)
+    try:
+        wait_for_tasks(out, 1, first)
+        (out / "study.lock").unlink()
+        for command in ("run", "report", "sample", "study"):
+            result = invoke(command, cfg, out)
+            assert result.exit_code == 2 and "in use by" in result.output, result.output
+            assert len(result.output.strip().splitlines()) == 1
+        assert first.poll() is None, "the first run should still be running"
+        _, err = first.communicate(timeout=180)
+    finally:
+        if first.poll() is None:
+            os.killpg(first.pid, signal.SIGKILL)
+    assert first.returncode == 0, err
+    rows = pd.read_parquet(out / "results.parquet")
+    assert len(rows) == 11 and (rows.status == "ok").all()
+
+
+def test_a_file_removed_while_being_written_names_that_cause(tmp_path, monkeypatch):
+    from study.store import StudyError, write_file
+
+    def vanished(path, data):
+        raise FileNotFoundError(2, os.strerror(2))
+
+    monkeypatch.setattr("study.store.atomic_write_bytes", vanished)
+    with pytest.raises(StudyError) as caught:
+        write_file(tmp_path / "x.parquet", b"")
+    assert "removed while it was being written" in str(caught.value) and "disk space" not in str(caught.value)
