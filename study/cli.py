@@ -290,7 +290,7 @@ def do_sample(resolved, store) -> None:
     sampling = resolved.study.sampling
     samples = draw_samples(sampling)
     try:
-        with store.lock("sample"):
+        with store.lock("sample", create=True):
             store.check_identity(resolved)
             if store.samples_path.exists():
                 store.verify_samples(samples, sampling.seed)
@@ -431,7 +431,7 @@ def study(
     check_scenarios(resolved)
     store = study_store(resolved, out)
     try:
-        with store.lock("study"):  # one lock over all three steps: no writer slips in between
+        with store.lock("study", create=True):  # one lock over all three steps: no writer slips in between
             do_sample(resolved, store)
             code = do_run(resolved, store, workers or resolved.study.workers, Backend.loky, None)
             do_report(resolved, store)

@@ -351,6 +351,7 @@ def figure4_page(data: ReportData) -> str:
 
 
 def write_report(config: ResolvedConfig, store: StudyStore) -> tuple[Path, dict[str, pd.DataFrame], ReportData]:
+    store.require_study()
     store.check_identity(config)  # the report describes this configuration's results only
     data = analyse(config, store)
     text, tables = render(config, store, data)

@@ -229,7 +229,7 @@ class StudyStore:
 
     # the writer's lock
     @contextmanager
-    def lock(self, command: str = "write"):
+    def lock(self, command: str = "write", *, create: bool = False):
         """Hold the study's exclusive lock while writing (re-entrant within this store).
 
         Two ``fcntl.flock`` locks, both released by the kernel when the holder exits, however it
@@ -238,17 +238,27 @@ class StudyStore:
         also seen by other hosts (a directory's flock is local to one host there). The holder
         writes who it is into ``study.lock``, so a refused writer can name it; it is emptied when
         the lock is free. Only the holder removes stale temporary files.
+
+        The directory must exist unless ``create`` (``sample`` starts a study; ``run`` and
+        ``report`` of a folder that is not there create nothing). A command that fails while
+        holding the lock removes the ``study.lock`` it created, so a refused command leaves no
+        trace in a folder that had none.
         """
         if self._lock_fd is not None:
             yield
             return
-        try:
-            self.root.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
+        if not self.root.is_dir():
+            if not create:
+                kind = "is not a folder" if self.root.exists() else "no such folder"
+                raise StudyError(f"{self.root}: no study here ({kind}); check --out, or run "
+                                 "'acstudy sample' first")
+            try:
+                self.root.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
         folder = self._lock_folder()
         try:
-            fd = self._lock_file()
+            fd, created = self._lock_file()
         except BaseException:
             os.close(folder)
             raise
@@ -257,12 +267,20 @@ class StudyStore:
         os.ftruncate(fd, 0)
         os.pwrite(fd, holder.encode(), 0)
         self._lock_fd = fd
+        failed = True
         try:
             yield
+            failed = False
         finally:
             self._lock_fd = None
-            os.ftruncate(fd, 0)  # free again: the file names no holder
-            os.close(fd)         # closing the descriptors releases the locks
+            try:
+                if failed and created:
+                    self.lock_path.unlink(missing_ok=True)   # still ours: we hold the folder's lock
+                else:
+                    os.ftruncate(fd, 0)  # free again: the file names no holder
+            except OSError:
+                pass
+            os.close(fd)       # closing the descriptors releases the locks
             os.close(folder)
 
     def _refused(self) -> StudyError:
@@ -288,12 +306,19 @@ class StudyStore:
             pass  # a filesystem without flock on directories: study.lock's lock alone guards it
         return fd
 
-    def _lock_file(self) -> int:
-        """study.lock's descriptor, flocked. If the path was removed or replaced between opening
-        and locking, the lock guards nothing: again."""
+    def _lock_file(self) -> tuple[int, bool]:
+        """study.lock's descriptor, flocked, and whether this call created the file. If the path
+        was removed or replaced between opening and locking, the lock guards nothing: again."""
         while True:
             try:  # 0666 less the umask, like every output
-                fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)
+                fd, created = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666), True
+            except FileExistsError:
+                try:
+                    fd, created = os.open(self.lock_path, os.O_RDWR), False
+                except FileNotFoundError:
+                    continue  # removed between the two opens
+                except OSError as exc:
+                    raise StudyError(f"{self.lock_path}: cannot open the lock file ({exc.strerror})") from exc
             except OSError as exc:
                 raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
             try:
@@ -306,8 +331,15 @@ class StudyStore:
             except FileNotFoundError:
                 same = False
             if same:
-                return fd
+                return fd, created
             os.close(fd)
+
+    def require_study(self) -> None:
+        """Refuse, in one line, a folder that holds no study (a mistyped --out)."""
+        marks = (self.manifest, self.samples_path, self.tasks_dir, self.results_path)
+        if not any(p.exists() for p in marks):
+            raise StudyError(f"{self.root}: holds no study (no study.json, samples.parquet, tasks/ or "
+                             "results.parquet); check --out, or run 'acstudy study' first")
 
     # manifest and configuration guard
     def ensure_writable(self) -> None:
@@ -350,7 +382,7 @@ class StudyStore:
     def bind(self, config: ResolvedConfig, *, samples_sha256: str | None = None) -> None:
         """Record the configuration (and the samples' digest), or refuse if the directory holds
         another one's results; then remove the temporary files of dead writers."""
-        with self.lock():
+        with self.lock(create=True):
             self.ensure_writable()
             self.check_identity(config, samples_sha256=samples_sha256)
             stored = self.read_manifest() if self.manifest.exists() else {
@@ -378,7 +410,7 @@ class StudyStore:
 
     # samples
     def write_samples(self, samples: pd.DataFrame) -> None:
-        with self.lock():
+        with self.lock(create=True):
             atomic_write_parquet(self.samples_path, samples)
 
     def read_samples(self) -> pd.DataFrame:

@@ -340,3 +340,31 @@ def test_a_file_removed_while_being_written_names_that_cause(tmp_path, monkeypat
     with pytest.raises(StudyError) as caught:
         write_file(tmp_path / "x.parquet", b"")
     assert "removed while it was being written" in str(caught.value) and "disk space" not in str(caught.value)
+
+
+@pytest.mark.parametrize("command", ["run", "report"])
+def test_run_or_report_of_a_folder_that_is_not_there_creates_nothing(tmp_path, command):
+    cfg = study_config(tmp_path)
+    for out in (tmp_path / "nonexist_dir", tmp_path / "typo_dir" / "x"):
+        result = invoke(command, cfg, out)
+        assert result.exit_code == 2 and result.output.count("\n") == 1, result.output
+        assert f"error: {out}: no study here (no such folder)" in result.output
+        assert not out.exists() and not (tmp_path / "typo_dir").exists()
+
+
+@pytest.mark.parametrize("command, fragment", [("run", "no samples file"), ("report", "holds no study")])
+def test_a_refused_run_or_report_leaves_no_lock_file_in_a_folder_that_had_none(tmp_path, command, fragment):
+    cfg = study_config(tmp_path)
+    out = tmp_path / "empty"
+    out.mkdir()
+    result = invoke(command, cfg, out)
+    assert result.exit_code == 2 and fragment in result.output and result.output.count("\n") == 1, result.output
+    assert list(out.iterdir()) == []
+
+
+def test_a_refused_report_keeps_an_existing_lock_file(finished):
+    cfg, out = finished
+    assert (out / "study.lock").read_bytes() == b""
+    (out / "samples.parquet").unlink()
+    assert invoke("report", cfg, out).exit_code == 2
+    assert (out / "study.lock").read_bytes() == b""
