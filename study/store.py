@@ -1,25 +1,31 @@
 """The study directory on disk. Every write is atomic (temporary file + rename), so a study
 killed at any moment leaves only whole files and resumes where it stopped. Every writer holds the
-directory's exclusive advisory lock (``study.lock``), so two processes never write one study.
+directory's exclusive advisory lock (see :meth:`StudyStore.lock`), so two processes never write one
+study. The task files are the record; results.parquet is derived from them and verified against
+them (by its manifest) before it is believed.
 
 Layout of ``outputs/<name>/``::
 
     study.lock                  who holds the lock now (pid, host, command); empty when free
+    runs.jsonl                  one line per run; a damaged one is set aside as runs.jsonl.damaged-<n>
     study.json                  resolved configuration, its hash and the samples' SHA-256
     samples.parquet             LHS samples: unit-cube coordinates and scaled weights
     tasks/<task_id>.parquet     one result row per finished task (present and intact = done)
     timeseries/preset=<p>/scenario=<s>/<task_id>.parquet   per-second trajectory (hive-partitioned)
-    results.parquet             all task rows, consolidated after each run
+    results.parquet             all task rows, consolidated after each run (derived: rebuilt when stale)
+    results.manifest.json       SHA-256 of results.parquet and of the task files it was consolidated from
     report.html, table*.csv     written by ``acstudy report``
 """
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import hashlib
 import json
 import os
 import socket
+import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -102,8 +108,21 @@ def parquet_bytes(frame: pd.DataFrame | pa.Table, *, with_digest: bool = False) 
     return sink.getvalue().to_pybytes()
 
 
+#: What to do about a failed write, by its cause.
+WRITE_ADVICE = {
+    errno.ENOSPC: "free disk space, or write elsewhere (--out)",
+    errno.EDQUOT: "free disk space, or write elsewhere (--out)",
+    errno.EROFS: "make the folder writable, or write elsewhere (--out)",
+    errno.EACCES: "make the folder writable, or write elsewhere (--out)",
+    errno.EPERM: "make the folder writable, or write elsewhere (--out)",
+    errno.ENOENT: "its folder or temporary file was removed while it was being written: another process "
+                  "is changing this folder; stop it, then run again",
+}
+
+
 def write_file(path: Path, data: bytes) -> None:
-    """Write ``path`` atomically; a failure (read-only folder, full disk) is a StudyError naming it."""
+    """Write ``path`` atomically; a failure (read-only folder, full disk, a folder removed
+    under it) is a StudyError naming the file, the cause and what to do."""
     try:
         atomic_write_bytes(path, data)
     except OSError as exc:
@@ -111,8 +130,8 @@ def write_file(path: Path, data: bytes) -> None:
 
 
 def cannot_write(path: Path | str, exc: OSError) -> StudyError:
-    return StudyError(f"{path}: cannot write ({exc.strerror or exc}); make the folder writable, free "
-                      "disk space, or write elsewhere (--out)")
+    advice = WRITE_ADVICE.get(exc.errno, "make the folder writable, free disk space, or write elsewhere (--out)")
+    return StudyError(f"{path}: cannot write ({exc.strerror or exc}); {advice}")
 
 
 def write_files(files: dict[Path, bytes]) -> None:
@@ -126,6 +145,10 @@ def write_files(files: dict[Path, bytes]) -> None:
 
 def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
     write_file(path, parquet_bytes(frame))
+
+
+def _warn(line: str) -> None:
+    print(line, file=sys.stderr)
 
 
 class StudyStore:
@@ -161,25 +184,55 @@ class StudyStore:
         return self.root / "results.parquet"
 
     @property
+    def results_manifest_path(self) -> Path:
+        return self.root / "results.manifest.json"
+
+    @property
     def run_log_path(self) -> Path:
         return self.root / "runs.jsonl"
 
-    def log_run(self, entry: dict) -> None:
+    def log_run(self, entry: dict, warn=None) -> None:
         """Append one line per 'acstudy run' (wall time, tasks run, workers, backend)."""
         with self.lock():
-            lines = self.run_log_path.read_text() if self.run_log_path.exists() else ""
+            lines = self._run_log_text(warn)
             write_file(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
 
-    def read_run_log(self) -> list[dict]:
-        if not self.run_log_path.exists():
-            return []
+    def read_run_log(self, warn=None) -> list[dict]:
+        """The run log's entries (lines that are not a JSON object are skipped)."""
         out = []
-        for line in self.run_log_path.read_text().splitlines():
+        for line in self._run_log_text(warn).splitlines():
             try:
-                out.append(json.loads(line))
+                entry = json.loads(line)
             except json.JSONDecodeError:
                 continue
+            if isinstance(entry, dict):
+                out.append(entry)
         return out
+
+    def _run_log_text(self, warn=None) -> str:
+        """runs.jsonl as text. A log that is not UTF-8 (damaged) is only a record of past runs:
+        it is renamed to runs.jsonl.damaged-<n> with one warning line, and a new log begins."""
+        try:
+            data = self.run_log_path.read_bytes()
+        except FileNotFoundError:
+            return ""
+        except OSError as exc:
+            raise StudyError(f"{self.run_log_path}: unreadable run log ({exc.strerror})") from exc
+        try:
+            return data.decode("utf-8")
+        except UnicodeDecodeError as exc:
+            with self.lock():
+                n = 1
+                while (aside := self.root / f"{self.run_log_path.name}.damaged-{n}").exists():
+                    n += 1
+                try:
+                    os.rename(self.run_log_path, aside)
+                except OSError as err:
+                    raise StudyError(f"{self.run_log_path}: damaged run log ({exc.reason} at byte {exc.start}), "
+                                     f"and it cannot be set aside ({err.strerror}); remove it") from err
+            (warn or _warn)(f"warning: {self.run_log_path}: damaged ({exc.reason} at byte {exc.start}); set "
+                            f"aside as {aside.name}, a new log begins")
+            return ""
 
     def task_path(self, task_id: str) -> Path:
         return self.tasks_dir / f"{task_id}.parquet"
@@ -189,39 +242,117 @@ class StudyStore:
 
     # the writer's lock
     @contextmanager
-    def lock(self, command: str = "write"):
+    def lock(self, command: str = "write", *, create: bool = False):
         """Hold the study's exclusive lock while writing (re-entrant within this store).
 
-        ``fcntl.flock`` on ``study.lock``: the kernel releases it when the holder exits, however it
-        dies, so a stale lock never blocks a resume. The holder writes who it is into the file,
-        so a refused writer can name it. Only the holder removes stale temporary files.
+        Two ``fcntl.flock`` locks, both released by the kernel when the holder exits, however it
+        dies, so a stale lock never blocks a resume: first on the study directory itself, which
+        no deleted or replaced ``study.lock`` can release; then on ``study.lock``, which on NFS is
+        also seen by other hosts (a directory's flock is local to one host there). The holder
+        writes who it is into ``study.lock``, so a refused writer can name it; it is emptied when
+        the lock is free. Only the holder removes stale temporary files.
+
+        The directory must exist unless ``create`` (``sample`` starts a study; ``run`` and
+        ``report`` of a folder that is not there create nothing). A command that fails while
+        holding the lock removes the ``study.lock`` it created, so a refused command leaves no
+        trace in a folder that had none.
         """
         if self._lock_fd is not None:
             yield
             return
+        if not self.root.is_dir():
+            if not create:
+                kind = "is not a folder" if self.root.exists() else "no such folder"
+                raise StudyError(f"{self.root}: no study here ({kind}); check --out, or run "
+                                 "'acstudy sample' first")
+            try:
+                self.root.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
+        folder = self._lock_folder()
         try:
-            self.root.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o666)  # less the umask, like every output
-        except OSError as exc:
-            raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(fd, 4096, 0).decode(errors="replace").strip() or "another process"
-            os.close(fd)
-            raise StudyError(f"{self.root}: in use by {holder}; wait for it to finish or stop it, "
-                             "then run again") from None
+            fd, created = self._lock_file()
+        except BaseException:
+            os.close(folder)
+            raise
         holder = (f"acstudy {command} (pid {os.getpid()} on {socket.gethostname()}, "
                   f"since {time.strftime('%Y-%m-%dT%H:%M:%S')})")
         os.ftruncate(fd, 0)
         os.pwrite(fd, holder.encode(), 0)
         self._lock_fd = fd
+        failed = True
         try:
             yield
+            failed = False
         finally:
             self._lock_fd = None
-            os.ftruncate(fd, 0)  # free again: the file names no holder
-            os.close(fd)         # closing the descriptor releases the lock
+            try:
+                if failed and created:
+                    self.lock_path.unlink(missing_ok=True)   # still ours: we hold the folder's lock
+                else:
+                    os.ftruncate(fd, 0)  # free again: the file names no holder
+            except OSError:
+                pass
+            os.close(fd)       # closing the descriptors releases the locks
+            os.close(folder)
+
+    def _refused(self) -> StudyError:
+        try:
+            holder = self.lock_path.read_bytes().decode(errors="replace").strip()
+        except OSError:
+            holder = ""
+        return StudyError(f"{self.root}: in use by {holder or 'another process'}; wait for it to finish or "
+                          "stop it, then run again")
+
+    def _lock_folder(self) -> int:
+        """The study directory's descriptor, flocked; the lock a deleted study.lock cannot release."""
+        try:
+            fd = os.open(self.root, os.O_RDONLY | os.O_DIRECTORY)
+        except OSError as exc:
+            raise StudyError(f"{self.root}: cannot open the study directory ({exc.strerror})") from exc
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise self._refused() from None
+        except OSError:
+            pass  # a filesystem without flock on directories: study.lock's lock alone guards it
+        return fd
+
+    def _lock_file(self) -> tuple[int, bool]:
+        """study.lock's descriptor, flocked, and whether this call created the file. If the path
+        was removed or replaced between opening and locking, the lock guards nothing: again."""
+        while True:
+            try:  # 0666 less the umask, like every output
+                fd, created = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666), True
+            except FileExistsError:
+                try:
+                    fd, created = os.open(self.lock_path, os.O_RDWR), False
+                except FileNotFoundError:
+                    continue  # removed between the two opens
+                except OSError as exc:
+                    raise StudyError(f"{self.lock_path}: cannot open the lock file ({exc.strerror})") from exc
+            except OSError as exc:
+                raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise self._refused() from None
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(self.lock_path))
+            except FileNotFoundError:
+                same = False
+            if same:
+                return fd, created
+            os.close(fd)
+
+    def require_study(self) -> None:
+        """Refuse, in one line, a folder that holds no study (a mistyped --out)."""
+        marks = (self.manifest, self.samples_path, self.tasks_dir, self.results_path)
+        if not any(p.exists() for p in marks):
+            raise StudyError(f"{self.root}: holds no study (no study.json, samples.parquet, tasks/ or "
+                             "results.parquet); check --out, or run 'acstudy study' first")
 
     # manifest and configuration guard
     def ensure_writable(self) -> None:
@@ -264,7 +395,7 @@ class StudyStore:
     def bind(self, config: ResolvedConfig, *, samples_sha256: str | None = None) -> None:
         """Record the configuration (and the samples' digest), or refuse if the directory holds
         another one's results; then remove the temporary files of dead writers."""
-        with self.lock():
+        with self.lock(create=True):
             self.ensure_writable()
             self.check_identity(config, samples_sha256=samples_sha256)
             stored = self.read_manifest() if self.manifest.exists() else {
@@ -292,7 +423,7 @@ class StudyStore:
 
     # samples
     def write_samples(self, samples: pd.DataFrame) -> None:
-        with self.lock():
+        with self.lock(create=True):
             atomic_write_parquet(self.samples_path, samples)
 
     def read_samples(self) -> pd.DataFrame:
@@ -402,29 +533,114 @@ class StudyStore:
         rows = list(self.scan_tasks().rows.values())
         return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
 
+    def task_files_sha256(self) -> tuple[str, int]:
+        """SHA-256 over the name and bytes of every file in tasks/ (damaged ones too), and their
+        count: what results.parquet was consolidated from. Reading ~1000 small files and hashing
+        them costs tens of milliseconds, so every report can afford it."""
+        digest, count = hashlib.sha256(), 0
+        names = sorted(e.name for e in os.scandir(self.tasks_dir) if e.name.endswith(".parquet")) \
+            if self.tasks_dir.is_dir() else []
+        for name in names:
+            try:
+                content = hashlib.sha256((self.tasks_dir / name).read_bytes()).hexdigest()
+            except OSError as exc:
+                content = f"unreadable: {exc.strerror}"
+            digest.update(f"{name}\0{content}\n".encode())
+            count += 1
+        return digest.hexdigest(), count
+
     def consolidate(self, rows: list[pd.DataFrame] | None = None) -> pd.DataFrame:
-        """Write results.parquet from ``rows`` (one-row frames; default: every intact task file)."""
+        """Write results.parquet from ``rows`` (one-row frames; default: every intact task file),
+        then results.manifest.json: the SHA-256 of results.parquet and of the task files. A
+        process stopped between the two leaves a manifest that no longer matches, so the next
+        reader rebuilds results.parquet instead of trusting it."""
         if rows is None:
             frame = self.read_task_rows()
         else:
             frame = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
         if not frame.empty:
             with self.lock():
-                atomic_write_parquet(self.results_path, frame)
+                data = parquet_bytes(frame)
+                write_file(self.results_path, data)
+                tasks_sha256, count = self.task_files_sha256()
+                manifest = {"results_sha256": hashlib.sha256(data).hexdigest(), "rows": len(frame),
+                            "task_files_sha256": tasks_sha256, "task_files": count}
+                write_file(self.results_manifest_path, json.dumps(manifest, indent=2).encode())
         return frame
 
-    def read_results(self) -> pd.DataFrame:
-        if self.results_path.exists():
-            return pd.read_parquet(self.results_path)
-        rows = self.read_task_rows()
-        if rows.empty:
-            raise StudyError(f"{self.root}: no results; run 'acstudy run' first")
-        return rows
+    def results_problem(self) -> str | None:
+        """Why results.parquet is not the consolidation of the task files now in tasks/ (None if
+        it is): absent, no manifest, its bytes not those written (truncated, edited, another
+        study's), or consolidated from other task files (stale: a run stopped before
+        consolidating; or another study's with its manifest)."""
+        if not self.results_path.exists():
+            return "absent"
+        try:
+            manifest = json.loads(self.results_manifest_path.read_bytes())
+            recorded, rows = manifest["results_sha256"], manifest["rows"]
+            tasks_recorded, files = manifest["task_files_sha256"], manifest["task_files"]
+        except FileNotFoundError:
+            return f"has no manifest ({self.results_manifest_path.name}) to verify it by"
+        except (OSError, ValueError, TypeError, KeyError) as exc:
+            return f"its manifest {self.results_manifest_path.name} is unreadable ({type(exc).__name__})"
+        try:
+            data = self.results_path.read_bytes()
+        except OSError as exc:
+            return f"unreadable ({exc.strerror})"
+        if hashlib.sha256(data).hexdigest() != recorded:
+            return ("differs from what acstudy wrote (SHA-256 mismatch: damaged, edited, or another "
+                    "study's)")
+        tasks_now, files_now = self.task_files_sha256()
+        if tasks_now != tasks_recorded:
+            return (f"holds {rows} rows consolidated from {files} task file(s) other than the {files_now} "
+                    "in tasks/ now (stale, or another study's)")
+        return None
 
-    def read_timeseries(self, task_ids: list[str] | None = None) -> pd.DataFrame:
-        """The per-second trajectories as one table (pyarrow dataset, scenario partition)."""
-        import pyarrow.dataset as ds
-        dataset = ds.dataset(self.timeseries_dir, format="parquet", partitioning="hive")
-        flt = ds.field("task_id").isin(task_ids) if task_ids else None
-        return dataset.to_table(filter=flt).to_pandas()
+    def verified_results(self, config_hash: str, task_ids: list[str], warn=None) -> pd.DataFrame:
+        """The rows of results.parquet if it is the consolidation of the task files now on disk
+        and of configuration ``config_hash``; otherwise rebuilt from the intact task files of
+        ``task_ids`` (in that order, as a run writes it), with one line to ``warn`` saying why.
+        results.parquet is derived from the checksummed task files, so it is never trusted by
+        itself. Raises StudyError if there is nothing to rebuild it from."""
+        warn = warn or _warn
+        with self.lock():
+            problem = self.results_problem()
+            if problem is None:
+                try:
+                    frame = pd.read_parquet(self.results_path)
+                except Exception as exc:  # pyarrow raises several types for a damaged file
+                    problem = f"unreadable ({type(exc).__name__})"
+                else:
+                    if "config_hash" in frame and set(frame["config_hash"].astype(str)) == {config_hash}:
+                        return frame
+                    problem = f"holds rows of another configuration than {config_hash}"
+            scan = self.scan_tasks(config_hash, task_ids)
+            rows = [scan.rows[t] for t in task_ids if t in scan.rows]
+            if not rows:
+                if problem == "absent":
+                    raise StudyError(f"{self.root}: no results; run 'acstudy run' first")
+                raise StudyError(f"{self.results_path}: {problem}, and no intact task file of this study "
+                                 f"is left in {self.tasks_dir} to rebuild it from; run 'acstudy run'")
+            frame = self.consolidate(rows)
+            damaged = f"; {len(scan.invalid)} damaged task file(s) left out, 'acstudy run' runs them again" \
+                if scan.invalid else ""
+            warn(f"warning: {self.results_path}: {problem}; rebuilt it from the {len(rows)} intact task "
+                 f"file(s){damaged}")
+            return frame
 
+    def read_trajectory(self, row) -> pd.DataFrame:
+        """The trajectory of a result row (a task's ``preset``, ``scenario``, ``task_id`` and
+        ``timeseries_sha256``), checked against the SHA-256 its row records. Raises StudyError
+        naming the file if it is missing, unreadable or not what was written. Reads that one
+        file, not the whole dataset, so a damaged trajectory elsewhere does not matter."""
+        path = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise StudyError(f"{path}: trajectory unreadable ({exc.strerror})") from exc
+        if hashlib.sha256(data).hexdigest() != row["timeseries_sha256"]:
+            raise StudyError(f"{path}: trajectory differs from what was written (SHA-256 mismatch)")
+        try:
+            return pq.read_table(pa.BufferReader(data)).to_pandas()
+        except Exception as exc:  # pyarrow raises several types for a damaged file
+            raise StudyError(f"{path}: trajectory unreadable ({type(exc).__name__})") from exc
