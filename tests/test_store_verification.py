@@ -73,7 +73,9 @@ def task_energy(out: Path, task_id: str) -> float:
 
 
 def warnings_in(output: str) -> list[str]:
-    return [line for line in output.splitlines() if line.startswith("warning:")]
+    """The warning lines, less the one every 30-s test run gets (its settled window is empty)."""
+    return [line for line in output.splitlines()
+            if line.startswith("warning:") and not line.startswith("warning: runs last")]
 
 
 # --- item 3: results.parquet verified against the task files, rebuilt or refused --------------
