@@ -6,6 +6,7 @@ as they finish, in any order.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 import time
@@ -125,18 +126,61 @@ def dask_client(address: str):
         log.setLevel(level)
 
 
-def dask_results(client, fn: Callable, jobs: list[tuple]) -> Iterator:
-    """``fn(*args)`` for each job on the cluster's workers (never in this process)."""
+#: How often a Dask run with nothing finishing asks the scheduler how many workers it has [s].
+WORKER_POLL_S = 1.0
+
+
+def _worker_count(client) -> int | None:
+    """Workers the scheduler has now, or None if it does not answer within a poll."""
+    try:
+        return len(client.sync(client.scheduler.ncores, callback_timeout=WORKER_POLL_S))
+    except (OSError, TimeoutError):
+        return None   # the scheduler is going away: its futures are cancelled, reported below
+
+
+def dask_results(client, fn: Callable, jobs: list[tuple], notice: Callable[[str], None] = lambda text: None,
+                 clock: Callable[[], float] = time.monotonic) -> Iterator:
+    """``fn(*args)`` for each job on the cluster's workers (never in this process).
+
+    When every worker has left (killed, or shut down) and none has joined for
+    :data:`SCHEDULER_TIMEOUT_S`, ``notice`` gets one line saying so; the run waits, and goes
+    on (with a second line) as soon as a worker joins."""
     from distributed import KilledWorker, as_completed
     futures = [client.submit(fn, *args, pure=False) for args in jobs]
+    address = client.scheduler.address
+    pending = as_completed(futures, loop=client.loop)
+    left, without_workers_since, told, polled = len(futures), None, False, -math.inf
     try:
-        for future in as_completed(futures, loop=client.loop):
-            try:
-                yield future.result()
-            except KilledWorker as exc:  # the job's worker died each time Dask tried it
-                client.cancel(futures)
-                raise WorkerDied(f"Dask worker killed: {str(exc).splitlines()[0]}") from None
+        while left:
+            ready = pending.next_batch(block=False)
+            for future in ready:
+                left -= 1
+                try:
+                    yield future.result()
+                except KilledWorker as exc:  # the job's worker died each time Dask tried it
+                    client.cancel(futures)
+                    raise WorkerDied(f"Dask worker killed: {str(exc).splitlines()[0]}") from None
+            if ready:   # some worker is at work
+                count = 1
+            elif clock() - polled >= WORKER_POLL_S:
+                polled = clock()
+                count = _worker_count(client)
+            else:
+                count = None
+            if count == 0:
+                without_workers_since = polled if without_workers_since is None else without_workers_since
+                if not told and polled - without_workers_since >= SCHEDULER_TIMEOUT_S:
+                    told = True
+                    notice(f"the Dask scheduler at {address} has had no workers for "
+                           f"{polled - without_workers_since:.0f} s; waiting for one to join (start one "
+                           f"with 'dask worker {address}'; Ctrl-C stops, finished tasks are kept)")
+            elif count:
+                if told:
+                    notice(f"a worker joined the Dask scheduler at {address}; going on")
+                without_workers_since, told = None, False
+            if not ready:
+                time.sleep(0.05)
     except (CancelledError, OSError) as exc:  # the scheduler went away: futures are cancelled
         reason = str(exc).splitlines()[0]
-        raise StudyError(f"lost the Dask scheduler at {client.scheduler.address} ({reason}); finished "
+        raise StudyError(f"lost the Dask scheduler at {address} ({reason}); finished "
                          "tasks are kept, run again to resume") from None

@@ -155,6 +155,14 @@ class Progress:
             self.stream.write(self.line(now) + "\n")
             self.stream.flush()
 
+    def note(self, text: str) -> None:
+        """One line of news (e.g. a cluster without workers) beside the progress."""
+        if self.bar is not None:
+            self.bar.console.print(text, markup=False, highlight=False)
+        else:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
     def eta_s(self, now: float) -> float:
         """Seconds to go at the rate since the first finished task (inf until it is known)."""
         since_first = self.done - self.started_with - 1
@@ -223,7 +231,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
         try:
             with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
                 if backend == "dask":
-                    results = dask_results(client, execute_batch, jobs)
+                    results = dask_results(client, execute_batch, jobs, notice=progress.note)
                 elif workers == 1 and config.plant_source is not None:
                     results = isolated_results(execute_batch, jobs)   # an FMU runs outside this process
                 else:

@@ -412,3 +412,69 @@ def test_a_scheduler_without_workers_or_one_that_dies_is_one_line_exit_2(finishe
     assert "run again to resume" in result.output
     scan = StudyStore(out).scan_tasks()
     assert scan.invalid == {} and 1 <= len(scan.rows) < 25
+
+
+def _dask_cli(kind: str, *args: str, log: Path) -> subprocess.Popen:
+    """A ``dask scheduler`` / ``dask worker`` on 127.0.0.1 in a session of its own (killed as a group)."""
+    return subprocess.Popen([sys.executable, "-m", f"distributed.cli.dask_{kind}", *args, "--host", "127.0.0.1",
+                             "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=log.open("wb"),
+                            start_new_session=True,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+
+
+def _lines_of(stream, into: list) -> threading.Thread:
+    """Read ``stream`` line by line into ``into`` in the background (the test waits on it, bounded)."""
+    def read():
+        for line in stream:
+            into.append((time.time(), line.rstrip("\n")))
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+    return reader
+
+
+@pytest.mark.slow
+def test_every_dask_worker_killed_mid_run_is_said_in_time_and_a_new_worker_finishes_the_run(tmp_path):
+    pytest.importorskip("distributed")
+    cfg = study_config(tmp_path, n_samples=40, run_length=596)
+    out = tmp_path / "orphan"
+    assert invoke("sample", cfg, out).exit_code == 0
+    info = tmp_path / "scheduler.json"
+    procs = [_dask_cli("scheduler", "--port", "0", "--scheduler-file", str(info), log=tmp_path / "scheduler.log")]
+    try:
+        deadline = time.time() + 30
+        while not info.exists() and time.time() < deadline:
+            time.sleep(0.05)
+        address = json.loads(info.read_text())["address"]
+        worker_args = (address, "--nthreads", "1", "--no-nanny")
+        procs.append(_dask_cli("worker", *worker_args, log=tmp_path / "worker1.log"))
+        run = start_run(cfg, out, "--backend", "dask", "--scheduler", address)
+        procs.append(run)
+        err: list = []
+        _lines_of(run.stderr, err)
+        wait_for_tasks(out, 1, run, timeout=90)
+        os.killpg(procs[1].pid, signal.SIGKILL)   # the whole worker group, no goodbye to the scheduler
+        killed_at = time.time()
+        done_before = len(list((out / "tasks").glob("*.parquet")))
+        assert done_before < 41, "the run finished before its worker was killed"
+
+        def said(fragment):
+            return [at for at, line in err if fragment in line]
+
+        while not said("no workers") and time.time() < killed_at + 20 and run.poll() is None:
+            time.sleep(0.05)
+        assert said("no workers"), (run.poll(), err)
+        assert said("no workers")[0] - killed_at < 10.0   # 5 s of grace, then said at once
+        [line] = [line for _, line in err if "no workers" in line]
+        assert address in line and "waiting" in line and "dask worker" in line, line
+        assert run.poll() is None, "the run should wait for a worker, as the README says"
+        procs.append(_dask_cli("worker", *worker_args, log=tmp_path / "worker2.log"))
+        run.wait(timeout=180)
+        assert run.returncode == 0, err
+        assert said("joined"), err
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(timeout=10)
+    rows = pd.read_parquet(out / "results.parquet")
+    assert len(rows) == 41 and rows.task_id.is_unique and (rows.status == "ok").all()
