@@ -56,7 +56,10 @@ def local_results(fn: Callable, jobs: list[tuple], workers: int) -> Iterator:
                         initializer=_exit_with_parent, initargs=(os.getpid(),))
     results = parallel(delayed(fn)(*args) for args in jobs)
     try:
-        yield from results
+        # Not ``yield from``: that would hand this generator's close() straight to joblib's,
+        # whose cancel warning would then be printed before the filter below is in place.
+        for result in results:
+            yield result
     except TerminatedWorkerError as exc:
         raise WorkerDied(_exit_codes(exc)) from None
     finally:

@@ -254,3 +254,30 @@ def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask, mode):
     written = [tmp_path / "study" / n for n in ("study.json", "samples.parquet", "study.lock")]
     written += [tmp_path / "sim" / n for n in ("trajectory.parquet", "metrics.json", "plot.html")]
     assert {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in written} == {p.name: oct(mode) for p in written}
+
+
+# --- 11. a write that fails mid-run: the one-line error alone -------------------------------------
+
+@pytest.mark.slow
+def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_joblib_warning(tmp_path, monkeypatch):
+    import warnings
+    cfg, out = study_config(tmp_path), tmp_path / "study"
+    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 12\n')
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    import study.store
+    real, writes = study.store.atomic_write_bytes, []
+
+    def disk_fills(path, data):   # the first task's two files fit, then the disk is full
+        writes.append(path)
+        if len(writes) > 3:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(path, data)
+
+    monkeypatch.setattr("study.store.atomic_write_bytes", disk_fills)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "2"])
+    assert result.exit_code == 2, result.output
+    assert [str(w.message) for w in caught] == []
+    errors = [line for line in result.stderr.splitlines() if not line.startswith("[")]   # not the progress line
+    assert len(errors) == 1 and errors[0].startswith("error: ") and "No space left on device" in errors[0], result.stderr
