@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import numbers
 import tomllib
 import typing
 from pathlib import Path
@@ -22,6 +23,14 @@ from typing import Any
 
 class ConfigError(ValueError):
     """A configuration file or value is not acceptable; the message names file, key and range."""
+
+
+def plain(value: Any) -> str:
+    """``value`` for a message: its repr, with a numpy scalar shown as the Python value it holds
+    (``52.83``, not ``np.float64(52.83)``)."""
+    if type(value).__module__ == "numpy" and hasattr(value, "item"):
+        value = value.item()
+    return repr(value)
 
 
 def param(default: Any, unit: str, *, lo: float | None = None, hi: float | None = None,
@@ -57,26 +66,26 @@ def _allowed_text(meta: dict) -> str:
 def _check_scalar(value: Any, kind: type, meta: dict, where: str) -> Any:
     if kind is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+            raise ConfigError(f"{where}: expected true or false, got {plain(value)}")
         return value
     if kind is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string ({_allowed_text(meta)}), got {value!r}")
+            raise ConfigError(f"{where}: expected a string ({_allowed_text(meta)}), got {plain(value)}")
         if meta.get("choices") and value not in meta["choices"]:
-            raise ConfigError(f"{where}: {value!r} is not allowed; expected {_allowed_text(meta)}")
+            raise ConfigError(f"{where}: {plain(value)} is not allowed; expected {_allowed_text(meta)}")
         return value
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: expected a number ({_allowed_text(meta)}), got {value!r}")
-    if kind is int and not isinstance(value, int):
-        raise ConfigError(f"{where}: expected an integer ({_allowed_text(meta)}), got {value!r}")
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):   # numpy's numbers too
+        raise ConfigError(f"{where}: expected a number ({_allowed_text(meta)}), got {plain(value)}")
+    if kind is int and not isinstance(value, numbers.Integral):
+        raise ConfigError(f"{where}: expected an integer ({_allowed_text(meta)}), got {plain(value)}")
     value = kind(value)
     if value != value or value in (float("inf"), float("-inf")):
-        raise ConfigError(f"{where}: {value!r} is not finite; expected {_allowed_text(meta)}")
+        raise ConfigError(f"{where}: {plain(value)} is not finite; expected {_allowed_text(meta)}")
     lo, hi = meta.get("lo"), meta.get("hi")
     if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
-        raise ConfigError(f"{where}: {value!r} is out of range; expected {_allowed_text(meta)}")
+        raise ConfigError(f"{where}: {plain(value)} is out of range; expected {_allowed_text(meta)}")
     if hi is not None and value > hi:
-        raise ConfigError(f"{where}: {value!r} is out of range; expected {_allowed_text(meta)}")
+        raise ConfigError(f"{where}: {plain(value)} is out of range; expected {_allowed_text(meta)}")
     return value
 
 
@@ -108,7 +117,7 @@ def from_mapping(cls: type, mapping: dict, *, file: str = "<defaults>", prefix: 
         origin = typing.get_origin(kind)
         if origin is tuple:
             if not isinstance(value, list):
-                raise ConfigError(f"{where}: expected a list of numbers, got {value!r}")
+                raise ConfigError(f"{where}: expected a list of numbers, got {plain(value)}")
             inner = typing.get_args(kind)[0]
             values[name] = tuple(_check_scalar(v, inner, f.metadata, f"{file}: key '{prefix}{name}[{i}]'")
                                  for i, v in enumerate(value))

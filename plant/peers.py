@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass
 
 from plant.baseline import baseline_fan_speed
+from plant.configuration import plain
 from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.parameters import BaselineLogic
 
@@ -34,7 +35,7 @@ MAX_MIN_TIME_S = 600.0
 
 def _finite_in(value: float, lo: float, hi: float, what: str, unit: str) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and lo <= value <= hi):
-        raise ValueError(f"{what} = {value!r}: expected a value in [{lo:g}, {hi:g}] {unit}")
+        raise ValueError(f"{what} = {plain(value)}: expected a value in [{lo:g}, {hi:g}] {unit}")
 
 
 @dataclass(frozen=True)

@@ -147,6 +147,11 @@ KWOpt = Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight
 KDpicOpt = Annotated[Optional[float], typer.Option("--k-dpic", help="SLMPC: K_dpi_c weight (default from mpc.toml)")]
 
 
+def plain_values(values: dict) -> str:
+    """``{'k_tair': 52.83}`` as ``k_tair = 52.83``: plain numbers, no dict or numpy repr."""
+    return ", ".join(f"{k} = {float(v):.10g}" for k, v in values.items())
+
+
 def json_ready(m: dict) -> dict:
     """``m`` with NaN (e.g. a pull-down that never happens) as null: strict JSON has no NaN."""
     return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in m.items()}
@@ -230,7 +235,7 @@ def simulate(
         typer.echo(f"{controller.value} on {resolved.cycle.name} ({m['run_length_s']:.0f} s), "
                    + (f"plant {plant_name}, " if resolved.plant_source is not None else "")
                    + f"preset {resolved.preset}, config {m['config_hash']}"
-                   + (f", {parameters}" if parameters else ""))
+                   + (f", {plain_values(parameters)}" if parameters else ""))
         typer.echo(format_metrics(m, mpc=is_mpc))
         if out is not None:
             typer.echo(f"wrote {out}/trajectory.parquet, metrics.json, plot.html")

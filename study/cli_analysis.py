@@ -22,7 +22,7 @@ from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
 from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, ControllerName, CycleOpt,
                        KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app, fail, load_inputs,
-                       number, number_list, pd_options, refuse_fmu, require_model_data, write_output)
+                       number, number_list, pd_options, plain_values, refuse_fmu, require_model_data, write_output)
 
 
 BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "full-setpoint",
@@ -199,7 +199,7 @@ def sweep(
     except ConfigError as exc:
         fail(str(exc))
     typer.echo(f"{controller.value}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
-               f"sweeping {weight} with {base or 'defaults'}")
+               f"sweeping {weight} with {plain_values(base) or 'defaults'}")
     typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}")
     for v, r in zip(points, results):
         typer.echo(f"{v:>10g} {r['rmse_c']:>10.2f} {r['rmse_settled_c']:>8.2f} {r['energy_total_kj']:>9.1f} "
@@ -273,7 +273,7 @@ def oracle(
     except ConfigError as exc:
         fail(str(exc))
     typer.echo(f"{controller.value} on {resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset "
-               f"{resolved.preset}, weights {weights or 'default'}")
+               f"{resolved.preset}, weights {plain_values(weights) or 'default'}")
     typer.echo(f"{'':8} {'cost':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
     costs = {}
     for label, traj in runs.items():

@@ -7,6 +7,7 @@ import os
 import stat
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -281,3 +282,35 @@ def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_jobl
     assert [str(w.message) for w in caught] == []
     errors = [line for line in result.stderr.splitlines() if not line.startswith("[")]   # not the progress line
     assert len(errors) == 1 and errors[0].startswith("error: ") and "No space left on device" in errors[0], result.stderr
+
+
+# --- 12. numbers in messages and output are plain numbers, not numpy reprs --------------------------
+
+def test_simulate_prints_the_parameters_given_as_plain_numbers(tmp_path):
+    result = runner.invoke(app, ["simulate", "--controller", "thermostat", "--upper-band", "2.5", "--min-on", "10",
+                                 "--config", str(study_config(tmp_path))])
+    assert result.exit_code == 0, result.output
+    first = result.stdout.splitlines()[0]
+    assert first.endswith(", upper_band_k = 2.5, min_on_s = 10"), first
+    assert "{" not in first
+
+
+@pytest.mark.parametrize("controller, parameters, fragment", [
+    ("thermostat", {"upper_band_k": np.float64(52.83)}, "upper_band_k = 52.83: expected a value in [0, 20] K"),
+    ("full", {"k_tair": np.float64(-2.5)}, "key 'k_tair': -2.5 is out of range"),
+    ("full", {"k_tair": np.str_("ten")}, "key 'k_tair': expected a number"),
+])
+def test_numpy_values_are_named_as_plain_numbers_in_errors(controller, parameters, fragment):
+    from plant.configuration import ConfigError
+    from study.config import ResolvedConfig
+    from study.runner import make_controller
+    with pytest.raises(ConfigError) as caught:
+        make_controller(ResolvedConfig(), controller, parameters=parameters)
+    assert fragment in str(caught.value) and "np." not in str(caught.value), str(caught.value)
+
+
+def test_numpy_integers_are_numbers_to_the_configuration():
+    from study.config import ResolvedConfig
+    from study.runner import make_controller
+    make_controller(ResolvedConfig(), "full", parameters={"k_tair": np.int64(20)})   # was 'expected a number'
+
