@@ -89,6 +89,14 @@ def _check_scalar(value: Any, kind: type, meta: dict, where: str) -> Any:
     return value
 
 
+def _list_text(name: str, inner: type, meta: dict) -> str:
+    """What a list-valued key takes: 'a list of numbers', or of names (e.g. 'scenario names')."""
+    if inner is not str:
+        return "a list of numbers"
+    what = name[:-1].replace("_", " ") + " names" if name.endswith("s") else "names"
+    return f"a list of {what}" + (f", each {_allowed_text(meta)}" if meta.get("choices") else "")
+
+
 def from_mapping(cls: type, mapping: dict, *, file: str = "<defaults>", prefix: str = "",
                  base: Any = None) -> Any:
     """Build a frozen ``cls`` from a TOML table, validating every key against its declaration.
@@ -116,9 +124,10 @@ def from_mapping(cls: type, mapping: dict, *, file: str = "<defaults>", prefix: 
             continue
         origin = typing.get_origin(kind)
         if origin is tuple:
-            if not isinstance(value, list):
-                raise ConfigError(f"{where}: expected a list of numbers, got {plain(value)}")
             inner = typing.get_args(kind)[0]
+            if not isinstance(value, list):
+                raise ConfigError(f"{where}: expected {_list_text(name, inner, f.metadata)}, got {plain(value)}"
+                                  + (f" (write {name} = [{json.dumps(value)}])" if isinstance(value, str) else ""))
             values[name] = tuple(_check_scalar(v, inner, f.metadata, f"{file}: key '{prefix}{name}[{i}]'")
                                  for i, v in enumerate(value))
         else:

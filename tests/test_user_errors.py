@@ -314,3 +314,20 @@ def test_numpy_integers_are_numbers_to_the_configuration():
     from study.runner import make_controller
     make_controller(ResolvedConfig(), "full", parameters={"k_tair": np.int64(20)})   # was 'expected a number'
 
+
+# --- 13. a list-valued key given one string -----------------------------------------------------
+
+@pytest.mark.parametrize("key, value, fragments", [
+    ("scenarios", '"full"', ["key 'scenarios': expected a list of scenario names, each one of 'clutch-only', 'full', "
+                             "'full-setpoint', 'thermostat', 'setpoint', got 'full'", 'write scenarios = ["full"]']),
+    ("presets", '"external"', ["key 'presets': expected a list of preset names, each one of 'external'"]),
+    ("clutch_treatments", "3", ["key 'clutch_treatments': expected a list of clutch treatment names, each one of "
+                                "'relaxed', 'exact', got 3"]),
+    ("poi_clutch_frequencies_per_min", '"1"', ["key 'poi_clutch_frequencies_per_min': expected a list of numbers"]),
+])
+def test_a_list_key_given_a_single_value_names_what_the_list_holds(tmp_path, key, value, fragments):
+    cfg = study_config(tmp_path)
+    (cfg / "study.toml").write_text(f'name = "t"\n{key} = {value}\n')
+    line = refused(["sample", "--config", cfg, "--out", tmp_path / "s"], f"{cfg / 'study.toml'}: ", *fragments)
+    assert "list of numbers" not in line or key.startswith("poi"), line
+    assert not (tmp_path / "s").exists()
