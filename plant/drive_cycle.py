@@ -188,8 +188,11 @@ def bundled_cycle(name: str) -> DriveCycle:
     return DriveCycle(entry.label, cycle.time_s, cycle.speed_mps, entry.declared_length_s)
 
 
-def resolve_cycle(spec: str | Path | None) -> DriveCycle:
-    """A bundled cycle by name (case-insensitive), a CSV file by path, or SC03 for None."""
+def resolve_cycle(spec: str | Path | None, named_by: str | None = None) -> DriveCycle:
+    """A bundled cycle by name (case-insensitive), a CSV file by path, or SC03 for None.
+
+    ``named_by`` is where ``spec`` came from, for the error of one that is neither (e.g.
+    "study.toml: key 'cycle'"); by default the ``--cycle`` option."""
     if spec is None:
         return bundled_cycle("sc03")
     text = str(spec)
@@ -197,8 +200,9 @@ def resolve_cycle(spec: str | Path | None) -> DriveCycle:
         return bundled_cycle(text.lower())
     path = Path(text)
     if not path.is_file():
-        raise DriveCycleError(f"--cycle {text!r}: neither a bundled cycle "
-                              f"({', '.join(BUNDLED_CYCLES)}) nor an existing CSV file")
+        what = f"--cycle {text!r}:" if named_by is None else f"{named_by}: {text!r} is"
+        raise DriveCycleError(f"{what} neither a bundled cycle ({', '.join(BUNDLED_CYCLES)}) "
+                              "nor an existing CSV file")
     return load_drive_cycle(path)
 
 

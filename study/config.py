@@ -127,7 +127,8 @@ def load_config(directory: Path | None, *, preset: str | None = None,
     plant_file = str(files.get("plant.toml", "<defaults>"))
     plants = {name: from_mapping(PlantConfig, plant_table, file=plant_file, base=preset_config(name))
               for name in study.presets}
-    drive_cycle = resolve_cycle(cycle if cycle is not None else study.cycle)
+    drive_cycle = (resolve_cycle(cycle) if cycle is not None else
+                   resolve_cycle(study.cycle, named_by=f"{files.get('study.toml', 'study.toml')}: key 'cycle'"))
     # The identified table replaces [model]'s values (identified = false keeps one's own); a
     # structure set to "paper" takes none (identified tables are the structured model's).
     identified = identified_models(mpc, study.presets, directory)

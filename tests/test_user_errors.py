@@ -331,3 +331,18 @@ def test_a_list_key_given_a_single_value_names_what_the_list_holds(tmp_path, key
     line = refused(["sample", "--config", cfg, "--out", tmp_path / "s"], f"{cfg / 'study.toml'}: ", *fragments)
     assert "list of numbers" not in line or key.startswith("poi"), line
     assert not (tmp_path / "s").exists()
+
+
+# --- 14. a missing cycle is blamed on where it was named --------------------------------------------
+
+@pytest.mark.parametrize("command", ["simulate", "sample"])
+def test_a_missing_cycle_named_in_study_toml_names_study_toml_and_its_key(tmp_path, command):
+    cfg = study_config(tmp_path)
+    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\ncycle = "no-such-cycle.csv"\n')
+    line = refused([command, "--config", cfg, "--out", tmp_path / "out"],
+                   f"{cfg / 'study.toml'}: key 'cycle': 'no-such-cycle.csv' is neither a bundled cycle (sc03, udds, "
+                   "hwfet, us06) nor an existing CSV file")
+    assert "--cycle" not in line
+    # Given on the command line, the option is named, as before.
+    refused([command, "--config", cfg, "--cycle", "elsewhere.csv", "--out", tmp_path / "out"],
+            "--cycle 'elsewhere.csv': neither a bundled cycle")
