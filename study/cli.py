@@ -317,7 +317,28 @@ def sample(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
     do_sample(resolved, study_store(resolved, out))
 
 
-def do_run(resolved, store, workers, backend, scheduler, retry_failed=False) -> int:
+def workers_of(workers: Optional[int], config: Optional[Path], resolved) -> tuple[int, str]:
+    """The worker count (``--workers``, else study.toml's) and where it came from, for messages."""
+    if workers:
+        return workers, f"--workers {workers}"
+    path = config / "study.toml" if config is not None else None
+    where = f"{path}: key 'workers'" if path is not None and path.is_file() else "study.toml's default 'workers'"
+    return resolved.study.workers, f"{where} = {resolved.study.workers}"
+
+
+def check_workers(count: int, named: str) -> None:
+    """Exit 2 if ``count`` local workers would not fit in memory; warn (one line) above the cores."""
+    from study.executors import check_local_workers
+    from study.store import StudyError
+    try:
+        warning = check_local_workers(count, named)
+    except StudyError as exc:
+        fail(str(exc))
+    if warning:
+        typer.echo(warning, err=True)
+
+
+def do_run(resolved, store, workers, backend, scheduler, retry_failed=False, workers_named=None) -> int:
     from study.run import run_study
     from study.store import StudyError
     check_scenarios(resolved)
@@ -332,7 +353,7 @@ def do_run(resolved, store, workers, backend, scheduler, retry_failed=False) -> 
     started = time.perf_counter()
     try:
         rows = run_study(resolved, store, workers=workers, backend=backend.value,
-                         scheduler=scheduler, retry_failed=retry_failed)
+                         scheduler=scheduler, retry_failed=retry_failed, workers_named=workers_named)
     except StudyError as exc:
         fail(str(exc))
     except KeyboardInterrupt as exc:  # StudyInterrupted says how far it got
@@ -376,8 +397,8 @@ def run(
         except StudyError as exc:
             fail(str(exc))
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
-    code = do_run(resolved, study_store(resolved, out), workers or resolved.study.workers,
-                  backend, scheduler, retry_failed)
+    count, named = workers_of(workers, config, resolved)
+    code = do_run(resolved, study_store(resolved, out), count, backend, scheduler, retry_failed, named)
     raise typer.Exit(code)
 
 
@@ -432,11 +453,12 @@ def study(
     from study.store import StudyError
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     check_scenarios(resolved)
+    count, named = workers_of(workers, config, resolved)
     store = study_store(resolved, out)
     try:
         with store.lock("study"):  # one lock over all three steps: no writer slips in between
             do_sample(resolved, store)
-            code = do_run(resolved, store, workers or resolved.study.workers, Backend.loky, None)
+            code = do_run(resolved, store, count, Backend.loky, None, workers_named=named)
             do_report(resolved, store)
     except StudyError as exc:
         fail(str(exc))

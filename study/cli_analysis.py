@@ -20,7 +20,7 @@ import typer
 from plant.configuration import ConfigError
 from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
-from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, ControllerName, CycleOpt,
+from study.cli import (MPC_CONTROLLERS, ClutchTreatment, check_workers, ConfigOpt, ControllerName, CycleOpt,
                        KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app, fail, load_inputs,
                        number, number_list, pd_options, plain_values, refuse_fmu, require_model_data, write_output)
 
@@ -133,7 +133,9 @@ def table2(
     from study.analysis import table2 as compute
     from study.tables import format_table2
 
+    from study.analysis import table3_weight_sets
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
+    check_workers(min(workers, 1 + len(table3_weight_sets())), f"--workers {workers}")
     frame = compute(resolved, clutch.value, workers)
     typer.echo(format_table2(frame, resolved))
     if csv is not None:
@@ -194,6 +196,7 @@ def sweep(
     points = number_list("--values", values, *bounds[weight], f"{weight} weights")
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     jobs = [(controller.value, clutch.value, {**base, weight: v}) for v in points]
+    check_workers(min(workers, len(jobs)), f"--workers {workers}")
     try:
         results = run_weight_sets(resolved, jobs, workers)
     except ConfigError as exc:

@@ -13,6 +13,7 @@ import time
 import warnings
 from concurrent.futures import CancelledError
 from contextlib import contextmanager
+from pathlib import Path
 from typing import Callable, Iterator
 
 from study.store import StudyError
@@ -35,6 +36,62 @@ def _exit_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
     threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
+#: Peak resident memory of one local worker process [GiB], 0.34 GiB measured: psutil's
+#: memory_full_info().rss of each loky worker, polled every 0.1 s through 'acstudy run --workers 2'
+#: and '--workers 4' of a study of every scenario on SC03 (596-s runs): 0.30 GiB per worker, and
+#: 0.34 GiB with clutch_treatments = ["exact"]. Their unique memory (USS) is 0.15-0.19 GiB; the rest
+#: is shared libraries, counted whole here to stay on the safe side. (8 workers peaking at 2.76 GiB
+#: in all is 0.345 GiB each.)
+WORKER_PEAK_GIB = 0.35
+GIB = 2 ** 30
+
+
+def usable_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, else the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def available_memory_bytes() -> int | None:
+    """Memory available for new processes: the kernel's estimate (MemAvailable), or less if a
+    cgroup v2 memory limit leaves less; None if neither can be read."""
+    try:
+        import psutil
+        available = psutil.virtual_memory().available
+    except Exception:   # no psutil (it comes with dask) or no /proc: no check
+        return None
+    try:
+        limit = Path("/sys/fs/cgroup/memory.max").read_text().strip()
+        used = int(Path("/sys/fs/cgroup/memory.current").read_text())
+        if limit != "max":
+            available = min(available, int(limit) - used)
+    except (OSError, ValueError):
+        pass
+    return available
+
+
+def check_local_workers(workers: int, named: str) -> str | None:
+    """Refuse (StudyError) ``workers`` local worker processes that the available memory cannot
+    hold at :data:`WORKER_PEAK_GIB` each; return a one-line warning if they outnumber the usable
+    cores, else None. ``named`` says where the count came from (e.g. '--workers 64')."""
+    if workers <= 1:   # one worker runs in this process (an FMU's in one more, at most)
+        return None
+    available = available_memory_bytes()
+    need = workers * WORKER_PEAK_GIB * GIB
+    if available is not None and need > available:
+        fit = max(1, int(available // (WORKER_PEAK_GIB * GIB)))
+        raise StudyError(f"{named}: {workers} worker processes would need about {need / GIB:.1f} GiB of memory "
+                         f"at their peak ({WORKER_PEAK_GIB:g} GiB each), but {available / GIB:.1f} GiB is "
+                         f"available here; use at most {fit} workers")
+    cores = usable_cores()
+    if workers > cores:
+        return (f"warning: {named}: {workers} workers on {cores} CPU core(s); they take turns on the cores, "
+                f"so more than {cores} is no faster")
+    return None
 
 
 class WorkerDied(RuntimeError):

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import pandas as pd
 
 from study.config import ResolvedConfig
-from study.executors import (WorkerDied, dask_client, dask_results, isolated_result, isolated_results,
-                             local_results)
+from study.executors import (WorkerDied, check_local_workers, dask_client, dask_results, isolated_result,
+                             isolated_results, local_results)
 from study.parameters import PEER_SCENARIOS
 from study.runner import PARAMETER_COLUMNS, run_one, score
 from study.sampling import draw_samples
@@ -192,18 +192,22 @@ class StudyInterrupted(KeyboardInterrupt):
 
 def run_study(config: ResolvedConfig, store: StudyStore, *, workers: int,
               backend: str = "loky", scheduler: str | None = None, stream=None,
-              retry_failed: bool = False) -> pd.DataFrame:
+              retry_failed: bool = False, workers_named: str | None = None) -> pd.DataFrame:
     """Run every pending task (missing or damaged; with ``retry_failed`` also the failed ones),
     writing each result as it finishes; returns all result rows. Holds the study directory's
     lock throughout (a second writer is refused). A KeyboardInterrupt stops the workers, keeps
-    what finished and raises StudyInterrupted."""
+    what finished and raises StudyInterrupted. Local workers the memory cannot hold are refused
+    (StudyError), more than the cores are warned of; ``workers_named`` says where their count came
+    from (default '--workers N')."""
     with store.lock("run"):
         return _run_pending(config, store, workers=workers, backend=backend,
-                            scheduler=scheduler, stream=stream, retry_failed=retry_failed)
+                            scheduler=scheduler, stream=stream, retry_failed=retry_failed,
+                            workers_named=workers_named or f"--workers {workers}")
 
 
 def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
-                 backend: str, scheduler: str | None, stream, retry_failed: bool) -> pd.DataFrame:
+                 backend: str, scheduler: str | None, stream, retry_failed: bool,
+                 workers_named: str) -> pd.DataFrame:
     import sys
     stream = stream or sys.stderr
     digest = config.hash()
@@ -218,12 +222,16 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     finished = {task_id: row for task_id, row in scan.rows.items()
                 if not (retry_failed and row["status"].iloc[0] != "ok")}
     pending = [t for t in tasks if t.task_id not in finished]
+    if pending and backend != "dask" and workers > len(pending):
+        stream.write(f"{workers_named}: only {len(pending)} task(s) to run, starting {len(pending)} worker(s)\n")
+        workers = len(pending)
+    if pending and backend != "dask":
+        warning = check_local_workers(workers, workers_named)
+        if warning:
+            stream.write(warning + "\n")
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
     started = time.perf_counter()
     interrupted = False
-    if pending and backend != "dask" and workers > len(pending):
-        stream.write(f"--workers {workers}: only {len(pending)} task(s) to run, starting {len(pending)} worker(s)\n")
-        workers = len(pending)
     if pending:
         jobs = [(config, batch, digest) for batch in batches(pending, workers)]
         if backend == "dask" and not scheduler:

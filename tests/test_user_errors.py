@@ -346,3 +346,56 @@ def test_a_missing_cycle_named_in_study_toml_names_study_toml_and_its_key(tmp_pa
     # Given on the command line, the option is named, as before.
     refused([command, "--config", cfg, "--cycle", "elsewhere.csv", "--out", tmp_path / "out"],
             "--cycle 'elsewhere.csv': neither a bundled cycle")
+
+
+# --- 15. --workers that the machine cannot hold, or that outnumber its cores -------------------------
+
+def many_task_study(tmp_path: Path, workers_line: str = "") -> tuple[Path, Path]:
+    cfg = study_config(tmp_path)
+    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = ["clutch-only"]\n{workers_line}[sampling]\nn_samples = 600\n')
+    return cfg, tmp_path / "study"
+
+
+def test_workers_beyond_the_available_memory_are_refused_before_any_task_runs(tmp_path):
+    from study.executors import WORKER_PEAK_GIB, available_memory_bytes
+    cfg, out = many_task_study(tmp_path)
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    available = available_memory_bytes()
+    if available is None or available > 512 * WORKER_PEAK_GIB * 2**30:
+        pytest.skip("this machine holds 512 workers")
+    before = snapshot(out)
+    line = refused(["run", "--config", cfg, "--out", out, "--workers", "512"],
+                   "--workers 512: 512 worker processes would need about 179.2 GiB of memory at their peak "
+                   f"({WORKER_PEAK_GIB:g} GiB each), but ", " GiB is available here; use at most ")
+    assert int(line.split("use at most ")[1].split()[0]) == int(available // (WORKER_PEAK_GIB * 2**30))
+    assert snapshot(out) == before and not (out / "tasks").exists()
+
+
+@pytest.mark.parametrize("command, extra, named", [
+    ("run", ["--workers", "8"], "--workers 8"),
+    ("study", [], "study.toml: key 'workers' = 8"),
+    ("sweep", ["--weight", "k_tair", "--values", "1,2,3,4,5,6,7,8,9", "--workers", "8"], "--workers 8"),
+    ("table2", ["--workers", "8"], "--workers 8"),
+])
+def test_workers_that_do_not_fit_are_refused_naming_where_the_count_came_from(tmp_path, monkeypatch, command, extra, named):
+    cfg, out = many_task_study(tmp_path, "workers = 8\n")
+    monkeypatch.setattr("study.executors.available_memory_bytes", lambda: 2 * 2**30)
+    monkeypatch.setattr("study.run.run_one", lambda *a, **k: pytest.fail("a task ran"))
+    monkeypatch.setattr("study.analysis.run_one", lambda *a, **k: pytest.fail("a task ran"))
+    if command == "run":
+        assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    args = [command, "--config", cfg, *extra] + (["--out", out] if command in ("run", "study") else [])
+    refused(args, f"{named}: 8 worker processes would need about 2.8 GiB of memory at their peak (0.35 GiB each), "
+                  "but 2.0 GiB is available here; use at most 5 workers")
+
+
+@pytest.mark.slow
+def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypatch):
+    monkeypatch.setattr("study.executors.usable_cores", lambda: 1)
+    cfg, out = study_config(tmp_path), tmp_path / "study"
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "2"])
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.stderr.splitlines() if "warning" in line]
+    assert warnings == ["warning: --workers 2: 2 workers on 1 CPU core(s); they take turns on the cores, "
+                        "so more than 1 is no faster"], result.stderr
