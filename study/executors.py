@@ -121,7 +121,10 @@ def local_results(fn: Callable, jobs: list[tuple], workers: int) -> Iterator:
         raise WorkerDied(_exit_codes(exc)) from None
     finally:
         with warnings.catch_warnings():   # cancelling what is left is what closing early asks for
-            warnings.filterwarnings("ignore", message=r"\d+ tasks which were still being processed", category=UserWarning)
+            # joblib's message starts with the tasks cancelled, or with those finished but not
+            # consumed ("... Additionally, N tasks ..."): match what every variant says.
+            warnings.filterwarnings("ignore", message=r".*You could benefit from adjusting the input task iterator",
+                                    category=UserWarning)
             results.close()  # joblib aborts the remaining tasks and terminates the workers
 
 

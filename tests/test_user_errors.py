@@ -399,3 +399,19 @@ def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypat
     warnings = [line for line in result.stderr.splitlines() if "warning" in line]
     assert warnings == ["warning: --workers 2: 2 workers on 1 CPU core(s); they take turns on the cores, "
                         "so more than 1 is no faster"], result.stderr
+
+
+@pytest.mark.slow
+def test_local_workers_closed_early_with_results_unread_warn_of_nothing():
+    import time
+    import warnings
+    from study.executors import local_results
+    results = local_results(time.sleep, [(0,), (0,), (60,), (60,)], 2)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        next(results)
+        time.sleep(2.0)   # the second job finishes, unread, while the long ones run
+        started = time.time()
+        results.close()
+    assert time.time() - started < 30   # the long jobs were stopped, not waited for
+    assert [str(w.message) for w in caught] == []
