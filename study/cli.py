@@ -289,6 +289,12 @@ KWOpt = Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight
 KDpicOpt = Annotated[Optional[float], typer.Option("--k-dpic", help="SLMPC: K_dpi_c weight (default from mpc.toml)")]
 
 
+def plain_values(values: dict) -> str:
+    """``{'k_tair': 52.83}`` as ``k_tair = 52.83``: plain numbers at full precision (the shortest
+    text that reads back as the same float), no dict or numpy repr."""
+    return ", ".join(f"{k} = {float(v)!r}" for k, v in values.items())
+
+
 def json_ready(m: dict) -> dict:
     """``m`` with NaN (e.g. a pull-down that never happens) as null: strict JSON has no NaN."""
     return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in m.items()}
@@ -378,7 +384,7 @@ def simulate(
         typer.echo(f"{controller.value} on {resolved.cycle.name} ({m['run_length_s']:.0f} s), "
                    + (f"plant {plant_name}, " if resolved.plant_source is not None else "")
                    + f"preset {resolved.preset}, config {m['config_hash']}"
-                   + "".join(f", {k} = {float(v)!r}" for k, v in m["parameters"].items()))
+                   + (f", {plain_values(m['parameters'])}" if m["parameters"] else ""))
         typer.echo(format_metrics(m, mpc=is_mpc))
         if out is not None:
             typer.echo(f"wrote {out}/trajectory.parquet, metrics.json, plot.html")
@@ -461,7 +467,28 @@ def sample(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
     do_sample(resolved, study_store(resolved, out))
 
 
-def do_run(resolved, store, workers, backend, scheduler, retry_failed=False) -> int:
+def workers_of(workers: Optional[int], config: Optional[Path], resolved) -> tuple[int, str]:
+    """The worker count (``--workers``, else study.toml's) and where it came from, for messages."""
+    if workers:
+        return workers, f"--workers {workers}"
+    path = config / "study.toml" if config is not None else None
+    where = f"{path}: key 'workers'" if path is not None and path.is_file() else "study.toml's default 'workers'"
+    return resolved.study.workers, f"{where} = {resolved.study.workers}"
+
+
+def check_workers(count: int, named: str) -> None:
+    """Exit 2 if ``count`` local workers would not fit in memory; warn (one line) above the cores."""
+    from study.executors import check_local_workers
+    from study.store import StudyError
+    try:
+        warning = check_local_workers(count, named)
+    except StudyError as exc:
+        fail(str(exc))
+    if warning:
+        typer.echo(warning, err=True)
+
+
+def do_run(resolved, store, workers, backend, scheduler, retry_failed=False, workers_named=None) -> int:
     from study.run import run_study
     from study.store import StudyError
     check_scenarios(resolved)
@@ -476,7 +503,7 @@ def do_run(resolved, store, workers, backend, scheduler, retry_failed=False) -> 
     started = time.perf_counter()
     try:
         rows = run_study(resolved, store, workers=workers, backend=backend.value,
-                         scheduler=scheduler, retry_failed=retry_failed)
+                         scheduler=scheduler, retry_failed=retry_failed, workers_named=workers_named)
     except StudyError as exc:
         fail(str(exc))
     except KeyboardInterrupt as exc:  # StudyInterrupted says how far it got
@@ -521,8 +548,8 @@ def run(
         except StudyError as exc:
             fail(str(exc))
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
-    code = do_run(resolved, study_store(resolved, out), workers or resolved.study.workers,
-                  backend, scheduler, retry_failed)
+    count, named = workers_of(workers, config, resolved)
+    code = do_run(resolved, study_store(resolved, out), count, backend, scheduler, retry_failed, named)
     raise typer.Exit(code)
 
 
@@ -579,11 +606,12 @@ def study(
     from study.store import StudyError
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     check_scenarios(resolved)
+    count, named = workers_of(workers, config, resolved)
     store = study_store(resolved, out)
     try:
         with store.lock("study", create=True):  # one lock over all three steps: no writer slips in between
             do_sample(resolved, store)
-            code = do_run(resolved, store, workers or resolved.study.workers, Backend.loky, None)
+            code = do_run(resolved, store, count, Backend.loky, None, workers_named=named)
             do_report(resolved, store)
     except StudyError as exc:
         fail(str(exc))

@@ -20,9 +20,10 @@ import typer
 from plant.configuration import ConfigError
 from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
-from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, SLMPCName, check_writable_folder, ControllerName, CycleOpt,
-                       KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app, fail, load_inputs,
-                       number, number_list, pd_options, refuse_fmu, require_model_data, warn_short_run, write_output, write_outputs)
+from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, SLMPCName, check_workers, check_writable_folder,
+                       ControllerName, CycleOpt, KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app,
+                       fail, load_inputs, number, number_list, pd_options, plain_values, refuse_fmu,
+                       require_model_data, warn_short_run, write_output, write_outputs)
 
 
 BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "full-setpoint",
@@ -134,9 +135,11 @@ def table2(
     from study.analysis import table2 as compute
     from study.tables import format_table2
 
+    from study.analysis import table3_weight_sets
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     if csv is not None:
         check_writable_folder("--csv", csv.parent)
+    check_workers(min(workers, 1 + len(table3_weight_sets())), f"--workers {workers}")
     frame = compute(resolved, clutch.value, workers)
     typer.echo(format_table2(frame, resolved))
     if csv is not None:
@@ -197,12 +200,13 @@ def sweep(
     points = number_list("--values", values, *bounds[weight], f"{weight} weights")
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     jobs = [(controller.value, clutch.value, {**base, weight: v}) for v in points]
+    check_workers(min(workers, len(jobs)), f"--workers {workers}")
     try:
         results = run_weight_sets(resolved, jobs, workers)
     except ConfigError as exc:
         fail(str(exc))
     typer.echo(f"{controller.value}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
-               f"sweeping {weight} with {base or 'defaults'}")
+               f"sweeping {weight} with {plain_values(base) or 'defaults'}")
     typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}")
     for v, r in zip(points, results):
         typer.echo(f"{v:>10g} {r['rmse_c']:>10.2f} {r['rmse_settled_c']:>8.2f} {r['energy_total_kj']:>9.1f} "
@@ -276,7 +280,7 @@ def oracle(
     except ConfigError as exc:
         fail(str(exc))
     typer.echo(f"{controller.value} on {resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset "
-               f"{resolved.preset}, weights {weights or 'default'}")
+               f"{resolved.preset}, weights {plain_values(weights) or 'default'}")
     typer.echo(f"{'':8} {'cost':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
     costs = {}
     for label, traj in runs.items():

@@ -7,6 +7,7 @@ import os
 import stat
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -254,3 +255,163 @@ def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask, mode):
     written = [tmp_path / "study" / n for n in ("study.json", "samples.parquet", "study.lock")]
     written += [tmp_path / "sim" / n for n in ("trajectory.parquet", "metrics.json", "plot.html")]
     assert {p.name: oct(stat.S_IMODE(p.stat().st_mode)) for p in written} == {p.name: oct(mode) for p in written}
+
+
+# --- 11. a write that fails mid-run: the one-line error alone -------------------------------------
+
+@pytest.mark.slow
+def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_joblib_warning(tmp_path, monkeypatch):
+    import warnings
+    cfg, out = study_config(tmp_path), tmp_path / "study"
+    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 12\n')
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    import study.store
+    real, writes = study.store.atomic_write_bytes, []
+
+    def disk_fills(path, data):   # the first task's two files fit, then the disk is full
+        writes.append(path)
+        if len(writes) > 3:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        real(path, data)
+
+    monkeypatch.setattr("study.store.atomic_write_bytes", disk_fills)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "2"])
+    assert result.exit_code == 2, result.output
+    assert [str(w.message) for w in caught] == []
+    errors = [line for line in result.stderr.splitlines() if not line.startswith("[")]   # not the progress line
+    assert len(errors) == 1 and errors[0].startswith("error: ") and "No space left on device" in errors[0], result.stderr
+
+
+# --- 12. numbers in messages and output are plain numbers, not numpy reprs --------------------------
+
+def test_simulate_prints_the_parameters_given_as_plain_numbers(tmp_path):
+    result = runner.invoke(app, ["simulate", "--controller", "thermostat", "--upper-band", "2.5", "--min-on", "10",
+                                 "--config", str(study_config(tmp_path))])
+    assert result.exit_code == 0, result.output
+    first = result.stdout.splitlines()[0]
+    assert first.endswith(", upper_band_k = 2.5, min_on_s = 10"), first
+    assert "{" not in first
+
+
+@pytest.mark.parametrize("controller, parameters, fragment", [
+    ("thermostat", {"upper_band_k": np.float64(52.83)}, "upper_band_k = 52.83: expected a value in [0, 20] K"),
+    ("full", {"k_tair": np.float64(-2.5)}, "key 'k_tair': -2.5 is out of range"),
+    ("full", {"k_tair": np.str_("ten")}, "key 'k_tair': expected a number"),
+])
+def test_numpy_values_are_named_as_plain_numbers_in_errors(controller, parameters, fragment):
+    from plant.configuration import ConfigError
+    from study.config import ResolvedConfig
+    from study.runner import make_controller
+    with pytest.raises(ConfigError) as caught:
+        make_controller(ResolvedConfig(), controller, parameters=parameters)
+    assert fragment in str(caught.value) and "np." not in str(caught.value), str(caught.value)
+
+
+def test_numpy_integers_are_numbers_to_the_configuration():
+    from study.config import ResolvedConfig
+    from study.runner import make_controller
+    make_controller(ResolvedConfig(), "full", parameters={"k_tair": np.int64(20)})   # was 'expected a number'
+
+
+# --- 13. a list-valued key given one string -----------------------------------------------------
+
+@pytest.mark.parametrize("key, value, fragments", [
+    ("scenarios", '"full"', ["key 'scenarios': expected a list of scenario names, each one of 'clutch-only', 'full', "
+                             "'full-setpoint', 'thermostat', 'setpoint', got 'full'", 'write scenarios = ["full"]']),
+    ("presets", '"external"', ["key 'presets': expected a list of preset names, each one of 'external'"]),
+    ("clutch_treatments", "3", ["key 'clutch_treatments': expected a list of clutch treatment names, each one of "
+                                "'relaxed', 'exact', got 3"]),
+    ("poi_clutch_frequencies_per_min", '"1"', ["key 'poi_clutch_frequencies_per_min': expected a list of numbers"]),
+])
+def test_a_list_key_given_a_single_value_names_what_the_list_holds(tmp_path, key, value, fragments):
+    cfg = study_config(tmp_path)
+    (cfg / "study.toml").write_text(f'name = "t"\n{key} = {value}\n')
+    line = refused(["sample", "--config", cfg, "--out", tmp_path / "s"], f"{cfg / 'study.toml'}: ", *fragments)
+    assert "list of numbers" not in line or key.startswith("poi"), line
+    assert not (tmp_path / "s").exists()
+
+
+# --- 14. a missing cycle is blamed on where it was named --------------------------------------------
+
+@pytest.mark.parametrize("command", ["simulate", "sample"])
+def test_a_missing_cycle_named_in_study_toml_names_study_toml_and_its_key(tmp_path, command):
+    cfg = study_config(tmp_path)
+    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\ncycle = "no-such-cycle.csv"\n')
+    line = refused([command, "--config", cfg, "--out", tmp_path / "out"],
+                   f"{cfg / 'study.toml'}: key 'cycle': 'no-such-cycle.csv' is neither a bundled cycle (sc03, udds, "
+                   "hwfet, us06) nor an existing CSV file")
+    assert "--cycle" not in line
+    # Given on the command line, the option is named, as before.
+    refused([command, "--config", cfg, "--cycle", "elsewhere.csv", "--out", tmp_path / "out"],
+            "--cycle 'elsewhere.csv': neither a bundled cycle")
+
+
+# --- 15. --workers that the machine cannot hold, or that outnumber its cores -------------------------
+
+def many_task_study(tmp_path: Path, workers_line: str = "") -> tuple[Path, Path]:
+    cfg = study_config(tmp_path)
+    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = ["clutch-only"]\n{workers_line}[sampling]\nn_samples = 600\n')
+    return cfg, tmp_path / "study"
+
+
+def test_workers_beyond_the_available_memory_are_refused_before_any_task_runs(tmp_path):
+    from study.executors import WORKER_PEAK_GIB, available_memory_bytes
+    cfg, out = many_task_study(tmp_path)
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    available = available_memory_bytes()
+    if available is None or available > 512 * WORKER_PEAK_GIB * 2**30:
+        pytest.skip("this machine holds 512 workers")
+    before = snapshot(out)
+    line = refused(["run", "--config", cfg, "--out", out, "--workers", "512"],
+                   "--workers 512: 512 worker processes would need about 179.2 GiB of memory at their peak "
+                   f"({WORKER_PEAK_GIB:g} GiB each), but ", " GiB is available here; use at most ")
+    assert int(line.split("use at most ")[1].split()[0]) == int(available // (WORKER_PEAK_GIB * 2**30))
+    assert snapshot(out) == before and not (out / "tasks").exists()
+
+
+@pytest.mark.parametrize("command, extra, named", [
+    ("run", ["--workers", "8"], "--workers 8"),
+    ("study", [], "study.toml: key 'workers' = 8"),
+    ("sweep", ["--weight", "k_tair", "--values", "1,2,3,4,5,6,7,8,9", "--workers", "8"], "--workers 8"),
+    ("table2", ["--workers", "8"], "--workers 8"),
+])
+def test_workers_that_do_not_fit_are_refused_naming_where_the_count_came_from(tmp_path, monkeypatch, command, extra, named):
+    cfg, out = many_task_study(tmp_path, "workers = 8\n")
+    monkeypatch.setattr("study.executors.available_memory_bytes", lambda: 2 * 2**30)
+    monkeypatch.setattr("study.run.run_one", lambda *a, **k: pytest.fail("a task ran"))
+    monkeypatch.setattr("study.analysis.run_one", lambda *a, **k: pytest.fail("a task ran"))
+    if command == "run":
+        assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    args = [command, "--config", cfg, *extra] + (["--out", out] if command in ("run", "study") else [])
+    refused(args, f"{named}: 8 worker processes would need about 2.8 GiB of memory at their peak (0.35 GiB each), "
+                  "but 2.0 GiB is available here; use at most 5 workers")
+
+
+@pytest.mark.slow
+def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypatch):
+    monkeypatch.setattr("study.executors.usable_cores", lambda: 1)
+    cfg, out = study_config(tmp_path), tmp_path / "study"
+    assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "2"])
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.stderr.splitlines() if "warning" in line]
+    assert warnings == ["warning: --workers 2: 2 workers on 1 CPU core(s); they take turns on the cores, "
+                        "so more than 1 is no faster"], result.stderr
+
+
+@pytest.mark.slow
+def test_local_workers_closed_early_with_results_unread_warn_of_nothing():
+    import time
+    import warnings
+    from study.executors import local_results
+    results = local_results(time.sleep, [(0,), (0,), (60,), (60,)], 2)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        next(results)
+        time.sleep(2.0)   # the second job finishes, unread, while the long ones run
+        started = time.time()
+        results.close()
+    assert time.time() - started < 30   # the long jobs were stopped, not waited for
+    assert [str(w.message) for w in caught] == []
