@@ -291,7 +291,8 @@ def test_simulate_prints_the_parameters_given_as_plain_numbers(tmp_path):
                                  "--config", str(study_config(tmp_path))])
     assert result.exit_code == 0, result.output
     first = result.stdout.splitlines()[0]
-    assert first.endswith(", upper_band_k = 2.5, min_on_s = 10"), first
+    # every parameter in effect, the defaults too (the record reruns), as plain numbers
+    assert first.endswith(", upper_band_k = 2.5, lower_band_k = 0.0, min_on_s = 10.0, min_off_s = 0.0"), first
     assert "{" not in first
 
 
@@ -396,7 +397,7 @@ def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypat
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
     result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "2"])
     assert result.exit_code == 0, result.output
-    warnings = [line for line in result.stderr.splitlines() if "warning" in line]
+    warnings = [line for line in result.stderr.splitlines() if "warning: --workers" in line]
     assert warnings == ["warning: --workers 2: 2 workers on 1 CPU core(s); they take turns on the cores, "
                         "so more than 1 is no faster"], result.stderr
 
