@@ -306,3 +306,27 @@ def test_sc03_by_name_runs_596_s_and_its_file_by_path_600_s_as_the_readme_says()
     assert resolve_cycle(str(path)).run_length_s(596.0) == 596.0
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert "`--cycle sc03` runs the published\n596 s" in readme and "runs to its last time stamp, 600 s" in readme
+
+
+# --- text that matches the code ---------------------------------------------------------------------
+
+def test_nothing_users_read_cites_files_they_do_not_have():
+    """The configuration comments, docstrings and docs cite the README or a docstring, never the
+    team's design notes outside the repository."""
+    import re
+    root = Path(__file__).resolve().parents[1]
+    cited = []
+    for folder in ("plant", "mpc", "study", "configs", "docs"):
+        for path in (root / folder).rglob("*"):
+            if path.suffix in (".py", ".toml", ".md") and re.search(r"DESIGN\.md|STYLE\.md|\.\./shared/", path.read_text()):
+                cited.append(str(path.relative_to(root)))
+    if re.search(r"DESIGN\.md|STYLE\.md|\.\./shared/", (root / "README.md").read_text()):
+        cited.append("README.md")
+    result = runner.invoke(app, ["config", "--section", "mpc"])
+    assert "DESIGN.md" not in result.stdout
+    assert cited == []
+
+
+def test_the_oracle_states_its_measured_cost_a_step():
+    text = " ".join(runner.invoke(app, ["oracle", "--help"]).stdout.split())
+    assert "about 0.02 s a step" in text and "0.3-0.7" not in text

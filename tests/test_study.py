@@ -321,6 +321,7 @@ LAYOUT_PROBE = """<script>window.addEventListener('load', () => setTimeout(() =>
   const box = el => { const r = el.getBoundingClientRect(); return [r.left, r.right, r.top, r.bottom]; };
   const hit = (a, b) => a[0] < b[1] && b[0] < a[1] && a[2] < b[3] && b[2] < a[3];
   const out = {width: window.innerWidth, scroll_width: document.documentElement.scrollWidth,
+               scroll_height: document.documentElement.scrollHeight,
                plots: [...document.querySelectorAll('.plot-container')].map(box),
                tables: [...document.querySelectorAll('table')].map(box), overlaps: [], errors: window.__errors};
   document.querySelectorAll('.js-plotly-plot').forEach(plot => {
@@ -370,6 +371,14 @@ def test_report_fits_1280_and_1920_px_without_console_errors(tmp_path, finished_
             for left, right, *_ in layout["plots"] + layout["tables"]:
                 assert 0 <= left and right <= layout["width"], f"{where}: a plot or table runs off the page"
             assert layout["overlaps"] == [], f"{where}: a legend covers a subplot title"
+            if page == "report.html":  # the README's screenshot command captures the whole page
+                assert layout["scroll_height"] <= readme_screenshot_height(), (where, layout["scroll_height"])
+
+
+def readme_screenshot_height() -> int:
+    import re
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    return int(re.search(r"--window-size=1280,(\d+) --screenshot=report.png", readme).group(1))
 
 
 def test_report_loads_plotly_once_from_a_file_beside_it_and_heads_tables_for_people(finished_study):
