@@ -449,3 +449,23 @@ def test_progress_draws_a_rich_bar_on_a_terminal_and_lines_elsewhere():
         progress.close()
     assert "4/4" in tty.getvalue() and "0 failed" in tty.getvalue()
     assert log.getvalue().strip().splitlines()[-1].startswith("[#") and "4/4 done" in log.getvalue()
+
+
+def test_the_two_table_2s_are_named_apart(finished_study):
+    """The report's Table 2 picks POIs from the study's samples; the table2 command replays the
+    paper's Table 3 weights. Each says which it is."""
+    import pandas as pd
+    from study.config import ResolvedConfig
+    from study.tables import format_table2
+    cfg, out = finished_study
+    assert runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)]).exit_code == 0
+    html = (out / "report.html").read_text()
+    assert "Table 2 from the study's samples" in html and "replays the paper's Table 3" in html
+    empty = pd.DataFrame(columns=["poi", "scenario"])
+    assert format_table2(empty, ResolvedConfig()).startswith("The paper's Table 3 weights replayed")
+
+
+def test_sweep_offers_only_the_families_that_have_weights():
+    result = runner.invoke(app, ["sweep", "--weight", "k_w", "--values", "1", "--controller", "thermostat"])
+    assert result.exit_code == 2
+    assert "expected one of clutch-only, full, full-setpoint" in result.stderr
