@@ -29,7 +29,8 @@ from mpc.structured import DisplacementEstimate, StructuredModel
 from mpc.parameters import MPCConfig
 from mpc.rollout import rollout, rollout_start
 from mpc import kernels
-from mpc.qp import SCENARIO_INPUTS, SETPOINT, QPBuilder, discretize, minimal_slack, objective
+from mpc.layout import SCENARIO_INPUTS, SETPOINT
+from mpc.qp import QPBuilder, discretize, minimal_slack, objective
 from mpc.solver import DAQPAdapter, OSQPAdapter
 from plant.baseline import baseline_fan_speed
 from plant.interface import Commands, Measurements, StepStatus

@@ -24,7 +24,6 @@ compressor work, and full control never opens the AGS.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -34,6 +33,7 @@ from mpc.fits import (FIT_CONDENSER_CAPACITANCE, FIT_CONDENSER_LIQUID_ENTHALPY, 
                       FIT_EVAPORATOR_CAPACITANCE, FIT_EVAPORATOR_SATURATION, FIT_EVAPORATOR_VAPOUR_DENSITY,
                       FIT_ISENTROPIC_RISE, PropertyFits, isentropic_rise_fit, log_cubic, log_log_cubic,
                       property_fits)
+from mpc.linearization import Linearization
 from mpc.parameters import MPCConfig
 from plant.interface import Measurements
 
@@ -94,19 +94,6 @@ def speed_partials(air_density_kg_per_m3, momentum_loss_fraction, fan_max_total_
     d_power = (dq_dv * fan_max_total_pressure_pa * fan * fan / fan_efficiency
                + 2.0 * rho_loss * v * extra_flow + rho_loss * v * v * Q_C_AGS_SPEED * ags)
     return d_pc, d_power
-
-
-@dataclass(frozen=True)
-class Linearization:
-    """f(x_op, u_op), g(x_op, u_op) and the Jacobians of eq. (10) at one operating point."""
-    f: np.ndarray   # (n_x,) state rates; the first two are dp_c/dt, dp_e/dt [kPa/s]
-    g: np.ndarray   # (2,) [K, W]
-    A: np.ndarray   # (n_x, n_x) d f / d x
-    B: np.ndarray   # (n_x, 4) d f / d u, u = [pi_c, N_hat, X, s] (s: set-point offset fraction)
-    C: np.ndarray   # (2, n_x) d g / d x
-    D: np.ndarray   # (2, 4) d g / d u
-    E: np.ndarray | None = None   # (n_x,) d f / d v, for a speed preview
-    F: np.ndarray | None = None   # (2,) d g / d v
 
 
 @njit(cache=True)

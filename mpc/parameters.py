@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from mpc.layout import Layout
 from plant.configuration import param, section
 
 
@@ -39,7 +40,6 @@ class Horizon:
 
     def layout(self, inputs):
         """The QP layout (move times, pressure checks) of this horizon for ``inputs``."""
-        from mpc.qp import Layout
         blocks = self.move_blocks or (1,) * self.control_steps
         return Layout.blocked(inputs, self.prediction_steps, blocks, self.pressure_check_every_steps)
 

@@ -15,7 +15,8 @@ from typing import Callable
 
 import numpy as np
 
-from mpc.model import Linearization, PredictionModel
+from mpc.linearization import Linearization
+from mpc.model import PredictionModel
 from mpc.structured import StructuredModel
 
 #: Euler sub-step of a rollout [s]. The structured model's refrigerant-side pressure responds

@@ -17,7 +17,8 @@ import scipy.sparse as sp
 
 from mpc.kernels import gather
 from mpc.parameters import Solver
-from mpc.qp import Layout, QPData
+from mpc.layout import Layout
+from mpc.qp import QPData
 
 #: OSQP's status value for a solve that met the tolerances.
 OSQP_SOLVED = 1

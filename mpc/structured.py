@@ -35,7 +35,8 @@ from mpc.fits import (FIT_CONDENSER_CAPACITANCE, FIT_CONDENSER_LIQUID_ENTHALPY, 
                       FIT_ISENTROPIC_RISE, isentropic_rise_fit, log_cubic, log_log_cubic)
 from mpc.model import (M_AIR_FLOW, M_AIR_IN, M_AIR_OUT, M_FLOW, M_PC, M_PE, M_POWER, M_THETA,
                        MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED, Q_C_SPEED_SQ,
-                       Linearization, conductance, model_fits, speed_partials)
+                       conductance, model_fits, speed_partials)
+from mpc.linearization import Linearization
 from mpc import kernels
 from mpc.parameters import MPCConfig
 

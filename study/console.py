@@ -32,4 +32,6 @@ def main() -> None:
     global _previous_handler
     _previous_handler = signal.signal(signal.SIGINT, _record)
     from study.cli import main as command_line
+    from study.cli.errors import on_startup_end
+    on_startup_end(started)
     command_line()

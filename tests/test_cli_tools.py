@@ -32,7 +32,7 @@ def test_sweep_prints_one_line_per_value(tmp_path):
     (["--weight", "k_x", "--values", "1"], "expected k_tair, k_w or k_dpic"),
     (["--weight", "k_w", "--values", "one"], "--values 'one': not a number"),
     (["--weight", "k_w", "--values", "1", "--fixed", "k_q=3"], "unknown weight 'k_q'"),
-    (["--weight", "k_w", "--values", "1", "--controller", "baseline"], "needs an MPC controller"),
+    (["--weight", "k_w", "--values", "1", "--controller", "baseline"], "expected one of clutch-only, full, full-setpoint"),
 ])
 def test_sweep_rejects_bad_arguments(args, fragment):
     result = runner.invoke(app, ["sweep", *args])
@@ -46,7 +46,7 @@ def test_table2_runs_the_paper_weight_sets(tmp_path):
     frame = pd.read_csv(csv)
     assert len(frame) == 12  # baseline + 6 full + 5 clutch-only weight sets of Table 3
     assert frame.paper_energy_total_kj.iloc[0] == 1262.8
-    assert "paper (GT-Suite, SC03)" in result.output
+    assert "the paper's Table 2 (GT-Suite, SC03)" in result.output
 
 
 def test_plant_map_shows_the_ags_effect_at_speed():

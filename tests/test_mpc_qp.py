@@ -7,7 +7,7 @@ import pytest
 from scipy.linalg import expm
 
 from mpc.controller import SLMPCController
-from mpc.model import Linearization
+from mpc.linearization import Linearization
 from mpc.parameters import MPCConfig
 from mpc.qp import discretize, objective
 from plant.configuration import from_mapping
@@ -132,7 +132,7 @@ def test_move_blocked_qp_with_single_step_blocks_equals_the_unblocked_one():
 
 
 def test_move_blocks_hold_each_move_over_its_block():
-    from mpc.qp import Layout
+    from mpc.layout import Layout
     layout = Layout.blocked((0, 1, 2), 20, (1, 2, 4, 13), pressure_every=5)
     assert layout.move_times == (0, 1, 3, 7) and layout.n_moves == 12
     m = layout.cumulative_moves()

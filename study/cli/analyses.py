@@ -1,7 +1,5 @@
-"""The ``acstudy`` analysis commands: bench, table1, table2, sweep, plant-map, oracle, mismatch.
-
-They register on :data:`study.cli.app`; ``study.cli`` imports this module at its end.
-"""
+"""The analyses beside the study: ``bench``, ``table2``, ``table1``, ``sweep``, ``plant-map``,
+``oracle``, ``mismatch`` and ``identify``."""
 
 from __future__ import annotations
 
@@ -20,17 +18,17 @@ import typer
 from plant.configuration import ConfigError
 from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
-from study.cli import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, SLMPCName, check_workers, check_writable_folder,
-                       ControllerName, CycleOpt, KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, app,
-                       fail, load_inputs, number, number_list, pd_options, plain_values, refuse_fmu,
-                       require_model_data, warn_short_run, write_output, write_outputs)
+from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KTairOpt, KWOpt,
+                              MPC_CONTROLLERS, PlantMapOpt, PlantOpt, PresetOpt, SLMPCName, check_workers,
+                              check_writable_folder, fail, load_inputs, number, number_list, pd_options,
+                              plain_values, refuse_fmu, require_model_data, warn_short_run, write_output,
+                              write_outputs)
 
 
 BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "full-setpoint",
                "clutch-only-exact", "full-exact", "full-setpoint-exact")
 
 
-@app.command()
 def bench(
     repeats: Annotated[int, typer.Option(min=1, max=1000, help="timed repetitions per case")] = 7,
     cases: Annotated[str, typer.Option(help=f"comma list of: {', '.join(BENCH_CASES)}")] = "baseline",
@@ -121,7 +119,6 @@ def _compile_cost(config, preset, cycle, plant=None, plant_map=None) -> None:
 WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=512, help="parallel simulations (joblib)")]
 
 
-@app.command()
 def table2(
     clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment")] = ClutchTreatment.relaxed,
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
@@ -146,7 +143,6 @@ def table2(
         write_output(csv, frame.to_csv(index=False).encode())
 
 
-@app.command()
 def table1(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None,
            csv: Annotated[Optional[Path], typer.Option(help="also write the table as CSV here")] = None):
     """Table 1 on every plant preset: the baseline's metrics beside the paper's GT-Suite baseline."""
@@ -168,7 +164,6 @@ def table1(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
         write_output(csv, frame.to_csv(index=False).encode())
 
 
-@app.command()
 def sweep(
     weight: Annotated[str, typer.Option(help="k_tair, k_w or k_dpic")],
     values: Annotated[str, typer.Option(help="comma list of values")],
@@ -214,7 +209,6 @@ def sweep(
                    f"{r['energy_fan_kj']:>7.1f} {r['energy_drag_kj']:>8.1f}")
 
 
-@app.command("plant-map")
 def plant_map_command(
     speeds: Annotated[str, typer.Option(help="comma list of vehicle speeds [m/s]")] = "3,10,20",
     fans: Annotated[str, typer.Option(help="comma list of fan speeds N_hat")] = "0,0.3,0.6,1",
@@ -246,7 +240,6 @@ class MPCName(str, Enum):
     full = "full"
 
 
-@app.command()
 def oracle(
     controller: Annotated[MPCName, typer.Option(help="SLMPC scenario")] = MPCName.full,
     k_tair: KTairOpt = None,
@@ -299,7 +292,6 @@ class MismatchModel(str, Enum):
     paper = "paper"
 
 
-@app.command()
 def mismatch(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
              model: Annotated[MismatchModel, typer.Option(help="the prediction model to score: the configuration's controller's (config), the structured model (plant) or the paper's eqs. (6)-(9) (paper)")] = MismatchModel.config):
     """How far the MPC's prediction drifts from the plant, one step ahead, on a baseline run."""
@@ -317,7 +309,6 @@ def mismatch(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantM
         typer.echo(f"  {key:<36} {value:10.2f}")
 
 
-@app.command()
 def identify(
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     preset: PresetOpt = None,
