@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mpc.solver import DAQPAdapter, OSQPAdapter  # noqa: E402
 from study.config import ResolvedConfig  # noqa: E402
-from study.runner import make_controller, make_plant  # noqa: E402
-from study.simulation import closed_loop  # noqa: E402
+from study.loop.build import make_controller, make_plant  # noqa: E402
+from study.loop.closed_loop import closed_loop  # noqa: E402
 
 #: The settings tried besides the defaults (each on top of mpc.toml's solver section).
 #: ``warm_start_solution`` is not an OSQP setting: each solve starts from the last step's

@@ -105,7 +105,7 @@ class StepRecord(NamedTuple):
 
 
 class Plant(Protocol):
-    """What :func:`study.simulation.closed_loop` needs of a plant: ``reset`` to the cycle's start,
+    """What :func:`study.loop.closed_loop.closed_loop` needs of a plant: ``reset`` to the cycle's start,
     then per 1-s step ``measure(v)`` and ``advance(u, v)``; the stored energy for the energy
     balance (NaN if unknown) and the outlet-air reference the RMSE is taken against."""
 

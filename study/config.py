@@ -21,7 +21,7 @@ from plant.drive_cycle import DriveCycle, DriveCycleError, resolve_cycle, sc03
 from plant.fmu import FMUSource
 from plant.parameters import PlantConfig
 from plant.presets import DEFAULT_PRESET, preset_config
-from study.parameters import StudyConfig
+from study.settings import StudyConfig
 
 SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml")
 #: Where the identified models shipped with acstudy live (``acstudy identify`` output).

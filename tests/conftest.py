@@ -6,8 +6,8 @@ import pytest
 
 from plant.drive_cycle import sc03
 from study.config import ResolvedConfig
-from study.runner import run_one
-from study.simulation import metrics
+from study.loop.build import run_one
+from study.loop.closed_loop import metrics
 
 
 @pytest.fixture(scope="session")

@@ -7,8 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from study.findings import equal_comfort, mark_fronts, non_dominated, summary_sentences, winners, PresetFindings
-from study.pareto import hypervolume_3d, non_dominated as oracle_front
+from study.report.findings import equal_comfort, mark_fronts, non_dominated, summary_sentences, winners, PresetFindings
+from pareto_oracle import hypervolume_3d, non_dominated as oracle_front
 
 
 def rows():
@@ -63,7 +63,7 @@ def test_fronts_are_marked_jointly_and_per_family():
 
 @pytest.mark.parametrize("seed", range(20))
 def test_moocore_front_and_hypervolume_equal_the_exact_oracle(seed):
-    """findings uses moocore; study.pareto's plain computation is the oracle. Integer grids give
+    """findings uses moocore; tests/pareto_oracle.py's plain computation is the oracle. Integer grids give
     ties in one objective and duplicate points; duplicates of a front point all stay on it."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(1, 80))

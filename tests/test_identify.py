@@ -15,10 +15,10 @@ from mpc.rollout import rollout, rollout_start
 from plant.configuration import ConfigError
 from study.cli import app
 from study.config import SHIPPED_IDENTIFIED, load_config
-from study.identify import (FREE_PARAMETERS, REPORT_HORIZONS, build_model, excite, fit, identify,
+from study.analyses.identify import (FREE_PARAMETERS, REPORT_HORIZONS, build_model, excite, fit, identify,
                             model_toml, predictions, structured_config, with_model)
-from study.runner import run_one
-from study.simulation import metrics
+from study.loop.build import run_one
+from study.loop.closed_loop import metrics
 
 
 @pytest.fixture(scope="module")
@@ -222,14 +222,14 @@ def test_identify_says_how_long_a_cycle_it_needs(tmp_path):
 
 def test_the_oracle_refuses_the_setpoint_scenario():
     from study.config import ResolvedConfig
-    from study.oracle import oracle_run
+    from study.analyses.oracle import oracle_run
     with pytest.raises(ValueError, match="full-setpoint"):
         oracle_run(ResolvedConfig(), "full-setpoint")
 
 
 def test_the_setpoint_offset_gets_its_own_panel_only_when_it_moves(tmp_path):
     """full-setpoint's commanded offset is recorded, in [0, setpoint_offset_max_k], and plotted."""
-    from study.plots import PANELS, SETPOINT_PANEL, timeseries_figure
+    from study.report.figures import PANELS, SETPOINT_PANEL, timeseries_figure
     (tmp_path / "plant.toml").write_text("[simulation]\nrun_length_s = 120\n")
     config = load_config(tmp_path)
     moved = run_one(config, "full-setpoint").to_frame()

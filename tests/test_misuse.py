@@ -106,7 +106,7 @@ def test_simulate_out_on_a_full_disk_writes_all_or_nothing(tmp_path, monkeypatch
 
 def test_simulate_out_through_a_file_is_refused_before_the_run(tmp_path, monkeypatch):
     """--out is checked before the simulation: the closed loop never starts."""
-    monkeypatch.setattr("study.runner.closed_loop", lambda *a, **k: pytest.fail("the run started"))
+    monkeypatch.setattr("study.loop.build.closed_loop", lambda *a, **k: pytest.fail("the run started"))
     blocker = tmp_path / "a-file"
     blocker.write_text("")
     refused(["simulate", "--out", blocker / "sim"], "--out", "is not a folder")
@@ -120,7 +120,7 @@ def test_simulate_out_on_a_read_only_file_system_is_refused_before_the_run(tmp_p
     def read_only(*args, **kwargs):
         raise OSError(errno.EROFS, os.strerror(errno.EROFS))
 
-    monkeypatch.setattr("study.runner.closed_loop", lambda *a, **k: pytest.fail("the run started"))
+    monkeypatch.setattr("study.loop.build.closed_loop", lambda *a, **k: pytest.fail("the run started"))
     monkeypatch.setattr(tempfile, "TemporaryFile", read_only)
     refused(["simulate", "--out", tmp_path / "new" / "sim"], "--out", f"cannot write in {tmp_path}",
             "Read-only file system")
@@ -134,7 +134,7 @@ RESULTS = ("energy_total_kj", "rmse_c", "clutch_changes", "fan_travel", "ags_tra
 
 def rerun(record: dict, controller: str, clutch: str, parameters: dict) -> dict:
     from study.config import ResolvedConfig
-    from study.runner import run_one, score
+    from study.loop.build import run_one, score
     config = ResolvedConfig.from_record(record)
     return score(config, run_one(config, controller, clutch, parameters))
 
@@ -174,7 +174,7 @@ def test_a_study_row_reruns_exactly_from_study_json(tmp_path):
         result = runner.invoke(app, [*command, "--config", str(cfg), "--out", str(out)])
         assert result.exit_code == 0, result.output
     import pandas as pd
-    from study.runner import PARAMETER_COLUMNS, FAMILY_PARAMETERS
+    from study.loop.build import PARAMETER_COLUMNS, FAMILY_PARAMETERS
     record = json.loads((out / "study.json").read_text())["config"]
     rows = pd.read_parquet(out / "results.parquet")
     for row in rows[rows.scenario.isin(["full", "thermostat"])].itertuples():
@@ -294,7 +294,7 @@ def test_an_empty_thermostat_grid_is_refused_before_anything_runs(tmp_path, grid
 
 
 def test_a_thermostat_grid_with_one_band_above_zero_runs_that_band():
-    from study.parameters import ThermostatGrid
+    from study.settings import ThermostatGrid
     assert [p["upper_band_k"] for p in ThermostatGrid(upper_band_k=(0.0, 0.5), lower_band_k=(0.0,)).points()] == [0.5]
 
 

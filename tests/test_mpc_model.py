@@ -6,7 +6,7 @@ import pytest
 from mpc.fits import saturation_data
 from mpc.model import PredictionModel
 from mpc.parameters import MPCConfig
-from study.analysis import mismatch_summary, one_step_mismatch
+from study.analyses.mismatch import mismatch_summary, one_step_mismatch
 from plant.drive_cycle import sc03
 
 

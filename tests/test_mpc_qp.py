@@ -252,7 +252,7 @@ def test_sparsity_pattern_is_structural():
 
 def run_mpc(scenario, clutch="relaxed", mpc_overrides=None, plant_overrides=None, weights=None, seconds=596):
     from study.config import ResolvedConfig
-    from study.runner import run_one
+    from study.loop.build import run_one
     from plant.parameters import PlantConfig
     plant = from_mapping(PlantConfig, plant_overrides or {"simulation": {"run_length_s": seconds}})
     cfg = ResolvedConfig(plants={"external": plant}, mpc=from_mapping(MPCConfig, mpc_overrides or {}))
@@ -269,7 +269,7 @@ def test_applied_inputs_respect_hard_bounds(scenario, clutch):
 
 
 def test_soft_pressure_bound_yields_only_when_forced_and_is_reported():
-    from study.simulation import metrics
+    from study.loop.closed_loop import metrics
     free = metrics(run_mpc("full", seconds=200))
     assert free["slack_steps"] <= 5
     # A condenser bound the plant cannot meet: slack is used and reported; the QPs stay
@@ -292,7 +292,7 @@ def test_failed_solves_hold_the_last_input_and_are_counted():
 
 
 def test_raising_k_dpic_lowers_clutch_frequency():
-    from study.simulation import metrics
+    from study.loop.closed_loop import metrics
     paper = {"horizon": {"prediction_steps": 10, "control_steps": 2, "move_blocks": [],
                          "pressure_check_every_steps": 1}}
     freq = [metrics(run_mpc("clutch-only", mpc_overrides=paper, weights={"k_tair": 25, "k_w": 25, "k_dpic": k}))["clutch_changes_per_min"]
@@ -402,8 +402,8 @@ def test_osqp_stays_a_checked_path_beside_the_default_daqp(scenario):
     1.2e-11 (the largest pressure slack, a roundoff-level value), 0 in energy, RMSE and clutch
     changes to 1e-12; the tolerance is 1e-9 relative, 1e-9 absolute for values near zero."""
     from study.config import ResolvedConfig
-    from study.runner import run_one
-    from study.simulation import metrics
+    from study.loop.build import run_one
+    from study.loop.closed_loop import metrics
     cfg = ResolvedConfig()
     assert cfg.mpc.solver.backend == "daqp"
     on_osqp = dataclasses.replace(cfg, mpc=dataclasses.replace(
@@ -421,8 +421,8 @@ def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scena
     """The default controller (identified structured model) on measurements of a real run:
     every sampled QP solves, and OSQP and DAQP reach the same optimum."""
     from study.config import ResolvedConfig
-    from study.identify import Recorder
-    from study.simulation import closed_loop
+    from study.analyses.identify import Recorder
+    from study.loop.closed_loop import closed_loop
     from plant.baseline import BaselineController
     from plant.vehicle import VehiclePlant
     cfg = ResolvedConfig()
@@ -541,8 +541,8 @@ def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scena
     from plant.baseline import BaselineController
     from plant.vehicle import VehiclePlant
     from study.config import ResolvedConfig
-    from study.identify import Recorder
-    from study.simulation import closed_loop
+    from study.analyses.identify import Recorder
+    from study.loop.closed_loop import closed_loop
     cfg = ResolvedConfig()
     plant = cfg.plants["external"]
     recorder = Recorder(BaselineController(plant.baseline))

@@ -8,9 +8,9 @@ import pytest
 from mpc.qp import objective
 from plant.vehicle import VehiclePlant
 from study.config import ResolvedConfig
-from study.oracle import OracleController, oracle_run, realized_cost
-from study.runner import make_controller, run_one
-from study.simulation import closed_loop
+from study.analyses.oracle import OracleController, oracle_run, realized_cost
+from study.loop.build import make_controller, run_one
+from study.loop.closed_loop import closed_loop
 
 
 def short(seconds):

@@ -6,7 +6,7 @@ import pytest
 from plant.configuration import ConfigError
 from plant.peers import SetpointSettings, ThermostatSettings
 from study.config import ResolvedConfig
-from study.runner import run_one, score
+from study.loop.build import run_one, score
 
 
 @pytest.fixture(scope="module")

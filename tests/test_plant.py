@@ -12,8 +12,8 @@ from plant.interface import Commands
 from plant.parameters import PlantConfig
 from plant.vehicle import (AGS, DISP, FAN, FROST_CUTOUT, KELVIN, P_E, STATE_NAMES, TW_E, VehiclePlant,
                            condenser_air_flow_m3_per_s)
-from study.analysis import HoldCommands as Hold
-from study.simulation import closed_loop, metrics
+from study.analyses.plant_map import HoldCommands as Hold
+from study.loop.closed_loop import closed_loop, metrics
 
 
 def constant_cycle(speed_mps, seconds=200):
@@ -121,7 +121,7 @@ def test_baseline_sc03_is_plausible(baseline_run):
 
 
 def test_baseline_is_deterministic(default_config, baseline_run):
-    from study.runner import run_one
+    from study.loop.build import run_one
     again = run_one(default_config, "baseline")
     for key, values in baseline_run[0].signals.items():
         if key == "solver_status":
@@ -243,7 +243,7 @@ def test_compiled_evaluation_names_every_signal_and_joins_the_components():
 
 
 def test_frost_releases_are_counted_apart_from_high_pressure_cutouts():
-    from study.analysis import HoldCommands
+    from study.analyses.plant_map import HoldCommands
     overlay = {"displacement_control": {"regulated": "suction_pressure",
                                         "suction_pressure_setpoint_kpa": 200.0},
                "frost_protection": {"enabled": True}}

@@ -8,7 +8,7 @@ from plant.drive_cycle import sc03
 from plant.parameters import PlantConfig
 from plant.presets import DEFAULT_PRESET, PRESETS, preset_config, preset_file, preset_table
 from plant.vehicle import VehiclePlant
-from study.simulation import closed_loop, metrics
+from study.loop.closed_loop import closed_loop, metrics
 
 
 @pytest.fixture(scope="module")

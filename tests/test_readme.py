@@ -172,18 +172,23 @@ def test_the_readme_is_a_short_front_page_linking_every_docs_page():
 
 
 def test_the_readme_keeps_the_architecture_tree_of_every_module():
+    """Every entry of the tree exists, and every module of plant/, mpc/ and study/ (at any depth,
+    package __init__ files aside unless listed) is in it; two spaces indent one folder level."""
     readme = README.read_text(encoding="utf-8")
     section = readme.split("\n## Architecture\n", 1)[1].split("\n## ", 1)[0]
     tree = fenced_blocks(section)[0][1]
-    listed, package = set(), None
+    listed, folders = set(), []
     for line in tree.splitlines():
+        depth = (len(line) - len(line.lstrip(" "))) // 2
         name = line.split()[0]
-        if not line.startswith(" "):
-            package = name
-        listed.add(package if name == package else package + name)
+        folders = folders[:depth]
+        path = "".join(folders) + name
+        listed.add(path)
+        if name.endswith("/"):
+            folders.append(name)
     assert [name for name in sorted(listed) if not (REPO / name).exists()] == []
     modules = {str(path.relative_to(REPO)) for folder in ("plant", "mpc", "study")
-               for path in (REPO / folder).glob("*.py") if path.name != "__init__.py"}
+               for path in (REPO / folder).rglob("*.py") if path.name != "__init__.py"}
     assert sorted(modules - listed) == []
 
 

@@ -18,7 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 from study.cli import app
-from study.store import StudyStore
+from study.batch.store import StudyStore
 
 runner = CliRunner()
 BASELINE = "external.baseline"
@@ -255,7 +255,7 @@ def test_an_interrupt_after_the_last_task_still_consolidates_every_task(finished
     """The first Ctrl-C raises KeyboardInterrupt wherever the run is; right after the last task
     file is written that is past the task loop (closing the progress bar, consolidating,
     logging). results.parquet must still be written, from every task, and verify."""
-    import study.run as run_module
+    import study.batch.run as run_module
     cfg, out = finished
     (out / "results.parquet").unlink()
     for path in sorted((out / "tasks").glob("*.parquet"))[2:]:
@@ -333,12 +333,12 @@ def test_deleting_study_lock_during_a_run_does_not_let_a_second_writer_in(tmp_pa
 
 
 def test_a_file_removed_while_being_written_names_that_cause(tmp_path, monkeypatch):
-    from study.store import StudyError, write_file
+    from study.batch.store import StudyError, write_file
 
     def vanished(path, data):
         raise FileNotFoundError(2, os.strerror(2))
 
-    monkeypatch.setattr("study.store.atomic_write_bytes", vanished)
+    monkeypatch.setattr("study.batch.store.atomic_write_bytes", vanished)
     with pytest.raises(StudyError) as caught:
         write_file(tmp_path / "x.parquet", b"")
     assert "removed while it was being written" in str(caught.value) and "disk space" not in str(caught.value)

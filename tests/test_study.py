@@ -15,11 +15,11 @@ from typer.testing import CliRunner
 
 from study.cli import app
 from study.config import load_config
-from study.parameters import Sampling, WeightRange
-from study.pareto import hypervolume_3d, non_dominated
-from study.run import run_study
-from study.sampling import WEIGHTS, draw_samples
-from study.store import StudyStore
+from study.settings import Sampling, WeightRange
+from pareto_oracle import hypervolume_3d, non_dominated
+from study.batch.run import run_study
+from study.batch.sampling import WEIGHTS, draw_samples
+from study.batch.store import StudyStore
 
 runner = CliRunner()
 METRIC_COLUMNS = ["rmse_c", "energy_total_kj", "energy_compressor_kj", "energy_fan_kj", "energy_drag_kj",
@@ -123,7 +123,7 @@ def test_unreachable_scheduler_fails_fast(tmp_path):
 
 
 def test_a_failing_task_is_recorded_and_the_study_goes_on(tmp_path, monkeypatch):
-    import study.run as run_module
+    import study.batch.run as run_module
     real = run_module.run_one
 
     def flaky(config, controller, clutch="relaxed", parameters=None, preset=None):
@@ -238,7 +238,7 @@ def test_report_renders_in_headless_chromium(tmp_path, finished_study):
 
 
 def test_plan_covers_every_sample_scenario_and_clutch_treatment(tmp_path):
-    from study.run import plan_tasks
+    from study.batch.run import plan_tasks
     cfg = small_config(tmp_path, n_samples=4, extra_study='clutch_treatments = ["relaxed", "exact"]')
     config = load_config(cfg)
     tasks = plan_tasks(config, draw_samples(config.study.sampling))
@@ -250,7 +250,7 @@ def test_plan_covers_every_sample_scenario_and_clutch_treatment(tmp_path):
 
 @pytest.mark.parametrize("n_tasks, workers, size", [(980, 2, 8), (17, 2, 2), (3, 2, 1), (0, 2, 1)])
 def test_workers_get_tasks_in_batches_that_cover_each_task_once(n_tasks, workers, size):
-    from study.run import TASKS_PER_BATCH, batches
+    from study.batch.run import TASKS_PER_BATCH, batches
     tasks = list(range(n_tasks))
     chunks = batches(tasks, workers)
     assert [t for chunk in chunks for t in chunk] == tasks
@@ -401,7 +401,7 @@ def test_report_loads_plotly_once_from_a_file_beside_it_and_heads_tables_for_peo
 
 def test_first_eta_ignores_worker_start_up():
     import io
-    from study.run import Progress
+    from study.batch.run import Progress
     now = [0.0]
     progress = Progress(100, 0, io.StringIO(), clock=lambda: now[0])
     now[0] = 30.0                                    # a slow first task: worker start-up
@@ -436,7 +436,7 @@ def test_report_names_missing_tasks_and_refuses_another_configuration(tmp_path, 
 
 def test_progress_draws_a_rich_bar_on_a_terminal_and_lines_elsewhere():
     import io
-    from study.run import Progress
+    from study.batch.run import Progress
 
     class Terminal(io.StringIO):
         def isatty(self):
@@ -456,7 +456,7 @@ def test_the_two_table_2s_are_named_apart(finished_study):
     paper's Table 3 weights. Each says which it is."""
     import pandas as pd
     from study.config import ResolvedConfig
-    from study.tables import format_table2
+    from study.analyses.paper_tables import format_table2
     cfg, out = finished_study
     assert runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)]).exit_code == 0
     html = (out / "report.html").read_text()

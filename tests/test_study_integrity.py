@@ -19,7 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from study.cli import app
-from study.store import StudyStore
+from study.batch.store import StudyStore
 
 runner = CliRunner()
 
@@ -211,7 +211,7 @@ def flip_middle_byte(path: Path) -> None:
 
 def rewrite_row(out: Path, **changes) -> None:
     """Replace the task's row by an intact file (right digest) with other contents."""
-    from study.store import parquet_bytes
+    from study.batch.store import parquet_bytes
     row = StudyStore(out).read_task_file(task_file(out)).iloc[0].to_dict()
     row.update(changes)
     row = {k: v for k, v in row.items() if v is not DROP}
@@ -325,7 +325,7 @@ def test_an_interrupt_right_after_a_task_file_is_written_keeps_that_task_in_the_
 # --- 6. failed tasks run again on request -----------------------------------------------
 
 def test_retry_failed_runs_the_failed_tasks_again(finished, monkeypatch):
-    import study.run as run_module
+    import study.batch.run as run_module
     cfg, out = finished
     real = run_module.run_one
 

@@ -149,7 +149,7 @@ def failing_writer(code: int):
 def test_report_on_a_folder_that_cannot_be_written_names_the_path(finished, monkeypatch, code):
     cfg, out = finished
     before = snapshot(out)
-    monkeypatch.setattr("study.store.atomic_write_bytes", failing_writer(code))
+    monkeypatch.setattr("study.batch.store.atomic_write_bytes", failing_writer(code))
     refused(["report", "--config", cfg, "--out", out], f"{out / 'report.html'}: cannot write ({os.strerror(code)})")
     assert snapshot(out) == before
 
@@ -226,10 +226,10 @@ def test_a_charge_that_does_not_fit_says_which_way_and_the_range_that_fits(tmp_p
 # --- 9. more workers than tasks ------------------------------------------------------------------
 
 def test_more_workers_than_pending_tasks_start_one_per_task_and_say_so(tmp_path, monkeypatch):
-    import study.run
+    import study.batch.run
     started = []
-    local_results = study.run.local_results
-    monkeypatch.setattr("study.run.local_results",
+    local_results = study.batch.run.local_results
+    monkeypatch.setattr("study.batch.run.local_results",
                         lambda fn, jobs, workers: started.append(workers) or local_results(fn, jobs, workers))
     cfg, out = study_config(tmp_path), tmp_path / "study"
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
@@ -265,8 +265,8 @@ def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_jobl
     cfg, out = study_config(tmp_path), tmp_path / "study"
     (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 12\n')
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
-    import study.store
-    real, writes = study.store.atomic_write_bytes, []
+    import study.batch.store
+    real, writes = study.batch.store.atomic_write_bytes, []
 
     def disk_fills(path, data):   # the first task's two files fit, then the disk is full
         writes.append(path)
@@ -274,7 +274,7 @@ def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_jobl
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real(path, data)
 
-    monkeypatch.setattr("study.store.atomic_write_bytes", disk_fills)
+    monkeypatch.setattr("study.batch.store.atomic_write_bytes", disk_fills)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "2"])
@@ -304,7 +304,7 @@ def test_simulate_prints_the_parameters_given_as_plain_numbers(tmp_path):
 def test_numpy_values_are_named_as_plain_numbers_in_errors(controller, parameters, fragment):
     from plant.configuration import ConfigError
     from study.config import ResolvedConfig
-    from study.runner import make_controller
+    from study.loop.build import make_controller
     with pytest.raises(ConfigError) as caught:
         make_controller(ResolvedConfig(), controller, parameters=parameters)
     assert fragment in str(caught.value) and "np." not in str(caught.value), str(caught.value)
@@ -312,7 +312,7 @@ def test_numpy_values_are_named_as_plain_numbers_in_errors(controller, parameter
 
 def test_numpy_integers_are_numbers_to_the_configuration():
     from study.config import ResolvedConfig
-    from study.runner import make_controller
+    from study.loop.build import make_controller
     make_controller(ResolvedConfig(), "full", parameters={"k_tair": np.int64(20)})   # was 'expected a number'
 
 
@@ -358,7 +358,7 @@ def many_task_study(tmp_path: Path, workers_line: str = "") -> tuple[Path, Path]
 
 
 def test_workers_beyond_the_available_memory_are_refused_before_any_task_runs(tmp_path):
-    from study.executors import WORKER_PEAK_GIB, available_memory_bytes
+    from study.batch.executors import WORKER_PEAK_GIB, available_memory_bytes
     cfg, out = many_task_study(tmp_path)
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
     available = available_memory_bytes()
@@ -380,9 +380,9 @@ def test_workers_beyond_the_available_memory_are_refused_before_any_task_runs(tm
 ])
 def test_workers_that_do_not_fit_are_refused_naming_where_the_count_came_from(tmp_path, monkeypatch, command, extra, named):
     cfg, out = many_task_study(tmp_path, "workers = 8\n")
-    monkeypatch.setattr("study.executors.available_memory_bytes", lambda: 2 * 2**30)
-    monkeypatch.setattr("study.run.run_one", lambda *a, **k: pytest.fail("a task ran"))
-    monkeypatch.setattr("study.analysis.run_one", lambda *a, **k: pytest.fail("a task ran"))
+    monkeypatch.setattr("study.batch.executors.available_memory_bytes", lambda: 2 * 2**30)
+    monkeypatch.setattr("study.batch.run.run_one", lambda *a, **k: pytest.fail("a task ran"))
+    monkeypatch.setattr("study.analyses.paper_tables.run_one", lambda *a, **k: pytest.fail("a task ran"))
     if command == "run":
         assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
     args = [command, "--config", cfg, *extra] + (["--out", out] if command in ("run", "study") else [])
@@ -392,7 +392,7 @@ def test_workers_that_do_not_fit_are_refused_naming_where_the_count_came_from(tm
 
 @pytest.mark.slow
 def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypatch):
-    monkeypatch.setattr("study.executors.usable_cores", lambda: 1)
+    monkeypatch.setattr("study.batch.executors.usable_cores", lambda: 1)
     cfg, out = study_config(tmp_path), tmp_path / "study"
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
     result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "2"])
@@ -406,7 +406,7 @@ def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypat
 def test_local_workers_closed_early_with_results_unread_warn_of_nothing():
     import time
     import warnings
-    from study.executors import local_results
+    from study.batch.executors import local_results
     results = local_results(time.sleep, [(0,), (0,), (60,), (60,)], 2)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")

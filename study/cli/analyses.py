@@ -44,8 +44,8 @@ def bench(
     and for the SLMPC its linearization, QP build and solve (with the default structured model
     the model, its Jacobians and the discretization are one compiled call with the QP build,
     so linearize is only the operating point; mpc.controller.PHASES)."""
-    from study.runner import make_controller, make_plant, run_one
-    from study.simulation import closed_loop, metrics
+    from study.loop.build import make_controller, make_plant, run_one
+    from study.loop.closed_loop import closed_loop, metrics
 
     chosen = [c.strip() for c in cases.split(",") if c.strip()]
     for case in chosen:
@@ -129,10 +129,9 @@ def table2(
 ):
     """The paper's Table 3 weight sets replayed on this plant, beside the paper's Table 2 results
     (the report's Table 2 instead picks POIs from the study's samples)."""
-    from study.analysis import table2 as compute
-    from study.tables import format_table2
+    from study.analyses.paper_tables import format_table2, table2 as compute
+    from study.paper import table3_weight_sets
 
-    from study.analysis import table3_weight_sets
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     if csv is not None:
         check_writable_folder("--csv", csv.parent)
@@ -149,7 +148,7 @@ def table1(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
     refuse_fmu(plant, "table1", "it compares the bundled presets with the paper's vehicle", plant_map)
     if csv is not None:
         check_writable_folder("--csv", csv.parent)
-    from study.analysis import preset_baselines
+    from study.analyses.paper_tables import preset_baselines
     from study.schema import heading
 
     from study.schema import COLUMNS
@@ -177,7 +176,7 @@ def sweep(
 ):
     """Sweep one MPC weight and print RMSE, energy and clutch frequency (paper 4.1)."""
     from mpc.parameters import Weights
-    from study.analysis import run_weight_sets
+    from study.analyses.paper_tables import run_weight_sets
 
     bounds = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(Weights)
               if f.name in ("k_tair", "k_w", "k_dpic")}
@@ -217,7 +216,7 @@ def plant_map_command(
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
 ):
     """Steady plant operating points (clutch engaged, displacement control holding T_ref)."""
-    from study.analysis import plant_map as steady_points
+    from study.analyses.plant_map import plant_map as steady_points
 
     lists = [number_list("--speeds", speeds, 0.0, MAX_SPEED_MPS, "speeds [m/s]"),
              number_list("--fans", fans, 0.0, 1.0, "fan speeds"),
@@ -253,8 +252,8 @@ def oracle(
     """The oracle bound: the SLMPC's cost with the plant itself as the prediction (perfect speed
     preview), beside the SLMPC on the same weights."""
     refuse_fmu(plant, "oracle", "its prediction copies and rolls out the plant's state", plant_map)
-    from study.oracle import oracle_run, realized_cost
-    from study.runner import run_one, score
+    from study.analyses.oracle import oracle_run, realized_cost
+    from study.loop.build import run_one, score
     from study.schema import COLUMNS
 
     resolved = load_inputs(config, preset, cycle)
@@ -295,7 +294,7 @@ class MismatchModel(str, Enum):
 def mismatch(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
              model: Annotated[MismatchModel, typer.Option(help="the prediction model to score: the configuration's controller's (config), the structured model (plant) or the paper's eqs. (6)-(9) (paper)")] = MismatchModel.config):
     """How far the MPC's prediction drifts from the plant, one step ahead, on a baseline run."""
-    from study.analysis import mismatch_model, mismatch_summary, one_step_mismatch
+    from study.analyses.mismatch import mismatch_model, mismatch_summary, one_step_mismatch
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     require_model_data(resolved, "mismatch")
@@ -318,7 +317,7 @@ def identify(
 ):
     """Fit the structured prediction model on excitation data; print held-out RMS prediction
     errors (1, 10, 30, 60 steps) against persistence and the paper model."""
-    from study.identify import ERROR_COLUMNS, FREE_PARAMETERS, identify as run_identification, model_toml
+    from study.analyses.identify import ERROR_COLUMNS, FREE_PARAMETERS, identify as run_identification, model_toml
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     require_model_data(resolved, "identify")

@@ -14,8 +14,8 @@ from study.cli.common import (Backend, ConfigOpt, CycleOpt, OutOpt, PlantMapOpt,
 
 
 def do_sample(resolved, store) -> None:
-    from study.sampling import draw_samples
-    from study.store import StudyError, samples_sha256
+    from study.batch.sampling import draw_samples
+    from study.batch.store import StudyError, samples_sha256
     check_scenarios(resolved)
     sampling = resolved.study.sampling
     samples = draw_samples(sampling)
@@ -42,8 +42,8 @@ def sample(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
 
 
 def do_run(resolved, store, workers, backend, scheduler, retry_failed=False, workers_named=None) -> int:
-    from study.run import run_study
-    from study.store import StudyError
+    from study.batch.run import run_study
+    from study.batch.store import StudyError
     check_scenarios(resolved)
     received = []
 
@@ -93,8 +93,8 @@ def run(
     if backend == Backend.dask and scheduler is None:
         fail("--backend dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
     if backend == Backend.dask:
-        from study.executors import check_scheduler_address
-        from study.store import StudyError
+        from study.batch.executors import check_scheduler_address
+        from study.batch.store import StudyError
         try:
             check_scheduler_address(scheduler)
         except StudyError as exc:
@@ -106,16 +106,16 @@ def run(
 
 
 def do_report(resolved, store) -> None:
-    from study.report import write_report
-    from study.store import StudyError
+    from study.report.html import write_report
+    from study.batch.store import StudyError
     started = time.perf_counter()
     try:
         with store.lock("report"):
             path, tables, data = write_report(resolved, store)
     except StudyError as exc:
         fail(str(exc))
-    from study.findings import summary_sentences
-    from study.report import equal_comfort_wide, formatted, table1_by_metric
+    from study.report.findings import summary_sentences
+    from study.report.html import equal_comfort_wide, formatted, table1_by_metric
     for note in data.notes:
         typer.echo(f"warning: {note}", err=True)
     for found in data.findings.values():
@@ -153,7 +153,7 @@ def study(
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="parallel simulations (default from study.toml)")] = None,
 ):
     """The main job: sample, run and report the default study into outputs/<name>/."""
-    from study.store import StudyError
+    from study.batch.store import StudyError
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     check_scenarios(resolved)
     count, named = workers_of(workers, config, resolved)

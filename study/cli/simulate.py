@@ -34,7 +34,7 @@ def simulate(
     as_json: Annotated[bool, typer.Option("--json", help="print the metrics as one JSON object")] = False,
 ):
     """Run one closed-loop drive-cycle simulation and print its metrics."""
-    from study.runner import FAMILY_PARAMETERS, parameters_in_effect, run_one, score
+    from study.loop.build import FAMILY_PARAMETERS, parameters_in_effect, run_one, score
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     given = {"k_tair": k_tair, "k_w": k_w, "k_dpic": k_dpic, "upper_band_k": upper_band,
@@ -76,8 +76,8 @@ def simulate(
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             fail(f"{out}: cannot create output directory: {exc.strerror}")
-        from study.plots import standalone_html, timeseries_figure
-        from study.store import parquet_bytes
+        from study.report.figures import standalone_html, timeseries_figure
+        from study.batch.store import parquet_bytes
         fig = timeseries_figure({controller.value: traj.to_frame()}, traj.reference_c,
                                 f"{controller.value} on {resolved.cycle.name}, preset {resolved.preset}")
         write_outputs({out / "trajectory.parquet": parquet_bytes(traj.to_frame()),

@@ -25,9 +25,9 @@ from plant.interface import Plant
 from plant.properties import KELVIN
 from plant.vehicle import VehiclePlant
 from study.config import ResolvedConfig
-from study.parameters import MPC_SCENARIOS
+from study.settings import MPC_SCENARIOS
 from study.schema import PARAMETERS
-from study.simulation import Trajectory, closed_loop, metrics
+from study.loop.closed_loop import Trajectory, closed_loop, metrics
 
 CONTROLLERS = ("baseline", "thermostat", "setpoint") + MPC_SCENARIOS
 #: Parameters each family accepts.

@@ -36,8 +36,8 @@ from mpc.structured import DisplacementEstimate, StructuredModel
 from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.parameters import PlantConfig
 from study.config import ResolvedConfig
-from study.runner import make_plant
-from study.simulation import closed_loop
+from study.loop.build import make_plant
+from study.loop.closed_loop import closed_loop
 
 KELVIN = 273.15
 #: Prediction horizons [steps] whose errors are reported.

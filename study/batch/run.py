@@ -19,12 +19,12 @@ from dataclasses import dataclass
 import pandas as pd
 
 from study.config import ResolvedConfig
-from study.executors import (WorkerDied, check_local_workers, dask_client, dask_results, isolated_result,
+from study.batch.executors import (WorkerDied, check_local_workers, dask_client, dask_results, isolated_result,
                              isolated_results, local_results)
-from study.parameters import PEER_SCENARIOS
-from study.runner import PARAMETER_COLUMNS, run_one, score
-from study.sampling import draw_samples
-from study.store import StudyError, StudyStore, samples_sha256, trajectory_table
+from study.settings import PEER_SCENARIOS
+from study.loop.build import PARAMETER_COLUMNS, run_one, score
+from study.batch.sampling import draw_samples
+from study.batch.store import StudyError, StudyStore, samples_sha256, trajectory_table
 
 
 @dataclass(frozen=True)

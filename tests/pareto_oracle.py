@@ -1,5 +1,5 @@
 """Pareto front and hypervolume over (RMSE, energy, clutch frequency), all minimised: the exact,
-plain computation the tests hold moocore's results to (study.findings uses moocore).
+plain computation the tests hold moocore's results to (study.report.findings uses moocore).
 
 The paper (Section 5) could not identify the front from its LHS points; here it is computed
 formally: a run is on the front if no other run is at least as good in all three metrics and

@@ -21,8 +21,8 @@ from mpc.controller import CLUTCH, SLMPCController
 from plant.interface import Commands, Measurements, StepStatus
 from plant.vehicle import T_SENSOR, VehiclePlant
 from study.config import ResolvedConfig
-from study.runner import make_controller
-from study.simulation import Trajectory, closed_loop
+from study.loop.build import make_controller
+from study.loop.closed_loop import Trajectory, closed_loop
 
 #: Perturbation of a fan or AGS move in the finite-difference rollouts (fraction of travel).
 ORACLE_STEP = 0.1

@@ -7,7 +7,7 @@ Order: the findings in a paragraph; the best energy each controller family reach
 comfort; the run summary (and what is missing while a study is partial); Table 1 (each preset's
 baseline beside the paper's); per preset the Figure 4 views with every family and the formal
 Pareto fronts, the hypervolume table, the paper's points of interest (Tables 2-3) and their time
-series; the fuel-economy reading. The numbers come from :mod:`study.findings`.
+series; the fuel-economy reading. The numbers come from :mod:`study.report.findings`.
 """
 
 from __future__ import annotations
@@ -21,12 +21,12 @@ import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs
 
 from study.config import ResolvedConfig
-from study.findings import (COMFORT_BUDGETS_K, FAMILY_ORDER, RMSE_KINDS, USABLE_RMSE_FACTOR,
+from study.report.findings import (COMFORT_BUDGETS_K, FAMILY_ORDER, RMSE_KINDS, USABLE_RMSE_FACTOR,
                             PresetFindings, preset_findings, summary_sentences)
 from study.paper import BASELINE, fuel_with_ac_l_per_100km
-from study.plots import FAMILY_COLORS, figure4, timeseries_figure
+from study.report.figures import FAMILY_COLORS, figure4, timeseries_figure
 from study.schema import column, heading
-from study.store import StudyError, StudyStore
+from study.batch.store import StudyError, StudyStore
 
 #: POIs whose time series the paper shows (Figures 5 and 6).
 TIMESERIES_POIS = (2, 4)
@@ -42,7 +42,7 @@ class ReportData:
 
 
 def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
-    from study.run import plan_tasks
+    from study.batch.run import plan_tasks
     planned = [t.task_id for t in plan_tasks(config, store.read_samples())]
     rows = store.verified_results(config.hash(), planned)
     ok = rows[rows.status == "ok"].copy()
@@ -357,7 +357,7 @@ def write_report(config: ResolvedConfig, store: StudyStore) -> tuple[Path, dict[
     store.check_identity(config)  # the report describes this configuration's results only
     data = analyse(config, store)
     text, tables = render(config, store, data)
-    from study.store import write_file
+    from study.batch.store import write_file
     path = store.root / "report.html"
     write_file(path, text.encode())
     write_file(store.root / "figure4.html", figure4_page(data).encode())

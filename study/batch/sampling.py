@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 from scipy.stats import qmc
 
-from study.parameters import Sampling, WeightRange
+from study.settings import Sampling, WeightRange
 
 #: Weight order of the sample columns (the paper's eq. 37 order).
 WEIGHTS = ("k_dpic", "k_tair", "k_w")

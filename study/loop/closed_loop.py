@@ -27,7 +27,7 @@ import pandas as pd
 from plant.drive_cycle import DriveCycle
 from plant.interface import Commands, Controller, Measurements, Plant, StepRecord, StepStatus
 from plant.properties import KELVIN
-from study.parameters import SETTLED_FROM_S, WARM_BAND_K
+from study.settings import SETTLED_FROM_S, WARM_BAND_K
 
 #: Distance to T_ref [K] that counts as "pulled down".
 PULLDOWN_BAND_K = 3.0

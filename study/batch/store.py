@@ -84,7 +84,7 @@ def _arrow(values) -> pa.Array:
 
 
 def trajectory_table(task_id: str, trajectory) -> pa.Table:
-    """A run's trajectory (:class:`study.simulation.Trajectory`) as the study stores it: a
+    """A run's trajectory (:class:`study.loop.closed_loop.Trajectory`) as the study stores it: a
     ``task_id`` column, then its signals, straight from the arrays (through a pandas frame it
     cost 2.5 ms a task, in the parent)."""
     signals = trajectory.signals

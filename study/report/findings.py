@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from study.paper import BASELINE, POINTS_OF_INTEREST
-from study.parameters import MPC_SCENARIOS
+from study.settings import MPC_SCENARIOS
 
 #: The two comfort measures a front or budget can be taken over.
 RMSE_KINDS = {"whole": "rmse_c", "settled": "rmse_settled_c"}

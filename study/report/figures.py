@@ -11,7 +11,7 @@ import pandas as pd
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from study.findings import FAMILY_ORDER, USABLE_RMSE_FACTOR, PresetFindings, non_dominated, objectives
+from study.report.findings import FAMILY_ORDER, USABLE_RMSE_FACTOR, PresetFindings, non_dominated, objectives
 from study.schema import heading
 
 #: One colour per controller family, the same in every figure.
