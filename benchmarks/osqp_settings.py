@@ -4,7 +4,7 @@ Runs full control on SC03 (the default configuration), keeps every step's QP, th
 the sequence (in-place updates and warm starts, as the controller does) with OSQP under several
 settings, and reports per setting the median ADMM iterations, the median and mean time inside
 OSQP's C code (``info.run_time``: update, iterations and polishing) and the largest distance of
-its solutions from DAQP's active-set solutions of the same QPs. The README's Speed section
+its solutions from DAQP's active-set solutions of the same QPs. docs/speed.md
 quotes it: no setting that keeps the solutions brings OSQP under the 0.1-ms controller target.
 
     python benchmarks/osqp_settings.py [--scenario full]

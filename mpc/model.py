@@ -8,7 +8,7 @@ saturation temperature (lumped into the pressure capacitance), saturated liquid 
 condenser, no displacement controller, no actuator lags. The condenser inlet enthalpy is
 theta_5 as in the paper.
 
-Two choices beyond the paper's text, both measured to matter (README, "Prediction model"):
+Two choices beyond the paper's text, both measured to matter (docs/controllers.md, "Decisions beyond the paper's text"):
 the compressor is volumetric - theta_1 is the flow at the measured suction pressure, and the
 model scales it with the suction vapour density, m(p_e) = theta_1 rho_g(p_e) / rho_g(p_e,meas);
 and compressor power uses the isentropic rise of the model's own fit, so it sees the head

@@ -6,7 +6,7 @@ the QP a temperature deviation is counted in units of 5 K, power in units of 2 k
 in MPa; inputs and their moves are fractions. With K in K and W in kW (the first choice tried)
 the tracking terms outweighed the clutch move ~100:1 and K_dpic had no effect below ~3000; with
 10 K and 10 kW the compressor never declutched even at K_W = 50. The measured sweeps that back
-5 K / 2 kW are in the README ("Weight scaling").
+5 K / 2 kW are in docs/controllers.md ("Weight scaling").
 """
 
 from __future__ import annotations
@@ -50,12 +50,12 @@ class Weights:
     k_tair: float = param(10.0, "-", lo=0, hi=1e6, source="K_Tair on ((T_air,out,e - T_ref) / temperature_scale)^2; default inside eq. 37")
     k_w: float = param(10.0, "-", lo=0, hi=1e6, source="K_W on (W_total / power_scale)^2 (reference 0)")
     k_dpic: float = param(100.0, "-", lo=0, hi=1e7, source="K_dpi_c on the clutch move")
-    k_pc: float = param(0.0, "1/MPa^2", lo=0, hi=1e6, source="0: the state reference is the linearization point, so the term only resists any change; the pressure bounds (31) stay as soft constraints (paper: 1; README 'Cost terms')")
+    k_pc: float = param(0.0, "1/MPa^2", lo=0, hi=1e6, source="0: the state reference is the linearization point, so the term only resists any change; the pressure bounds (31) stay as soft constraints (paper: 1; docs/controllers.md 'Cost terms')")
     k_pe: float = param(0.0, "1/MPa^2", lo=0, hi=1e6, source="0, as k_pc (paper: 1)")
     k_pic: float = param(0.0, "-", lo=0, hi=1e6, source="0: with reference 0 it pulls the clutch open; the energy term already prices an engaged compressor (paper: 1)")
     k_fan: float = param(0.0, "-", lo=0, hi=1e6, source="0: with reference 0 it pulls the fan off; its power is already in W_total (paper: 1)")
     k_ags: float = param(0.0, "-", lo=0, hi=1e6, source="0: with reference 0 it pulls the AGS shut; its drag is already in W_total (paper: 1)")
-    k_dfan: float = param(2000.0, "-", lo=0, hi=1e6, source="fan move weight: the smallest of 30, 100, 300, 1000, 2000 that keeps the fan within 4 direction changes a minute after pull-down on SC03 (README 'Cost terms'; paper: 1)")
+    k_dfan: float = param(2000.0, "-", lo=0, hi=1e6, source="fan move weight: the smallest of 30, 100, 300, 1000, 2000 that keeps the fan within 4 direction changes a minute after pull-down on SC03 (docs/controllers.md 'Cost terms'; paper: 1)")
     k_dags: float = param(2000.0, "-", lo=0, hi=1e6, source="AGS move weight, as k_dfan (paper: 1)")
     k_dsetpoint: float = param(2000.0, "-", lo=0, hi=1e6, source="full-setpoint scenario: move weight on the set-point offset fraction s, as k_dfan per full range (beyond the paper); no magnitude term, as for fan and AGS")
     energy_cost: str = param("quadratic", "-", choices=("quadratic", "linear"), source="K_W on (W/s_W)^2 with reference 0 (the paper's) or K_W on W/s_W (economic: energy is the integral of power)")
@@ -64,9 +64,9 @@ class Weights:
 
 @dataclass(frozen=True)
 class Scaling:
-    power_scale_w: float = param(2000.0, "W", lo=1, hi=1e6, source="W_total in units of 2 kW inside the QP (measured sweep, README)")
+    power_scale_w: float = param(2000.0, "W", lo=1, hi=1e6, source="W_total in units of 2 kW inside the QP (measured sweep, docs/controllers.md 'Weight scaling')")
     pressure_scale_kpa: float = param(1000.0, "kPa", lo=1, hi=1e5, source="pressure in MPa inside the QP")
-    temperature_scale_k: float = param(5.0, "K", lo=0.01, hi=100, source="T_air deviation in units of 5 K inside the QP (measured sweep, README)")
+    temperature_scale_k: float = param(5.0, "K", lo=0.01, hi=100, source="T_air deviation in units of 5 K inside the QP (measured sweep, docs/controllers.md 'Weight scaling')")
 
 
 @dataclass(frozen=True)
@@ -88,7 +88,7 @@ class Constraints:
 
 @dataclass(frozen=True)
 class Solver:
-    backend: str = param("daqp", "-", choices=("osqp", "daqp"), source="QP solver: DAQP (dense dual active set, the default: exact active-set solutions, ~4x faster controller steps on these small dense QPs, README 'Speed') or OSQP (operator splitting with polishing, the checked alternative; the same solutions to ~1e-9 in the study metrics, tests/test_solvers.py)")
+    backend: str = param("daqp", "-", choices=("osqp", "daqp"), source="QP solver: DAQP (dense dual active set, the default: exact active-set solutions, ~4x faster controller steps on these small dense QPs, docs/speed.md) or OSQP (operator splitting with polishing, the checked alternative; the same solutions to ~1e-9 in the study metrics, tests/test_mpc_qp.py)")
     eps_abs: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP absolute tolerance (polishing refines active solutions further)")
     eps_rel: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP relative tolerance")
     max_iter: int = param(4000, "-", lo=10, hi=1000000, source="OSQP iteration cap")

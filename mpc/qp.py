@@ -4,7 +4,7 @@ Decision vector z = [du_0, ..., du_{Nc-1}, s_c-, s_c+, s_e-, s_e+]: the moves of
 MPC-commanded inputs over the control horizon (Delta u = 0 beyond it), and a slack per pressure
 bound (MPa); each predicted pressure is one two-sided row p_min <= p_i + s- - s+ <= p_max. The
 slacks are shared by a pressure's rows, so they shift its whole predicted trajectory: a
-prediction spanning more than p_max - p_min is infeasible (README, 'The controller').
+prediction spanning more than p_max - p_min is infeasible (docs/controllers.md, 'The controller').
 Working in deviations from the linearization point (x_op = x_0, u_op = u_{k-1}) the affine
 term of eq. (A4) becomes the drift d = T_s f(x_op, u_op) (Euler) or Gamma f (exact ZOH, A9):
 

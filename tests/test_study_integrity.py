@@ -466,7 +466,7 @@ def test_every_dask_worker_killed_mid_run_is_said_in_time_and_a_new_worker_finis
         assert said("no workers")[0] - killed_at < 10.0   # 5 s of grace, then said at once
         [line] = [line for _, line in err if "no workers" in line]
         assert address in line and "waiting" in line and "dask worker" in line, line
-        assert run.poll() is None, "the run should wait for a worker, as the README says"
+        assert run.poll() is None, "the run should wait for a worker, as docs/study.md says"
         procs.append(_dask_cli("worker", *worker_args, log=tmp_path / "worker2.log"))
         run.wait(timeout=180)
         assert run.returncode == 0, err

@@ -145,7 +145,7 @@ def require_model_data(resolved, command: str) -> None:
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="configuration directory (plant.toml, mpc.toml, study.toml); default: embedded defaults")]
 CycleOpt = Annotated[Optional[str], typer.Option("--cycle", help=f"drive cycle: a bundled name ({', '.join(BUNDLED_CYCLES)}) or a CSV path (time_s and speed_mph, speed_kph or speed_mps); default: study.toml's, SC03")]
 PresetOpt = Annotated[Optional[str], typer.Option("--preset", help=f"plant preset: {', '.join(PRESETS)}; default: study.toml's presets, 'external'")]
-PlantOpt = Annotated[Optional[str], typer.Option("--plant", help="fmu:PATH.fmu: run on an FMI 2.0 co-simulation FMU instead of the bundled plant (with --plant-map; README 'Use your own plant')")]
+PlantOpt = Annotated[Optional[str], typer.Option("--plant", help="fmu:PATH.fmu: run on an FMI 2.0 co-simulation FMU instead of the bundled plant (with --plant-map; docs/own-plant-or-controller.md)")]
 PlantMapOpt = Annotated[Optional[Path], typer.Option("--plant-map", help="TOML mapping the FMU's variables and units to the plant interface (with --plant)")]
 KTairOpt = Annotated[Optional[float], typer.Option("--k-tair", help="SLMPC: K_Tair weight (default from mpc.toml)")]
 KWOpt = Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight (default from mpc.toml)")]

@@ -10,7 +10,7 @@ v_k, the controller returns commands, and the plant integrates one second holdin
               ^                        +------------+
               | v(t) from the drive cycle
 
-Metrics (README "Controllers, plant presets and drive cycles", comfort metrics): T_eao RMSE (eq. 36) over the whole run and settled
+Metrics (docs/plants.md, "Comfort metrics"): T_eao RMSE (eq. 36) over the whole run and settled
 (after a fixed pull-down time), W_T and its parts, clutch changes per minute of the run's own
 length, fan/AGS travel and reversals.
 """
