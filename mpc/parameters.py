@@ -11,13 +11,11 @@ the tracking terms outweighed the clutch move ~100:1 and K_dpic had no effect be
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from mpc.layout import Layout
-from plant.configuration import param, section
+from plant.configuration import configuration, param, section
 
 
-@dataclass(frozen=True)
+@configuration
 class Horizon:
     prediction_steps: int = param(60, "steps", lo=1, hi=300, source="60 s: the condenser and cabin respond over tens of seconds; with the paper's n_p = 10 a fan/AGS cut pays within the horizon and the compressor pays it back after it; paper 3.4.2: 10")
     control_steps: int = param(2, "steps", lo=1, hi=10, source="paper 3.4.2: control horizon 2")
@@ -44,7 +42,7 @@ class Horizon:
         return Layout.blocked(inputs, self.prediction_steps, blocks, self.pressure_check_every_steps)
 
 
-@dataclass(frozen=True)
+@configuration
 class Weights:
     """Eq. (33). K_Tair, K_W and K_dpic are the study's three; the rest are 1 as in the paper."""
     k_tair: float = param(10.0, "-", lo=0, hi=1e6, source="K_Tair on ((T_air,out,e - T_ref) / temperature_scale)^2; default inside eq. 37")
@@ -62,14 +60,14 @@ class Weights:
     move_weight_reference_k_w: float = param(10.0, "-", lo=0, hi=1e6, source="k_dfan, k_dags and k_dsetpoint count per this K_W (they scale with K_W / this): what a fan or AGS move is worth is the energy it saves, so a weight sample trades energy, comfort and clutch wear, not actuator smoothness; 10 = the default K_W the move weights were chosen at; 0 = fixed move weights (configs/paper)")
 
 
-@dataclass(frozen=True)
+@configuration
 class Scaling:
     power_scale_w: float = param(2000.0, "W", lo=1, hi=1e6, source="W_total in units of 2 kW inside the QP (measured sweep, docs/controllers.md 'Weight scaling')")
     pressure_scale_kpa: float = param(1000.0, "kPa", lo=1, hi=1e5, source="pressure in MPa inside the QP")
     temperature_scale_k: float = param(5.0, "K", lo=0.01, hi=100, source="T_air deviation in units of 5 K inside the QP (measured sweep, docs/controllers.md 'Weight scaling')")
 
 
-@dataclass(frozen=True)
+@configuration
 class Constraints:
     evaporator_pressure_min_kpa: float = param(100.0, "kPa", lo=0, hi=5000, source="eq. 31")
     evaporator_pressure_max_kpa: float = param(1300.0, "kPa", lo=0, hi=5000, source="eq. 31")
@@ -86,7 +84,7 @@ class Constraints:
             raise ValueError("key 'constraints.condenser_pressure_min_kpa' must be below 'constraints.condenser_pressure_max_kpa'")
 
 
-@dataclass(frozen=True)
+@configuration
 class Solver:
     backend: str = param("daqp", "-", choices=("osqp", "daqp"), source="QP solver: DAQP (dense dual active set, the default: exact active-set solutions, ~4x faster controller steps on these small dense QPs, docs/speed.md) or OSQP (operator splitting with polishing, the checked alternative; the same solutions to ~1e-9 in the study metrics, tests/test_mpc_qp.py)")
     eps_abs: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP absolute tolerance (polishing refines active solutions further)")
@@ -96,7 +94,7 @@ class Solver:
     rounding_threshold: float = param(0.5, "-", lo=0, hi=1, source="paper 2.3 / Appendix B: round the relaxed clutch at 0.5")
 
 
-@dataclass(frozen=True)
+@configuration
 class PredictionModel:
     """Nominal parameters of the 2-state model of eqs. (6)-(9); not the plant's values."""
     condenser_volume_l: float = param(1.0, "L", lo=0.05, hi=10, source="nominal condenser internal volume")
@@ -131,7 +129,7 @@ class PredictionModel:
     displacement_suction_integral_gain_per_kpa_s: float = param(0.002, "1/(kPa s)", lo=0, hi=1, source="'plant' structure, suction control: ~10 s integral time")
 
 
-@dataclass(frozen=True)
+@configuration
 class MPCConfig:
     horizon: Horizon = section(Horizon)
     weights: Weights = section(Weights)

@@ -12,6 +12,7 @@ The defaults written in the dataclasses *are* the embedded default configuration
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import numbers
@@ -46,6 +47,50 @@ def param(default: Any, unit: str, *, lo: float | None = None, hi: float | None 
         value = tuple(default)
         return dataclasses.field(default_factory=lambda: value, metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
+
+
+def configuration(cls: type) -> type:
+    """``@dataclass(frozen=True)`` for a configuration table whose instances check every declared
+    field (type, range, choices; each element of a list) at construction, whatever path builds
+    them: TOML (:func:`from_mapping`), a constructor call or ``dataclasses.replace``. The table's
+    own ``__post_init__`` (cross-field checks) runs after. A failure is a :class:`ConfigError`
+    naming the key."""
+    own = cls.__dict__.get("__post_init__")
+
+    def __post_init__(self):
+        check_declared(self)
+        if own is not None:
+            own(self)
+
+    cls.__post_init__ = __post_init__
+    return dataclasses.dataclass(frozen=True)(cls)
+
+
+@functools.cache
+def _declared_fields(cls: type) -> tuple:
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("section") or "unit" not in f.metadata:
+            continue
+        kind = hints[f.name]
+        inner = typing.get_args(kind)[0] if typing.get_origin(kind) is tuple else None
+        out.append((f.name, kind, inner, f.metadata))
+    return tuple(out)
+
+
+def check_declared(obj: Any) -> None:
+    """Every declared field of configuration ``obj`` against its declaration (see
+    :func:`configuration`)."""
+    for name, kind, inner, meta in _declared_fields(type(obj)):
+        value = getattr(obj, name)
+        if inner is not None:
+            if not isinstance(value, tuple):
+                raise ConfigError(f"key '{name}': expected {_list_text(name, inner, meta)}, got {plain(value)}")
+            for i, item in enumerate(value):
+                _check_scalar(item, inner, meta, f"key '{name}[{i}]'")
+        else:
+            _check_scalar(value, kind, meta, f"key '{name}'")
 
 
 def section(cls: type) -> Any:

@@ -8,12 +8,10 @@ energy 0.6-2 MJ).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-from plant.configuration import param, section
+from plant.configuration import configuration, param, section
 
 
-@dataclass(frozen=True)
+@configuration
 class Ambient:
     temperature_c: float = param(35.0, "degC", lo=-20, hi=55, source="SC03: 95 degF, 40 CFR 86.160-00(a)")
     relative_humidity: float = param(0.40, "-", lo=0, hi=1, source="SC03: 100 grains/lb dry air ~ 40 % RH")
@@ -21,14 +19,14 @@ class Ambient:
     pressure_kpa: float = param(101.325, "kPa", lo=60, hi=110, source="sea-level standard atmosphere")
 
 
-@dataclass(frozen=True)
+@configuration
 class Soak:
     duration_s: float = param(600.0, "s", lo=0, hi=7200, source="SC03: 10-minute engine-off soak before the schedule")
     presoak_cabin_temperature_c: float = param(35.0, "degC", lo=-20, hi=80, source="cabin at ambient after the preconditioning drive (assumption)")
     refrigerant_temperature_c: float = param(38.0, "degC", lo=-10, hi=70, source="front-end refrigerant a few K above ambient after engine-off heat soak (assumption)")
 
 
-@dataclass(frozen=True)
+@configuration
 class Powertrain:
     idle_speed_rpm: float = param(750.0, "rpm", lo=400, hi=1500, source="typical warm idle of a 2.0-2.5 L gasoline engine")
     wheel_radius_m: float = param(0.32, "m", lo=0.2, hi=0.5, source="215/55 R17 rolling radius")
@@ -45,7 +43,7 @@ class Powertrain:
             raise ValueError("key 'powertrain.shift_speeds_mps' must be increasing")
 
 
-@dataclass(frozen=True)
+@configuration
 class Compressor:
     max_displacement_cm3: float = param(135.0, "cm3/rev", lo=50, hi=300, source="typical 6-7 cylinder variable swash-plate compressor (120-170 cm3)")
     min_displacement_fraction: float = param(0.05, "-", lo=0, hi=0.5, source="minimum stroke of a variable compressor (~5 %)")
@@ -64,7 +62,7 @@ class Compressor:
             raise ValueError("key 'compressor.high_pressure_reset_kpa' must be below 'compressor.high_pressure_cutout_kpa'")
 
 
-@dataclass(frozen=True)
+@configuration
 class DisplacementControl:
     """Built-in compressor displacement controller (the vehicle's own, always active, cf. paper 4.2).
 
@@ -81,7 +79,7 @@ class DisplacementControl:
     suction_integral_gain_per_kpa_s: float = param(0.002, "1/(kPa s)", lo=0, hi=1, source="crankcase pressure integrates the control-valve bleed: ~10 s integral time, like the outlet-air loop (assumption)")
 
 
-@dataclass(frozen=True)
+@configuration
 class FrostProtection:
     """Evaporator frost switch: releases the clutch when the coil gets near freezing."""
     enabled: bool = param(False, "-", source="production systems with a fin thermistor (or thermal switch) on the evaporator; off: the displacement control alone")
@@ -93,7 +91,7 @@ class FrostProtection:
             raise ValueError("key 'frost_protection.engage_above_c' must exceed 'frost_protection.release_below_c'")
 
 
-@dataclass(frozen=True)
+@configuration
 class HeatExchanger:
     refrigerant_volume_l: float = param(1.0, "L", lo=0.05, hi=10, source="internal volume incl. adjoining line")
     wall_mass_kg: float = param(4.0, "kg", lo=0.1, hi=30, source="aluminium core mass")
@@ -105,7 +103,7 @@ class HeatExchanger:
     natural_convection_ua_w_per_k: float = param(15.0, "W/K", lo=0, hi=500, source="residual air-side UA with no forced flow")
 
 
-@dataclass(frozen=True)
+@configuration
 class Condenser:
     core: HeatExchanger = section(lambda: HeatExchanger(refrigerant_volume_l=0.9, wall_mass_kg=4.0, air_side_ua_w_per_k=1000.0, air_reference_flow_m3_per_s=0.4))
     liquid_fraction_saturated_outlet: float = param(0.15, "-", lo=0.01, hi=0.9, source="liquid volume fraction below which the outlet turns two-phase (assumption)")
@@ -121,7 +119,7 @@ class Condenser:
                              "'condenser.liquid_fraction_saturated_outlet'")
 
 
-@dataclass(frozen=True)
+@configuration
 class Evaporator:
     core: HeatExchanger = section(lambda: HeatExchanger(refrigerant_volume_l=1.4, wall_mass_kg=2.5, air_side_ua_w_per_k=420.0, air_reference_flow_m3_per_s=0.11))
     liquid_fraction_dry_out: float = param(0.25, "-", lo=0.01, hi=0.9, source="liquid volume fraction below which the outlet superheats (assumption)")
@@ -136,7 +134,7 @@ class Evaporator:
                              "'evaporator.liquid_fraction_dry_out'")
 
 
-@dataclass(frozen=True)
+@configuration
 class ExpansionValve:
     kind: str = param("txv", "-", choices=("txv", "orifice"), source="thermostatic expansion valve (TXV) or fixed orifice tube")
     discharge_coefficient: float = param(0.7, "-", lo=0.1, hi=1, source="sharp-edged orifice")
@@ -148,33 +146,33 @@ class ExpansionValve:
     orifice_diameter_mm: float = param(1.45, "mm", lo=0.5, hi=3, source="typical orifice tube (1.2-1.7 mm)")
 
 
-@dataclass(frozen=True)
+@configuration
 class Refrigerant:
     fluid: str = param("R134a", "-", choices=("R134a", "R1234yf"), source="R134a as in the paper's era; R1234yf selectable")
     charge_kg: float = param(0.60, "kg", lo=0.1, hi=3, source="typical sedan charge 0.5-0.8 kg")
 
 
-@dataclass(frozen=True)
+@configuration
 class FrontEnd:
     frontal_area_m2: float = param(2.2, "m2", lo=1, hi=5, source="mid-size sedan frontal area")
     momentum_loss_fraction: float = param(1.0, "-", lo=0, hi=1, source="share of the extra cooling flow's ram momentum lost (1 = full ram drag, upper estimate)")
     ags_rate_per_s: float = param(0.5, "1/s", lo=0.01, hi=100, source="AGS motor: full travel in ~2 s")
 
 
-@dataclass(frozen=True)
+@configuration
 class Fan:
     max_total_pressure_pa: float = param(400.0, "Pa", lo=10, hi=3000, source="condenser fan total pressure rise at full speed")
     efficiency: float = param(0.35, "-", lo=0.05, hi=1, source="electric fan + motor, typical 0.3-0.4")
     time_constant_s: float = param(1.5, "s", lo=0.01, hi=20, source="fan spin-up")
 
 
-@dataclass(frozen=True)
+@configuration
 class Blower:
     air_flow_m3_per_s: float = param(0.11, "m3/s", lo=0.01, hi=0.5, source="max A/C blower, ~230 cfm")
     recirculation_fraction: float = param(0.8, "-", lo=0, hi=1, source="max A/C selects recirculation; some fresh air leaks in")
 
 
-@dataclass(frozen=True)
+@configuration
 class Cabin:
     air_volume_m3: float = param(3.0, "m3", lo=0.5, hi=10, source="mid-size sedan cabin")
     interior_heat_capacity_j_per_k: float = param(25000.0, "J/K", lo=1000, hi=1e6, source="seats/dash surface layer that heats in a soak")
@@ -187,12 +185,12 @@ class Cabin:
     sensible_heat_per_occupant_w: float = param(80.0, "W", lo=0, hi=200, source="seated adult, sensible part")
 
 
-@dataclass(frozen=True)
+@configuration
 class Sensor:
     evaporator_air_time_constant_s: float = param(1.0, "s", lo=0.01, hi=20, source="thermistor in the evaporator air stream")
 
 
-@dataclass(frozen=True)
+@configuration
 class BaselineLogic:
     """Production-style fan and AGS logic the paper describes for GT-Suite (over-cools the condenser)."""
     fan_minimum_when_on: float = param(0.3, "-", lo=0, hi=1, source="fan runs whenever A/C is on")
@@ -206,13 +204,13 @@ class BaselineLogic:
             raise ValueError("key 'baseline.fan_pressure_full_kpa' must exceed 'baseline.fan_pressure_start_kpa'")
 
 
-@dataclass(frozen=True)
+@configuration
 class Simulation:
     substeps_per_second: int = param(10, "1/s", lo=2, hi=1000, source="explicit sub-steps per 1-s control step (stable to ~4)")
     run_length_s: float = param(0.0, "s", lo=0, hi=1e5, source="0 = the drive cycle's own length (SC03: the published 596 s, which the paper's Table 2 frequencies divide by); else at most the cycle's last time stamp")
 
 
-@dataclass(frozen=True)
+@configuration
 class PlantConfig:
     ambient: Ambient = section(Ambient)
     soak: Soak = section(Soak)

@@ -3,7 +3,8 @@
 Loading the command line (numpy, numba, typer, the plant) takes about a second. An interrupt
 (Ctrl-C) during it is only recorded; once the command line is loaded, :func:`started` reports
 it and the command ends in one line and status 130, as an interrupt of a running command does,
-instead of a traceback from whichever import it hit.
+instead of a traceback from whichever import it hit. (An interrupt in the interpreter's own
+start-up, the ~0.1 s before this module runs, is Python's to report.)
 """
 
 from __future__ import annotations

@@ -4,11 +4,11 @@ settled-comfort metric rule."""
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+
 
 import numpy as np
 
-from plant.configuration import param, section
+from plant.configuration import configuration, param, section
 from plant.presets import DEFAULT_PRESET, PRESETS
 
 #: SLMPC scenarios: the paper's (3.4.5) and, beyond it, full control that also commands the
@@ -27,7 +27,7 @@ WARM_BAND_K = 2.0
 STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
 
-@dataclass(frozen=True)
+@configuration
 class WeightRange:
     low: float = param(1.0, "-", lo=0, hi=1e7, source="eq. 37 lower bound")
     high: float = param(50.0, "-", lo=0, hi=1e7, source="eq. 37 upper bound")
@@ -40,7 +40,7 @@ class WeightRange:
             raise ValueError("a 'log' weight range needs low > 0")
 
 
-@dataclass(frozen=True)
+@configuration
 class Sampling:
     n_samples: int = param(300, "-", lo=1, hi=100000, source="paper 4.1: 300 LHS samples")
     seed: int = param(20240613, "-", lo=0, hi=2**32 - 1, source="fixed seed: same samples every run")
@@ -49,7 +49,7 @@ class Sampling:
     k_w: WeightRange = section(lambda: WeightRange(1.0, 50.0))
 
 
-@dataclass(frozen=True)
+@configuration
 class ThermostatGrid:
     """Grid of the thermostat peer: every (upper, lower) band pair, fixed minimum times."""
     upper_band_k: tuple[float, ...] = param((0.25, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0), "K", lo=0, hi=20, source="engage above T_ref + upper; 0.25-4 K spans production thermostat hysteresis (~1-3 K) both ways")
@@ -73,7 +73,7 @@ class ThermostatGrid:
                 for up in self.upper_band_k for lo in self.lower_band_k if up + lo > 0]
 
 
-@dataclass(frozen=True)
+@configuration
 class SetpointGrid:
     """Evenly spaced shifts of the built-in displacement controller's set-point."""
     offset_min_k: float = param(0.0, "K", lo=-4, hi=12, source="no shift: the baseline")
@@ -89,13 +89,13 @@ class SetpointGrid:
                 for v in np.linspace(self.offset_min_k, self.offset_max_k, self.points_count)]
 
 
-@dataclass(frozen=True)
+@configuration
 class Peers:
     thermostat: ThermostatGrid = section(ThermostatGrid)
     setpoint: SetpointGrid = section(SetpointGrid)
 
 
-@dataclass(frozen=True)
+@configuration
 class StudyConfig:
     name: str = param("default", "-", source="output folder name under outputs/")
     scenarios: tuple[str, ...] = param(SCENARIOS, "-", choices=SCENARIOS, source="paper 3.4.5 (clutch-only, full), full control that also commands the displacement set-point (full-setpoint, beyond the paper) and the rule-based peers beside them")

@@ -65,3 +65,17 @@ def test_cross_field_check_names_the_file():
     from plant.parameters import PlantConfig
     with pytest.raises(ConfigError, match="f.toml.*baseline.fan_pressure_full_kpa"):
         from_mapping(PlantConfig, {"baseline": {"fan_pressure_full_kpa": 900.0}}, file="f.toml")
+
+
+@pytest.mark.parametrize("build, key", [
+    (lambda: __import__("mpc.parameters", fromlist=["Weights"]).Weights(k_tair=-5.0), "key 'k_tair': -5.0 is out of range"),
+    (lambda: __import__("dataclasses").replace(ResolvedConfig().mpc.weights, k_w=float("nan")), "key 'k_w': nan is not finite"),
+    (lambda: __import__("dataclasses").replace(ResolvedConfig().plant.cabin, occupants=2.5), "key 'occupants': expected an integer"),
+    (lambda: __import__("dataclasses").replace(ResolvedConfig().study, scenarios=("full", "nope")), "key 'scenarios[1]'"),
+    (lambda: __import__("dataclasses").replace(ResolvedConfig().mpc.solver, backend="cvx"), "'cvx' is not allowed"),
+])
+def test_ranges_hold_at_construction_whatever_path_builds_a_configuration(build, key):
+    """Validation is not only on the TOML path: a constructor call or dataclasses.replace is
+    checked against the same declarations."""
+    with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")):
+        build()

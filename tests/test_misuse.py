@@ -258,10 +258,11 @@ def test_help_and_no_arguments_still_show_the_help():
 # --- Ctrl-C while the command line loads ----------------------------------------------------------
 
 @pytest.mark.slow
-@pytest.mark.parametrize("delay_s", [0.15, 0.4, 0.8])
+@pytest.mark.parametrize("delay_s", [0.3, 0.6, 1.0])
 def test_an_interrupt_while_acstudy_starts_is_one_line_and_status_130(tmp_path, delay_s):
     """SIGINT at a few moments of the ~1-s start-up (imports of numpy, numba, typer, the plant,
-    then run's own imports): never a traceback, always status 130 and one line."""
+    then run's own imports): never a traceback, always status 130 and one line. (Python's own
+    start-up, the first ~0.1 s before acstudy's code runs, is outside what acstudy can catch.)"""
     import signal
     import subprocess
     import sys
