@@ -90,3 +90,32 @@ def test_the_cycle_check_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     graph = import_graph()
     assert "mpc.layout" in graph["mpc.parameters"] and "study.cli.common" in graph["study.cli.analyses"]
+
+
+#: Import names of the declared distributions where they differ from the distribution's name.
+IMPORT_NAMES = {"coolprop": "CoolProp", "dask[distributed]": "dask"}
+
+
+def test_every_directly_imported_package_is_declared():
+    """Each third-party package that plant/, mpc/ or study/ imports (lazily too) is a declared
+    dependency of pyproject.toml (distributed comes with dask[distributed])."""
+    import re
+    import sys
+    import tomllib
+    project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
+    declared = set()
+    for spec in project["dependencies"]:
+        name = re.match(r"[A-Za-z0-9_.\-\[\]]+", spec).group(0).lower()
+        declared.add(IMPORT_NAMES.get(name, name.split("[")[0]).lower())
+        if name == "dask[distributed]":
+            declared.add("distributed")
+    imported = set()
+    for folder in ("plant", "mpc", "study"):
+        for path in (REPO / folder).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Import):
+                    imported.update(a.name.split(".")[0] for a in node.names)
+                elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                    imported.add(node.module.split(".")[0])
+    third_party = {m for m in imported if m not in sys.stdlib_module_names and m not in ("plant", "mpc", "study")}
+    assert sorted(m for m in third_party if m.lower() not in declared) == []
