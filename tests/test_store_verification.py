@@ -18,6 +18,7 @@ import pytest
 from typer.testing import CliRunner
 
 from study.cli import app
+from study.batch.run_log import RunLog
 from study.batch.store import StudyStore
 
 runner = CliRunner()
@@ -207,7 +208,7 @@ def test_a_run_log_that_is_not_utf8_is_set_aside_with_one_line(finished):
     [warning] = warnings_in(result.output)
     assert f"{out / 'runs.jsonl'}: damaged" in warning and "set aside as runs.jsonl.damaged-1" in warning
     assert (out / "runs.jsonl.damaged-1").read_bytes() == NOT_UTF8
-    assert len(StudyStore(out).read_run_log()) == 1 and len(pd.read_parquet(out / "results.parquet")) == 4
+    assert len(StudyStore(out).run_log.read()) == 1 and len(pd.read_parquet(out / "results.parquet")) == 4
     # The same for the report, and a second damaged log does not overwrite the first one set aside.
     (out / "runs.jsonl").write_bytes(NOT_UTF8)
     result = invoke("report", cfg, out)
@@ -261,7 +262,7 @@ def test_an_interrupt_after_the_last_task_still_consolidates_every_task(finished
     for path in sorted((out / "tasks").glob("*.parquet"))[2:]:
         path.unlink()
     targets = {"progress-close": (run_module.Progress, "close"), "consolidate": (StudyStore, "consolidate"),
-               "log": (StudyStore, "log_run")}
+               "log": (RunLog, "append")}
     owner, name = targets[where]
     real, calls = getattr(owner, name), []
 
@@ -333,12 +334,12 @@ def test_deleting_study_lock_during_a_run_does_not_let_a_second_writer_in(tmp_pa
 
 
 def test_a_file_removed_while_being_written_names_that_cause(tmp_path, monkeypatch):
-    from study.batch.store import StudyError, write_file
+    from study.batch.files import StudyError, write_file
 
     def vanished(path, data):
         raise FileNotFoundError(2, os.strerror(2))
 
-    monkeypatch.setattr("study.batch.store.atomic_write_bytes", vanished)
+    monkeypatch.setattr("study.batch.files.atomic_write_bytes", vanished)
     with pytest.raises(StudyError) as caught:
         write_file(tmp_path / "x.parquet", b"")
     assert "removed while it was being written" in str(caught.value) and "disk space" not in str(caught.value)

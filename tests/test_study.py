@@ -92,7 +92,7 @@ def test_killed_study_resumes_with_every_task_exactly_once(tmp_path):
     for name, mtime in before.items():  # finished tasks were not redone
         assert (out / "tasks" / name).stat().st_mtime_ns == mtime
     assert not list(out.rglob(".*.tmp"))
-    log = StudyStore(out).read_run_log()  # the killed run never finished; the resume ran the rest
+    log = StudyStore(out).run_log.read()  # the killed run never finished; the resume ran the rest
     assert len(log) == 1 and log[0]["tasks_run"] == 17 - len(partial)
 
 

@@ -104,7 +104,7 @@ def test_a_run_started_beside_a_running_one_is_refused_and_the_first_finishes(tm
     assert first.returncode == 0, err
     rows = pd.read_parquet(out / "results.parquet")
     assert len(rows) == 11 and rows.task_id.is_unique and (rows.status == "ok").all()
-    assert len(StudyStore(out).read_run_log()) == 1
+    assert len(StudyStore(out).run_log.read()) == 1
 
 
 # --- 1. samples checked against a fresh draw ---------------------------------------------
@@ -211,7 +211,7 @@ def flip_middle_byte(path: Path) -> None:
 
 def rewrite_row(out: Path, **changes) -> None:
     """Replace the task's row by an intact file (right digest) with other contents."""
-    from study.batch.store import parquet_bytes
+    from study.batch.files import parquet_bytes
     row = StudyStore(out).read_task_file(task_file(out)).iloc[0].to_dict()
     row.update(changes)
     row = {k: v for k, v in row.items() if v is not DROP}
@@ -293,7 +293,7 @@ def test_a_killed_run_leaves_no_workers_and_an_interrupted_one_ends_cleanly(tmp_
     scan = store.scan_tasks()
     assert scan.invalid == {} and 1 <= len(scan.rows) < 25
     assert sorted(pd.read_parquet(out / "results.parquet").task_id) == sorted(scan.rows)
-    assert store.read_run_log()[-1]["interrupted"] is True
+    assert store.run_log.read()[-1]["interrupted"] is True
 
 
 def test_an_interrupt_right_after_a_task_file_is_written_keeps_that_task_in_the_results(tmp_path, monkeypatch):

@@ -149,7 +149,7 @@ def failing_writer(code: int):
 def test_report_on_a_folder_that_cannot_be_written_names_the_path(finished, monkeypatch, code):
     cfg, out = finished
     before = snapshot(out)
-    monkeypatch.setattr("study.batch.store.atomic_write_bytes", failing_writer(code))
+    monkeypatch.setattr("study.batch.files.atomic_write_bytes", failing_writer(code))
     refused(["report", "--config", cfg, "--out", out], f"{out / 'report.html'}: cannot write ({os.strerror(code)})")
     assert snapshot(out) == before
 
@@ -265,8 +265,8 @@ def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_jobl
     cfg, out = study_config(tmp_path), tmp_path / "study"
     (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 12\n')
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
-    import study.batch.store
-    real, writes = study.batch.store.atomic_write_bytes, []
+    import study.batch.files
+    real, writes = study.batch.files.atomic_write_bytes, []
 
     def disk_fills(path, data):   # the first task's two files fit, then the disk is full
         writes.append(path)
@@ -274,7 +274,7 @@ def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_jobl
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real(path, data)
 
-    monkeypatch.setattr("study.batch.store.atomic_write_bytes", disk_fills)
+    monkeypatch.setattr("study.batch.files.atomic_write_bytes", disk_fills)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "2"])

@@ -16,7 +16,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
-from study.batch.store import StudyError
+from study.batch.files import StudyError
 
 #: Seconds to wait for a Dask scheduler to answer, and then for a worker to join it.
 SCHEDULER_TIMEOUT_S = 5.0

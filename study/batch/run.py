@@ -24,7 +24,8 @@ from study.batch.executors import (WorkerDied, check_local_workers, dask_client,
 from study.settings import PEER_SCENARIOS
 from study.loop.build import PARAMETER_COLUMNS, run_one, score
 from study.batch.sampling import draw_samples
-from study.batch.store import StudyError, StudyStore, samples_sha256, trajectory_table
+from study.batch.files import StudyError, samples_sha256, trajectory_table
+from study.batch.store import StudyStore
 
 
 @dataclass(frozen=True)
@@ -288,7 +289,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
              "workers": workers if backend != "dask" else None, "backend": backend,
              "scheduler": scheduler, "interrupted": interrupted}
     try:
-        store.log_run(entry, warn=lambda line: stream.write(line + "\n"))
+        store.run_log.append(entry, warn=lambda line: stream.write(line + "\n"))
     except KeyboardInterrupt:  # the log is a record only; the results are consolidated
         interrupted = True
     if interrupted:

@@ -19,15 +19,10 @@ Layout of ``outputs/<name>/``::
 
 from __future__ import annotations
 
-import errno
-import fcntl
 import hashlib
 import json
 import os
-import socket
 import sys
-import time
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,115 +31,17 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from plant.files import atomic_write_all, atomic_write_bytes
+from study.batch.files import (ROW_DIGEST_KEY, TASK_COLUMNS, InvalidTaskFile, StudyError, arrow_array,
+                               atomic_write_parquet, parquet_bytes, table_sha256, write_file)
+from study.batch.lock import StudyLock
+from study.batch.run_log import RunLog
 from study.config import ResolvedConfig
-
-
-class StudyError(ValueError):
-    """A study directory is unusable: missing or corrupt files, a configuration mismatch."""
-
-
-class InvalidTaskFile(ValueError):
-    """A task file that cannot be trusted (damaged, foreign or incomplete); its task runs again."""
-
-
-#: Columns of a task row the store relies on (the rest are the task's own results).
-TASK_COLUMNS = ("task_id", "preset", "scenario", "status", "error", "config_hash", "timeseries_sha256")
-#: Parquet key-value metadata holding the SHA-256 of a task file's names and values.
-ROW_DIGEST_KEY = b"acstudy.content_sha256"
 
 
 @dataclass
 class TaskScan:
     rows: dict[str, pd.DataFrame]   # task id -> its intact one-row frame
     invalid: dict[str, str]         # task id (file name) -> why it cannot be trusted
-
-
-def table_sha256(table: pa.Table) -> str:
-    """SHA-256 of a table's column names and values (not its metadata): what a reader gets back."""
-    content = [table.column_names] + [table.column(i).to_pylist() for i in range(table.num_columns)]
-    return hashlib.sha256(json.dumps(content, default=str).encode()).hexdigest()
-
-
-def samples_sha256(samples: pd.DataFrame) -> str:
-    """The samples' digest recorded in study.json."""
-    return table_sha256(pa.Table.from_pandas(samples, preserve_index=False))
-
-
-#: The Arrow string type pandas writes (string or large_string, by pandas version). Tables built
-#: straight from values (:func:`trajectory_table`, task rows) use it, with NaN as null as pandas
-#: converts it, so a study's files agree in types and digests whichever way they were written.
-PANDAS_STRING = pa.Table.from_pandas(pd.DataFrame({"s": ["x"]}), preserve_index=False).schema.field("s").type
-
-
-def _arrow(values) -> pa.Array:
-    """A column as pandas would give it to Arrow: NaN is null, strings are :data:`PANDAS_STRING`."""
-    column = pa.array(values, from_pandas=True)
-    return column.cast(PANDAS_STRING) if column.type in (pa.string(), pa.large_string()) else column
-
-
-def trajectory_table(task_id: str, trajectory) -> pa.Table:
-    """A run's trajectory (:class:`study.loop.closed_loop.Trajectory`) as the study stores it: a
-    ``task_id`` column, then its signals, straight from the arrays (through a pandas frame it
-    cost 2.5 ms a task, in the parent)."""
-    signals = trajectory.signals
-    n = len(signals["time_s"])
-    columns = {"task_id": _arrow([task_id] * n)}
-    for name, values in signals.items():
-        columns[name] = _arrow(values.astype(str) if name == "solver_status" else values)
-    return pa.table(columns)
-
-
-def parquet_bytes(frame: pd.DataFrame | pa.Table, *, with_digest: bool = False) -> bytes:
-    """A frame (or an Arrow table) as Parquet; ``with_digest`` stores table_sha256 in the file so
-    a reader can tell that what it read is what was written (a damaged data page or footer
-    changes the digest)."""
-    table = frame if isinstance(frame, pa.Table) else pa.Table.from_pandas(frame, preserve_index=False)
-    if with_digest:
-        table = table.replace_schema_metadata({**(table.schema.metadata or {}),
-                                               ROW_DIGEST_KEY: table_sha256(table).encode()})
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink)
-    return sink.getvalue().to_pybytes()
-
-
-#: What to do about a failed write, by its cause.
-WRITE_ADVICE = {
-    errno.ENOSPC: "free disk space, or write elsewhere (--out)",
-    errno.EDQUOT: "free disk space, or write elsewhere (--out)",
-    errno.EROFS: "make the folder writable, or write elsewhere (--out)",
-    errno.EACCES: "make the folder writable, or write elsewhere (--out)",
-    errno.EPERM: "make the folder writable, or write elsewhere (--out)",
-    errno.ENOENT: "its folder or temporary file was removed while it was being written: another process "
-                  "is changing this folder; stop it, then run again",
-}
-
-
-def write_file(path: Path, data: bytes) -> None:
-    """Write ``path`` atomically; a failure (read-only folder, full disk, a folder removed
-    under it) is a StudyError naming the file, the cause and what to do."""
-    try:
-        atomic_write_bytes(path, data)
-    except OSError as exc:
-        raise cannot_write(path, exc) from exc
-
-
-def cannot_write(path: Path | str, exc: OSError) -> StudyError:
-    advice = WRITE_ADVICE.get(exc.errno, "make the folder writable, free disk space, or write elsewhere (--out)")
-    return StudyError(f"{path}: cannot write ({exc.strerror or exc}); {advice}")
-
-
-def write_files(files: dict[Path, bytes]) -> None:
-    """Write every file of ``files`` or none (e.g. one run's outputs); a failure is a StudyError
-    naming the file that could not be written, and no file of ``files`` is left changed."""
-    try:
-        atomic_write_all(files)
-    except OSError as exc:
-        raise cannot_write(exc.filename, exc) from exc
-
-
-def atomic_write_parquet(path: Path, frame: pd.DataFrame) -> None:
-    write_file(path, parquet_bytes(frame))
 
 
 def _warn(line: str) -> None:
@@ -156,7 +53,8 @@ class StudyStore:
 
     def __init__(self, root: Path):
         self.root = Path(root)
-        self._lock_fd: int | None = None
+        self._lock = StudyLock(self.root)
+        self.run_log = RunLog(self.root / "runs.jsonl", self.lock)
 
     # paths
     @property
@@ -187,53 +85,6 @@ class StudyStore:
     def results_manifest_path(self) -> Path:
         return self.root / "results.manifest.json"
 
-    @property
-    def run_log_path(self) -> Path:
-        return self.root / "runs.jsonl"
-
-    def log_run(self, entry: dict, warn=None) -> None:
-        """Append one line per 'acstudy run' (wall time, tasks run, workers, backend)."""
-        with self.lock():
-            lines = self._run_log_text(warn)
-            write_file(self.run_log_path, (lines + json.dumps(entry) + "\n").encode())
-
-    def read_run_log(self, warn=None) -> list[dict]:
-        """The run log's entries (lines that are not a JSON object are skipped)."""
-        out = []
-        for line in self._run_log_text(warn).splitlines():
-            try:
-                entry = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if isinstance(entry, dict):
-                out.append(entry)
-        return out
-
-    def _run_log_text(self, warn=None) -> str:
-        """runs.jsonl as text. A log that is not UTF-8 (damaged) is only a record of past runs:
-        it is renamed to runs.jsonl.damaged-<n> with one warning line, and a new log begins."""
-        try:
-            data = self.run_log_path.read_bytes()
-        except FileNotFoundError:
-            return ""
-        except OSError as exc:
-            raise StudyError(f"{self.run_log_path}: unreadable run log ({exc.strerror})") from exc
-        try:
-            return data.decode("utf-8")
-        except UnicodeDecodeError as exc:
-            with self.lock():
-                n = 1
-                while (aside := self.root / f"{self.run_log_path.name}.damaged-{n}").exists():
-                    n += 1
-                try:
-                    os.rename(self.run_log_path, aside)
-                except OSError as err:
-                    raise StudyError(f"{self.run_log_path}: damaged run log ({exc.reason} at byte {exc.start}), "
-                                     f"and it cannot be set aside ({err.strerror}); remove it") from err
-            (warn or _warn)(f"warning: {self.run_log_path}: damaged ({exc.reason} at byte {exc.start}); set "
-                            f"aside as {aside.name}, a new log begins")
-            return ""
-
     def task_path(self, task_id: str) -> Path:
         return self.tasks_dir / f"{task_id}.parquet"
 
@@ -241,111 +92,10 @@ class StudyStore:
         return self.timeseries_dir / f"preset={preset}" / f"scenario={scenario}" / f"{task_id}.parquet"
 
     # the writer's lock
-    @contextmanager
     def lock(self, command: str = "write", *, create: bool = False):
-        """Hold the study's exclusive lock while writing (re-entrant within this store).
-
-        Two ``fcntl.flock`` locks, both released by the kernel when the holder exits, however it
-        dies, so a stale lock never blocks a resume: first on the study directory itself, which
-        no deleted or replaced ``study.lock`` can release; then on ``study.lock``, which on NFS is
-        also seen by other hosts (a directory's flock is local to one host there). The holder
-        writes who it is into ``study.lock``, so a refused writer can name it; it is emptied when
-        the lock is free. Only the holder removes stale temporary files.
-
-        The directory must exist unless ``create`` (``sample`` starts a study; ``run`` and
-        ``report`` of a folder that is not there create nothing). A command that fails while
-        holding the lock removes the ``study.lock`` it created, so a refused command leaves no
-        trace in a folder that had none.
-        """
-        if self._lock_fd is not None:
-            yield
-            return
-        if not self.root.is_dir():
-            if not create:
-                kind = "is not a folder" if self.root.exists() else "no such folder"
-                raise StudyError(f"{self.root}: no study here ({kind}); check --out, or run "
-                                 "'acstudy sample' first")
-            try:
-                self.root.mkdir(parents=True, exist_ok=True)
-            except OSError as exc:
-                raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
-        folder = self._lock_folder()
-        try:
-            fd, created = self._lock_file()
-        except BaseException:
-            os.close(folder)
-            raise
-        holder = (f"acstudy {command} (pid {os.getpid()} on {socket.gethostname()}, "
-                  f"since {time.strftime('%Y-%m-%dT%H:%M:%S')})")
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, holder.encode(), 0)
-        self._lock_fd = fd
-        failed = True
-        try:
-            yield
-            failed = False
-        finally:
-            self._lock_fd = None
-            try:
-                if failed and created:
-                    self.lock_path.unlink(missing_ok=True)   # still ours: we hold the folder's lock
-                else:
-                    os.ftruncate(fd, 0)  # free again: the file names no holder
-            except OSError:
-                pass
-            os.close(fd)       # closing the descriptors releases the locks
-            os.close(folder)
-
-    def _refused(self) -> StudyError:
-        try:
-            holder = self.lock_path.read_bytes().decode(errors="replace").strip()
-        except OSError:
-            holder = ""
-        return StudyError(f"{self.root}: in use by {holder or 'another process'}; wait for it to finish or "
-                          "stop it, then run again")
-
-    def _lock_folder(self) -> int:
-        """The study directory's descriptor, flocked; the lock a deleted study.lock cannot release."""
-        try:
-            fd = os.open(self.root, os.O_RDONLY | os.O_DIRECTORY)
-        except OSError as exc:
-            raise StudyError(f"{self.root}: cannot open the study directory ({exc.strerror})") from exc
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise self._refused() from None
-        except OSError:
-            pass  # a filesystem without flock on directories: study.lock's lock alone guards it
-        return fd
-
-    def _lock_file(self) -> tuple[int, bool]:
-        """study.lock's descriptor, flocked, and whether this call created the file. If the path
-        was removed or replaced between opening and locking, the lock guards nothing: again."""
-        while True:
-            try:  # 0666 less the umask, like every output
-                fd, created = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o666), True
-            except FileExistsError:
-                try:
-                    fd, created = os.open(self.lock_path, os.O_RDWR), False
-                except FileNotFoundError:
-                    continue  # removed between the two opens
-                except OSError as exc:
-                    raise StudyError(f"{self.lock_path}: cannot open the lock file ({exc.strerror})") from exc
-            except OSError as exc:
-                raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                raise self._refused() from None
-            try:
-                same = os.path.samestat(os.fstat(fd), os.stat(self.lock_path))
-            except FileNotFoundError:
-                same = False
-            if same:
-                return fd, created
-            os.close(fd)
+        """Hold the study's exclusive lock while writing (re-entrant within this store); see
+        :meth:`study.batch.lock.StudyLock.hold`."""
+        return self._lock.hold(command, create=create)
 
     def require_study(self) -> None:
         """Refuse, in one line, a folder that holds no study (a mistyped --out)."""
@@ -472,7 +222,7 @@ class StudyStore:
                 series.unlink(missing_ok=True)
                 row = {**row, "timeseries_sha256": ""}
             table = pa.table({name: pa.array(np.asarray([value]), from_pandas=True)   # NaN: a null float
-                              if isinstance(value, (float, np.floating)) else _arrow([value])
+                              if isinstance(value, (float, np.floating)) else arrow_array([value])
                               for name, value in row.items()})
             write_file(self.task_path(row["task_id"]), parquet_bytes(table, with_digest=True))
             return pd.DataFrame([row])

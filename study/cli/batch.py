@@ -15,7 +15,7 @@ from study.cli.common import (Backend, ConfigOpt, CycleOpt, OutOpt, PlantMapOpt,
 
 def do_sample(resolved, store) -> None:
     from study.batch.sampling import draw_samples
-    from study.batch.store import StudyError, samples_sha256
+    from study.batch.files import StudyError, samples_sha256
     check_scenarios(resolved)
     sampling = resolved.study.sampling
     samples = draw_samples(sampling)
@@ -43,7 +43,7 @@ def sample(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
 
 def do_run(resolved, store, workers, backend, scheduler, retry_failed=False, workers_named=None) -> int:
     from study.batch.run import run_study
-    from study.batch.store import StudyError
+    from study.batch.files import StudyError
     check_scenarios(resolved)
     received = []
 
@@ -94,7 +94,7 @@ def run(
         fail("--backend dask needs --scheduler ADDRESS (e.g. tcp://10.0.0.5:8786)")
     if backend == Backend.dask:
         from study.batch.executors import check_scheduler_address
-        from study.batch.store import StudyError
+        from study.batch.files import StudyError
         try:
             check_scheduler_address(scheduler)
         except StudyError as exc:
@@ -107,7 +107,7 @@ def run(
 
 def do_report(resolved, store) -> None:
     from study.report.html import write_report
-    from study.batch.store import StudyError
+    from study.batch.files import StudyError
     started = time.perf_counter()
     try:
         with store.lock("report"):
@@ -153,7 +153,7 @@ def study(
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="parallel simulations (default from study.toml)")] = None,
 ):
     """The main job: sample, run and report the default study into outputs/<name>/."""
-    from study.batch.store import StudyError
+    from study.batch.files import StudyError
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     check_scenarios(resolved)
     count, named = workers_of(workers, config, resolved)

@@ -76,7 +76,7 @@ def write_output(path: Path, data: bytes) -> None:
 
 def write_outputs(files: dict[Path, bytes]) -> None:
     """Write every output file or none, or exit 2 naming the one that failed."""
-    from study.batch.store import StudyError, write_files
+    from study.batch.files import StudyError, write_files
     try:
         write_files(files)
     except StudyError as exc:
@@ -213,7 +213,7 @@ def workers_of(workers: Optional[int], config: Optional[Path], resolved) -> tupl
 def check_workers(count: int, named: str) -> None:
     """Exit 2 if ``count`` local workers would not fit in memory; warn (one line) above the cores."""
     from study.batch.executors import check_local_workers
-    from study.batch.store import StudyError
+    from study.batch.files import StudyError
     try:
         warning = check_local_workers(count, named)
     except StudyError as exc:

@@ -77,7 +77,7 @@ def simulate(
         except OSError as exc:
             fail(f"{out}: cannot create output directory: {exc.strerror}")
         from study.report.figures import standalone_html, timeseries_figure
-        from study.batch.store import parquet_bytes
+        from study.batch.files import parquet_bytes
         fig = timeseries_figure({controller.value: traj.to_frame()}, traj.reference_c,
                                 f"{controller.value} on {resolved.cycle.name}, preset {resolved.preset}")
         write_outputs({out / "trajectory.parquet": parquet_bytes(traj.to_frame()),

@@ -26,7 +26,8 @@ from study.report.findings import (COMFORT_BUDGETS_K, FAMILY_ORDER, RMSE_KINDS, 
 from study.paper import BASELINE, fuel_with_ac_l_per_100km
 from study.report.figures import FAMILY_COLORS, figure4, timeseries_figure
 from study.schema import column, heading
-from study.batch.store import StudyError, StudyStore
+from study.batch.files import StudyError
+from study.batch.store import StudyStore
 
 #: POIs whose time series the paper shows (Figures 5 and 6).
 TIMESERIES_POIS = (2, 4)
@@ -51,7 +52,7 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
     findings = {p: preset_findings(p, ok, config.study) for p in config.study.presets}
     wall = rows["task_wall_time_s"]
     summary = {"tasks": len(planned), "rows": len(rows), "ok": len(ok), "failed": len(failed),
-               "runs": store.read_run_log(), "task_wall_time_sum_s": float(wall.sum()),
+               "runs": store.run_log.read(), "task_wall_time_sum_s": float(wall.sum()),
                "task_wall_time_median_s": float(wall.median()), "config_hash": config.hash(),
                "run_length_s": config.run_length_s(), "cycle": config.cycle.name,
                "cycle_sha256": config.cycle.sha256, "scenarios": ", ".join(config.study.scenarios),
@@ -357,7 +358,7 @@ def write_report(config: ResolvedConfig, store: StudyStore) -> tuple[Path, dict[
     store.check_identity(config)  # the report describes this configuration's results only
     data = analyse(config, store)
     text, tables = render(config, store, data)
-    from study.batch.store import write_file
+    from study.batch.files import write_file
     path = store.root / "report.html"
     write_file(path, text.encode())
     write_file(store.root / "figure4.html", figure4_page(data).encode())
