@@ -121,6 +121,90 @@ def test_small_study_runs_through_the_fmu_in_parallel_and_records_its_identity(t
     assert (out / "results.parquet").read_bytes() == before
 
 
+#: Runs of the exit test, two at a time (the crash shows under load).
+EXIT_RUNS = 24
+#: glibc without its per-thread cache and with fast bins up to 160 bytes: more free chunks are
+#: consolidated at exit, so a damaged one is found more often.
+STRICT_MALLOC = "glibc.malloc.tcache_count=0:glibc.malloc.mxfast=160"
+
+
+@pytest.mark.slow
+def test_a_process_that_ran_the_fmu_exits_cleanly(tmp_path, bundled_fmu):
+    """pythonfmu's binary reset its interpreter state at process exit after the C++ runtime had
+    freed it, writing into freed heap memory; glibc then aborted in a later free ("corrupted
+    double-linked list", exit 134). Every run must exit 0 (plant/fmu.py, ``_release_at_exit``).
+
+    The write happens in every run, the abort only where the heap's layout has a free at exit
+    consolidate the damaged chunk, and the layout hardly varies between runs of one FMU build
+    (unfixed, two at once: one build aborted in 1-5 of 20 runs, two others in 0 of 20). So each
+    run pads the environment (copied to the heap at start) by another length, and one run of each
+    pair uses STRICT_MALLOC: then 1-3 of 20 runs aborted with each build, and a 32-run version of
+    this test, unfixed, failed in 1 of 3 sessions (2 of 96 runs). The next test sees the cause
+    itself, every time."""
+    import os
+    command = [sys.executable, "-m", "study", "simulate", "--controller", "baseline", "--plant", f"fmu:{bundled_fmu}",
+               "--plant-map", str(MAP)]
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    failures = []
+    for run in range(0, EXIT_RUNS, 2):
+        pair = []
+        for i, extra in enumerate(({}, {"GLIBC_TUNABLES": STRICT_MALLOC})):
+            extra = {**extra, "ACSTUDY_TEST_HEAP_PAD": "x" * ((run + i) * 397 % 4000)}
+            # Output to files: libgfortran, whose buffer frees find the damage at exit, buffers files only.
+            err = tmp_path / f"err-{run + i}"
+            with open(tmp_path / f"out-{run + i}", "w") as out, open(err, "w") as errors:
+                pair.append((subprocess.Popen(command, cwd=ROOT, env={**env, **extra}, stdout=out, stderr=errors), err))
+        for process, err in pair:
+            if process.wait(timeout=300) != 0:
+                failures.append(f"exit {process.returncode}: {err.read_text().strip().splitlines()[-1:]}")
+    assert not failures, f"{len(failures)} of {EXIT_RUNS} runs failed: {failures}"
+
+
+#: gdb: at each call of pythonfmu's unload hook, the control block its static shared_ptr holds and
+#: the caller (ctypes for ours at interpreter exit, _dl_call_fini for the binary's own at exit).
+HOOK_GDB = """set pagination off
+set confirm off
+set breakpoint pending on
+break finalizePythonInterpreter
+commands
+silent
+printf "HOOK %#lx\\n", *(long *)((char *)&'(anonymous namespace)::pyState' + 8)
+bt 2
+continue
+end
+run
+"""
+
+
+@pytest.mark.slow
+def test_pythonfmu_state_is_released_before_the_c_runtime_exits(tmp_path, bundled_fmu):
+    """The cause of the crash at exit, seen in every run (with gdb; skipped without it). When
+    ``_dl_fini`` calls pythonfmu's unload hook, the static shared_ptr it resets must be empty.
+    Unfixed it still pointed at its control block, which ``exit()`` had already freed with the
+    C++ statics (valgrind: "Invalid read of size 4 at finalizePythonInterpreter ... 8 bytes inside
+    a block of size 128 free'd"), and the hook decremented the use count in that freed block."""
+    import os
+    import re
+    import shutil
+    gdb = shutil.which("gdb")
+    if gdb is None:
+        pytest.skip("needs gdb")
+    script = tmp_path / "hook.gdb"
+    script.write_text(HOOK_GDB)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+    done = subprocess.run([gdb, "-q", "-batch", "-x", str(script), "--args", sys.executable, "-m", "study",
+                           "simulate", "--controller", "baseline", "--config", str(short_config(tmp_path, 10)),
+                           "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    calls = re.findall(r"^HOOK (\S+)\n#0 [^\n]*\n#1 [^\n]* in (\S+)", done.stdout, re.M)
+    if not calls:
+        pytest.skip(f"gdb could not stop in pythonfmu's hook (ptrace refused, or a stripped binary): "
+                    f"{(done.stderr.strip().splitlines() or [''])[-1]}")
+    at_exit = [block for block, caller in calls if caller == "_dl_call_fini"]
+    assert at_exit == ["0"], (calls, done.stdout[-2000:])
+    assert "exited normally" in done.stdout, done.stdout[-2000:]
+
+
 def _bad_cases(tmp_path: Path, fmu: Path):
     """(what, extra arguments, message fragment, environment) for each way the FMU path fails."""
     text = MAP.read_text()
