@@ -25,11 +25,13 @@ the study's identity.
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import math
 import shutil
 import tempfile
 import tomllib
+import weakref
 import zipfile
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -333,15 +335,47 @@ def _extract_once(fmu_path: str, sha256: str) -> Path:
 @lru_cache(maxsize=8)
 def _loaded(fmu_path: str, sha256: str):
     """The FMU's model description and its binary loaded, once per process: instances are
-    created and freed per run, the library is never unloaded (unloading a library that a
-    runtime such as an embedded interpreter still uses corrupts the heap at exit)."""
+    created and freed per run. The library stays loaded to the end (dlclose() could not unload
+    pythonfmu's binary anyway: glibc keeps a library with STB_GNU_UNIQUE symbols loaded); at
+    interpreter exit :func:`_release_at_exit` frees what is left open and lets the binary's
+    runtime release its state while the process is intact."""
     import fmpy
     from fmpy.fmi2 import FMU2Slave
     directory = _extract_once(fmu_path, sha256)
     description = fmpy.read_model_description(str(directory), validate=False)
     slave = FMU2Slave(guid=description.guid, unzipDirectory=str(directory),
                       modelIdentifier=description.coSimulation.modelIdentifier, instanceName="acstudy")
+    atexit.register(_release_at_exit, slave)
     return description, slave
+
+
+#: The symbol of the unload hook that pythonfmu's FMU binaries export (measured with pythonfmu 0.7.0).
+PYTHONFMU_RELEASE = "finalizePythonInterpreter"
+
+
+def _release_at_exit(slave) -> None:
+    """At interpreter exit, before the C runtime's exit handlers: free the FMU instances still
+    open, then, for an FMU exported by pythonfmu, run its unload hook now.
+
+    Why (measured with valgrind, gdb and a core dump): pythonfmu keeps its interpreter state in a
+    static ``std::shared_ptr``. ``exit()`` destroys it with the other C++ statics (its 128-byte
+    block is freed), and afterwards ``_dl_fini`` calls the binary's ``__attribute__((destructor))``,
+    which runs ``finalizePythonInterpreter`` (``pyState = nullptr``) on the destroyed pointer: it
+    decrements the use count inside the freed block, 8 bytes in, where glibc keeps the ``bk`` link
+    of a free chunk. A later free that consolidates that chunk (libgfortran's unit buffers, freed at
+    exit) aborts with "corrupted double-linked list", exit 134, in some runs: whether it does
+    depends on the heap's layout. Run here, the hook releases the state once and leaves an empty
+    pointer, which the static destructor and the exit-time hook then leave alone."""
+    for plant in list(_open_plants):
+        plant.close()
+    release = getattr(slave.dll, PYTHONFMU_RELEASE, None)
+    if release is not None:
+        release.argtypes, release.restype = [], None
+        release()
+
+
+#: FMU plants with an instance open (closed at exit before the binary's runtime is released).
+_open_plants: "weakref.WeakSet[FMUPlant]" = weakref.WeakSet()
 
 
 class FMUPlant:
@@ -394,6 +428,7 @@ class FMUPlant:
         fmu = self._slave
         self._call("fmi2Instantiate", fmu.instantiate)
         self._fmu = fmu
+        _open_plants.add(self)
         self._call("fmi2SetupExperiment", fmu.setupExperiment, startTime=0.0)
         self._call("fmi2EnterInitializationMode", fmu.enterInitializationMode)
         self._call("fmi2ExitInitializationMode", fmu.exitInitializationMode)
@@ -403,6 +438,7 @@ class FMUPlant:
         stays loaded for the next."""
         if self._fmu is not None:
             fmu, self._fmu = self._fmu, None
+            _open_plants.discard(self)
             try:
                 fmu.terminate()
             except Exception:  # noqa: BLE001  (an FMU that failed may refuse to terminate)
