@@ -338,6 +338,37 @@ def test_fmu_failures_deep_in_a_command_are_one_line_exit_2(tmp_path, bundled_fm
     assert done.stderr.strip().splitlines() == [done.stderr.strip()] and "fmi2DoStep failed" in done.stderr
 
 
+def test_a_map_with_a_wrong_unit_is_refused_at_the_first_steps(tmp_path, bundled_fmu):
+    """A map that says kPa for an output in bar, or K for one in degC, ran and reported nonsense
+    with exit 0. The first communication points are checked against physical ranges
+    (plant/fmu.py, PLAUSIBLE): one line naming the signal, the unit and the value read, exit 2,
+    nothing written; the right map runs."""
+    import re
+    text = MAP.read_text()
+    cfg = short_config(tmp_path, 20)
+    cases = [  # (map entry, wrong unit, the table and signal named, the variable, the range the value read is in)
+        ('"p_cond", unit = "bar"', "kPa", "[measurements] condenser_pressure", "p_cond", (0.0, 50.0)),
+        ('"T_evap_air_out_sensed", unit = "degC"', "K", "[measurements] evaporator_air_out",
+         "T_evap_air_out_sensed", (0.0, 233.15)),
+        ('"T_evap_air_out", unit = "K"', "degC", "[signals] evaporator_air_out_true", "T_evap_air_out",
+         (85.0, 1000.0)),
+    ]
+    for i, (entry, unit, where, variable, (lo, hi)) in enumerate(cases):
+        assert entry in text
+        wrong = tmp_path / f"wrong-{i}.toml"
+        wrong.write_text(text.replace(entry, entry.split(", unit =")[0] + f', unit = "{unit}"'))
+        out = tmp_path / f"out-{i}"
+        result = runner.invoke(app, ["simulate", "--config", str(cfg), "--out", str(out),
+                                     "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(wrong)])
+        assert result.exit_code == 2 and len(result.output.strip().splitlines()) == 1, (unit, result.output)
+        read = re.search(rf"{re.escape(where)}: FMU variable '{variable}' read (\S+) '{unit}' at t = \d+ s",
+                         result.output)
+        assert read is not None and lo < float(read.group(1)) < hi, result.output
+        assert not out.exists(), unit
+    right = runner.invoke(app, ["simulate", "--config", str(cfg), "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)])
+    assert right.exit_code == 0, right.output
+
+
 def test_an_slmpc_refuses_a_map_without_theta(tmp_path, bundled_fmu):
     text = MAP.read_text().replace('condenser_inlet_enthalpy = { variable = "h_cond_in", unit = "kJ/kg" }',
                                    'condenser_inlet_enthalpy = "unavailable"')
