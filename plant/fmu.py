@@ -19,7 +19,9 @@ W, kg/s, J/kg, m/s); an FMU variable that declares a unit must declare the map's
 The communication step is 1 s, the control step. Each :meth:`FMUPlant.reset` instantiates the
 FMU afresh (a run starts from the FMU's own initial state), so parallel workers never share an
 instance. A failing FMI call raises :class:`FMUError` (a failed task row in a study, exit 2 in
-``simulate``). The FMU's model identifier, GUID and file hash, and the map's content, are part of
+``simulate``). The mapped values of a run's first communication points are checked against
+physical ranges (:data:`PLAUSIBLE`): one outside them means the map's unit is not the FMU's, a
+:class:`~plant.configuration.ConfigError`. The FMU's model identifier, GUID and file hash, and the map's content, are part of
 the study's identity.
 """
 
@@ -87,6 +89,42 @@ _THETA = ("total_power", "refrigerant_flow", "evaporator_air_flow", "condenser_a
           "evaporator_air_in", "condenser_inlet_enthalpy", "compressor_inlet_enthalpy")
 CONTROLLER_NEEDS = {"baseline": (), "thermostat": (), "setpoint": (), "clutch-only": _THETA,
                     "full": _THETA, "full-setpoint": _THETA}
+
+# Physically plausible values of the mapped signals, in the interface's units. A map that gives a
+# wrong unit (kPa for an output in bar, K for one in degC, J/kg for kJ/kg) reads values off by a
+# factor of 100 or 1000, or by 273.15 K, far outside these; they are checked at the first
+# PLAUSIBILITY_POINTS communication points of each run.
+
+#: Absolute refrigerant pressure of an R134a or R1234yf A/C circuit [kPa]: above the fluids'
+#: saturation pressure at -40 degC (51.2 and 62.2 kPa; a charged circuit at rest sits at the
+#: saturation pressure of the air around it, a running evaporator above its 0-degC frost limit),
+#: below R134a's critical pressure (4059 kPa; R1234yf's is 3384 kPa): the cycle is subcritical,
+#: and the high-pressure switch opens at 3.0-3.2 MPa.
+REFRIGERANT_PRESSURE_KPA = (50.0, 4100.0)
+#: Air an A/C moves or a cabin holds [K]: -40 to +85 degC, the operating range vehicle components
+#: are specified for (ISO 16750-4); a sun-soaked cabin reaches about 70-80 degC.
+AIR_TEMPERATURE_K = (KELVIN - 40.0, KELVIN + 85.0)
+#: Specific enthalpy of the refrigerant vapour at the compressor's inlet and outlet [J/kg]: R134a
+#: and R1234yf vapour from -40 degC saturated (337-374 kJ/kg, IIR reference h = 200 kJ/kg for
+#: saturated liquid at 0 degC) to discharge at 3 MPa and 150 degC (492-519 kJ/kg); the ASHRAE
+#: reference (h = 0 for saturated liquid at -40 degC) puts them about 150 kJ/kg lower.
+REFRIGERANT_VAPOUR_ENTHALPY_J_PER_KG = (100e3, 700e3)
+#: Signal -> (plausible range, the interface's unit, what it is).
+PLAUSIBLE = {
+    "condenser_pressure": (REFRIGERANT_PRESSURE_KPA, "kPa", "an R134a/R1234yf circuit's absolute pressure"),
+    "evaporator_pressure": (REFRIGERANT_PRESSURE_KPA, "kPa", "an R134a/R1234yf circuit's absolute pressure"),
+    "evaporator_air_out": (AIR_TEMPERATURE_K, "K", "air temperature"),
+    "condenser_air_in": (AIR_TEMPERATURE_K, "K", "air temperature"),
+    "evaporator_air_in": (AIR_TEMPERATURE_K, "K", "air temperature"),
+    "evaporator_air_out_true": (AIR_TEMPERATURE_K, "K", "air temperature"),
+    "cabin_air": (AIR_TEMPERATURE_K, "K", "air temperature"),
+    "condenser_inlet_enthalpy": (REFRIGERANT_VAPOUR_ENTHALPY_J_PER_KG, "J/kg", "refrigerant vapour enthalpy"),
+    "compressor_inlet_enthalpy": (REFRIGERANT_VAPOUR_ENTHALPY_J_PER_KG, "J/kg", "refrigerant vapour enthalpy"),
+}
+#: Communication points checked against PLAUSIBLE after each reset (the measurements at t = 0, 1,
+#: 2 s and the first three steps' signals): a wrong unit shows at once, and later excursions of a
+#: real model are its own (only a pressure or outlet air that is not positive stops a run then).
+PLAUSIBILITY_POINTS = 3
 
 
 class FMUError(RuntimeError):
@@ -396,6 +434,7 @@ class FMUPlant:
         self._outputs = [(s.name, tuple(index[v] for v in s.variables), s.scale, s.offset) for s in outputs]
         self._fmu = None
         self.time_s = 0.0
+        self._checks_left = {"measurements": 0, "signals": 0}
 
     # --- FMI calls -------------------------------------------------------------------------------
 
@@ -415,16 +454,47 @@ class FMUPlant:
                 converted.append((value - s.offset) / s.scale)
         self._call("fmi2SetReal", self._fmu.setReal, refs, converted)
 
-    def _read(self) -> dict[str, float]:
+    def _read(self, section: str | None = None) -> dict[str, float]:
+        """The mapped outputs in the interface's units; in a run's first PLAUSIBILITY_POINTS reads
+        for ``section`` ("measurements" before a step, "signals" after one), its mapped signals
+        checked against :data:`PLAUSIBLE`."""
         raw = self._call("fmi2GetReal", self._fmu.getReal, self._output_refs)
-        return {name: sum(raw[i] for i in positions) * scale + offset
-                for name, positions, scale, offset in self._outputs}
+        values = {name: sum(raw[i] for i in positions) * scale + offset
+                  for name, positions, scale, offset in self._outputs}
+        if section is not None and self._checks_left[section] > 0:
+            self._checks_left[section] -= 1
+            self._check_plausible(section, values)
+        return values
+
+    def _check_plausible(self, section: str, values: dict[str, float]) -> None:
+        """Refuse a value no A/C produces: the FMU's output is not in the unit the map gives."""
+        pm = self.source.plant_map
+        for name, signal in (pm.measurements if section == "measurements" else pm.signals).items():
+            if name not in PLAUSIBLE:
+                continue
+            (lo, hi), unit, what = PLAUSIBLE[name]
+            value = values[name]
+            if lo <= value <= hi:   # NaN fails too
+                continue
+            read = (value - signal.offset) / signal.scale
+            if unit == "K":
+                shown, span = f"{value - KELVIN:.4g} degC", f"{lo - KELVIN:g} to {hi - KELVIN:g} degC"
+            elif unit == "J/kg":
+                shown, span = f"{value / 1e3:.4g} kJ/kg", f"{lo / 1e3:g}-{hi / 1e3:g} kJ/kg"
+            else:
+                shown, span = f"{value:.4g} {unit}", f"{lo:g}-{hi:g} {unit}"
+            variables = " + ".join(repr(v) for v in signal.variables)
+            converted = "" if shown == f"{read:.4g} {signal.unit}" else f", i.e. {shown}"
+            raise ConfigError(f"{pm.path} [{section}] {name}: FMU variable {variables} read {read:.4g} "
+                              f"{signal.unit!r} at t = {self.time_s:.0f} s{converted}, outside {span} "
+                              f"({what}): is {signal.unit!r} the FMU's unit?")
 
     # --- the Plant protocol ------------------------------------------------------------------------
 
     def reset(self) -> None:
         self.close()
         self.time_s = 0.0
+        self._checks_left = {"measurements": PLAUSIBILITY_POINTS, "signals": PLAUSIBILITY_POINTS}
         fmu = self._slave
         self._call("fmi2Instantiate", fmu.instantiate)
         self._fmu = fmu
@@ -453,7 +523,7 @@ class FMUPlant:
 
     def measure(self, speed_mps: float) -> Measurements:
         self._set_inputs({"vehicle_speed": speed_mps})
-        v = self._read()
+        v = self._read("measurements")
         for name in ("condenser_pressure", "evaporator_pressure", "evaporator_air_out"):
             if not v[name] > 0.0:   # also NaN
                 unit = "kPa" if name.endswith("pressure") else "K"
@@ -482,7 +552,7 @@ class FMUPlant:
         self._call("fmi2DoStep", self._fmu.doStep, currentCommunicationPoint=self.time_s,
                    communicationStepSize=COMMUNICATION_STEP_S)
         self.time_s += COMMUNICATION_STEP_S
-        v = self._read()
+        v = self._read("signals")
         nan = math.nan
         g = v.get
         return StepRecord(g("compressor_power"), g("fan_power"), g("drag_power"), g("condenser_heat", nan),
