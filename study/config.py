@@ -18,7 +18,7 @@ import mpc as mpc_package
 from mpc.parameters import MPCConfig
 from plant.configuration import ConfigError, config_hash, from_mapping, load_section_file, load_toml, to_dict
 from plant.drive_cycle import DriveCycle, DriveCycleError, resolve_cycle, sc03
-from plant.fmu import FMUSource
+from plant.fmu_map import THETA_MEASUREMENTS, FMUSource
 from plant.parameters import PlantConfig
 from plant.presets import DEFAULT_PRESET, preset_config
 from study.settings import StudyConfig
@@ -194,11 +194,44 @@ def load_config(directory: Path | None, *, preset: str | None = None,
     return resolved
 
 
+#: What each controller family reads of the plant's measurements beyond the ones every plant
+#: gives (the SLMPC predicts with theta of eq. 8), and the commands it sends beyond clutch, fan
+#: and AGS: what an FMU's plant map must provide for it (the plant only says what it lacks).
+FAMILY_MEASUREMENTS = {"baseline": (), "thermostat": (), "setpoint": (), "clutch-only": THETA_MEASUREMENTS,
+                       "full": THETA_MEASUREMENTS, "full-setpoint": THETA_MEASUREMENTS}
+FAMILY_EXTRA_INPUTS = {"setpoint": ("setpoint_offset",), "full-setpoint": ("setpoint_offset",)}
+
+
+def check_plant_runs(resolved: ResolvedConfig, controller: str) -> None:
+    """Refuse a controller that needs a measurement or command the FMU plant's map lacks."""
+    source = resolved.plant_source
+    if source is None:
+        return
+    missing = source.unavailable(FAMILY_MEASUREMENTS.get(controller, ()))
+    if missing:
+        raise ConfigError(f"controller {controller!r} needs the measurement '{missing[0]}', which the plant "
+                          f"map {source.plant_map.path} declares unavailable (the SLMPC predicts with theta "
+                          "of eq. 8); map it to an FMU output, or run baseline, thermostat or setpoint")
+    for command in FAMILY_EXTRA_INPUTS.get(controller, ()):
+        if not source.takes_input(command):
+            raise ConfigError(f"controller {controller!r} commands the displacement set-point, but the plant map "
+                              f"{source.plant_map.path} maps no [inputs] {command}")
+
+
+def check_plant_has_theta(resolved: ResolvedConfig, command: str) -> None:
+    """Refuse a command that fits or scores the MPC's model (which reads theta, eq. 8) on an FMU
+    plant whose map lacks part of theta."""
+    source = resolved.plant_source
+    missing = source.unavailable(THETA_MEASUREMENTS) if source is not None else []
+    if missing:
+        raise ConfigError(f"{command} fits or scores the MPC's prediction model on theta (eq. 8), but the "
+                          f"plant map {source.plant_map.path} declares '{missing[0]}' unavailable")
+
+
 def check_study_scenarios(resolved: ResolvedConfig) -> None:
     """Refuse, before a study samples or runs, scenarios its controller cannot run."""
-    if resolved.plant_source is not None:
-        for scenario in resolved.study.scenarios:
-            resolved.plant_source.check_controller(scenario)
+    for scenario in resolved.study.scenarios:
+        check_plant_runs(resolved, scenario)
     for name in resolved.plants:
         if "full-setpoint" in resolved.study.scenarios and resolved.mpc_for(name).model.structure != "plant":
             raise ConfigError(

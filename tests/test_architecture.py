@@ -119,3 +119,18 @@ def test_every_directly_imported_package_is_declared():
                     imported.add(node.module.split(".")[0])
     third_party = {m for m in imported if m not in sys.stdlib_module_names and m not in ("plant", "mpc", "study")}
     assert sorted(m for m in third_party if m.lower() not in declared) == []
+
+
+def test_the_plant_knows_nothing_of_the_studys_families_or_commands():
+    """plant/ says which signals a plant lacks; the study decides what a family needs."""
+    import re
+    names = r"\b(clutch-only|full-setpoint|thermostat|acstudy (simulate|run|study|report|identify|mismatch))\b"
+    found = [str(p.relative_to(REPO)) for p in (REPO / "plant").rglob("*.py")
+             if p.name not in ("peers.py", "baseline.py") and re.search(names, p.read_text())]
+    assert found == []
+
+
+def test_no_module_is_over_400_lines():
+    long = {str(p.relative_to(REPO)): n for pkg in ("plant", "mpc", "study") for p in (REPO / pkg).rglob("*.py")
+            if (n := len(p.read_text().splitlines())) > 400}
+    assert long == {}

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 
 from plant.drive_cycle import DriveCycle
-from plant.fmu import FMUError
+from plant.fmu_map import FMUError
 from plant.interface import NO_SOLVE, Commands
 from plant.vehicle import NonPhysicalStateError
 from study.config import ResolvedConfig

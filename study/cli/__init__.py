@@ -17,7 +17,7 @@ from typing import Annotated
 import typer
 
 from plant.configuration import ConfigError
-from plant.fmu import FMUError
+from plant.fmu_map import FMUError
 from study.cli import analyses, batch, simulate
 from study.cli.common import EXIT_BAD_INPUT
 from study.cli.errors import OneLineErrors

@@ -135,11 +135,11 @@ def refuse_fmu(plant: Optional[str], command: str, why: str, plant_map: Optional
 
 def require_model_data(resolved, command: str) -> None:
     """Exit 2 if the run's FMU map declares unavailable the theta that ``command`` fits or scores."""
-    if resolved.plant_source is not None:
-        try:
-            resolved.plant_source.check_model_data(command)
-        except ConfigError as exc:
-            fail(str(exc))
+    from study.config import check_plant_has_theta
+    try:
+        check_plant_has_theta(resolved, command)
+    except ConfigError as exc:
+        fail(str(exc))
 
 
 ConfigOpt = Annotated[Optional[Path], typer.Option("--config", help="configuration directory (plant.toml, mpc.toml, study.toml); default: embedded defaults")]

@@ -9,7 +9,7 @@ from typing import Annotated, Optional
 import typer
 
 from plant.configuration import ConfigError, to_toml
-from plant.fmu import FMUError
+from plant.fmu_map import FMUError
 from plant.vehicle import NonPhysicalStateError
 from study.cli.common import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, ControllerName, CycleOpt, KDpicOpt,
                               KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, check_writable_folder, fail,

@@ -24,7 +24,7 @@ from plant.fmu import FMUPlant
 from plant.interface import Plant
 from plant.properties import KELVIN
 from plant.vehicle import VehiclePlant
-from study.config import ResolvedConfig
+from study.config import ResolvedConfig, check_plant_runs
 from study.settings import MPC_SCENARIOS
 from study.schema import PARAMETERS
 from study.loop.closed_loop import Trajectory, closed_loop, metrics
@@ -58,8 +58,7 @@ def make_controller(config: ResolvedConfig, controller: str, clutch: str = "rela
         allowed = ", ".join(FAMILY_PARAMETERS[controller]) or "none"
         raise ConfigError(f"controller {controller!r}: unknown parameter {unknown[0]!r}; allowed: {allowed}")
     plant = config.plants[preset or config.preset]
-    if config.plant_source is not None:
-        config.plant_source.check_controller(controller)
+    check_plant_runs(config, controller)
     if controller == "baseline":
         return BaselineController(plant.baseline)
     try:
