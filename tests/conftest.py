@@ -1,14 +1,18 @@
-"""Shared fixtures: one baseline SC03 run per session (it takes ~0.1 s, but many tests read it)."""
+"""Shared fixtures: one baseline SC03 run per session (it takes ~0.1 s, but many tests read it),
+and one finished clutch-only study per session that each test gets its own copy of."""
 
 from __future__ import annotations
 
+import shutil
+from pathlib import Path
+
 import pytest
+from typer.testing import CliRunner
 
 from plant.drive_cycle import sc03
 from study.config import ResolvedConfig
 from study.runner import run_one
 from study.simulation import metrics
-
 
 @pytest.fixture(scope="session")
 def default_config() -> ResolvedConfig:
@@ -19,3 +23,38 @@ def default_config() -> ResolvedConfig:
 def baseline_run(default_config):
     traj = run_one(default_config, "baseline")
     return traj, metrics(traj)
+
+
+def clutch_only_config(folder: Path) -> Path:
+    """The configuration of the shared study: 2 clutch-only samples, 30-s runs."""
+    cfg = folder / "cfg"
+    cfg.mkdir(exist_ok=True)
+    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 2\n')
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 30\n")
+    return cfg
+
+
+@pytest.fixture(scope="session")
+def clutch_only_study(tmp_path_factory) -> tuple[Path, Path]:
+    """A finished 3-task study (baseline + 2 clutch-only samples, 30 s each), run once per session
+    with one worker. Tests take a copy (:func:`clutch_only_finished`): they change what they get."""
+    from study.cli import app
+    base = tmp_path_factory.mktemp("clutch-only-study")
+    cfg, out = clutch_only_config(base), base / "study"
+    for args in (["sample"], ["run", "--workers", "1"]):
+        result = CliRunner().invoke(app, [*args, "--config", str(cfg), "--out", str(out)])
+        assert result.exit_code == 0, result.output
+    return cfg, out
+
+
+@pytest.fixture
+def clutch_only_finished(clutch_only_study, tmp_path) -> tuple[Path, Path]:
+    """This test's own copy of :func:`clutch_only_study` (configuration and study folder, same
+    names under ``tmp_path``; copying changes no byte the study's manifest covers)."""
+    return copy_study(clutch_only_study, tmp_path)
+
+
+def copy_study(built: tuple[Path, Path], into: Path) -> tuple[Path, Path]:
+    """Copy a built (configuration folder, study folder) pair into ``into``, keeping their names."""
+    cfg, out = built
+    return Path(shutil.copytree(cfg, into / cfg.name)), Path(shutil.copytree(out, into / out.name))

@@ -147,13 +147,22 @@ def snapshot(folder: Path) -> dict:
     return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
 
 
-@pytest.fixture
-def finished_study(tmp_path):
-    cfg = small_config(tmp_path, n_samples=2, run_length=30)
-    out = tmp_path / "done"
+@pytest.fixture(scope="session")
+def built_study(tmp_path_factory):
+    """A finished 5-task study (baseline + 2 samples of clutch-only and full, 30 s each), run once."""
+    base = tmp_path_factory.mktemp("finished-study")
+    cfg = small_config(base, n_samples=2, run_length=30)
+    out = base / "done"
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
     assert runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out)]).exit_code == 0
     return cfg, out
+
+
+@pytest.fixture
+def finished_study(built_study, tmp_path):
+    """This test's own copy of the built study and its configuration (tests change both)."""
+    cfg, out = built_study
+    return Path(shutil.copytree(cfg, tmp_path / cfg.name)), Path(shutil.copytree(out, tmp_path / out.name))
 
 
 def test_mismatched_configuration_is_refused_and_results_untouched(tmp_path, finished_study):

@@ -57,13 +57,14 @@ def wait_for_tasks(out: Path, count: int, proc: subprocess.Popen, timeout=60.0) 
 
 
 @pytest.fixture
-def finished(tmp_path):
-    """A finished 3-task study (baseline + 2 clutch-only samples, 30 s each)."""
-    cfg = study_config(tmp_path)
-    out = tmp_path / "study"
-    assert invoke("sample", cfg, out).exit_code == 0
-    result = invoke("run", cfg, out, "--workers", "1")
-    assert result.exit_code == 0, result.output
+def finished(clutch_only_finished):
+    """This test's own copy of a finished 3-task study (baseline + 2 clutch-only samples, 30 s
+    each, as study_config writes), run once per session (conftest.py)."""
+    cfg, out = clutch_only_finished
+    expected = out.parent / "expected"
+    expected.mkdir()
+    assert snapshot(cfg) == snapshot(study_config(expected))
+    shutil.rmtree(expected)
     return cfg, out
 
 

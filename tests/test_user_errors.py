@@ -4,6 +4,7 @@ allowed, exit 2, no traceback; where a study directory exists, its files are byt
 import errno
 import json
 import os
+import shutil
 import stat
 from pathlib import Path
 
@@ -41,15 +42,15 @@ def refused(args: list[str], *fragments: str) -> str:
     return lines[0]
 
 
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-    """A finished 3-task study (baseline + 2 clutch-only samples, 30 s each)."""
-    tmp = tmp_path_factory.mktemp("finished")
-    cfg = study_config(tmp)
-    out = tmp / "study"
-    for args in (["sample"], ["run", "--workers", "1"]):
-        result = runner.invoke(app, [*args, "--config", str(cfg), "--out", str(out)])
-        assert result.exit_code == 0, result.output
+@pytest.fixture
+def finished(clutch_only_finished):
+    """This test's own copy of a finished 3-task study (baseline + 2 clutch-only samples, 30 s
+    each, as study_config writes), run once per session (conftest.py)."""
+    cfg, out = clutch_only_finished
+    expected = out.parent / "expected"
+    expected.mkdir()
+    assert snapshot(cfg) == snapshot(study_config(expected))
+    shutil.rmtree(expected)
     return cfg, out
 
 
