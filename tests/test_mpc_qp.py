@@ -94,9 +94,11 @@ def test_qp_solution_matches_an_independent_solve(scenario):
 @pytest.mark.parametrize("scenario", ["clutch-only", "full"])
 def test_default_blocked_qp_optimum_matches_an_independent_solver(scenario):
     """The default 60-step, move-blocked QP (its Hessian may be singular, so the minimiser need
-    not be unique): OSQP's optimal value equals scipy's interior-point trust-constr from its own
-    start."""
-    from scipy.optimize import LinearConstraint, minimize
+    not be unique): the backend's optimal value equals scipy's SLSQP from its own start (zero
+    moves), which shares no code with OSQP or DAQP and needs no positive definite Hessian; its
+    point is checked feasible. (scipy's trust-constr checked the same in ~12 s a QP; SLSQP takes
+    milliseconds, and on these QPs agreed with DAQP to 2e-15 relative when measured.)"""
+    from scipy.optimize import minimize
     rng = np.random.default_rng(3)
     for _ in range(3):
         weights = dict(k_tair=rng.uniform(1, 50), k_w=rng.uniform(1, 50), k_dpic=rng.uniform(1, 1000))
@@ -106,11 +108,18 @@ def test_default_blocked_qp_optimum_matches_an_independent_solver(scenario):
         ctl.solver.load(qp)
         sol = ctl.solver.solve()
         assert sol.ok, sol.status
-        finite_u = np.where(np.isfinite(qp.u), qp.u, 1e9)
-        ref = minimize(lambda z: objective(qp, z), np.zeros(len(qp.q)), jac=lambda z: qp.P @ z + qp.q,
-                       hess=lambda z: qp.P, constraints=[LinearConstraint(qp.A, qp.l, finite_u)],
-                       method="trust-constr", options={"gtol": 1e-10, "xtol": 1e-12, "maxiter": 5000})
-        assert ref.status in (1, 2), ref.message
+        # l <= A z <= u as G z >= h over the finite bounds; the cost scaled to O(1) for SLSQP's
+        # line search (the scale changes no minimiser).
+        upper, lower = np.isfinite(qp.u), np.isfinite(qp.l)
+        G = np.vstack([-qp.A[upper], qp.A[lower]])
+        h = np.concatenate([-qp.u[upper], qp.l[lower]])
+        scale = max(1.0, np.max(np.abs(qp.P)))
+        ref = minimize(lambda z: (0.5 * z @ qp.P @ z + qp.q @ z) / scale, np.zeros(len(qp.q)),
+                       jac=lambda z: (qp.P @ z + qp.q) / scale, method="SLSQP",
+                       constraints=[{"type": "ineq", "fun": lambda z: G @ z - h, "jac": lambda z: G}],
+                       options={"ftol": 1e-15, "maxiter": 1000})
+        assert ref.success, ref.message
+        assert np.all(G @ ref.x >= h - 1e-9), "SLSQP's point is infeasible"
         best = objective(qp, ref.x)
         assert objective(qp, sol.z) == pytest.approx(best, rel=1e-5, abs=1e-5)
 
