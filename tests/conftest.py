@@ -1,5 +1,12 @@
-"""Shared fixtures: one baseline SC03 run per session (it takes ~0.1 s, but many tests read it),
-and one finished clutch-only study per session that each test gets its own copy of."""
+"""Shared fixtures and the test tiers.
+
+Fixtures: one baseline SC03 run per session (it takes ~0.1 s, but many tests read it), and one
+finished clutch-only study per session that each test gets its own copy of.
+
+Tiers: a test slow for a reason carries that reason's marker, a cause (registered in
+pyproject.toml as implying slow), and the hook below marks every such test ``slow`` too: so
+``pytest -m "not slow"`` is the fast tier and ``pytest`` runs everything.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +20,28 @@ from plant.drive_cycle import sc03
 from study.config import ResolvedConfig
 from study.runner import run_one
 from study.simulation import metrics
+
+#: The marker description that makes a registered marker a cause of slowness.
+IMPLIES_SLOW = "(implies slow)"
+
+
+def slowness_causes(config) -> set[str]:
+    """The registered markers whose description says they imply ``slow``."""
+    causes = set()
+    for line in config.getini("markers"):
+        name, _, description = line.partition(":")
+        if IMPLIES_SLOW in description:
+            causes.add(name.split("(")[0].strip())
+    return causes
+
+
+@pytest.hookimpl(tryfirst=True)   # before -m deselects by marker
+def pytest_collection_modifyitems(config, items):
+    causes = slowness_causes(config)
+    for item in items:
+        if any(item.get_closest_marker(cause) for cause in causes):
+            item.add_marker(pytest.mark.slow)
+
 
 @pytest.fixture(scope="session")
 def default_config() -> ResolvedConfig:

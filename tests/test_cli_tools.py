@@ -39,6 +39,7 @@ def test_sweep_rejects_bad_arguments(args, fragment):
     assert result.exit_code == 2 and fragment in result.output
 
 
+@pytest.mark.cycle
 def test_table2_runs_the_paper_weight_sets(tmp_path):
     csv = tmp_path / "t2.csv"
     result = runner.invoke(app, ["table2", "--config", str(short_config(tmp_path, 60)), "--csv", str(csv)])
@@ -96,7 +97,8 @@ def test_bench_reports_each_phase_and_both_backends(tmp_path):
         assert 0.5 * step < inside <= 1.05 * step + 0.05
 
 
-@pytest.mark.slow
+@pytest.mark.compile
+@pytest.mark.subprocess
 def test_bench_states_the_first_run_compile_cost(tmp_path):
     """--compile-cost times a run against an empty numba cache and again warm: the cold run
     compiles every kernel, so it is the slower, and both figures are printed."""

@@ -82,7 +82,6 @@ def rewritten(source: Path, target: Path, edit) -> Path:
     return target
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["baseline", "full"])
 def test_bundled_plant_through_the_fmu_matches_the_direct_run(bundled_fmu, controller):
     """Every metric within 1e-9 relative (units converted there and back: degC, bar, kJ/kg)."""
@@ -96,7 +95,9 @@ def test_bundled_plant_through_the_fmu_matches_the_direct_run(bundled_fmu, contr
     assert (direct["plant"], through["plant"]) == ("bundled", "fmu:AcstudyVehiclePlant")
 
 
-@pytest.mark.slow
+@pytest.mark.multiprocess
+@pytest.mark.fmu
+@pytest.mark.report
 def test_small_study_runs_through_the_fmu_in_parallel_and_records_its_identity(tmp_path, bundled_fmu):
     cfg = tmp_path / "cfg"
     cfg.mkdir()
@@ -170,7 +171,6 @@ def _bad_cases(tmp_path: Path, fmu: Path):
     ]
 
 
-@pytest.mark.slow
 def test_each_bad_fmu_or_map_exits_2_with_one_line_and_writes_nothing(tmp_path, bundled_fmu, monkeypatch):
     cfg = short_config(tmp_path, 30)
     for what, extra, fragment, env in _bad_cases(tmp_path, bundled_fmu):
@@ -193,7 +193,7 @@ def test_each_bad_fmu_or_map_exits_2_with_one_line_and_writes_nothing(tmp_path, 
     assert result.exit_code == 2 and not study_out.exists(), result.output
 
 
-@pytest.mark.slow
+@pytest.mark.fmu
 def test_a_failing_fmu_is_a_failed_task_row_not_a_dead_study(tmp_path, bundled_fmu, monkeypatch, fresh_workers):
     fmu = sampled_study(tmp_path, bundled_fmu, n_samples=2)
     monkeypatch.setenv("ACSTUDY_TEST_FMU_FAIL_AT_S", "10.5")
@@ -203,7 +203,8 @@ def test_a_failing_fmu_is_a_failed_task_row_not_a_dead_study(tmp_path, bundled_f
     assert (rows.status == "failed").all() and rows.error.str.contains("fmi2DoStep failed at t = 10 s").all()
 
 
-@pytest.mark.slow
+@pytest.mark.multiprocess
+@pytest.mark.fmu
 def test_an_fmu_that_kills_its_worker_process_is_a_failed_row_not_a_dead_study(tmp_path, bundled_fmu, monkeypatch,
                                                                               fresh_workers):
     """The FMU's process dies mid-run (as on a segmentation fault in its binary): each unfinished
@@ -217,7 +218,8 @@ def test_an_fmu_that_kills_its_worker_process_is_a_failed_row_not_a_dead_study(t
     assert rows.error.str.contains("the process running this task died").all()
 
 
-@pytest.mark.slow
+@pytest.mark.multiprocess
+@pytest.mark.fmu
 def test_a_dask_worker_killed_by_the_fmu_ends_in_failed_rows_not_a_traceback(tmp_path, bundled_fmu, monkeypatch,
                                                                              fresh_workers):
     """Dask gives up on a job whose worker keeps dying (KilledWorker): the study runs the unfinished
@@ -242,7 +244,8 @@ def test_the_setpoint_peer_refuses_a_map_without_the_setpoint_input(tmp_path, bu
     assert refused.exit_code == 2 and "maps no [inputs] setpoint_offset" in refused.output, refused.output
 
 
-@pytest.mark.slow
+@pytest.mark.subprocess
+@pytest.mark.fmu
 def test_fmu_failures_deep_in_a_command_are_one_line_exit_2(tmp_path, bundled_fmu):
     """The console entry point reports what a command does not catch itself (here an FMU whose
     doStep fails inside mismatch's baseline run) in one line."""
@@ -276,7 +279,8 @@ def test_plant_map_and_bench_drive_the_fmu(bundled_fmu):
     assert bench.exit_code == 0 and "median" in bench.output, bench.output
 
 
-@pytest.mark.slow
+@pytest.mark.fit
+@pytest.mark.fmu
 def test_identify_excites_and_fits_on_the_fmu(tmp_path, bundled_fmu):
     result = runner.invoke(app, ["identify", "--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP),
                                  "--evaluations", "1", "--output", str(tmp_path / "id")])

@@ -36,6 +36,7 @@ def test_excitation_moves_every_actuator_and_is_seeded(udds):
     assert np.array_equal(again.commands, commands) and np.array_equal(again.observed, record.observed)
 
 
+@pytest.mark.fit
 def test_identification_recovers_known_parameters_from_model_data(udds):
     """Data the model itself generated with known parameters: the fit from nominal finds them."""
     config, record = udds
@@ -90,7 +91,7 @@ def test_paper_baseline_identifies_as_mechanical():
     assert a == b
 
 
-@pytest.mark.slow
+@pytest.mark.fit
 def test_shipped_external_model_is_what_identify_writes():
     """Regenerate the shipped default: deterministic, equal to the file to 1e-6."""
     config = load_config(None, cycle="udds")
@@ -105,6 +106,7 @@ def test_shipped_external_model_is_what_identify_writes():
             assert fresh[key] == pytest.approx(value, rel=1e-6), key
 
 
+@pytest.mark.fit
 def test_identify_command_writes_a_model_the_mpc_loads(tmp_path):
     out = tmp_path / "cfg" / "identified"
     result = CliRunner().invoke(app, ["identify", "--evaluations", "1", "--output", str(out)])

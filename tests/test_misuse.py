@@ -257,7 +257,7 @@ def test_help_and_no_arguments_still_show_the_help():
 
 # --- Ctrl-C while the command line loads ----------------------------------------------------------
 
-@pytest.mark.slow
+@pytest.mark.subprocess
 @pytest.mark.parametrize("delay_s", [0.15, 0.4, 0.8])
 def test_an_interrupt_while_acstudy_starts_is_one_line_and_status_130(tmp_path, delay_s):
     """SIGINT at a few moments of the ~1-s start-up (imports of numpy, numba, typer, the plant,

@@ -403,7 +403,6 @@ def test_daqp_backend_gives_osqps_solutions(formulation):
             np.testing.assert_allclose(daqp_sol.z[:-4], osqp_sol.z[:-4], atol=1e-5)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["full", "clutch-only"])
 def test_osqp_stays_a_checked_path_beside_the_default_daqp(scenario):
     """DAQP is the default solver; OSQP, the reference it is checked against, runs the same SC03

@@ -127,6 +127,7 @@ def stale_results(out: Path, built) -> None:
         (aside / path.name).rename(path)
 
 
+@pytest.mark.report
 @pytest.mark.parametrize("damage, fragment", [
     (lambda out, built: truncate(out / "results.parquet"), "SHA-256 mismatch"),
     (edit_baseline_energy_with_pandas, "SHA-256 mismatch"),
@@ -158,6 +159,7 @@ def test_report_rebuilds_a_damaged_foreign_or_stale_results_file_from_the_task_f
     assert again.exit_code == 0 and warnings_in(again.output) == [], again.output
 
 
+@pytest.mark.report
 def test_an_intact_results_file_is_trusted_without_rewriting(finished):
     cfg, out = finished
     (out / "report.html").unlink()
@@ -167,6 +169,7 @@ def test_an_intact_results_file_is_trusted_without_rewriting(finished):
     assert {n: (out / n).stat().st_mtime_ns for n in before} == before
 
 
+@pytest.mark.report
 def test_a_damaged_task_file_is_left_out_of_the_rebuild_and_named(finished):
     cfg, out = finished
     truncate(out / "tasks" / "external.full-relaxed-0001.parquet")
@@ -198,6 +201,7 @@ def test_results_without_task_files_to_verify_them_by_are_refused_in_one_line(fi
 NOT_UTF8 = b'{"finished_at": "2024-01-01T00:00:00", "wall_time_s": 1.0}\n\xff\xfe\x80 not text\n'
 
 
+@pytest.mark.report
 def test_a_run_log_that_is_not_utf8_is_set_aside_with_one_line(finished):
     cfg, out = finished
     (out / "runs.jsonl").write_bytes(NOT_UTF8)
@@ -229,6 +233,7 @@ def not_in_a_figure(out: Path) -> str:
     return sorted({p.stem for p in (out / "tasks").glob("*full*.parquet")} - set(shown))[0]
 
 
+@pytest.mark.report
 @pytest.mark.parametrize("in_figure", [True, False], ids=["in-the-figures", "elsewhere"])
 @pytest.mark.parametrize("damage", [truncate, Path.unlink], ids=["truncated", "missing"])
 def test_a_damaged_trajectory_leaves_out_only_its_figures_with_one_line_each(finished, in_figure, damage):
@@ -293,6 +298,7 @@ def wait_for_tasks(out: Path, count: int, proc: subprocess.Popen, timeout=90.0) 
     raise AssertionError(f"the run did not reach {count} finished tasks (exit {proc.poll()})")
 
 
+@pytest.mark.subprocess
 def test_ctrl_c_right_after_the_last_task_file_leaves_results_of_every_task(finished):
     cfg, out = finished
     (out / "results.parquet").unlink()
@@ -310,6 +316,7 @@ def test_ctrl_c_right_after_the_last_task_file_leaves_results_of_every_task(fini
     assert StudyStore(out).results_problem() is None
 
 
+@pytest.mark.subprocess
 def test_deleting_study_lock_during_a_run_does_not_let_a_second_writer_in(tmp_path):
     cfg = study_config(tmp_path, n_samples=10, run_length=596)
     out = tmp_path / "busy"

@@ -51,6 +51,7 @@ def test_lhs_is_stratified_and_seeded():
     np.testing.assert_allclose(np.log10(log.k_dpic), 3 * log.unit_k_dpic)
 
 
+@pytest.mark.multiprocess
 def test_workers_1_and_2_give_identical_rows(tmp_path):
     config = load_config(small_config(tmp_path))
     rows = []
@@ -68,6 +69,7 @@ def test_workers_1_and_2_give_identical_rows(tmp_path):
     assert len(ts) == 7 * 60
 
 
+@pytest.mark.subprocess
 def test_killed_study_resumes_with_every_task_exactly_once(tmp_path):
     cfg = small_config(tmp_path, n_samples=8, run_length=596)
     out = tmp_path / "killed"
@@ -96,6 +98,7 @@ def test_killed_study_resumes_with_every_task_exactly_once(tmp_path):
     assert len(log) == 1 and log[0]["tasks_run"] == 17 - len(partial)
 
 
+@pytest.mark.multiprocess
 def test_small_study_runs_on_a_dask_local_cluster(tmp_path):
     distributed = pytest.importorskip("distributed")
     cfg = small_config(tmp_path, n_samples=2, run_length=40)
@@ -110,6 +113,7 @@ def test_small_study_runs_on_a_dask_local_cluster(tmp_path):
     assert len(rows) == 5 and (rows.status == "ok").all()
 
 
+@pytest.mark.waits
 def test_unreachable_scheduler_fails_fast(tmp_path):
     cfg = small_config(tmp_path, n_samples=1, run_length=20)
     out = tmp_path / "nodask"
@@ -226,6 +230,7 @@ def test_pareto_front_and_hypervolume():
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
+@pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="Chromium is not installed (.ci/run installs it from Debian)")
 def test_report_renders_in_headless_chromium(tmp_path, finished_study):
     cfg, out = finished_study
@@ -281,6 +286,8 @@ def test_resume_with_another_cycle_or_preset_is_refused_and_files_untouched(tmp_
     assert snapshot(out) == before
 
 
+@pytest.mark.multiprocess
+@pytest.mark.report
 def test_peer_scenarios_run_and_report_beside_the_slmpc(tmp_path):
     extra = "[peers.thermostat]\nupper_band_k = [0.5, 1.0]\nlower_band_k = [0.0]\n[peers.setpoint]\npoints_count = 3\noffset_max_k = 2.0\n"
     cfg = small_config(tmp_path, n_samples=2, run_length=90,
@@ -366,6 +373,7 @@ def measure_layout(page: Path, width: int, height: int, profile: Path) -> dict:
     return json.loads(html.unescape(found.group(1)))
 
 
+@pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="Chromium is not installed (.ci/run installs it from Debian)")
 def test_report_fits_1280_and_1920_px_without_console_errors(tmp_path, finished_study):
     cfg, out = finished_study
@@ -427,6 +435,7 @@ def test_version_flag():
     assert result.exit_code == 0 and result.output.startswith("acstudy ")
 
 
+@pytest.mark.report
 def test_report_names_missing_tasks_and_refuses_another_configuration(tmp_path, finished_study):
     cfg, out = finished_study
     missing = sorted(p.stem for p in (out / "tasks").glob("*full*.parquet"))[:1]
@@ -460,6 +469,7 @@ def test_progress_draws_a_rich_bar_on_a_terminal_and_lines_elsewhere():
     assert log.getvalue().strip().splitlines()[-1].startswith("[#") and "4/4 done" in log.getvalue()
 
 
+@pytest.mark.report
 def test_the_two_table_2s_are_named_apart(finished_study):
     """The report's Table 2 picks POIs from the study's samples; the table2 command replays the
     paper's Table 3 weights. Each says which it is."""

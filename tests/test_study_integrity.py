@@ -87,6 +87,7 @@ def test_a_second_writer_is_refused_naming_the_holder(finished, command):
     assert not stale.exists() and (out / "study.lock").read_bytes() == b""
 
 
+@pytest.mark.subprocess
 def test_a_run_started_beside_a_running_one_is_refused_and_the_first_finishes(tmp_path):
     cfg = study_config(tmp_path, n_samples=10, run_length=596)
     out = tmp_path / "busy"
@@ -265,6 +266,8 @@ def session_members(session: int) -> list[int]:
     return members
 
 
+@pytest.mark.subprocess
+@pytest.mark.multiprocess
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT], ids=lambda s: s.name)
 def test_a_killed_run_leaves_no_workers_and_an_interrupted_one_ends_cleanly(tmp_path, sig):
     # 25 tasks of ~0.2 s on two workers: the signal lands while tasks run, however fast they got
@@ -350,6 +353,7 @@ def test_retry_failed_runs_the_failed_tasks_again(finished, monkeypatch):
 
 # --- 7. Dask: tasks on the cluster, every scheduler failure one line -----------------------
 
+@pytest.mark.multiprocess
 def test_a_one_thread_cluster_runs_every_task_on_its_worker(finished):
     distributed = pytest.importorskip("distributed")
     cfg, out = finished
@@ -366,7 +370,8 @@ def test_a_one_thread_cluster_runs_every_task_on_its_worker(finished):
 @pytest.mark.parametrize("args, fragment, within_s", [
     (["--backend", "dask", "--scheduler", "garbage://x"], "not a Dask scheduler address", 1.0),
     (["--backend", "dask", "--scheduler", "127.0.0.1:notaport"], "not a Dask scheduler address", 1.0),
-    (["--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler", 6.5),
+    pytest.param(["--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler", 6.5,
+                 marks=pytest.mark.waits),   # waits out the connect timeout
     (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler: only used with --backend dask", 1.0),
     (["--backend", "dask"], "--backend dask needs --scheduler", 1.0),
 ], ids=["scheme", "port", "unreachable", "no-backend", "no-scheduler"])
@@ -382,6 +387,7 @@ def test_a_bad_scheduler_is_one_line_exit_2_in_time(finished, args, fragment, wi
     assert snapshot(out) == before
 
 
+@pytest.mark.multiprocess
 def test_a_scheduler_without_workers_or_one_that_dies_is_one_line_exit_2(finished):
     distributed = pytest.importorskip("distributed")
     cfg, out = finished
@@ -433,7 +439,8 @@ def _lines_of(stream, into: list) -> threading.Thread:
     return reader
 
 
-@pytest.mark.slow
+@pytest.mark.subprocess
+@pytest.mark.multiprocess
 def test_every_dask_worker_killed_mid_run_is_said_in_time_and_a_new_worker_finishes_the_run(tmp_path):
     pytest.importorskip("distributed")
     cfg = study_config(tmp_path, n_samples=40, run_length=596)

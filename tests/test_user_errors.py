@@ -260,7 +260,7 @@ def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask, mode):
 
 # --- 11. a write that fails mid-run: the one-line error alone -------------------------------------
 
-@pytest.mark.slow
+@pytest.mark.multiprocess
 def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_joblib_warning(tmp_path, monkeypatch):
     import warnings
     cfg, out = study_config(tmp_path), tmp_path / "study"
@@ -391,7 +391,7 @@ def test_workers_that_do_not_fit_are_refused_naming_where_the_count_came_from(tm
                   "but 2.0 GiB is available here; use at most 5 workers")
 
 
-@pytest.mark.slow
+@pytest.mark.multiprocess
 def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypatch):
     monkeypatch.setattr("study.executors.usable_cores", lambda: 1)
     cfg, out = study_config(tmp_path), tmp_path / "study"
@@ -403,7 +403,8 @@ def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypat
                         "so more than 1 is no faster"], result.stderr
 
 
-@pytest.mark.slow
+@pytest.mark.multiprocess
+@pytest.mark.waits
 def test_local_workers_closed_early_with_results_unread_warn_of_nothing():
     import time
     import warnings
