@@ -4,6 +4,7 @@ allowed, exit 2, no traceback; where a study directory exists, its files are byt
 import errno
 import json
 import os
+import shutil
 import stat
 from pathlib import Path
 
@@ -41,15 +42,15 @@ def refused(args: list[str], *fragments: str) -> str:
     return lines[0]
 
 
-@pytest.fixture(scope="module")
-def finished(tmp_path_factory):
-    """A finished 3-task study (baseline + 2 clutch-only samples, 30 s each)."""
-    tmp = tmp_path_factory.mktemp("finished")
-    cfg = study_config(tmp)
-    out = tmp / "study"
-    for args in (["sample"], ["run", "--workers", "1"]):
-        result = runner.invoke(app, [*args, "--config", str(cfg), "--out", str(out)])
-        assert result.exit_code == 0, result.output
+@pytest.fixture
+def finished(clutch_only_finished):
+    """This test's own copy of a finished 3-task study (baseline + 2 clutch-only samples, 30 s
+    each, as study_config writes), run once per session (conftest.py)."""
+    cfg, out = clutch_only_finished
+    expected = out.parent / "expected"
+    expected.mkdir()
+    assert snapshot(cfg) == snapshot(study_config(expected))
+    shutil.rmtree(expected)
     return cfg, out
 
 
@@ -259,7 +260,7 @@ def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask, mode):
 
 # --- 11. a write that fails mid-run: the one-line error alone -------------------------------------
 
-@pytest.mark.slow
+@pytest.mark.multiprocess
 def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_joblib_warning(tmp_path, monkeypatch):
     import warnings
     cfg, out = study_config(tmp_path), tmp_path / "study"
@@ -390,7 +391,7 @@ def test_workers_that_do_not_fit_are_refused_naming_where_the_count_came_from(tm
                   "but 2.0 GiB is available here; use at most 5 workers")
 
 
-@pytest.mark.slow
+@pytest.mark.multiprocess
 def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypatch):
     monkeypatch.setattr("study.batch.executors.usable_cores", lambda: 1)
     cfg, out = study_config(tmp_path), tmp_path / "study"
@@ -402,7 +403,8 @@ def test_more_workers_than_cores_run_with_a_one_line_warning(tmp_path, monkeypat
                         "so more than 1 is no faster"], result.stderr
 
 
-@pytest.mark.slow
+@pytest.mark.multiprocess
+@pytest.mark.waits
 def test_local_workers_closed_early_with_results_unread_warn_of_nothing():
     import time
     import warnings
