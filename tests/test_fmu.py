@@ -129,7 +129,7 @@ EXIT_RUNS = 24
 STRICT_MALLOC = "glibc.malloc.tcache_count=0:glibc.malloc.mxfast=160"
 
 
-@pytest.mark.slow
+@pytest.mark.subprocess
 def test_a_process_that_ran_the_fmu_exits_cleanly(tmp_path, bundled_fmu):
     """pythonfmu's binary reset its interpreter state at process exit after the C++ runtime had
     freed it, writing into freed heap memory; glibc then aborted in a later free ("corrupted
@@ -177,7 +177,7 @@ run
 """
 
 
-@pytest.mark.slow
+@pytest.mark.subprocess
 def test_pythonfmu_state_is_released_before_the_c_runtime_exits(tmp_path, bundled_fmu):
     """The cause of the crash at exit, seen in every run (with gdb; skipped without it). When
     ``_dl_fini`` calls pythonfmu's unload hook, the static shared_ptr it resets must be empty.
