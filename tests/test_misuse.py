@@ -11,20 +11,9 @@ import pytest
 from typer.testing import CliRunner
 
 from study.cli import app
+from cli_helpers import refused
 
 runner = CliRunner()
-
-
-def refused(args: list, *fragments: str) -> str:
-    """Run the CLI; assert exit 2 and one 'error:' line on stderr holding ``fragments``."""
-    result = runner.invoke(app, [str(a) for a in args])
-    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
-    assert "Traceback" not in result.output
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-    return lines[0]
 
 
 def config_dir(tmp_path: Path, **files: str) -> Path:

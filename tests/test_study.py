@@ -20,6 +20,7 @@ from pareto_oracle import hypervolume_3d, non_dominated
 from study.batch.run import run_study
 from study.batch.sampling import WEIGHTS, draw_samples
 from study.batch.store import StudyStore
+from cli_helpers import snapshot
 
 runner = CliRunner()
 METRIC_COLUMNS = ["rmse_c", "energy_total_kj", "energy_compressor_kj", "energy_fan_kj", "energy_drag_kj",
@@ -145,10 +146,6 @@ def test_a_failing_task_is_recorded_and_the_study_goes_on(tmp_path, monkeypatch)
     failed = rows[rows.status == "failed"]
     assert len(failed) == 2 and failed.error.str.contains("synthetic plant failure").all()
     assert (rows[rows.status == "ok"].scenario != "full").all() and len(rows) == 5
-
-
-def snapshot(folder: Path) -> dict:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
 
 
 @pytest.fixture(scope="session")

@@ -18,8 +18,8 @@ import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
-from study.cli import app
 from study.batch.store import StudyStore
+from cli_helpers import invoke, snapshot
 
 runner = CliRunner()
 
@@ -30,14 +30,6 @@ def study_config(tmp_path: Path, n_samples=2, run_length=30, name="cfg") -> Path
     (cfg / "study.toml").write_text(f'name = "t"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = {n_samples}\n')
     (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length}\n")
     return cfg
-
-
-def invoke(command: str, cfg: Path, out: Path, *extra: str):
-    return runner.invoke(app, [command, "--config", str(cfg), "--out", str(out), *extra])
-
-
-def snapshot(folder: Path) -> dict:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
 
 
 def start_run(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:

@@ -13,6 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from study.cli import app
+from cli_helpers import refused, snapshot
 
 runner = CliRunner()
 
@@ -23,23 +24,6 @@ def study_config(tmp_path: Path, name: str = "t") -> Path:
     (cfg / "study.toml").write_text(f'name = "{name}"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 2\n')
     (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 30\n")
     return cfg
-
-
-def snapshot(folder: Path) -> dict:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
-
-
-def refused(args: list[str], *fragments: str) -> str:
-    """Run the CLI; assert exit 2, one 'error:' line on stderr holding ``fragments``, no traceback."""
-    result = runner.invoke(app, [str(a) for a in args])
-    assert result.exit_code == 2, (result.exit_code, result.output, result.exception)
-    assert not isinstance(result.exception, Exception) or isinstance(result.exception, SystemExit), result.exception
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
-    assert "Traceback" not in result.output
-    for fragment in fragments:
-        assert fragment in lines[0], (fragment, lines[0])
-    return lines[0]
 
 
 @pytest.fixture
