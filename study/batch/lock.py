@@ -84,6 +84,15 @@ class StudyLock:
         return StudyError(f"{self.root}: in use by {holder or 'another process'}; wait for it to finish or "
                           "stop it, then run again")
 
+    def _flock_or_refuse(self, fd: int) -> None:
+        """Take ``fd``'s exclusive flock without waiting; if another writer holds it, close ``fd``
+        and refuse, naming that writer."""
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise self._refused() from None
+
     def _lock_folder(self) -> int:
         """The study directory's descriptor, flocked; the lock a deleted study.lock cannot release."""
         try:
@@ -91,10 +100,9 @@ class StudyLock:
         except OSError as exc:
             raise StudyError(f"{self.root}: cannot open the study directory ({exc.strerror})") from exc
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise self._refused() from None
+            self._flock_or_refuse(fd)
+        except StudyError:
+            raise
         except OSError:
             pass  # a filesystem without flock on directories: study.lock's lock alone guards it
         return fd
@@ -114,11 +122,7 @@ class StudyLock:
                     raise StudyError(f"{self.lock_path}: cannot open the lock file ({exc.strerror})") from exc
             except OSError as exc:
                 raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                raise self._refused() from None
+            self._flock_or_refuse(fd)
             try:
                 same = os.path.samestat(os.fstat(fd), os.stat(self.lock_path))
             except FileNotFoundError:
