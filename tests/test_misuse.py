@@ -263,7 +263,10 @@ def test_an_interrupt_while_acstudy_starts_is_one_line_and_status_130(tmp_path, 
     out, err = proc.communicate(timeout=60)
     if proc.returncode == 2:  # start-up finished first on a fast machine: run refused the empty folder
         pytest.skip(f"acstudy started within {delay_s} s: {err.strip()}")
-    assert proc.returncode == 130, (proc.returncode, err)
+    # 130, or ended by SIGINT, which a shell reports as the same 130. Measured under load: 2 of 24
+    # interrupts printed the one line and then ended by SIGINT instead of exit(130); CPython can
+    # re-raise SIGINT at exit after a KeyboardInterrupt (why it does so here is not established).
+    assert proc.returncode in (130, -signal.SIGINT), (proc.returncode, err)
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert err.startswith("error: interrupted")
     assert not (tmp_path / "s").exists()
