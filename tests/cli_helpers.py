@@ -1,8 +1,13 @@
-"""What the command-line tests share: a runner, the one-line refusal check, a study invocation
-and a byte-for-byte snapshot of a folder."""
+"""What the command-line tests share: a runner, the one-line refusal check, a study invocation,
+a byte-for-byte snapshot of a folder, and a study run in a process of its own."""
 
 from __future__ import annotations
 
+import os
+import shutil
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 from typer.testing import CliRunner
@@ -31,3 +36,32 @@ def invoke(command: str, cfg: Path, out: Path, *extra: str):
 
 def snapshot(folder: Path) -> dict:
     return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def checked_copy(finished: tuple[Path, Path], study_config) -> tuple[Path, Path]:
+    """``finished`` (a test's copy of the session's clutch-only study) after checking that the
+    module's own ``study_config`` still writes that study's configuration."""
+    cfg, out = finished
+    expected = out.parent / "expected"
+    expected.mkdir()
+    assert snapshot(cfg) == snapshot(study_config(expected))
+    shutil.rmtree(expected)
+    return cfg, out
+
+
+def start_run(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:
+    """``acstudy run`` in its own session (so the test can find every process it started)."""
+    return subprocess.Popen([sys.executable, "-m", "study", "run", "--config", str(cfg), "--out", str(out), *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+
+
+def wait_for_tasks(out: Path, count: int, proc: subprocess.Popen, timeout: float = 60.0,
+                   poll_s: float = 0.02) -> None:
+    """Wait until ``count`` task files exist (checked every ``poll_s``), or fail after ``timeout``."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        if len(list((out / "tasks").glob("*.parquet"))) >= count:
+            return
+        time.sleep(poll_s)
+    raise AssertionError(f"the run did not reach {count} finished tasks (exit {proc.poll()})")

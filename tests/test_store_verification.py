@@ -6,9 +6,6 @@ interrupt, and the lock survives a deleted study.lock."""
 import os
 import shutil
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pandas as pd
@@ -19,7 +16,7 @@ from typer.testing import CliRunner
 
 from study.batch.run_log import RunLog
 from study.batch.store import StudyStore
-from cli_helpers import invoke, snapshot
+from cli_helpers import invoke, snapshot, start_run, wait_for_tasks
 
 runner = CliRunner()
 BASELINE = "external.baseline"
@@ -276,19 +273,8 @@ def test_an_interrupt_after_the_last_task_still_consolidates_every_task(finished
     assert StudyStore(out).results_problem() is None
 
 
-def start_run(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "study", "run", "--config", str(cfg), "--out", str(out), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
 
 
-def wait_for_tasks(out: Path, count: int, proc: subprocess.Popen, timeout=90.0) -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline and proc.poll() is None:
-        if len(list((out / "tasks").glob("*.parquet"))) >= count:
-            return
-        time.sleep(0.005)
-    raise AssertionError(f"the run did not reach {count} finished tasks (exit {proc.poll()})")
 
 
 @pytest.mark.subprocess
@@ -298,7 +284,7 @@ def test_ctrl_c_right_after_the_last_task_file_leaves_results_of_every_task(fini
     (out / "tasks" / "external.full-relaxed-0002.parquet").unlink()   # the last task of the plan
     proc = start_run(cfg, out, "--workers", "1")
     try:
-        wait_for_tasks(out, 4, proc)
+        wait_for_tasks(out, 4, proc, timeout=90.0, poll_s=0.005)
         os.kill(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -316,7 +302,7 @@ def test_deleting_study_lock_during_a_run_does_not_let_a_second_writer_in(tmp_pa
     assert invoke("sample", cfg, out).exit_code == 0
     first = start_run(cfg, out)
     try:
-        wait_for_tasks(out, 1, first)
+        wait_for_tasks(out, 1, first, timeout=90.0, poll_s=0.005)
         (out / "study.lock").unlink()
         for command in ("run", "report", "sample", "study"):
             result = invoke(command, cfg, out)

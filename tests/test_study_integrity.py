@@ -19,7 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from study.batch.store import StudyStore
-from cli_helpers import invoke, snapshot
+from cli_helpers import checked_copy, invoke, snapshot, start_run, wait_for_tasks
 
 runner = CliRunner()
 
@@ -32,32 +32,15 @@ def study_config(tmp_path: Path, n_samples=2, run_length=30, name="cfg") -> Path
     return cfg
 
 
-def start_run(cfg: Path, out: Path, *extra: str) -> subprocess.Popen:
-    """``acstudy run`` in its own session (so the test can find every process it started)."""
-    return subprocess.Popen([sys.executable, "-m", "study", "run", "--config", str(cfg), "--out", str(out), *extra],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
 
 
-def wait_for_tasks(out: Path, count: int, proc: subprocess.Popen, timeout=60.0) -> None:
-    deadline = time.time() + timeout
-    while time.time() < deadline and proc.poll() is None:
-        if len(list((out / "tasks").glob("*.parquet"))) >= count:
-            return
-        time.sleep(0.02)
-    raise AssertionError(f"the run did not reach {count} finished tasks (exit {proc.poll()})")
 
 
 @pytest.fixture
 def finished(clutch_only_finished):
     """This test's own copy of a finished 3-task study (baseline + 2 clutch-only samples, 30 s
     each, as study_config writes), run once per session (conftest.py)."""
-    cfg, out = clutch_only_finished
-    expected = out.parent / "expected"
-    expected.mkdir()
-    assert snapshot(cfg) == snapshot(study_config(expected))
-    shutil.rmtree(expected)
-    return cfg, out
+    return checked_copy(clutch_only_finished, study_config)
 
 
 # --- 3. one writer at a time -------------------------------------------------------------

@@ -4,7 +4,6 @@ allowed, exit 2, no traceback; where a study directory exists, its files are byt
 import errno
 import json
 import os
-import shutil
 import stat
 from pathlib import Path
 
@@ -13,7 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from study.cli import app
-from cli_helpers import refused, snapshot
+from cli_helpers import checked_copy, refused, snapshot
 
 runner = CliRunner()
 
@@ -30,12 +29,7 @@ def study_config(tmp_path: Path, name: str = "t") -> Path:
 def finished(clutch_only_finished):
     """This test's own copy of a finished 3-task study (baseline + 2 clutch-only samples, 30 s
     each, as study_config writes), run once per session (conftest.py)."""
-    cfg, out = clutch_only_finished
-    expected = out.parent / "expected"
-    expected.mkdir()
-    assert snapshot(cfg) == snapshot(study_config(expected))
-    shutil.rmtree(expected)
-    return cfg, out
+    return checked_copy(clutch_only_finished, study_config)
 
 
 # --- 1. a configuration file that is not UTF-8 -------------------------------------------------
