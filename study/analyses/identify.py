@@ -133,15 +133,24 @@ class Record:
         return len(self.measurements)
 
 
-def excite(config: ResolvedConfig, preset: str, excitation: Excitation = Excitation()) -> Record:
-    """Closed loop of the excitation controller over ``config.cycle``."""
-    recorder = Recorder(ExcitationController(excitation))
-    traj = closed_loop(make_plant(config, preset), recorder, config.cycle, config.run_length_s(preset))
-    # u = [pi_c, N_hat, X, s]: the excitation leaves the displacement set-point at its base
+def recorded_run(config: ResolvedConfig, preset: str, controller) -> Record:
+    """Closed loop of ``controller`` over ``config.cycle``: what it saw and commanded."""
+    recorder = Recorder(controller)
+    plant = make_plant(config, preset)
+    try:
+        traj = closed_loop(plant, recorder, config.cycle, config.run_length_s(preset))
+    finally:
+        getattr(plant, "close", lambda: None)()
+    # u = [pi_c, N_hat, X, s]: these controllers leave the displacement set-point at its base
     # (s = 0); the set-point acts through the known control law, with nothing to fit.
     commands = np.column_stack([traj.signals["clutch_command"], traj.signals["fan_speed_command"],
                                 traj.signals["ags_command"], np.zeros(len(traj.signals["ags_command"]))])
     return Record(recorder.measurements, commands)
+
+
+def excite(config: ResolvedConfig, preset: str, excitation: Excitation = Excitation()) -> Record:
+    """Closed loop of the excitation controller over ``config.cycle``."""
+    return recorded_run(config, preset, ExcitationController(excitation))
 
 
 def structured_config(mpc: MPCConfig, plant_config: PlantConfig) -> MPCConfig:

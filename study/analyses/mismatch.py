@@ -10,11 +10,9 @@ import pandas as pd
 from mpc.parameters import MPCConfig
 from mpc.rollout import rollout_start
 from plant.baseline import BaselineController
-from study.analyses.identify import (Record, Recorder, build_model, integrator_estimates, linearized_predictions,
-                                     observed)
+from study.analyses.identify import (build_model, integrator_estimates, linearized_predictions, observed,
+                                     recorded_run)
 from study.config import ResolvedConfig
-from study.loop.build import make_plant
-from study.loop.closed_loop import closed_loop
 
 
 #: The prediction models ``acstudy mismatch --model`` scores: the configuration's own, or either
@@ -56,16 +54,7 @@ def one_step_mismatch(config: ResolvedConfig, model: str = "config") -> pd.DataF
     (before any bias correction) against the measured ones."""
     mpc, _ = mismatch_model(config, model)
     plant_config = config.plant
-    recorder = Recorder(BaselineController(plant_config.baseline))
-    plant = make_plant(config)
-    try:
-        traj = closed_loop(plant, recorder, config.cycle, config.run_length_s())
-    finally:
-        getattr(plant, "close", lambda: None)()
-    signals = traj.signals
-    commands = np.column_stack([signals["clutch_command"], signals["fan_speed_command"],
-                                signals["ags_command"], np.zeros(len(signals["ags_command"]))])
-    record = Record(recorder.measurements, commands)
+    record = recorded_run(config, config.preset, BaselineController(plant_config.baseline))
     starts = np.arange(len(record) - 1)
     predicted = linearized_predictions(mpc, plant_config, record, starts, 1)[:, 0, :]
     actual = observed(record, starts, 1)[:, 0, :]
