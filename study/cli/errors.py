@@ -16,7 +16,7 @@ try:  # typer >= 0.2x carries its own copy of click; older versions use click it
 except ImportError:  # pragma: no cover - depends on the installed typer
     import click as click_api
 
-#: Exit code for bad input (configuration, cycle, samples, arguments).
+
 def given_value(args, param) -> str | None:
     """What the command line gave option ``param`` (the last of ``--opt V`` or ``--opt=V``)."""
     opts = set(getattr(param, "opts", ()) or ()) | set(getattr(param, "secondary_opts", ()) or ())
