@@ -179,8 +179,10 @@ def from_mapping(cls: type, mapping: dict, *, file: str = "<defaults>", prefix: 
             values[name] = _check_scalar(value, kind, f.metadata, where)
     try:
         obj = dataclasses.replace(base, **values)
-    except ConfigError:
-        raise
+    except ConfigError as exc:  # this table's own checks: name the file
+        if str(exc).startswith(f"{file}: "):
+            raise
+        raise ConfigError(f"{file}: {exc}") from None
     except (TypeError, ValueError) as exc:  # cross-field checks in __post_init__
         raise ConfigError(f"{file}: {exc}") from exc
     return obj

@@ -21,9 +21,10 @@ from plant.drive_cycle import DriveCycle, DriveCycleError, resolve_cycle, sc03
 from plant.fmu_map import THETA_MEASUREMENTS, FMUSource
 from plant.parameters import PlantConfig
 from plant.presets import DEFAULT_PRESET, preset_config
+from study import families
 from study.settings import StudyConfig
 
-SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml")
+SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml", "controllers.toml")
 #: Where the identified models shipped with acstudy live (``acstudy identify`` output).
 SHIPPED_IDENTIFIED = Path(mpc_package.__file__).resolve().parent / "identified"
 
@@ -45,6 +46,9 @@ class ResolvedConfig:
     #: preset's plant configuration then calibrates the controllers (baseline logic, T_ref,
     #: refrigerant) and nothing else
     plant_source: "FMUSource | None" = None
+    #: family -> its parameters (``controllers.toml``: one table per controller of your own,
+    #: named as a registered family or ``package.module:Class``)
+    controllers: dict[str, dict] = field(default_factory=dict)
 
     def __post_init__(self):
         # The embedded defaults load the shipped identified models, as load_config(None) does.
@@ -99,6 +103,8 @@ class ResolvedConfig:
             out["identified_models"] = self.identified_models
         if self.plant_source is not None:
             out["plant_source"] = self.plant_source.identity()
+        if self.controllers:
+            out["controllers"] = self.controllers
         return out
 
     def as_dict(self) -> dict:
@@ -133,7 +139,8 @@ class ResolvedConfig:
             raise ConfigError(f"{source}: cycle {drive_cycle.name} has content {drive_cycle.sha256}, the run "
                               f"had {recorded_cycle.get('sha256')}")
         return cls(plants=plants, mpc=mpc, study=study, cycle=drive_cycle,
-                   identified_models=record.get("identified_models", {}))
+                   identified_models=record.get("identified_models", {}),
+                   controllers=controller_tables(record.get("controllers", {}), source))
 
     def hash(self) -> str:
         """Hash of what determines results: plant (each preset) and controller configuration,
@@ -175,8 +182,10 @@ def load_config(directory: Path | None, *, preset: str | None = None,
     # The identified table replaces [model]'s values (identified = false keeps one's own); a
     # structure set to "paper" takes none (identified tables are the structured model's).
     identified = identified_models(mpc, study.presets, directory)
+    controllers = (controller_tables(load_toml(files["controllers.toml"]), str(files["controllers.toml"]))
+                   if "controllers.toml" in files else {})
     resolved = ResolvedConfig(plants=plants, mpc=mpc, study=study, cycle=drive_cycle,
-                              identified_models=identified)
+                              identified_models=identified, controllers=controllers)
     mpc_file = str(files.get("mpc.toml", "<defaults>"))
     for name in plants:
         try:
@@ -194,25 +203,42 @@ def load_config(directory: Path | None, *, preset: str | None = None,
     return resolved
 
 
-#: What each controller family reads of the plant's measurements beyond the ones every plant
-#: gives (the SLMPC predicts with theta of eq. 8), and the commands it sends beyond clutch, fan
-#: and AGS: what an FMU's plant map must provide for it (the plant only says what it lacks).
-FAMILY_MEASUREMENTS = {"baseline": (), "thermostat": (), "setpoint": (), "clutch-only": THETA_MEASUREMENTS,
-                       "full": THETA_MEASUREMENTS, "full-setpoint": THETA_MEASUREMENTS}
-FAMILY_EXTRA_INPUTS = {"setpoint": ("setpoint_offset",), "full-setpoint": ("setpoint_offset",)}
+def controller_tables(tables: dict, file: str) -> dict[str, dict]:
+    """``controllers.toml``'s tables, each a family of your own with parameters it declares, in
+    range (the built-in families take theirs from mpc.toml's weights and study.toml's peers)."""
+    out = {}
+    for name, table in tables.items():
+        if not isinstance(table, dict):
+            raise ConfigError(f"{file}: key {name!r}: expected a table of parameters, e.g. "
+                              f"[\"{name}\"] with name = value lines")
+        try:
+            family = families.family(name)
+        except ConfigError as exc:
+            raise ConfigError(f"{file}: table [{name!r}]: {exc}") from None
+        if family.builder_checks_ranges:
+            raise ConfigError(f"{file}: table [{name!r}] is a built-in family; its parameters come from "
+                              "mpc.toml ([weights]) and study.toml ([peers]); controllers.toml is for your own")
+        try:
+            family.check(table)
+        except ConfigError as exc:
+            raise ConfigError(f"{file}: {exc}") from None
+        out[name] = dict(table)
+    return out
 
 
 def check_plant_runs(resolved: ResolvedConfig, controller: str) -> None:
-    """Refuse a controller that needs a measurement or command the FMU plant's map lacks."""
+    """Refuse a controller that needs a measurement or command the FMU plant's map lacks (what a
+    family needs is declared in :mod:`study.families`; the plant only says what it lacks)."""
     source = resolved.plant_source
     if source is None:
         return
-    missing = source.unavailable(FAMILY_MEASUREMENTS.get(controller, ()))
+    measurements, inputs = families.fmu_needs(controller)
+    missing = source.unavailable(measurements)
     if missing:
         raise ConfigError(f"controller {controller!r} needs the measurement '{missing[0]}', which the plant "
                           f"map {source.plant_map.path} declares unavailable (the SLMPC predicts with theta "
                           "of eq. 8); map it to an FMU output, or run baseline, thermostat or setpoint")
-    for command in FAMILY_EXTRA_INPUTS.get(controller, ()):
+    for command in inputs:
         if not source.takes_input(command):
             raise ConfigError(f"controller {controller!r} commands the displacement set-point, but the plant map "
                               f"{source.plant_map.path} maps no [inputs] {command}")
@@ -232,12 +258,14 @@ def check_study_scenarios(resolved: ResolvedConfig) -> None:
     """Refuse, before a study samples or runs, scenarios its controller cannot run."""
     for scenario in resolved.study.scenarios:
         check_plant_runs(resolved, scenario)
+    shifting = [s for s in resolved.study.scenarios if families.family(s).is_mpc
+                and "displacement_setpoint_offset_k" in families.family(s).inputs]
     for name in resolved.plants:
-        if "full-setpoint" in resolved.study.scenarios and resolved.mpc_for(name).model.structure != "plant":
+        if shifting and resolved.mpc_for(name).model.structure != "plant":
             raise ConfigError(
-                "study.toml: scenario 'full-setpoint' commands the displacement set-point, which only "
+                f"study.toml: scenario {shifting[0]!r} commands the displacement set-point, which only "
                 "the structured model predicts, but mpc.toml sets model.structure = 'paper'; drop "
-                "'full-setpoint' from study.toml's scenarios (configs/paper/study.toml does) or use "
+                f"{shifting[0]!r} from study.toml's scenarios (configs/paper/study.toml does) or use "
                 "the structured model")
 
 

@@ -8,15 +8,15 @@ import re
 
 import numpy as np
 
-from plant.configuration import configuration, param, section
+from plant.configuration import ConfigError, configuration, did_you_mean, param, section
 from plant.presets import DEFAULT_PRESET, PRESETS
+from study import families
 
-#: SLMPC scenarios: the paper's (3.4.5) and, beyond it, full control that also commands the
-#: displacement set-point; LHS samples of the three weights, per clutch treatment.
-MPC_SCENARIOS = ("clutch-only", "full", "full-setpoint")
-#: Rule-based peer families, each run over a grid of its own parameters.
-PEER_SCENARIOS = ("thermostat", "setpoint")
-SCENARIOS = MPC_SCENARIOS + PEER_SCENARIOS
+#: The study's default scenarios: every registered family but the baseline (which every study
+#: runs once per preset): the SLMPC scenarios (paper 3.4.5 and, beyond it, full control that also
+#: commands the displacement set-point; LHS samples of the three weights, per clutch treatment)
+#: and the rule-based peers (a grid of their own parameters each). Declared in study.families.
+SCENARIOS = families.mpc_names() + tuple(n for n in families.names() if n != "baseline" and n not in families.mpc_names())
 CLUTCH_TREATMENTS = ("relaxed", "exact")
 #: Default settled-comfort rule: scored from this time on [s] (the pull-down from the soaked
 #: cabin fills the first minute whatever the controller: 93 % of the baseline's squared error).
@@ -98,7 +98,7 @@ class Peers:
 @configuration
 class StudyConfig:
     name: str = param("default", "-", source="output folder name under outputs/")
-    scenarios: tuple[str, ...] = param(SCENARIOS, "-", choices=SCENARIOS, source="paper 3.4.5 (clutch-only, full), full control that also commands the displacement set-point (full-setpoint, beyond the paper) and the rule-based peers beside them")
+    scenarios: tuple[str, ...] = param(SCENARIOS, "-", source="paper 3.4.5 (clutch-only, full), full control that also commands the displacement set-point (full-setpoint, beyond the paper) and the rule-based peers beside them")
     presets: tuple[str, ...] = param((DEFAULT_PRESET,), "-", choices=tuple(PRESETS), source="plant presets the study runs on (--preset overrides)")
     cycle: str = param("sc03", "-", source="drive cycle: a bundled name (sc03, udds, hwfet, us06) or a CSV path (--cycle overrides)")
     settled_from_s: float = param(SETTLED_FROM_S, "s", lo=0, hi=1e5, source="settled comfort is scored from this fixed time on (the first minute is the pull-down)")
@@ -123,6 +123,20 @@ class StudyConfig:
                 raise ValueError(f"key '{key}' must name at least one entry")
             if len(set(values)) != len(values):
                 raise ValueError(f"key '{key}' lists an entry twice: {list(values)}")
+        for i, scenario in enumerate(self.scenarios):  # a registered family, or package.module:Class
+            allowed = ", ".join(repr(n) for n in SCENARIOS)
+            if scenario == "baseline":
+                raise ConfigError(f"key 'scenarios[{i}]': 'baseline' runs once per preset in every study; "
+                                  f"list the others: {allowed} or package.module:Class")
+            if scenario in families.FAMILIES:
+                continue
+            if ":" not in scenario:
+                raise ConfigError(f"key 'scenarios[{i}]': {scenario!r} is not one of {allowed} or "
+                                  f"package.module:Class{did_you_mean(scenario, SCENARIOS)}")
+            try:
+                families.family(scenario)
+            except ConfigError as exc:
+                raise ConfigError(f"key 'scenarios[{i}]': {exc}") from None
 
     def result_defining(self) -> dict:
         """The part of the study configuration that changes results (not name or workers)."""

@@ -29,10 +29,10 @@ def test_sweep_prints_one_line_per_value(tmp_path):
 
 
 @pytest.mark.parametrize("args, fragment", [
-    (["--weight", "k_x", "--values", "1"], "expected k_tair, k_w or k_dpic"),
+    (["--weight", "k_x", "--values", "1"], "expected k_tair, k_w, k_dpic"),
     (["--weight", "k_w", "--values", "one"], "--values 'one': not a number"),
-    (["--weight", "k_w", "--values", "1", "--fixed", "k_q=3"], "unknown weight 'k_q'"),
-    (["--weight", "k_w", "--values", "1", "--controller", "baseline"], "expected one of clutch-only, full, full-setpoint"),
+    (["--weight", "k_w", "--values", "1", "--fixed", "k_q=3"], "unknown parameter 'k_q'"),
+    (["--weight", "k_w", "--values", "1", "--controller", "baseline"], "has no parameters to sweep"),
 ])
 def test_sweep_rejects_bad_arguments(args, fragment):
     result = runner.invoke(app, ["sweep", *args])

@@ -163,12 +163,14 @@ def test_a_study_row_reruns_exactly_from_study_json(tmp_path):
         result = runner.invoke(app, [*command, "--config", str(cfg), "--out", str(out)])
         assert result.exit_code == 0, result.output
     import pandas as pd
-    from study.loop.build import PARAMETER_COLUMNS, FAMILY_PARAMETERS
+    from study import families
+    from study.loop.build import PARAMETER_COLUMNS
     record = json.loads((out / "study.json").read_text())["config"]
     rows = pd.read_parquet(out / "results.parquet")
     for row in rows[rows.scenario.isin(["full", "thermostat"])].itertuples():
-        parameters = {k: getattr(row, k) for k in FAMILY_PARAMETERS[row.scenario]}
-        assert set(FAMILY_PARAMETERS[row.scenario]) <= set(PARAMETER_COLUMNS)
+        declared = families.family(row.scenario).parameters
+        parameters = {k: getattr(row, k) for k in declared}
+        assert set(declared) <= set(PARAMETER_COLUMNS)
         again = rerun(record, row.scenario, row.clutch if row.clutch != "-" else "relaxed", parameters)
         for key in RESULTS:
             assert again[key] == getattr(row, key), (row.task_id, key)
@@ -211,7 +213,7 @@ def test_mismatch_scores_the_default_controllers_model_and_names_it():
 
 @pytest.mark.parametrize("args, expected", [
     (["simulate", "--controller", "ful"], "--controller 'ful': expected one of baseline, thermostat, setpoint, "
-                                          "clutch-only, full, full-setpoint; did you mean 'full'?"),
+                                          "clutch-only, full, full-setpoint or package.module:Class; did you mean 'full'?"),
     (["simulate", "--clutch=exakt"], "--clutch 'exakt': expected one of relaxed, exact; did you mean 'exact'?"),
     (["simulate", "--preset", "mechanicl"], "did you mean 'mechanical'?"),
     (["simulate", "--cycle", "uds"], "did you mean 'udds'?"),
@@ -235,7 +237,7 @@ def test_the_console_entry_point_prints_the_same_one_line(tmp_path):
     assert done.returncode == 2 and done.stdout == ""
     assert done.stderr.strip().splitlines() == [
         "error: --controller 'ful': expected one of baseline, thermostat, setpoint, clutch-only, full, "
-        "full-setpoint; did you mean 'full'?"]
+        "full-setpoint or package.module:Class; did you mean 'full'?"]
 
 
 def test_help_and_no_arguments_still_show_the_help():

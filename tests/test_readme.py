@@ -15,7 +15,8 @@ DOCS = REPO / "docs"
 README_MAX_LINES = 250
 
 #: What a runnable example prints, by the heading it stands under.
-PRINTS = {"Plug in your own controller": r"RMSE \d+\.\d\d °C, W_T \d+\.\d kJ, fan \d+\.\d kJ\n"}
+PRINTS = {"Plug in your own controller": r"T_ref \d+\.\d °C on SC03: RMSE \d+\.\d\d °C \(baseline \d+\.\d\d\), "
+                                        r"W_T \d+\.\d kJ \(baseline \d+\.\d\)\n"}
 
 
 def pages() -> list[Path]:
@@ -68,7 +69,8 @@ def test_the_controller_example_is_on_a_page():
 
 
 @pytest.mark.parametrize("block", python_blocks(), ids=lambda block: f"{page_id(block[0])}: {block[1]}")
-def test_every_python_block_on_every_page_runs(block, capsys):
+def test_every_python_block_on_every_page_runs(block, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # what a block writes lands here
     page, heading, code = block
     exec(compile(code, f"{page}: {heading}", "exec"), {"__name__": "__main__"})
     printed = capsys.readouterr().out

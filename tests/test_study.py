@@ -481,7 +481,9 @@ def test_the_two_table_2s_are_named_apart(finished_study):
     assert format_table2(empty, ResolvedConfig()).startswith("The paper's Table 3 weights replayed")
 
 
-def test_sweep_offers_only_the_families_that_have_weights():
+def test_sweep_offers_each_family_its_own_parameters():
     result = runner.invoke(app, ["sweep", "--weight", "k_w", "--values", "1", "--controller", "thermostat"])
     assert result.exit_code == 2
-    assert "expected one of clutch-only, full, full-setpoint" in result.stderr
+    assert "not a parameter of thermostat; expected upper_band_k, lower_band_k, min_on_s, min_off_s" in result.stderr
+    result = runner.invoke(app, ["sweep", "--weight", "k_w", "--values", "1", "--controller", "baseline"])
+    assert result.exit_code == 2 and "has no parameters to sweep" in result.stderr

@@ -88,14 +88,14 @@ def test_the_fastest_allowed_speed_still_runs(tmp_path):
 @pytest.mark.parametrize("extra, fragments", [
     (["--values", "nan"], ("--values 'nan'", "not finite", "[0, 1e+06]")),
     (["--values", "1,inf"], ("--values 'inf'", "not finite")),
-    (["--values=-1"], ("--values '-1'", "out of range", "k_w weights in [0, 1e+06]")),
+    (["--values=-1"], ("--values '-1'", "out of range", "k_w values in [0, 1e+06]")),
     (["--values", "2e6"], ("--values '2e6'", "out of range")),
     (["--values", "1,x"], ("--values 'x'", "not a number")),
     (["--values", ","], ("--values ','", "empty")),  # was joblib's 'n_jobs == 0' traceback
-    (["--values", "1", "--fixed", "k_tair=-3"], ("--fixed k_tair '-3'", "out of range", "a weight in [0, 1e+06]")),
+    (["--values", "1", "--fixed", "k_tair=-3"], ("--fixed k_tair '-3'", "out of range", "a value in [0, 1e+06]")),
     (["--values", "1", "--fixed", "k_dpic=nan"], ("--fixed k_dpic 'nan'", "not finite", "[0, 1e+07]")),
     (["--values", "1", "--fixed", "k_tair"], ("--fixed 'k_tair'", "name=number")),
-    (["--values", "1", "--fixed", "k_x=3"], ("--fixed 'k_x=3'", "unknown weight 'k_x'", "k_tair, k_w, k_dpic")),
+    (["--values", "1", "--fixed", "k_x=3"], ("--fixed 'k_x=3'", "unknown parameter 'k_x'", "k_tair, k_w, k_dpic")),
 ])
 def test_sweep_refuses_values_that_are_not_weights_naming_the_option(tmp_path, extra, fragments):
     refused(["sweep", "--weight", "k_w", *extra, "--config", study_config(tmp_path)], *fragments)
@@ -298,8 +298,8 @@ def test_numpy_integers_are_numbers_to_the_configuration():
 # --- 13. a list-valued key given one string -----------------------------------------------------
 
 @pytest.mark.parametrize("key, value, fragments", [
-    ("scenarios", '"full"', ["key 'scenarios': expected a list of scenario names, each one of 'clutch-only', 'full', "
-                             "'full-setpoint', 'thermostat', 'setpoint', got 'full'", 'write scenarios = ["full"]']),
+    ("scenarios", '"full"', ["key 'scenarios': expected a list of scenario names, got 'full'",
+                             'write scenarios = ["full"]']),
     ("presets", '"external"', ["key 'presets': expected a list of preset names, each one of 'external'"]),
     ("clutch_treatments", "3", ["key 'clutch_treatments': expected a list of clutch treatment names, each one of "
                                 "'relaxed', 'exact', got 3"]),

@@ -21,7 +21,7 @@ import pandas as pd
 from study.config import ResolvedConfig
 from study.batch.executors import (WorkerDied, check_local_workers, dask_client, dask_results, isolated_result,
                              isolated_results, local_results)
-from study.settings import PEER_SCENARIOS
+from study import families
 from study.loop.build import PARAMETER_COLUMNS, run_one, score
 from study.batch.sampling import draw_samples
 from study.batch.files import StudyError, samples_sha256, trajectory_table
@@ -36,11 +36,7 @@ class Task:
     clutch: str            # relaxed, exact for the SLMPC ("-" otherwise)
     sample_id: int         # LHS sample or peer grid point; -1 for the baseline
     parameters: dict       # the family's parameters (weights, bands, set-point offset)
-
-
-def peer_points(config: ResolvedConfig, scenario: str) -> list[dict[str, float]]:
-    """The grid of a rule-based peer family (study.toml [peers.<family>])."""
-    return getattr(config.study.peers, scenario).points()
+    module: str = ""       # imported by a worker to register the family (study.families.Family.module)
 
 
 def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
@@ -50,15 +46,17 @@ def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
     for preset in config.study.presets:
         tasks.append(Task(f"{preset}.baseline", preset, "baseline", "-", -1, {}))
         for scenario in config.study.scenarios:
-            if scenario in PEER_SCENARIOS:
-                for i, point in enumerate(peer_points(config, scenario)):
-                    tasks.append(Task(f"{preset}.{scenario}-{i:03d}", preset, scenario, "-", i, point))
+            family = families.family(scenario)
+            if not family.is_mpc:
+                for i, point in enumerate(family.study_points(config)):
+                    tasks.append(Task(f"{preset}.{scenario}-{i:03d}", preset, scenario, "-", i, point,
+                                      family.module))
                 continue
             for clutch in config.study.clutch_treatments:
                 for row in samples.itertuples():
-                    weights = {"k_tair": float(row.k_tair), "k_w": float(row.k_w), "k_dpic": float(row.k_dpic)}
+                    weights = {name: float(getattr(row, name)) for name in family.parameters}
                     tasks.append(Task(f"{preset}.{scenario}-{clutch}-{int(row.sample_id):04d}", preset,
-                                      scenario, clutch, int(row.sample_id), weights))
+                                      scenario, clutch, int(row.sample_id), weights, family.module))
     return tasks
 
 
@@ -103,6 +101,7 @@ def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
     started = time.perf_counter()
     row = _task_row(config, task, config_hash)
     try:
+        families.family(task.scenario, task.module)  # registers a user's family in this worker
         traj = run_one(config, task.scenario, task.clutch if task.clutch != "-" else "relaxed",
                        task.parameters, task.preset)
         row.update(score(config, traj))

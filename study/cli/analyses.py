@@ -15,23 +15,25 @@ from typing import Annotated, Optional
 import numpy as np
 import typer
 
-from plant.configuration import ConfigError
+from plant.configuration import ConfigError, did_you_mean
 from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
 from plant.presets import PRESETS
+from study import families
 from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KTairOpt, KWOpt,
-                              MPC_CONTROLLERS, PlantMapOpt, PlantOpt, PresetOpt, SLMPCName, check_workers,
+                              PlantMapOpt, PlantOpt, PresetOpt, check_workers, controller_family, controller_help,
                               check_writable_folder, fail, load_inputs, number, number_list, pd_options,
                               plain_values, refuse_fmu, require_model_data, warn_short_run, write_output,
                               write_outputs)
 
 
-BENCH_CASES = ("baseline", "thermostat", "setpoint", "clutch-only", "full", "full-setpoint",
-               "clutch-only-exact", "full-exact", "full-setpoint-exact")
+def bench_cases() -> tuple[str, ...]:
+    """Every registered family, and each SLMPC's exact clutch treatment as ``<name>-exact``."""
+    return families.names() + tuple(f"{name}-exact" for name in families.mpc_names())
 
 
 def bench(
     repeats: Annotated[int, typer.Option(min=1, max=1000, help="timed repetitions per case")] = 7,
-    cases: Annotated[str, typer.Option(help=f"comma list of: {', '.join(BENCH_CASES)}")] = "baseline",
+    cases: Annotated[str, typer.Option(help=f"comma list of: {', '.join(bench_cases())}, or package.module:Class")] = "baseline",
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
@@ -49,8 +51,10 @@ def bench(
 
     chosen = [c.strip() for c in cases.split(",") if c.strip()]
     for case in chosen:
-        if case not in BENCH_CASES:
-            fail(f"--cases: unknown case {case!r}; expected a comma list of {', '.join(BENCH_CASES)}")
+        if case not in bench_cases() and ":" not in case:
+            fail(f"--cases: unknown case {case!r}{did_you_mean(case, bench_cases())}; expected a comma list "
+                 f"of {', '.join(bench_cases())} or package.module:Class")
+        controller_family(case.removesuffix("-exact") if case in bench_cases() else case, "--cases")
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     if backend is not None:
         if backend not in ("osqp", "daqp"):
@@ -61,8 +65,10 @@ def bench(
         _compile_cost(config, preset, cycle, plant, plant_map)
     run_one(resolved, "baseline")  # warm-up: property tables, imports
     for case in chosen:
-        controller = case.removesuffix("-exact")
-        clutch = "exact" if case.endswith("-exact") else "relaxed"
+        exact = case in bench_cases() and case.endswith("-exact") and families.family(case.removesuffix("-exact")).is_mpc
+        controller = case.removesuffix("-exact") if exact else case
+        clutch = "exact" if exact else "relaxed"
+        is_mpc = families.family(controller).is_mpc
         walls, ctl_med, ctl_p95 = [], [], []
         phases: dict[str, list[float]] = {}
         for _ in range(repeats):
@@ -79,10 +85,10 @@ def bench(
             phases.setdefault("plant+loop", []).append(1e3 * loop_s / steps)
             for phase, times in getattr(ctl, "phase_times", {}).items():
                 phases.setdefault(phase, []).append(1e3 * statistics.median(times))
-        label = f"{case} [{resolved.mpc.solver.backend}]" if controller in MPC_CONTROLLERS else case
+        label = f"{case} [{resolved.mpc.solver.backend}]" if is_mpc else case
         line = (f"{label:<20} {resolved.cycle.name} closed loop wall: median {statistics.median(walls):.3f} s "
                 f"(min {min(walls):.3f}, max {max(walls):.3f}, n={repeats})")
-        if controller in MPC_CONTROLLERS:
+        if is_mpc:
             line += (f"; controller per step: median {statistics.median(ctl_med):.3f} ms, "
                      f"p95 {statistics.median(ctl_p95):.3f} ms")
         typer.echo(line)
@@ -164,42 +170,46 @@ def table1(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
 
 
 def sweep(
-    weight: Annotated[str, typer.Option(help="k_tair, k_w or k_dpic")],
+    weight: Annotated[str, typer.Option(help="the parameter swept: k_tair, k_w or k_dpic for an SLMPC, or one of the family's own")],
     values: Annotated[str, typer.Option(help="comma list of values")],
-    controller: Annotated[SLMPCName, typer.Option(help="the SLMPC scenario whose weight is swept")] = SLMPCName.clutch_only,
+    controller: Annotated[str, typer.Option(help=controller_help("the family whose parameter is swept"))] = "clutch-only",
     clutch: Annotated[ClutchTreatment, typer.Option()] = ClutchTreatment.relaxed,
-    fixed: Annotated[str, typer.Option(help="other weights, e.g. 'k_tair=10,k_w=10,k_dpic=100'")] = "",
+    fixed: Annotated[str, typer.Option(help="other parameters, e.g. 'k_tair=10,k_w=10,k_dpic=100'")] = "",
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     workers: WorkersOpt = 2,
 ):
-    """Sweep one MPC weight and print RMSE, energy and clutch frequency (paper 4.1)."""
-    from mpc.parameters import Weights
+    """Sweep one parameter of a family (an MPC weight: paper 4.1) and print RMSE, energy and
+    clutch frequency."""
     from study.analyses.paper_tables import run_weight_sets
 
-    bounds = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(Weights)
-              if f.name in ("k_tair", "k_w", "k_dpic")}
+    family = controller_family(controller)
+    bounds = {name: (r.lo, r.hi) for name, r in family.parameters.items()}
+    listed = ", ".join(bounds)
+    if not bounds:
+        fail(f"--controller {controller}: has no parameters to sweep; the SLMPC families "
+             f"({', '.join(families.mpc_names())}) sweep their weights")
     if weight not in bounds:
-        fail(f"--weight {weight!r}: expected k_tair, k_w or k_dpic")
+        fail(f"--weight {weight!r}: not a parameter of {controller}{did_you_mean(weight, bounds)}; expected {listed}")
     base = {}
     for item in (part.strip() for part in fixed.split(",") if part.strip()):
         name, equals, value = (part.strip() for part in item.partition("="))
         if not equals:
-            fail(f"--fixed {item!r}: expected name=number with a name of k_tair, k_w, k_dpic")
+            fail(f"--fixed {item!r}: expected name=number with a name of {listed}")
         if name not in bounds:
-            fail(f"--fixed {item!r}: unknown weight {name!r}; expected k_tair, k_w, k_dpic")
+            fail(f"--fixed {item!r}: unknown parameter {name!r}; expected {listed}")
         lo, hi = bounds[name]
-        base[name] = number(f"--fixed {name}", value, lo, hi, f"a weight in [{lo:g}, {hi:g}]")
-    points = number_list("--values", values, *bounds[weight], f"{weight} weights")
+        base[name] = number(f"--fixed {name}", value, lo, hi, f"a value in [{lo:g}, {hi:g}]")
+    points = number_list("--values", values, *bounds[weight], f"{weight} values")
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
-    jobs = [(controller.value, clutch.value, {**base, weight: v}) for v in points]
+    jobs = [(controller, clutch.value, {**base, weight: v}) for v in points]
     check_workers(min(workers, len(jobs)), f"--workers {workers}")
     try:
         results = run_weight_sets(resolved, jobs, workers)
     except ConfigError as exc:
         fail(str(exc))
-    typer.echo(f"{controller.value}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
+    typer.echo(f"{controller}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
                f"sweeping {weight} with {plain_values(base) or 'defaults'}")
     typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}")
     for v, r in zip(points, results):

@@ -10,31 +10,33 @@ from typing import Annotated, Optional
 
 import typer
 
-from plant.configuration import ConfigError
+from plant.configuration import ConfigError, did_you_mean
 from plant.drive_cycle import BUNDLED_CYCLES, DriveCycleError
 from plant.presets import PRESETS
+from study import families
 
 #: Exit code for bad input (configuration, cycle, samples, arguments).
 EXIT_BAD_INPUT = 2
 
 
-class ControllerName(str, Enum):
-    baseline = "baseline"
-    thermostat = "thermostat"
-    setpoint = "setpoint"
-    clutch_only = "clutch-only"
-    full = "full"
-    full_setpoint = "full-setpoint"
+def controller_help(what: str = "which controller drives the A/C", mpc: bool = False) -> str:
+    """Help of a --controller option: the registered families (study.families) or your class."""
+    listed = families.mpc_names() if mpc else families.names()
+    return f"{what}: {', '.join(listed)}" + ("" if mpc else ", or package.module:Class (your own)")
 
 
-MPC_CONTROLLERS = (ControllerName.clutch_only, ControllerName.full, ControllerName.full_setpoint)
-
-
-class SLMPCName(str, Enum):
-    """The controller families that have MPC weights (what ``sweep`` can sweep)."""
-    clutch_only = "clutch-only"
-    full = "full"
-    full_setpoint = "full-setpoint"
+def controller_family(name: str, option: str = "--controller", mpc: bool = False) -> families.Family:
+    """The family ``name`` names, or exit 2 with one line; ``mpc``: it must be an SLMPC."""
+    try:
+        family = families.family(name)
+    except ConfigError as exc:
+        if name in families.FAMILIES or ":" in name:
+            fail(f"{option} {name!r}: {exc}")
+        fail(f"{option} {name!r}: expected one of {', '.join(families.names())} or package.module:Class"
+             f"{did_you_mean(name, families.names())}")
+    if mpc and not family.is_mpc:
+        fail(f"{option} {name!r}: not an SLMPC family; expected one of {', '.join(families.mpc_names())}")
+    return family
 
 
 class ClutchTreatment(str, Enum):

@@ -11,13 +11,13 @@ import typer
 from plant.configuration import ConfigError, to_toml
 from plant.fmu_map import FMUError
 from plant.vehicle import NonPhysicalStateError
-from study.cli.common import (MPC_CONTROLLERS, ClutchTreatment, ConfigOpt, ControllerName, CycleOpt, KDpicOpt,
-                              KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt, check_writable_folder, fail,
+from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KTairOpt, KWOpt, PlantMapOpt,
+                              PlantOpt, PresetOpt, check_writable_folder, controller_family, controller_help, fail,
                               format_metrics, json_ready, load_inputs, plain_values, warn_short_run, write_outputs)
 
 
 def simulate(
-    controller: Annotated[ControllerName, typer.Option(help="which controller drives the A/C")] = ControllerName.baseline,
+    controller: Annotated[str, typer.Option(help=controller_help())] = "baseline",
     clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment: relaxed-and-rounded (paper) or exact enumeration")] = ClutchTreatment.relaxed,
     k_tair: KTairOpt = None,
     k_w: KWOpt = None,
@@ -34,8 +34,9 @@ def simulate(
     as_json: Annotated[bool, typer.Option("--json", help="print the metrics as one JSON object")] = False,
 ):
     """Run one closed-loop drive-cycle simulation and print its metrics."""
-    from study.loop.build import FAMILY_PARAMETERS, parameters_in_effect, run_one, score
+    from study.loop.build import parameters_in_effect, run_one, score
 
+    family = controller_family(controller)
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     given = {"k_tair": k_tair, "k_w": k_w, "k_dpic": k_dpic, "upper_band_k": upper_band,
              "lower_band_k": lower_band, "min_on_s": min_on, "min_off_s": min_off,
@@ -45,12 +46,12 @@ def simulate(
               "setpoint_offset_k": "--setpoint-offset"}
     parameters = {k: v for k, v in given.items() if v is not None}
     for name in parameters:
-        if name not in FAMILY_PARAMETERS[controller.value]:
-            fail(f"{option[name]} does not apply to --controller {controller.value}")
+        if name not in family.parameters:
+            fail(f"{option[name]} does not apply to --controller {controller}")
     if out is not None:
         check_writable_folder("--out", out)
     try:
-        traj = run_one(resolved, controller.value, clutch.value, parameters)
+        traj = run_one(resolved, controller, clutch.value, parameters)
     except ConfigError as exc:
         message = str(exc)
         for name, flag in option.items():  # name the option the user typed
@@ -61,13 +62,13 @@ def simulate(
     except FMUError as exc:
         fail(str(exc))
     m = score(resolved, traj)
-    is_mpc = controller in MPC_CONTROLLERS
+    is_mpc = family.is_mpc
     plant_name = ("bundled" if resolved.plant_source is None
                   else f"fmu:{resolved.plant_source.model_identifier}")
     # Every parameter and setting in effect, at full precision: ResolvedConfig.from_record and
     # run_one rerun the record exactly (tests/test_misuse.py).
-    m.update(controller=controller.value, clutch=clutch.value if is_mpc else "-",
-             parameters=parameters_in_effect(resolved, controller.value, parameters),
+    m.update(controller=controller, clutch=clutch.value if is_mpc else "-",
+             parameters=parameters_in_effect(resolved, controller, parameters),
              plant=plant_name, preset=resolved.preset, cycle=resolved.cycle.name,
              cycle_sha256=resolved.cycle.sha256, config_hash=resolved.hash(),
              configuration=resolved.as_dict())
@@ -78,15 +79,15 @@ def simulate(
             fail(f"{out}: cannot create output directory: {exc.strerror}")
         from study.report.figures import standalone_html, timeseries_figure
         from study.batch.files import parquet_bytes
-        fig = timeseries_figure({controller.value: traj.to_frame()}, traj.reference_c,
-                                f"{controller.value} on {resolved.cycle.name}, preset {resolved.preset}")
+        fig = timeseries_figure({controller: traj.to_frame()}, traj.reference_c,
+                                f"{controller} on {resolved.cycle.name}, preset {resolved.preset}")
         write_outputs({out / "trajectory.parquet": parquet_bytes(traj.to_frame()),
                        out / "metrics.json": json.dumps(json_ready(m), indent=2).encode(),
                        out / "plot.html": standalone_html(fig).encode()})
     if as_json:
         typer.echo(json.dumps(json_ready(m)))
     else:
-        typer.echo(f"{controller.value} on {resolved.cycle.name} ({m['run_length_s']:.0f} s), "
+        typer.echo(f"{controller} on {resolved.cycle.name} ({m['run_length_s']:.0f} s), "
                    + (f"plant {plant_name}, " if resolved.plant_source is not None else "")
                    + f"preset {resolved.preset}, config {m['config_hash']}"
                    + (f", {plain_values(m['parameters'])}" if m["parameters"] else ""))

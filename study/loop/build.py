@@ -13,74 +13,41 @@ validated against their declared ranges whatever path they come by.
 
 from __future__ import annotations
 
-import dataclasses
+import numbers
 
-import numpy as np
-
-from plant.baseline import BaselineController
-from plant.configuration import ConfigError, from_mapping
-from plant.peers import SetpointController, SetpointSettings, ThermostatController, ThermostatSettings
+from plant.configuration import ConfigError
 from plant.fmu import FMUPlant
 from plant.interface import Plant
 from plant.properties import KELVIN
 from plant.vehicle import VehiclePlant
+from study import families
 from study.config import ResolvedConfig, check_plant_runs
-from study.settings import MPC_SCENARIOS
 from study.schema import PARAMETERS
 from study.loop.closed_loop import Trajectory, closed_loop, metrics
 
-CONTROLLERS = ("baseline", "thermostat", "setpoint") + MPC_SCENARIOS
-#: Parameters each family accepts.
-FAMILY_PARAMETERS = {
-    "baseline": (),
-    "thermostat": tuple(f.name for f in dataclasses.fields(ThermostatSettings)),
-    "setpoint": tuple(f.name for f in dataclasses.fields(SetpointSettings)),
-    "clutch-only": ("k_tair", "k_w", "k_dpic"),
-    "full": ("k_tair", "k_w", "k_dpic"),
-    "full-setpoint": ("k_tair", "k_w", "k_dpic"),
-}
 #: Every parameter column a study row can carry, in display order.
 PARAMETER_COLUMNS = tuple(c.name for c in PARAMETERS)
 
 
 def make_controller(config: ResolvedConfig, controller: str, clutch: str = "relaxed",
                     parameters: dict[str, float] | None = None, preset: str | None = None):
-    """A controller by family name with its parameters (see the module docstring).
+    """A controller by family name (:mod:`study.families`, or ``package.module:Class``) with its
+    parameters (see the module docstring).
 
     Raises:
         ConfigError: unknown family or parameter, or a value outside its allowed range.
     """
-    if controller not in CONTROLLERS:
-        raise ConfigError(f"unknown controller {controller!r}; expected one of {', '.join(CONTROLLERS)}")
-    parameters = dict(parameters or {})
-    unknown = sorted(set(parameters) - set(FAMILY_PARAMETERS[controller]))
-    if unknown:
-        allowed = ", ".join(FAMILY_PARAMETERS[controller]) or "none"
-        raise ConfigError(f"controller {controller!r}: unknown parameter {unknown[0]!r}; allowed: {allowed}")
-    plant = config.plants[preset or config.preset]
+    family = families.family(controller)
+    parameters = {**config.controllers.get(controller, {}), **(parameters or {})}
+    family.check(parameters)
+    preset = preset or config.preset
     check_plant_runs(config, controller)
-    if controller == "baseline":
-        return BaselineController(plant.baseline)
     try:
-        if controller == "thermostat":
-            return ThermostatController(ThermostatSettings(**parameters), plant.baseline,
-                                        plant.displacement_control.evaporator_air_reference_c)
-        if controller == "setpoint":
-            return SetpointController(SetpointSettings(**parameters), plant.baseline)
-    except ValueError as exc:
-        raise ConfigError(f"controller {controller!r}: {exc}") from None
-    from mpc.controller import SLMPCController  # mpc is only needed for MPC runs
-
-    mpc = config.mpc_for(preset)
-    weights = from_mapping(type(mpc.weights), parameters, file="MPC weights", base=mpc.weights)
-    try:
-        return SLMPCController(
-            dataclasses.replace(mpc, weights=weights), scenario=controller, clutch=clutch,
-            reference_c=plant.displacement_control.evaporator_air_reference_c,
-            refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline,
-            preview_speeds_mps=(np.array(config.cycle.per_second(int(round(config.run_length_s(preset)))))
-                                if mpc.horizon.speed_preview else None))
-    except ValueError as exc:
+        return family.build(families.Setup(config, preset, clutch, config.plants[preset]), parameters)
+    except ValueError as exc:  # ConfigError is one: the settings' own range messages
+        message = str(exc)
+        raise ConfigError(message if message.startswith("controller ") else f"controller {controller!r}: {message}") from None
+    except TypeError as exc:  # a user class whose constructor refuses its parameters
         raise ConfigError(f"controller {controller!r}: {exc}") from None
 
 
@@ -88,13 +55,14 @@ def parameters_in_effect(config: ResolvedConfig, controller: str, parameters: di
                          preset: str | None = None) -> dict[str, float]:
     """Every parameter of ``controller``'s family as a run uses it: ``parameters`` over the
     family's defaults (a peer's settings, the SLMPC's studied weights from ``mpc.toml``)."""
-    parameters = dict(parameters or {})
-    if controller == "thermostat":
-        return dataclasses.asdict(ThermostatSettings(**parameters))
-    if controller == "setpoint":
-        return dataclasses.asdict(SetpointSettings(**parameters))
-    weights = config.mpc_for(preset).weights
-    return {name: float(parameters.get(name, getattr(weights, name))) for name in FAMILY_PARAMETERS[controller]}
+    family = families.family(controller)
+    parameters = {**config.controllers.get(controller, {}), **(parameters or {})}
+    defaults = family.defaults()
+    if family.is_mpc:
+        weights = config.mpc_for(preset).weights
+        defaults = {name: getattr(weights, name) for name in family.parameters}
+    return {name: (float(v) if isinstance(v, numbers.Real) else v)
+            for name, v in {**defaults, **parameters}.items()}
 
 
 def make_plant(config: ResolvedConfig, preset: str | None = None) -> Plant:

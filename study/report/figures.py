@@ -1,6 +1,6 @@
 """Plotly figures: trajectories (the paper's Figures 5-6 style) and the trade-off (Figure 4).
 
-Every figure colours a controller family the same way (:data:`FAMILY_COLORS`) and names every
+Every figure colours a controller family the same way (:func:`study.families.color`) and names every
 line style and marker shape in its legend.
 """
 
@@ -11,14 +11,10 @@ import pandas as pd
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from study.report.findings import FAMILY_ORDER, USABLE_RMSE_FACTOR, PresetFindings, non_dominated, objectives
+from study import families
+from study.report.findings import USABLE_RMSE_FACTOR, PresetFindings, non_dominated, objectives
 from study.schema import heading
 
-#: One colour per controller family, the same in every figure.
-FAMILY_COLORS = {"baseline": "#222222", "thermostat": "#2ca02c", "setpoint": "#ff7f0e",
-                 "clutch-only": "#1f77b4", "clutch-only (exact)": "#0b3d6b",
-                 "full": "#d62728", "full (exact)": "#7a1010",
-                 "full-setpoint": "#9467bd", "full-setpoint (exact)": "#4b2a6b"}
 #: Colour of legend entries that explain a line style or marker shape, not a family.
 KEY_COLOR = "#666666"
 
@@ -52,7 +48,7 @@ def timeseries_figure(runs: dict[str, pd.DataFrame], reference_c: float, title: 
     fig.add_trace(go.Scatter(x=first["time_s"], y=first["vehicle_speed_mps"], name="vehicle speed",
                              showlegend=False, line=dict(color="#888888", width=1.2)), 1, 1)
     for i, (label, df) in enumerate(runs.items()):
-        color = (colors or {}).get(label, FAMILY_COLORS.get(label, PALETTE[i % len(PALETTE)]))
+        color = (colors or {}).get(label, families.color(label) or PALETTE[i % len(PALETTE)])
         t = df["time_s"]
         common = dict(legendgroup=label, line=dict(color=color, width=1.3))
         dotted = dict(legendgroup=label, showlegend=False, line=dict(color=color, width=1.3, dash="dot"))
@@ -124,7 +120,7 @@ def _tiers(group: pd.DataFrame, kind: str):
 
 
 def _families(runs: pd.DataFrame):
-    for family in FAMILY_ORDER:
+    for family in families.labels():
         group = runs[runs.family == family]
         if len(group) and family != "baseline":
             yield family, group
@@ -140,12 +136,12 @@ def front_2d(frame: pd.DataFrame, x: str, y: str) -> np.ndarray:
     return np.unique(pts[non_dominated(pts)], axis=0)  # np.unique sorts by x, then y
 
 
-def _family_keys(families, *, scatter=go.Scatter, **size) -> list:
+def _family_keys(present, *, scatter=go.Scatter, **size) -> list:
     """Legend entries: one per family (its colour) and one per marker tier (grey)."""
     keys = [scatter(x=[None], y=[None], **({"z": [None]} if scatter is go.Scatter3d else {}),
                     mode="markers", name=family, legendgroup=family, hoverinfo="skip",
-                    marker=dict(color=FAMILY_COLORS[family], symbol="circle", size=size.get("size", 10)))
-            for family in families]
+                    marker=dict(color=families.color(family), symbol="circle", size=size.get("size", 10)))
+            for family in present]
     for style in TIER_STYLE.values():
         keys.append(scatter(x=[None], y=[None], **({"z": [None]} if scatter is go.Scatter3d else {}),
                             mode="markers", name=style["label"], legendgroup="marker shapes",
@@ -171,11 +167,11 @@ def figure4(found: PresetFindings, kind: str = "whole") -> list[tuple[str, go.Fi
     rmse, energy, clutch = objectives(kind)
     pairs = [("b", energy, rmse), ("c", clutch, energy), ("d", clutch, rmse)]
     runs, b = found.runs, found.baseline
-    families = [family for family, _ in _families(runs)]
+    present = [family for family, _ in _families(runs)]
     out = []
     fig = go.Figure()
     for family, group in _families(runs):
-        color = FAMILY_COLORS[family]
+        color = families.color(family)
         for tier, g in _tiers(group, kind):
             style = TIER_STYLE[tier]
             # Scatter3d draws an open symbol in marker.color: it must be the family's colour.
@@ -184,9 +180,9 @@ def figure4(found: PresetFindings, kind: str = "whole") -> list[tuple[str, go.Fi
                 legendgroup=family, showlegend=False, text=_hover(g), hoverinfo="text",
                 marker=dict(size=style["size"] * 0.6, color=color, symbol=style["symbol"],
                             opacity=style["opacity"], line=dict(width=style["line"], color=color))))
-    fig.add_traces(_family_keys(families, scatter=go.Scatter3d, size=6))
+    fig.add_traces(_family_keys(present, scatter=go.Scatter3d, size=6))
     fig.add_trace(go.Scatter3d(x=[b[clutch]], y=[b[energy]], z=[b[rmse]], mode="markers", name="baseline",
-                               marker=dict(size=7, color=FAMILY_COLORS["baseline"], symbol="x")))
+                               marker=dict(size=7, color=families.color("baseline"), symbol="x")))
     fig.update_layout(title=dict(text=f"Figure 4(a), preset {found.preset}",
                                  subtitle=dict(text="every run in the space of the three metrics")),
                       scene=dict(xaxis_title=heading(clutch), yaxis_title=heading(energy), zaxis_title=heading(rmse),
@@ -196,7 +192,7 @@ def figure4(found: PresetFindings, kind: str = "whole") -> list[tuple[str, go.Fi
     for tag, x, y in pairs:
         fig = go.Figure()
         for family, group in _families(runs):
-            color = FAMILY_COLORS[family]
+            color = families.color(family)
             for tier, g in _tiers(group, kind):
                 style = TIER_STYLE[tier]
                 fig.add_trace(go.Scatter(
@@ -212,9 +208,9 @@ def figure4(found: PresetFindings, kind: str = "whole") -> list[tuple[str, go.Fi
         fig.add_trace(go.Scatter(x=front[:, 0], y=front[:, 1], mode="lines", line_shape="hv",
                                  name="2-D front of this view (dotted: per family)",
                                  hoverinfo="skip", line=dict(color="black", width=1.5)))
-        fig.add_traces(_family_keys(families))
+        fig.add_traces(_family_keys(present))
         fig.add_trace(go.Scatter(x=[b[x]], y=[b[y]], mode="markers", name="baseline",
-                                 marker=dict(size=12, color=FAMILY_COLORS["baseline"], symbol="x")))
+                                 marker=dict(size=12, color=families.color("baseline"), symbol="x")))
         fig.update_layout(title=dict(text=f"Figure 4({tag}), preset {found.preset}",
                                      subtitle=dict(text=f"{heading(y)} vs {heading(x)}")),
                           xaxis_title=heading(x), yaxis_title=heading(y), height=480, template="plotly_white",

@@ -16,16 +16,12 @@ import numpy as np
 import pandas as pd
 
 from study.paper import BASELINE, POINTS_OF_INTEREST
-from study.settings import MPC_SCENARIOS
+from study import families
 
 #: The two comfort measures a front or budget can be taken over.
 RMSE_KINDS = {"whole": "rmse_c", "settled": "rmse_settled_c"}
 #: Comfort budgets of the equal-comfort table [K above the baseline's RMSE].
 COMFORT_BUDGETS_K = (0.0, 0.1, 0.25, 0.5, 1.0)
-#: Display order of controller families; "(exact)" variants follow their relaxed family.
-FAMILY_ORDER = ("baseline", "thermostat", "setpoint", "clutch-only", "clutch-only (exact)",
-                "full", "full (exact)", "full-setpoint", "full-setpoint (exact)")
-PEER_FAMILIES = ("baseline", "thermostat", "setpoint")
 #: "Usable" runs keep the whole-cycle RMSE within this factor of the baseline's (Table 2b).
 USABLE_RMSE_FACTOR = 1.25
 #: Rounding [digits] under which two outcomes count as the same point on a front.
@@ -39,7 +35,7 @@ def non_dominated(points: np.ndarray) -> np.ndarray:
 
 
 def family_of(scenario: str, clutch: str) -> str:
-    return f"{scenario} (exact)" if clutch == "exact" else scenario
+    return f"{scenario}{families.EXACT}" if clutch == "exact" else scenario
 
 
 def objectives(kind: str) -> tuple[str, str, str]:
@@ -81,7 +77,7 @@ def hypervolumes(runs: pd.DataFrame, references: dict[str, tuple[float, float, f
     """Per family (and all together) and RMSE kind: front size and the hypervolume as a share of
     the box from the origin to the reference point (all three objectives are >= 0)."""
     rows = []
-    groups = [("all families", runs)] + [(f, runs[runs.family == f]) for f in FAMILY_ORDER
+    groups = [("all families", runs)] + [(f, runs[runs.family == f]) for f in families.labels()
                                          if (runs.family == f).any()]
     for kind, ref in references.items():
         box = ref[0] * ref[1] * ref[2]
@@ -100,7 +96,7 @@ def equal_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
     """For each RMSE kind and budget: each family's lowest W_T among runs whose RMSE is within
     baseline + budget, with its clutch frequency and saving against the baseline."""
     rows = []
-    present = [f for f in FAMILY_ORDER if f in set(runs.family)]
+    present = [f for f in families.labels() if f in set(runs.family)]
     for kind, col in RMSE_KINDS.items():
         for budget in COMFORT_BUDGETS_K:
             limit = float(baseline[col]) + budget + 1e-9
@@ -153,9 +149,9 @@ def preset_findings(preset: str, ok: pd.DataFrame, study) -> PresetFindings:
         return PresetFindings(preset, None, runs, empty, empty, empty, empty)
     references = {kind: (study.hypervolume_reference_rmse_c, float(baseline.energy_total_kj),
                          study.hypervolume_reference_clutch_per_min) for kind in RMSE_KINDS}
-    mpc = runs[runs.scenario.isin(MPC_SCENARIOS) & (runs.clutch == "relaxed")]
+    mpc = runs[runs.scenario.isin(families.mpc_names()) & (runs.clutch == "relaxed")]
     if mpc.empty:
-        mpc = runs[runs.scenario.isin(MPC_SCENARIOS)]
+        mpc = runs[runs.scenario.isin(families.mpc_names())]
     usable = mpc[mpc.rmse_c <= USABLE_RMSE_FACTOR * baseline.rmse_c]
     freq, tol = study.poi_clutch_frequencies_per_min, study.poi_tolerance_per_min
     return PresetFindings(preset, baseline, runs, hypervolumes(runs, references),
@@ -171,8 +167,8 @@ def winners(table: pd.DataFrame, kind: str) -> list[tuple[float, str, float, flo
     sub = table[(table.rmse == kind) & table.energy_total_kj.notna()]
     for budget, group in sub.groupby("budget_k"):
         best = group.loc[group.energy_total_kj.idxmin()]
-        peers = group[group.family.isin(PEER_FAMILIES)]
-        mpc = group[~group.family.isin(PEER_FAMILIES)]
+        peer = group.family.map(families.is_peer).astype(bool)
+        peers, mpc = group[peer], group[~peer]
         gap = math.nan
         if len(peers) and len(mpc):
             gap = float(peers.saving_pct.max() - mpc.saving_pct.max())

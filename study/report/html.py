@@ -20,11 +20,12 @@ import pandas as pd
 import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs
 
+from study import families
 from study.config import ResolvedConfig
-from study.report.findings import (COMFORT_BUDGETS_K, FAMILY_ORDER, RMSE_KINDS, USABLE_RMSE_FACTOR,
+from study.report.findings import (COMFORT_BUDGETS_K, RMSE_KINDS, USABLE_RMSE_FACTOR,
                             PresetFindings, preset_findings, summary_sentences)
 from study.paper import BASELINE, fuel_with_ac_l_per_100km
-from study.report.figures import FAMILY_COLORS, figure4, timeseries_figure
+from study.report.figures import figure4, timeseries_figure
 from study.schema import column, heading
 from study.batch.files import StudyError
 from study.batch.store import StudyStore
@@ -82,11 +83,11 @@ def poi_timeseries(found: PresetFindings, store: StudyStore, reference_c: float,
         picks = table[(table.poi == poi) & table.task_id.notna()]
         try:
             runs = {"baseline": store.read_trajectory(rows.loc[base_id])}
-            colors = {"baseline": FAMILY_COLORS["baseline"]}
+            colors = {"baseline": families.color("baseline")}
             for r in picks.itertuples():
                 label = f"{r.scenario} ({r.task_id})"
                 runs[label] = store.read_trajectory(rows.loc[r.task_id])
-                colors[label] = FAMILY_COLORS[r.scenario]
+                colors[label] = families.color(r.scenario)
         except StudyError as exc:
             if notes is not None:
                 notes.append(f"time series of POI {poi}, preset {found.preset}, left out: {exc}; "
@@ -121,7 +122,7 @@ def equal_comfort_wide(found: PresetFindings, kind: str) -> pd.DataFrame:
     t = found.equal_comfort
     t = t[t.rmse == kind]
     out = {}
-    for family in [f for f in FAMILY_ORDER if f in set(t.family)]:
+    for family in [f for f in families.labels() if f in set(t.family)]:
         cells = {}
         for budget in COMFORT_BUDGETS_K:
             row = t[(t.family == family) & (t.budget_k == budget)]
