@@ -182,17 +182,20 @@ def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_ou
 
 
 @njit(cache=True)
-def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_scale, pressure_scale,
-             rows, magnitude_start, magnitude_input, weighted, weights, linear_slack, linear_energy_weight,
-             a_const, input_rows, input_index, checks, pressure_rows, p_min, p_max, n_moves,
-             p_out, q_out, a_out, lo_out, hi_out):
-    """Fill P, q, A, l, u of the condensed QP from a prediction, as
+def assemble(x_pred, y_pred, x_op, u_op, reference_k, asm, out):
+    """Fill ``out`` (:class:`mpc.qp_records.QPArrays`: P, q, A, l, u) of the condensed QP from a
+    prediction and the run's :class:`mpc.qp_records.Assembly`, as
     :meth:`mpc.qp.QPBuilder.build_from_prediction` needs; returns the cost constant."""
+    rows, weights, weighted, pressure_rows = asm.rows, asm.weights, asm.weighted, asm.pressure_rows
+    magnitude_start, magnitude_input = asm.magnitude_start, asm.magnitude_input
+    input_rows, input_index, checks, n_moves = asm.input_rows, asm.input_index, asm.checks, asm.n_moves
+    p_out, q_out, a_out, lo_out, hi_out = out.P, out.q, out.A, out.l, out.u
     n_p = x_pred.shape[0]
     nz = x_pred.shape[2] - 1
     # Scaled residual rows (times the reciprocal scales: a multiply costs a fraction of a
     # divide); the pressure-deviation rows only when their weights (K_pc, K_pe) count.
-    per_temperature, per_power, per_pressure = 1.0 / temperature_scale, 1.0 / power_scale, 1.0 / pressure_scale
+    per_temperature, per_power = 1.0 / asm.temperature_scale_k, 1.0 / asm.power_scale_w
+    per_pressure = 1.0 / asm.pressure_scale_kpa
     pressure_rows_weighted = False
     for r in range(2 * n_p, 4 * n_p):
         pressure_rows_weighted = pressure_rows_weighted or weights[r] != 0.0
@@ -210,7 +213,7 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
             rows[magnitude_start[j] + i, nz] = u_op[magnitude_input[j]]
     # P = 2 sum_r w_r a_r a_r', q = 2 sum_r w_r b_r a_r + linear slack, constant = sum_r w_r b_r^2
     p_out[:, :] = 0.0
-    q_out[:] = linear_slack
+    q_out[:] = asm.linear_slack
     constant = 0.0
     for idx in range(weighted.shape[0]):
         r = weighted[idx]
@@ -224,12 +227,13 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
             q_out[i] += wa * b
             for j in range(nz):
                 p_out[i, j] += wa * rows[r, j]
+    linear_energy_weight = asm.linear_energy_weight
     if linear_energy_weight != 0.0:   # economic cost: K_W sum_i W_i / s_W
         for i in range(n_p):
             for col in range(nz):
                 q_out[col] += linear_energy_weight * rows[n_p + i, col]
             constant += linear_energy_weight * rows[n_p + i, nz]
-    a_out[:, :] = a_const
+    a_out[:, :] = asm.a_const
     lo_out[:] = 0.0
     hi_out[:] = 0.0
     for j in range(input_rows.shape[0]):   # hard input bounds (30)
@@ -243,8 +247,8 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
             for col in range(n_moves):
                 a_out[r, col] = x_pred[i, which, col] * per_pressure
             const = (x_pred[i, which, nz] + x_op[which]) * per_pressure
-            lo_out[r] = p_min[which] * per_pressure - const
-            hi_out[r] = p_max[which] * per_pressure - const
+            lo_out[r] = asm.p_min_kpa[which] * per_pressure - const
+            hi_out[r] = asm.p_max_kpa[which] * per_pressure - const
     n_rows = lo_out.shape[0]
     for r in range(n_rows - 4, n_rows):
         lo_out[r] = 0.0
@@ -253,34 +257,31 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, temperature_scale, power_s
 
 
 @njit(cache=True)
-def build_qp(a, b, f, c, d, g, bias, x_op, u_op, sample_time_s, exact, inputs, response_index, moves, x_buf,
-             y_buf, reference_k, temperature_scale, power_scale, pressure_scale, rows, magnitude_start,
-             magnitude_input, weighted, weights, linear_slack, linear_energy_weight, a_const, input_rows,
-             input_index, checks, pressure_rows, p_min, p_max, n_moves, p_out, q_out, a_out, lo_out, hi_out):
+def build_qp(a, b, f, c, d, g, bias, x_op, u_op, step):
     """One controller step's QP from the linearization in one call: :func:`discretize`,
     :func:`predict` into the buffers, the output bias on every predicted output, :func:`assemble`
-    (the same arithmetic as calling them one by one); returns the cost constant."""
-    a_d, b_d, drift = discretize(a, b, f, sample_time_s, exact)
-    predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_buf, y_buf)
+    (the same arithmetic as calling them one by one); ``step`` is a
+    :class:`mpc.qp_records.QPStep`. Returns the cost constant."""
+    pred = step.prediction
+    a_d, b_d, drift = discretize(a, b, f, pred.sample_time_s, pred.exact)
+    x_buf, y_buf = pred.x_buf, pred.y_buf
+    predict(a_d, b_d, drift, c, d, g, pred.inputs, pred.response_index, pred.moves, x_buf, y_buf)
     nz = x_buf.shape[2] - 1
     for i in range(y_buf.shape[0]):
         y_buf[i, 0, nz] += bias[0]
         y_buf[i, 1, nz] += bias[1]
-    return assemble(x_buf, y_buf, x_op, u_op, reference_k, temperature_scale, power_scale, pressure_scale,
-                    rows, magnitude_start, magnitude_input, weighted, weights, linear_slack, linear_energy_weight,
-                    a_const, input_rows, input_index, checks, pressure_rows, p_min, p_max, n_moves,
-                    p_out, q_out, a_out, lo_out, hi_out)
+    return assemble(x_buf, y_buf, x_op, u_op, step.reference_k, step.assembly, step.out)
 
 
 @njit(cache=True)
-def measured_qp(a, b, f, c, d, g, x_op, u_op, measured_air_out_k, measured_power_w, bias_correction, build):
+def measured_qp(a, b, f, c, d, g, x_op, u_op, measured_air_out_k, measured_power_w, bias_correction, step):
     """:func:`build_qp` with the output bias of this step's measurement (measured minus modelled
-    y, when ``bias_correction``): how both models' ``qp_step`` end. ``build`` is the rest of
-    build_qp's arguments, from ``sample_time_s`` on (:meth:`mpc.qp.QPBuilder.build_measured`)."""
+    y, when ``bias_correction``): how both models' ``qp_step`` end. ``step`` is the
+    :class:`mpc.qp_records.QPStep` of :meth:`mpc.qp.QPBuilder.build_measured`."""
     bias = np.zeros(2)
     if bias_correction:
         bias[0], bias[1] = measured_air_out_k - g[0], measured_power_w - g[1]
-    return build_qp(a, b, f, c, d, g, bias, x_op, u_op, *build)
+    return build_qp(a, b, f, c, d, g, bias, x_op, u_op, step)
 
 
 @njit(cache=True)

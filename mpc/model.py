@@ -35,6 +35,7 @@ from mpc.fits import (FIT_CONDENSER_CAPACITANCE, FIT_CONDENSER_LIQUID_ENTHALPY, 
                       property_fits)
 from mpc.linearization import Linearization
 from mpc.parameters import MPCConfig
+from mpc.qp_records import step_record
 from plant.interface import Measurements
 
 # Paper eq. (7): Q_c = a N + b v + c v^2 + d X N + e X v [m3/s].
@@ -181,7 +182,7 @@ def evaluate(p, fits, x, u, theta, measured_evaporator_pressure_kpa):
 
 
 @njit(cache=True)
-def qp_step(p, fits, measured, integrator, u_op, bias_correction, build):
+def qp_step(p, fits, measured, integrator, u_op, bias_correction, *step):
     """A controller step's QP from the measurement array in one call, for eqs. (6)-(9): the
     measured pressures as the state, :func:`evaluate` there (theta held), then
     :func:`mpc.kernels.measured_qp` (``integrator`` is unused: :func:`mpc.structured.qp_step`
@@ -189,7 +190,7 @@ def qp_step(p, fits, measured, integrator, u_op, bias_correction, build):
     x = np.array([measured[M_PC], measured[M_PE]])
     f, g, a, b, c, d, _e, _f = evaluate(p, fits, x, u_op, measured[M_THETA:M_THETA + 7], measured[M_PE])
     return x, kernels.measured_qp(a, b, f, c, d, g, x, u_op, measured[M_AIR_OUT], measured[M_POWER],
-                                  bias_correction, build)
+                                  bias_correction, step_record(step))
 
 
 class PredictionModel:

@@ -30,6 +30,7 @@ from mpc import kernels
 from mpc.layout import Layout
 from mpc.linearization import Linearization
 from mpc.parameters import MPCConfig
+from mpc.qp_records import Assembly, Prediction, QPArrays
 
 def discretize(lin: Linearization, sample_time_s: float, method: str):
     """A_d, B_d and the drift d per step of the deviation model (eqs. 3-5, or A9).
@@ -158,7 +159,7 @@ class QPBuilder:
         # What the compiled assembly reads besides the prediction, the same every step: the
         # scalings, the residual rows and weights, the constraint matrix and its index sets.
         sc = config.scaling
-        self._assembly = (
+        self._assembly = Assembly(
             sc.temperature_scale_k, sc.power_scale_w, sc.pressure_scale_kpa, self.rows,
             np.array([r for r, _ in self.magnitude_rows], dtype=np.int64),
             np.array([k for _, k in self.magnitude_rows], dtype=np.int64),
@@ -169,8 +170,8 @@ class QPBuilder:
         # What the one-call step reads besides this step's data, from the sample time to the
         # buffers it predicts the pressures and outputs into (the QP reads two of the states).
         h, shape = config.horizon, (n_p, 2, nz + 1)
-        self._step_arguments = (float(h.sample_time_s), h.discretization != "euler", layout.input_array,
-                                layout.response_index, self.moves, np.empty(shape), np.empty(shape))
+        self._prediction = Prediction(float(h.sample_time_s), h.discretization != "euler", layout.input_array,
+                                      layout.response_index, self.moves, np.empty(shape), np.empty(shape))
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
               output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None,
@@ -204,7 +205,8 @@ class QPBuilder:
         QP as linearizing, :func:`discretize` and then :meth:`build`."""
         out = self._new_qp_arrays()
         x_op, constant = model.step_kernel(model.parameters, model.fit_table, measured, integrator, u_op,
-                                           bias_correction, self._step_arguments + (reference_k,) + self._assembly + out)
+                                           bias_correction, *self._prediction, float(reference_k),
+                                           *self._assembly, *out)  # a QPStep, spread (mpc.qp_records)
         return QPData(*out, constant), x_op
 
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,
@@ -217,13 +219,13 @@ class QPBuilder:
         constant = kernels.assemble(
             np.ascontiguousarray(X, dtype=float), np.ascontiguousarray(Y, dtype=float),
             np.asarray(x_op[:2], dtype=float), np.asarray(u_op, dtype=float), float(reference_k),
-            *self._assembly, *out)
+            self._assembly, out)
         return QPData(*out, float(constant))
 
-    def _new_qp_arrays(self) -> tuple[np.ndarray, ...]:
+    def _new_qp_arrays(self) -> QPArrays:
         """Fresh P, q, A, l, u for the compiled assembly to fill (a step's QP outlives the step)."""
         nz, rows = self.layout.n_z, self.layout.n_rows
-        return np.empty((nz, nz)), np.empty(nz), np.empty((rows, nz)), np.empty(rows), np.empty(rows)
+        return QPArrays(np.empty((nz, nz)), np.empty(nz), np.empty((rows, nz)), np.empty(rows), np.empty(rows))
 
 
 def objective(qp: QPData, z: np.ndarray) -> float:

@@ -39,6 +39,7 @@ from mpc.model import (M_AIR_FLOW, M_AIR_IN, M_AIR_OUT, M_FLOW, M_PC, M_PE, M_PO
 from mpc.linearization import Linearization
 from mpc import kernels
 from mpc.parameters import MPCConfig
+from mpc.qp_records import step_record
 
 #: State indices of the structured model.
 PC, PE, TW, TS, INTEGRATOR = range(5)
@@ -250,7 +251,7 @@ def measured_state(p, fits, measured, integrator, setpoint_fraction):
 
 
 @njit(cache=True)
-def qp_step(p, fits, measured, integrator, u_op, bias_correction, build):
+def qp_step(p, fits, measured, integrator, u_op, bias_correction, *step):
     """A controller step's QP from the measurement array in one call: the state estimate, the
     model and its Jacobians at (x, u_op) (theta held), then :func:`mpc.kernels.measured_qp` (the
     output bias and the QP), the arithmetic of those steps one by one. Returns the state x_op
@@ -258,7 +259,7 @@ def qp_step(p, fits, measured, integrator, u_op, bias_correction, build):
     x, mu = measured_state(p, fits, measured, integrator, u_op[3])
     f, g, a, b, c, d, _e, _f = evaluate(p, fits, x, u_op, measured[M_THETA:M_THETA + 7], mu, measured[M_PE])
     return x, kernels.measured_qp(a, b, f, c, d, g, x[:2], u_op, measured[M_AIR_OUT], measured[M_POWER],
-                                  bias_correction, build)
+                                  bias_correction, step_record(step))
 
 
 class StructuredModel:

@@ -11,6 +11,8 @@ on the evaporator outlet air (externally controlled compressor) or on the suctio
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from numba import njit
 
@@ -26,18 +28,22 @@ MIN_VOLUMETRIC_EFFICIENCY = 0.05
 
 #: Entries of :attr:`CompressorModel.parameters`, the array the compiled plant reads.
 CM_DISPLACEMENT_M3, CM_VOLUMETRIC_AT_UNIT_RATIO, CM_VOLUMETRIC_DROP_PER_RATIO, CM_ISENTROPIC_EFFICIENCY = range(4)
-#: Fields :func:`compressor_flow` returns, in order: theta's m_dot_ref (what an engaged
-#: compressor would deliver), the flow, the discharge enthalpy, the work done on the refrigerant
-#: and the shaft power (fluid work plus parasitic drag and clutch coil).
-COMPRESSOR_FIELDS = ("flow_if_engaged_kg_per_s", "flow_kg_per_s", "discharge_enthalpy_j_per_kg",
-                     "fluid_power_w", "shaft_power_w")
+class CompressorFlow(NamedTuple):
+    """What :func:`compressor_flow` returns: theta's m_dot_ref (what an engaged compressor would
+    deliver), the flow, the discharge enthalpy, the work done on the refrigerant and the shaft
+    power (fluid work plus parasitic drag and clutch coil)."""
+    flow_if_engaged_kg_per_s: float
+    flow_kg_per_s: float
+    discharge_enthalpy_j_per_kg: float
+    fluid_power_w: float
+    shaft_power_w: float
 
 
 @njit(cache=True)
 def compressor_flow(p, rise_table, rise_grid, discharge_kpa, suction_kpa, saturation_k, suction_k,
                     suction_density, suction_enthalpy, displacement_fraction, clutch_engagement,
                     speed_rpm, parasitic_power_w):
-    """Flows, discharge state and powers of :data:`COMPRESSOR_FIELDS`; ``p`` is
+    """Flows, discharge state and powers of :class:`CompressorFlow`; ``p`` is
     :attr:`CompressorModel.parameters`, ``rise_table``/``rise_grid`` the refrigerant tables'
     isentropic rise."""
     ratio = discharge_kpa / suction_kpa
@@ -50,7 +56,7 @@ def compressor_flow(p, rise_table, rise_grid, discharge_kpa, suction_kpa, satura
     dh = isentropic_rise(rise_table, rise_grid, suction_kpa, discharge_kpa) * suction_k / saturation_k \
         / p[CM_ISENTROPIC_EFFICIENCY]
     w_fluid = mdot * dh
-    return mdot_would, mdot, suction_enthalpy + dh, w_fluid, w_fluid + clutch_engagement * parasitic_power_w
+    return CompressorFlow(mdot_would, mdot, suction_enthalpy + dh, w_fluid, w_fluid + clutch_engagement * parasitic_power_w)
 
 
 class CompressorModel:
@@ -99,5 +105,5 @@ class DisplacementController:
             return self.base_setpoint
         if not self.regulates_suction:
             return self.base_setpoint + offset_k
-        t_sat = self.tables.saturation_row(self.base_setpoint)[0]
+        t_sat = self.tables.saturation_row(self.base_setpoint).t_sat_k
         return self.tables.saturation_pressure_kpa(t_sat + offset_k)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -19,6 +20,11 @@ MM2_M2 = 1e-6
  VX_MIN_OPENING, VX_DISCHARGE_COEFFICIENT) = range(7)
 
 
+class ValveFlow(NamedTuple):
+    opening: float  # fraction of the TXV port; 1 for an orifice tube
+    flow_kg_per_s: float
+
+
 @njit(cache=True)
 def valve_flow(p, inlet_kpa, outlet_kpa, outlet_saturation_k, bulb_k, inlet_density):
     """Opening (fraction of the TXV port; 1 for an orifice tube) and flow [kg/s]: orifice flow
@@ -33,7 +39,7 @@ def valve_flow(p, inlet_kpa, outlet_kpa, outlet_saturation_k, bulb_k, inlet_dens
     else:
         opening = 1.0
         area = p[VX_ORIFICE_AREA_M2]
-    return opening, p[VX_DISCHARGE_COEFFICIENT] * area * math.sqrt(2.0 * inlet_density * dp_pa)
+    return ValveFlow(opening, p[VX_DISCHARGE_COEFFICIENT] * area * math.sqrt(2.0 * inlet_density * dp_pa))
 
 
 class ExpansionValveModel:

@@ -4,7 +4,8 @@ Each volume's states are its pressure and refrigerant mass (the evaporator's mas
 less the condenser's), so the void fraction moves and the outlet state follows the liquid
 inventory: a flooded condenser subcools and loses condensing area, a starved one passes two-phase;
 a starved evaporator superheats and loses wetted area, a flooded one carries liquid over.
-``saturation`` arguments are rows of :func:`plant.properties.saturation_row`. The physics are
+``saturation`` arguments are :class:`plant.properties.SaturationState` rows
+(:func:`plant.properties.saturation_row`). The physics are
 compiled functions (numba) on each model's ``parameters`` array, which the plant's compiled
 sub-step loop (:mod:`plant.kernel`) calls.
 """
@@ -12,12 +13,13 @@ sub-step loop (:mod:`plant.kernel`) calls.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit
 
 from plant.parameters import Condenser, Evaporator
-from plant.properties import (AIR_SPECIFIC_HEAT_J_PER_KG_K, PA_PER_KPA, WATER_AIR_MOLAR_RATIO,
+from plant.properties import (AIR_SPECIFIC_HEAT_J_PER_KG_K, PA_PER_KPA, WATER_AIR_MOLAR_RATIO, SaturationState,
                               WATER_LATENT_HEAT_J_PER_KG, air_density_kg_per_m3,
                               water_saturation_pressure_kpa)
 
@@ -33,7 +35,7 @@ def void_fraction(rho_liquid, rho_vapour, mass_kg, volume_m3):
 
 @njit(cache=True)
 def two_phase_pressure_rate_kpa_per_s(energy_rate_w: float, mass_rate_kg_per_s: float,
-                                      void_fraction: float, saturation: tuple,
+                                      void_fraction: float, saturation: SaturationState,
                                       volume_m3: float) -> float:
     """dp/dt [kPa/s] of a lumped two-phase volume from dU/dt [W] and dM/dt [kg/s].
 
@@ -41,7 +43,8 @@ def two_phase_pressure_rate_kpa_per_s(energy_rate_w: float, mass_rate_kg_per_s: 
     gamma = (rho_l - M/V) / (rho_l - rho_g); cf. the paper's eq. (6) denominator, here with
     the void fraction free to move because mass is a state.
     """
-    _, rl, rg, hl, hg, _, drl, drg, drhl, drhg, _, _ = saturation
+    rl, rg, hl, hg = saturation.rho_l, saturation.rho_g, saturation.h_l, saturation.h_g
+    drl, drg, drhl, drhg = saturation.drho_l_dp, saturation.drho_g_dp, saturation.drhoh_l_dp, saturation.drhoh_g_dp
     gamma = void_fraction
     dgamma_dp = (drl - gamma * (drl - drg)) / (rl - rg)
     du_dp = volume_m3 * (gamma * drhg + (1.0 - gamma) * drhl - PA_PER_KPA
@@ -50,10 +53,10 @@ def two_phase_pressure_rate_kpa_per_s(energy_rate_w: float, mass_rate_kg_per_s: 
     return (energy_rate_w - du_dm * mass_rate_kg_per_s) / du_dp
 
 
-def stored_energy_j(saturation: tuple, pressure_kpa: float, mass_kg: float,
+def stored_energy_j(saturation: SaturationState, pressure_kpa: float, mass_kg: float,
                     volume_m3: float) -> float:
     """Internal energy U [J] of a two-phase volume holding ``mass_kg`` at ``pressure_kpa``."""
-    _, rl, rg, hl, hg = saturation[:5]
+    rl, rg, hl, hg = saturation.rho_l, saturation.rho_g, saturation.h_l, saturation.h_g
     gamma = (rl - mass_kg / volume_m3) / (rl - rg)
     return volume_m3 * (gamma * rg * hg + (1.0 - gamma) * rl * hl - PA_PER_KPA * pressure_kpa)
 
@@ -62,17 +65,23 @@ def stored_energy_j(saturation: tuple, pressure_kpa: float, mass_kg: float,
 (CD_VOLUME_M3, CD_WALL_HEAT_CAPACITY, CD_LIQUID_SATURATED_OUTLET, CD_SUBCOOLING_SPAN,
  CD_MAX_SUBCOOLING_K, CD_REFRIGERANT_UA, CD_FLOODED_AREA_LOSS, CD_NATURAL_CONVECTION_UA,
  CD_AIR_UA, CD_AIR_REFERENCE_FLOW, CD_AIR_FLOW_EXPONENT) = range(11)
-#: Fields :func:`condenser_state` returns, in order (heats positive as they flow).
-CONDENSER_FIELDS = ("void_fraction", "outlet_enthalpy_j_per_kg", "outlet_density_kg_per_m3",
-                    "subcooling_k", "refrigerant_to_wall_w", "air_heat_w", "wall_rate_k_per_s")
+class CondenserState(NamedTuple):
+    """What :func:`condenser_state` returns (heats positive as they flow)."""
+    void_fraction: float
+    outlet_enthalpy_j_per_kg: float
+    outlet_density_kg_per_m3: float
+    subcooling_k: float
+    refrigerant_to_wall_w: float
+    air_heat_w: float
+    wall_rate_k_per_s: float
 
 
 @njit(cache=True)
 def condenser_state(p, saturation, mass_kg, wall_k, air_in_k, air_flow_m3_per_s, air_density):
-    """The condenser at one instant, :data:`CONDENSER_FIELDS`: the outlet density is what the
+    """The condenser at one instant, a :class:`CondenserState`: the outlet density is what the
     expansion device sees, the air heat (wall -> cooling air) what the condenser rejects. The
-    void fraction comes first: the caller checks it lies in (0, 1)."""
-    tc, rl, rg, hl, hg = saturation[0], saturation[1], saturation[2], saturation[3], saturation[4]
+    caller checks that its void fraction lies in (0, 1)."""
+    tc, rl, rg, hl, hg = saturation.t_sat_k, saturation.rho_l, saturation.rho_g, saturation.h_l, saturation.h_g
     gamma = void_fraction(rl, rg, mass_kg, p[CD_VOLUME_M3])
     liquid = 1.0 - gamma
     saturated_outlet = p[CD_LIQUID_SATURATED_OUTLET]
@@ -85,7 +94,7 @@ def condenser_state(p, saturation, mass_kg, wall_k, air_in_k, air_flow_m3_per_s,
     else:
         flooded = min((liquid - saturated_outlet) / p[CD_SUBCOOLING_SPAN], 1.0)
         subcool = min(p[CD_MAX_SUBCOOLING_K] * flooded, max(tc - air_in_k, 0.0))
-        h_out = hl - saturation[10] * subcool
+        h_out = hl - saturation.cp_l * subcool
         rho_out = rl
     ua_ref = p[CD_REFRIGERANT_UA] * (1.0 - p[CD_FLOODED_AREA_LOSS] * flooded)
     q_ref_wall = ua_ref * (tc - wall_k)
@@ -96,8 +105,8 @@ def condenser_state(p, saturation, mass_kg, wall_k, air_in_k, air_flow_m3_per_s,
         ua_air = p[CD_AIR_UA] * (air_flow_m3_per_s / p[CD_AIR_REFERENCE_FLOW]) ** p[CD_AIR_FLOW_EXPONENT]
         eff = 1.0 - math.exp(-ua_air / (mdot_air * AIR_SPECIFIC_HEAT_J_PER_KG_K))
         q_air += eff * mdot_air * AIR_SPECIFIC_HEAT_J_PER_KG_K * (wall_k - air_in_k)
-    return (gamma, h_out, rho_out, subcool, q_ref_wall, q_air,
-            (q_ref_wall - q_air) / p[CD_WALL_HEAT_CAPACITY])
+    return CondenserState(gamma, h_out, rho_out, subcool, q_ref_wall, q_air,
+                          (q_ref_wall - q_air) / p[CD_WALL_HEAT_CAPACITY])
 
 
 class CondenserModel:
@@ -120,25 +129,35 @@ class CondenserModel:
 (EV_VOLUME_M3, EV_WALL_HEAT_CAPACITY, EV_LIQUID_DRY_OUT, EV_MAX_SUPERHEAT_K, EV_LIQUID_WET_OUTLET,
  EV_WET_OUTLET_SPAN, EV_MAX_WET_QUALITY_LOSS, EV_REFRIGERANT_UA, EV_DRY_AREA_RATIO, EV_AIR_UA,
  EV_RECIRCULATION, EV_AMBIENT_K, EV_FRESH_AIR_HUMIDITY, EV_AMBIENT_PRESSURE_KPA, EV_AIR_FLOW) = range(15)
-#: Fields :func:`evaporator_state` returns, in order.
-EVAPORATOR_FIELDS = ("void_fraction", "superheat_k", "suction_temperature_k", "outlet_enthalpy_j_per_kg",
-                     "suction_density_kg_per_m3", "wall_to_refrigerant_w", "air_heat_w", "air_in_k",
-                     "air_out_k", "air_mass_flow_kg_per_s", "air_in_humidity_ratio",
-                     "condensed_water_kg_per_kg_air", "wall_rate_k_per_s")
+class EvaporatorState(NamedTuple):
+    """What :func:`evaporator_state` returns (air heat: sensible + latent heat taken from the air)."""
+    void_fraction: float
+    superheat_k: float
+    suction_temperature_k: float
+    outlet_enthalpy_j_per_kg: float
+    suction_density_kg_per_m3: float
+    wall_to_refrigerant_w: float
+    air_heat_w: float
+    air_in_k: float
+    air_out_k: float
+    air_mass_flow_kg_per_s: float
+    air_in_humidity_ratio: float
+    condensed_water_kg_per_kg_air: float
+    wall_rate_k_per_s: float
 
 
 @njit(cache=True)
 def evaporator_state(p, saturation, mass_kg, wall_k, cabin_air_k, cabin_humidity_ratio):
-    """The evaporator at one instant, :data:`EVAPORATOR_FIELDS` (air heat: sensible + latent
-    heat taken from the air). The void fraction comes first: the caller checks it."""
-    te, rl, rg, hl, hg = saturation[0], saturation[1], saturation[2], saturation[3], saturation[4]
+    """The evaporator at one instant, an :class:`EvaporatorState`; the caller checks that its
+    void fraction lies in (0, 1)."""
+    te, rl, rg, hl, hg = saturation.t_sat_k, saturation.rho_l, saturation.rho_g, saturation.h_l, saturation.h_g
     gamma = void_fraction(rl, rg, mass_kg, p[EV_VOLUME_M3])
     liquid = 1.0 - gamma
     dry_out = p[EV_LIQUID_DRY_OUT]
     if liquid < dry_out:
         # Vapour cannot leave hotter than the wall that superheats it.
         superheat = min(p[EV_MAX_SUPERHEAT_K] * (1.0 - liquid / dry_out), max(wall_k - te, 0.0))
-        h_out = hg + saturation[11] * superheat
+        h_out = hg + saturation.cp_g * superheat
         rho_suction = rg * te / (te + superheat)  # ideal-gas correction for superheat
     elif liquid > p[EV_LIQUID_WET_OUTLET]:
         superheat = 0.0
@@ -170,8 +189,8 @@ def evaporator_state(p, saturation, mass_kg, wall_k, cabin_air_k, cabin_humidity
     w_wall = WATER_AIR_MOLAR_RATIO * pv_wall / (pressure_kpa - pv_wall)
     condensed = eff * (w_in - w_wall) if w_in > w_wall else 0.0
     q_air = q_sens + mdot_air * condensed * WATER_LATENT_HEAT_J_PER_KG
-    return (gamma, superheat, te + superheat, h_out, rho_suction, q_wall_ref, q_air, ti, t_out,
-            mdot_air, w_in, condensed, (q_air - q_wall_ref) / p[EV_WALL_HEAT_CAPACITY])
+    return EvaporatorState(gamma, superheat, te + superheat, h_out, rho_suction, q_wall_ref, q_air, ti, t_out,
+                           mdot_air, w_in, condensed, (q_air - q_wall_ref) / p[EV_WALL_HEAT_CAPACITY])
 
 
 class EvaporatorModel:

@@ -161,39 +161,40 @@ def evaluate(s, plant_p, rows, rise_table, rise_grid, at, out):
     q_c, w_fan, w_drag = front_end_flow(front_p, s[FAN], s[AGS], at[CN_SPEED], at[CN_CLOSED_OFF],
                                         at[CN_DRAG_PER_CD])
     cond = condenser_state(cond_p, sat_c, s[M_C], s[TW_C], at[CN_AIR_IN], q_c, at[CN_AIR_DENSITY])
-    if not 0.0 < cond[0] < 1.0:
-        out[SG_STATUS_VALUE] = cond[0]
+    if not 0.0 < cond.void_fraction < 1.0:
+        out[SG_STATUS_VALUE] = cond.void_fraction
         return CONDENSER_NOT_TWO_PHASE
     evap = evaporator_state(evap_p, sat_e, plant_p[PL_CHARGE] - s[M_C], s[TW_E], s[T_CAB], s[W_CAB])
-    if not 0.0 < evap[0] < 1.0:
-        out[SG_STATUS_VALUE] = evap[0]
+    if not 0.0 < evap.void_fraction < 1.0:
+        out[SG_STATUS_VALUE] = evap.void_fraction
         return EVAPORATOR_NOT_TWO_PHASE
-    # evap: void, superheat, suction T, h_out, suction density, wall->ref, air heat, air in,
-    # air out, air mass flow, air-in humidity, condensed water, wall rate
-    comp = compressor_flow(comp_p, rise_table, rise_grid, p_c, p_e, sat_e[0], evap[2], evap[4], evap[3],
+    comp = compressor_flow(comp_p, rise_table, rise_grid, p_c, p_e, sat_e.t_sat_k, evap.suction_temperature_k,
+                           evap.suction_density_kg_per_m3, evap.outlet_enthalpy_j_per_kg,
                            s[DISP], s[CLUTCH], at[CN_RPM], at[CN_PARASITIC])
-    # cond: void, h_out, rho_out, subcooling, ref->wall, air heat, wall rate
-    valve = valve_flow(valve_p, p_c, p_e, sat_e[0], s[T_BULB], cond[2])
-    cabin = cabin_rates(cabin_p, s[T_CAB], s[T_INT], s[W_CAB], evap[8], evap[9], evap[10], evap[11])
+    valve = valve_flow(valve_p, p_c, p_e, sat_e.t_sat_k, s[T_BULB], cond.outlet_density_kg_per_m3)
+    cabin = cabin_rates(cabin_p, s[T_CAB], s[T_INT], s[W_CAB], evap.air_out_k, evap.air_mass_flow_kg_per_s,
+                        evap.air_in_humidity_ratio, evap.condensed_water_kg_per_kg_air)
     # Refrigerant mass and energy balances of the two volumes -> pressure rates (eq. 6).
-    mdot_comp, mdot_valve = comp[1], valve[1]
-    h_valve = cond[1]
-    du_c = mdot_comp * comp[2] - mdot_valve * h_valve - cond[4]
+    mdot_comp, mdot_valve = comp.flow_kg_per_s, valve.flow_kg_per_s
+    h_valve = cond.outlet_enthalpy_j_per_kg
+    du_c = mdot_comp * comp.discharge_enthalpy_j_per_kg - mdot_valve * h_valve - cond.refrigerant_to_wall_w
     dm_c = mdot_comp - mdot_valve
-    du_e = mdot_valve * h_valve + evap[5] - mdot_comp * evap[3]
+    du_e = mdot_valve * h_valve + evap.wall_to_refrigerant_w - mdot_comp * evap.outlet_enthalpy_j_per_kg
     out[SG_Q_C], out[SG_FAN_POWER], out[SG_DRAG_POWER] = q_c, w_fan, w_drag
-    out[SG_COND_VOID], out[SG_COND_H_OUT], out[SG_SUBCOOLING] = cond[0], cond[1], cond[3]
-    out[SG_COND_HEAT], out[SG_COND_WALL_RATE] = cond[5], cond[6]
-    out[SG_EVAP_VOID], out[SG_SUPERHEAT], out[SG_SUCTION_T] = evap[0], evap[1], evap[2]
-    out[SG_EVAP_H_OUT], out[SG_EVAP_AIR_IN], out[SG_EVAP_AIR_OUT] = evap[3], evap[7], evap[8]
-    out[SG_EVAP_HEAT], out[SG_EVAP_WALL_RATE] = evap[6], evap[12]
-    out[SG_FLOW_IF_ENGAGED], out[SG_FLOW], out[SG_DISCHARGE_H] = comp[0], comp[1], comp[2]
-    out[SG_FLUID_POWER], out[SG_COMPRESSOR_POWER], out[SG_VALVE_FLOW] = comp[3], comp[4], valve[1]
+    out[SG_COND_VOID], out[SG_COND_H_OUT] = cond.void_fraction, cond.outlet_enthalpy_j_per_kg
+    out[SG_SUBCOOLING], out[SG_COND_HEAT], out[SG_COND_WALL_RATE] = cond.subcooling_k, cond.air_heat_w, cond.wall_rate_k_per_s
+    out[SG_EVAP_VOID], out[SG_SUPERHEAT] = evap.void_fraction, evap.superheat_k
+    out[SG_SUCTION_T], out[SG_EVAP_H_OUT] = evap.suction_temperature_k, evap.outlet_enthalpy_j_per_kg
+    out[SG_EVAP_AIR_IN], out[SG_EVAP_AIR_OUT] = evap.air_in_k, evap.air_out_k
+    out[SG_EVAP_HEAT], out[SG_EVAP_WALL_RATE] = evap.air_heat_w, evap.wall_rate_k_per_s
+    out[SG_FLOW_IF_ENGAGED], out[SG_FLOW] = comp.flow_if_engaged_kg_per_s, comp.flow_kg_per_s
+    out[SG_DISCHARGE_H], out[SG_FLUID_POWER] = comp.discharge_enthalpy_j_per_kg, comp.fluid_power_w
+    out[SG_COMPRESSOR_POWER], out[SG_VALVE_FLOW] = comp.shaft_power_w, valve.flow_kg_per_s
     out[SG_CABIN_AIR_RATE], out[SG_CABIN_INTERIOR_RATE], out[SG_CABIN_HUMIDITY_RATE] = cabin
-    out[SG_DP_C] = two_phase_pressure_rate_kpa_per_s(du_c, dm_c, cond[0], sat_c, cond_p[CD_VOLUME_M3])
+    out[SG_DP_C] = two_phase_pressure_rate_kpa_per_s(du_c, dm_c, cond.void_fraction, sat_c, cond_p[CD_VOLUME_M3])
     out[SG_DM_C] = dm_c
-    out[SG_DP_E] = two_phase_pressure_rate_kpa_per_s(du_e, -dm_c, evap[0], sat_e, evap_p[EV_VOLUME_M3])
-    out[SG_EVAP_SATURATION_K] = sat_e[0]
+    out[SG_DP_E] = two_phase_pressure_rate_kpa_per_s(du_e, -dm_c, evap.void_fraction, sat_e, evap_p[EV_VOLUME_M3])
+    out[SG_EVAP_SATURATION_K] = sat_e.t_sat_k
     return OK
 
 

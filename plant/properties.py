@@ -12,7 +12,7 @@ Units: pressure kPa, temperature K, density kg/m3, enthalpy J/kg; derivatives pe
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 from functools import lru_cache
 
 import numpy as np
@@ -30,14 +30,9 @@ TABLE_MAX_FRACTION_OF_CRITICAL = 0.95
 ISENTROPIC_SUCTION_GRID_KPA = np.linspace(60.0, 1600.0, 36)
 ISENTROPIC_DISCHARGE_POINTS = 48
 
-SATURATION_FIELDS = ("t_sat_k", "rho_l", "rho_g", "h_l", "h_g",
-                     "dt_sat_dp", "drho_l_dp", "drho_g_dp", "drhoh_l_dp", "drhoh_g_dp",
-                     "cp_l", "cp_g")
-
-
-@dataclass(frozen=True)
-class SaturationState:
-    """Saturated liquid and vapour at one pressure (SI except pressure in kPa)."""
+class SaturationState(NamedTuple):
+    """Saturated liquid and vapour at one pressure (SI except pressure in kPa): what
+    :func:`saturation_row` returns, compiled or not."""
     t_sat_k: float
     rho_l: float
     rho_g: float
@@ -50,6 +45,9 @@ class SaturationState:
     drhoh_g_dp: float
     cp_l: float
     cp_g: float
+
+
+SATURATION_FIELDS = SaturationState._fields
 
 
 def build_table_arrays(fluid: str) -> dict[str, np.ndarray]:
@@ -123,7 +121,7 @@ class RefrigerantTables:
     def in_range(self, p_kpa: float) -> bool:
         return self.p_min_kpa <= p_kpa <= self.p_max_kpa
 
-    def saturation_row(self, p_kpa: float) -> tuple:
+    def saturation_row(self, p_kpa: float) -> SaturationState:
         """Interpolated saturation fields (order of ``SATURATION_FIELDS``) at ``p_kpa``.
 
         Pressures outside the table are clamped to its ends; callers check :meth:`in_range`.
@@ -135,7 +133,7 @@ class RefrigerantTables:
         return float(np.interp(t_k, self.columns["t_sat_k"], self.pressure_kpa))
 
     def saturation(self, p_kpa: float) -> SaturationState:
-        return SaturationState(*self.saturation_row(p_kpa))
+        return self.saturation_row(p_kpa)
 
     def isentropic_rise(self, suction_kpa: float, discharge_kpa: float) -> float:
         """Isentropic enthalpy rise [J/kg] from saturated vapour at ``suction_kpa`` (bilinear)."""
@@ -150,7 +148,7 @@ def saturation_row(rows, p_min_kpa, inv_step_per_kpa, p_kpa):
     last = rows.shape[0] - 2
     if x != x:   # NaN in, NaN out (compiled int() of NaN is undefined)
         nan = math.nan
-        return (nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
+        return SaturationState(nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
     if x < 0.0:
         x = 0.0
     elif x > last + 1:
@@ -159,9 +157,10 @@ def saturation_row(rows, p_min_kpa, inv_step_per_kpa, p_kpa):
     f = x - i
     g = 1.0 - f
     a, b = rows[i], rows[i + 1]
-    return (g * a[0] + f * b[0], g * a[1] + f * b[1], g * a[2] + f * b[2], g * a[3] + f * b[3],
-            g * a[4] + f * b[4], g * a[5] + f * b[5], g * a[6] + f * b[6], g * a[7] + f * b[7],
-            g * a[8] + f * b[8], g * a[9] + f * b[9], g * a[10] + f * b[10], g * a[11] + f * b[11])
+    return SaturationState(g * a[0] + f * b[0], g * a[1] + f * b[1], g * a[2] + f * b[2], g * a[3] + f * b[3],
+                           g * a[4] + f * b[4], g * a[5] + f * b[5], g * a[6] + f * b[6], g * a[7] + f * b[7],
+                           g * a[8] + f * b[8], g * a[9] + f * b[9], g * a[10] + f * b[10],
+                           g * a[11] + f * b[11])
 
 
 #: Entries of ``RefrigerantTables.isentropic_grid``: first suction pressure and step, first

@@ -202,7 +202,7 @@ class VehiclePlant:
         t_ref_soak = c.soak.refrigerant_temperature_c + KELVIN
         p0 = tab.saturation_pressure_kpa(t_ref_soak)
         sat = tab.saturation_row(p0)
-        rho_l, rho_g = sat[1], sat[2]
+        rho_l, rho_g = sat.rho_l, sat.rho_g
         v_c, v_e = self.condenser.volume_m3, self.evaporator.volume_m3
         liquid_e = 0.5 * c.evaporator.liquid_fraction_dry_out  # liquid migrates to the condenser
         m_e = v_e * (liquid_e * rho_l + (1.0 - liquid_e) * rho_g)
