@@ -12,11 +12,12 @@ series; the fuel-economy reading. The numbers come from :mod:`study.report.findi
 
 from __future__ import annotations
 
-import html
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import jinja2
 import pandas as pd
+from markupsafe import Markup
 import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs
 
@@ -211,132 +212,92 @@ def formatted(frame: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame({heading(str(n)): [_cell(str(n), v) for v in frame[n]] for n in frame.columns})
 
 
-def _html_table(frame: pd.DataFrame) -> str:
-    """A table whose headings (label [unit]) and number formats come from :mod:`study.schema`;
-    task ids and names never wrap (a task id over three lines is unreadable)."""
-    esc = html.escape
+def table_view(frame: pd.DataFrame) -> dict:
+    """A table for the template: headings (label [unit]) and number formats from
+    :mod:`study.schema`, each cell with its class; task ids and names never wrap (a task id over
+    three lines is unreadable)."""
     names = [str(n) for n in frame.columns]
-    head = "".join(f"<th>{esc(heading(n))}</th>" for n in names)
-    body = []
-    for values in frame.itertuples(index=False):
-        cells = "".join(f"<td class='{NO_WRAP.get(n, '')}'>{esc(_cell(n, v))}</td>" for n, v in zip(names, values))
-        body.append(f"<tr>{cells}</tr>")
-    return f"<table class='t'><thead><tr>{head}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    return {"headings": [heading(n) for n in names],
+            "rows": [[(NO_WRAP.get(n, ""), _cell(n, v)) for n, v in zip(names, values)]
+                     for values in frame.itertuples(index=False)]}
 
 
-CSS = """body{font-family:system-ui,sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
-h1{font-size:1.6em}h2{margin-top:2em;border-bottom:1px solid #ddd}table.t{border-collapse:collapse;font-size:.85em;margin:.5em 0}
-table.t td,table.t th{padding:3px 8px;border-bottom:1px solid #eee;text-align:right;vertical-align:top}
-table.t th{font-weight:600;vertical-align:bottom}table.t td:first-child,table.t th:first-child{text-align:left}
-table.t td.id,table.t td.name{white-space:nowrap}table.t td.id{font-family:ui-monospace,monospace;font-size:.9em;text-align:left}
-.note{color:#555;font-size:.9em}.plot{margin:1em 0}.summary{font-size:1.05em;line-height:1.5}
-.warn{background:#fff4e0;border-left:4px solid #e6a23c;padding:.5em 1em}"""
+#: The report's templates (autoescaped HTML, Jinja2), beside this module.
+TEMPLATES = jinja2.Environment(loader=jinja2.PackageLoader("study.report", "templates"),
+                               autoescape=jinja2.select_autoescape(default=True, default_for_string=True),
+                               undefined=jinja2.StrictUndefined, keep_trailing_newline=True)
 #: plotly.js, written once beside the HTML pages, which load it by a relative path (offline).
 PLOTLY_ASSET = "plotly.min.js"
-PLOTLY_SCRIPT = f"<script src='{PLOTLY_ASSET}'></script>"
 PLOT_CONFIG = {"responsive": True}
 
 
-def _plot(name: str, fig: go.Figure) -> str:
-    return (f"<div class='plot' id='{name}'>"
-            f"{fig.to_html(full_html=False, include_plotlyjs=False, config=PLOT_CONFIG)}</div>")
+def _plot(name: str, fig: go.Figure) -> dict:
+    return {"name": name, "html": Markup(fig.to_html(full_html=False, include_plotlyjs=False, config=PLOT_CONFIG))}
+
+
+def _preset_section(config: ResolvedConfig, store: StudyStore, data: ReportData, preset: str,
+                    found: PresetFindings) -> dict:
+    """What the template shows of one preset: its tables, figures and notes."""
+    notes: list[str] = []
+    series = poi_timeseries(found, store, data.summary["reference_c"], notes)
+    data.notes += notes
+    ref = found.reference["whole"]
+    poi = not found.poi.empty
+    return {
+        "name": preset,
+        "equal_comfort": [(label, table_view(equal_comfort_wide(found, kind)))
+                          for kind, label in (("whole", "whole-cycle RMSE (the paper's)"), ("settled", "settled RMSE"))],
+        "figure4": [_plot(name, fig) for name, fig in figure4(found, "whole")],
+        "figure4_settled": [_plot(name, fig) for name, fig in figure4(found, "settled")[1:2]],
+        "reference": (f"{ref[0]:.1f}", f"{ref[1]:.1f}", f"{ref[2]:.1f}"),
+        "hypervolume": table_view(found.hypervolume),
+        "poi": table_view(found.poi.reindex(columns=POI_COLUMNS)) if poi else None,
+        "poi_paper": table_view(found.poi.reindex(columns=PAPER_COLUMNS)) if poi else None,
+        "poi_tolerance": f"{config.study.poi_tolerance_per_min:.2f}",
+        "poi_usable": (table_view(found.poi_usable.reindex(columns=POI_COLUMNS))
+                       if not found.poi_usable.empty else None),
+        "table3": (table_view(found.poi.reindex(columns=["poi", "scenario", "task_id", "k_tair", "k_w", "k_dpic",
+                                                          "paper_k_tair", "paper_k_w", "paper_k_dpic"]))
+                   if poi else None),
+        "notes": notes,
+        "series": [_plot(name, fig) for name, fig in series],
+    }
 
 
 def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple[str, dict[str, pd.DataFrame]]:
+    """report.html's text (templates/report.html.j2) and the tables written as CSV."""
     tables = csv_tables(data)
     s = data.summary
-    esc = html.escape
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>acstudy report: {esc(config.study.name)}</title>",
-             f"<style>{CSS}</style>{PLOTLY_SCRIPT}</head><body>",
-             f"<h1>acstudy study '{esc(config.study.name)}': SLMPC beside its rule-based peers</h1>",
-             "<h2>Findings</h2><div class='summary'>"]
-    for found in data.findings.values():
-        head, *rest = summary_sentences(found, s["cycle"])
-        parts.append(f"<p>{esc(head)}</p><ul>" + "".join(f"<li>{esc(t)}</li>" for t in rest) + "</ul>")
     source = config.plant_source
-    plant_text = ("its own physics plant" if source is None else
-                  f"the FMU plant {esc(source.model_identifier)} (GUID {esc(source.guid)}, file sha256 "
-                  f"<code>{source.sha256[:16]}</code>, map {esc(source.plant_map.path)}), its controllers "
-                  f"calibrated by preset {esc(config.preset)}")
-    parts.append("</div><p class='note'>Every number labelled <b>ours</b> was computed by acstudy on "
-                 f"{plant_text}; numbers labelled <b>paper</b> are quoted from the paper (GT-Suite plant, SC03). "
-                 "Settled RMSE: every 1-s sample from "
-                 f"{config.study.settled_from_s:.0f} s on (a fixed time; the first minute is the pull-down from the "
-                 "soaked cabin, the same for every controller).</p>")
+    fmu = None if source is None else {"model_identifier": source.model_identifier, "guid": source.guid,
+                                       "sha256": source.sha256[:16], "map": str(source.plant_map.path),
+                                       "preset": config.preset}
+    partial = None
     if data.missing or len(data.failed):
-        parts.append(f"<p class='warn'>Partial study: {len(data.missing)} of {s['tasks']} planned tasks have not run "
-                     f"({esc(', '.join(data.missing[:8]))}{' …' if len(data.missing) > 8 else ''}) and "
-                     f"{len(data.failed)} failed. Run 'acstudy run' to complete it ('acstudy run --retry-failed' runs the failed ones again).</p>")
-    for preset, found in data.findings.items():
-        if found.baseline is None:
-            continue
-        parts.append(f"<h2>Best energy at equal comfort, preset {esc(preset)}</h2>"
-                     "<p class='note'>For each comfort budget (the baseline's RMSE plus 0 … 1 K): the lowest W_T each "
-                     "controller family reaches within it, its change against the baseline and its clutch "
-                     "frequency.</p>")
-        for kind, label in (("whole", "whole-cycle RMSE (the paper's)"), ("settled", "settled RMSE")):
-            parts += [f"<h3>{label}</h3>", _html_table(equal_comfort_wide(found, kind))]
-    parts += ["<h2>Run summary</h2>",
-              f"<p>{s['ok']} tasks ok, {s['failed']} failed, {len(data.missing)} not run, of {s['tasks']} planned; "
-              f"presets {esc(', '.join(config.study.presets))}; scenarios {esc(s['scenarios'])}; clutch {esc(s['clutch'])}; "
-              f"cycle {esc(s['cycle'])} (content hash <code>{s['cycle_sha256']}</code>), run length "
-              f"{s['run_length_s']:.0f} s (clutch frequency = changes / {s['run_length_s'] / 60:.3f} min); task "
-              f"wall time sum {s['task_wall_time_sum_s']:.1f} s, median {s['task_wall_time_median_s']:.3f} s; "
-              f"configuration hash <code>{s['config_hash']}</code>.</p>"]
+        partial = {"missing": len(data.missing), "tasks": s["tasks"], "failed": len(data.failed),
+                   "shown": ", ".join(data.missing[:8]) + (" …" if len(data.missing) > 8 else "")}
+    run = {"ok": s["ok"], "failed": s["failed"], "missing": len(data.missing), "tasks": s["tasks"],
+           "presets": ", ".join(config.study.presets), "scenarios": s["scenarios"], "clutch": s["clutch"],
+           "cycle": s["cycle"], "cycle_sha256": s["cycle_sha256"], "run_length": f"{s['run_length_s']:.0f}",
+           "run_minutes": f"{s['run_length_s'] / 60:.3f}", "wall_sum": f"{s['task_wall_time_sum_s']:.1f}",
+           "wall_median": f"{s['task_wall_time_median_s']:.3f}", "config_hash": s["config_hash"], "log": None,
+           "failed_table": table_view(data.failed.reindex(columns=["task_id", "error"])) if len(data.failed) else None}
     if s["runs"]:
         log = pd.DataFrame(s["runs"]).reindex(columns=["finished_at", "wall_time_s", "tasks_run", "failed", "workers", "backend"])
-        parts += [f"<p>Wall time of the {len(log)} 'acstudy run' invocation(s) that produced these results: "
-                  f"{log.wall_time_s.sum():.1f} s in all.</p>", _html_table(log)]
-    if len(data.failed):
-        parts.append(_html_table(data.failed.reindex(columns=["task_id", "error"])))
-    parts += ["<h2>Table 1: baselines</h2>", _html_table(table1_by_metric(tables["table1"]))]
-    for preset, found in data.findings.items():
-        if found.baseline is None:
-            continue
-        parts += [f"<h2>Figure 4, preset {esc(preset)}: the trade-off, every controller family</h2>",
-                  "<p class='note'>Diamonds: the formal Pareto front (non-dominated over RMSE, energy and clutch "
-                  "frequency) of all families together; open circles: on their own family's front only; the paper "
-                  "could not identify either. Views with an RMSE axis open zoomed on the usable region "
-                  f"(up to {USABLE_RMSE_FACTOR:.2f} × the baseline's RMSE + 1 K); drag or double-click to see the rest.</p>"]
-        parts += [_plot(name, fig) for name, fig in figure4(found, "whole")]
-        parts += ["<h3>The same trade-off over the settled RMSE</h3>"]
-        parts += [_plot(name, fig) for name, fig in figure4(found, "settled")[1:2]]
-        ref = found.reference["whole"]
-        parts += [f"<h3>Pareto front and hypervolume, preset {esc(preset)}</h3><p class='note'>Hypervolume as a share "
-                  f"of the box from the origin to the reference point RMSE {ref[0]:.1f} °C, W_T {ref[1]:.1f} kJ (the "
-                  f"baseline's), {ref[2]:.1f} clutch changes/min; larger is better. 'front points' counts distinct "
-                  "outcomes.</p>",
-                  _html_table(found.hypervolume)]
-        if not found.poi.empty:
-            tol = config.study.poi_tolerance_per_min
-            parts += [f"<h2>Table 2 from the study's samples, preset {esc(preset)}: points of interest</h2>",
-                      f"<p class='note'>At each of the paper's clutch frequencies: the lowest-energy SLMPC run among "
-                      f"the study's samples within ±{tol:.2f} changes/min of it, as the paper picked its POIs. Ours "
-                      "first, the paper's below. (<code>acstudy table2</code> instead replays the paper's Table 3 "
-                      "weights on this plant.)</p>",
-                      _html_table(found.poi.reindex(columns=POI_COLUMNS)),
-                      "<p class='note'>The paper's Table 2 (GT-Suite plant):</p>",
-                      _html_table(found.poi.reindex(columns=PAPER_COLUMNS))]
-        if not found.poi_usable.empty:
-            parts += [f"<h3>Table 2b: the same rule among usable runs (RMSE within {USABLE_RMSE_FACTOR:.2f} × the "
-                      "baseline's)</h3>", _html_table(found.poi_usable.reindex(columns=POI_COLUMNS))]
-        if not found.poi.empty:
-            parts += ["<h3>Table 3: weights of the points of interest</h3>",
-                      _html_table(found.poi.reindex(columns=["poi", "scenario", "task_id", "k_tair", "k_w", "k_dpic",
-                                                             "paper_k_tair", "paper_k_w", "paper_k_dpic"]))]
-        notes = []
-        series = poi_timeseries(found, store, s["reference_c"], notes)
-        data.notes += notes
-        parts += [f"<p class='warn'>{esc(note)}</p>" for note in notes]
-        if series:
-            parts.append(f"<h2>Time series of Table 2b's POIs {TIMESERIES_POIS[0]} and {TIMESERIES_POIS[1]}, preset "
-                         f"{esc(preset)}</h2>")
-            parts += [_plot(name, fig) for name, fig in series]
-    parts += ["<h2>Fuel economy reading</h2>",
-              "<p class='note'>The paper's reading: 9.8 L/100 km without A/C, about 1.0 L/100 km for the A/C; an A/C "
-              "energy saving shrinks that 1.0 L/100 km in proportion.</p>", _html_table(tables["fuel_economy"]),
-              "</body></html>"]
-    return "\n".join(parts), tables
+        run.update(log=table_view(log), log_count=len(log), log_wall=f"{log.wall_time_s.sum():.1f}")
+    findings = []
+    for found in data.findings.values():
+        head, *rest = summary_sentences(found, s["cycle"])
+        findings.append((head, rest))
+    text = TEMPLATES.get_template("report.html.j2").render(
+        name=config.study.name, plotly_asset=PLOTLY_ASSET, findings=findings, fmu=fmu,
+        settled_from_s=f"{config.study.settled_from_s:.0f}", partial=partial, run=run,
+        table1=table_view(table1_by_metric(tables["table1"])),
+        presets=[_preset_section(config, store, data, preset, found)
+                 for preset, found in data.findings.items() if found.baseline is not None],
+        usable_factor=f"{USABLE_RMSE_FACTOR:.2f}", timeseries_pois=TIMESERIES_POIS,
+        fuel=table_view(tables["fuel_economy"]))
+    return text, tables
 
 
 def figure4_page(data: ReportData) -> str:
@@ -347,11 +308,8 @@ def figure4_page(data: ReportData) -> str:
     for _, fig in (figure4(found) if found is not None else []):
         fig.update_layout(height=620, margin=dict(l=60, r=20, t=70, b=40),
                           legend=dict(orientation="h", yanchor="top", y=-0.14, x=0, traceorder="normal", font=dict(size=11)))
-        cells.append(f"<div>{fig.to_html(full_html=False, include_plotlyjs=False, config=PLOT_CONFIG)}</div>")
-    return ("<!doctype html><html><head><meta charset='utf-8'><title>Figure 4</title>"
-            f"{PLOTLY_SCRIPT}<style>body{{margin:0;font-family:sans-serif}}"
-            ".grid{display:grid;grid-template-columns:minmax(0,1fr) minmax(0,1fr);gap:4px}</style></head><body>"
-            f"<div class='grid'>{''.join(cells)}</div></body></html>")
+        cells.append(Markup(fig.to_html(full_html=False, include_plotlyjs=False, config=PLOT_CONFIG)))
+    return TEMPLATES.get_template("figure4.html.j2").render(plotly_asset=PLOTLY_ASSET, figures=cells)
 
 
 def write_report(config: ResolvedConfig, store: StudyStore) -> tuple[Path, dict[str, pd.DataFrame], ReportData]:
