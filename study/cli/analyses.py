@@ -38,7 +38,7 @@ def bench(
     preset: PresetOpt = None,
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
     backend: Annotated[Optional[str], typer.Option(help="QP solver for the MPC cases: osqp or daqp (default: mpc.toml's solver.backend)")] = None,
-    compile_cost: Annotated[bool, typer.Option("--compile-cost", help="also time one full-control run in a fresh process with an empty numba cache (what a new machine pays once) and again with that cache warm")] = False,
+    compile_cost: Annotated[bool, typer.Option("--compile-cost", help="also time one run of the first SLMPC case (else the first case) in a fresh process with an empty numba cache (what a new machine pays once) and again with that cache warm")] = False,
 ):
     """Time closed loops and MPC steps, per phase; prints medians (the machine is shared and noisy).
 
@@ -62,7 +62,8 @@ def bench(
         solver = dataclasses.replace(resolved.mpc.solver, backend=backend)
         resolved = dataclasses.replace(resolved, mpc=dataclasses.replace(resolved.mpc, solver=solver))
     if compile_cost:
-        _compile_cost(config, preset, cycle, plant, plant_map)
+        mpc_cases = [c for c in chosen if c in bench_cases() and families.family(c.removesuffix("-exact")).is_mpc]
+        _compile_cost((mpc_cases or chosen)[0].removesuffix("-exact"), config, preset, cycle, plant, plant_map)
     run_one(resolved, "baseline")  # warm-up: property tables, imports
     for case in chosen:
         exact = case in bench_cases() and case.endswith("-exact") and families.family(case.removesuffix("-exact")).is_mpc
@@ -97,12 +98,12 @@ def bench(
         sys.stdout.flush()
 
 
-def _compile_cost(config, preset, cycle, plant=None, plant_map=None) -> None:
-    """Wall time of ``simulate --controller full`` in a new process, first with an empty numba
-    cache directory (every compiled kernel is compiled and cached), then with it warm."""
+def _compile_cost(controller, config, preset, cycle, plant=None, plant_map=None) -> None:
+    """Wall time of ``simulate --controller CONTROLLER`` in a new process, first with an empty
+    numba cache directory (every kernel it runs is compiled and cached), then with it warm."""
     import subprocess
     import tempfile
-    args = [sys.executable, "-m", "study", "simulate", "--controller", "full"]
+    args = [sys.executable, "-m", "study", "simulate", "--controller", controller]
     for flag, value in (("--config", config), ("--preset", preset), ("--cycle", cycle), ("--plant", plant),
                         ("--plant-map", plant_map)):
         if value is not None:
@@ -116,8 +117,8 @@ def _compile_cost(config, preset, cycle, plant=None, plant_map=None) -> None:
             walls.append(time.perf_counter() - t0)
             if done.returncode != 0:
                 fail(f"--compile-cost: the timed run failed: {done.stderr.strip().splitlines()[-1:]}")
-    typer.echo(f"compile cost: a full-control run in a new process takes {walls[0]:.1f} s with an empty "
-               f"numba cache (compiles the plant, model and QP kernels once per machine) and "
+    typer.echo(f"compile cost: a {controller} run in a new process takes {walls[0]:.1f} s with an empty "
+               f"numba cache (compiles the kernels it runs once per machine) and "
                f"{walls[1]:.1f} s with the cache warm ({walls[0] - walls[1]:.1f} s of compilation)")
     sys.stdout.flush()
 
