@@ -240,15 +240,18 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, asm, out):
         r = input_rows[j]
         lo_out[r] = -u_op[input_index[j]]
         hi_out[r] = 1.0 - u_op[input_index[j]]
-    for c in range(checks.shape[0]):       # soft pressure bounds (31), MPa
+    for c in range(checks.shape[0]):       # soft pressure bounds (31), MPa: a row per bound
         i = checks[c]
         for which in range(2):
             r = pressure_rows[c, which]
             for col in range(n_moves):
                 a_out[r, col] = x_pred[i, which, col] * per_pressure
+                a_out[r + 1, col] = a_out[r, col]
             const = (x_pred[i, which, nz] + x_op[which]) * per_pressure
-            lo_out[r] = asm.p_min_kpa[which] * per_pressure - const
-            hi_out[r] = asm.p_max_kpa[which] * per_pressure - const
+            lo_out[r] = asm.p_min_kpa[which] * per_pressure - const   # p + s- >= p_min
+            hi_out[r] = np.inf
+            lo_out[r + 1] = -np.inf                                   # p - s+ <= p_max
+            hi_out[r + 1] = asm.p_max_kpa[which] * per_pressure - const
     n_rows = lo_out.shape[0]
     for r in range(n_rows - 4, n_rows):
         lo_out[r] = 0.0
@@ -326,7 +329,7 @@ def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slac
     for c in range(pressure_rows.shape[0]):
         for which in range(2):
             r = pressure_rows[c, which]
-            if math.isnan(lower[r]) or math.isnan(upper[r]):
+            if math.isnan(lower[r]) or math.isnan(upper[r + 1]):
                 return best, np.nan
             for j in range(n_moves):
                 if not math.isfinite(a[r, clutch_moves[j]]):
@@ -337,7 +340,7 @@ def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slac
         for j in range(n_moves):
             z[clutch_moves[j]] = patterns[k, j] - level
             level = patterns[k, j]
-        for which in range(2):   # p + s- - s+ in [l, u]: s- >= l - p, s+ >= p - u
+        for which in range(2):   # p + s- >= l (row r), p - s+ <= u (row r + 1)
             least_low, least_high = 0.0, 0.0
             for c in range(pressure_rows.shape[0]):
                 r = pressure_rows[c, which]
@@ -345,7 +348,7 @@ def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slac
                 for j in range(n_moves):
                     pressure += a[r, clutch_moves[j]] * z[clutch_moves[j]]
                 least_low = max(least_low, lower[r] - pressure)
-                least_high = max(least_high, pressure - upper[r])
+                least_high = max(least_high, pressure - upper[r + 1])
             z[slacks[which, 0]] = least_low
             z[slacks[which, 1]] = least_high
         cost = constant

@@ -84,11 +84,18 @@ class Layout:
 
     @property
     def n_rows(self) -> int:
-        return self.n_input_rows + 2 * len(self.pressure_steps) + 4
+        return self.n_input_rows + 4 * len(self.pressure_steps) + 4
 
-    def pressure_row(self, check: int, which: int) -> int:
-        """Row of the ``check``-th soft pressure bound; which = 0 condenser, 1 evaporator."""
-        return self.n_input_rows + 2 * check + which
+    def pressure_row(self, check: int, which: int, side: int = 0) -> int:
+        """Row of the ``check``-th soft pressure bound; which = 0 condenser, 1 evaporator; side
+        0 the lower bound (p + s- >= p_min), 1 the upper (p - s+ <= p_max), the next row.
+
+        Each bound is a row of its own, so the shared slacks s- and s+ relax the lowest and the
+        highest predicted pressure independently: the QP is feasible for every prediction.
+        (One two-sided row p + s- - s+ in [p_min, p_max] per step has no feasible slack once
+        the predicted pressures span more than the band; measured: clutch-only sample 47 of the
+        default study at t = 432 s.)"""
+        return self.n_input_rows + 4 * check + 2 * which + side
 
     def move_index(self, step: int, input_index: int) -> int:
         return step * len(self.inputs) + self.inputs.index(input_index)
@@ -116,11 +123,12 @@ class Layout:
         for j, t in enumerate(self.move_times):  # input rows: u at move j = u_op + moves so far
             for k in self.inputs:
                 a[self.move_index(j, k), :] = m[t, k] != 0.0
-        for i in range(len(self.pressure_steps)):  # pressure rows: all moves + own two slacks
+        for i in range(len(self.pressure_steps)):  # pressure rows: all moves + own slack
             for which in range(2):
-                row = self.pressure_row(i, which)
-                a[row, :nm] = True
-                a[row, list(self.slack[which])] = True
+                for side in range(2):
+                    row = self.pressure_row(i, which, side)
+                    a[row, :nm] = True
+                    a[row, self.slack[which][side]] = True
         for r, col in enumerate(range(nm, nz)):  # slack >= 0
             a[self.n_rows - 4 + r, col] = True
         return p, a

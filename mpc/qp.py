@@ -149,8 +149,8 @@ class QPBuilder:
         self.pressure_rows = np.array([[layout.pressure_row(i, w) for w in range(2)]
                                        for i in range(len(layout.pressure_steps))], dtype=np.int64).reshape(-1, 2)
         for which, (low, high) in enumerate(layout.slack):
-            self.A[self.pressure_rows[:, which], low] = 1.0    # p + s- - s+ in [p_min, p_max]
-            self.A[self.pressure_rows[:, which], high] = -1.0
+            self.A[self.pressure_rows[:, which], low] = 1.0        # p + s- >= p_min
+            self.A[self.pressure_rows[:, which] + 1, high] = -1.0  # p - s+ <= p_max (the next row)
         for r, col in enumerate(slack_cols):
             self.A[layout.n_rows - 4 + r, col] = 1.0
         self.input_rows = [(layout.move_index(j, k), k) for j in range(nc) for k in layout.inputs]
@@ -242,5 +242,5 @@ def minimal_slack(qp: QPData, layout: Layout, z: np.ndarray) -> np.ndarray:
         rows = [layout.pressure_row(i, which) for i in range(len(layout.pressure_steps))]
         p = qp.A[rows, :nm] @ z[:nm]
         z[low] = max(0.0, float(np.max(qp.l[rows] - p)))
-        z[high] = max(0.0, float(np.max(p - qp.u[rows])))
+        z[high] = max(0.0, float(np.max(p - qp.u[[r + 1 for r in rows]])))
     return z

@@ -25,7 +25,7 @@ class Assembly(NamedTuple):
     input_rows: np.ndarray       # rows of the input bounds (30)
     input_index: np.ndarray      # their input
     checks: np.ndarray           # prediction steps whose pressures are bounded (31)
-    pressure_rows: np.ndarray    # (checks, 2) constraint rows of p_c and p_e
+    pressure_rows: np.ndarray    # (checks, 2) lower-bound rows of p_c and p_e; the upper follows each
     p_min_kpa: np.ndarray
     p_max_kpa: np.ndarray
     n_moves: int

@@ -536,9 +536,13 @@ def test_compiled_qp_assembly_equals_the_cost_term_by_term(energy_cost):
             for which, (low, high) in enumerate(lay.slack):
                 p_mpa = (X[i, which] @ zc + x0[which]) / sc.pressure_scale_kpa
                 bound_lo = (cons.condenser_pressure_min_kpa, cons.evaporator_pressure_min_kpa)[which]
-                r = lay.pressure_row(c, which)
-                assert az[r] - qp.l[r] == pytest.approx(p_mpa + z[low] - z[high] - bound_lo / sc.pressure_scale_kpa,
+                bound_hi = (cons.condenser_pressure_max_kpa, cons.evaporator_pressure_max_kpa)[which]
+                r, r_high = lay.pressure_row(c, which), lay.pressure_row(c, which, 1)
+                assert az[r] - qp.l[r] == pytest.approx(p_mpa + z[low] - bound_lo / sc.pressure_scale_kpa,
                                                         rel=1e-10, abs=1e-12)
+                assert qp.u[r_high] - az[r_high] == pytest.approx(bound_hi / sc.pressure_scale_kpa - p_mpa + z[high],
+                                                                  rel=1e-10, abs=1e-12)
+                assert qp.u[r] == np.inf and qp.l[r_high] == -np.inf
 
 
 @pytest.mark.parametrize("scenario", ["full", "full-setpoint"])
@@ -661,3 +665,32 @@ def test_the_one_call_paper_model_step_equals_linearize_then_build(method):
         m = random_measurements(rng)
         u_op = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), 0.0])
         assert_one_call_step_is_the_staged_one(ctl, m, None, u_op)
+
+
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_a_prediction_spanning_more_than_the_pressure_band_is_still_feasible(backend):
+    """Each soft pressure bound is a row of its own, so the shared slacks relax the lowest and
+    the highest predicted pressure independently: a prediction whose condenser pressure falls
+    below p_min at one step and rises above p_max at another (no feasible slack with one
+    two-sided row per step) solves, and the slacks are exactly the two violations."""
+    cfg = from_mapping(MPCConfig, {"solver": {"backend": backend}})
+    ctl = controller("full", config=cfg)
+    lay, builder = ctl.layout, ctl.builder
+    n_p, nz = lay.prediction_steps, lay.n_z
+    cons = cfg.constraints
+    X = np.zeros((n_p, 2, nz + 1))
+    Y = np.zeros((n_p, 2, nz + 1))
+    x_op = np.array([1200.0, 300.0])
+    X[:, 0, nz] = np.linspace(cons.condenser_pressure_min_kpa - 150.0, cons.condenser_pressure_max_kpa + 250.0, n_p) - x_op[0]
+    Y[:, 0, nz] = 278.15
+    Y[:, 1, nz] = 2000.0
+    qp = builder.build_from_prediction(X, Y, x_op, np.array([1.0, 0.5, 0.5, 0.0]), 277.15)
+    ctl.solver.load(qp)
+    solution = ctl.solver.solve()
+    assert solution.ok, solution.status
+    z = solution.z
+    (low, high), _ = lay.slack
+    checked = [i for i in lay.pressure_steps]
+    pressures = X[checked, 0, nz] + x_op[0]
+    assert z[low] * cfg.scaling.pressure_scale_kpa == pytest.approx(cons.condenser_pressure_min_kpa - pressures.min(), rel=1e-6)
+    assert z[high] * cfg.scaling.pressure_scale_kpa == pytest.approx(pressures.max() - cons.condenser_pressure_max_kpa, rel=1e-6)
