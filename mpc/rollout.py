@@ -14,10 +14,12 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+from numba import njit
 
 from mpc.linearization import Linearization
 from mpc.model import PredictionModel
 from mpc.structured import StructuredModel
+from mpc.structured import evaluate as structured_evaluate
 
 #: Euler sub-step of a rollout [s]. The structured model's refrigerant-side pressure responds
 #: in well under a second; a 0.2-s step stays within 0.1 K of outlet air and 100 W of power of a
@@ -28,10 +30,34 @@ ROLLOUT_SUBSTEP_S = 0.2
 
 @dataclass
 class RolloutStart:
-    """The model's state at step k and how to evaluate it there."""
+    """The model's state at step k and how to evaluate it there; ``compiled`` (the structured
+    model's parameters, fit table, theta, mu and measured p_e) lets :func:`rollout` integrate in
+    one compiled call (:func:`compiled_rollout`), the same arithmetic as the Python loop."""
     x0: np.ndarray
     evaluate: Callable[[np.ndarray, np.ndarray], Linearization]
     output_bias: np.ndarray    # measured minus modelled y at k (zero without bias correction)
+    compiled: tuple | None = None
+
+
+@njit(cache=True)
+def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps):
+    """:func:`rollout` of the structured model (:func:`mpc.structured.evaluate`) in one call."""
+    n = commands.shape[0]
+    h = sample_time_s / substeps
+    x = x0.copy()
+    states = np.empty((n, x.shape[0]))
+    outputs = np.empty((n, 2))
+    u = np.zeros(4)
+    for i in range(n):
+        u[:commands.shape[1]] = commands[i]
+        for _ in range(substeps):
+            f = structured_evaluate(p, fits, x, u, theta, mu, p_meas)[0]
+            x = x + h * f
+        states[i] = x
+        g = structured_evaluate(p, fits, x, u, theta, mu, p_meas)[1]
+        outputs[i, 0] = g[0] + bias[0]
+        outputs[i, 1] = g[1] + bias[1]
+    return states, outputs
 
 
 def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float | None,
@@ -46,7 +72,9 @@ def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float
 
         def evaluate(x, u):
             return model.evaluate(x, u, theta, mu, p_meas)
+        compiled = (model.parameters, model.fit_table, np.asarray(theta, dtype=float), float(mu), float(p_meas))
     else:
+        compiled = None
         x0 = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
 
         def evaluate(x, u):
@@ -55,7 +83,7 @@ def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float
     if bias_correction:
         g = evaluate(x0, np.asarray(u_previous, dtype=float)).g
         bias = np.array([m.evaporator_air_out_k - g[0], m.total_power_w - g[1]])
-    return RolloutStart(x0, evaluate, bias)
+    return RolloutStart(x0, evaluate, bias, compiled)
 
 
 def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
@@ -65,6 +93,10 @@ def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
     end of the step the command was applied in."""
     n = len(commands)
     substeps = max(1, int(round(sample_time_s / substep_s)))
+    if start.compiled is not None:
+        return compiled_rollout(*start.compiled, np.asarray(start.x0, dtype=float),
+                                np.ascontiguousarray(commands, dtype=float),
+                                np.asarray(start.output_bias, dtype=float), float(sample_time_s), substeps)
     h = sample_time_s / substeps
     x = np.array(start.x0, dtype=float)
     states = np.empty((n, len(x)))
