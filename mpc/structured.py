@@ -48,9 +48,21 @@ N_STATES = 5
 #: Entries of :attr:`StructuredModel.parameters`, the array the compiled model reads.
 (SP_RHO_CP, SP_FLOW_EXPONENT, SP_CONDENSER_AIR_UA, SP_CONDENSER_AIR_REFERENCE_FLOW, SP_EVAPORATOR_AIR_UA,
  SP_EVAPORATOR_AIR_REFERENCE_FLOW, SP_REFRIGERANT_UA, SP_WALL_HEAT_CAPACITY, SP_SENSOR_TIME_CONSTANT,
- SP_COMPRESSOR_EFFICIENCY, SP_COMPRESSOR_PARASITIC_W, SP_FAN_PRESSURE_PA, SP_FAN_EFFICIENCY, SP_AIR_DENSITY,
- SP_MOMENTUM_LOSS, SP_SUCTION, SP_PROPORTIONAL_GAIN, SP_INTEGRAL_GAIN, SP_MIN_STROKE, SP_REFERENCE_K,
- SP_OFFSET_MAX_K, SP_SUCTION_SETPOINT_KPA) = range(22)
+ SP_COMPRESSOR_EFFICIENCY, SP_SWEPT_VOLUME_M3, SP_DRAG_TORQUE_N_M, SP_COIL_POWER_W, SP_FAN_PRESSURE_PA,
+ SP_FAN_EFFICIENCY, SP_AIR_DENSITY, SP_MOMENTUM_LOSS, SP_SUCTION, SP_PROPORTIONAL_GAIN, SP_INTEGRAL_GAIN,
+ SP_MIN_STROKE, SP_REFERENCE_K, SP_OFFSET_MAX_K, SP_SUCTION_SETPOINT_KPA) = range(24)
+#: cm3 -> m3.
+CM3_M3 = 1e-6
+
+
+@njit(cache=True)
+def parasitic_power_w(p, flow_per_stroke, suction_vapour_density):
+    """Drag of an engaged compressor at its present speed (beyond eq. 9; why declutching saves
+    energy): P = P_coil + tau omega. The speed comes from the flow per unit stroke at the
+    measured suction state, mu = V_swept rho_g n, with V_swept the displacement times the
+    volumetric efficiency: omega = 2 pi mu / (rho_g V_swept) [rad/s]."""
+    omega = 2.0 * np.pi * flow_per_stroke / (suction_vapour_density * p[SP_SWEPT_VOLUME_M3])
+    return p[SP_COIL_POWER_W] + p[SP_DRAG_TORQUE_N_M] * omega
 
 
 class DisplacementEstimate:
@@ -219,7 +231,8 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     w_fan = q_c * fan_pressure * fan * fan / fan_efficiency
     drag_k = p[SP_AIR_DENSITY] * v * v * p[SP_MOMENTUM_LOSS]
     extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
-    g = np.array([t_s, pi_c * (m_e * dh_s / eta + p[SP_COMPRESSOR_PARASITIC_W]) + w_fan + drag_k * extra_flow])
+    parasitic = parasitic_power_w(p, flow_per_stroke, rho_meas)  # at the measured speed, held like theta
+    g = np.array([t_s, pi_c * (m_e * dh_s / eta + parasitic) + w_fan + drag_k * extra_flow])
     C = np.zeros((2, N_STATES))
     C[0, TS] = 1.0
     C[1] = pi_c * dh_s * dm_e / eta
@@ -228,7 +241,7 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     fan_power_per_fan = (dq_dfan * fan * fan + 2.0 * q_c * fan) * fan_pressure / fan_efficiency
     D = np.zeros((2, 4))
     D[1, 3] = pi_c * dh_s * dm_ds / eta
-    D[1, 0] = m_e * dh_s / eta + p[SP_COMPRESSOR_PARASITIC_W]
+    D[1, 0] = m_e * dh_s / eta + parasitic
     D[1, 1] = fan_power_per_fan + drag_k * dq_dfan
     D[1, 2] = dq_dags * fan_pressure * fan * fan / fan_efficiency + drag_k * dq_dags
     d_pc, d_power = speed_partials(p[SP_AIR_DENSITY], p[SP_MOMENTUM_LOSS], fan_pressure, fan_efficiency,
@@ -290,7 +303,8 @@ class StructuredModel:
                   SP_WALL_HEAT_CAPACITY: m.evaporator_wall_heat_capacity_j_per_k,
                   SP_SENSOR_TIME_CONSTANT: m.sensor_time_constant_s,
                   SP_COMPRESSOR_EFFICIENCY: m.compressor_efficiency,
-                  SP_COMPRESSOR_PARASITIC_W: m.compressor_parasitic_power_w,
+                  SP_SWEPT_VOLUME_M3: m.compressor_displacement_cm3 * CM3_M3 * m.compressor_volumetric_efficiency,
+                  SP_DRAG_TORQUE_N_M: m.compressor_drag_torque_n_m, SP_COIL_POWER_W: m.clutch_coil_power_w,
                   SP_FAN_PRESSURE_PA: m.fan_max_total_pressure_pa, SP_FAN_EFFICIENCY: m.fan_efficiency,
                   SP_AIR_DENSITY: m.air_density_kg_per_m3, SP_MOMENTUM_LOSS: m.momentum_loss_fraction,
                   SP_SUCTION: 1.0 if self.suction else 0.0, SP_PROPORTIONAL_GAIN: kp, SP_INTEGRAL_GAIN: ki,

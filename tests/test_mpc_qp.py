@@ -429,7 +429,7 @@ def test_structured_default_qps_on_plant_data_solve_alike_in_both_backends(scena
     """The default controller (identified structured model) on measurements of a real run:
     every sampled QP solves, and OSQP and DAQP reach the same optimum."""
     from study.config import ResolvedConfig
-    from study.analyses.identify import Recorder
+    from study.analyses.prediction_errors import Recorder
     from study.loop.closed_loop import closed_loop
     from plant.baseline import BaselineController
     from plant.vehicle import VehiclePlant
@@ -553,7 +553,7 @@ def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scena
     from plant.baseline import BaselineController
     from plant.vehicle import VehiclePlant
     from study.config import ResolvedConfig
-    from study.analyses.identify import Recorder
+    from study.analyses.prediction_errors import Recorder
     from study.loop.closed_loop import closed_loop
     cfg = ResolvedConfig()
     plant = cfg.plants["external"]

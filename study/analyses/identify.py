@@ -29,29 +29,29 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from mpc.model import PredictionModel
 from mpc.parameters import MPCConfig
-from mpc.rollout import rollout, rollout_start
-from mpc.structured import DisplacementEstimate, StructuredModel
 from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.parameters import PlantConfig
+from study.analyses.prediction_errors import (REPORT_HORIZONS, Record, error_table,
+                                             linearized_predictions, observed, parasitic_match, persistence,
+                                             predictions, recorded_run)
 from study.config import ResolvedConfig
-from study.loop.build import make_plant
-from study.loop.closed_loop import closed_loop
 
 KELVIN = 273.15
-#: Prediction horizons [steps] whose errors are reported.
-REPORT_HORIZONS = (1, 10, 30, 60)
-#: Outputs of the error table, in the order of the prediction arrays' last axis.
-ERROR_COLUMNS = ("t_eao_rms_k", "power_rms_w", "condenser_pressure_rms_kpa", "evaporator_pressure_rms_kpa")
 #: Residual scales of the fit: 1 K of outlet air against 200 W of power (roughly the baseline's
 #: fluctuation over a settled minute), so both outputs count alike.
 FIT_SCALES = (1.0, 200.0)
 #: Free parameters of the structured model: the ones a datasheet does not give (heat-transfer
-#: conductances, the coil's thermal mass, the compressor's efficiency and parasitic power).
+#: conductances, the coil's thermal mass, the compressor's efficiency). The engaged compressor's
+#: drag is the data sheet's map (:func:`mpc.structured.parasitic_power_w`), not a fitted
+#: constant: fitted, it took 105 W where the plant's drag is 193-475 W (345 W on average over
+#: SC03), and priced declutching 3.3 times too low.
 FREE_PARAMETERS = ("evaporator_refrigerant_ua_w_per_k", "evaporator_air_ua_w_per_k",
                    "evaporator_wall_heat_capacity_j_per_k", "condenser_air_ua_w_per_k",
-                   "compressor_efficiency", "compressor_parasitic_power_w")
+                   "compressor_efficiency")
+#: Pressure ratio at which the model's volumetric efficiency is taken from the plant's data:
+#: the settled SC03 baseline runs at 4.5-7.5 (p_c 1331-1873 kPa over p_e 249-296 kPa).
+TYPICAL_PRESSURE_RATIO = 5.5
 #: Each free parameter stays within [nominal / FIT_RANGE, nominal x FIT_RANGE] (and its
 #: configuration bounds): a fit that needs more says the structure is wrong, and is reported.
 FIT_RANGE = 5.0
@@ -102,62 +102,21 @@ class ExcitationController:
         return Commands(self.clutch, self.fan, self.ags), NO_SOLVE
 
 
-class Recorder:
-    """Wraps a controller and keeps every measurement it was given."""
-
-    def __init__(self, inner):
-        self.inner, self.name = inner, inner.name
-        self.measurements: list[Measurements] = []
-
-    def reset(self) -> None:
-        self.inner.reset()
-        self.measurements = []
-
-    def step(self, m):
-        self.measurements.append(m)
-        return self.inner.step(m)
-
-
-@dataclass
-class Record:
-    """What a controller saw and commanded: measurements at k, commands applied from k."""
-    measurements: list[Measurements]
-    commands: np.ndarray                       # (n, 4) clutch, fan, AGS, set-point fraction
-    observed: np.ndarray = field(init=False)   # (n, 4) T_eao sensed K, W_total W, p_c, p_e kPa
-
-    def __post_init__(self):
-        self.observed = np.array([(m.evaporator_air_out_k, m.total_power_w, m.condenser_pressure_kpa,
-                                   m.evaporator_pressure_kpa) for m in self.measurements])
-
-    def __len__(self) -> int:
-        return len(self.measurements)
-
-
-def recorded_run(config: ResolvedConfig, preset: str, controller) -> Record:
-    """Closed loop of ``controller`` over ``config.cycle``: what it saw and commanded."""
-    recorder = Recorder(controller)
-    plant = make_plant(config, preset)
-    try:
-        traj = closed_loop(plant, recorder, config.cycle, config.run_length_s(preset))
-    finally:
-        getattr(plant, "close", lambda: None)()
-    # u = [pi_c, N_hat, X, s]: these controllers leave the displacement set-point at its base
-    # (s = 0); the set-point acts through the known control law, with nothing to fit.
-    commands = np.column_stack([traj.signals["clutch_command"], traj.signals["fan_speed_command"],
-                                traj.signals["ags_command"], np.zeros(len(traj.signals["ags_command"]))])
-    return Record(recorder.measurements, commands)
-
-
 def excite(config: ResolvedConfig, preset: str, excitation: Excitation = Excitation()) -> Record:
     """Closed loop of the excitation controller over ``config.cycle``."""
     return recorded_run(config, preset, ExcitationController(excitation))
 
 
 def structured_config(mpc: MPCConfig, plant_config: PlantConfig) -> MPCConfig:
-    """``mpc`` with the structured model and the preset's displacement-control calibration."""
-    d = plant_config.displacement_control
+    """``mpc`` with the structured model, the preset's displacement-control calibration and its
+    compressor's data sheet (displacement, volumetric efficiency, drag torque, clutch coil)."""
+    d, c = plant_config.displacement_control, plant_config.compressor
     model = dataclasses.replace(
         mpc.model, structure="plant", displacement_regulated=d.regulated,
+        compressor_displacement_cm3=c.max_displacement_cm3,
+        compressor_volumetric_efficiency=(c.volumetric_efficiency_at_unit_ratio
+                                          - c.volumetric_efficiency_drop_per_ratio * (TYPICAL_PRESSURE_RATIO - 1.0)),
+        compressor_drag_torque_n_m=c.min_stroke_drag_torque_n_m, clutch_coil_power_w=c.clutch_coil_power_w,
         displacement_min_fraction=plant_config.compressor.min_displacement_fraction,
         displacement_proportional_gain_per_k=d.proportional_gain_per_k,
         displacement_integral_gain_per_k_s=d.integral_gain_per_k_s,
@@ -165,97 +124,6 @@ def structured_config(mpc: MPCConfig, plant_config: PlantConfig) -> MPCConfig:
         displacement_suction_proportional_gain_per_kpa=d.suction_proportional_gain_per_kpa,
         displacement_suction_integral_gain_per_kpa_s=d.suction_integral_gain_per_kpa_s)
     return dataclasses.replace(mpc, model=model)
-
-
-def build_model(mpc: MPCConfig, plant_config: PlantConfig):
-    reference_k = plant_config.displacement_control.evaporator_air_reference_c + KELVIN
-    if mpc.model.structure == "plant":
-        return StructuredModel(mpc, plant_config.refrigerant.fluid, reference_k)
-    return PredictionModel(mpc, plant_config.refrigerant.fluid)
-
-
-def integrator_estimates(model, record: Record, sample_time_s: float) -> list[float | None]:
-    """The controller's displacement-integrator estimate at each k (before k's update), as
-    :class:`mpc.controller.SLMPCController` keeps it; None for the paper model."""
-    if not isinstance(model, StructuredModel):
-        return [None] * len(record)
-    estimate = DisplacementEstimate(model)
-    out = []
-    for m in record.measurements:
-        out.append(estimate.integrator)
-        estimate.update(model.state(m, estimate.integrator), sample_time_s)
-    return out
-
-
-def predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record, starts: np.ndarray,
-                horizon: int) -> np.ndarray:
-    """Rollouts from each start: array (starts, horizon, 4) of [T_eao sensed K, W_total W, p_c
-    kPa, p_e kPa] at steps k+1 .. k+horizon (NaN past the record's end)."""
-    model = build_model(mpc, plant_config)
-    dt = mpc.horizon.sample_time_s
-    integrators = integrator_estimates(model, record, dt)
-    out = np.full((len(starts), horizon, 4), np.nan)
-    for row, k in zip(out, starts):
-        k = int(k)
-        n = min(horizon, len(record) - 1 - k)
-        start = rollout_start(model, record.measurements[k], integrators[k],
-                              record.commands[max(k - 1, 0)], mpc.horizon.output_bias_correction)
-        states, outputs = rollout(start, record.commands[k:k + n], dt)
-        row[:n, :2] = outputs
-        row[:n, 2:] = states[:, :2]
-    return out
-
-
-def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record,
-                           starts: np.ndarray, horizon: int) -> np.ndarray:
-    """The MPC's own prediction (``horizon.free_response = "linear"``): one linearization at k,
-    discretized, propagated under the recorded moves; same layout as :func:`predictions`."""
-    from mpc.qp import discretize
-    model = build_model(mpc, plant_config)
-    h = mpc.horizon
-    integrators = integrator_estimates(model, record, h.sample_time_s)
-    method = "zoh" if isinstance(model, StructuredModel) else h.discretization
-    out = np.full((len(starts), horizon, 4), np.nan)
-    for row, k in zip(out, starts):
-        k = int(k)
-        u_op = record.commands[max(k - 1, 0)]
-        start = rollout_start(model, record.measurements[k], integrators[k], u_op, h.output_bias_correction)
-        lin = start.evaluate(start.x0, u_op)
-        a_d, b_d, drift = discretize(lin, h.sample_time_s, method)
-        dx = np.zeros(len(start.x0))
-        for i in range(min(horizon, len(record) - 1 - k)):
-            du = record.commands[k + i] - u_op
-            dx = a_d @ dx + b_d @ du + drift
-            row[i, :2] = lin.g + lin.C @ dx + lin.D @ du + start.output_bias
-            row[i, 2:] = start.x0[:2] + dx[:2]
-    return out
-
-
-def observed(record: Record, starts: np.ndarray, horizon: int) -> np.ndarray:
-    """What the sensors reported at k+1 .. k+horizon, same layout as :func:`predictions`."""
-    out = np.full((len(starts), horizon, 4), np.nan)
-    for row, k in zip(out, starts):
-        seg = record.observed[int(k) + 1:int(k) + 1 + horizon]
-        row[:len(seg)] = seg
-    return out
-
-
-def persistence(record: Record, starts: np.ndarray, horizon: int) -> np.ndarray:
-    """The last measured value held over the horizon."""
-    return np.repeat(record.observed[starts][:, None, :], horizon, axis=1)
-
-
-def error_table(predicted: np.ndarray, actual: np.ndarray, label: str) -> list[dict]:
-    """RMS errors at the report horizons, one row per horizon."""
-    rows = []
-    for n in REPORT_HORIZONS:
-        if n > predicted.shape[1]:
-            continue
-        e = predicted[:, n - 1, :] - actual[:, n - 1, :]
-        ok = np.isfinite(e).all(axis=1)
-        rms = np.sqrt(np.mean(e[ok] ** 2, axis=0)) if ok.any() else np.full(4, np.nan)
-        rows.append({"predictor": label, "steps": n, **dict(zip(ERROR_COLUMNS, rms.tolist()))})
-    return rows
 
 
 def with_model(mpc: MPCConfig, values: dict[str, float]) -> MPCConfig:
@@ -321,6 +189,7 @@ class Identification:
     test_windows: int
     cost_before: float
     cost_after: float
+    parasitic: dict = field(default_factory=dict)   # parasitic_match of the identified model
 
     def improvement(self, predictor: str, against: str, column: str, steps: int) -> float:
         """1 - error(predictor) / error(against) at ``steps``: 0.3 means 30 % below."""
@@ -374,10 +243,12 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
              ("structure", "displacement_regulated", "displacement_min_fraction",
               "displacement_proportional_gain_per_k", "displacement_integral_gain_per_k_s",
               "displacement_suction_setpoint_kpa", "displacement_suction_proportional_gain_per_kpa",
-              "displacement_suction_integral_gain_per_kpa_s")}
+              "displacement_suction_integral_gain_per_kpa_s", "compressor_displacement_cm3",
+              "compressor_volumetric_efficiency", "compressor_drag_torque_n_m", "clutch_coil_power_w")}
     model.update(values)
     return Identification(preset, config.cycle.name, model, pd.DataFrame(rows), at_bounds,
-                          len(train), len(test), 2 * cost_nominal, 2 * float(result.cost))
+                          len(train), len(test), 2 * cost_nominal, 2 * float(result.cost),
+                          parasitic_match(after, plant_config, record))
 
 
 def model_toml(ident: Identification, command: str) -> str:

@@ -10,8 +10,8 @@ import pandas as pd
 from mpc.parameters import MPCConfig
 from mpc.rollout import rollout_start
 from plant.baseline import BaselineController
-from study.analyses.identify import (build_model, integrator_estimates, linearized_predictions, observed,
-                                     recorded_run)
+from study.analyses.prediction_errors import (build_model, integrator_estimates, linearized_predictions, observed,
+                                             recorded_run)
 from study.config import ResolvedConfig
 
 

@@ -328,7 +328,8 @@ def identify(
 ):
     """Fit the structured prediction model on excitation data; print held-out RMS prediction
     errors (1, 10, 30, 60 steps) against persistence and the paper model."""
-    from study.analyses.identify import ERROR_COLUMNS, FREE_PARAMETERS, identify as run_identification, model_toml
+    from study.analyses.identify import FREE_PARAMETERS, identify as run_identification, model_toml
+    from study.analyses.prediction_errors import ERROR_COLUMNS
 
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     require_model_data(resolved, "identify")
@@ -358,6 +359,18 @@ def identify(
             for steps in (10, 30):
                 typer.echo(f"  {column} at {steps} steps: {100 * result.improvement('identified', 'persistence', column, steps):.1f} % "
                            f"below persistence, {100 * result.improvement('identified', 'paper', column, steps):.1f} % below the paper model")
+        qp = ("identified" if resolved.mpc.horizon.free_response == "nonlinear" else "identified, linearized")
+        typer.echo(f"  the QP's prediction (horizon.free_response = {resolved.mpc.horizon.free_response!r}: "
+                   f"'{qp}') against persistence:")
+        for column in ERROR_COLUMNS[:2]:
+            typer.echo(f"    {column}: " + ", ".join(
+                f"{100 * result.improvement(qp, 'persistence', column, steps):+.1f} % at {steps} steps"
+                for steps in (10, 30, 60)) + " (negative: worse than persistence)")
+        d = result.parasitic
+        if d:
+            typer.echo(f"  engaged compressor's drag over the {d['steps']} fully engaged steps: model {d['model_kj']:.1f} kJ, "
+                       f"plant {d['plant_kj']:.1f} kJ ({d['energy_error_pct']:+.1f} %; median step error "
+                       f"{d['median_step_error_pct']:.1f} %; the plant's {d['plant_min_w']:.0f}-{d['plant_max_w']:.0f} W)")
         if result.at_bounds:
             typer.echo(f"  warning: ended on a bound of its fit range: {', '.join(result.at_bounds)}")
         command = f"acstudy identify --preset {name} --cycle {cycle}"
