@@ -266,3 +266,24 @@ def test_the_structured_models_drag_of_an_engaged_compressor_is_the_plants_over_
     assert found["steps"] > 500
     assert abs(found["energy_error_pct"]) < 10.0, found
     assert found["plant_max_w"] > 1.5 * found["plant_min_w"]   # a speed map, not a constant, is needed
+
+
+def test_a_diverging_rollout_costs_the_fit_more_than_any_finite_one(udds, monkeypatch):
+    """A predicted step that is not finite where the record has a value counts DIVERGED_RESIDUAL
+    (counted 0 before, a diverging parameter set fitted best: at 43 degC the scaled cost fell from
+    2.1e5 to 115); steps past the record's end still count 0."""
+    import study.analyses.identify as identify_module
+    from study.analyses.identify import DIVERGED_RESIDUAL, residual_function
+    config, record = udds
+    plant_config = config.plants["external"]
+    mpc = structured_config(config.mpc, plant_config)
+    starts = np.array([100, len(record) - 5])   # the second window runs past the record's end
+    residuals, _ = residual_function(mpc, plant_config, record, starts, 10)
+    finite = residuals(np.zeros(len(FREE_PARAMETERS)))
+    monkeypatch.setattr(identify_module, "predictions",
+                        lambda *args: np.full((len(starts), 10, 4), np.nan))
+    diverged = residuals(np.zeros(len(FREE_PARAMETERS)))
+    past_end = finite == 0.0
+    assert past_end.sum() >= 2 * 6 and np.all(diverged[past_end] == 0.0)
+    assert np.all(diverged[~past_end] == DIVERGED_RESIDUAL)
+    assert diverged @ diverged > finite @ finite

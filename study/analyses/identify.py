@@ -52,6 +52,11 @@ FREE_PARAMETERS = ("evaporator_refrigerant_ua_w_per_k", "evaporator_air_ua_w_per
 #: Pressure ratio at which the model's volumetric efficiency is taken from the plant's data:
 #: the settled SC03 baseline runs at 4.5-7.5 (p_c 1331-1873 kPa over p_e 249-296 kPa).
 TYPICAL_PRESSURE_RATIO = 5.5
+#: Scaled residual of a predicted step that is not finite (a rollout that diverged) where the
+#: record has a value: 100 K of outlet air or 20 kW of power, worse than any finite prediction.
+#: Counted as 0, as it was, a parameter set whose rollouts diverge fitted best: at 43 degC ambient
+#: the scaled cost fell from 2.1e5 to 115 onto a model whose 60-step prediction was off by 10^4.
+DIVERGED_RESIDUAL = 100.0
 #: Each free parameter stays within [nominal / FIT_RANGE, nominal x FIT_RANGE] (and its
 #: configuration bounds): a fit that needs more says the structure is wrong, and is reported.
 FIT_RANGE = 5.0
@@ -144,16 +149,18 @@ def _bounds(mpc: MPCConfig, free: tuple[str, ...], nominal: np.ndarray) -> tuple
 def residual_function(mpc: MPCConfig, plant_config: PlantConfig, record: Record,
                       starts: np.ndarray, horizon: int, free: tuple[str, ...] = FREE_PARAMETERS):
     """r(log_ratio): scaled T_eao and W_T prediction errors over the windows, with the free
-    parameters at nominal x exp(log_ratio)."""
+    parameters at nominal x exp(log_ratio). A window's steps past the record's end count 0; a
+    prediction that is not finite where the record is counts :data:`DIVERGED_RESIDUAL`."""
     nominal = np.array([getattr(mpc.model, k) for k in free], dtype=float)
     actual = observed(record, starts, horizon)[:, :, :2]
+    recorded = np.isfinite(actual).ravel()
     scales = np.array(FIT_SCALES)
 
     def residuals(log_ratio):
         values = dict(zip(free, (nominal * np.exp(log_ratio)).tolist()))
         pred = predictions(with_model(mpc, values), plant_config, record, starts, horizon)[:, :, :2]
         r = ((pred - actual) / scales).ravel()
-        return np.where(np.isfinite(r), r, 0.0)
+        return np.where(recorded, np.where(np.isfinite(r), r, DIVERGED_RESIDUAL), 0.0)
     return residuals, nominal
 
 
