@@ -13,7 +13,8 @@
 4. Report 1-, 10-, 30- and 60-step RMS errors of T_eao (sensed), W_T, p_c and p_e for
    persistence (the last measured value held), the paper-structure model of eqs. (6)-(9), and
    the structured model with its nominal and its identified values, and - as the MPC predicts by default - both models
-   linearized once at k; write the fitted ``[model]`` table as TOML.
+   linearized once at k, and the identified one with the nonlinear free response and the moves'
+   linear effect (``horizon.free_response = "nonlinear"``); write the fitted ``[model]`` table as TOML.
 
 The vehicle's displacement-control calibration (what it regulates, its gains and set-point) is
 copied from the plant preset: the A/C designer knows it. Nothing here reads plant internals; the
@@ -245,6 +246,8 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
         rows += error_table(predictions(mpc, plant_config, record, test, longest), actual, label)
     for label, mpc in (("paper, linearized", paper), ("identified, linearized", after)):
         rows += error_table(linearized_predictions(mpc, plant_config, record, test, longest), actual, label)
+    rows += error_table(linearized_predictions(after, plant_config, record, test, longest, "nonlinear"), actual,
+                        "identified, nonlinear free response")
     at_bounds = [k for k, r, a, b in zip(FREE_PARAMETERS, result.x, lo, hi) if min(r - a, b - r) < 1e-3]
     model = {k: getattr(after.model, k) for k in
              ("structure", "displacement_regulated", "displacement_min_fraction",

@@ -144,9 +144,11 @@ def predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record, start
 
 
 def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record,
-                           starts: np.ndarray, horizon: int) -> np.ndarray:
-    """The MPC's own prediction (``horizon.free_response = "linear"``): one linearization at k,
-    discretized, propagated under the recorded moves; same layout as :func:`predictions`."""
+                           starts: np.ndarray, horizon: int, free_response: str = "linear") -> np.ndarray:
+    """The MPC's own prediction: one linearization at k, discretized, propagated under the
+    recorded moves (``free_response = "linear"``, the default's); with ``"nonlinear"`` the
+    inputs-held part is the model's nonlinear rollout and the moves keep their linear effect, as
+    :meth:`mpc.qp.QPBuilder.build` takes it. Same layout as :func:`predictions`."""
     from mpc.qp import discretize
     model = build_model(mpc, plant_config)
     h = mpc.horizon
@@ -159,12 +161,20 @@ def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Re
         start = rollout_start(model, record.measurements[k], integrators[k], u_op, h.output_bias_correction)
         lin = start.evaluate(start.x0, u_op)
         a_d, b_d, drift = discretize(lin, h.sample_time_s, method)
+        n = min(horizon, len(record) - 1 - k)
+        if free_response == "nonlinear":
+            free_x, free_y = rollout(start, np.tile(u_op, (n, 1)), h.sample_time_s)
+            drift = np.zeros_like(drift)
         dx = np.zeros(len(start.x0))
-        for i in range(min(horizon, len(record) - 1 - k)):
+        for i in range(n):
             du = record.commands[k + i] - u_op
             dx = a_d @ dx + b_d @ du + drift
-            row[i, :2] = lin.g + lin.C @ dx + lin.D @ du + start.output_bias
-            row[i, 2:] = start.x0[:2] + dx[:2]
+            if free_response == "nonlinear":
+                row[i, :2] = free_y[i] + lin.C @ dx + lin.D @ du
+                row[i, 2:] = free_x[i, :2] + dx[:2]
+            else:
+                row[i, :2] = lin.g + lin.C @ dx + lin.D @ du + start.output_bias
+                row[i, 2:] = start.x0[:2] + dx[:2]
     return out
 
 

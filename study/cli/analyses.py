@@ -359,7 +359,8 @@ def identify(
             for steps in (10, 30):
                 typer.echo(f"  {column} at {steps} steps: {100 * result.improvement('identified', 'persistence', column, steps):.1f} % "
                            f"below persistence, {100 * result.improvement('identified', 'paper', column, steps):.1f} % below the paper model")
-        qp = ("identified" if resolved.mpc.horizon.free_response == "nonlinear" else "identified, linearized")
+        qp = ("identified, nonlinear free response" if resolved.mpc.horizon.free_response == "nonlinear"
+              else "identified, linearized")
         typer.echo(f"  the QP's prediction (horizon.free_response = {resolved.mpc.horizon.free_response!r}: "
                    f"'{qp}') against persistence:")
         for column in ERROR_COLUMNS[:2]:
