@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from mpc.clutch_patterns import ClutchPatterns
 from mpc.model import PredictionModel
 from mpc.structured import DisplacementEstimate, StructuredModel
 from mpc.parameters import MPCConfig
@@ -43,6 +44,9 @@ CLUTCH = 0
 #: every pattern). On the default path (structured model, linear free response) the model
 #: evaluation is inside the QP build's one compiled call; linearize is then the operating point.
 PHASES = ("linearize", "qp_build", "solve")
+#: How the clutch is decided: the relaxed QP rounded at 0.5 (the paper's), the exact enumeration
+#: of its patterns over the moves, or patterns priced by nonlinear rollouts (mpc.clutch_patterns).
+CLUTCH_TREATMENTS = ("relaxed", "exact", "patterns")
 
 
 class SLMPCController:
@@ -53,8 +57,8 @@ class SLMPCController:
                  preview_speeds_mps: np.ndarray | None = None):
         if scenario not in SCENARIO_INPUTS:
             raise ValueError(f"unknown scenario {scenario!r}; expected one of {', '.join(SCENARIO_INPUTS)}")
-        if clutch not in ("relaxed", "exact"):
-            raise ValueError(f"unknown clutch treatment {clutch!r}; expected 'relaxed' or 'exact'")
+        if clutch not in CLUTCH_TREATMENTS:
+            raise ValueError(f"unknown clutch treatment {clutch!r}; expected one of {', '.join(CLUTCH_TREATMENTS)}")
         self.config = config
         self.scenario = scenario
         self.clutch = clutch
@@ -91,6 +95,7 @@ class SLMPCController:
         self._pattern_levels = np.array(self.patterns, dtype=float).reshape(len(self.patterns), -1)
         self._clutch_move_array = np.array(self._clutch_moves, dtype=np.int64)
         self._slack_pairs = np.array(self.layout.slack, dtype=np.int64)
+        self._patterns = ClutchPatterns(config, self.reference_k) if clutch == "patterns" else None
         self.reset()
 
     def reset(self) -> None:
@@ -101,6 +106,8 @@ class SLMPCController:
         self.last_solution = None
         self.displacement = DisplacementEstimate(self.model) if self.structured else None
         self._x_op = None   # the structured state of the step being built, until it is applied
+        if self._patterns is not None:
+            self._patterns.reset()
         #: seconds per step of each phase (``acstudy bench`` reports their medians)
         self.phase_times: dict[str, list[float]] = {phase: [] for phase in PHASES}
 
@@ -169,8 +176,25 @@ class SLMPCController:
 
     def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
         started = time.perf_counter()
+        if self._patterns is not None:
+            return self._step_patterns(m, started)
         qp, u_op = self.build(m)
         return self.apply(qp, u_op, started)
+
+    def _step_patterns(self, m: Measurements, started: float) -> tuple[Commands, StepStatus]:
+        """The relaxed QP for the other inputs, then the clutch by :class:`ClutchPatterns`
+        (its time counts in the solve phase)."""
+        integrator = self.displacement.integrator if self.structured else None
+        qp, u_op = self.build(m)
+        previous = u_op.copy()   # the inputs applied last (baseline logic where not commanded)
+        commands, status = self.apply(qp, u_op, started)
+        deciding = time.perf_counter()
+        state = int(round(previous[CLUTCH]))
+        clutch = self._patterns.decide(self.model, m, integrator, previous, self.last_applied, state)
+        self.last_applied[CLUTCH] = float(clutch)
+        self.phase_times["solve"][-1] += time.perf_counter() - deciding
+        elapsed = time.perf_counter() - started
+        return commands._replace(clutch_command=clutch), status._replace(controller_time_s=elapsed)
 
     def apply(self, qp, u_op: np.ndarray, started: float) -> tuple[Commands, StepStatus]:
         """Solve this step's QP, round the clutch and return the first move (or hold the last

@@ -134,6 +134,15 @@ class PredictionModel:
 
 
 @configuration
+class ClutchPatterns:
+    """The clutch treatment ``patterns`` (beyond the paper): each step the clutch follows the
+    cheapest of a few patterns over the horizon, each priced by a nonlinear rollout of the model
+    under the QP's own cost (mpc/clutch_patterns.py)."""
+    off_durations_s: tuple[float, ...] = param((5.0, 15.0, 40.0), "s", lo=1, hi=300, source="patterns besides 'switch now and hold': switch now and back after each of these; measured on the plant at SC03's settled state, 5 s off saves nothing over 60 s, 15 s saves 11.6 % and 40 s 32 % (docs/controllers.md 'Clutch patterns')")
+    dwell_s: float = param(10.0, "s", lo=0, hi=600, source="no clutch change within this of the last: at most 6 changes a minute, below the 10.7 of the thermostat at the baseline's comfort")
+
+
+@configuration
 class MPCConfig:
     horizon: Horizon = section(Horizon)
     weights: Weights = section(Weights)
@@ -141,3 +150,4 @@ class MPCConfig:
     constraints: Constraints = section(Constraints)
     solver: Solver = section(Solver)
     model: PredictionModel = section(PredictionModel)
+    clutch_patterns: ClutchPatterns = section(ClutchPatterns)

@@ -267,6 +267,8 @@ def to_toml(obj: Any) -> str:
                 allowed = "true or false"
             elif isinstance(value, str) and not m.get("choices"):
                 allowed = "a string"
+            elif isinstance(value, tuple) and value and all(isinstance(v, str) for v in value) and not m.get("choices"):
+                allowed = "a list of names"
             else:
                 allowed = _allowed_text(m)
             comment = f"{m.get('unit', '')}; {allowed}; {m.get('source', '')}".strip("; ")

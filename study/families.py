@@ -30,8 +30,12 @@ OPTIONAL_INPUTS = {"displacement_setpoint_offset_k": "setpoint_offset"}
 BASE_INPUTS = ("clutch_command", "fan_speed_command", "ags_command")
 #: Colours of families that declare none, by registration order.
 PALETTE = ("#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#aec7e8")
-#: Suffix of an SLMPC family run with the exact clutch enumeration, in the report.
+#: Suffix of an SLMPC family run with the exact clutch enumeration, in the report, and with the
+#: clutch priced by rollout patterns.
 EXACT = " (exact)"
+PATTERNS = " (patterns)"
+#: The report's label suffix of each clutch treatment but the relaxed one.
+CLUTCH_SUFFIX = {"exact": EXACT, "patterns": PATTERNS}
 
 
 class ParameterRange(NamedTuple):
@@ -73,6 +77,7 @@ class Family:
     measurements: tuple[str, ...] = ()
     color: str = ""
     exact_color: str = ""
+    patterns_color: str = ""
     #: The study's runs of a rule-based family: config -> parameter dicts (default: one run at
     #: the defaults and controllers.toml's table). An SLMPC family runs the study's LHS samples.
     points: Callable[[Any], list[dict]] | None = None
@@ -141,26 +146,41 @@ def mpc_names() -> tuple[str, ...]:
     return tuple(n for n, f in FAMILIES.items() if f.is_mpc)
 
 
+def label(scenario: str, clutch: str) -> str:
+    """The report's label of a run: the family, with its clutch treatment but the relaxed one."""
+    return scenario + CLUTCH_SUFFIX.get(clutch, "")
+
+
+def _base(label_: str) -> str:
+    for suffix in CLUTCH_SUFFIX.values():
+        label_ = label_.removesuffix(suffix)
+    return label_
+
+
 def labels() -> tuple[str, ...]:
-    """Every family label of the report in display order: an SLMPC's exact variant follows it."""
+    """Every family label of the report in display order: an SLMPC's exact and pattern variants
+    follow it."""
     out = []
     for name, f in FAMILIES.items():
-        out += [name, name + EXACT] if f.is_mpc else [name]
+        out += [name, name + EXACT, name + PATTERNS] if f.is_mpc else [name]
     return tuple(out)
 
 
-def color(label: str) -> str | None:
+def color(label_: str) -> str | None:
     """The report colour of a family label (``full (exact)`` too), None if no family has it."""
-    base = label.removesuffix(EXACT)
-    f = FAMILIES.get(base)
+    f = FAMILIES.get(_base(label_))
     if f is None:
         return None
-    return (f.exact_color or f.color) if label.endswith(EXACT) else f.color
+    if label_.endswith(EXACT):
+        return f.exact_color or f.color
+    if label_.endswith(PATTERNS):
+        return f.patterns_color or f.exact_color or f.color
+    return f.color
 
 
-def is_peer(label: str) -> bool:
+def is_peer(label_: str) -> bool:
     """A rule-based family (the baseline included): what the report sets the SLMPC against."""
-    f = FAMILIES.get(label.removesuffix(EXACT))
+    f = FAMILIES.get(_base(label_))
     return f is not None and not f.is_mpc
 
 
@@ -283,11 +303,12 @@ def _register_builtins() -> None:
                     points=lambda config: config.study.peers.setpoint.points(),
                     summary="a shift of the displacement set-point"))
     for name, inputs, colors, summary in (
-            ("clutch-only", ("clutch_command",), ("#1f77b4", "#0b3d6b"), "SLMPC commanding the clutch (paper 3.4.5)"),
-            ("full", BASE_INPUTS, ("#d62728", "#7a1010"), "SLMPC commanding clutch, fan and AGS (paper 3.4.5)"),
-            ("full-setpoint", offset, ("#9467bd", "#4b2a6b"), "full control and the displacement set-point")):
+            ("clutch-only", ("clutch_command",), ("#1f77b4", "#0b3d6b", "#6baed6"), "SLMPC commanding the clutch (paper 3.4.5)"),
+            ("full", BASE_INPUTS, ("#d62728", "#7a1010", "#fc8d59"), "SLMPC commanding clutch, fan and AGS (paper 3.4.5)"),
+            ("full-setpoint", offset, ("#9467bd", "#4b2a6b", "#c2a5cf"), "full control and the displacement set-point")):
         register(Family(name, _build_slmpc(name), inputs=inputs, is_mpc=True, parameters=weights,
-                        measurements=THETA_MEASUREMENTS, color=colors[0], exact_color=colors[1], summary=summary,
+                        measurements=THETA_MEASUREMENTS, color=colors[0], exact_color=colors[1],
+                        patterns_color=colors[2], summary=summary,
                         builder_checks_ranges=True))
 
 

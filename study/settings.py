@@ -17,7 +17,7 @@ from study import families
 #: commands the displacement set-point; LHS samples of the three weights, per clutch treatment)
 #: and the rule-based peers (a grid of their own parameters each). Declared in study.families.
 SCENARIOS = families.mpc_names() + tuple(n for n in families.names() if n != "baseline" and n not in families.mpc_names())
-CLUTCH_TREATMENTS = ("relaxed", "exact")
+CLUTCH_TREATMENTS = ("relaxed", "exact", "patterns")
 #: Default settled-comfort rule: scored from this time on [s] (the pull-down from the soaked
 #: cabin fills the first minute whatever the controller: 93 % of the baseline's squared error).
 SETTLED_FROM_S = 60.0
@@ -98,12 +98,12 @@ class Peers:
 @configuration
 class StudyConfig:
     name: str = param("default", "-", source="output folder name under outputs/")
-    scenarios: tuple[str, ...] = param(SCENARIOS, "-", source="paper 3.4.5 (clutch-only, full), full control that also commands the displacement set-point (full-setpoint, beyond the paper) and the rule-based peers beside them")
+    scenarios: tuple[str, ...] = param(SCENARIOS, "-", source="each a controller family of study/families.py but the baseline (which every study runs), or package.module:Class: paper 3.4.5 (clutch-only, full), full control that also commands the displacement set-point (full-setpoint, beyond the paper) and the rule-based peers beside them")
     presets: tuple[str, ...] = param((DEFAULT_PRESET,), "-", choices=tuple(PRESETS), source="plant presets the study runs on (--preset overrides)")
     cycle: str = param("sc03", "-", source="drive cycle: a bundled name (sc03, udds, hwfet, us06) or a CSV path (--cycle overrides)")
     settled_from_s: float = param(SETTLED_FROM_S, "s", lo=0, hi=1e5, source="settled comfort is scored from this fixed time on (the first minute is the pull-down)")
     warm_band_k: float = param(WARM_BAND_K, "K", lo=0, hi=50, source="'seconds warm' counts settled samples above T_ref + this")
-    clutch_treatments: tuple[str, ...] = param(("relaxed",), "-", choices=CLUTCH_TREATMENTS, source="the paper's relaxed-and-rounded clutch; 'exact' enumerates clutch patterns")
+    clutch_treatments: tuple[str, ...] = param(("relaxed",), "-", choices=CLUTCH_TREATMENTS, source="the paper's relaxed-and-rounded clutch; 'exact' enumerates clutch patterns over the moves; 'patterns' prices a few clutch patterns over the horizon by nonlinear rollouts (mpc.clutch_patterns)")
     workers: int = param(2, "-", lo=1, hi=512, source="joblib workers (this machine has 2 cores)")
     poi_clutch_frequencies_per_min: tuple[float, ...] = param((0.0, 0.2, 1.01, 2.03, 10.7, 16.2), "1/min", lo=0, hi=1000, source="paper Table 2")
     poi_tolerance_per_min: float = param(0.35, "1/min", lo=0, hi=100, source="a run is 'at' a POI frequency within this (about 3 clutch changes in 596 s)")

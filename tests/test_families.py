@@ -37,6 +37,8 @@ def test_the_registry_declares_what_every_place_reads():
     assert families.fmu_needs("full-setpoint")[1] == ("setpoint_offset",)
     assert "total_power" in families.fmu_needs("full")[0] and families.fmu_needs("thermostat") == ((), ())
     assert len({families.color(label) for label in families.labels()}) == len(families.labels())
+    assert families.label("full", "patterns") == "full (patterns)" and families.label("full", "relaxed") == "full"
+    assert not families.is_peer("clutch-only (patterns)")
     from study.settings import SCENARIOS
     assert SCENARIOS == ("clutch-only", "full", "full-setpoint", "thermostat", "setpoint")
 

@@ -214,7 +214,7 @@ def test_mismatch_scores_the_default_controllers_model_and_names_it():
 @pytest.mark.parametrize("args, expected", [
     (["simulate", "--controller", "ful"], "--controller 'ful': expected one of baseline, thermostat, setpoint, "
                                           "clutch-only, full, full-setpoint or package.module:Class; did you mean 'full'?"),
-    (["simulate", "--clutch=exakt"], "--clutch 'exakt': expected one of relaxed, exact; did you mean 'exact'?"),
+    (["simulate", "--clutch=exakt"], "--clutch 'exakt': expected one of relaxed, exact, patterns; did you mean 'exact'?"),
     (["simulate", "--preset", "mechanicl"], "did you mean 'mechanical'?"),
     (["simulate", "--cycle", "uds"], "did you mean 'udds'?"),
     (["simulate", "--k-w", "abc"], "--k-w 'abc': not a number"),

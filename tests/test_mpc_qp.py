@@ -694,3 +694,46 @@ def test_a_prediction_spanning_more_than_the_pressure_band_is_still_feasible(bac
     pressures = X[checked, 0, nz] + x_op[0]
     assert z[low] * cfg.scaling.pressure_scale_kpa == pytest.approx(cons.condenser_pressure_min_kpa - pressures.min(), rel=1e-6)
     assert z[high] * cfg.scaling.pressure_scale_kpa == pytest.approx(pressures.max() - cons.condenser_pressure_max_kpa, rel=1e-6)
+
+
+def test_pattern_clutch_takes_the_cheapest_rollout_priced_pattern_and_keeps_its_dwell():
+    """clutch = "patterns": each step the clutch is the first level of the cheapest pattern by
+    nonlinear rollout under the QP's cost (the first of equals: holding wins ties), and no change
+    follows the last within clutch_patterns.dwell_s."""
+    from mpc.rollout import rollout, rollout_start
+    from plant.vehicle import VehiclePlant
+    from study.config import ResolvedConfig
+    cfg = ResolvedConfig()
+    mpc = from_mapping(MPCConfig, {"weights": {"k_w": 70.0}}, base=cfg.mpc_for())
+    ctl = SLMPCController(mpc, scenario="full", clutch="patterns", reference_c=4.0, refrigerant="R134a",
+                          baseline_logic=BaselineLogic())
+    plant = VehiclePlant(cfg.plant)
+    plant.reset()
+    ctl.reset()
+    speeds = sc03().per_second(300)
+    applied, checked = [], 0
+    for k in range(300):
+        m = plant.measure(speeds[k])
+        previous = ctl.operating_point(m).copy()
+        integrator = ctl.displacement.integrator
+        since = ctl._patterns.since_change
+        commands, status = ctl.step(m)
+        applied.append(commands.clutch_command)
+        if k % 25 == 0:   # the decision against the candidates priced here, independently
+            p = ctl._patterns
+            p.since_change = since
+            start = rollout_start(ctl.model, m, integrator, previous, mpc.horizon.output_bias_correction)
+            u = ctl.last_applied.copy()
+            costs = []
+            for levels, changes in p.candidates(int(round(previous[0]))):
+                cmds = np.tile(u, (mpc.horizon.prediction_steps, 1))
+                cmds[:, 0] = levels
+                costs.append((p.cost(rollout(start, cmds, 1.0)[1], changes), levels[0]))
+            best = min(costs, key=lambda c: c[0])
+            assert commands.clutch_command == int(best[1]) or costs[0][0] == best[0]
+            p.since_change = 0 if commands.clutch_command != int(round(previous[0])) else since + 1
+            checked += 1
+        plant.advance(commands, speeds[k])
+    changes = np.flatnonzero(np.diff(applied)) + 1
+    assert len(changes) >= 2 and checked >= 10
+    assert np.all(np.diff(changes) >= mpc.clutch_patterns.dwell_s)

@@ -302,7 +302,7 @@ def test_numpy_integers_are_numbers_to_the_configuration():
                              'write scenarios = ["full"]']),
     ("presets", '"external"', ["key 'presets': expected a list of preset names, each one of 'external'"]),
     ("clutch_treatments", "3", ["key 'clutch_treatments': expected a list of clutch treatment names, each one of "
-                                "'relaxed', 'exact', got 3"]),
+                                "'relaxed', 'exact', 'patterns', got 3"]),
     ("poi_clutch_frequencies_per_min", '"1"', ["key 'poi_clutch_frequencies_per_min': expected a list of numbers"]),
 ])
 def test_a_list_key_given_a_single_value_names_what_the_list_holds(tmp_path, key, value, fragments):

@@ -26,9 +26,22 @@ from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KT
                               write_outputs)
 
 
+#: bench case suffix -> the SLMPC clutch treatment it runs.
+CASE_CLUTCH = {"-exact": "exact", "-patterns": "patterns"}
+
+
 def bench_cases() -> tuple[str, ...]:
-    """Every registered family, and each SLMPC's exact clutch treatment as ``<name>-exact``."""
-    return families.names() + tuple(f"{name}-exact" for name in families.mpc_names())
+    """Every registered family, and each SLMPC's other clutch treatments as ``<name>-exact`` and
+    ``<name>-patterns``."""
+    return families.names() + tuple(f"{name}{suffix}" for suffix in CASE_CLUTCH for name in families.mpc_names())
+
+
+def bench_case(case: str) -> tuple[str, str]:
+    """(controller, clutch treatment) of a bench case."""
+    for suffix, clutch in CASE_CLUTCH.items():
+        if case in bench_cases() and case.endswith(suffix) and families.family(case.removesuffix(suffix)).is_mpc:
+            return case.removesuffix(suffix), clutch
+    return case, "relaxed"
 
 
 def bench(
@@ -54,7 +67,7 @@ def bench(
         if case not in bench_cases() and ":" not in case:
             fail(f"--cases: unknown case {case!r}{did_you_mean(case, bench_cases())}; expected a comma list "
                  f"of {', '.join(bench_cases())} or package.module:Class")
-        controller_family(case.removesuffix("-exact") if case in bench_cases() else case, "--cases")
+        controller_family(bench_case(case)[0], "--cases")
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     if backend is not None:
         if backend not in ("osqp", "daqp"):
@@ -62,13 +75,11 @@ def bench(
         solver = dataclasses.replace(resolved.mpc.solver, backend=backend)
         resolved = dataclasses.replace(resolved, mpc=dataclasses.replace(resolved.mpc, solver=solver))
     if compile_cost:
-        mpc_cases = [c for c in chosen if c in bench_cases() and families.family(c.removesuffix("-exact")).is_mpc]
-        _compile_cost((mpc_cases or chosen)[0].removesuffix("-exact"), config, preset, cycle, plant, plant_map)
+        mpc_cases = [bench_case(c)[0] for c in chosen if families.family(bench_case(c)[0]).is_mpc]
+        _compile_cost((mpc_cases or [bench_case(chosen[0])[0]])[0], config, preset, cycle, plant, plant_map)
     run_one(resolved, "baseline")  # warm-up: property tables, imports
     for case in chosen:
-        exact = case in bench_cases() and case.endswith("-exact") and families.family(case.removesuffix("-exact")).is_mpc
-        controller = case.removesuffix("-exact") if exact else case
-        clutch = "exact" if exact else "relaxed"
+        controller, clutch = bench_case(case)
         is_mpc = families.family(controller).is_mpc
         walls, ctl_med, ctl_p95 = [], [], []
         phases: dict[str, list[float]] = {}

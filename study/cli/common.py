@@ -42,6 +42,7 @@ def controller_family(name: str, option: str = "--controller", mpc: bool = False
 class ClutchTreatment(str, Enum):
     relaxed = "relaxed"
     exact = "exact"
+    patterns = "patterns"
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:

@@ -18,7 +18,7 @@ from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KT
 
 def simulate(
     controller: Annotated[str, typer.Option(help=controller_help())] = "baseline",
-    clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment: relaxed-and-rounded (paper) or exact enumeration")] = ClutchTreatment.relaxed,
+    clutch: Annotated[ClutchTreatment, typer.Option(help="MPC clutch treatment: relaxed-and-rounded (paper), exact enumeration over the moves, or patterns priced by nonlinear rollouts")] = ClutchTreatment.relaxed,
     k_tair: KTairOpt = None,
     k_w: KWOpt = None,
     k_dpic: KDpicOpt = None,

@@ -35,7 +35,7 @@ def non_dominated(points: np.ndarray) -> np.ndarray:
 
 
 def family_of(scenario: str, clutch: str) -> str:
-    return f"{scenario}{families.EXACT}" if clutch == "exact" else scenario
+    return families.label(scenario, clutch)
 
 
 def objectives(kind: str) -> tuple[str, str, str]:
