@@ -68,12 +68,17 @@ class ClutchPatterns:
         QP takes it) and ``state`` the clutch applied last."""
         start = rollout_start(model, measurements, integrator, u_previous,
                               self.config.horizon.output_bias_correction)
+        dt = self.config.horizon.sample_time_s
+        return self.choose(lambda commands: rollout(start, commands, dt)[1], u, state)
+
+    def choose(self, predict, u: np.ndarray, state: int) -> int:
+        """:meth:`decide` with any predictor: ``predict(commands (n, 4)) -> outputs (n, 2)``
+        (the oracle passes the plant itself)."""
         best, best_cost = state, np.inf
         commands = np.tile(np.asarray(u, dtype=float), (self.steps, 1))
         for levels, changes in self.candidates(state):
             commands[:, 0] = levels
-            _, outputs = rollout(start, commands, self.config.horizon.sample_time_s)
-            c = self.cost(outputs, changes)
+            c = self.cost(predict(commands), changes)
             if c < best_cost:
                 best, best_cost = int(levels[0]), c
         self.since_change = 0 if best != state else self.since_change + 1

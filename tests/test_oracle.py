@@ -71,3 +71,17 @@ def test_oracle_command_prints_both_and_refuses_a_run_past_the_cycle():
     assert "SLMPC" in result.output and "oracle" in result.output and "realized cost" in result.output
     result = runner.invoke(app, ["oracle", "--run-length", "700"])
     assert result.exit_code == 2 and "--run-length = 700 s runs past the end" in result.output
+
+
+def test_the_oracle_prices_clutch_patterns_by_the_plants_own_rollouts():
+    """clutch = "patterns" in the oracle: each decision is the cheapest pattern under the plant's
+    own rollouts (it declutches at a large K_W, keeps the dwell), and an unknown treatment is
+    refused."""
+    cfg = short(120)
+    traj = oracle_run(cfg, "full", {"k_w": 400.0}, clutch="patterns")
+    clutch = np.asarray(traj.signals["clutch_command"])
+    changes = np.flatnonzero(np.diff(clutch)) + 1
+    assert len(changes) >= 1 and clutch.min() == 0
+    assert np.all(np.diff(changes) >= cfg.mpc.clutch_patterns.dwell_s)
+    with pytest.raises(ValueError, match="'relaxed' or 'patterns'"):
+        oracle_run(cfg, "full", clutch="exact")

@@ -67,6 +67,14 @@ class OracleController:
         started = time.perf_counter()
         qp, u_op = self.plan(m)
         commands, status = self.slmpc.apply(qp, u_op, started)
+        patterns = self.slmpc._patterns
+        if patterns is not None:   # the clutch priced by the plant's own rollouts
+            saved, saved_time = list(self.plant.state), self.plant.time_s
+            clutch = patterns.choose(lambda inputs: self._rollout(saved, saved_time, inputs)[:, :2],
+                                     self.slmpc.last_applied, int(round(u_op[CLUTCH])))
+            self.plant.state, self.plant.time_s = saved, saved_time
+            self.slmpc.last_applied[CLUTCH] = float(clutch)
+            commands = commands._replace(clutch_command=clutch)
         self.k += 1
         return commands, status
 
@@ -100,14 +108,17 @@ class OracleController:
 
 
 def oracle_run(config: ResolvedConfig, scenario: str, parameters: dict | None = None,
-               preset: str | None = None) -> Trajectory:
-    """Closed loop of the oracle for one SLMPC scenario and weight set."""
+               preset: str | None = None, clutch: str = "relaxed") -> Trajectory:
+    """Closed loop of the oracle for one SLMPC scenario, weight set and clutch treatment
+    (``relaxed`` or ``patterns``, each pattern priced by a rollout of the plant)."""
     if scenario not in ("clutch-only", "full"):
         raise ValueError(f"the oracle rolls out the paper's three actuators; scenario {scenario!r} "
                          "is not supported (clutch-only or full)")
     preset = preset or config.preset
     plant = VehiclePlant(config.plants[preset])
-    slmpc = make_controller(config, scenario, "relaxed", parameters, preset)
+    if clutch not in ("relaxed", "patterns"):
+        raise ValueError(f"the oracle takes clutch 'relaxed' or 'patterns', not {clutch!r}")
+    slmpc = make_controller(config, scenario, clutch, parameters, preset)
     n = int(round(config.run_length_s(preset)))
     oracle = OracleController(slmpc, plant, config.cycle.per_second(n))
     return closed_loop(plant, oracle, config.cycle, config.run_length_s(preset))

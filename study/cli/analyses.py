@@ -261,8 +261,14 @@ class MPCName(str, Enum):
     full = "full"
 
 
+class OracleClutch(str, Enum):
+    relaxed = "relaxed"
+    patterns = "patterns"
+
+
 def oracle(
     controller: Annotated[MPCName, typer.Option(help="SLMPC scenario")] = MPCName.full,
+    clutch: Annotated[OracleClutch, typer.Option(help="clutch treatment of both: the relaxed QP rounded, or patterns priced by rollouts (the oracle's by the plant's)")] = OracleClutch.relaxed,
     k_tair: KTairOpt = None,
     k_w: KWOpt = None,
     k_dpic: KDpicOpt = None,
@@ -289,11 +295,11 @@ def oracle(
         resolved = dataclasses.replace(resolved, plants=plants)
     weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic)) if v is not None}
     try:
-        runs = {"SLMPC": run_one(resolved, controller.value, "relaxed", weights),
-                "oracle": oracle_run(resolved, controller.value, weights)}
+        runs = {"SLMPC": run_one(resolved, controller.value, clutch.value, weights),
+                "oracle": oracle_run(resolved, controller.value, weights, clutch=clutch.value)}
     except ConfigError as exc:
         fail(str(exc))
-    typer.echo(f"{controller.value} on {resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset "
+    typer.echo(f"{controller.value}/{clutch.value} on {resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset "
                f"{resolved.preset}, weights {plain_values(weights) or 'default'}")
     typer.echo(f"{'':8} {'cost':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
     costs = {}
