@@ -287,3 +287,20 @@ def test_a_diverging_rollout_costs_the_fit_more_than_any_finite_one(udds, monkey
     assert past_end.sum() >= 2 * 6 and np.all(diverged[past_end] == 0.0)
     assert np.all(diverged[~past_end] == DIVERGED_RESIDUAL)
     assert diverged @ diverged > finite @ finite
+
+
+def test_a_record_holds_the_clutch_the_plant_applied_not_the_one_commanded(tmp_path):
+    """At 43 degC ambient the excitation trips the high-pressure switch (27 times over UDDS); the
+    model does not know the switch, so identification fits and scores it on the applied clutch.
+    (On the commanded one the 43 degC fit's 1-step power error was 1420 W; on the applied 588 W.)"""
+    from study.analyses.identify import Excitation, ExcitationController
+    from study.analyses.prediction_errors import recorded_run
+    (tmp_path / "plant.toml").write_text("[ambient]\ntemperature_c = 43.0\n")
+    config = load_config(tmp_path, cycle="udds")
+    record = recorded_run(config, "external", ExcitationController(Excitation()))
+    commanded = ExcitationController(Excitation())
+    commanded.reset()
+    held = np.array([commanded.step(m)[0].clutch_command for m in record.measurements])
+    assert np.all(np.isin(record.commands[:, 0], (0.0, 1.0)))
+    assert np.sum((held == 1) & (record.commands[:, 0] == 0)) > 50   # the switch opened it
+    assert np.all(record.commands[held == 0, 0] == 0)                # never engaged uncommanded

@@ -45,7 +45,7 @@ class Recorder:
 
 @dataclass
 class Record:
-    """What a controller saw and commanded: measurements at k, commands applied from k, and the
+    """What a controller saw and the plant applied: measurements at k, inputs applied from k, and the
     plant's drag of an engaged compressor over step k (its shaft power less the work on the
     refrigerant, where the clutch was fully engaged; NaN elsewhere or if the plant gives neither)."""
     measurements: list[Measurements]
@@ -62,7 +62,9 @@ class Record:
 
 
 def recorded_run(config: ResolvedConfig, preset: str, controller) -> Record:
-    """Closed loop of ``controller`` over ``config.cycle``: what it saw and commanded."""
+    """Closed loop of ``controller`` over ``config.cycle``: what it saw, and the inputs the plant
+    applied (the clutch after its high-pressure and frost switches, which the prediction model
+    does not know: a model is fitted and scored on what the actuators did)."""
     recorder = Recorder(controller)
     plant = make_plant(config, preset)
     try:
@@ -71,9 +73,9 @@ def recorded_run(config: ResolvedConfig, preset: str, controller) -> Record:
         getattr(plant, "close", lambda: None)()
     # u = [pi_c, N_hat, X, s]: these controllers leave the displacement set-point at its base
     # (s = 0); the set-point acts through the known control law, with nothing to fit.
-    commands = np.column_stack([traj.signals["clutch_command"], traj.signals["fan_speed_command"],
-                                traj.signals["ags_command"], np.zeros(len(traj.signals["ags_command"]))])
     s = traj.signals
+    commands = np.column_stack([s["clutch_applied"], s["fan_speed_command"], s["ags_command"],
+                                np.zeros(len(s["ags_command"]))])
     engaged = np.asarray(s["clutch_engagement"]) > 0.999
     drag = np.where(engaged, np.asarray(s["compressor_power_w"]) - np.asarray(s["refrigerant_work_w"]), np.nan)
     return Record(recorder.measurements, commands, drag)
