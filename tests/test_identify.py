@@ -304,3 +304,21 @@ def test_a_record_holds_the_clutch_the_plant_applied_not_the_one_commanded(tmp_p
     assert np.all(np.isin(record.commands[:, 0], (0.0, 1.0)))
     assert np.sum((held == 1) & (record.commands[:, 0] == 0)) > 50   # the switch opened it
     assert np.all(record.commands[held == 0, 0] == 0)                # never engaged uncommanded
+
+
+@pytest.mark.fit
+def test_identify_fits_on_several_ambients_at_once(tmp_path):
+    """--ambients excites at each ambient and fits on all the runs together (windows never span
+    two runs); an ambient outside the plant's range is one line, exit 2."""
+    from study.analyses.identify import joined
+    out = tmp_path / "identified"
+    result = CliRunner().invoke(app, ["identify", "--ambients", "25,43", "--evaluations", "1", "--output", str(out)])
+    assert result.exit_code == 0, result.output
+    text = (out / "external.toml").read_text()
+    assert "--ambients 25,43" in text and "'UDDS at 25, 43 degC'" in text
+    one = excite(load_config(None, cycle="udds"), "external")
+    record, spans = joined([one, one])
+    assert spans == [(0, len(one)), (len(one), len(one))] and len(record) == 2 * len(one)
+    refused = CliRunner().invoke(app, ["identify", "--ambients", "25,99", "--output", str(tmp_path / "o")])
+    assert refused.exit_code == 2 and "--ambients '99': out of range" in refused.output
+    assert not (tmp_path / "o").exists()

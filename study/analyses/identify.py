@@ -205,16 +205,40 @@ class Identification:
         return 1.0 - float(e[(predictor, steps)]) / float(e[(against, steps)])
 
 
+def at_ambient(config: ResolvedConfig, preset: str, ambient_c: float) -> ResolvedConfig:
+    """``config`` with ``preset``'s plant at another ambient temperature [degC]."""
+    plant = config.plants[preset]
+    plant = dataclasses.replace(plant, ambient=dataclasses.replace(plant.ambient, temperature_c=float(ambient_c)))
+    return dataclasses.replace(config, plants={**config.plants, preset: plant})
+
+
+def joined(records: list[Record]) -> tuple[Record, list[tuple[int, int]]]:
+    """One record of several runs end to end, and each run's (offset, length) in it: windows are
+    taken inside each run, never across a join."""
+    spans, offset = [], 0
+    for r in records:
+        spans.append((offset, len(r)))
+        offset += len(r)
+    drag = None
+    if all(r.plant_parasitic_w is not None for r in records):
+        drag = np.concatenate([r.plant_parasitic_w for r in records])
+    return Record([m for r in records for m in r.measurements], np.vstack([r.commands for r in records]), drag), spans
+
+
 def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int = 30,
              window_every_s: int = 10, train_share: float = 0.6,
              excitation: Excitation = Excitation(), max_evaluations: int = 60,
-             progress=None) -> Identification:
+             progress=None, ambients_c: tuple[float, ...] = ()) -> Identification:
     """Excite, fit on the first ``train_share`` of the run, validate on the rest.
+    ``ambients_c``: excite at each of these ambient temperatures [degC] and fit and validate on
+    all the runs at once (default: the preset's own ambient only).
     ``progress(evaluations, cost)``: see :func:`fit`."""
     preset = preset or config.preset
     plant_config = config.plants[preset]
-    record = excite(config, preset, excitation)
-    n = len(record)
+    runs = ([excite(at_ambient(config, preset, t), preset, excitation) for t in ambients_c] if ambients_c
+            else [excite(config, preset, excitation)])
+    record, spans = joined(runs)
+    n = min(length for _, length in spans)
     longest = max(REPORT_HORIZONS)
     settle = int(config.study.settled_from_s)  # the pull-down is not what the MPC predicts
 
@@ -231,7 +255,8 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
         need = next(m for m in range(n + 1, 100 * n + 1000) if enough(m))
         raise ValueError(f"cycle {config.cycle.name!r} is too short to identify on ({n} s): it needs "
                          f"{need} s or more")
-    train, test = windows(n)
+    train = np.concatenate([offset + windows(length)[0] for offset, length in spans])
+    test = np.concatenate([offset + windows(length)[1] for offset, length in spans])
     before = structured_config(config.mpc, plant_config)
     values, result, (lo, hi), cost_nominal = fit(before, plant_config, record, train, horizon,
                                                  max_evaluations=max_evaluations, progress=progress)
@@ -256,7 +281,8 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
               "displacement_suction_integral_gain_per_kpa_s", "compressor_displacement_cm3",
               "compressor_volumetric_efficiency", "compressor_drag_torque_n_m", "clutch_coil_power_w")}
     model.update(values)
-    return Identification(preset, config.cycle.name, model, pd.DataFrame(rows), at_bounds,
+    cycle = config.cycle.name + (f" at {', '.join(f'{t:g}' for t in ambients_c)} degC" if ambients_c else "")
+    return Identification(preset, cycle, model, pd.DataFrame(rows), at_bounds,
                           len(train), len(test), 2 * cost_nominal, 2 * float(result.cost),
                           parasitic_match(after, plant_config, record))
 

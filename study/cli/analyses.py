@@ -342,12 +342,16 @@ def identify(
     cycle: Annotated[Optional[str], typer.Option("--cycle", help="excitation drive cycle (bundled name or CSV); default UDDS, so SC03 stays an evaluation cycle")] = "udds",
     output: Annotated[Path, typer.Option(help="folder for <preset>.toml (the fitted [model] table) and <preset>-errors.csv")] = Path("outputs/identify"),
     evaluations: Annotated[int, typer.Option(min=1, max=10000, help="least-squares evaluations (scipy's max_nfev); each rolls the model out over every training window, and each also takes one rollout per free parameter for its finite-difference Jacobian")] = 60,
+    ambients: Annotated[Optional[str], typer.Option(help="comma list of ambient temperatures [degC] to excite at and fit on together, e.g. 25,35,43 (default: the preset's own)")] = None,
 ):
     """Fit the structured prediction model on excitation data; print held-out RMS prediction
     errors (1, 10, 30, 60 steps) against persistence and the paper model."""
     from study.analyses.identify import FREE_PARAMETERS, identify as run_identification, model_toml
     from study.analyses.prediction_errors import ERROR_COLUMNS
 
+    ambient_list = tuple(number_list("--ambients", ambients, -20.0, 55.0, "ambient temperatures [degC]")) if ambients else ()
+    if ambient_list and plant is not None:
+        fail("--ambients: sets the bundled plant's ambient; an FMU plant's ambient is its own")
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     require_model_data(resolved, "identify")
     check_writable_folder("--output", output)
@@ -365,7 +369,8 @@ def identify(
                            f"({time.perf_counter() - started:.0f} s)", err=True)
 
         try:
-            result = run_identification(resolved, name, max_evaluations=evaluations, progress=progress)
+            result = run_identification(resolved, name, max_evaluations=evaluations, progress=progress,
+                                        ambients_c=ambient_list)
         except ValueError as exc:
             fail(str(exc))
         typer.echo(f"fitted in {time.perf_counter() - started:.0f} s: scaled cost {result.cost_before:.4g} "
@@ -391,7 +396,7 @@ def identify(
                        f"{d['median_step_error_pct']:.1f} %; the plant's {d['plant_min_w']:.0f}-{d['plant_max_w']:.0f} W)")
         if result.at_bounds:
             typer.echo(f"  warning: ended on a bound of its fit range: {', '.join(result.at_bounds)}")
-        command = f"acstudy identify --preset {name} --cycle {cycle}"
+        command = f"acstudy identify --preset {name} --cycle {cycle}" + (f" --ambients {ambients}" if ambients else "")
         command += (f" --config {config}" if config is not None else "") + \
             (f" --evaluations {evaluations}" if evaluations != 60 else "")
         write_outputs({output / f"{name}.toml": model_toml(result, command).encode(),
