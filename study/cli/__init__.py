@@ -4,7 +4,8 @@
     errors.py    click's usage errors as one line (the app's group class)
     simulate.py  simulate, config
     batch.py     sample, run, report, study
-    analyses.py  bench, table2, table1, sweep, plant-map, oracle, mismatch, identify
+    analyses.py  bench, table2, table1, sweep, plant-map
+    model.py     oracle, mismatch, identify
 
 The command modules define plain functions; this module registers them on :data:`app`, so no
 module imports the app it registers on.
@@ -18,7 +19,7 @@ import typer
 
 from plant.configuration import ConfigError
 from plant.fmu_map import FMUError
-from study.cli import analyses, batch, simulate
+from study.cli import analyses, batch, model, simulate
 from study.cli.common import EXIT_BAD_INPUT
 from study.cli.errors import OneLineErrors
 
@@ -56,6 +57,6 @@ for name, command in (("simulate", simulate.simulate), ("config", simulate.show_
                       ("sample", batch.sample), ("run", batch.run), ("report", batch.report),
                       ("study", batch.study), ("bench", analyses.bench), ("table2", analyses.table2),
                       ("table1", analyses.table1), ("sweep", analyses.sweep),
-                      ("plant-map", analyses.plant_map_command), ("oracle", analyses.oracle),
-                      ("mismatch", analyses.mismatch), ("identify", analyses.identify)):
+                      ("plant-map", analyses.plant_map_command), ("oracle", model.oracle),
+                      ("mismatch", model.mismatch), ("identify", model.identify)):
     app.command(name)(command)

@@ -1,5 +1,5 @@
-"""The analyses beside the study: ``bench``, ``table2``, ``table1``, ``sweep``, ``plant-map``,
-``oracle``, ``mismatch`` and ``identify``."""
+"""The analyses beside the study: ``bench``, ``table2``, ``table1``, ``sweep``, ``plant-map``
+(the prediction model's own, ``oracle``, ``mismatch`` and ``identify``, are in :mod:`study.cli.model`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import os
 import statistics
 import sys
 import time
-from enum import Enum
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -16,14 +15,12 @@ import numpy as np
 import typer
 
 from plant.configuration import ConfigError, did_you_mean
-from plant.drive_cycle import MAX_SPEED_MPS, DriveCycleError
+from plant.drive_cycle import MAX_SPEED_MPS
 from plant.presets import PRESETS
 from study import families
-from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KTairOpt, KWOpt,
-                              PlantMapOpt, PlantOpt, PresetOpt, check_workers, controller_family, controller_help,
-                              check_writable_folder, fail, load_inputs, number, number_list, pd_options,
-                              plain_values, refuse_fmu, require_model_data, warn_short_run, write_output,
-                              write_outputs)
+from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, PlantMapOpt, PlantOpt, PresetOpt,
+                              check_workers, check_writable_folder, controller_family, controller_help, fail,
+                              load_inputs, number, number_list, pd_options, plain_values, refuse_fmu, write_output)
 
 
 #: bench case suffix -> the SLMPC clutch treatment it runs.
@@ -254,151 +251,3 @@ def plant_map_command(
         typer.echo(f"{r.speed_mps:>6g} {r.fan:>6g} {r.ags:>4g} {r.total_power_w:>8.0f} {r.compressor_power_w:>7.0f} "
                    f"{r.fan_power_w:>6.0f} {r.drag_power_w:>7.0f} {r.condenser_pressure_kpa:>8.0f} "
                    f"{r.evaporator_pressure_kpa:>8.0f} {r.evaporator_air_out_c:>8.1f} {r.clutch_applied:>6.2f}")
-
-
-class MPCName(str, Enum):
-    clutch_only = "clutch-only"
-    full = "full"
-
-
-class OracleClutch(str, Enum):
-    relaxed = "relaxed"
-    patterns = "patterns"
-
-
-def oracle(
-    controller: Annotated[MPCName, typer.Option(help="SLMPC scenario")] = MPCName.full,
-    clutch: Annotated[OracleClutch, typer.Option(help="clutch treatment of both: the relaxed QP rounded, or patterns priced by rollouts (the oracle's by the plant's)")] = OracleClutch.relaxed,
-    k_tair: KTairOpt = None,
-    k_w: KWOpt = None,
-    k_dpic: KDpicOpt = None,
-    run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length; the oracle rolls the plant over the horizon for every move, about 0.02 s a step: ~13 s for SC03)")] = None,
-    cycle: CycleOpt = None,
-    preset: PresetOpt = None,
-    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
-):
-    """The oracle bound: the SLMPC's cost with the plant itself as the prediction (perfect speed
-    preview), beside the SLMPC on the same weights."""
-    refuse_fmu(plant, "oracle", "its prediction copies and rolls out the plant's state", plant_map)
-    from study.analyses.oracle import oracle_run, realized_cost
-    from study.loop.build import run_one, score
-    from study.schema import COLUMNS
-
-    resolved = load_inputs(config, preset, cycle)
-    if run_length is not None:
-        try:
-            resolved.cycle.run_length_s(run_length)
-        except DriveCycleError as exc:
-            fail(str(exc).replace("simulation.run_length_s", "--run-length"))
-        plants = {name: dataclasses.replace(p, simulation=dataclasses.replace(p.simulation, run_length_s=run_length))
-                  for name, p in resolved.plants.items()}
-        resolved = dataclasses.replace(resolved, plants=plants)
-    weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic)) if v is not None}
-    try:
-        runs = {"SLMPC": run_one(resolved, controller.value, clutch.value, weights),
-                "oracle": oracle_run(resolved, controller.value, weights, clutch=clutch.value)}
-    except ConfigError as exc:
-        fail(str(exc))
-    typer.echo(f"{controller.value}/{clutch.value} on {resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset "
-               f"{resolved.preset}, weights {plain_values(weights) or 'default'}")
-    typer.echo(f"{'':8} {'cost':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
-    costs = {}
-    for label, traj in runs.items():
-        m = score(resolved, traj)
-        costs[label] = realized_cost(resolved, traj, weights)
-        settled = COLUMNS["rmse_settled_c"].format(m["rmse_settled_c"])
-        typer.echo(f"{label:8} {costs[label]:>10.2f} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.2f} "
-                   f"{settled:>8} {m['clutch_changes_per_min']:>6.2f}")
-    typer.echo(f"the SLMPC's realized cost is {100 * (costs['SLMPC'] / costs['oracle'] - 1):+.1f} % against the oracle's")
-    warn_short_run(resolved)
-
-
-class MismatchModel(str, Enum):
-    config = "config"
-    plant = "plant"
-    paper = "paper"
-
-
-def mismatch(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None, cycle: CycleOpt = None, preset: PresetOpt = None,
-             model: Annotated[MismatchModel, typer.Option(help="the prediction model to score: the configuration's controller's (config), the structured model (plant) or the paper's eqs. (6)-(9) (paper)")] = MismatchModel.config):
-    """How far the MPC's prediction drifts from the plant, one step ahead, on a baseline run."""
-    from study.analyses.mismatch import mismatch_model, mismatch_summary, one_step_mismatch
-
-    resolved = load_inputs(config, preset, cycle, plant, plant_map)
-    require_model_data(resolved, "mismatch")
-    _, name = mismatch_model(resolved, model.value)
-    summary = mismatch_summary(one_step_mismatch(resolved, model.value))
-    typer.echo(f"model {name}")
-    typer.echo(f"one-step (1 s) prediction error, as the QP predicts, on a baseline run of {resolved.cycle.name} "
-               "after pull-down, beside the mean 1-s change; raw output bias (model minus measured, before "
-               "the bias correction):")
-    for key, value in summary.items():
-        typer.echo(f"  {key:<36} {value:10.2f}")
-
-
-def identify(
-    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
-    preset: PresetOpt = None,
-    cycle: Annotated[Optional[str], typer.Option("--cycle", help="excitation drive cycle (bundled name or CSV); default UDDS, so SC03 stays an evaluation cycle")] = "udds",
-    output: Annotated[Path, typer.Option(help="folder for <preset>.toml (the fitted [model] table) and <preset>-errors.csv")] = Path("outputs/identify"),
-    evaluations: Annotated[int, typer.Option(min=1, max=10000, help="least-squares evaluations (scipy's max_nfev); each rolls the model out over every training window, and each also takes one rollout per free parameter for its finite-difference Jacobian")] = 60,
-    ambients: Annotated[Optional[str], typer.Option(help="comma list of ambient temperatures [degC] to excite at and fit on together, e.g. 25,35,43 (default: the preset's own)")] = None,
-):
-    """Fit the structured prediction model on excitation data; print held-out RMS prediction
-    errors (1, 10, 30, 60 steps) against persistence and the paper model."""
-    from study.analyses.identify import FREE_PARAMETERS, identify as run_identification, model_toml
-    from study.analyses.prediction_errors import ERROR_COLUMNS
-
-    ambient_list = tuple(number_list("--ambients", ambients, -20.0, 55.0, "ambient temperatures [degC]")) if ambients else ()
-    if ambient_list and plant is not None:
-        fail("--ambients: sets the bundled plant's ambient; an FMU plant's ambient is its own")
-    resolved = load_inputs(config, preset, cycle, plant, plant_map)
-    require_model_data(resolved, "identify")
-    check_writable_folder("--output", output)
-    for name in resolved.study.presets:
-        typer.echo(f"identifying preset {name!r} on {resolved.cycle.name} "
-                   f"(up to {evaluations} least-squares evaluations, {len(FREE_PARAMETERS) + 1} rollouts of "
-                   "every training window each; about a minute)...")
-        started = time.perf_counter()
-
-        def progress(calls, cost, started=started):
-            # the nominal point, then each least-squares point (each followed by one rollout per
-            # free parameter for its finite-difference Jacobian)
-            if calls == 1 or (calls - 2) % (len(FREE_PARAMETERS) + 1) == 0:
-                typer.echo(f"  rollout {calls}: scaled cost {cost:.4g} "
-                           f"({time.perf_counter() - started:.0f} s)", err=True)
-
-        try:
-            result = run_identification(resolved, name, max_evaluations=evaluations, progress=progress,
-                                        ambients_c=ambient_list)
-        except ValueError as exc:
-            fail(str(exc))
-        typer.echo(f"fitted in {time.perf_counter() - started:.0f} s: scaled cost {result.cost_before:.4g} "
-                   f"-> {result.cost_after:.4g} over {result.train_windows} training windows; "
-                   f"errors on {result.test_windows} held-out windows:")
-        typer.echo(result.errors.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
-        for column in ERROR_COLUMNS[:2]:
-            for steps in (10, 30):
-                typer.echo(f"  {column} at {steps} steps: {100 * result.improvement('identified', 'persistence', column, steps):.1f} % "
-                           f"below persistence, {100 * result.improvement('identified', 'paper', column, steps):.1f} % below the paper model")
-        qp = ("identified, nonlinear free response" if resolved.mpc.horizon.free_response == "nonlinear"
-              else "identified, linearized")
-        typer.echo(f"  the QP's prediction (horizon.free_response = {resolved.mpc.horizon.free_response!r}: "
-                   f"'{qp}') against persistence:")
-        for column in ERROR_COLUMNS[:2]:
-            typer.echo(f"    {column}: " + ", ".join(
-                f"{100 * result.improvement(qp, 'persistence', column, steps):+.1f} % at {steps} steps"
-                for steps in (10, 30, 60)) + " (negative: worse than persistence)")
-        d = result.parasitic
-        if d:
-            typer.echo(f"  engaged compressor's drag over the {d['steps']} fully engaged steps: model {d['model_kj']:.1f} kJ, "
-                       f"plant {d['plant_kj']:.1f} kJ ({d['energy_error_pct']:+.1f} %; median step error "
-                       f"{d['median_step_error_pct']:.1f} %; the plant's {d['plant_min_w']:.0f}-{d['plant_max_w']:.0f} W)")
-        if result.at_bounds:
-            typer.echo(f"  warning: ended on a bound of its fit range: {', '.join(result.at_bounds)}")
-        command = f"acstudy identify --preset {name} --cycle {cycle}" + (f" --ambients {ambients}" if ambients else "")
-        command += (f" --config {config}" if config is not None else "") + \
-            (f" --evaluations {evaluations}" if evaluations != 60 else "")
-        write_outputs({output / f"{name}.toml": model_toml(result, command).encode(),
-                       output / f"{name}-errors.csv": result.errors.to_csv(index=False).encode()})
-        typer.echo(f"wrote {output / f'{name}.toml'} and {output / f'{name}-errors.csv'}")
