@@ -93,23 +93,29 @@ def _acstudy(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.subprocess
-def test_a_user_class_runs_through_controller_module_class_in_every_command(tmp_path):
+def test_a_user_class_runs_through_controller_module_class_in_every_command(tmp_path, monkeypatch):
+    """simulate, bench and sweep in this process (the module on sys.path); a study in a process of
+    its own with the module on PYTHONPATH, as a user runs it (its workers import the module)."""
     cfg = _user_module(tmp_path)
     spec = "my_controllers:FanByPressure"
-    done = _acstudy(tmp_path, "simulate", "--controller", spec, "--config", str(cfg), "--json")
-    assert done.returncode == 0, done.stderr
-    m = json.loads(done.stdout)
-    assert m["parameters"] == {"pressure_low_kpa": 1100.0, "pressure_span_kpa": 800.0}
-    assert m["configuration"]["controllers"] == {spec: {"pressure_low_kpa": 1100.0}}
+    monkeypatch.syspath_prepend(str(tmp_path))
+    try:
+        done = invoke(app, ["simulate", "--controller", spec, "--config", str(cfg), "--json"])
+        assert done.exit_code == 0, done.output
+        m = json.loads(done.stdout)
+        assert m["parameters"] == {"pressure_low_kpa": 1100.0, "pressure_span_kpa": 800.0}
+        assert m["configuration"]["controllers"] == {spec: {"pressure_low_kpa": 1100.0}}
 
-    done = _acstudy(tmp_path, "bench", "--cases", f"baseline,{spec}", "--repeats", "1", "--config", str(cfg))
-    assert done.returncode == 0, done.stderr
-    assert spec in done.stdout
+        done = invoke(app, ["bench", "--cases", f"baseline,{spec}", "--repeats", "1", "--config", str(cfg)])
+        assert done.exit_code == 0, done.output
+        assert spec in done.stdout
 
-    done = _acstudy(tmp_path, "sweep", "--controller", spec, "--weight", "pressure_low_kpa",
-                    "--values", "1000,1400", "--config", str(cfg), "--workers", "1")
-    assert done.returncode == 0, done.stderr
-    assert re.search(r"^\s+1000\s", done.stdout, re.M) and re.search(r"^\s+1400\s", done.stdout, re.M)
+        done = invoke(app, ["sweep", "--controller", spec, "--weight", "pressure_low_kpa",
+                            "--values", "1000,1400", "--config", str(cfg), "--workers", "1"])
+        assert done.exit_code == 0, done.output
+        assert re.search(r"^\s+1000\s", done.stdout, re.M) and re.search(r"^\s+1400\s", done.stdout, re.M)
+    finally:
+        families.FAMILIES.pop(spec, None)
 
     done = _acstudy(tmp_path, "study", "--config", str(cfg), "--out", "out", "--workers", "2")
     assert done.returncode == 0, done.stderr
