@@ -27,7 +27,7 @@ import numpy as np
 from mpc.clutch_patterns import ClutchPatterns
 from mpc.model import PredictionModel
 from mpc.structured import DisplacementEstimate, StructuredModel
-from mpc.parameters import MPCConfig
+from mpc.parameters import CLUTCH_TREATMENTS, MPCConfig
 from mpc.rollout import rollout, rollout_start
 from mpc import kernels
 from mpc.layout import SCENARIO_INPUTS, SETPOINT
@@ -44,9 +44,6 @@ CLUTCH = 0
 #: every pattern). On the default path (structured model, linear free response) the model
 #: evaluation is inside the QP build's one compiled call; linearize is then the operating point.
 PHASES = ("linearize", "qp_build", "solve")
-#: How the clutch is decided: the relaxed QP rounded at 0.5 (the paper's), the exact enumeration
-#: of its patterns over the moves, or patterns priced by nonlinear rollouts (mpc.clutch_patterns).
-CLUTCH_TREATMENTS = ("relaxed", "exact", "patterns")
 
 
 class SLMPCController:

@@ -133,6 +133,12 @@ class PredictionModel:
     displacement_suction_integral_gain_per_kpa_s: float = param(0.002, "1/(kPa s)", lo=0, hi=1, source="'plant' structure, suction control: ~10 s integral time")
 
 
+#: How the SLMPC decides the clutch: the relaxed QP rounded at 0.5 (the paper's), the exact
+#: enumeration of its patterns over the moves, or patterns priced by nonlinear rollouts
+#: (mpc.clutch_patterns). The controller, the study's settings and the CLI read this.
+CLUTCH_TREATMENTS = ("relaxed", "exact", "patterns")
+
+
 @configuration
 class ClutchPatterns:
     """The clutch treatment ``patterns`` (beyond the paper): each step the clutch follows the

@@ -10,6 +10,7 @@ import numpy as np
 
 from plant.configuration import ConfigError, configuration, did_you_mean, param, section
 from plant.presets import DEFAULT_PRESET, PRESETS
+from mpc.parameters import CLUTCH_TREATMENTS
 from study import families
 
 #: The study's default scenarios: every registered family but the baseline (which every study
@@ -17,7 +18,6 @@ from study import families
 #: commands the displacement set-point; LHS samples of the three weights, per clutch treatment)
 #: and the rule-based peers (a grid of their own parameters each). Declared in study.families.
 SCENARIOS = families.mpc_names() + tuple(n for n in families.names() if n != "baseline" and n not in families.mpc_names())
-CLUTCH_TREATMENTS = ("relaxed", "exact", "patterns")
 #: Default settled-comfort rule: scored from this time on [s] (the pull-down from the soaked
 #: cabin fills the first minute whatever the controller: 93 % of the baseline's squared error).
 SETTLED_FROM_S = 60.0

@@ -33,7 +33,7 @@ class Task:
     task_id: str
     preset: str            # plant preset (plant/presets/)
     scenario: str          # baseline, thermostat, setpoint, clutch-only, full
-    clutch: str            # relaxed, exact for the SLMPC ("-" otherwise)
+    clutch: str            # the SLMPC's treatment, mpc.parameters.CLUTCH_TREATMENTS ("-" otherwise)
     sample_id: int         # LHS sample or peer grid point; -1 for the baseline
     parameters: dict       # the family's parameters (weights, bands, set-point offset)
     module: str = ""       # imported by a worker to register the family (study.families.Family.module)

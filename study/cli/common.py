@@ -12,6 +12,7 @@ import typer
 
 from plant.configuration import ConfigError, did_you_mean
 from plant.drive_cycle import BUNDLED_CYCLES, DriveCycleError
+from mpc.parameters import CLUTCH_TREATMENTS
 from plant.presets import PRESETS
 from study import families
 
@@ -39,10 +40,8 @@ def controller_family(name: str, option: str = "--controller", mpc: bool = False
     return family
 
 
-class ClutchTreatment(str, Enum):
-    relaxed = "relaxed"
-    exact = "exact"
-    patterns = "patterns"
+#: The SLMPC's clutch treatments as CLI choices (mpc.parameters.CLUTCH_TREATMENTS).
+ClutchTreatment = Enum("ClutchTreatment", {name: name for name in CLUTCH_TREATMENTS}, type=str)
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
