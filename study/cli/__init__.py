@@ -56,7 +56,7 @@ app.callback()(main_options)
 for name, command in (("simulate", simulate.simulate), ("config", simulate.show_config),
                       ("sample", batch.sample), ("run", batch.run), ("report", batch.report),
                       ("study", batch.study), ("bench", analyses.bench), ("table2", analyses.table2),
-                      ("table1", analyses.table1), ("sweep", analyses.sweep),
-                      ("plant-map", analyses.plant_map_command), ("oracle", model.oracle),
+                      ("table1", analyses.table1), ("sweep", analyses.sweep), ("ranges", analyses.ranges),
+                      ("plant-map", analyses.plant_map_command), ("oracle", model.oracle), ("bound", model.bound),
                       ("mismatch", model.mismatch), ("identify", model.identify)):
     app.command(name)(command)

@@ -45,15 +45,7 @@ def oracle(
     from study.loop.build import run_one, score
     from study.schema import COLUMNS
 
-    resolved = load_inputs(config, preset, cycle)
-    if run_length is not None:
-        try:
-            resolved.cycle.run_length_s(run_length)
-        except DriveCycleError as exc:
-            fail(str(exc).replace("simulation.run_length_s", "--run-length"))
-        plants = {name: dataclasses.replace(p, simulation=dataclasses.replace(p.simulation, run_length_s=run_length))
-                  for name, p in resolved.plants.items()}
-        resolved = dataclasses.replace(resolved, plants=plants)
+    resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
     weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic)) if v is not None}
     try:
         runs = {"SLMPC": run_one(resolved, controller.value, clutch.value, weights),
@@ -71,6 +63,68 @@ def oracle(
         typer.echo(f"{label:8} {costs[label]:>10.2f} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.2f} "
                    f"{settled:>8} {m['clutch_changes_per_min']:>6.2f}")
     typer.echo(f"the SLMPC's realized cost is {100 * (costs['SLMPC'] / costs['oracle'] - 1):+.1f} % against the oracle's")
+    warn_short_run(resolved)
+
+
+def with_run_length(resolved, run_length: Optional[float]):
+    """``resolved`` with every preset's run length set to ``--run-length`` (None: unchanged), or exit 2."""
+    if run_length is None:
+        return resolved
+    try:
+        resolved.cycle.run_length_s(run_length)
+    except DriveCycleError as exc:
+        fail(str(exc).replace("simulation.run_length_s", "--run-length"))
+    plants = {name: dataclasses.replace(p, simulation=dataclasses.replace(p.simulation, run_length_s=run_length))
+              for name, p in resolved.plants.items()}
+    return dataclasses.replace(resolved, plants=plants)
+
+
+def bound(
+    inputs: Annotated[str, typer.Option(help="the inputs scheduled, a comma list of setpoint, fan, ags (the clutch stays engaged)")] = "setpoint",
+    block: Annotated[int, typer.Option("--block-s", help="seconds each scheduled value holds", min=1, max=3600)] = 10,
+    budget: Annotated[float, typer.Option("--budget-k", help="comfort level: the baseline's whole-cycle and settled RMSE plus this [K] (the report's equal-comfort budgets)", min=0.0, max=20.0)] = 0.0,
+    iterations: Annotated[int, typer.Option(help="outer iterations of the method of multipliers (each up to 30 L-BFGS-B steps)", min=1, max=100)] = 8,
+    run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length)")] = None,
+    output: Annotated[Optional[Path], typer.Option("--output", help="write the bound's per-second trajectory (every signal) to this CSV")] = None,
+    cycle: CycleOpt = None,
+    preset: PresetOpt = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
+):
+    """The equal-comfort bound: the least energy a schedule of the set-point, fan or AGS uses on
+    the plant at the baseline's comfort, with the whole cycle known (docs/controllers.md, "The
+    equal-comfort bound"). SC03 with the set-point: about 3 minutes."""
+    refuse_fmu(plant, "bound", "it restarts the plant from saved states", plant_map)
+    from study.analyses.bound import BOUND_INPUTS, equal_comfort_bound
+
+    names = tuple(p.strip() for p in inputs.split(",") if p.strip())
+    if not names or len(set(names)) != len(names) or any(n not in BOUND_INPUTS for n in names):
+        fail(f"--inputs {inputs!r}: a comma list of {', '.join(BOUND_INPUTS)}, each at most once")
+    if output is not None:
+        check_writable_folder("--output", output.parent)
+    resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
+    typer.echo(f"bound of {','.join(names)} in {block}-s blocks on {resolved.cycle.name} "
+               f"({resolved.run_length_s():.0f} s), preset {resolved.preset}, comfort: baseline + {budget:g} K")
+
+    def progress(outer, step):
+        state = "meets the comfort level" if step["feasible"] else "outside the comfort level"
+        typer.echo(f"  iteration {outer + 1}/{iterations}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
+                   f"{step['rmse_settled_c']:.3f} C, {state}", err=True)
+
+    try:
+        result = equal_comfort_bound(resolved, names, block, budget, outer_iterations=iterations, progress=progress)
+    except (ConfigError, ValueError) as exc:
+        fail(str(exc))
+    b, m = result.baseline, result.metrics
+    typer.echo(f"{'':10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'limit':>13}")
+    typer.echo(f"{'baseline':10} {b['energy_total_kj']:>9.1f} {b['rmse_c']:>6.3f} {b['rmse_settled_c']:>8.3f}")
+    typer.echo(f"{'bound':10} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.3f} {m['rmse_settled_c']:>8.3f} "
+               f"{result.limits_c[0]:>6.3f} {result.limits_c[1]:>6.3f}")
+    typer.echo(f"saving {100 * result.saving:.2f} % at the comfort level, set-point offset mean "
+               f"{m['setpoint_offset_mean_k']:.2f} K, {result.evaluations} plant runs (most partial), "
+               f"{result.wall_time_s:.0f} s")
+    if output is not None:
+        write_outputs({output: result.trajectory.to_frame().to_csv(index=False).encode()})
+        typer.echo(f"wrote {output}")
     warn_short_run(resolved)
 
 
