@@ -251,3 +251,48 @@ def plant_map_command(
         typer.echo(f"{r.speed_mps:>6g} {r.fan:>6g} {r.ags:>4g} {r.total_power_w:>8.0f} {r.compressor_power_w:>7.0f} "
                    f"{r.fan_power_w:>6.0f} {r.drag_power_w:>7.0f} {r.condenser_pressure_kpa:>8.0f} "
                    f"{r.evaporator_pressure_kpa:>8.0f} {r.evaporator_air_out_c:>8.1f} {r.clutch_applied:>6.2f}")
+
+
+def ranges(
+    scenarios: Annotated[Optional[str], typer.Option(help="SLMPC scenarios assessed, a comma list (default: the study's)")] = None,
+    rounds: Annotated[int, typer.Option(help="passes, each holding the other weights at the centres of the last pass's ranges (1: the paper's)", min=1, max=10)] = 1,
+    output: Annotated[Optional[Path], typer.Option("--output", help="write the [sampling] fragment for study.toml here")] = None,
+    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
+    cycle: CycleOpt = None,
+    preset: PresetOpt = None,
+    workers: WorkersOpt = 2,
+):
+    """The paper's 4.1 sensitivity assessment: each weight raised on a log grid (the others at the
+    centres of their ranges) until the paper's criterion for it holds; prints the sweeps and the
+    [sampling] fragment (docs/study.md, "Weight ranges")."""
+    from study.analyses.ranges import assess_ranges
+
+    resolved = load_inputs(config, preset, cycle, plant, plant_map)
+    names = None
+    if scenarios is not None:
+        names = [controller_family(s.strip(), "--scenarios", mpc=True).name for s in scenarios.split(",") if s.strip()]
+    if output is not None:
+        check_writable_folder("--output", output.parent)
+    check_workers(workers, f"--workers {workers}")
+
+    def progress(scenario, count):
+        typer.echo(f"  {scenario}: {count} run{'s' if count != 1 else ''}", err=True)
+
+    try:
+        result = assess_ranges(resolved, names, workers, rounds, progress)
+    except ValueError as exc:
+        fail(str(exc))
+    typer.echo(f"sensitivity assessment on {resolved.cycle.name}, preset {resolved.preset}")
+    for s in result.sweeps:
+        held = ", ".join(f"{k} = {v:.3g}" for k, v in s.held.items())
+        end = "the grid's end (still changing)" if s.reached_cap else f"{s.high:.4g}"
+        typer.echo(f"{s.scenario}: {s.weight} swept ({held}): high end {end}")
+        typer.echo(f"  {'value':>10} {'RMSE':>6} {'settled':>8} {'W_T kJ':>8} {'n/min':>6} {'engaged':>8}")
+        for v, m in zip(s.values, s.metrics):
+            typer.echo(f"  {v:>10.4g} {m['rmse_c']:>6.2f} {m['rmse_settled_c']:>8.2f} {m['energy_total_kj']:>8.1f} "
+                       f"{m['clutch_changes_per_min']:>6.2f} {m['clutch_engaged_fraction']:>8.2f}")
+    fragment = result.fragment()
+    typer.echo(fragment)
+    if output is not None:
+        write_output(output, fragment.encode())
+        typer.echo(f"wrote {output}")

@@ -1,0 +1,223 @@
+"""The paper's Section 4.1 sensitivity assessment (``acstudy ranges``): each studied weight is
+raised on a log grid, the other two held, until the paper's criterion for it holds; the range
+found is where the weight still changes what the closed loop does.
+
+The paper's criteria (Section 4.1, for eq. 37), as measured here:
+
+- K_dpi_c: raised "until no further significant change was observed in the clutch actuation
+  frequency": its upper end is the smallest grid value from which on every larger value's clutch
+  frequency is within the study's POI tolerance (``study.poi_tolerance_per_min``) of it.
+- K_Tair: "values above this range provided no significant change to the air temperature's
+  RMSE": the smallest value from which on every larger value's whole-cycle RMSE is within
+  ``RMSE_TOLERANCE`` of it.
+- K_W: "greater values caused the compressor to shut off completely for the entire cycle ...
+  the RMSE reached extreme and unrealistic values": the largest value below the first at which
+  the clutch never engages or the whole-cycle RMSE exceeds the report's reference
+  (``study.hypervolume_reference_rmse_c``: beyond it the run is no longer air conditioning).
+
+Each end is then refined by ``REFINEMENTS`` bisections (in log) between the grid values that
+bracket it. The lower ends stay the configuration's (the paper's 1: the procedure raises weights,
+it does not lower them). The weights held while one is swept: the geometric centres of the
+configured ranges (the paper does not say which values it held; the centre is the sample a range
+is built around), in one pass, as the paper's. More rounds, each held at the centres of the
+ranges just found (``rounds``), do not settle: only the weights' ratios shape the optimum, so
+each end grows with the others' centres (measured on the default configuration: a second round
+moves K_W's end from 31.6 to 4217 and K_Tair's to the grid's cap, 1e6). Scenarios: every SLMPC scenario of the study; the ranges written are the
+union over them (one ``[sampling]`` serves every scenario).
+
+The procedure calibrates the ranges, not the QP's signal scales: the scales carry a physical
+meaning of their own (docs/controllers.md, "Weight scaling") and a range is what a user samples,
+so the calibration is visible where it is used.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from study import families
+from study.config import ResolvedConfig
+from study.loop.build import run_one, score
+
+WEIGHTS = ("k_dpic", "k_tair", "k_w")
+#: Grid: from the range's lower end in steps of 10^(1/2) up to ``GRID_CAP`` (the weights' own
+#: configuration bound is 1e6 for K_Tair and K_W).
+GRID_STEPS_PER_DECADE = 2
+GRID_CAP = 1e6
+#: "No significant change" in RMSE: within 1 % (the study prints RMSEs to 0.01 K at ~4 K).
+RMSE_TOLERANCE = 0.01
+#: Bisections (in log) refining each end between its bracketing grid values.
+REFINEMENTS = 2
+#: The change of every high end (a factor) below which more rounds stop (half a grid step; the
+#: refinement's resolution is a quarter).
+SETTLED_RATIO = 10 ** (1 / (2 * GRID_STEPS_PER_DECADE))
+#: A range whose high end is more than this many times its low end is sampled in log.
+LOG_SCALE_SPAN = 10.0
+
+
+@dataclass
+class Sweep:
+    """One weight's sweep for one scenario: the values run (ascending) and their metrics."""
+    scenario: str
+    weight: str
+    held: dict[str, float]
+    values: list[float] = field(default_factory=list)
+    metrics: list[dict] = field(default_factory=list)
+    high: float = math.nan
+    reached_cap: bool = False
+
+
+def grid(low: float) -> list[float]:
+    """``low`` times 10^(i / GRID_STEPS_PER_DECADE) up to ``GRID_CAP``."""
+    values, i = [], 0
+    while True:
+        value = low * 10 ** (i / GRID_STEPS_PER_DECADE)
+        if value > GRID_CAP * (1 + 1e-9):
+            return values
+        values.append(float(value))
+        i += 1
+
+
+def steady_from(values: list[float], tolerance) -> int | None:
+    """The first index i from which every later value is within ``tolerance(values[i])`` of
+    values[i], or None if only the last is."""
+    for i in range(len(values) - 1):
+        if all(abs(v - values[i]) <= tolerance(values[i]) for v in values[i + 1:]):
+            return i
+    return None
+
+
+def _off(m: dict, config: ResolvedConfig) -> bool:
+    """The A/C is no longer air conditioning: the clutch never engages, or the RMSE is past the
+    report's reference."""
+    return m["clutch_engaged_fraction"] == 0.0 or m["rmse_c"] > config.study.hypervolume_reference_rmse_c
+
+
+class Assessment:
+    """Runs the sweeps: ``run(scenario, weights)`` gives a run's metrics (a parallel map over
+    several weight sets with ``run_many``)."""
+
+    def __init__(self, config: ResolvedConfig, workers: int = 1, progress=None):
+        self.config = config
+        self.workers = workers
+        self.progress = progress
+
+    def run_many(self, scenario: str, weight_sets: list[dict]) -> list[dict]:
+        from joblib import Parallel, delayed
+        config = self.config
+        jobs = (delayed(_scored)(config, scenario, w) for w in weight_sets)
+        results = Parallel(n_jobs=self.workers)(jobs) if self.workers > 1 else [_scored(config, scenario, w) for w in weight_sets]
+        if self.progress is not None:
+            self.progress(scenario, len(weight_sets))
+        return results
+
+    def sweep(self, scenario: str, weight: str, held: dict[str, float], low: float) -> Sweep:
+        """The grid sweep of ``weight`` and its refined upper end."""
+        s = Sweep(scenario, weight, held)
+        values = grid(low)
+        metrics = self.run_many(scenario, [{**held, weight: v} for v in values])
+        s.values, s.metrics = values, metrics
+        tolerance = self.tolerance(weight)
+        if weight == "k_w":
+            off = [i for i, m in enumerate(metrics) if _off(m, self.config)]
+            if not off:
+                s.high, s.reached_cap = values[-1], True
+                return s
+            if off[0] == 0:
+                s.high = values[0]
+                return s
+            on, above = values[off[0] - 1], values[off[0]]
+            for _ in range(REFINEMENTS):
+                middle = math.sqrt(on * above)
+                m = self.run_many(scenario, [{**held, weight: middle}])[0]
+                s.values.append(middle)
+                s.metrics.append(m)
+                on, above = (on, middle) if _off(m, self.config) else (middle, above)
+            s.high = on
+        else:
+            key = "clutch_changes_per_min" if weight == "k_dpic" else "rmse_c"
+            series = [m[key] for m in metrics]
+            i = steady_from(series, tolerance)
+            if i is None:
+                s.high, s.reached_cap = values[-1], True
+                return s
+            if i == 0:
+                s.high = values[0]
+                return s
+            changing, steady, target = values[i - 1], values[i], series[i:]
+            for _ in range(REFINEMENTS):
+                middle = math.sqrt(changing * steady)
+                m = self.run_many(scenario, [{**held, weight: middle}])[0]
+                s.values.append(middle)
+                s.metrics.append(m)
+                if all(abs(v - m[key]) <= tolerance(m[key]) for v in target):
+                    steady = middle
+                else:
+                    changing = middle
+            s.high = steady
+        order = np.argsort(s.values)
+        s.values = [s.values[i] for i in order]
+        s.metrics = [s.metrics[i] for i in order]
+        return s
+
+    def tolerance(self, weight: str):
+        if weight == "k_dpic":
+            return lambda value: self.config.study.poi_tolerance_per_min
+        return lambda value: RMSE_TOLERANCE * abs(value)
+
+
+def _scored(config: ResolvedConfig, scenario: str, weights: dict) -> dict:
+    return score(config, run_one(config, scenario, "relaxed", weights))
+
+
+@dataclass
+class RangeResult:
+    """The sweeps and the ranges they give (union over scenarios), each (low, high, scale)."""
+    sweeps: list[Sweep]                 # the last round's
+    ranges: dict[str, tuple[float, float, str]]
+    rounds: list[dict[str, float]]      # each round's high ends
+
+    def fragment(self) -> str:
+        """The ``[sampling]`` tables for study.toml."""
+        lines = ["# acstudy ranges: the paper's 4.1 sensitivity assessment on this configuration"]
+        for weight in WEIGHTS:
+            low, high, scale = self.ranges[weight]
+            lines += ["", f"[sampling.{weight}]", f"low = {low:.6g}", f"high = {high:.6g}", f'scale = "{scale}"']
+        return "\n".join(lines) + "\n"
+
+
+def assess_ranges(config: ResolvedConfig, scenarios: list[str] | None = None, workers: int = 1,
+                  rounds: int = 1, progress=None) -> RangeResult:
+    """Section 4.1 for each SLMPC scenario of ``scenarios`` (default: the study's): one pass (the
+    paper's), or ``rounds`` passes, each with the held weights at the centres of the ranges the
+    last one found, stopping early once every high end moves by less than ``SETTLED_RATIO``
+    (module docstring: they do not settle on this controller)."""
+    scenarios = scenarios or [s for s in config.study.scenarios if families.family(s).is_mpc]
+    if not scenarios:
+        raise ValueError("no SLMPC scenario to assess: name one of " + ", ".join(families.mpc_names()))
+    sampling = config.study.sampling
+    lows = {w: getattr(sampling, w).low for w in WEIGHTS}
+    highs = {w: getattr(sampling, w).high for w in WEIGHTS}
+    assessment = Assessment(config, workers, progress)
+    sweeps, history = [], []
+    for round_ in range(rounds):
+        centre = {w: math.sqrt(lows[w] * highs[w]) for w in WEIGHTS}
+        found = []
+        for scenario in scenarios:
+            for weight in WEIGHTS:
+                held = {w: v for w, v in centre.items() if w != weight}
+                found.append(assessment.sweep(scenario, weight, held, lows[weight]))
+        new = {}
+        for weight in WEIGHTS:
+            high = max(s.high for s in found if s.weight == weight)
+            new[weight] = max(high, lows[weight] * 10 ** (1 / GRID_STEPS_PER_DECADE))   # a range, even if flat
+        sweeps = found
+        history.append(dict(new))
+        settled = all(max(new[w], highs[w]) / min(new[w], highs[w]) <= SETTLED_RATIO for w in WEIGHTS)
+        highs = new
+        if settled and round_ > 0:
+            break
+    ranges = {w: (lows[w], highs[w], "log" if highs[w] > LOG_SCALE_SPAN * lows[w] else "linear") for w in WEIGHTS}
+    return RangeResult(sweeps, ranges, history)

@@ -1,0 +1,59 @@
+"""The paper's 4.1 sensitivity assessment: the ranges where each weight still changes the loop."""
+
+import math
+
+from study.analyses.ranges import RMSE_TOLERANCE, _off, assess_ranges, grid, steady_from
+from study.cli import app
+from study.config import load_config
+from tests.cli_helpers import refused, runner
+
+
+def test_a_series_is_steady_from_the_first_value_every_later_one_stays_near():
+    assert steady_from([5.0, 3.0, 1.0, 1.1, 0.95], lambda v: 0.2) == 2
+    assert steady_from([5.0, 3.0, 1.0, 2.0], lambda v: 0.2) is None      # the last moves again
+    assert steady_from([1.0, 1.0, 1.0], lambda v: 0.0) == 0
+    assert grid(1.0)[:3] == [1.0, math.sqrt(10), 10.0] and grid(1.0)[-1] == 1e6
+
+
+def short_config(tmp_path, seconds=150):
+    tmp_path.mkdir(exist_ok=True)
+    (tmp_path / "plant.toml").write_text(f"[simulation]\nrun_length_s = {seconds}\n")
+    (tmp_path / "study.toml").write_text('scenarios = ["clutch-only"]\n')
+    return tmp_path
+
+
+def test_each_high_end_meets_the_papers_criterion_on_its_own_sweep(tmp_path):
+    cfg = load_config(short_config(tmp_path))
+    result = assess_ranges(cfg, ["clutch-only"], workers=1)
+    by_weight = {s.weight: s for s in result.sweeps}
+    tolerance = cfg.study.poi_tolerance_per_min
+    for weight, key, tol in (("k_dpic", "clutch_changes_per_min", lambda v: tolerance),
+                             ("k_tair", "rmse_c", lambda v: RMSE_TOLERANCE * v)):
+        s = by_weight[weight]
+        series = [m[key] for m in s.metrics]
+        at = s.values.index(s.high)
+        if not s.reached_cap:   # from the high end on the metric no longer moves; just below it, it does
+            assert all(abs(v - series[at]) <= tol(series[at]) for v in series[at:]), (weight, series)
+            if at > 0:
+                assert any(abs(v - series[at - 1]) > tol(series[at - 1]) for v in series[at:]), (weight, series)
+    s = by_weight["k_w"]
+    at = s.values.index(s.high)
+    assert not _off(s.metrics[at], cfg)
+    if not s.reached_cap:
+        assert _off(s.metrics[at + 1], cfg)
+    # the held weights are the configured ranges' geometric centres
+    assert by_weight["k_w"].held == {"k_dpic": math.sqrt(1000.0), "k_tair": math.sqrt(50.0)}
+    low, high, scale = result.ranges["k_w"]
+    assert low == 1.0 and high == by_weight["k_w"].high
+
+
+def test_acstudy_ranges_writes_a_sampling_fragment_a_study_loads(tmp_path):
+    cfg_dir = short_config(tmp_path / "cfg")
+    fragment = tmp_path / "sampling.toml"
+    result = runner.invoke(app, ["ranges", "--config", str(cfg_dir), "--workers", "1", "--output", str(fragment)])
+    assert result.exit_code == 0, result.output
+    assert "clutch-only: k_w swept" in result.stdout and "clutch-only: 1" in result.stderr
+    (cfg_dir / "study.toml").write_text('scenarios = ["clutch-only"]\n\n[sampling]\n' + fragment.read_text())
+    loaded = load_config(cfg_dir).study.sampling
+    assert loaded.k_w.high > loaded.k_w.low == 1.0
+    refused(["ranges", "--scenarios", "thermostat"], "--scenarios", "thermostat")
