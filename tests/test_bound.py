@@ -84,3 +84,4 @@ def test_acstudy_bound_prints_the_bound_and_refuses_bad_input(tmp_path):
     refused(["bound", "--inputs", "clutch"], "--inputs 'clutch'", "setpoint, fan, ags")
     refused(["bound", "--inputs", "fan,fan"], "--inputs 'fan,fan'")
     refused(["bound", "--plant", "fmu:x.fmu"], "bound")
+    refused(["bound", "--run-length", "100", "--block-s", "200"], "block length 200 s", "run length (100 s)")

@@ -58,6 +58,12 @@ BOUND_INPUTS = {"setpoint": (0.0, 1.0), "fan": (-1.0, 1.0), "ags": (-1.0, 1.0)}
 GRADIENT_STEP = 1e-2
 #: Stop once a feasible outer iteration moves the energy by less than this fraction of it.
 CONVERGED = 1e-5
+#: The method of multipliers' penalty on the scaled constraints (each RMSE^2 over its limit^2,
+#: minus 1): its start, and its growth whenever an outer iteration fails to cut the largest
+#: violation to this share of the last (the usual rule of augmented Lagrangian methods).
+INITIAL_PENALTY = 10.0
+PENALTY_GROWTH = 4.0
+REQUIRED_DECREASE = 0.25
 #: Bisections that scale an iterate just outside the comfort level back inside it (2^-12 of it).
 RESTORATION_BISECTIONS = 12
 #: A schedule meets the comfort level if both RMSEs are within this of their limits [K]
@@ -211,24 +217,27 @@ def equal_comfort_bound(config: ResolvedConfig, inputs: tuple[str, ...] = ("setp
     RMSEs (the report's equal-comfort budgets), by the method of multipliers (module docstring).
 
     ``progress(outer, step)`` is called after each outer iteration (``step``: its entry of the
-    history). It stops early once a feasible iteration no longer moves the energy (``CONVERGED``). Raises ValueError for an
-    unknown input or a block length outside (0, run length].
+    history; ``restored``: the iterate was outside the comfort level and was scaled back). It stops
+    early once an iterate meets the level by itself and no longer moves the energy
+    (``CONVERGED``). Raises ValueError for an unknown input or a block length outside
+    (0, run length].
     """
     unknown = [name for name in inputs if name not in BOUND_INPUTS]
     if unknown or not inputs or len(set(inputs)) != len(inputs):
         raise ValueError(f"inputs {','.join(inputs)!s}: each one of {', '.join(BOUND_INPUTS)}, once")
     preset = preset or config.preset
+    run_length = int(round(config.run_length_s(preset)))
+    if not 0 < block_s <= run_length:
+        raise ValueError(f"block length {block_s} s: between 1 s and the run length ({run_length} s)")
     started = time.perf_counter()
     baseline = score(config, run_one(config, "baseline", preset=preset))
     limits = (baseline["rmse_c"] + budget_k, baseline["rmse_settled_c"] + budget_k)
     evaluator = _Evaluator(config, preset, inputs, block_s)
-    if not 0 < block_s <= evaluator.n:
-        raise ValueError(f"block length {block_s} s: between 1 s and the run length ({evaluator.n} s)")
     energy0 = baseline["energy_total_kj"]
     scale = np.array([1.0 / energy0, 1.0 / limits[0] ** 2, 1.0 / limits[1] ** 2])
     bounds = [BOUND_INPUTS[name] for name in inputs] * evaluator.n_blocks
     x = np.zeros(len(bounds))
-    multipliers, penalty = np.zeros(2), 10.0
+    multipliers, penalty = np.zeros(2), INITIAL_PENALTY
     best, best_x, history = None, x.copy(), []
 
     def lagrangian(z):
@@ -250,7 +259,7 @@ def equal_comfort_bound(config: ResolvedConfig, inputs: tuple[str, ...] = ("setp
         rmse = np.sqrt(candidate_values[1:])
         feasible = bool(np.all(rmse <= np.array(limits) + COMFORT_TOLERANCE_K))
         step = {"outer": outer, "energy_kj": float(candidate_values[0]), "rmse_c": float(rmse[0]),
-                "rmse_settled_c": float(rmse[1]), "feasible": feasible,
+                "rmse_settled_c": float(rmse[1]), "feasible": feasible, "restored": candidate is not x,
                 "multipliers": tuple(float(m) for m in multipliers), "inner_iterations": int(result.nit)}
         history.append(step)
         if progress is not None:
@@ -264,8 +273,8 @@ def equal_comfort_bound(config: ResolvedConfig, inputs: tuple[str, ...] = ("setp
             break
         multipliers = np.maximum(0.0, multipliers + penalty * c)
         violation = float(np.max(np.maximum(c, 0.0)))
-        if violation > 0.25 * violation_before:
-            penalty *= 4.0
+        if violation > REQUIRED_DECREASE * violation_before:
+            penalty *= PENALTY_GROWTH
         violation_before = violation
     schedule = best_x.reshape(evaluator.n_blocks, len(inputs))
     plant_config = config.plants[preset]

@@ -20,8 +20,9 @@ bracket it. The lower ends stay the configuration's (the paper's 1: the procedur
 it does not lower them). The weights held while one is swept: the geometric centres of the
 configured ranges (the paper does not say which values it held; the centre is the sample a range
 is built around), in one pass, as the paper's. More rounds, each held at the centres of the
-ranges just found (``rounds``), do not settle: only the weights' ratios shape the optimum, so
-each end grows with the others' centres (measured on the default configuration: a second round
+ranges just found (``rounds``), do not settle: scaling all three weights by one factor scales the
+whole cost but the pressure slacks' penalty (the move weights follow K_W), so the optimum follows
+their ratios and each end grows with the others' centres (measured on the default configuration: a second round
 moves K_W's end from 31.6 to 4217 and K_Tair's to the grid's cap, 1e6). Scenarios: every SLMPC scenario of the study; the ranges written are the
 union over them (one ``[sampling]`` serves every scenario).
 

@@ -92,7 +92,7 @@ def bound(
 ):
     """The equal-comfort bound: the least energy a schedule of the set-point, fan or AGS uses on
     the plant at the baseline's comfort, with the whole cycle known (docs/controllers.md, "The
-    equal-comfort bound"). SC03 with the set-point: about 3 minutes."""
+    equal-comfort bound"). SC03 with the set-point: a few minutes; with all three inputs, ten."""
     refuse_fmu(plant, "bound", "it restarts the plant from saved states", plant_map)
     from study.analyses.bound import BOUND_INPUTS, equal_comfort_bound
 
@@ -106,7 +106,7 @@ def bound(
                f"({resolved.run_length_s():.0f} s), preset {resolved.preset}, comfort: baseline + {budget:g} K")
 
     def progress(outer, step):
-        state = "meets the comfort level" if step["feasible"] else "outside the comfort level"
+        state = ("outside the comfort level, scaled back to it" if step["restored"] else "meets the comfort level")
         typer.echo(f"  iteration {outer + 1}/{iterations}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
                    f"{step['rmse_settled_c']:.3f} C, {state}", err=True)
 
