@@ -98,7 +98,11 @@ def test_paper_baseline_identifies_as_mechanical():
 
 @pytest.mark.fit
 def test_shipped_external_model_is_what_identify_writes():
-    """Regenerate the shipped default: deterministic, equal to the file to 1e-6."""
+    """Regenerate the shipped default: equal to the file to 1e-3. The least-squares fit stops at
+    its tolerance, and the path it takes there depends on the CPU's floating point (numba's
+    compiled kernels, libm): on one machine a refit is the file to the bit, on another (an AMD
+    EPYC against the machine that wrote it) it differs by up to 2.2e-4 relative
+    (evaporator_air_ua_w_per_k)."""
     config = load_config(None, cycle="udds")
     result = identify(config, "external")
     shipped = tomllib.loads((SHIPPED_IDENTIFIED / "external.toml").read_text())["model"]
@@ -108,7 +112,7 @@ def test_shipped_external_model_is_what_identify_writes():
         if isinstance(value, str):
             assert fresh[key] == value
         else:
-            assert fresh[key] == pytest.approx(value, rel=1e-6), key
+            assert fresh[key] == pytest.approx(value, rel=1e-3), key
 
 
 @pytest.mark.fit

@@ -263,7 +263,9 @@ def test_an_interrupt_while_acstudy_starts_is_one_line_and_status_130(tmp_path, 
     time.sleep(delay_s)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
-    if proc.returncode == 2:  # start-up finished first on a fast machine: run refused the empty folder
+    if proc.returncode == 2 or "no study here" in err:
+        # start-up finished first on a fast machine: run refused the empty folder (and the
+        # interrupt, if it came as run exited, ended it by SIGINT after that one line)
         pytest.skip(f"acstudy started within {delay_s} s: {err.strip()}")
     # 130, or ended by SIGINT, which a shell reports as the same 130. Measured under load: 2 of 24
     # interrupts printed the one line and then ended by SIGINT instead of exit(130); CPython can
