@@ -28,9 +28,9 @@ from mpc.clutch_patterns import ClutchPatterns
 from mpc.model import PredictionModel
 from mpc.structured import DisplacementEstimate, StructuredModel
 from mpc.parameters import CLUTCH_TREATMENTS, MPCConfig
-from mpc.rollout import rollout, rollout_start
+from mpc.rollout import clutch_switch_effect, rollout, rollout_start
 from mpc import kernels
-from mpc.layout import SCENARIO_INPUTS, SETPOINT
+from mpc.layout import CLUTCH, SCENARIO_INPUTS, SETPOINT
 from mpc.qp import QPBuilder, discretize, minimal_slack, objective
 from mpc.solver import DAQPAdapter, OSQPAdapter
 from plant.baseline import baseline_fan_speed
@@ -38,10 +38,9 @@ from plant.interface import Commands, Measurements, StepStatus
 from plant.parameters import BaselineLogic
 
 KELVIN = 273.15
-CLUTCH = 0
 #: Phases of a controller step that ``phase_times`` records: model evaluation (state estimate,
 #: Jacobians), discretization with prediction and QP assembly, solver update and solve (exact:
-#: every pattern). On the default path (structured model, linear free response) the model
+#: every pattern). On the compiled path (structured model, linear free response) the model
 #: evaluation is inside the QP build's one compiled call; linearize is then the operating point.
 PHASES = ("linearize", "qp_build", "solve")
 
@@ -127,7 +126,7 @@ class SLMPCController:
         u_op = self.operating_point(m)
         h = self.config.horizon
         if h.free_response == "linear" and self.preview is None:
-            # The default: state estimate, Jacobians and QP in one compiled call (its time is
+            # The linear free response: state estimate, Jacobians and QP in one compiled call (its time is
             # the qp_build phase; linearize is the operating point and the measurement array).
             measured = np.array(m, dtype=float)
             linearized = time.perf_counter()
@@ -153,12 +152,15 @@ class SLMPCController:
         if h.output_bias_correction:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
         a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
-        free = None
+        free = clutch_effect = None
         if h.free_response == "nonlinear":
             start.output_bias = np.asarray(bias, dtype=float)
-            free = rollout(start, np.tile(u_op, (self.layout.prediction_steps, 1)), h.sample_time_s)
+            held = np.tile(u_op, (self.layout.prediction_steps, 1))
+            free = rollout(start, held, h.sample_time_s)
+            if h.clutch_response == "rollout" and CLUTCH in self.layout.inputs:
+                clutch_effect = clutch_switch_effect(start, held, free, h.sample_time_s)
         qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
-                                self.speed_deviation(m), free)
+                                self.speed_deviation(m), free, clutch_effect)
         self.phase_times["linearize"].append(linearized - started)
         self.phase_times["qp_build"].append(time.perf_counter() - linearized)
         return qp, u_op

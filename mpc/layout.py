@@ -16,6 +16,7 @@ import numpy as np
 #: displacement set-point offset as a fraction s of ``constraints.setpoint_offset_max_k``.
 INPUT_NAMES = ("clutch", "fan", "ags", "setpoint")
 N_INPUTS = len(INPUT_NAMES)
+CLUTCH = 0
 SETPOINT = 3
 SCENARIO_INPUTS = {"clutch-only": (0,), "full": (0, 1, 2), "full-setpoint": (0, 1, 2, 3)}
 

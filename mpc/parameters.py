@@ -25,7 +25,8 @@ class Horizon:
     move_blocks: tuple[int, ...] = param((1, 2, 4, 8, 15, 30), "steps", lo=1, hi=1000, source="move blocking: 1-s moves first, doubling blocks after, six moves over 60 s (the QP stays 6 moves per input); empty = control_steps single-step moves (the paper's)")
     pressure_check_every_steps: int = param(5, "steps", lo=1, hi=100, source="soft pressure bounds (31) on every 5th predicted step (and the first 5 and the last): the pressures move over tens of seconds; 1 = every step (the paper's)")
     speed_preview: bool = param(False, "-", source="predict with the drive cycle's future speeds (a navigation-style preview: condenser air flow, fan and drag); off: the measured speed held, as the paper")
-    free_response: str = param("linear", "-", choices=("linear", "nonlinear"), source="'linear': the whole prediction from the linearization at step k (successive linearization, the paper's); 'nonlinear': the inputs-held response from a nonlinear rollout of the model (mpc/rollout.py), the moves' effect from the linearization")
+    free_response: str = param("nonlinear", "-", choices=("linear", "nonlinear"), source="'nonlinear': the inputs-held response from a nonlinear rollout of the model (mpc/rollout.py), the moves' effect from the linearization (with clutch_response 'rollout', the clutch's from a second rollout); 'linear': the whole prediction from the linearization at step k (successive linearization, the paper's: worse than persistence beyond 30 steps, acstudy identify)")
+    clutch_response: str = param("rollout", "-", choices=("linear", "rollout"), source="the clutch moves' effect: 'rollout' (with free_response = 'nonlinear'): a second rollout of the model with the clutch switched over the whole horizon, less the free response, shifted to each clutch move's time: a switch of the clutch is no small deviation, and its linear effect is what made the prediction worse than persistence beyond 30 steps; 'linear': from the linearization at step k (the paper's; docs/controllers.md 'Free response')")
     reference_horizon_steps: int = param(10, "steps", lo=1, hi=1000, source="stage weights count per this many steps (the paper's n_p = 10), so a weight keeps its meaning against the per-move weights at any horizon")
 
     def __post_init__(self):
@@ -35,6 +36,9 @@ class Horizon:
                                  f"the prediction horizon ({self.prediction_steps} steps)")
         elif self.control_steps > self.prediction_steps:
             raise ValueError("key 'horizon.control_steps' must not exceed 'horizon.prediction_steps'")
+        if self.clutch_response == "rollout" and self.free_response != "nonlinear":
+            raise ValueError("key 'horizon.clutch_response' = 'rollout' needs 'horizon.free_response' = 'nonlinear' "
+                             "(the switched rollout is taken against the nonlinear free response)")
 
     def layout(self, inputs):
         """The QP layout (move times, pressure checks) of this horizon for ``inputs``."""

@@ -2,9 +2,10 @@
 
 Decision vector z = [du_0, ..., du_{Nc-1}, s_c-, s_c+, s_e-, s_e+]: the moves of the
 MPC-commanded inputs over the control horizon (Delta u = 0 beyond it), and a slack per pressure
-bound (MPa); each predicted pressure is one two-sided row p_min <= p_i + s- - s+ <= p_max. The
-slacks are shared by a pressure's rows, so they shift its whole predicted trajectory: a
-prediction spanning more than p_max - p_min is infeasible (docs/controllers.md, 'The controller').
+bound (MPa); each checked pressure has a row per bound, p_i + s- >= p_min and p_i - s+ <= p_max,
+so the shared slacks relax the lowest and the highest predicted pressure independently and every
+prediction is feasible (:meth:`mpc.layout.Layout.pressure_row`; docs/controllers.md, 'The
+controller').
 Working in deviations from the linearization point (x_op = x_0, u_op = u_{k-1}) the affine
 term of eq. (A4) becomes the drift d = T_s f(x_op, u_op) (Euler) or Gamma f (exact ZOH, A9):
 
@@ -27,7 +28,7 @@ from typing import NamedTuple
 import numpy as np
 
 from mpc import kernels
-from mpc.layout import Layout
+from mpc.layout import CLUTCH, Layout
 from mpc.linearization import Linearization
 from mpc.parameters import MPCConfig
 from mpc.qp_records import Assembly, Prediction, QPArrays
@@ -175,7 +176,8 @@ class QPBuilder:
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
               output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None,
-              free_response: tuple[np.ndarray, np.ndarray] | None = None) -> QPData:
+              free_response: tuple[np.ndarray, np.ndarray] | None = None,
+              clutch_effect: tuple[np.ndarray, np.ndarray] | None = None) -> QPData:
         """This step's QP. ``output_bias`` (measured minus modelled y) is added to every
         predicted output: constant-output-disturbance feedback, offset-free tracking.
         ``speed_deviation`` (n_p,): a previewed v_{k+i} - v_k, or None for speed held.
@@ -190,6 +192,8 @@ class QPBuilder:
             X[:, :, nz] = free_response[0] - np.asarray(x_op, dtype=float)
             Y[:, :, nz] += free_response[1] - lin.g
             output_bias = (0.0, 0.0)
+        if clutch_effect is not None:
+            self.replace_clutch_columns(X, Y, *clutch_effect)
         if speed_deviation is not None:
             h = self.config.horizon
             add_speed_preview(X, Y, a_d, discretize_speed(lin, h.sample_time_s, h.discretization),
@@ -197,10 +201,24 @@ class QPBuilder:
         Y[:, :, self.layout.n_z] += np.asarray(output_bias, dtype=float)
         return self.build_from_prediction(X, Y, x_op, u_op, reference_k)
 
+    def replace_clutch_columns(self, X: np.ndarray, Y: np.ndarray, state_effect: np.ndarray,
+                               output_effect: np.ndarray) -> None:
+        """Each clutch move's columns of X and Y from the effect per unit move of switching the
+        clutch at step 0, ``state_effect`` (n_p, n_x) and ``output_effect`` (n_p, 2) (a rollout
+        with the clutch switched less the free response, over the switch's size), shifted to the
+        move's time: the response of a move at t_m at predicted row i is the effect's row
+        i - t_m, nothing before (``horizon.clutch_response = "rollout"``)."""
+        for j, t in enumerate(self.layout.move_times):
+            col = self.layout.move_index(j, CLUTCH)
+            X[:t, :, col] = 0.0
+            Y[:t, :, col] = 0.0
+            X[t:, :, col] = state_effect[:len(X) - t]
+            Y[t:, :, col] = output_effect[:len(Y) - t]
+
     def build_measured(self, model, measured: np.ndarray, integrator: float, u_op: np.ndarray,
                        reference_k: float, bias_correction: bool) -> tuple[QPData, np.ndarray]:
         """This step's QP and the state estimate x_op straight from the measurement array, with
-        the linear free response and no preview (the default): the model's ``step_kernel``
+        the linear free response and no preview (``horizon.free_response = "linear"``): the model's ``step_kernel``
         (:func:`mpc.structured.qp_step`, :func:`mpc.model.qp_step`), one compiled call, the same
         QP as linearizing, :func:`discretize` and then :meth:`build`."""
         out = self._new_qp_arrays()

@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
+from mpc.layout import CLUTCH
 from mpc.linearization import Linearization
 from mpc.model import PredictionModel
 from mpc.structured import StructuredModel
@@ -108,3 +109,16 @@ def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
         states[i] = x
         outputs[i] = start.evaluate(x, u).g + start.output_bias
     return states, outputs
+
+
+def clutch_switch_effect(start: RolloutStart, held: np.ndarray, free: tuple[np.ndarray, np.ndarray],
+                         sample_time_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The effect per unit clutch move of switching the clutch at the first step and holding it:
+    a rollout under ``held`` (n, 3 or 4) with the clutch switched, less the free response
+    ``free`` (the rollout under ``held``), over the switch's size (+1 engaging, -1 releasing).
+    Returns (states, outputs), the shapes of a rollout's (``horizon.clutch_response = "rollout"``)."""
+    switched = np.array(held, dtype=float)
+    size = 1.0 - 2.0 * round(switched[0, CLUTCH])
+    switched[:, CLUTCH] += size
+    states, outputs = rollout(start, switched, sample_time_s)
+    return (states - free[0]) / size, (outputs - free[1]) / size

@@ -121,7 +121,8 @@ def test_identify_command_writes_a_model_the_mpc_loads(tmp_path):
     result = CliRunner().invoke(app, ["identify", "--evaluations", "1", "--output", str(out)])
     assert result.exit_code == 0, result.output
     assert "below persistence" in result.output and "held-out windows" in result.output
-    assert "the QP's prediction (horizon.free_response = 'linear'" in result.output
+    assert ("the QP's prediction (horizon.free_response = 'nonlinear', clutch_response = 'rollout': "
+            "'identified, nonlinear free response + clutch rollout') against persistence" in result.output)
     assert "engaged compressor's drag over the" in result.output
     (tmp_path / "cfg" / "mpc.toml").write_text('[horizon]\ndiscretization = "zoh"\n[model]\nidentified = true\n')
     config = load_config(tmp_path / "cfg")
@@ -167,7 +168,8 @@ def test_a_free_response_replaces_only_the_constant_column(udds):
     plant = config.plants["external"]
     paper_model = dataclasses.replace(
         config.mpc, model=dataclasses.replace(config.mpc.model, structure="paper", identified=False),
-        horizon=dataclasses.replace(config.mpc.horizon, discretization="euler"))
+        horizon=dataclasses.replace(config.mpc.horizon, discretization="euler", free_response="linear",
+                                    clutch_response="linear"))
     ctl = SLMPCController(paper_model, scenario="full", clutch="relaxed", reference_c=4.0,
                           refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
     m = record.measurements[300]

@@ -21,7 +21,8 @@ from plant.parameters import BaselineLogic
 #: (pressures alone) takes as a state. The structured default is tested on plant data below.
 PAPER_MODEL = dataclasses.replace(
     MPCConfig(), model=dataclasses.replace(MPCConfig().model, structure="paper", identified=False),
-    horizon=dataclasses.replace(MPCConfig().horizon, discretization="euler"))
+    horizon=dataclasses.replace(MPCConfig().horizon, discretization="euler", free_response="linear",
+                                clutch_response="linear"))   # the successive linearization's own prediction
 
 
 def controller(scenario="full", clutch="relaxed", config=None, **weights):
@@ -307,10 +308,10 @@ def test_raising_k_dpic_lowers_clutch_frequency():
     freq = [metrics(run_mpc("clutch-only", mpc_overrides=paper, weights={"k_tair": 25, "k_w": 25, "k_dpic": k}))["clutch_changes_per_min"]
             for k in (1.0, 30.0, 1000.0)]
     assert freq[0] > freq[1] > freq[2]
-    # The default 60-step horizon: the clutch cycles at a small K_dpic and not at a large one.
+    # The default 60-step horizon and prediction: the clutch cycles at a small K_dpic and not at a large one.
     freq = [metrics(run_mpc("clutch-only", weights={"k_tair": 10, "k_w": 10, "k_dpic": k}))["clutch_changes_per_min"]
             for k in (1.0, 100.0)]
-    assert freq[0] > 1.0 and freq[1] == 0.0
+    assert freq[0] > 0.0 and freq[1] == 0.0
 
 
 def test_condensed_prediction_equals_stepping_the_linear_model():

@@ -14,7 +14,9 @@
    persistence (the last measured value held), the paper-structure model of eqs. (6)-(9), and
    the structured model with its nominal and its identified values, and - as the MPC predicts by default - both models
    linearized once at k, and the identified one with the nonlinear free response and the moves'
-   linear effect (``horizon.free_response = "nonlinear"``); write the fitted ``[model]`` table as TOML.
+   linear effect (``horizon.free_response = "nonlinear"``), and that with the clutch's effect from a
+   rollout with the clutch switched (``horizon.clutch_response = "rollout"``); write the fitted
+   ``[model]`` table as TOML.
 
 The vehicle's displacement-control calibration (what it regulates, its gains and set-point) is
 copied from the plant preset: the A/C designer knows it. Nothing here reads plant internals; the
@@ -39,6 +41,8 @@ from study.analyses.prediction_errors import (REPORT_HORIZONS, Record, error_tab
 from study.config import ResolvedConfig
 
 KELVIN = 273.15
+#: The error table's label of the prediction with the clutch's effect from a switched rollout.
+CLUTCH_ROLLOUT_PREDICTOR = "identified, nonlinear free response + clutch rollout"
 #: Residual scales of the fit: 1 K of outlet air against 200 W of power (roughly the baseline's
 #: fluctuation over a settled minute), so both outputs count alike.
 FIT_SCALES = (1.0, 200.0)
@@ -271,8 +275,10 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
         rows += error_table(predictions(mpc, plant_config, record, test, longest), actual, label)
     for label, mpc in (("paper, linearized", paper), ("identified, linearized", after)):
         rows += error_table(linearized_predictions(mpc, plant_config, record, test, longest), actual, label)
-    rows += error_table(linearized_predictions(after, plant_config, record, test, longest, "nonlinear"), actual,
-                        "identified, nonlinear free response")
+    for label, clutch_response in (("identified, nonlinear free response", "linear"),
+                                   (CLUTCH_ROLLOUT_PREDICTOR, "rollout")):
+        predicted = linearized_predictions(after, plant_config, record, test, longest, "nonlinear", clutch_response)
+        rows += error_table(predicted, actual, label)
     at_bounds = [k for k, r, a, b in zip(FREE_PARAMETERS, result.x, lo, hi) if min(r - a, b - r) < 1e-3]
     model = {k: getattr(after.model, k) for k in
              ("structure", "displacement_regulated", "displacement_min_fraction",

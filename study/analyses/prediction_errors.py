@@ -11,9 +11,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mpc.layout import CLUTCH
 from mpc.model import PredictionModel
 from mpc.parameters import MPCConfig
-from mpc.rollout import rollout, rollout_start
+from mpc.rollout import clutch_switch_effect, rollout, rollout_start
 from mpc.structured import DisplacementEstimate, StructuredModel
 from plant.interface import Measurements
 from plant.parameters import PlantConfig
@@ -146,16 +147,21 @@ def predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record, start
 
 
 def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record,
-                           starts: np.ndarray, horizon: int, free_response: str = "linear") -> np.ndarray:
+                           starts: np.ndarray, horizon: int, free_response: str = "linear",
+                           clutch_response: str = "linear") -> np.ndarray:
     """The MPC's own prediction: one linearization at k, discretized, propagated under the
     recorded moves (``free_response = "linear"``, the default's); with ``"nonlinear"`` the
     inputs-held part is the model's nonlinear rollout and the moves keep their linear effect, as
-    :meth:`mpc.qp.QPBuilder.build` takes it. Same layout as :func:`predictions`."""
+    :meth:`mpc.qp.QPBuilder.build` takes it; with ``clutch_response = "rollout"`` as well, the
+    clutch's moves take the effect of a rollout with the clutch switched at k, shifted to each
+    move (:meth:`mpc.qp.QPBuilder.replace_clutch_columns`). Same layout as :func:`predictions`."""
     from mpc.qp import discretize
     model = build_model(mpc, plant_config)
     h = mpc.horizon
     integrators = integrator_estimates(model, record, h.sample_time_s)
     method = "zoh" if isinstance(model, StructuredModel) else h.discretization
+    nonlinear = free_response == "nonlinear"
+    secant = nonlinear and clutch_response == "rollout"
     out = np.full((len(starts), horizon, 4), np.nan)
     for row, k in zip(out, starts):
         k = int(k)
@@ -164,16 +170,28 @@ def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Re
         lin = start.evaluate(start.x0, u_op)
         a_d, b_d, drift = discretize(lin, h.sample_time_s, method)
         n = min(horizon, len(record) - 1 - k)
-        if free_response == "nonlinear":
-            free_x, free_y = rollout(start, np.tile(u_op, (n, 1)), h.sample_time_s)
+        if nonlinear:
+            held = np.tile(u_op, (n, 1))
+            free_x, free_y = rollout(start, held, h.sample_time_s)
             drift = np.zeros_like(drift)
+        if secant:   # the effect per unit clutch move of switching at k, and the clutch's moves
+            effect_x, effect_y = clutch_switch_effect(start, held, (free_x, free_y), h.sample_time_s)
+            clutch = record.commands[k:k + n, CLUTCH] - u_op[CLUTCH]
+            clutch_moves = np.diff(clutch, prepend=0.0)
         dx = np.zeros(len(start.x0))
         for i in range(n):
             du = record.commands[k + i] - u_op
+            if secant:
+                du = du.copy()
+                du[CLUTCH] = 0.0   # its effect comes from the switched rollout
             dx = a_d @ dx + b_d @ du + drift
-            if free_response == "nonlinear":
+            if nonlinear:
                 row[i, :2] = free_y[i] + lin.C @ dx + lin.D @ du
                 row[i, 2:] = free_x[i, :2] + dx[:2]
+                if secant:
+                    moved = clutch_moves[:i + 1][::-1]   # the move at k + i - j acts j steps on
+                    row[i, :2] += moved @ effect_y[:i + 1]
+                    row[i, 2:] += moved @ effect_x[:i + 1, :2]
             else:
                 row[i, :2] = lin.g + lin.C @ dx + lin.D @ du + start.output_bias
                 row[i, 2:] = start.x0[:2] + dx[:2]
