@@ -8,6 +8,11 @@ from __future__ import annotations
 
 BASELINE = {"rmse_c": 6.27, "energy_total_kj": 1262.8, "clutch_changes_per_min": 0.0}
 
+#: Eq. 37: the weight ranges the paper's Section 4.1 sensitivity assessment chose on its plant,
+#: (low, high) per studied weight. configs/paper samples them; acstudy ranges holds the other
+#: weights at their geometric centres while it sweeps one.
+EQ37_RANGES = {"k_dpic": (1.0, 1000.0), "k_tair": (1.0, 50.0), "k_w": (1.0, 50.0)}
+
 #: Table 2 (performance) and Table 3 (weights): POI -> scenario -> values; None where the
 #: paper has no entry (clutch-only POI 1).
 POINTS_OF_INTEREST = {

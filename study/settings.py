@@ -29,9 +29,12 @@ STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
 @configuration
 class WeightRange:
-    low: float = param(1.0, "-", lo=0, hi=1e7, source="eq. 37 lower bound")
-    high: float = param(50.0, "-", lo=0, hi=1e7, source="eq. 37 upper bound")
-    scale: str = param("linear", "-", choices=("linear", "log"), source="paper samples linearly")
+    """A studied weight's sampled range. The defaults (:class:`Sampling`) are what `acstudy
+    ranges`, the paper's Section 4.1 assessment, finds on the default configuration (docs/study.md
+    "Weight ranges"); configs/paper samples eq. 37's ranges linearly, as the paper."""
+    low: float = param(1.0, "-", lo=0, hi=1e7, source="lower end: eq. 37's 1 (the 4.1 assessment raises weights from it)")
+    high: float = param(50.0, "-", lo=0, hi=1e7, source="upper end: where the 4.1 criterion holds on this controller (acstudy ranges); eq. 37: 50 (K_Tair, K_W), 1000 (K_dpi_c)")
+    scale: str = param("linear", "-", choices=("linear", "log"), source="'log' where the range spans more than a decade (acstudy ranges); the paper samples linearly")
 
     def __post_init__(self):
         if self.high <= self.low:
@@ -44,9 +47,13 @@ class WeightRange:
 class Sampling:
     n_samples: int = param(300, "-", lo=1, hi=100000, source="paper 4.1: 300 LHS samples")
     seed: int = param(20240613, "-", lo=0, hi=2**32 - 1, source="fixed seed: same samples every run")
-    k_dpic: WeightRange = section(lambda: WeightRange(1.0, 1000.0))
-    k_tair: WeightRange = section(lambda: WeightRange(1.0, 50.0))
-    k_w: WeightRange = section(lambda: WeightRange(1.0, 50.0))
+    # acstudy ranges on the default configuration (SC03, external; clutch-only, full and
+    # full-setpoint, the union): at eq. 37's centres the clutch frequency does not change with
+    # K_dpi_c from 1 on (the range is then the grid's one step, to 3.16), K_Tair's RMSE stops
+    # changing at 1e5 (clutch-only: 7499), the compressor is off beyond K_W 56.2 (every scenario).
+    k_dpic: WeightRange = section(lambda: WeightRange(1.0, 3.16228, "linear"))
+    k_tair: WeightRange = section(lambda: WeightRange(1.0, 100000.0, "log"))
+    k_w: WeightRange = section(lambda: WeightRange(1.0, 56.2341, "log"))
 
 
 @configuration

@@ -2,6 +2,8 @@
 
 import math
 
+import pytest
+
 from study.analyses.ranges import RMSE_TOLERANCE, _off, assess_ranges, grid, steady_from
 from study.cli import app
 from study.config import load_config
@@ -41,7 +43,7 @@ def test_each_high_end_meets_the_papers_criterion_on_its_own_sweep(tmp_path):
     assert not _off(s.metrics[at], cfg)
     if not s.reached_cap:
         assert _off(s.metrics[at + 1], cfg)
-    # the held weights are the configured ranges' geometric centres
+    # the held weights are eq. 37's geometric centres, whatever the configuration samples
     assert by_weight["k_w"].held == {"k_dpic": math.sqrt(1000.0), "k_tair": math.sqrt(50.0)}
     low, high, scale = result.ranges["k_w"]
     assert low == 1.0 and high == by_weight["k_w"].high
@@ -57,3 +59,16 @@ def test_acstudy_ranges_writes_a_sampling_fragment_a_study_loads(tmp_path):
     loaded = load_config(cfg_dir).study.sampling
     assert loaded.k_w.high > loaded.k_w.low == 1.0
     refused(["ranges", "--scenarios", "thermostat"], "--scenarios", "thermostat")
+
+
+@pytest.mark.cycle
+def test_the_default_ranges_are_what_the_assessment_finds_on_the_default_configuration():
+    """The embedded [sampling] defaults are the command's output on the default configuration
+    (SC03, external, the study's three SLMPC scenarios)."""
+    from study.config import ResolvedConfig
+    cfg = ResolvedConfig()
+    result = assess_ranges(cfg, workers=2)
+    for weight, (low, high, scale) in result.ranges.items():
+        default = getattr(cfg.study.sampling, weight)
+        assert (default.low, default.scale) == (low, scale), weight
+        assert default.high == pytest.approx(high, rel=1e-5), weight

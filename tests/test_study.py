@@ -46,7 +46,12 @@ def test_lhs_is_stratified_and_seeded():
     for w in WEIGHTS:  # one point per stratum in every dimension
         strata = np.floor(a[f"unit_{w}"] * 50).astype(int)
         assert sorted(strata) == list(range(50))
-    assert a.k_dpic.between(1, 1000).all() and a.k_tair.between(1, 50).all() and a.k_w.between(1, 50).all()
+    for w in WEIGHTS:   # within the configured range, log-spaced where the range is log-sampled
+        r = getattr(s, w)
+        assert a[w].between(r.low, r.high).all()
+        expected = (np.exp(np.log(r.low) + a[f"unit_{w}"] * np.log(r.high / r.low)) if r.scale == "log"
+                    else r.low + a[f"unit_{w}"] * (r.high - r.low))
+        np.testing.assert_allclose(a[w], expected, rtol=1e-12)
     assert not draw_samples(Sampling(n_samples=50, seed=4)).equals(a)
     log = draw_samples(Sampling(n_samples=50, seed=3, k_dpic=WeightRange(1.0, 1000.0, "log")))
     np.testing.assert_allclose(np.log10(log.k_dpic), 3 * log.unit_k_dpic)

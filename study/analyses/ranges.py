@@ -17,14 +17,16 @@ The paper's criteria (Section 4.1, for eq. 37), as measured here:
 
 Each end is then refined by ``REFINEMENTS`` bisections (in log) between the grid values that
 bracket it. The lower ends stay the configuration's (the paper's 1: the procedure raises weights,
-it does not lower them). The weights held while one is swept: the geometric centres of the
-configured ranges (the paper does not say which values it held; the centre is the sample a range
-is built around), in one pass, as the paper's. More rounds, each held at the centres of the
-ranges just found (``rounds``), do not settle: scaling all three weights by one factor scales the
-whole cost but the pressure slacks' penalty (the move weights follow K_W), so the optimum follows
-their ratios and each end grows with the others' centres (measured on the default configuration: a second round
-moves K_W's end from 31.6 to 4217 and K_Tair's to the grid's cap, 1e6). Scenarios: every SLMPC scenario of the study; the ranges written are the
-union over them (one ``[sampling]`` serves every scenario).
+it does not lower them). The weights held while one is swept: the geometric centres of eq. 37's
+ranges (:data:`study.paper.EQ37_RANGES`; the paper does not say which values it held; the centre
+is the sample a range is built around), whatever the configuration samples, so the command
+reproduces the default ranges it produced; one pass, as the paper's. More passes (``rounds``),
+each held at the centres of the ranges just found, do not settle: scaling all three weights by
+one factor scales the whole cost but the pressure slacks' penalty (the move weights follow K_W),
+so the optimum follows their ratios and each end grows with the others' centres (measured on the
+default configuration: a second pass moves K_W's end from 56.2 to 1778 and K_dpi_c's from
+3.16 to 10). Scenarios: every SLMPC scenario of the study; the ranges written are the union
+over them (one ``[sampling]`` serves every scenario).
 
 The procedure calibrates the ranges, not the QP's signal scales: the scales carry a physical
 meaning of their own (docs/controllers.md, "Weight scaling") and a range is what a user samples,
@@ -41,6 +43,7 @@ import numpy as np
 from study import families
 from study.config import ResolvedConfig
 from study.loop.build import run_one, score
+from study.paper import EQ37_RANGES
 
 WEIGHTS = ("k_dpic", "k_tair", "k_w")
 #: Grid: from the range's lower end in steps of 10^(1/2) up to ``GRID_CAP`` (the weights' own
@@ -200,24 +203,21 @@ def assess_ranges(config: ResolvedConfig, scenarios: list[str] | None = None, wo
         raise ValueError("no SLMPC scenario to assess: name one of " + ", ".join(families.mpc_names()))
     sampling = config.study.sampling
     lows = {w: getattr(sampling, w).low for w in WEIGHTS}
-    highs = {w: getattr(sampling, w).high for w in WEIGHTS}
+    highs = {w: EQ37_RANGES[w][1] for w in WEIGHTS}
+    centre = {w: math.sqrt(low * high) for w, (low, high) in EQ37_RANGES.items()}   # the first pass's
     assessment = Assessment(config, workers, progress)
     sweeps, history = [], []
     for round_ in range(rounds):
-        centre = {w: math.sqrt(lows[w] * highs[w]) for w in WEIGHTS}
-        found = []
-        for scenario in scenarios:
-            for weight in WEIGHTS:
-                held = {w: v for w, v in centre.items() if w != weight}
-                found.append(assessment.sweep(scenario, weight, held, lows[weight]))
+        sweeps = [assessment.sweep(scenario, weight, {w: v for w, v in centre.items() if w != weight}, lows[weight])
+                  for scenario in scenarios for weight in WEIGHTS]
         new = {}
         for weight in WEIGHTS:
-            high = max(s.high for s in found if s.weight == weight)
+            high = max(s.high for s in sweeps if s.weight == weight)
             new[weight] = max(high, lows[weight] * 10 ** (1 / GRID_STEPS_PER_DECADE))   # a range, even if flat
-        sweeps = found
         history.append(dict(new))
         settled = all(max(new[w], highs[w]) / min(new[w], highs[w]) <= SETTLED_RATIO for w in WEIGHTS)
         highs = new
+        centre = {w: math.sqrt(lows[w] * highs[w]) for w in WEIGHTS}
         if settled and round_ > 0:
             break
     ranges = {w: (lows[w], highs[w], "log" if highs[w] > LOG_SCALE_SPAN * lows[w] else "linear") for w in WEIGHTS}
