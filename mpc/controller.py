@@ -40,7 +40,7 @@ from plant.parameters import BaselineLogic
 KELVIN = 273.15
 #: Phases of a controller step that ``phase_times`` records: model evaluation (state estimate,
 #: Jacobians), discretization with prediction and QP assembly, solver update and solve (exact:
-#: every pattern). On the compiled path (structured model, linear free response) the model
+#: every pattern). On the compiled paths (no preview; the structured model, or the linear free response) the model
 #: evaluation is inside the QP build's one compiled call; linearize is then the operating point.
 PHASES = ("linearize", "qp_build", "solve")
 
@@ -125,20 +125,25 @@ class SLMPCController:
         started = time.perf_counter()
         u_op = self.operating_point(m)
         h = self.config.horizon
-        if h.free_response == "linear" and self.preview is None:
-            # The linear free response: state estimate, Jacobians and QP in one compiled call (its time is
-            # the qp_build phase; linearize is the operating point and the measurement array).
+        if self.preview is None and (h.free_response == "linear" or self.structured):
+            # The state estimate, Jacobians, (with the nonlinear free response) the rollouts and
+            # the QP in one compiled call (its time is the qp_build phase; linearize is the
+            # operating point and the measurement array).
             measured = np.array(m, dtype=float)
             linearized = time.perf_counter()
             integrator = self.displacement.integrator if self.structured else 0.0
-            qp, x_op = self.builder.build_measured(self.model, measured, integrator, u_op, self.reference_k,
-                                                   h.output_bias_correction)
+            if h.free_response == "linear":
+                qp, x_op = self.builder.build_measured(self.model, measured, integrator, u_op, self.reference_k,
+                                                       h.output_bias_correction)
+            else:
+                qp, x_op = self.builder.build_rollout(self.model, measured, integrator, u_op, self.reference_k,
+                                                      h.output_bias_correction, h.clutch_response == "rollout")
             if self.structured:
                 self._x_op = x_op   # the estimate integrates this step's error once the set-point is chosen
             self.phase_times["linearize"].append(linearized - started)
             self.phase_times["qp_build"].append(time.perf_counter() - linearized)
             return qp, u_op
-        # A nonlinear free response or a speed preview: the model at the measured state, theta
+        # The paper's model with a nonlinear free response, or a speed preview: the model at the measured state, theta
         # held (the structured model's wall and displacement integrator estimated), as a rollout
         # starts from it, then the staged build.
         start = rollout_start(self.model, m, self.displacement.integrator if self.structured else None,

@@ -227,6 +227,28 @@ class QPBuilder:
                                            *self._assembly, *out)  # a QPStep, spread (mpc.qp_records)
         return QPData(*out, constant), x_op
 
+    def build_rollout(self, model, measured: np.ndarray, integrator: float, u_op: np.ndarray,
+                      reference_k: float, bias_correction: bool, clutch_rollout: bool) -> tuple[QPData, np.ndarray]:
+        """This step's QP and x_op with the structured model's nonlinear free response and no
+        preview (``horizon.free_response = "nonlinear"``; ``clutch_rollout``: the clutch's effect
+        from a switched rollout, ``horizon.clutch_response = "rollout"``) in one compiled call,
+        :func:`mpc.rollout.rollout_qp_step`: the same QP as :func:`mpc.rollout.rollout_start`,
+        the rollouts and then :meth:`build`."""
+        from mpc.rollout import ROLLOUT_SUBSTEP_S, rollout_qp_step
+        lay = self.layout
+        if clutch_rollout and CLUTCH in lay.inputs:
+            columns = np.array([lay.move_index(j, CLUTCH) for j in range(len(lay.move_times))], dtype=np.int64)
+            times = np.asarray(lay.move_times, dtype=np.int64)
+        else:
+            columns = times = np.zeros(0, dtype=np.int64)
+        sample_time_s = self.config.horizon.sample_time_s
+        substeps = max(1, int(round(sample_time_s / ROLLOUT_SUBSTEP_S)))
+        out = self._new_qp_arrays()
+        x_op, constant = rollout_qp_step(model.parameters, model.fit_table, measured, float(integrator),
+                                         np.asarray(u_op, dtype=float), bias_correction, columns, times, substeps,
+                                         *self._prediction, float(reference_k), *self._assembly, *out)
+        return QPData(*out, constant), x_op
+
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,
                               reference_k: float) -> QPData:
         """The QP of any prediction given as affine maps of z: X (n_p, >= 2, n_z + 1) the state

@@ -16,10 +16,12 @@ from typing import Callable
 import numpy as np
 from numba import njit
 
+from mpc import kernels
 from mpc.layout import CLUTCH
 from mpc.linearization import Linearization
-from mpc.model import PredictionModel
-from mpc.structured import StructuredModel
+from mpc.model import M_AIR_OUT, M_PE, M_POWER, M_THETA, PredictionModel
+from mpc.qp_records import step_record
+from mpc.structured import StructuredModel, measured_state
 from mpc.structured import evaluate as structured_evaluate
 
 #: Euler sub-step of a rollout [s]. The structured model's refrigerant-side pressure responds
@@ -52,10 +54,10 @@ def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time
     for i in range(n):
         u[:commands.shape[1]] = commands[i]
         for _ in range(substeps):
-            f = structured_evaluate(p, fits, x, u, theta, mu, p_meas)[0]
+            f = structured_evaluate(p, fits, x, u, theta, mu, p_meas, False)[0]
             x = x + h * f
         states[i] = x
-        g = structured_evaluate(p, fits, x, u, theta, mu, p_meas)[1]
+        g = structured_evaluate(p, fits, x, u, theta, mu, p_meas, False)[1]
         outputs[i, 0] = g[0] + bias[0]
         outputs[i, 1] = g[1] + bias[1]
     return states, outputs
@@ -122,3 +124,57 @@ def clutch_switch_effect(start: RolloutStart, held: np.ndarray, free: tuple[np.n
     switched[:, CLUTCH] += size
     states, outputs = rollout(start, switched, sample_time_s)
     return (states - free[0]) / size, (outputs - free[1]) / size
+
+
+@njit(cache=True)
+def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch_columns, clutch_times,
+                    substeps, *step):
+    """A controller step's QP with the structured model's nonlinear free response in one call
+    (``horizon.free_response = "nonlinear"``, no preview): the state estimate, the model and its
+    Jacobians at (x, u_op), the output bias, the rollout with u_op held, the moves' linear effect
+    with the rollout as the constant column, and - where ``clutch_columns`` (the clutch moves'
+    columns of z, at move steps ``clutch_times``) is not empty - each clutch move's columns from a
+    rollout with the clutch switched (``horizon.clutch_response = "rollout"``); then the assembly.
+    The arithmetic of :func:`rollout_start`, :func:`rollout`, :func:`clutch_switch_effect` and
+    :meth:`mpc.qp.QPBuilder.build` one by one, in the same order. ``step`` is a spread
+    :class:`mpc.qp_records.QPStep`. Returns the state x_op and the cost constant."""
+    x, mu = measured_state(p, fits, measured, integrator, u_op[3])
+    theta = measured[M_THETA:M_THETA + 7].copy()
+    p_meas = measured[M_PE]
+    f, g, a, b, c, d, _e, _f = structured_evaluate(p, fits, x, u_op, theta, mu, p_meas)
+    record = step_record(step)
+    pred = record.prediction
+    bias = np.zeros(2)
+    if bias_correction:
+        bias[0], bias[1] = measured[M_AIR_OUT] - g[0], measured[M_POWER] - g[1]
+    x_buf, y_buf = pred.x_buf, pred.y_buf
+    n_p, nz = x_buf.shape[0], x_buf.shape[2] - 1
+    held = np.empty((n_p, u_op.shape[0]))
+    for i in range(n_p):
+        held[i] = u_op
+    free_x, free_y = compiled_rollout(p, fits, theta, mu, p_meas, x, held, bias, pred.sample_time_s, substeps)
+    a_d, b_d, _drift = kernels.discretize(a, b, f, pred.sample_time_s, pred.exact)
+    kernels.predict(a_d, b_d, np.zeros(f.shape[0]), c, d, g, pred.inputs, pred.response_index, pred.moves,
+                    x_buf, y_buf)
+    for i in range(n_p):   # the rollout replaces the drift's and g's share of the constant column
+        for r in range(2):
+            x_buf[i, r, nz] = free_x[i, r] - x[r]
+            y_buf[i, r, nz] += free_y[i, r] - g[r]
+    if clutch_columns.shape[0] > 0:
+        switched = held.copy()
+        size = 1.0 - 2.0 * np.round(u_op[CLUTCH])
+        for i in range(n_p):
+            switched[i, CLUTCH] += size
+        switched_x, switched_y = compiled_rollout(p, fits, theta, mu, p_meas, x, switched, bias,
+                                                  pred.sample_time_s, substeps)
+        for j in range(clutch_columns.shape[0]):
+            col, t = clutch_columns[j], clutch_times[j]
+            for i in range(n_p):
+                for r in range(2):
+                    if i < t:
+                        x_buf[i, r, col] = 0.0
+                        y_buf[i, r, col] = 0.0
+                    else:
+                        x_buf[i, r, col] = (switched_x[i - t, r] - free_x[i - t, r]) / size
+                        y_buf[i, r, col] = (switched_y[i - t, r] - free_y[i - t, r]) / size
+    return x, kernels.assemble(x_buf, y_buf, x[:2].copy(), u_op, record.reference_k, record.assembly, record.out)

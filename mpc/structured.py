@@ -149,9 +149,10 @@ def evaporator_air(p, q_e):
 
 
 @njit(cache=True)
-def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa):
+def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa, jacobians=True):
     """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10), E and F (speed), at
-    (x, u = [pi_c, N_hat, X, s], theta)."""
+    (x, u = [pi_c, N_hat, X, s], theta). ``jacobians=False`` (a rollout: f and g only) returns
+    empty arrays in their place, the same f and g."""
     p_c, p_e, t_w, integ = x[PC], x[PE], x[TW], x[INTEGRATOR]
     t_s = x[TS]
     pi_c, fan, ags, s_frac = u[0], u[1], u[2], u[3]
@@ -166,12 +167,6 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     rho, drho = log_log_cubic(fits[FIT_EVAPORATOR_VAPOUR_DENSITY], p_e)
     mu, dmu = flow_per_stroke * rho / rho_meas, flow_per_stroke * drho / rho_meas
     m_e = d_stroke * mu
-    dm_e = np.zeros(N_STATES)          # d m_e / d x
-    dm_e[PE] = d_stroke * dmu
-    de = np.zeros(N_STATES)            # d e / d x
-    de[PE if suction else TS] = 1.0
-    dm_e += mu * inside * (kp * de)
-    dm_e[INTEGRATOR] += mu * inside
     flow = pi_c * m_e
 
     # Condenser: eq. (6) with eq. (7) air flow.
@@ -199,6 +194,27 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     f = np.array([num_c / cap_c, num_e / cap_e, (g_e * (t_in_e - t_w) - q_ref) / c_w,
                   (t_out - t_s) / tau, integrator_rate(p, e, integ)])
 
+    # Outputs: sensed air and eq. (9) power.
+    dh_s, ddh_pc, ddh_pe = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], p_c, p_e)
+    eta = p[SP_COMPRESSOR_EFFICIENCY]
+    fan_pressure, fan_efficiency = p[SP_FAN_PRESSURE_PA], p[SP_FAN_EFFICIENCY]
+    w_fan = q_c * fan_pressure * fan * fan / fan_efficiency
+    drag_k = p[SP_AIR_DENSITY] * v * v * p[SP_MOMENTUM_LOSS]
+    extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
+    parasitic = parasitic_power_w(p, flow_per_stroke, rho_meas)  # at the measured speed, held like theta
+    g = np.array([t_s, pi_c * (m_e * dh_s / eta + parasitic) + w_fan + drag_k * extra_flow])
+    if not jacobians:
+        none = np.empty((0, 0))
+        return f, g, none, none, none, none, np.empty(0), np.empty(0)
+
+    # The Jacobians.
+    dm_e = np.zeros(N_STATES)          # d m_e / d x
+    dm_e[PE] = d_stroke * dmu
+    de = np.zeros(N_STATES)            # d e / d x
+    de[PE if suction else TS] = 1.0
+    dm_e += mu * inside * (kp * de)
+    dm_e[INTEGRATOR] += mu * inside
+
     A = np.zeros((N_STATES, N_STATES))
     A[PC] = (h_in_c - h_l) * pi_c * dm_e / cap_c
     A[PC, PC] += (-g_c * dt_c - flow * dh_l) / cap_c - num_c * dcap_c / cap_c ** 2
@@ -224,15 +240,6 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     if f[INTEGRATOR] != 0.0:
         B[INTEGRATOR, 3] = ki * de_ds
 
-    # Outputs: sensed air and eq. (9) power.
-    dh_s, ddh_pc, ddh_pe = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], p_c, p_e)
-    eta = p[SP_COMPRESSOR_EFFICIENCY]
-    fan_pressure, fan_efficiency = p[SP_FAN_PRESSURE_PA], p[SP_FAN_EFFICIENCY]
-    w_fan = q_c * fan_pressure * fan * fan / fan_efficiency
-    drag_k = p[SP_AIR_DENSITY] * v * v * p[SP_MOMENTUM_LOSS]
-    extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
-    parasitic = parasitic_power_w(p, flow_per_stroke, rho_meas)  # at the measured speed, held like theta
-    g = np.array([t_s, pi_c * (m_e * dh_s / eta + parasitic) + w_fan + drag_k * extra_flow])
     C = np.zeros((2, N_STATES))
     C[0, TS] = 1.0
     C[1] = pi_c * dh_s * dm_e / eta

@@ -470,6 +470,26 @@ def assert_one_call_step_is_the_staged_one(ctl, m, integrator, u_op):
     assert_same_qp(one, ctl.builder.build(lin, start.x0, u_op, ctl.reference_k, a_d, b_d, d, bias))
 
 
+def assert_rollout_step_is_the_staged_one(ctl, m, integrator, u_op, clutch_rollout):
+    """QPBuilder.build_rollout (the default controller's one compiled call) against the staged
+    path: rollout_start's estimate, the output bias, the free rollout, the switched clutch's
+    effect, discretize() and build() with them."""
+    from mpc.rollout import clutch_switch_effect, rollout, rollout_start
+    one, x_one = ctl.builder.build_rollout(ctl.model, np.array(m, dtype=float), integrator, u_op,
+                                           ctl.reference_k, True, clutch_rollout)
+    start = rollout_start(ctl.model, m, integrator, u_op, False)
+    lin = start.evaluate(start.x0, u_op)
+    bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
+    h = ctl.config.horizon
+    a_d, b_d, d = discretize(lin, h.sample_time_s, h.discretization)
+    start.output_bias = np.asarray(bias)
+    held = np.tile(u_op, (ctl.layout.prediction_steps, 1))
+    free = rollout(start, held, h.sample_time_s)
+    effect = clutch_switch_effect(start, held, free, h.sample_time_s) if clutch_rollout else None
+    np.testing.assert_array_equal(x_one, start.x0)
+    assert_same_qp(one, ctl.builder.build(lin, start.x0, u_op, ctl.reference_k, a_d, b_d, d, bias, None, free, effect))
+
+
 def assert_same_qp(one, other):
     """Two QPs equal bit for bit."""
     for name in ("P", "q", "A", "l", "u"):
@@ -567,6 +587,37 @@ def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scena
         u_op = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(0, 1)])
         integrator = rng.uniform(0.05, 1.0)
         assert_one_call_step_is_the_staged_one(ctl, m, integrator, u_op)
+
+
+@pytest.mark.parametrize("scenario, clutch_rollout", [("clutch-only", True), ("full", True),
+                                                     ("full-setpoint", True), ("full", False)])
+def test_the_one_call_rollout_step_equals_estimate_roll_out_then_build(scenario, clutch_rollout):
+    """QPBuilder.build_rollout (the default step: the state estimate, the model, the free and the
+    switched-clutch rollouts and the QP in one compiled call) gives, bit for bit, the QP and state
+    of the staged path; and a rollout's f and g without the Jacobians are the model's own."""
+    from plant.baseline import BaselineController
+    from plant.vehicle import VehiclePlant
+    from study.config import ResolvedConfig
+    from study.analyses.prediction_errors import Recorder
+    from study.loop.closed_loop import closed_loop
+    from mpc.structured import evaluate
+    cfg = ResolvedConfig()
+    plant = cfg.plants["external"]
+    recorder = Recorder(BaselineController(plant.baseline))
+    closed_loop(VehiclePlant(plant), recorder, cfg.cycle, 120)
+    ctl = SLMPCController(cfg.mpc_for("external"), scenario=scenario, clutch="relaxed", reference_c=4.0,
+                          refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
+    rng = np.random.default_rng(6)
+    for m in recorder.measurements[::15]:
+        u_op = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(0, 1)])
+        integrator = rng.uniform(0.05, 1.0)
+        assert_rollout_step_is_the_staged_one(ctl, m, integrator, u_op, clutch_rollout)
+        x, mu = ctl.model.estimate(m, integrator, u_op[3])
+        args = (ctl.model.parameters, ctl.model.fit_table, x, u_op, np.asarray(m.theta, dtype=float), mu,
+                m.evaporator_pressure_kpa)
+        full, bare = evaluate(*args), evaluate(*args, False)
+        np.testing.assert_array_equal(full[0], bare[0])
+        np.testing.assert_array_equal(full[1], bare[1])
 
 
 def test_daqp_refusals_are_failed_solves_and_the_next_qp_solves():
