@@ -566,11 +566,9 @@ def test_compiled_qp_assembly_equals_the_cost_term_by_term(energy_cost):
                 assert qp.u[r] == np.inf and qp.l[r_high] == -np.inf
 
 
-@pytest.mark.parametrize("scenario", ["full", "full-setpoint"])
-def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scenario):
-    """QPBuilder.build_measured (the default controller's step: state estimate, Jacobians, bias
-    and QP in one compiled call) gives, bit for bit, the QP and state of the staged path:
-    rollout_start's estimate, the model's evaluate, the output bias, discretize() and build()."""
+def baseline_measurements_and_controller(scenario):
+    """Measurements of the first 120 s of an SC03 baseline run on `external`, and a default
+    SLMPC of ``scenario`` to build QPs at them."""
     from plant.baseline import BaselineController
     from plant.vehicle import VehiclePlant
     from study.config import ResolvedConfig
@@ -582,8 +580,17 @@ def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scena
     closed_loop(VehiclePlant(plant), recorder, cfg.cycle, 120)
     ctl = SLMPCController(cfg.mpc_for("external"), scenario=scenario, clutch="relaxed", reference_c=4.0,
                           refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
+    return recorder.measurements, ctl
+
+
+@pytest.mark.parametrize("scenario", ["full", "full-setpoint"])
+def test_the_one_call_structured_step_equals_estimate_linearize_then_build(scenario):
+    """QPBuilder.build_measured (the linear prediction's step: state estimate, Jacobians, bias
+    and QP in one compiled call) gives, bit for bit, the QP and state of the staged path:
+    rollout_start's estimate, the model's evaluate, the output bias, discretize() and build()."""
+    measurements, ctl = baseline_measurements_and_controller(scenario)
     rng = np.random.default_rng(5)
-    for m in recorder.measurements[::10]:
+    for m in measurements[::10]:
         u_op = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(0, 1)])
         integrator = rng.uniform(0.05, 1.0)
         assert_one_call_step_is_the_staged_one(ctl, m, integrator, u_op)
@@ -595,20 +602,10 @@ def test_the_one_call_rollout_step_equals_estimate_roll_out_then_build(scenario,
     """QPBuilder.build_rollout (the default step: the state estimate, the model, the free and the
     switched-clutch rollouts and the QP in one compiled call) gives, bit for bit, the QP and state
     of the staged path; and a rollout's f and g without the Jacobians are the model's own."""
-    from plant.baseline import BaselineController
-    from plant.vehicle import VehiclePlant
-    from study.config import ResolvedConfig
-    from study.analyses.prediction_errors import Recorder
-    from study.loop.closed_loop import closed_loop
     from mpc.structured import evaluate
-    cfg = ResolvedConfig()
-    plant = cfg.plants["external"]
-    recorder = Recorder(BaselineController(plant.baseline))
-    closed_loop(VehiclePlant(plant), recorder, cfg.cycle, 120)
-    ctl = SLMPCController(cfg.mpc_for("external"), scenario=scenario, clutch="relaxed", reference_c=4.0,
-                          refrigerant=plant.refrigerant.fluid, baseline_logic=plant.baseline)
+    measurements, ctl = baseline_measurements_and_controller(scenario)
     rng = np.random.default_rng(6)
-    for m in recorder.measurements[::15]:
+    for m in measurements[::15]:
         u_op = np.array([float(rng.integers(0, 2)), rng.uniform(0, 1), rng.uniform(0, 1), rng.uniform(0, 1)])
         integrator = rng.uniform(0.05, 1.0)
         assert_rollout_step_is_the_staged_one(ctl, m, integrator, u_op, clutch_rollout)
