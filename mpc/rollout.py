@@ -42,9 +42,30 @@ class RolloutStart:
     compiled: tuple | None = None
 
 
+#: A rollout whose states or outputs stop being finite is taken again with this many times the
+#: sub-steps, at most ``REFINEMENTS`` times. Explicit Euler at 0.2 s is stable at the states the
+#: study meets but one: engaging into a warm coil (mechanical preset, p_c 1349 kPa, p_e 348 kPa,
+#: wall 21 degC; a full-setpoint sample at K_Tair 1.4) left the model's physics within the first
+#: step (the one failed QP of the 536,000 in that study); the same rollout at 0.05 s stays finite.
+REFINE_FACTOR = 4
+REFINEMENTS = 3
+
+
 @njit(cache=True)
 def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps):
-    """:func:`rollout` of the structured model (:func:`mpc.structured.evaluate`) in one call."""
+    """:func:`rollout` of the structured model (:func:`mpc.structured.evaluate`) in one call:
+    at ``substeps`` Euler sub-steps a step, refined (:data:`REFINE_FACTOR`) where it diverges."""
+    states, outputs = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps)
+    for _ in range(REFINEMENTS):
+        if np.isfinite(states).all() and np.isfinite(outputs).all():
+            break
+        substeps *= REFINE_FACTOR
+        states, outputs = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps)
+    return states, outputs
+
+
+@njit(cache=True)
+def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps):
     n = commands.shape[0]
     h = sample_time_s / substeps
     x = x0.copy()
@@ -100,16 +121,21 @@ def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
         return compiled_rollout(*start.compiled, np.asarray(start.x0, dtype=float),
                                 np.ascontiguousarray(commands, dtype=float),
                                 np.asarray(start.output_bias, dtype=float), float(sample_time_s), substeps)
-    h = sample_time_s / substeps
-    x = np.array(start.x0, dtype=float)
-    states = np.empty((n, len(x)))
-    outputs = np.empty((n, 2))
-    for i in range(n):
-        u = commands[i]
-        for _ in range(substeps):
-            x = x + h * start.evaluate(x, u).f
-        states[i] = x
-        outputs[i] = start.evaluate(x, u).g + start.output_bias
+    for _ in range(REFINEMENTS + 1):
+        h = sample_time_s / substeps
+        x = np.array(start.x0, dtype=float)
+        states = np.empty((n, len(x)))
+        outputs = np.empty((n, 2))
+        with np.errstate(all="ignore"):   # a diverging rollout is refined, not reported
+            for i in range(n):
+                u = commands[i]
+                for _ in range(substeps):
+                    x = x + h * start.evaluate(x, u).f
+                states[i] = x
+                outputs[i] = start.evaluate(x, u).g + start.output_bias
+        if np.isfinite(states).all() and np.isfinite(outputs).all():
+            break
+        substeps *= REFINE_FACTOR
     return states, outputs
 
 

@@ -60,3 +60,38 @@ def test_the_qp_prices_holding_and_switching_the_clutch_as_rollouts_of_those_com
 def test_a_clutch_rollout_needs_the_nonlinear_free_response():
     with pytest.raises(ConfigError, match="horizon.clutch_response"):
         from_mapping(MPCConfig, {"horizon": {"free_response": "linear", "clutch_response": "rollout"}})
+
+
+def test_a_rollout_that_leaves_the_physics_is_refined_until_it_stays_finite():
+    """Engaging into a warm coil (mechanical, a full-setpoint sample at K_Tair 1.4, t = 312 s of
+    SC03) sends the 0.2-s Euler rollout non-finite within its first step; the rollout is taken
+    again at 0.05 s, and the interpreted loop does the same."""
+    import dataclasses
+    from mpc.rollout import REFINE_FACTOR, _euler_rollout
+    from study.config import load_config
+    from study.loop.build import make_controller, make_plant
+    cfg = load_config(None, preset="mechanical")
+    weights = {"k_tair": 1.3977193310466536, "k_w": 12.674353788669032, "k_dpic": 2.788440286324721}
+    ctl = make_controller(cfg, "full-setpoint", "relaxed", weights, "mechanical")
+    plant = make_plant(cfg, "mechanical")
+    speeds = cfg.cycle.per_second(313)
+    plant.reset()
+    ctl.reset()
+    for k in range(312):
+        u, _ = ctl.step(plant.measure(speeds[k]))
+        plant.advance(u, speeds[k])
+    m = plant.measure(speeds[312])
+    u_op = ctl.operating_point(m)
+    start = rollout_start(ctl.model, m, ctl.displacement.integrator, u_op, True)
+    held = np.tile(u_op, (60, 1))
+    coarse = _euler_rollout(*start.compiled, start.x0, held, start.output_bias, 1.0, 5)
+    assert not np.isfinite(coarse[0]).all()
+    states, outputs = rollout(start, held, 1.0)
+    assert np.isfinite(states).all() and np.isfinite(outputs).all()
+    fine = _euler_rollout(*start.compiled, start.x0, held, start.output_bias, 1.0, 5 * REFINE_FACTOR)
+    np.testing.assert_array_equal(states, fine[0])
+    interpreted = rollout(dataclasses.replace(start, compiled=None), held, 1.0)
+    np.testing.assert_allclose(interpreted[0], states, rtol=1e-12)
+    qp, _ = ctl.builder.build_rollout(ctl.model, np.array(m, dtype=float), ctl.displacement.integrator, u_op,
+                                      ctl.reference_k, True, True)
+    assert np.isfinite(qp.P).all() and np.isfinite(qp.q).all()
