@@ -76,7 +76,8 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
         u[:commands.shape[1]] = commands[i]
         for _ in range(substeps):
             f = structured_evaluate(p, fits, x, u, theta, mu, p_meas, False)[0]
-            x = x + h * f
+            for j in range(x.shape[0]):   # x + h f, in place
+                x[j] += h * f[j]
         states[i] = x
         g = structured_evaluate(p, fits, x, u, theta, mu, p_meas, False)[1]
         outputs[i, 0] = g[0] + bias[0]
