@@ -5,11 +5,15 @@ leave the compressor's built-in displacement control active, so they differ from
 only in what the issue of each names:
 
 * :class:`ThermostatController` cycles the clutch with hysteresis on the sensed evaporator-outlet
-  air: engage above T_ref + ``upper_band_k``, release below T_ref - ``lower_band_k``, with
-  optional minimum on and off times (the classic cycling-clutch thermostat).
+  air: engage above T_ref + ``centre_offset_k`` + ``upper_band_k``, release below T_ref +
+  ``centre_offset_k`` - ``lower_band_k``, with optional minimum on and off times (the classic
+  cycling-clutch thermostat; the centre offset puts the band where a preset's air settles, which
+  on a suction-pressure-controlled compressor is not T_ref).
 * :class:`SetpointController` never cycles: it shifts the built-in displacement controller's
   set-point by ``setpoint_offset_k`` (for a suction-controlled compressor, its suction set-point's
   saturation temperature), i.e. it simply cools less.
+* :class:`ThermostatSetpointController` does both: the thermostat's clutch cycling on top of a
+  shifted set-point.
 
 Parameters validate at construction, so no path can build an out-of-range peer.
 """
@@ -40,13 +44,15 @@ def _finite_in(value: float, lo: float, hi: float, what: str, unit: str) -> None
 
 @dataclass(frozen=True)
 class ThermostatSettings:
-    """Hysteresis band around T_ref [K] and minimum clutch on/off times [s]."""
+    """Hysteresis band around T_ref + ``centre_offset_k`` [K] and minimum clutch on/off times [s]."""
     upper_band_k: float = 1.0
     lower_band_k: float = 0.0
     min_on_s: float = 0.0
     min_off_s: float = 0.0
+    centre_offset_k: float = 0.0
 
     def __post_init__(self):
+        _finite_in(self.centre_offset_k, -MAX_BAND_K, MAX_BAND_K, "centre_offset_k", "K")
         _finite_in(self.upper_band_k, 0.0, MAX_BAND_K, "upper_band_k", "K")
         _finite_in(self.lower_band_k, 0.0, MAX_BAND_K, "lower_band_k", "K")
         _finite_in(self.min_on_s, 0.0, MAX_MIN_TIME_S, "min_on_s", "s")
@@ -73,8 +79,9 @@ class ThermostatController:
     def __init__(self, settings: ThermostatSettings, logic: BaselineLogic, reference_c: float):
         self.settings = settings
         self.logic = logic
-        self.engage_above_k = reference_c + KELVIN + settings.upper_band_k
-        self.release_below_k = reference_c + KELVIN - settings.lower_band_k
+        centre_k = reference_c + KELVIN + settings.centre_offset_k
+        self.engage_above_k = centre_k + settings.upper_band_k
+        self.release_below_k = centre_k - settings.lower_band_k
         self.reset()
 
     def reset(self) -> None:
@@ -109,3 +116,19 @@ class SetpointController:
         fan = baseline_fan_speed(self.logic, m.condenser_pressure_kpa, m.vehicle_speed_mps)
         return (Commands(1, fan, self.logic.ags_open_fraction, self.settings.setpoint_offset_k),
                 NO_SOLVE)
+
+
+class ThermostatSetpointController(ThermostatController):
+    """The thermostat's clutch cycling with the displacement set-point shifted by
+    ``setpoint_offset_k``; baseline fan/AGS."""
+
+    name = "thermostat-setpoint"
+
+    def __init__(self, settings: ThermostatSettings, offset: SetpointSettings, logic: BaselineLogic,
+                 reference_c: float):
+        super().__init__(settings, logic, reference_c)
+        self.offset = offset
+
+    def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
+        commands, status = super().step(m)
+        return commands._replace(displacement_setpoint_offset_k=self.offset.setpoint_offset_k), status

@@ -29,7 +29,7 @@ OPTIONAL_INPUTS = {"displacement_setpoint_offset_k": "setpoint_offset"}
 #: Commands every family sends (plant.interface.Commands).
 BASE_INPUTS = ("clutch_command", "fan_speed_command", "ags_command")
 #: Colours of families that declare none, by registration order.
-PALETTE = ("#8c564b", "#e377c2", "#17becf", "#bcbd22", "#7f7f7f", "#aec7e8")
+PALETTE = ("#8c564b", "#e377c2", "#17becf", "#7f7f7f", "#aec7e8", "#c49c94")   # not a built-in's
 #: Suffix of an SLMPC family run with the exact clutch enumeration, in the report, and with the
 #: clutch priced by rollout patterns.
 EXACT = " (exact)"
@@ -78,9 +78,13 @@ class Family:
     color: str = ""
     exact_color: str = ""
     patterns_color: str = ""
-    #: The study's runs of a rule-based family: config -> parameter dicts (default: one run at
-    #: the defaults and controllers.toml's table). An SLMPC family runs the study's LHS samples.
-    points: Callable[[Any], list[dict]] | None = None
+    #: The study's runs of a rule-based family: (config, preset) -> parameter dicts (default: one
+    #: run at the defaults and controllers.toml's table). An SLMPC family runs the study's LHS samples.
+    points: Callable[[Any, str], list[dict]] | None = None
+    #: A rule-based family the study can also draw by Latin Hypercube (its name in
+    #: ``study.batch.sampling.draw_peer_points``): with ``[peers] sampling = "lhs"``, or always
+    #: when it has no :attr:`points` (study.batch.run.plan_tasks decides).
+    drawn: str = ""
     #: Module a worker process imports to have this family registered ("" for the built-ins).
     module: str = ""
     summary: str = ""
@@ -88,8 +92,8 @@ class Family:
     #: otherwise :meth:`check` does, from :attr:`parameters`.
     builder_checks_ranges: bool = False
 
-    def study_points(self, config) -> list[dict]:
-        return self.points(config) if self.points is not None else [dict(config.controllers.get(self.name, {}))]
+    def study_points(self, config, preset: str) -> list[dict]:
+        return self.points(config, preset) if self.points is not None else [dict(config.controllers.get(self.name, {}))]
 
     def defaults(self) -> dict[str, float]:
         return {name: r.default for name, r in self.parameters.items()}
@@ -232,7 +236,7 @@ def from_class(spec: str) -> Family:
         return cls(**parameters, setup=setup) if takes_setup else cls(**parameters)
 
     return Family(spec, build, inputs=BASE_INPUTS + extra, parameters=ranges,
-                  points=lambda config: [dict(config.controllers.get(spec, {}))],
+                  points=lambda config, preset: [dict(config.controllers.get(spec, {}))],
                   measurements=tuple(getattr(cls, "measurements", ())), color=getattr(cls, "color", ""),
                   module=module_name, summary=(inspect.getdoc(cls) or "").split("\n")[0])
 
@@ -252,6 +256,14 @@ def _build_thermostat(setup: Setup, parameters: dict):
 def _build_setpoint(setup: Setup, parameters: dict):
     from plant.peers import SetpointController, SetpointSettings
     return SetpointController(SetpointSettings(**parameters), setup.plant.baseline)
+
+
+def _build_thermostat_setpoint(setup: Setup, parameters: dict):
+    from plant.peers import SetpointSettings, ThermostatSetpointController, ThermostatSettings
+    parameters = dict(parameters)
+    offset = SetpointSettings(parameters.pop("setpoint_offset_k", SetpointSettings().setpoint_offset_k))
+    return ThermostatSetpointController(ThermostatSettings(**parameters), offset, setup.plant.baseline,
+                                        setup.reference_c)
 
 
 def _build_slmpc(name: str) -> Callable[[Setup, dict], Any]:
@@ -286,7 +298,8 @@ def _peer_ranges() -> tuple[dict[str, ParameterRange], dict[str, ParameterRange]
     thermostat = {"upper_band_k": ParameterRange(t.upper_band_k, 0.0, MAX_BAND_K, "K"),
                   "lower_band_k": ParameterRange(t.lower_band_k, 0.0, MAX_BAND_K, "K"),
                   "min_on_s": ParameterRange(t.min_on_s, 0.0, MAX_MIN_TIME_S, "s"),
-                  "min_off_s": ParameterRange(t.min_off_s, 0.0, MAX_MIN_TIME_S, "s")}
+                  "min_off_s": ParameterRange(t.min_off_s, 0.0, MAX_MIN_TIME_S, "s"),
+                  "centre_offset_k": ParameterRange(t.centre_offset_k, -MAX_BAND_K, MAX_BAND_K, "K")}
     return thermostat, {"setpoint_offset_k": ParameterRange(s.setpoint_offset_k, *SETPOINT_OFFSET_RANGE_K, "K")}
 
 
@@ -297,11 +310,15 @@ def _register_builtins() -> None:
     register(Family("baseline", _build_baseline, inputs=(), color="#222222", builder_checks_ranges=True,
                     summary="the vehicle's built-in control (fully engaged clutch, displacement control)"))
     register(Family("thermostat", _build_thermostat, inputs=("clutch_command",), parameters=thermostat, color="#2ca02c", builder_checks_ranges=True,
-                    points=lambda config: config.study.peers.thermostat.points(),
+                    points=lambda config, preset: config.study.peers.thermostat.points(), drawn="thermostat",
                     summary="clutch cycling with hysteresis on the outlet air"))
     register(Family("setpoint", _build_setpoint, inputs=("displacement_setpoint_offset_k",), parameters=setpoint, color="#ff7f0e", builder_checks_ranges=True,
-                    points=lambda config: config.study.peers.setpoint.points(),
+                    points=lambda config, preset: config.study.peers.setpoint.points(), drawn="setpoint",
                     summary="a shift of the displacement set-point"))
+    register(Family("thermostat-setpoint", _build_thermostat_setpoint,
+                    inputs=("clutch_command", "displacement_setpoint_offset_k"), parameters={**thermostat, **setpoint},
+                    color="#bcbd22", builder_checks_ranges=True, drawn="thermostat-setpoint",
+                    summary="the thermostat's clutch cycling on a shifted displacement set-point"))
     for name, inputs, colors, summary in (
             ("clutch-only", ("clutch_command",), ("#1f77b4", "#0b3d6b", "#6baed6"), "SLMPC commanding the clutch (paper 3.4.5)"),
             ("full", BASE_INPUTS, ("#d62728", "#7a1010", "#fc8d59"), "SLMPC commanding clutch, fan and AGS (paper 3.4.5)"),

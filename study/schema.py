@@ -83,6 +83,7 @@ PARAMETERS = (
     Column("lower_band_k", "thermostat lower band", "K", ".2f"),
     Column("min_on_s", "thermostat min on", "s", ".0f"),
     Column("min_off_s", "thermostat min off", "s", ".0f"),
+    Column("centre_offset_k", "thermostat band centre above T_ref", "K", ".2f"),
     Column("setpoint_offset_k", "set-point offset", "K", ".2f"),
 )
 

@@ -76,7 +76,7 @@ class ThermostatGrid:
 
     def points(self) -> list[dict[str, float]]:
         return [{"upper_band_k": up, "lower_band_k": lo, "min_on_s": self.min_on_s,
-                 "min_off_s": self.min_off_s}
+                 "min_off_s": self.min_off_s, "centre_offset_k": 0.0}
                 for up in self.upper_band_k for lo in self.lower_band_k if up + lo > 0]
 
 
@@ -97,9 +97,36 @@ class SetpointGrid:
 
 
 @configuration
+class PeerSampling:
+    """Latin Hypercube ranges [low, high] of the rule-based peers' own parameters, each family
+    drawn ``sampling.n_samples`` times (the budget of an SLMPC scenario): the thermostat and the
+    set-point shift with ``peers.sampling = "lhs"``, the combined thermostat-setpoint peer always
+    (it has no grid). The thermostat band's centre is drawn relative to where the preset's air
+    settles: the settled outlet-air mean of its baseline run, measured when the study is planned."""
+    upper_band_k: tuple[float, ...] = param((0.25, 4.0), "K", lo=0, hi=20, source="the thermostat grid's span: 0.25-4 K, production hysteresis (~1-3 K) both ways")
+    lower_band_k: tuple[float, ...] = param((0.0, 3.0), "K", lo=0, hi=20, source="the thermostat grid's span")
+    centre_from_settled_k: tuple[float, ...] = param((-1.0, 1.0), "K", lo=-20, hi=20, source="band centre within 1 K of the preset's settled baseline air (external 4.3 degC, mechanical 7.0 degC): the band sits where the air is, on either compressor control")
+    min_on_s: tuple[float, ...] = param((0.0, 0.0), "s", lo=0, hi=600, source="none: drawing [0, 30] s as well (SC03, external, 300 samples) left the thermostat's best at the baseline's comfort at 0.0 % instead of -2.3 %, and worse at every budget; give a range to draw one")
+    min_off_s: tuple[float, ...] = param((0.0, 0.0), "s", lo=0, hi=600, source="as min_on_s")
+    setpoint_offset_k: tuple[float, ...] = param((0.0, 9.0), "K", lo=-4, hi=12, source="the set-point grid's span")
+
+    def __post_init__(self):
+        for key in ("upper_band_k", "lower_band_k", "centre_from_settled_k", "min_on_s", "min_off_s",
+                    "setpoint_offset_k"):
+            pair = getattr(self, key)
+            if len(pair) != 2 or pair[1] < pair[0]:
+                raise ValueError(f"key 'peers.lhs.{key}' = {list(pair)}: expected [low, high] with low <= high")
+
+    def ranges(self, names) -> dict[str, tuple[float, float]]:
+        return {name: tuple(getattr(self, name)) for name in names}
+
+
+@configuration
 class Peers:
+    sampling: str = param("grid", "-", choices=("grid", "lhs"), source="'grid': the thermostat's band pairs and the set-point's even shifts below; 'lhs': as many Latin Hypercube samples of each family's own parameters as an SLMPC scenario has ([peers.lhs])")
     thermostat: ThermostatGrid = section(ThermostatGrid)
     setpoint: SetpointGrid = section(SetpointGrid)
+    lhs: PeerSampling = section(PeerSampling)
 
 
 @configuration

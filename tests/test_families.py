@@ -29,9 +29,11 @@ def toy():
 
 
 def test_the_registry_declares_what_every_place_reads():
-    assert families.names() == ("baseline", "thermostat", "setpoint", "clutch-only", "full", "full-setpoint")
+    assert families.names() == ("baseline", "thermostat", "setpoint", "thermostat-setpoint", "clutch-only", "full",
+                                "full-setpoint")
     assert families.mpc_names() == ("clutch-only", "full", "full-setpoint")
-    assert families.labels()[:5] == ("baseline", "thermostat", "setpoint", "clutch-only", "clutch-only (exact)")
+    assert families.labels()[:6] == ("baseline", "thermostat", "setpoint", "thermostat-setpoint", "clutch-only",
+                                    "clutch-only (exact)")
     assert families.is_peer("thermostat") and not families.is_peer("full (exact)")
     assert families.fmu_needs("setpoint") == ((), ("setpoint_offset",))
     assert families.fmu_needs("full-setpoint")[1] == ("setpoint_offset",)
@@ -40,7 +42,7 @@ def test_the_registry_declares_what_every_place_reads():
     assert families.label("full", "patterns") == "full (patterns)" and families.label("full", "relaxed") == "full"
     assert not families.is_peer("clutch-only (patterns)")
     from study.settings import SCENARIOS
-    assert SCENARIOS == ("clutch-only", "full", "full-setpoint", "thermostat", "setpoint")
+    assert SCENARIOS == ("clutch-only", "full", "full-setpoint", "thermostat", "setpoint", "thermostat-setpoint")
 
 
 @pytest.mark.multiprocess

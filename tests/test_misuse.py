@@ -145,7 +145,8 @@ def test_a_printed_simulate_record_reruns_exactly(tmp_path, args):
     if record["controller"] == "full":  # every studied weight in effect, the given one at full precision
         assert record["parameters"] == {"k_tair": 10.0, "k_w": 12.345678901234567, "k_dpic": 100.0}
     else:
-        assert record["parameters"] == {"upper_band_k": 0.3, "lower_band_k": 0.0, "min_on_s": 0.0, "min_off_s": 0.0}
+        assert record["parameters"] == {"upper_band_k": 0.3, "lower_band_k": 0.0, "min_on_s": 0.0, "min_off_s": 0.0,
+                                        "centre_offset_k": 0.0}
     again = rerun(configuration, record["controller"], record["clutch"] if record["clutch"] != "-" else "relaxed",
                   record["parameters"])
     for key in RESULTS:
@@ -212,7 +213,7 @@ def test_mismatch_scores_the_default_controllers_model_and_names_it():
 # --- one-line option errors ---------------------------------------------------------------------
 
 @pytest.mark.parametrize("args, expected", [
-    (["simulate", "--controller", "ful"], "--controller 'ful': expected one of baseline, thermostat, setpoint, "
+    (["simulate", "--controller", "ful"], "--controller 'ful': expected one of baseline, thermostat, setpoint, thermostat-setpoint, "
                                           "clutch-only, full, full-setpoint or package.module:Class; did you mean 'full'?"),
     (["simulate", "--clutch=exakt"], "--clutch 'exakt': expected one of relaxed, exact, patterns; did you mean 'exact'?"),
     (["simulate", "--preset", "mechanicl"], "did you mean 'mechanical'?"),
@@ -236,7 +237,8 @@ def test_the_console_entry_point_prints_the_same_one_line(tmp_path):
                           capture_output=True, text=True)
     assert done.returncode == 2 and done.stdout == ""
     assert done.stderr.strip().splitlines() == [
-        "error: --controller 'ful': expected one of baseline, thermostat, setpoint, clutch-only, full, "
+        "error: --controller 'ful': expected one of baseline, thermostat, setpoint, thermostat-setpoint, "
+        "clutch-only, full, "
         "full-setpoint or package.module:Class; did you mean 'full'?"]
 
 

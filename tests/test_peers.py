@@ -77,3 +77,56 @@ def test_bad_setpoint_and_unknown_parameters_are_refused(config):
         run_one(config, "thermostat", parameters={"k_w": 3.0})
     with pytest.raises(ConfigError, match="out of range"):
         run_one(config, "full", parameters={"k_w": 1e12})
+
+
+def test_thermostat_band_follows_its_centre_offset(config):
+    """centre_offset_k moves both thresholds: engage above T_ref + c + upper, release below
+    T_ref + c - lower."""
+    traj, _ = thermostat(config, upper_band_k=0.5, lower_band_k=0.5, centre_offset_k=2.0)
+    s = traj.signals
+    sensed, steps = s["evaporator_air_sensed_c"], np.diff(s["clutch_command"])
+    released, engaged = np.nonzero(steps < 0)[0] + 1, np.nonzero(steps > 0)[0] + 1
+    assert len(released) > 3 and len(engaged) > 3
+    assert np.all(sensed[released] < 4.0 + 2.0 - 0.5) and np.all(sensed[released] > 4.0)
+    assert np.all(sensed[engaged] > 4.0 + 2.0 + 0.5)
+
+
+def test_thermostat_setpoint_cycles_on_a_shifted_setpoint(config):
+    """The combined peer sends its set-point offset every step and cycles the clutch as the
+    thermostat of the same band does."""
+    traj = run_one(config, "thermostat-setpoint",
+                   parameters={"upper_band_k": 0.5, "lower_band_k": 0.5, "centre_offset_k": 2.0,
+                               "setpoint_offset_k": 2.0})
+    s = traj.signals
+    assert np.all(s["setpoint_offset_command_k"] == 2.0)
+    assert score(config, traj)["clutch_changes"] > 6
+
+
+def test_peer_lhs_gives_each_family_the_budget_of_an_slmpc_scenario(tmp_path):
+    """peers.sampling = "lhs": thermostat, set-point and combined peer each get sampling.n_samples
+    runs, seeded; the thermostat's band centres lie within [peers.lhs] centre_from_settled_k of
+    where the preset's baseline air settles (mechanical: near 7 degC, 3 K above T_ref)."""
+    from study.batch.run import plan_tasks
+    from study.batch.sampling import draw_samples
+    from study.config import load_config
+    (tmp_path / "study.toml").write_text('[sampling]\nn_samples = 20\n[peers]\nsampling = "lhs"\n')
+    for preset in ("external", "mechanical"):
+        cfg = load_config(tmp_path, preset=preset)
+        tasks = plan_tasks(cfg, draw_samples(cfg.study.sampling))
+        settled = score(cfg, run_one(cfg, "baseline", preset=preset))["settled_air_mean_c"] - 4.0
+        for family in ("thermostat", "setpoint", "thermostat-setpoint"):
+            points = [t.parameters for t in tasks if t.scenario == family]
+            assert len(points) == 20
+            assert points == [t.parameters for t in plan_tasks(cfg, draw_samples(cfg.study.sampling))
+                              if t.scenario == family]
+            for p in points:
+                if family == "thermostat":
+                    assert settled - 1.0 <= p["centre_offset_k"] <= settled + 1.0
+                if family == "thermostat-setpoint":
+                    shifted = settled + p["setpoint_offset_k"]
+                    assert shifted - 1.0 <= p["centre_offset_k"] <= shifted + 1.0
+        if preset == "mechanical":
+            assert settled > 2.5
+    (tmp_path / "study.toml").write_text('[peers.lhs]\nmin_on_s = [30, 0]\n')
+    with pytest.raises(ConfigError, match=r"peers\.lhs\.min_on_s"):
+        load_config(tmp_path)

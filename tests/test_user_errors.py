@@ -271,7 +271,8 @@ def test_simulate_prints_the_parameters_given_as_plain_numbers(tmp_path):
     assert result.exit_code == 0, result.output
     first = result.stdout.splitlines()[0]
     # every parameter in effect, the defaults too (the record reruns), as plain numbers
-    assert first.endswith(", upper_band_k = 2.5, lower_band_k = 0.0, min_on_s = 10.0, min_off_s = 0.0"), first
+    assert first.endswith(", upper_band_k = 2.5, lower_band_k = 0.0, min_on_s = 10.0, min_off_s = 0.0, "
+                          "centre_offset_k = 0.0"), first
     assert "{" not in first
 
 

@@ -36,5 +36,5 @@ def build(setup: Setup, parameters: dict) -> BangBang:
 FAMILY = register(Family(
     "toy-bangbang", build, inputs=("clutch_command", "fan_speed_command", "ags_command"),
     parameters={"band_k": ParameterRange(1.0, 0.1, 5.0, "K"), "fan": ParameterRange(0.5, 0.0, 1.0)},
-    color="#123456", points=lambda config: [{"band_k": 0.5, "fan": 0.4}, {"band_k": 2.0, "fan": 0.6}],
+    color="#123456", points=lambda config, preset: [{"band_k": 0.5, "fan": 0.4}, {"band_k": 2.0, "fan": 0.6}],
     module=__name__, summary="a toy bang-bang clutch"))

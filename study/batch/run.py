@@ -22,8 +22,8 @@ from study.config import ResolvedConfig
 from study.batch.executors import (WorkerDied, check_local_workers, dask_client, dask_results, isolated_result,
                              isolated_results, local_results)
 from study import families
-from study.loop.build import PARAMETER_COLUMNS, run_one, score
-from study.batch.sampling import draw_samples
+from study.loop.build import PARAMETER_COLUMNS, run_one, score, settled_offset_k
+from study.batch.sampling import draw_peer_points, draw_samples
 from study.batch.files import StudyError, samples_sha256, trajectory_table
 from study.batch.store import StudyStore
 
@@ -48,7 +48,7 @@ def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
         for scenario in config.study.scenarios:
             family = families.family(scenario)
             if not family.is_mpc:
-                for i, point in enumerate(family.study_points(config)):
+                for i, point in enumerate(peer_points(config, family, preset)):
                     tasks.append(Task(f"{preset}.{scenario}-{i:03d}", preset, scenario, "-", i, point,
                                       family.module))
                 continue
@@ -58,6 +58,17 @@ def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
                     tasks.append(Task(f"{preset}.{scenario}-{clutch}-{int(row.sample_id):04d}", preset,
                                       scenario, clutch, int(row.sample_id), weights, family.module))
     return tasks
+
+
+def peer_points(config: ResolvedConfig, family, preset: str) -> list[dict]:
+    """A rule-based family's runs on ``preset``: its grid (``[peers] sampling = "grid"``), or as
+    many LHS draws of its own parameters as an SLMPC scenario has (``"lhs"``, and always for a
+    drawn family without a grid), a thermostat band centred where the preset's baseline air
+    settles (:func:`study.loop.build.settled_offset_k`)."""
+    if family.drawn and (family.points is None or config.study.peers.sampling == "lhs"):
+        offset = settled_offset_k(config, preset) if "thermostat" in family.drawn else 0.0
+        return draw_peer_points(config, family.drawn, offset)
+    return family.study_points(config, preset)
 
 
 #: Most tasks sent to a worker in one message. Small enough that a killed run loses little and

@@ -32,3 +32,33 @@ def draw_samples(sampling: Sampling) -> pd.DataFrame:
         frame[f"unit_{name}"] = unit[:, j]
         frame[name] = scale(unit[:, j], getattr(sampling, name))
     return frame
+
+
+#: Added to ``sampling.seed`` for each peer family's own Latin Hypercube, so no two families (and
+#: not the SLMPC weights) share one draw.
+PEER_SEED_OFFSETS = {"thermostat": 1, "setpoint": 2, "thermostat-setpoint": 3}
+#: A thermostat's parameters in a peer family's draw, then the set-point offset's.
+THERMOSTAT_DRAWN = ("upper_band_k", "lower_band_k", "centre_from_settled_k", "min_on_s", "min_off_s")
+SETPOINT_DRAWN = ("setpoint_offset_k",)
+
+
+def draw_peer_points(config, family: str, settled_offset_k: float) -> list[dict[str, float]]:
+    """``sampling.n_samples`` LHS points of a rule-based family's own parameters over
+    ``[peers.lhs]`` (the budget of an SLMPC scenario). ``settled_offset_k``: where the preset's
+    baseline air settles, less T_ref [K]; a thermostat band's ``centre_offset_k`` is that plus
+    the drawn ``centre_from_settled_k`` (plus the set-point offset for the combined peer, whose
+    air settles that much warmer)."""
+    study = config.study
+    names = {"thermostat": THERMOSTAT_DRAWN, "setpoint": SETPOINT_DRAWN,
+             "thermostat-setpoint": THERMOSTAT_DRAWN + SETPOINT_DRAWN}[family]
+    ranges = study.peers.lhs.ranges(names)
+    sampler = qmc.LatinHypercube(d=len(names), rng=np.random.default_rng(study.sampling.seed + PEER_SEED_OFFSETS[family]))
+    unit = sampler.random(study.sampling.n_samples)
+    points = []
+    for row in unit:
+        drawn = {name: float(lo + u * (hi - lo)) for name, (lo, hi), u in zip(names, ranges.values(), row)}
+        if "centre_from_settled_k" in drawn:
+            centre = settled_offset_k + drawn.pop("centre_from_settled_k") + drawn.get("setpoint_offset_k", 0.0)
+            drawn["centre_offset_k"] = float(round(centre, 9))
+        points.append({name: float(round(value, 9)) for name, value in drawn.items()})
+    return points

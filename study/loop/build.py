@@ -3,11 +3,12 @@
 This is what every task of the study executes; it takes configuration values only, builds its
 own objects (no shared mutable state with other workers) and returns a trajectory.
 
-A controller is named by its family (``baseline``, the rule-based peers ``thermostat`` and
-``setpoint``, the SLMPC scenarios ``clutch-only``, ``full`` and ``full-setpoint``), a clutch treatment for the
-SLMPC, and a dict of the family's own parameters: the three studied weights for the SLMPC
-(``k_tair``, ``k_w``, ``k_dpic``), ``upper_band_k``, ``lower_band_k``, ``min_on_s``,
-``min_off_s`` for the thermostat, ``setpoint_offset_k`` for the set-point shift. Parameters are
+A controller is named by its family (``baseline``, the rule-based peers ``thermostat``,
+``setpoint`` and ``thermostat-setpoint``, the SLMPC scenarios ``clutch-only``, ``full`` and
+``full-setpoint``), a clutch treatment for the SLMPC, and a dict of the family's own parameters:
+the three studied weights for the SLMPC (``k_tair``, ``k_w``, ``k_dpic``), ``upper_band_k``,
+``lower_band_k``, ``min_on_s``, ``min_off_s``, ``centre_offset_k`` for the thermostat,
+``setpoint_offset_k`` for the set-point shift, both sets for the combined peer. Parameters are
 validated against their declared ranges whatever path they come by.
 """
 
@@ -89,3 +90,17 @@ def score(config: ResolvedConfig, trajectory: Trajectory) -> dict[str, float]:
     """The run's metrics under the study's settled-comfort rule."""
     return metrics(trajectory, settled_from_s=config.study.settled_from_s,
                    warm_band_k=config.study.warm_band_k)
+
+
+_SETTLED_OFFSETS: dict[tuple[str, str], float] = {}
+
+
+def settled_offset_k(config: ResolvedConfig, preset: str) -> float:
+    """Where the baseline's outlet air settles on ``preset`` (its settled mean, scored from
+    ``study.settled_from_s``) less T_ref [K]: one baseline run, remembered per configuration."""
+    key = (config.hash(), preset)
+    if key not in _SETTLED_OFFSETS:
+        m = score(config, run_one(config, "baseline", preset=preset))
+        reference_c = config.plants[preset].displacement_control.evaporator_air_reference_c
+        _SETTLED_OFFSETS[key] = float(m["settled_air_mean_c"]) - reference_c
+    return _SETTLED_OFFSETS[key]
