@@ -221,6 +221,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
                  workers_named: str) -> pd.DataFrame:
     import sys
     stream = stream or sys.stderr
+    started = time.perf_counter()   # the invocation's wall time (runs.jsonl): planning and scan too
     digest = config.hash()
     store.check_identity(config)  # before the samples, so another configuration is named as such
     sampling = config.study.sampling
@@ -241,7 +242,6 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
         if warning:
             stream.write(warning + "\n")
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
-    started = time.perf_counter()
     interrupted = False
     if pending:
         jobs = [(config, batch, digest) for batch in batches(pending, workers)]
