@@ -115,7 +115,8 @@ def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
             substep_s: float = ROLLOUT_SUBSTEP_S) -> tuple[np.ndarray, np.ndarray]:
     """States x_{k+1..k+n} and outputs y_{k+1..k+n} under ``commands`` (n, 3 or 4), u_{k+i} held over
     step i. The output at k+i+1 is g(x_{k+i+1}, u_{k+i}) + bias: what the sensors report at the
-    end of the step the command was applied in."""
+    end of the step the command was applied in. A rollout that goes non-finite is taken again at
+    :data:`REFINE_FACTOR` times the sub-steps, up to :data:`REFINEMENTS` times."""
     n = len(commands)
     substeps = max(1, int(round(sample_time_s / substep_s)))
     if start.compiled is not None:

@@ -329,3 +329,31 @@ def test_nothing_users_read_cites_files_they_do_not_have():
 def test_the_oracle_states_its_measured_cost_a_step():
     text = " ".join(runner.invoke(app, ["oracle", "--help"]).stdout.split())
     assert "about 0.02 s a step" in text and "0.3-0.7" not in text
+
+
+def test_an_import_that_an_interrupt_broke_ends_as_the_interrupt(monkeypatch):
+    """Ctrl-C inside an extension module's initialisation raises ImportError('initialization
+    failed') from the KeyboardInterrupt (seen once, in a full test run, at 1.0 s): it ends
+    as an interrupt, one line and status 130; any other ImportError is not swallowed."""
+    import signal
+    from study.cli import app
+    from study.cli.errors import _caused_by_interrupt
+    try:
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interrupt:
+            raise ImportError("initialization failed") from interrupt
+    except ImportError as exc:
+        assert _caused_by_interrupt(exc)
+    assert not _caused_by_interrupt(ImportError("no module named x"))
+    import study.loop.build as build
+
+    def broken(*args, **kwargs):
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as interrupt:
+            raise ImportError("initialization failed") from interrupt
+    monkeypatch.setattr(build, "run_one", broken)
+    result = CliRunner().invoke(app, ["simulate"])
+    assert result.exit_code == 128 + signal.SIGINT, result.output
+    assert result.output.strip() == "error: interrupted; no output was left half-written"

@@ -87,6 +87,17 @@ def on_startup_end(check) -> None:
     _startup_was_interrupted = check
 
 
+def _caused_by_interrupt(exc: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is in ``exc``'s chain of causes and contexts."""
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
 class OneLineErrors(typer.core.TyperGroup):
     """The command group with click's usage errors (bad option values, unknown options) printed
     as one line 'error: ...' naming the option, the value and what is allowed, exit 2, instead of
@@ -102,6 +113,14 @@ class OneLineErrors(typer.core.TyperGroup):
         try:
             return super().invoke(ctx)
         except KeyboardInterrupt:
+            typer.echo("error: interrupted; no output was left half-written", err=True)
+            raise typer.Exit(128 + signal.SIGINT) from None
+        except ImportError as exc:
+            # Ctrl-C inside a compiled extension's initialisation (a command's lazy import of
+            # pyarrow, scipy, ...) surfaces as "ImportError: initialization failed" caused by
+            # the KeyboardInterrupt: the same interrupt.
+            if not _caused_by_interrupt(exc):
+                raise
             typer.echo("error: interrupted; no output was left half-written", err=True)
             raise typer.Exit(128 + signal.SIGINT) from None
 
