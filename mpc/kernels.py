@@ -365,3 +365,20 @@ def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slac
     if not math.isfinite(best_cost):
         return best, np.nan
     return best, best_cost
+
+
+@njit(cache=True)
+def place_clutch_effect(x_out, y_out, state_effect, output_effect, columns, times):
+    """Each clutch move's columns of a prediction X (n_p, n_kept, n_z + 1) and Y (n_p, 2, n_z + 1)
+    from the effect per unit move of switching the clutch at step 0, ``state_effect`` (n_p, >=
+    n_kept) and ``output_effect`` (n_p, 2), shifted to the move's step: the move in column
+    ``columns[j]`` at step ``times[j]`` acts on row i as the effect's row i - times[j], nothing
+    before (``horizon.clutch_response = "rollout"``)."""
+    n_p, n_kept = x_out.shape[0], x_out.shape[1]
+    for j in range(columns.shape[0]):
+        col, t = columns[j], times[j]
+        for i in range(n_p):
+            for r in range(n_kept):
+                x_out[i, r, col] = 0.0 if i < t else state_effect[i - t, r]
+            for r in range(2):
+                y_out[i, r, col] = 0.0 if i < t else output_effect[i - t, r]

@@ -32,6 +32,7 @@ from mpc.layout import CLUTCH, Layout
 from mpc.linearization import Linearization
 from mpc.parameters import MPCConfig
 from mpc.qp_records import Assembly, Prediction, QPArrays
+from mpc.rollout import rollout_qp_step, rollout_substeps
 
 def discretize(lin: Linearization, sample_time_s: float, method: str):
     """A_d, B_d and the drift d per step of the deviation model (eqs. 3-5, or A9).
@@ -173,6 +174,13 @@ class QPBuilder:
         h, shape = config.horizon, (n_p, 2, nz + 1)
         self._prediction = Prediction(float(h.sample_time_s), h.discretization != "euler", layout.input_array,
                                       layout.response_index, self.moves, np.empty(shape), np.empty(shape))
+        # The clutch moves' columns of z and their steps (the clutch rollout places its effect
+        # there), and a rollout's Euler sub-steps per sample.
+        clutch_moves = range(len(layout.move_times)) if CLUTCH in layout.inputs else range(0)
+        self._clutch_columns = np.array([layout.move_index(j, CLUTCH) for j in clutch_moves], dtype=np.int64)
+        self._clutch_times = np.array([layout.move_times[j] for j in clutch_moves], dtype=np.int64)
+        self._no_clutch_moves = np.zeros(0, dtype=np.int64)
+        self._rollout_substeps = rollout_substeps(h.sample_time_s)
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
               output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None,
@@ -208,12 +216,9 @@ class QPBuilder:
         with the clutch switched less the free response, over the switch's size), shifted to the
         move's time: the response of a move at t_m at predicted row i is the effect's row
         i - t_m, nothing before (``horizon.clutch_response = "rollout"``)."""
-        for j, t in enumerate(self.layout.move_times):
-            col = self.layout.move_index(j, CLUTCH)
-            X[:t, :, col] = 0.0
-            Y[:t, :, col] = 0.0
-            X[t:, :, col] = state_effect[:len(X) - t]
-            Y[t:, :, col] = output_effect[:len(Y) - t]
+        kernels.place_clutch_effect(X, Y, np.ascontiguousarray(state_effect, dtype=float),
+                                    np.ascontiguousarray(output_effect, dtype=float), self._clutch_columns,
+                                    self._clutch_times)
 
     def build_measured(self, model, measured: np.ndarray, integrator: float, u_op: np.ndarray,
                        reference_k: float, bias_correction: bool) -> tuple[QPData, np.ndarray]:
@@ -234,19 +239,13 @@ class QPBuilder:
         from a switched rollout, ``horizon.clutch_response = "rollout"``) in one compiled call,
         :func:`mpc.rollout.rollout_qp_step`: the same QP as :func:`mpc.rollout.rollout_start`,
         the rollouts and then :meth:`build`."""
-        from mpc.rollout import ROLLOUT_SUBSTEP_S, rollout_qp_step
-        lay = self.layout
-        if clutch_rollout and CLUTCH in lay.inputs:
-            columns = np.array([lay.move_index(j, CLUTCH) for j in range(len(lay.move_times))], dtype=np.int64)
-            times = np.asarray(lay.move_times, dtype=np.int64)
-        else:
-            columns = times = np.zeros(0, dtype=np.int64)
-        sample_time_s = self.config.horizon.sample_time_s
-        substeps = max(1, int(round(sample_time_s / ROLLOUT_SUBSTEP_S)))
+        columns, times = ((self._clutch_columns, self._clutch_times) if clutch_rollout else
+                          (self._no_clutch_moves, self._no_clutch_moves))
         out = self._new_qp_arrays()
         x_op, constant = rollout_qp_step(model.parameters, model.fit_table, measured, float(integrator),
-                                         np.asarray(u_op, dtype=float), bias_correction, columns, times, substeps,
-                                         *self._prediction, float(reference_k), *self._assembly, *out)
+                                         np.asarray(u_op, dtype=float), bias_correction, columns, times,
+                                         self._rollout_substeps, *self._prediction, float(reference_k),
+                                         *self._assembly, *out)
         return QPData(*out, constant), x_op
 
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,

@@ -111,6 +111,11 @@ def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float
     return RolloutStart(x0, evaluate, bias, compiled)
 
 
+def rollout_substeps(sample_time_s: float, substep_s: float = ROLLOUT_SUBSTEP_S) -> int:
+    """Euler sub-steps of a rollout per sample of ``sample_time_s``, each about ``substep_s``."""
+    return max(1, int(round(sample_time_s / substep_s)))
+
+
 def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
             substep_s: float = ROLLOUT_SUBSTEP_S) -> tuple[np.ndarray, np.ndarray]:
     """States x_{k+1..k+n} and outputs y_{k+1..k+n} under ``commands`` (n, 3 or 4), u_{k+i} held over
@@ -118,7 +123,7 @@ def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
     end of the step the command was applied in. A rollout that goes non-finite is taken again at
     :data:`REFINE_FACTOR` times the sub-steps, up to :data:`REFINEMENTS` times."""
     n = len(commands)
-    substeps = max(1, int(round(sample_time_s / substep_s)))
+    substeps = rollout_substeps(sample_time_s, substep_s)
     if start.compiled is not None:
         return compiled_rollout(*start.compiled, np.asarray(start.x0, dtype=float),
                                 np.ascontiguousarray(commands, dtype=float),
@@ -147,11 +152,20 @@ def clutch_switch_effect(start: RolloutStart, held: np.ndarray, free: tuple[np.n
     a rollout under ``held`` (n, 3 or 4) with the clutch switched, less the free response
     ``free`` (the rollout under ``held``), over the switch's size (+1 engaging, -1 releasing).
     Returns (states, outputs), the shapes of a rollout's (``horizon.clutch_response = "rollout"``)."""
-    switched = np.array(held, dtype=float)
-    size = 1.0 - 2.0 * round(switched[0, CLUTCH])
-    switched[:, CLUTCH] += size
+    switched, size = clutch_switched(np.ascontiguousarray(held, dtype=float))
     states, outputs = rollout(start, switched, sample_time_s)
     return (states - free[0]) / size, (outputs - free[1]) / size
+
+
+@njit(cache=True)
+def clutch_switched(held):
+    """``held`` (n, 3 or 4) with the clutch switched over all n steps, and the switch's size
+    (+1 engaging, -1 releasing)."""
+    switched = held.copy()
+    size = 1.0 - 2.0 * np.round(held[0, CLUTCH])
+    for i in range(switched.shape[0]):
+        switched[i, CLUTCH] += size
+    return switched, size
 
 
 @njit(cache=True)
@@ -188,21 +202,10 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
         for r in range(2):
             x_buf[i, r, nz] = free_x[i, r] - x[r]
             y_buf[i, r, nz] += free_y[i, r] - g[r]
-    if clutch_columns.shape[0] > 0:
-        switched = held.copy()
-        size = 1.0 - 2.0 * np.round(u_op[CLUTCH])
-        for i in range(n_p):
-            switched[i, CLUTCH] += size
+    if clutch_columns.shape[0] > 0:   # the arithmetic of clutch_switch_effect, then its placing
+        switched, size = clutch_switched(held)
         switched_x, switched_y = compiled_rollout(p, fits, theta, mu, p_meas, x, switched, bias,
                                                   pred.sample_time_s, substeps)
-        for j in range(clutch_columns.shape[0]):
-            col, t = clutch_columns[j], clutch_times[j]
-            for i in range(n_p):
-                for r in range(2):
-                    if i < t:
-                        x_buf[i, r, col] = 0.0
-                        y_buf[i, r, col] = 0.0
-                    else:
-                        x_buf[i, r, col] = (switched_x[i - t, r] - free_x[i - t, r]) / size
-                        y_buf[i, r, col] = (switched_y[i - t, r] - free_y[i - t, r]) / size
+        kernels.place_clutch_effect(x_buf, y_buf, (switched_x - free_x) / size, (switched_y - free_y) / size,
+                                    clutch_columns, clutch_times)
     return x, kernels.assemble(x_buf, y_buf, x[:2].copy(), u_op, record.reference_k, record.assembly, record.out)
