@@ -41,8 +41,12 @@ from study.analyses.prediction_errors import (REPORT_HORIZONS, Record, error_tab
 from study.config import ResolvedConfig
 
 KELVIN = 273.15
-#: The error table's label of the prediction with the clutch's effect from a switched rollout.
-CLUTCH_ROLLOUT_PREDICTOR = "identified, nonlinear free response + clutch rollout"
+#: The error table's labels of the identified model's predictions as the QP takes them, by
+#: (horizon.free_response, horizon.clutch_response): linearized once at k; the nonlinear free
+#: response with the moves' linear effect; and with the clutch's effect from a switched rollout.
+QP_PREDICTORS = {("linear", "linear"): "identified, linearized",
+                 ("nonlinear", "linear"): "identified, nonlinear free response",
+                 ("nonlinear", "rollout"): "identified, nonlinear free response + clutch rollout"}
 #: Residual scales of the fit: 1 K of outlet air against 200 W of power (roughly the baseline's
 #: fluctuation over a settled minute), so both outputs count alike.
 FIT_SCALES = (1.0, 200.0)
@@ -273,11 +277,10 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
     rows = error_table(persistence(record, test, longest), actual, "persistence")
     for label, mpc in (("paper", paper), ("nominal", before), ("identified", after)):
         rows += error_table(predictions(mpc, plant_config, record, test, longest), actual, label)
-    for label, mpc in (("paper, linearized", paper), ("identified, linearized", after)):
-        rows += error_table(linearized_predictions(mpc, plant_config, record, test, longest), actual, label)
-    for label, clutch_response in (("identified, nonlinear free response", "linear"),
-                                   (CLUTCH_ROLLOUT_PREDICTOR, "rollout")):
-        predicted = linearized_predictions(after, plant_config, record, test, longest, "nonlinear", clutch_response)
+    rows += error_table(linearized_predictions(paper, plant_config, record, test, longest), actual,
+                        "paper, linearized")
+    for (free_response, clutch_response), label in QP_PREDICTORS.items():
+        predicted = linearized_predictions(after, plant_config, record, test, longest, free_response, clutch_response)
         rows += error_table(predicted, actual, label)
     at_bounds = [k for k, r, a, b in zip(FREE_PARAMETERS, result.x, lo, hi) if min(r - a, b - r) < 1e-3]
     model = {k: getattr(after.model, k) for k in

@@ -66,8 +66,7 @@ def peer_points(config: ResolvedConfig, family, preset: str) -> list[dict]:
     drawn family without a grid), a thermostat band centred where the preset's baseline air
     settles (:func:`study.loop.build.settled_offset_k`)."""
     if family.drawn and (family.points is None or config.study.peers.sampling == "lhs"):
-        offset = settled_offset_k(config, preset) if "thermostat" in family.drawn else 0.0
-        return draw_peer_points(config, family.drawn, offset)
+        return draw_peer_points(config, family.drawn, lambda: settled_offset_k(config, preset))
     return family.study_points(config, preset)
 
 

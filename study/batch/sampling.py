@@ -6,6 +6,8 @@ unit-cube coordinates and the weights scaled to their ranges (linear or log per 
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 import pandas as pd
 from scipy.stats import qmc
@@ -42,23 +44,23 @@ THERMOSTAT_DRAWN = ("upper_band_k", "lower_band_k", "centre_from_settled_k", "mi
 SETPOINT_DRAWN = ("setpoint_offset_k",)
 
 
-def draw_peer_points(config, family: str, settled_offset_k: float) -> list[dict[str, float]]:
+def draw_peer_points(config, family: str, settled_offset_k: Callable[[], float]) -> list[dict[str, float]]:
     """``sampling.n_samples`` LHS points of a rule-based family's own parameters over
-    ``[peers.lhs]`` (the budget of an SLMPC scenario). ``settled_offset_k``: where the preset's
-    baseline air settles, less T_ref [K]; a thermostat band's ``centre_offset_k`` is that plus
-    the drawn ``centre_from_settled_k`` (plus the set-point offset for the combined peer, whose
-    air settles that much warmer)."""
+    ``[peers.lhs]`` (the budget of an SLMPC scenario). ``settled_offset_k()``: where the preset's
+    baseline air settles, less T_ref [K], asked only by a family with a thermostat band; the
+    band's ``centre_offset_k`` is that plus the drawn ``centre_from_settled_k`` (plus the
+    set-point offset for the combined peer, whose air settles that much warmer)."""
     study = config.study
     names = {"thermostat": THERMOSTAT_DRAWN, "setpoint": SETPOINT_DRAWN,
              "thermostat-setpoint": THERMOSTAT_DRAWN + SETPOINT_DRAWN}[family]
     ranges = study.peers.lhs.ranges(names)
     sampler = qmc.LatinHypercube(d=len(names), rng=np.random.default_rng(study.sampling.seed + PEER_SEED_OFFSETS[family]))
     unit = sampler.random(study.sampling.n_samples)
+    settled = settled_offset_k() if "centre_from_settled_k" in names else 0.0
     points = []
     for row in unit:
         drawn = {name: float(lo + u * (hi - lo)) for name, (lo, hi), u in zip(names, ranges.values(), row)}
         if "centre_from_settled_k" in drawn:
-            centre = settled_offset_k + drawn.pop("centre_from_settled_k") + drawn.get("setpoint_offset_k", 0.0)
-            drawn["centre_offset_k"] = float(round(centre, 9))
+            drawn["centre_offset_k"] = settled + drawn.pop("centre_from_settled_k") + drawn.get("setpoint_offset_k", 0.0)
         points.append({name: float(round(value, 9)) for name, value in drawn.items()})
     return points

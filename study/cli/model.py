@@ -161,7 +161,7 @@ def identify(
 ):
     """Fit the structured prediction model on excitation data; print held-out RMS prediction
     errors (1, 10, 30, 60 steps) against persistence and the paper model."""
-    from study.analyses.identify import CLUTCH_ROLLOUT_PREDICTOR, FREE_PARAMETERS, identify as run_identification, model_toml
+    from study.analyses.identify import FREE_PARAMETERS, QP_PREDICTORS, identify as run_identification, model_toml
     from study.analyses.prediction_errors import ERROR_COLUMNS
 
     ambient_list = tuple(number_list("--ambients", ambients, -20.0, 55.0, "ambient temperatures [degC]")) if ambients else ()
@@ -197,8 +197,7 @@ def identify(
                 typer.echo(f"  {column} at {steps} steps: {100 * result.improvement('identified', 'persistence', column, steps):.1f} % "
                            f"below persistence, {100 * result.improvement('identified', 'paper', column, steps):.1f} % below the paper model")
         h = resolved.mpc.horizon
-        qp = ("identified, linearized" if h.free_response == "linear" else
-              CLUTCH_ROLLOUT_PREDICTOR if h.clutch_response == "rollout" else "identified, nonlinear free response")
+        qp = QP_PREDICTORS[h.free_response, h.clutch_response]
         typer.echo(f"  the QP's prediction (horizon.free_response = {h.free_response!r}, clutch_response = "
                    f"{h.clutch_response!r}: '{qp}') against persistence:")
         for column in ERROR_COLUMNS[:2]:
