@@ -25,6 +25,10 @@ from study import families
 from study.settings import StudyConfig
 
 SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml", "controllers.toml")
+#: The weight ranges ``acstudy ranges`` found for each shipped preset (``calibration/<preset>.toml``).
+SHIPPED_CALIBRATION = Path(__file__).resolve().parent / "calibration"
+#: The studied weights, each a ``[sampling.<weight>]`` range.
+CALIBRATED_WEIGHTS = ("k_dpic", "k_tair", "k_w")
 #: Where the identified models shipped with acstudy live (``acstudy identify`` output).
 SHIPPED_IDENTIFIED = Path(mpc_package.__file__).resolve().parent / "identified"
 
@@ -49,6 +53,9 @@ class ResolvedConfig:
     #: family -> its parameters (``controllers.toml``: one table per controller of your own,
     #: named as a registered family or ``package.module:Class``)
     controllers: dict[str, dict] = field(default_factory=dict)
+    #: where the sampled weight ranges come from (:func:`calibrated`); the ranges themselves are
+    #: in ``study.sampling``, which the identity covers
+    sampling_source: str = field(default="", compare=False)
 
     def __post_init__(self):
         # The embedded defaults load the shipped identified models, as load_config(None) does.
@@ -169,10 +176,13 @@ def load_config(directory: Path | None, *, preset: str | None = None,
                                   f"{', '.join(SECTION_FILES)}")
             files[path.name] = path
     mpc = load_section_file(MPCConfig, files["mpc.toml"]) if "mpc.toml" in files else MPCConfig()
-    study = load_section_file(StudyConfig, files["study.toml"]) if "study.toml" in files else StudyConfig()
+    study_table = load_toml(files["study.toml"]) if "study.toml" in files else {}
+    study = from_mapping(StudyConfig, study_table, file=str(files["study.toml"])) if "study.toml" in files else StudyConfig()
     if preset is not None:
         preset_config(preset)  # unknown name -> one-line ConfigError
         study = dataclasses.replace(study, presets=(preset,))
+    study, sampling_source = calibrated(study, study_table.get("sampling"), directory,
+                                        str(files.get("study.toml", "study.toml")))
     plant_table = load_toml(files["plant.toml"]) if "plant.toml" in files else {}
     plant_file = str(files.get("plant.toml", "<defaults>"))
     plants = {name: from_mapping(PlantConfig, plant_table, file=plant_file, base=preset_config(name))
@@ -185,7 +195,8 @@ def load_config(directory: Path | None, *, preset: str | None = None,
     controllers = (controller_tables(load_toml(files["controllers.toml"]), str(files["controllers.toml"]))
                    if "controllers.toml" in files else {})
     resolved = ResolvedConfig(plants=plants, mpc=mpc, study=study, cycle=drive_cycle,
-                              identified_models=identified, controllers=controllers)
+                              identified_models=identified, controllers=controllers,
+                              sampling_source=sampling_source)
     mpc_file = str(files.get("mpc.toml", "<defaults>"))
     for name in plants:
         try:
@@ -201,6 +212,36 @@ def load_config(directory: Path | None, *, preset: str | None = None,
                 "(model.structure = 'plant', the default; its refrigerant-side pressure is too fast "
                 "for 1-s Euler steps); use 'euler' with model.structure = 'paper'")
     return resolved
+
+
+def calibrated(study: StudyConfig, sampling_table, directory: Path | None,
+               study_file: str) -> tuple[StudyConfig, str]:
+    """The study with its weight ranges: each ``[sampling.<weight>]`` that study.toml names, the
+    others from the calibration of the study's first preset (``acstudy ranges``, the paper's 4.1
+    assessment, on that preset): the configuration directory's ``calibration/<preset>.toml`` if
+    there is one, else the shipped ``study/calibration/<preset>.toml``. A study of several presets
+    samples one set of weights for all, its first preset's. Returns the study and where its ranges
+    come from, in words."""
+    named = set(sampling_table or {}) & set(CALIBRATED_WEIGHTS)
+    preset = study.presets[0]
+    if named == set(CALIBRATED_WEIGHTS):
+        return study, f"{study_file} [sampling]"
+    own = Path(directory) / "calibration" / f"{preset}.toml" if directory is not None else None
+    path = own if own is not None and own.is_file() else SHIPPED_CALIBRATION / f"{preset}.toml"
+    if not path.is_file():
+        return study, f"the embedded defaults (no calibration of preset {preset!r}: acstudy ranges makes one)"
+    table = load_toml(path)
+    ranges = table.get("sampling")
+    unknown = sorted(set(table) - {"sampling"}) or sorted(set(ranges or {}) - set(CALIBRATED_WEIGHTS))
+    if unknown or not isinstance(ranges, dict):
+        raise ConfigError(f"{path}: expected only [sampling.k_dpic], [sampling.k_tair] and [sampling.k_w] "
+                          "tables, as 'acstudy ranges --output' writes" + (f"; found {unknown[0]!r}" if unknown else ""))
+    taken = {w: ranges[w] for w in CALIBRATED_WEIGHTS if w in ranges and w not in named}
+    sampling = from_mapping(type(study.sampling), taken, file=str(path), prefix="sampling.", base=study.sampling)
+    source = f"the calibration of preset {preset} ({path.name}, acstudy ranges)"
+    if named:
+        source += f", and {study_file} for {', '.join(sorted(named))}"
+    return dataclasses.replace(study, sampling=sampling), source
 
 
 def controller_tables(tables: dict, file: str) -> dict[str, dict]:

@@ -4,6 +4,7 @@ import math
 
 import pytest
 
+from plant.configuration import ConfigError
 from study.analyses.ranges import RMSE_TOLERANCE, _off, assess_ranges, grid, steady_from
 from study.cli import app
 from study.config import load_config
@@ -62,13 +63,37 @@ def test_acstudy_ranges_writes_a_sampling_fragment_a_study_loads(tmp_path):
 
 
 @pytest.mark.cycle
-def test_the_default_ranges_are_what_the_assessment_finds_on_the_default_configuration():
-    """The embedded [sampling] defaults are the command's output on the default configuration
-    (SC03, external, the study's three SLMPC scenarios)."""
-    from study.config import ResolvedConfig
-    cfg = ResolvedConfig()
+@pytest.mark.parametrize("preset", ["external", "mechanical", "paper-baseline"])
+def test_each_presets_calibration_is_what_the_assessment_finds_on_it(preset):
+    """study/calibration/<preset>.toml is the command's output on that preset (SC03, the study's
+    three SLMPC scenarios), and a study of the preset samples it; external's is also the
+    embedded [sampling] default."""
+    from study.config import ResolvedConfig, load_config
+    cfg = load_config(None, preset=preset)
+    assert cfg.sampling_source.startswith(f"the calibration of preset {preset}")
     result = assess_ranges(cfg, workers=2)
     for weight, (low, high, scale) in result.ranges.items():
-        default = getattr(cfg.study.sampling, weight)
-        assert (default.low, default.scale) == (low, scale), weight
-        assert default.high == pytest.approx(high, rel=1e-5), weight
+        calibrated = getattr(cfg.study.sampling, weight)
+        assert (calibrated.low, calibrated.scale) == (low, scale), weight
+        assert calibrated.high == pytest.approx(high, rel=1e-5), weight
+        if preset == "external":
+            assert getattr(ResolvedConfig().study.sampling, weight) == calibrated, weight
+
+
+def test_a_study_samples_its_first_presets_calibration_unless_study_toml_names_a_range(tmp_path):
+    from study.config import load_config
+    mechanical = load_config(None, preset="mechanical").study.sampling
+    assert mechanical.k_w.high == 100.0 and load_config(None).study.sampling.k_w.high == pytest.approx(56.2341)
+    (tmp_path / "study.toml").write_text('presets = ["mechanical"]\n[sampling.k_w]\nlow = 2.0\nhigh = 20.0\n')
+    named = load_config(tmp_path)
+    assert (named.study.sampling.k_w.low, named.study.sampling.k_w.high) == (2.0, 20.0)
+    assert named.study.sampling.k_tair == mechanical.k_tair
+    assert "and " in named.sampling_source and "for k_w" in named.sampling_source
+    own = tmp_path / "calibration"
+    own.mkdir()
+    (own / "mechanical.toml").write_text('[sampling.k_tair]\nlow = 1.0\nhigh = 10.0\nscale = "linear"\n')
+    assert load_config(tmp_path).study.sampling.k_tair.high == 10.0   # the folder's own calibration
+    (own / "mechanical.toml").write_text('[sampling.k_pe]\nlow = 1.0\nhigh = 10.0\n')
+    with pytest.raises(ConfigError) as error:
+        load_config(tmp_path)
+    assert "calibration/mechanical.toml" in str(error.value) and "'k_pe'" in str(error.value)

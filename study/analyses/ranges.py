@@ -183,9 +183,10 @@ class RangeResult:
     ranges: dict[str, tuple[float, float, str]]
     rounds: list[dict[str, float]]      # each round's high ends
 
-    def fragment(self) -> str:
-        """The ``[sampling]`` tables for study.toml."""
-        lines = ["# acstudy ranges: the paper's 4.1 sensitivity assessment on this configuration"]
+    def fragment(self, where: str = "this configuration") -> str:
+        """The ``[sampling]`` tables for study.toml, or for a configuration directory's
+        ``calibration/<preset>.toml`` (``where``: what was assessed, in words)."""
+        lines = [f"# acstudy ranges: the paper's 4.1 sensitivity assessment on {where}"]
         for weight in WEIGHTS:
             low, high, scale = self.ranges[weight]
             lines += ["", f"[sampling.{weight}]", f"low = {low:.6g}", f"high = {high:.6g}", f'scale = "{scale}"']

@@ -291,7 +291,8 @@ def ranges(
         for v, m in zip(s.values, s.metrics):
             typer.echo(f"  {v:>10.4g} {m['rmse_c']:>6.2f} {m['rmse_settled_c']:>8.2f} {m['energy_total_kj']:>8.1f} "
                        f"{m['clutch_changes_per_min']:>6.2f} {m['clutch_engaged_fraction']:>8.2f}")
-    fragment = result.fragment()
+    fragment = result.fragment(f"{resolved.cycle.name}, preset {resolved.preset}, "
+                               f"{', '.join(sorted({s.scenario for s in result.sweeps}))}")
     typer.echo(fragment)
     if output is not None:
         write_output(output, fragment.encode())
