@@ -9,6 +9,7 @@ import re
 import numpy as np
 
 from plant.configuration import ConfigError, configuration, did_you_mean, param, section
+from plant.drive_cycle import BUNDLED_CYCLES
 from plant.presets import DEFAULT_PRESET, PRESETS
 from mpc.parameters import CLUTCH_TREATMENTS
 from study import families
@@ -23,6 +24,8 @@ SCENARIOS = families.mpc_names() + tuple(n for n in families.names() if n != "ba
 SETTLED_FROM_S = 60.0
 #: Default comfort band above T_ref [K] for "seconds warm" after pull-down.
 WARM_BAND_K = 2.0
+#: Default held-out cycles: every bundled cycle but the default study's SC03.
+HELD_OUT_CYCLES = ("udds", "hwfet", "us06")
 #: A study name is one folder under outputs/: no separator, no '..', not hidden, not empty.
 STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
@@ -137,6 +140,7 @@ class StudyConfig:
     scenarios: tuple[str, ...] = param(SCENARIOS, "-", source="each a controller family of study/families.py but the baseline (which every study runs), or package.module:Class: paper 3.4.5 (clutch-only, full), full control that also commands the displacement set-point (full-setpoint, beyond the paper) and the rule-based peers beside them")
     presets: tuple[str, ...] = param((DEFAULT_PRESET,), "-", choices=tuple(PRESETS), source="plant presets the study runs on (--preset overrides)")
     cycle: str = param("sc03", "-", source="drive cycle: a bundled name (sc03, udds, hwfet, us06) or a CSV path (--cycle overrides)")
+    held_out_cycles: tuple[str, ...] = param(HELD_OUT_CYCLES, "-", choices=tuple(BUNDLED_CYCLES), source="held-out scoring: each family's equal-comfort winners, chosen on the study's cycle, run again on these bundled cycles (the study's own is skipped); [] for none")
     settled_from_s: float = param(SETTLED_FROM_S, "s", lo=0, hi=1e5, source="settled comfort is scored from this fixed time on (the first minute is the pull-down)")
     warm_band_k: float = param(WARM_BAND_K, "K", lo=0, hi=50, source="'seconds warm' counts settled samples above T_ref + this")
     clutch_treatments: tuple[str, ...] = param(("relaxed",), "-", choices=CLUTCH_TREATMENTS, source="the paper's relaxed-and-rounded clutch; 'exact' enumerates clutch patterns over the moves; 'patterns' prices a few clutch patterns over the horizon by nonlinear rollouts (mpc.clutch_patterns)")
@@ -153,9 +157,9 @@ class StudyConfig:
             raise ValueError(f"key 'name': {self.name!r} is not a plain folder name; use 1-100 letters, "
                              "digits, '.', '_' or '-', starting with a letter or digit (it names "
                              "outputs/<name>/; --out takes any path)")
-        for key in ("scenarios", "clutch_treatments", "presets"):
+        for key in ("scenarios", "clutch_treatments", "presets", "held_out_cycles"):
             values = getattr(self, key)
-            if not values:
+            if not values and key != "held_out_cycles":
                 raise ValueError(f"key '{key}' must name at least one entry")
             if len(set(values)) != len(values):
                 raise ValueError(f"key '{key}' lists an entry twice: {list(values)}")
@@ -181,6 +185,9 @@ class StudyConfig:
         d.pop("name")
         d.pop("workers")
         d.pop("cycle")  # the resolved cycle's content hash stands in the identity instead
+        # Held-out runs are tasks of their own, each row naming its cycle's content hash
+        # (study.batch.held_out): changing the list adds or drops those tasks, not the others.
+        d.pop("held_out_cycles")
         d.pop("poi_clutch_frequencies_per_min")
         d.pop("poi_tolerance_per_min")
         d.pop("hypervolume_reference_rmse_c")

@@ -58,7 +58,7 @@ def clutch_only_config(folder: Path) -> Path:
     """The configuration of the shared study: 2 clutch-only samples, 30-s runs."""
     cfg = folder / "cfg"
     cfg.mkdir(exist_ok=True)
-    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 2\n')
+    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\nheld_out_cycles = []\n[sampling]\nn_samples = 2\n')
     (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 30\n")
     return cfg
 

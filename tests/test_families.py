@@ -68,8 +68,10 @@ def test_a_toy_family_registered_in_one_place_runs_in_simulate_bench_and_a_study
     result = invoke(app, ["study", "--config", str(cfg), "--out", str(out), "--workers", "2"])
     assert result.exit_code == 0, result.output
     rows = pd.read_parquet(out / "results.parquet")
-    toy_rows = rows[rows.scenario == "toy-bangbang"]
+    toy_rows = rows[(rows.scenario == "toy-bangbang") & (rows.cycle == "SC03")]
     assert len(toy_rows) == 2 and set(toy_rows.status) == {"ok"}, rows[["task_id", "status", "error"]]
+    held_out = rows[(rows.scenario == "toy-bangbang") & (rows.cycle != "SC03")]   # its winners, elsewhere
+    assert set(held_out.cycle) == {"UDDS", "HWFET", "US06"} and set(held_out.status) == {"ok"}
     assert sorted(toy_rows.fan_travel) == sorted(toy_rows.fan_travel)  # both ran
     report = (out / "report.html").read_text()
     assert "toy-bangbang" in report and "#123456" in (out / "figure4.html").read_text() + report
@@ -122,7 +124,9 @@ def test_a_user_class_runs_through_controller_module_class_in_every_command(tmp_
     done = _acstudy(tmp_path, "study", "--config", str(cfg), "--out", "out", "--workers", "2")
     assert done.returncode == 0, done.stderr
     rows = pd.read_parquet(tmp_path / "out" / "results.parquet")
-    assert list(rows.scenario) == ["baseline", spec] and set(rows.status) == {"ok"}
+    own = rows[rows.cycle == "SC03"]
+    assert list(own.scenario) == ["baseline", spec] and set(rows.status) == {"ok"}
+    assert sorted(rows[rows.cycle != "SC03"].scenario) == ["baseline"] * 3 + [spec] * 3   # held out, its workers import it too
 
 
 def test_a_user_class_with_a_bad_parameter_or_path_is_refused_in_one_line(tmp_path, monkeypatch):

@@ -7,7 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from study.report.findings import equal_comfort, mark_fronts, non_dominated, summary_sentences, winners, PresetFindings
+from study.report.findings import (baseline_comfort, equal_comfort, mark_fronts, non_dominated, summary_sentences,
+                                   winners, PresetFindings)
 from pareto_oracle import hypervolume_3d, non_dominated as oracle_front
 
 
@@ -47,7 +48,22 @@ def test_summary_names_the_winner_of_every_budget():
     found = PresetFindings("external", frame.iloc[0], frame, pd.DataFrame(), equal_comfort(frame, frame.iloc[0]),
                            pd.DataFrame(), pd.DataFrame())
     text = " ".join(summary_sentences(found, "SC03"))
-    assert "thermostat at +0.5 K" in text and "clutch-only at +0.1, +1 K" in text
+    assert "+0.5 K thermostat (-7.4 %, 8.0/min)" in text and "+0.1 K clutch-only (-4.4 %, 3.0/min)" in text
+    assert "+1 K clutch-only (-18.5 %, 20.0/min)" in text
+    # at the baseline's comfort (both RMSEs <= 4.40 / 1.40) only f1 keeps it, and uses more energy
+    assert "full uses 3.7 % more at 0.0 clutch changes a minute" in text
+    assert "at 2 of 5 whole-cycle and" in text   # clutch-only wins +0.1 and +1 K, the peers the rest
+
+
+def test_baseline_comfort_needs_both_rmses():
+    frame = rows()
+    frame.loc[frame.task_id == "m1", "rmse_c"] = 4.40     # whole-cycle at the baseline's ...
+    frame.loc[frame.task_id == "m1", "rmse_settled_c"] = 1.41   # ... settled 0.01 K worse
+    at = baseline_comfort(frame, frame.iloc[0])
+    assert list(at.family) == ["full"] and at.saving_pct.iloc[0] == pytest.approx(100 * (1 - 1400 / 1350))
+    frame.loc[frame.task_id == "m1", "rmse_settled_c"] = 1.40
+    at = baseline_comfort(frame, frame.iloc[0])
+    assert list(at.family) == ["clutch-only", "full"] and at.task_id.iloc[0] == "m1"
 
 
 def test_fronts_are_marked_jointly_and_per_family():
@@ -77,3 +93,15 @@ def test_moocore_front_and_hypervolume_equal_the_exact_oracle(seed):
 def test_duplicate_points_on_the_front_all_count():
     pts = np.array([[1, 2, 3], [1, 2, 3], [2, 2, 3], [0, 5, 5], [0, 5, 5]], dtype=float)
     assert list(non_dominated(pts)) == [True, True, False, True, True]
+
+
+def test_figure4_marks_the_baseline_with_a_solid_3d_symbol_and_titles_the_settled_views():
+    from study.report.figures import figure4
+    frame = mark_fronts(rows())
+    found = PresetFindings("external", frame.iloc[0], frame, pd.DataFrame(), equal_comfort(frame, frame.iloc[0]),
+                           pd.DataFrame(), pd.DataFrame())
+    whole, settled = figure4(found, "whole"), figure4(found, "settled")
+    [marker] = [t.marker for t in whole[0][1].data if t.name == "baseline"]
+    assert marker.symbol == "diamond"   # a 3-D 'x' renders as an empty box
+    titles = [fig.layout.title.text for _, fig in whole + settled]
+    assert len(set(titles)) == 8 and all("settled" in t for t in titles[4:])

@@ -58,7 +58,7 @@ def sampled_study(tmp_path: Path, fmu: Path, *, scenarios: str = '"full"', n_sam
     """A small study's configuration, sampled for the FMU ``fmu``: the arguments that run it."""
     cfg = tmp_path / "cfg"
     cfg.mkdir()
-    (cfg / "study.toml").write_text(f'name = "f"\nscenarios = [{scenarios}]\n[sampling]\nn_samples = {n_samples}\n')
+    (cfg / "study.toml").write_text(f'name = "f"\nscenarios = [{scenarios}]\nheld_out_cycles = []\n[sampling]\nn_samples = {n_samples}\n')
     (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length_s}\n")
     args = ["--config", str(cfg), "--out", str(tmp_path / "s"), "--plant", f"fmu:{fmu}", "--plant-map", str(MAP)]
     assert runner.invoke(app, ["sample", *args]).exit_code == 0
@@ -101,7 +101,7 @@ def test_bundled_plant_through_the_fmu_matches_the_direct_run(bundled_fmu, contr
 def test_small_study_runs_through_the_fmu_in_parallel_and_records_its_identity(tmp_path, bundled_fmu):
     cfg = tmp_path / "cfg"
     cfg.mkdir()
-    (cfg / "study.toml").write_text('name = "f"\nscenarios = ["clutch-only", "full"]\n[sampling]\nn_samples = 2\n')
+    (cfg / "study.toml").write_text('name = "f"\nscenarios = ["clutch-only", "full"]\nheld_out_cycles = []\n[sampling]\nn_samples = 2\n')
     (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 40\n")
     out = tmp_path / "study"
     fmu = ["--plant", f"fmu:{bundled_fmu}", "--plant-map", str(MAP)]

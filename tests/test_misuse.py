@@ -121,10 +121,14 @@ def test_simulate_out_on_a_read_only_file_system_is_refused_before_the_run(tmp_p
 RESULTS = ("energy_total_kj", "rmse_c", "clutch_changes", "fan_travel", "ags_travel", "max_slack_kpa")
 
 
-def rerun(record: dict, controller: str, clutch: str, parameters: dict) -> dict:
+def rerun(record: dict, controller: str, clutch: str, parameters: dict, cycle: str | None = None) -> dict:
+    """The run again from its record; ``cycle``: a held-out row's bundled cycle (its row names it)."""
+    from study.batch.held_out import held_out_config
     from study.config import ResolvedConfig
     from study.loop.build import run_one, score
     config = ResolvedConfig.from_record(record)
+    if cycle is not None:
+        config = held_out_config(config, cycle)
     return score(config, run_one(config, controller, clutch, parameters))
 
 
@@ -172,9 +176,12 @@ def test_a_study_row_reruns_exactly_from_study_json(tmp_path):
         declared = families.family(row.scenario).parameters
         parameters = {k: getattr(row, k) for k in declared}
         assert set(declared) <= set(PARAMETER_COLUMNS)
-        again = rerun(record, row.scenario, row.clutch if row.clutch != "-" else "relaxed", parameters)
+        held_out = row.cycle != record["cycle"]["name"]   # a winner scored on another cycle
+        again = rerun(record, row.scenario, row.clutch if row.clutch != "-" else "relaxed", parameters,
+                      cycle=row.cycle.lower() if held_out else None)
         for key in RESULTS:
             assert again[key] == getattr(row, key), (row.task_id, key)
+    assert (rows.cycle != record["cycle"]["name"]).any()   # held-out rows were among them
 
 
 def test_a_record_of_another_cycle_content_is_refused():

@@ -25,7 +25,7 @@ BASELINE = "external.baseline"
 def study_config(tmp_path: Path, n_samples=2, run_length=30, name="cfg") -> Path:
     cfg = tmp_path / name
     cfg.mkdir(exist_ok=True)
-    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = ["full"]\n[sampling]\nn_samples = {n_samples}\n')
+    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = ["full"]\nheld_out_cycles = []\n[sampling]\nn_samples = {n_samples}\n')
     (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length}\n")
     return cfg
 
@@ -228,7 +228,9 @@ def not_in_a_figure(out: Path) -> str:
 @pytest.mark.parametrize("damage", [truncate, Path.unlink], ids=["truncated", "missing"])
 def test_a_damaged_trajectory_leaves_out_only_its_figures_with_one_line_each(finished, in_figure, damage):
     cfg, out = finished
-    assert "Time series of Table 2b" in (out / "report.html").read_text()  # the study has POI figures
+    page = (out / "report.html").read_text()
+    figures = page.count("class='plot' id='external-poi-")
+    assert "Time series of POIs 2 and 4" in page and figures   # the study has POI figures
     task_id = BASELINE if in_figure else not_in_a_figure(out)
     damage(trajectory(out, task_id))
     result = invoke("report", cfg, out)
@@ -236,11 +238,11 @@ def test_a_damaged_trajectory_leaves_out_only_its_figures_with_one_line_each(fin
     page = (out / "report.html").read_text()
     if in_figure:   # the baseline is in every POI figure: each is left out, with a note naming the file
         warnings = warnings_in(result.output)
-        assert len(warnings) == 2 and all(str(trajectory(out, task_id)) in w and "left out" in w
-                                          and "'acstudy run' runs its task again" in w for w in warnings)
-        assert "Time series of Table 2b" not in page and page.count("left out: ") == 2
+        assert len(warnings) == figures and all(str(trajectory(out, task_id)) in w and "left out" in w
+                                                and "'acstudy run' runs its task again" in w for w in warnings)
+        assert "class='plot' id='external-poi-" not in page and page.count("left out: ") == figures
     else:           # in no figure: not even read
-        assert warnings_in(result.output) == [] and "Time series of Table 2b" in page
+        assert warnings_in(result.output) == [] and "Time series of POIs 2 and 4" in page
 
 
 # --- item 12: consolidation survives an interrupt; the lock survives a deleted study.lock -----

@@ -33,7 +33,8 @@ def small_config(tmp_path, n_samples=3, run_length=60, extra_study="",
     cfg = tmp_path / "cfg"
     cfg.mkdir(exist_ok=True)
     listed = ", ".join(f'"{s}"' for s in scenarios)
-    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = [{listed}]\n{extra_study}\n'
+    held_out = "" if "held_out_cycles" in extra_study else "held_out_cycles = []\n"
+    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = [{listed}]\n{held_out}{extra_study}\n'
                                     f'[sampling]\nn_samples = {n_samples}\n')
     (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length}\n")
     return cfg

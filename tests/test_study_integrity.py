@@ -27,7 +27,7 @@ runner = CliRunner()
 def study_config(tmp_path: Path, n_samples=2, run_length=30, name="cfg") -> Path:
     cfg = tmp_path / name
     cfg.mkdir(exist_ok=True)
-    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = {n_samples}\n')
+    (cfg / "study.toml").write_text(f'name = "t"\nscenarios = ["clutch-only"]\nheld_out_cycles = []\n[sampling]\nn_samples = {n_samples}\n')
     (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length}\n")
     return cfg
 

@@ -20,7 +20,7 @@ runner = CliRunner()
 def study_config(tmp_path: Path, name: str = "t") -> Path:
     cfg = tmp_path / "cfg"
     cfg.mkdir(exist_ok=True)
-    (cfg / "study.toml").write_text(f'name = "{name}"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 2\n')
+    (cfg / "study.toml").write_text(f'name = "{name}"\nscenarios = ["clutch-only"]\nheld_out_cycles = []\n[sampling]\nn_samples = 2\n')
     (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 30\n")
     return cfg
 
@@ -242,7 +242,7 @@ def test_outputs_get_the_mode_the_umask_gives(tmp_path, umask, mode):
 def test_a_task_write_failing_mid_run_on_loky_workers_is_one_line_without_a_joblib_warning(tmp_path, monkeypatch):
     import warnings
     cfg, out = study_config(tmp_path), tmp_path / "study"
-    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\n[sampling]\nn_samples = 12\n')
+    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\nheld_out_cycles = []\n[sampling]\nn_samples = 12\n')
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
     import study.batch.files
     real, writes = study.batch.files.atomic_write_bytes, []

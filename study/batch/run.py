@@ -14,7 +14,6 @@ import socket
 import time
 import traceback
 from contextlib import closing, nullcontext
-from dataclasses import dataclass
 
 import pandas as pd
 
@@ -26,17 +25,8 @@ from study.loop.build import PARAMETER_COLUMNS, run_one, score, settled_offset_k
 from study.batch.sampling import draw_peer_points, draw_samples
 from study.batch.files import StudyError, samples_sha256, trajectory_table
 from study.batch.store import StudyStore
-
-
-@dataclass(frozen=True)
-class Task:
-    task_id: str
-    preset: str            # plant preset (plant/presets/)
-    scenario: str          # baseline, thermostat, setpoint, clutch-only, full
-    clutch: str            # the SLMPC's treatment, mpc.parameters.CLUTCH_TREATMENTS ("-" otherwise)
-    sample_id: int         # LHS sample or peer grid point; -1 for the baseline
-    parameters: dict       # the family's parameters (weights, bands, set-point offset)
-    module: str = ""       # imported by a worker to register the family (study.families.Family.module)
+from study.batch.task import Task
+from study.batch.held_out import plan_held_out, stale_cycle_rows, task_config
 
 
 def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
@@ -86,8 +76,9 @@ def batches(tasks: list, workers: int) -> list[list]:
 
 
 def execute_batch(config: ResolvedConfig, tasks: list[Task], config_hash: str) -> list:
-    """:func:`execute_task` for each task of a batch, in order."""
-    return [execute_task(config, task, config_hash) for task in tasks]
+    """:func:`execute_task` for each task of a batch, in order (a held-out task on its own
+    cycle, :mod:`study.batch.held_out`)."""
+    return [execute_task(task_config(config, task), task, config_hash) for task in tasks]
 
 
 def _task_row(config: ResolvedConfig, task: Task, config_hash: str) -> dict:
@@ -101,7 +92,7 @@ def _task_row(config: ResolvedConfig, task: Task, config_hash: str) -> dict:
 
 def crashed_task_row(config: ResolvedConfig, task: Task, config_hash: str, reason: str) -> dict:
     """The failed row of a task whose worker process died running it."""
-    return {**_task_row(config, task, config_hash), "status": "failed", "task_wall_time_s": math.nan,
+    return {**_task_row(task_config(config, task), task, config_hash), "status": "failed", "task_wall_time_s": math.nan,
             "error": f"WorkerDied: the process running this task died ({reason}); with an FMU plant, "
                      "a crash in its binary", "traceback": ""}
 
@@ -165,6 +156,14 @@ class Progress:
             self.stream.write(self.line(now) + "\n")
             self.stream.flush()
 
+    def add(self, count: int, done: int = 0) -> None:
+        """``count`` more tasks (held-out scoring), ``done`` of them already finished."""
+        self.total += count
+        self.done += done
+        self.started_with += done
+        if self.bar is not None:
+            self.bar.update(self.bar_task, total=self.total, completed=self.done)
+
     def note(self, text: str) -> None:
         """One line of news (e.g. a cluster without workers) beside the progress."""
         if self.bar is not None:
@@ -226,57 +225,33 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     sampling = config.study.sampling
     samples = store.verify_samples(draw_samples(sampling), sampling.seed)
     store.bind(config, samples_sha256=samples_sha256(samples))
+    if backend == "dask" and not scheduler:
+        raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
     tasks = plan_tasks(config, samples)
-    scan = store.scan_tasks(digest, [t.task_id for t in tasks])
-    for task_id, reason in sorted(scan.invalid.items()):
-        stream.write(f"{store.task_path(task_id)}: {reason}; running the task again\n")
-    finished = {task_id: row for task_id, row in scan.rows.items()
-                if not (retry_failed and row["status"].iloc[0] != "ok")}
-    pending = [t for t in tasks if t.task_id not in finished]
-    if pending and backend != "dask" and workers > len(pending):
-        stream.write(f"{workers_named}: only {len(pending)} task(s) to run, starting {len(pending)} worker(s)\n")
-        workers = len(pending)
-    if pending and backend != "dask":
-        warning = check_local_workers(workers, workers_named)
-        if warning:
-            stream.write(warning + "\n")
+    finished: dict[str, pd.DataFrame] = {}
+    pending = _pending(config, store, tasks, finished, digest, retry_failed, stream)
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
-    interrupted = False
-    if pending:
-        jobs = [(config, batch, digest) for batch in batches(pending, workers)]
-        if backend == "dask" and not scheduler:
-            raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
+    interrupted, used = _execute(config, store, pending, finished, progress, digest, workers=workers,
+                                 backend=backend, scheduler=scheduler, stream=stream, workers_named=workers_named)
+    # Held-out scoring: once every task of the study's own cycle has a row, its winners are known.
+    if not interrupted and all(t.task_id in finished for t in tasks):
         try:
-            with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
-                if backend == "dask":
-                    results = dask_results(client, execute_batch, jobs, notice=progress.note)
-                elif workers == 1 and config.plant_source is not None:
-                    results = isolated_results(execute_batch, jobs)   # an FMU runs outside this process
-                else:
-                    results = local_results(execute_batch, jobs, workers)
-                with closing(results):   # an interrupt stops the workers here, not when collected
-                    for batch_results in results:
-                        for row, frame in batch_results:
-                            finished[row["task_id"]] = store.write_task(row, frame)
-                            progress.update(row["status"] == "ok")
-        except WorkerDied as exc:
-            # A worker's process died (e.g. a crash in an FMU's binary): run each unfinished task
-            # in a process of its own, and record the one whose process dies as a failed row.
-            remaining = [t for t in pending if t.task_id not in finished]
-            stream.write(f"a worker process died ({exc}); running the {len(remaining)} unfinished "
-                         "task(s) one at a time, each in its own process\n")
-            try:
-                for task in remaining:
-                    try:
-                        [(row, frame)] = isolated_result(execute_batch, (config, [task], digest))
-                    except WorkerDied as died:
-                        row, frame = crashed_task_row(config, task, digest, str(died)), None
-                    finished[row["task_id"]] = store.write_task(row, frame)
-                    progress.update(row["status"] == "ok")
-            except KeyboardInterrupt:
-                interrupted = True
-        except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line
-            interrupted = True
+            held = plan_held_out(config, tasks, pd.concat([finished[t.task_id] for t in tasks], ignore_index=True),
+                                 warn=progress.note)
+            tasks += held
+            pending = _pending(config, store, held, finished, digest, retry_failed, stream)
+            progress.add(len(held), done=len(held) - len(pending))
+        except KeyboardInterrupt:
+            interrupted, pending = True, [t for t in tasks if t.task_id not in finished]
+        else:
+            if pending:
+                cycles = ", ".join(dict.fromkeys(t.cycle for t in held))
+                progress.note(f"held-out scoring: the equal-comfort winners chosen on {config.cycle.name}, "
+                              f"{len(pending)} task(s) to run on {cycles}")
+            interrupted, more = _execute(config, store, pending, finished, progress, digest, workers=workers,
+                                         backend=backend, scheduler=scheduler, stream=stream,
+                                         workers_named=workers_named)
+            used = max(used, more)
     # From here on an interrupt (only the first signal raises, see 'acstudy run') must not stop
     # the consolidation: it is noted and the step done again, so results.parquet always lists
     # every task kept. (A reader would notice a stale results.parquet and rebuild it, but a run
@@ -295,7 +270,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
             interrupted = True
     entry = {"finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_time_s": time.perf_counter() - started,
              "tasks_run": progress.done - progress.started_with, "failed": progress.failed,
-             "workers": workers if backend != "dask" else None, "backend": backend,
+             "workers": (used or workers) if backend != "dask" else None, "backend": backend,
              "scheduler": scheduler, "interrupted": interrupted}
     try:
         store.run_log.append(entry, warn=lambda line: stream.write(line + "\n"))
@@ -305,3 +280,67 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
         raise StudyInterrupted(f"{store.root}: interrupted with {len(finished)} of {len(tasks)} tasks done "
                                "and kept; run 'acstudy run' again to resume")
     return rows
+
+
+def _pending(config: ResolvedConfig, store: StudyStore, tasks: list[Task], finished: dict, digest: str,
+             retry_failed: bool, stream) -> list[Task]:
+    """The tasks of ``tasks`` still to run: no intact row of this configuration (damaged files and
+    held-out rows of another cycle version are named on ``stream``), or a failed one with
+    ``retry_failed``. The intact rows kept go into ``finished``."""
+    scan = store.scan_tasks(digest, [t.task_id for t in tasks])
+    shas = {task_id: str(row["cycle_sha256"].iloc[0]) for task_id, row in scan.rows.items()}
+    invalid = {**scan.invalid, **stale_cycle_rows(config, tasks, shas)}
+    for task_id, reason in sorted(invalid.items()):
+        stream.write(f"{store.task_path(task_id)}: {reason}; running the task again\n")
+    finished.update({task_id: row for task_id, row in scan.rows.items() if task_id not in invalid
+                     and not (retry_failed and row["status"].iloc[0] != "ok")})
+    return [t for t in tasks if t.task_id not in finished]
+
+
+def _execute(config: ResolvedConfig, store: StudyStore, pending: list[Task], finished: dict, progress: Progress,
+             digest: str, *, workers: int, backend: str, scheduler: str | None, stream,
+             workers_named: str) -> tuple[bool, int]:
+    """Run ``pending`` on the workers, writing each row the moment it arrives (into the store and
+    ``finished``). Returns whether an interrupt stopped it, and the local workers started."""
+    if not pending:
+        return False, 0
+    if backend != "dask" and workers > len(pending):
+        stream.write(f"{workers_named}: only {len(pending)} task(s) to run, starting {len(pending)} worker(s)\n")
+        workers = len(pending)
+    if backend != "dask":
+        warning = check_local_workers(workers, workers_named)
+        if warning:
+            stream.write(warning + "\n")
+    jobs = [(config, batch, digest) for batch in batches(pending, workers)]
+    try:
+        with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
+            if backend == "dask":
+                results = dask_results(client, execute_batch, jobs, notice=progress.note)
+            elif workers == 1 and config.plant_source is not None:
+                results = isolated_results(execute_batch, jobs)   # an FMU runs outside this process
+            else:
+                results = local_results(execute_batch, jobs, workers)
+            with closing(results):   # an interrupt stops the workers here, not when collected
+                for batch_results in results:
+                    for row, frame in batch_results:
+                        finished[row["task_id"]] = store.write_task(row, frame)
+                        progress.update(row["status"] == "ok")
+    except WorkerDied as exc:
+        # A worker's process died (e.g. a crash in an FMU's binary): run each unfinished task
+        # in a process of its own, and record the one whose process dies as a failed row.
+        remaining = [t for t in pending if t.task_id not in finished]
+        stream.write(f"a worker process died ({exc}); running the {len(remaining)} unfinished "
+                     "task(s) one at a time, each in its own process\n")
+        try:
+            for task in remaining:
+                try:
+                    [(row, frame)] = isolated_result(execute_batch, (config, [task], digest))
+                except WorkerDied as died:
+                    row, frame = crashed_task_row(config, task, digest, str(died)), None
+                finished[row["task_id"]] = store.write_task(row, frame)
+                progress.update(row["status"] == "ok")
+        except KeyboardInterrupt:
+            return True, workers
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line
+        return True, workers
+    return False, workers

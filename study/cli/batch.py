@@ -114,12 +114,12 @@ def do_report(resolved, store) -> None:
             path, tables, data = write_report(resolved, store)
     except StudyError as exc:
         fail(str(exc))
-    from study.report.findings import summary_sentences
-    from study.report.html import equal_comfort_wide, formatted, table1_by_metric
+    from study.report.findings import held_out_sentences, summary_sentences
+    from study.report.tables import equal_comfort_wide, formatted, held_out_view, table1_by_metric, view_frame
     for note in data.notes:
         typer.echo(f"warning: {note}", err=True)
     for found in data.findings.values():
-        typer.echo(" ".join(summary_sentences(found, resolved.cycle.name)) + "\n")
+        typer.echo(" ".join(summary_sentences(found, resolved.cycle.name) + held_out_sentences(found)) + "\n")
     if data.missing or len(data.failed):
         shown = ", ".join(data.missing[:8]) + (" …" if len(data.missing) > 8 else "")
         typer.echo(f"partial study: {len(data.missing)} tasks not run ({shown or 'none'}), "
@@ -132,6 +132,11 @@ def do_report(resolved, store) -> None:
             for kind in ("whole", "settled"):
                 typer.echo(f"\nbest energy at equal comfort, preset {preset}, {kind} RMSE:")
                 typer.echo(formatted(equal_comfort_wide(found, kind)).to_string(index=False))
+            held = held_out_view(found)
+            if held is not None:
+                typer.echo(f"\nheld-out scoring, preset {preset}: each budget's winner among the families' winners "
+                           f"chosen on {resolved.cycle.name}, on each cycle:")
+                typer.echo(view_frame(held[0]).to_string(index=False))
         typer.echo("\nPareto front and hypervolume:\n"
                    + formatted(tables["pareto_hypervolume"]).to_string(index=False))
     typer.echo(f"\nwrote {path} and CSV tables beside it ({', '.join(tables)}; "

@@ -181,9 +181,13 @@ def figure4(found: PresetFindings, kind: str = "whole") -> list[tuple[str, go.Fi
                 marker=dict(size=style["size"] * 0.6, color=color, symbol=style["symbol"],
                             opacity=style["opacity"], line=dict(width=style["line"], color=color))))
     fig.add_traces(_family_keys(present, scatter=go.Scatter3d, size=6))
-    fig.add_trace(go.Scatter3d(x=[b[clutch]], y=[b[energy]], z=[b[rmse]], mode="markers", name="baseline",
-                               marker=dict(size=7, color=families.color("baseline"), symbol="x")))
-    fig.update_layout(title=dict(text=f"Figure 4(a), preset {found.preset}",
+    # A 3-D 'x' marker renders as an empty box: a solid diamond, labelled, marks the baseline.
+    fig.add_trace(go.Scatter3d(x=[b[clutch]], y=[b[energy]], z=[b[rmse]], mode="markers+text", name="baseline",
+                               text=["baseline"], textposition="top center", hoverinfo="name",
+                               marker=dict(size=8, color=families.color("baseline"), symbol="diamond",
+                                           line=dict(width=2, color="white"))))
+    over = "" if kind == "whole" else ", over the settled RMSE"
+    fig.update_layout(title=dict(text=f"Figure 4(a), preset {found.preset}{over}",
                                  subtitle=dict(text="every run in the space of the three metrics")),
                       scene=dict(xaxis_title=heading(clutch), yaxis_title=heading(energy), zaxis_title=heading(rmse),
                                  camera=dict(eye=dict(x=1.6, y=1.6, z=0.95))),
@@ -211,7 +215,7 @@ def figure4(found: PresetFindings, kind: str = "whole") -> list[tuple[str, go.Fi
         fig.add_traces(_family_keys(present))
         fig.add_trace(go.Scatter(x=[b[x]], y=[b[y]], mode="markers", name="baseline",
                                  marker=dict(size=12, color=families.color("baseline"), symbol="x")))
-        fig.update_layout(title=dict(text=f"Figure 4({tag}), preset {found.preset}",
+        fig.update_layout(title=dict(text=f"Figure 4({tag}), preset {found.preset}{over}",
                                      subtitle=dict(text=f"{heading(y)} vs {heading(x)}")),
                           xaxis_title=heading(x), yaxis_title=heading(y), height=480, template="plotly_white",
                           margin=dict(t=70))

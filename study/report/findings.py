@@ -17,6 +17,7 @@ import pandas as pd
 
 from study.paper import BASELINE, POINTS_OF_INTEREST
 from study import families
+from study.batch.task import held_out_task_id
 
 #: The two comfort measures a front or budget can be taken over.
 RMSE_KINDS = {"whole": "rmse_c", "settled": "rmse_settled_c"}
@@ -26,6 +27,16 @@ COMFORT_BUDGETS_K = (0.0, 0.1, 0.25, 0.5, 1.0)
 USABLE_RMSE_FACTOR = 1.25
 #: Rounding [digits] under which two outcomes count as the same point on a front.
 SAME_POINT_DIGITS = 9
+
+
+@dataclass
+class ReportData:
+    """Everything the report shows: each preset's findings and the study's state."""
+    findings: dict[str, PresetFindings]
+    failed: pd.DataFrame
+    missing: list[str]
+    summary: dict
+    notes: list[str] = field(default_factory=list)   # what the report left out, and why
 
 
 def non_dominated(points: np.ndarray) -> np.ndarray:
@@ -52,6 +63,8 @@ class PresetFindings:
     poi: pd.DataFrame
     poi_usable: pd.DataFrame
     reference: dict[str, tuple[float, float, float]] = field(default_factory=dict)
+    #: the winners scored on the held-out cycles (:func:`held_out_scores`), when they have run
+    held_out: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 def mark_fronts(runs: pd.DataFrame) -> pd.DataFrame:
@@ -137,12 +150,25 @@ def points_of_interest(results: pd.DataFrame, baseline: pd.Series, frequencies, 
     return pd.DataFrame(rows)
 
 
-def preset_findings(preset: str, ok: pd.DataFrame, study) -> PresetFindings:
-    """Everything the report shows for one preset's successful rows."""
+def family_runs(ok: pd.DataFrame, preset: str) -> tuple[pd.DataFrame, pd.Series | None]:
+    """``preset``'s successful rows with their family label, and its baseline row (None before
+    the baseline has finished)."""
     rows = ok[ok.preset == preset].copy()
     rows["family"] = [family_of(s, c) for s, c in zip(rows.scenario, rows.clutch)]
     base = rows[rows.scenario == "baseline"]
-    baseline = base.iloc[0] if len(base) else None
+    return rows, (base.iloc[0] if len(base) else None)
+
+
+def chosen_task_ids(table: pd.DataFrame) -> list[str]:
+    """The equal-comfort table's winning runs of every family but the baseline, each once, in
+    the table's order (RMSE kind, budget, family): what held-out scoring runs again."""
+    picked = table[table.task_id.notna() & (table.family != "baseline")] if "task_id" in table else table.iloc[:0]
+    return list(dict.fromkeys(picked.task_id))
+
+
+def preset_findings(preset: str, ok: pd.DataFrame, study) -> PresetFindings:
+    """Everything the report shows for one preset's successful rows."""
+    rows, baseline = family_runs(ok, preset)
     runs = mark_fronts(rows)
     if baseline is None:
         empty = pd.DataFrame()
@@ -161,6 +187,55 @@ def preset_findings(preset: str, ok: pd.DataFrame, study) -> PresetFindings:
                           references)
 
 
+def held_out_scores(found: PresetFindings, held: pd.DataFrame, keys: list[str], cycle_name: str) -> pd.DataFrame:
+    """Each family's equal-comfort winners (chosen on the study's cycle, ``cycle_name``) scored on
+    that cycle and on each held-out cycle ``keys`` (``held``: the held-out rows): W_T and its
+    saving against the baseline on the same cycle, the RMSE of the budget's kind and its change
+    against that baseline [K], and whether the run stays within the baseline's RMSE + the budget
+    there. Long form, one row per winner and cycle; ``scored_on`` is "chosen" or "held out"."""
+    if found.baseline is None or found.equal_comfort.empty or "task_id" not in found.equal_comfort:
+        return pd.DataFrame()
+    by_id = held.set_index("task_id", drop=False) if len(held) else pd.DataFrame()
+    own = found.runs.set_index("task_id", drop=False)
+    rows = []
+    for r in found.equal_comfort.itertuples():
+        if not isinstance(r.task_id, str) or r.family == "baseline":
+            continue
+        col = RMSE_KINDS[r.rmse]
+        scored = [("chosen", cycle_name, own.loc[r.task_id], found.baseline)]
+        for key in keys:
+            run_id, base_id = held_out_task_id(r.task_id, found.preset, key), f"{found.preset}.{key}.baseline"
+            if run_id in by_id.index and base_id in by_id.index:
+                scored.append(("held out", by_id.loc[run_id].cycle, by_id.loc[run_id], by_id.loc[base_id]))
+        for role, cycle, run, base in scored:
+            rows.append({"rmse": r.rmse, "budget_k": r.budget_k, "family": r.family, "task_id": r.task_id,
+                         "scored_on": role, "cycle": cycle, "energy_total_kj": run.energy_total_kj,
+                         "saving_pct": 100.0 * (1.0 - run.energy_total_kj / base.energy_total_kj),
+                         "rmse_c": run[col], "rmse_vs_baseline_k": run[col] - base[col],
+                         "within_budget": bool(run[col] <= base[col] + r.budget_k + 1e-9),
+                         "clutch_changes_per_min": run.clutch_changes_per_min})
+    return pd.DataFrame(rows)
+
+
+def held_out_winners(scores: pd.DataFrame) -> pd.DataFrame:
+    """Per RMSE kind, budget and cycle: the family with the largest saving among the winners that
+    stay within the budget on that cycle ("none" if no family's does)."""
+    rows = []
+    if scores.empty:
+        return pd.DataFrame(rows)
+    for (kind, budget, cycle), group in scores.groupby(["rmse", "budget_k", "cycle"], sort=False):
+        within = group[group.within_budget]
+        row = {"rmse": kind, "budget_k": budget, "cycle": cycle, "scored_on": group.scored_on.iloc[0]}
+        if len(within):
+            best = within.loc[within.saving_pct.idxmax()]
+            row.update(family=best.family, saving_pct=best.saving_pct, task_id=best.task_id,
+                       clutch_changes_per_min=best.clutch_changes_per_min)
+        else:
+            row.update(family="none")
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def winners(table: pd.DataFrame, kind: str) -> list[tuple[float, str, float, float]]:
     """(budget, winning family, its W_T, best SLMPC minus best peer in % of baseline energy)."""
     out = []
@@ -176,24 +251,127 @@ def winners(table: pd.DataFrame, kind: str) -> list[tuple[float, str, float, flo
     return out
 
 
+def baseline_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
+    """Per family but the baseline: the lowest-W_T run at the baseline's comfort, both its
+    whole-cycle and its settled RMSE at most the baseline's (the settled one only where the run
+    has a settled window), with its saving and clutch frequency. Sorted by saving, best first."""
+    within = runs.rmse_c <= float(baseline.rmse_c) + 1e-9
+    if pd.notna(baseline.rmse_settled_c):
+        within &= runs.rmse_settled_c <= float(baseline.rmse_settled_c) + 1e-9
+    rows = []
+    for family in families.labels():
+        pool = runs[within & (runs.family == family)]
+        if family == "baseline" or pool.empty:
+            continue
+        best = pool.loc[pool.energy_total_kj.idxmin()]
+        rows.append({"family": family, "task_id": best.task_id, "candidates": len(pool),
+                     "energy_total_kj": best.energy_total_kj,
+                     "saving_pct": 100.0 * (1.0 - best.energy_total_kj / baseline.energy_total_kj),
+                     "clutch_changes_per_min": best.clutch_changes_per_min})
+    out = pd.DataFrame(rows)
+    return out.sort_values("saving_pct", ascending=False, kind="stable").reset_index(drop=True) if len(out) else out
+
+
+def _saving(saving_pct: float, per_min: float) -> str:
+    """'saves 3.9 % at 0.0 clutch changes a minute' (or 'uses 1.2 % more')."""
+    amount = f"saves {saving_pct:.1f} %" if saving_pct >= 0 else f"uses {-saving_pct:.1f} % more"
+    return f"{amount} at {per_min:.1f} clutch changes a minute"
+
+
 def summary_sentences(found: PresetFindings, cycle_name: str) -> list[str]:
-    """The findings in words, computed from the equal-comfort table: who wins at which budget."""
+    """The findings in words, computed from the tables: the baseline; who saves most at its
+    comfort, by how much and at what clutch rate, beside the best peer and the paper's two
+    scenarios; who wins each comfort budget, and how many of them an SLMPC wins."""
     b = found.baseline
     if b is None:
         return [f"Preset {found.preset}: the baseline has not finished, so nothing can be compared yet."]
     settled = "no" if math.isnan(b.rmse_settled_c) else f"{b.rmse_settled_c:.2f} °C"
     text = [f"Preset {found.preset} on {cycle_name}: the baseline uses {b.energy_total_kj:.1f} kJ at "
             f"{b.rmse_c:.2f} °C whole-cycle and {settled} settled RMSE."]
+    at = baseline_comfort(found.runs, b)
+    if len(at):
+        top = at.iloc[0]
+        peers = at[at.family.map(families.is_peer).astype(bool)]
+        others = []
+        if len(peers) and peers.iloc[0].family != top.family:
+            p = peers.iloc[0]
+            others.append(f"the best rule-based peer, {p.family}, {_saving(p.saving_pct, p.clutch_changes_per_min)}")
+        for name in ("full", "clutch-only"):
+            row = at[at.family == name]
+            if len(row) and name != top.family:
+                others.append(f"the paper's {name} SLMPC {_saving(row.iloc[0].saving_pct, row.iloc[0].clutch_changes_per_min)}")
+        missing = [n for n in ("full", "clutch-only") if n in set(found.runs.family) and n not in set(at.family)]
+        others += [f"no {n} sample keeps that comfort" for n in missing]
+        text.append(f"At the baseline's comfort (both RMSEs at most the baseline's), {top.family} "
+                    f"{_saving(top.saving_pct, top.clutch_changes_per_min)} ({top.energy_total_kj:.1f} kJ, "
+                    f"{top.task_id})" + ("; " + "; ".join(others) if others else "") + ".")
+    else:
+        text.append("No run of any family keeps the baseline's comfort (both RMSEs at most the baseline's).")
     for kind, label in (("whole", "whole-cycle"), ("settled", "settled")):
         results = winners(found.equal_comfort, kind)
         if not results:
             continue
-        by_family: dict[str, list[str]] = {}
+        table = found.equal_comfort[found.equal_comfort.rmse == kind].set_index(["budget_k", "family"])
+        parts = []
         for budget, family, _energy, _gap in results:
-            by_family.setdefault(family, []).append(f"+{budget:g}")
-        wins = "; ".join(f"{family} at {', '.join(budgets)} K" for family, budgets in by_family.items())
-        gaps = ", ".join("n/a" if math.isnan(g) else f"{-g + 0.0:+.1f}" for _b, _f, _e, g in results)
-        text.append(f"Lowest energy within the {label} RMSE budget: {wins} (best SLMPC minus best "
-                    f"rule-based peer, points of saving at +{', +'.join(f'{r[0]:g}' for r in results)} K: "
-                    f"{gaps}).")
-    return text
+            r = table.loc[(budget, family)]
+            parts.append(f"+{budget:g} K {family} ({-r.saving_pct + 0.0:+.1f} %, {r.clutch_changes_per_min:.1f}/min)")
+        text.append(f"Lowest energy within the {label} RMSE budgets: {'; '.join(parts)}.")
+    tally = slmpc_tally(found)
+    return text + ([tally] if tally else [])
+
+
+def slmpc_tally(found: PresetFindings) -> str:
+    """'An SLMPC is at least as good as the best rule-based peer at n of N whole-cycle and m of M
+    settled budgets.' ('' before there is an equal-comfort table)."""
+    counts = []
+    for kind, label in (("whole", "whole-cycle"), ("settled", "settled")):
+        results = winners(found.equal_comfort, kind) if not found.equal_comfort.empty else []
+        if results:
+            won = sum(1 for _b, family, _e, gap in results
+                      if not families.is_peer(family) or (not math.isnan(gap) and gap <= 0))
+            counts.append(f"{won} of {len(results)} {label}")
+    return f"An SLMPC is at least as good as the best rule-based peer at {' and '.join(counts)} budgets." if counts else ""
+
+
+def held_out_sentences(found: PresetFindings) -> list[str]:
+    """The held-out scoring in words: per held-out cycle, how many budgets each family wins among
+    the winners chosen on the study's cycle that keep the budget there."""
+    if found.held_out.empty:
+        return []
+    table = held_out_winners(found.held_out)
+    held = table[table.scored_on == "held out"]
+    if held.empty:
+        return []
+    chosen = table[table.scored_on == "chosen"].cycle.iloc[0]
+    parts = []
+    for cycle, group in held.groupby("cycle", sort=False):
+        tally = group.family.value_counts()
+        parts.append(f"{cycle}: " + ", ".join(f"{family} {count}" for family, count in tally.items()))
+    own = table[table.scored_on == "chosen"].family.value_counts()
+    return [f"Chosen on {chosen} and scored on {', '.join(dict.fromkeys(held.cycle))} (not chosen there), the "
+            f"{len(own) and int(own.sum())} budgets (whole-cycle and settled, +0 … +1 K) are won by "
+            + "; ".join(parts) + f" (on {chosen}: " + ", ".join(f"{f} {c}" for f, c in own.items())
+            + "). 'none': no family's winner keeps that budget on that cycle."]
+
+
+def paper_sentences(found: PresetFindings) -> list[str]:
+    """What the paper reports beside ours: its SLMPC's POI savings against its baseline, and
+    both baselines' comfort (quoted and computed; no mechanism claimed)."""
+    b = found.baseline
+    if b is None:
+        return []
+    full = [v for entry in POINTS_OF_INTEREST.values() if (v := entry.get("full"))]
+    savings = [100 * (1 - v["energy_total_kj"] / BASELINE["energy_total_kj"]) for v in full]
+    rmses = [v["rmse_c"] for v in full]
+    return [f"The paper (GT-Suite, SC03) reports its full SLMPC at POIs 1–{len(full)} saving "
+            f"{min(savings):.0f}–{max(savings):.0f} % against its baseline's {BASELINE['energy_total_kj']:.1f} kJ, "
+            f"at whole-cycle RMSEs of {min(rmses):.2f}–{max(rmses):.2f} °C, all below its baseline's "
+            f"{BASELINE['rmse_c']:.2f} °C: its savings come with better comfort than its baseline's. "
+            f"Our baseline on {found.preset} reaches {b.rmse_c:.2f} °C whole-cycle, "
+            f"{'within' if min(rmses) <= b.rmse_c <= max(rmses) else 'below' if b.rmse_c < min(rmses) else 'above'} "
+            f"that range and {abs(BASELINE['rmse_c'] - b.rmse_c):.2f} K "
+            f"{'below' if b.rmse_c < BASELINE['rmse_c'] else 'above'} the paper's baseline"
+            + (", so the comfort the paper's SLMPC gained over its baseline is not there to gain here"
+               if b.rmse_c <= max(rmses) else "")
+            + ". The paper's plant and baseline logic are not available to measure further why the savings differ."]

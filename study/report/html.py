@@ -3,16 +3,16 @@
 to the terminal and written as CSV beside it (machine-readable column names; the HTML shows
 each column's label and unit from :mod:`study.schema`).
 
-Order: the findings in a paragraph; the best energy each controller family reaches at equal
-comfort; the run summary (and what is missing while a study is partial); Table 1 (each preset's
-baseline beside the paper's); per preset the Figure 4 views with every family and the formal
-Pareto fronts, the hypervolume table, the paper's points of interest (Tables 2-3) and their time
-series; the fuel-economy reading. The numbers come from :mod:`study.report.findings`.
+Order: per preset the findings in words (who saves most at the baseline's comfort and at each
+comfort budget, the held-out scoring, the paper beside it), the best energy each controller
+family reaches at equal comfort (winners highlighted), the held-out scoring and Figure 4(b);
+then, folded, the other Figure 4 views, the hypervolume table, the paper's points of interest
+(Tables 2-3) and their time series, Table 1, the fuel-economy reading and the run summary. The
+numbers come from :mod:`study.report.findings`, the tables from :mod:`study.report.tables`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import jinja2
@@ -21,13 +21,15 @@ from markupsafe import Markup
 import plotly.graph_objects as go
 from plotly.offline import get_plotlyjs
 
+from plant.drive_cycle import sc03
 from study import families
 from study.config import ResolvedConfig
-from study.report.findings import (COMFORT_BUDGETS_K, RMSE_KINDS, USABLE_RMSE_FACTOR,
-                            PresetFindings, preset_findings, summary_sentences)
-from study.paper import BASELINE, fuel_with_ac_l_per_100km
+from study.report.findings import (USABLE_RMSE_FACTOR, PresetFindings, ReportData, held_out_scores,
+                                   held_out_sentences, paper_sentences, preset_findings, slmpc_tally,
+                                   summary_sentences)
 from study.report.figures import figure4, timeseries_figure
-from study.schema import column, heading
+from study.report.tables import (POI_COLUMNS, PAPER_COLUMNS, csv_tables, equal_comfort_view, held_out_view,
+                                 table1_by_metric, table_view, winners_view)
 from study.batch.files import StudyError
 from study.batch.store import StudyStore
 
@@ -35,23 +37,21 @@ from study.batch.store import StudyStore
 TIMESERIES_POIS = (2, 4)
 
 
-@dataclass
-class ReportData:
-    findings: dict[str, PresetFindings]
-    failed: pd.DataFrame
-    missing: list[str]
-    summary: dict
-    notes: list[str] = field(default_factory=list)   # what the report left out, and why
-
-
 def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
+    from study.batch.held_out import held_out_cycles, study_rows
     from study.batch.run import plan_tasks
-    planned = [t.task_id for t in plan_tasks(config, store.read_samples())]
-    rows = store.verified_results(config.hash(), planned)
+    tasks = plan_tasks(config, store.read_samples())
+    rows, held = study_rows(config, store, tasks)
+    planned = [t.task_id for t in tasks + held]
     ok = rows[rows.status == "ok"].copy()
     failed = rows[rows.status != "ok"].copy()
     missing = sorted(set(planned) - set(rows.task_id))
-    findings = {p: preset_findings(p, ok, config.study) for p in config.study.presets}
+    held_ids = {t.task_id for t in held}
+    own, held_rows = ok[~ok.task_id.isin(held_ids)], ok[ok.task_id.isin(held_ids)]
+    findings = {p: preset_findings(p, own, config.study) for p in config.study.presets}
+    keys = held_out_cycles(config)
+    for found in findings.values():
+        found.held_out = held_out_scores(found, held_rows, keys, config.cycle.name)
     wall = rows["task_wall_time_s"]
     summary = {"tasks": len(planned), "rows": len(rows), "ok": len(ok), "failed": len(failed),
                "runs": store.run_log.read(), "task_wall_time_sum_s": float(wall.sum()),
@@ -66,8 +66,10 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
 # --- figures ---------------------------------------------------------------------------
 
 def poi_timeseries(found: PresetFindings, store: StudyStore, reference_c: float,
-                   notes: list[str] | None = None) -> list[tuple[str, go.Figure]]:
-    """The time-series figures of the POIs in :data:`TIMESERIES_POIS`.
+                   notes: list[str] | None = None, gaps: list[str] | None = None) -> list[tuple[str, go.Figure]]:
+    """The time-series figures of the POIs in :data:`TIMESERIES_POIS`: the baseline beside the
+    usable POI runs (Table 2b), or beside the POI runs of Table 2 where no usable run is at that
+    frequency. A POI no SLMPC run reaches has no figure; ``gaps`` is told which and why.
 
     A trajectory that is missing, unreadable or not what its row records skips its figure (the
     other figures and every table stand: they come from the verified rows, not the trajectory
@@ -75,13 +77,25 @@ def poi_timeseries(found: PresetFindings, store: StudyStore, reference_c: float,
     The report does not refuse for it: 'acstudy run' finds the damaged trajectory and runs its
     task again."""
     figures = []
-    table = found.poi_usable
-    if table.empty or "task_id" not in table:
+    if found.poi.empty or "task_id" not in found.poi:
         return figures
     rows = found.runs.set_index("task_id", drop=False)
     base_id = found.baseline.task_id
     for poi in TIMESERIES_POIS:
-        picks = table[(table.poi == poi) & table.task_id.notna()]
+        usable = found.poi_usable
+        picks = usable[(usable.poi == poi) & usable.task_id.notna()] if "task_id" in usable else usable
+        source = "usable runs (Table 2b)"
+        if picks.empty:
+            picks = found.poi[(found.poi.poi == poi) & found.poi.task_id.notna()]
+            source = (f"no usable run is at this frequency, so Table 2's runs, RMSE beyond "
+                      f"{USABLE_RMSE_FACTOR:g} × the baseline's")
+        if picks.empty:
+            if gaps is not None:
+                target = found.poi[found.poi.poi == poi].target_per_min
+                at = f" ({target.iloc[0]:g} clutch changes a minute)" if len(target) else ""
+                gaps.append(f"POI {poi}{at}: no SLMPC run of the study is within the tolerance of its "
+                            "frequency, so it has no time series.")
+            continue
         try:
             runs = {"baseline": store.read_trajectory(rows.loc[base_id])}
             colors = {"baseline": families.color("baseline")}
@@ -95,132 +109,13 @@ def poi_timeseries(found: PresetFindings, store: StudyStore, reference_c: float,
                              "'acstudy run' runs its task again")
             continue
         shown = " vs ".join(["baseline"] + sorted(set(picks.scenario)))
-        fig = timeseries_figure(runs, reference_c, f"Preset {found.preset}, POI {poi}: {shown} "
+        fig = timeseries_figure(runs, reference_c, f"Preset {found.preset}, POI {poi}: {shown}, {source} "
                                 f"(cf. the paper's Figure {5 if poi == 2 else 6})", colors=colors)
         figures.append((f"{found.preset}-poi-{poi}", fig))
     return figures
 
 
 # --- tables ------------------------------------------------------------------------------
-
-def table1(data: ReportData) -> pd.DataFrame:
-    """Each preset's baseline beside the paper's GT-Suite baseline."""
-    rows = [{"model": "paper: baseline GT-Suite (SC03)", "rmse_c": BASELINE["rmse_c"],
-             "energy_total_kj": BASELINE["energy_total_kj"], "clutch_changes_per_min": 0.0}]
-    keys = ("rmse_c", "rmse_settled_c", "energy_total_kj", "energy_compressor_kj", "energy_fan_kj",
-            "energy_drag_kj", "clutch_changes_per_min", "settled_air_mean_c", "settled_air_min_c",
-            "settled_air_max_c", "settled_min_condenser_pressure_kpa", "settled_max_condenser_pressure_kpa",
-            "settled_min_evaporator_pressure_kpa", "settled_max_evaporator_pressure_kpa")
-    for preset, found in data.findings.items():
-        if found.baseline is not None:
-            rows.append({"model": f"ours: baseline, preset {preset} ({data.summary['cycle']})",
-                         **{k: found.baseline[k] for k in keys}})
-    return pd.DataFrame(rows)
-
-
-def equal_comfort_wide(found: PresetFindings, kind: str) -> pd.DataFrame:
-    """Family x budget: 'W_T kJ (saving %) at n/min', the lowest energy within the budget."""
-    t = found.equal_comfort
-    t = t[t.rmse == kind]
-    out = {}
-    for family in [f for f in families.labels() if f in set(t.family)]:
-        cells = {}
-        for budget in COMFORT_BUDGETS_K:
-            row = t[(t.family == family) & (t.budget_k == budget)]
-            if len(row) and pd.notna(row.iloc[0].get("energy_total_kj")):
-                r = row.iloc[0]
-                cells[f"≤ {r.rmse_limit_c:.2f} °C (+{budget:g})"] = (
-                    f"{r.energy_total_kj:.1f} kJ ({-r.saving_pct + 0.0:+.1f} %) at {r.clutch_changes_per_min:.2f}/min")
-            else:
-                cells[f"≤ {float(found.baseline[RMSE_KINDS[kind]]) + budget:.2f} °C (+{budget:g})"] = "none"
-        out[family] = cells
-    return pd.DataFrame(out).T.rename_axis("family").reset_index()
-
-
-POI_COLUMNS = ["poi", "scenario", "target_per_min", "candidates", "task_id", "rmse_c", "rmse_settled_c",
-               "energy_total_kj", "clutch_changes_per_min", "energy_vs_baseline_pct"]
-PAPER_COLUMNS = ["poi", "scenario", "paper_rmse_c", "paper_energy_total_kj", "paper_clutch_changes_per_min",
-                 "paper_energy_vs_baseline_pct"]
-
-
-def _with_preset(preset: str, frame: pd.DataFrame) -> pd.DataFrame:
-    frame = frame.copy()
-    frame.insert(0, "preset", preset)
-    return frame
-
-
-def csv_tables(data: ReportData) -> dict[str, pd.DataFrame]:
-    """Every table, long form, one CSV each (a ``preset`` column tells presets apart)."""
-    def stack(getter):
-        frames = [_with_preset(p, getter(f)) for p, f in data.findings.items() if f.baseline is not None]
-        frames = [f for f in frames if not f.empty]
-        return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
-    return {"table1": table1(data),
-            "equal_comfort": stack(lambda f: f.equal_comfort),
-            "table2": stack(lambda f: f.poi.reindex(columns=POI_COLUMNS + PAPER_COLUMNS[2:])),
-            "table2b_usable": stack(lambda f: f.poi_usable.reindex(columns=POI_COLUMNS + PAPER_COLUMNS[2:])),
-            "table3": stack(lambda f: f.poi.reindex(columns=["poi", "scenario", "task_id", "k_tair", "k_w", "k_dpic",
-                                                             "paper_k_tair", "paper_k_w", "paper_k_dpic"])),
-            "pareto_hypervolume": stack(lambda f: f.hypervolume),
-            "fuel_economy": fuel_table(data)}
-
-
-def fuel_table(data: ReportData) -> pd.DataFrame:
-    rows = [{"case": "paper: full MPC, best saving", "ac_energy_saving_pct": 37.6,
-             "fuel_l_per_100km": fuel_with_ac_l_per_100km(0.376)}]
-    for preset, found in data.findings.items():
-        if found.baseline is None:
-            continue
-        b = found.baseline
-        for family, group in found.runs.groupby("family"):
-            usable = group[group.rmse_c <= b.rmse_c * USABLE_RMSE_FACTOR]
-            if family == "baseline" or usable.empty:
-                continue
-            best = usable.loc[usable.energy_total_kj.idxmin()]
-            saving = 1 - best.energy_total_kj / b.energy_total_kj
-            rows.append({"case": f"ours, {preset}: {family}, best saving with RMSE within 25 % of baseline "
-                                 f"({best.task_id})", "ac_energy_saving_pct": 100 * saving,
-                         "fuel_l_per_100km": fuel_with_ac_l_per_100km(saving)})
-    return pd.DataFrame(rows)
-
-
-def table1_by_metric(frame: pd.DataFrame) -> pd.DataFrame:
-    """Table 1 turned to metrics x models (a column per model fits any width), each value
-    formatted by its metric's declaration."""
-    models = frame.set_index("model")
-    shown = {"metric": [heading(name) for name in models.columns]}
-    for model, row in models.iterrows():
-        shown[model] = [column(name).format(value) for name, value in row.items()]
-    return pd.DataFrame(shown)
-
-
-#: Cell classes of columns whose values must not wrap.
-NO_WRAP = {"task_id": "id", "scenario": "name", "family": "name"}
-
-
-def _cell(name: str, value) -> str:
-    declared = column(name)
-    if pd.api.types.is_scalar(value) and pd.isna(value):
-        return declared.missing if declared else "–"
-    if declared is not None:
-        return declared.format(value)
-    return f"{value:.2f}" if isinstance(value, float) else str(value)
-
-
-def formatted(frame: pd.DataFrame) -> pd.DataFrame:
-    """``frame`` as text for people: each column under its heading, each value in its format."""
-    return pd.DataFrame({heading(str(n)): [_cell(str(n), v) for v in frame[n]] for n in frame.columns})
-
-
-def table_view(frame: pd.DataFrame) -> dict:
-    """A table for the template: headings (label [unit]) and number formats from
-    :mod:`study.schema`, each cell with its class; task ids and names never wrap (a task id over
-    three lines is unreadable)."""
-    names = [str(n) for n in frame.columns]
-    return {"headings": [heading(n) for n in names],
-            "rows": [[(NO_WRAP.get(n, ""), _cell(n, v)) for n, v in zip(names, values)]
-                     for values in frame.itertuples(index=False)]}
-
 
 #: The report's templates (autoescaped HTML, Jinja2), beside this module.
 TEMPLATES = jinja2.Environment(loader=jinja2.PackageLoader("study.report", "templates"),
@@ -239,14 +134,21 @@ def _preset_section(config: ResolvedConfig, store: StudyStore, data: ReportData,
                     found: PresetFindings) -> dict:
     """What the template shows of one preset: its tables, figures and notes."""
     notes: list[str] = []
-    series = poi_timeseries(found, store, data.summary["reference_c"], notes)
+    gaps: list[str] = []
+    series = poi_timeseries(found, store, data.summary["reference_c"], notes, gaps)
     data.notes += notes
     ref = found.reference["whole"]
     poi = not found.poi.empty
     return {
         "name": preset,
-        "equal_comfort": [(label, table_view(equal_comfort_wide(found, kind)))
+        "equal_comfort": [(label, equal_comfort_view(found, kind))
                           for kind, label in (("whole", "whole-cycle RMSE (the paper's)"), ("settled", "settled RMSE"))],
+        "sentences": summary_sentences(found, data.summary["cycle"]),
+        "tally": slmpc_tally(found),
+        "held_out_sentences": held_out_sentences(found),
+        "paper_sentences": paper_sentences(found),
+        "winners": winners_view(found),
+        "held_out": held_out_view(found),
         "figure4": [_plot(name, fig) for name, fig in figure4(found, "whole")],
         "figure4_settled": [_plot(name, fig) for name, fig in figure4(found, "settled")[1:2]],
         "reference": (f"{ref[0]:.1f}", f"{ref[1]:.1f}", f"{ref[2]:.1f}"),
@@ -261,7 +163,17 @@ def _preset_section(config: ResolvedConfig, store: StudyStore, data: ReportData,
                    if poi else None),
         "notes": notes,
         "series": [_plot(name, fig) for name, fig in series],
+        "series_gaps": gaps,
     }
+
+
+def sampling_text(config: ResolvedConfig) -> str:
+    """The sampled weight ranges and where they come from, in one line."""
+    sampling = config.study.sampling
+    ranges = ", ".join(f"{label} {r.low:g}–{r.high:g} ({r.scale})" for label, r in
+                       (("K_Δπc", sampling.k_dpic), ("K_Tair", sampling.k_tair), ("K_W", sampling.k_w)))
+    return (f"{sampling.n_samples} Latin Hypercube samples (seed {sampling.seed}) of {ranges}, from "
+            f"{config.sampling_source or 'the embedded defaults'}")
 
 
 def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple[str, dict[str, pd.DataFrame]]:
@@ -285,14 +197,13 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
     if s["runs"]:
         log = pd.DataFrame(s["runs"]).reindex(columns=["finished_at", "wall_time_s", "tasks_run", "failed", "workers", "backend"])
         run.update(log=table_view(log), log_count=len(log), log_wall=f"{log.wall_time_s.sum():.1f}")
-    findings = []
-    for found in data.findings.values():
-        head, *rest = summary_sentences(found, s["cycle"])
-        findings.append((head, rest))
     text = TEMPLATES.get_template("report.html.j2").render(
-        name=config.study.name, plotly_asset=PLOTLY_ASSET, findings=findings, fmu=fmu,
+        name=config.study.name, plotly_asset=PLOTLY_ASSET, fmu=fmu,
         settled_from_s=f"{config.study.settled_from_s:.0f}", partial=partial, run=run,
-        table1=table_view(table1_by_metric(tables["table1"])),
+        table1=table_view(table1_by_metric(tables["table1"])), cycle=s["cycle"], sampling=sampling_text(config),
+        table1_note=None if config.cycle.sha256 == sc03().sha256 else (
+            f"The paper's baseline ran SC03; ours ran {s['cycle']}, another drive: the columns are not "
+            "comparable value for value."),
         presets=[_preset_section(config, store, data, preset, found)
                  for preset, found in data.findings.items() if found.baseline is not None],
         usable_factor=f"{USABLE_RMSE_FACTOR:.2f}", timeseries_pois=TIMESERIES_POIS,
