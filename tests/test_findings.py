@@ -51,7 +51,7 @@ def test_summary_names_the_winner_of_every_budget():
     assert "+0.5 K thermostat (-7.4 %, 8.0/min)" in text and "+0.1 K clutch-only (-4.4 %, 3.0/min)" in text
     assert "+1 K clutch-only (-18.5 %, 20.0/min)" in text
     # at the baseline's comfort (both RMSEs <= 4.40 / 1.40) only f1 keeps it, and uses more energy
-    assert "full uses 3.7 % more at 0.0 clutch changes a minute" in text
+    assert "no family saves energy: the closest, full, uses 3.7 % more at 0.0 clutch changes a minute" in text
     assert "at 2 of 5 whole-cycle and" in text   # clutch-only wins +0.1 and +1 K, the peers the rest
 
 
@@ -105,3 +105,19 @@ def test_figure4_marks_the_baseline_with_a_solid_3d_symbol_and_titles_the_settle
     assert marker.symbol == "diamond"   # a 3-D 'x' renders as an empty box
     titles = [fig.layout.title.text for _, fig in whole + settled]
     assert len(set(titles)) == 8 and all("settled" in t for t in titles[4:])
+
+
+def test_the_spread_counts_samples_on_the_baseline_cycling_and_past_the_edge():
+    from study.report.findings import sample_spread
+    frame = rows().assign(clutch_changes=lambda f: (f.clutch_changes_per_min * 9.93).round())
+    extra = frame.iloc[[4]].assign(task_id="m3", energy_total_kj=1350.05, clutch_changes=0,
+                                   clutch_changes_per_min=0.0, rmse_c=4.40)      # the baseline again
+    edge = frame.iloc[[4]].assign(task_id="m4", energy_total_kj=200.0, rmse_c=25.0)   # cooling off
+    frame = pd.concat([frame, extra, edge], ignore_index=True)
+    spread = sample_spread(frame, frame.iloc[0], 10.0).set_index("family")
+    assert list(spread.index) == ["clutch-only", "full"]    # SLMPC families only
+    clutch = spread.loc["clutch-only"]                       # m1 1290, m2 1100, m3 1350.05, m4 200
+    assert clutch.runs == 4 and clutch.same_as_baseline_pct == 25.0 and clutch.off_edge_pct == 25.0
+    assert clutch.clutch_cycling_pct == 75.0 and clutch.clutch_changes_per_min == 20.0
+    q1, q3 = np.quantile([1290.0, 1100.0, 1350.05, 200.0], [0.25, 0.75])
+    assert clutch.energy_iqr_pct == pytest.approx(100 * (q3 - q1) / 1350.0)

@@ -16,7 +16,7 @@ from study.batch.task import Task, held_out_task_id
 from study.cli import app
 from study.config import load_config
 from study.report.findings import (PresetFindings, chosen_task_ids, equal_comfort, family_runs, held_out_scores,
-                                   held_out_winners)
+                                   held_out_sentences, held_out_winners)
 
 runner = CliRunner()
 #: Columns a rerun reproduces exactly (not timings, host or process).
@@ -189,3 +189,7 @@ def test_held_out_scores_judge_each_winner_against_the_baseline_of_the_same_cycl
     assert winners.loc[("whole", 0.25, "UDDS"), "family"] == "full"        # only full keeps +0.25 K there
     assert winners.loc[("whole", 0.5, "UDDS"), "family"] == "thermostat"   # within +0.5 K it saves more
     assert ("whole", 0.0, "UDDS") not in winners.index                     # nothing was chosen at +0 K
+    found.held_out = scores
+    [sentence] = held_out_sentences(found)
+    assert "UDDS: thermostat 4, none 2, full 2 (on SC03: thermostat 8)" in sentence   # settled as whole
+    assert "in 75 % (full), 50 % (thermostat) of the cases" in sentence    # +0.2 K and +0.3 K there

@@ -65,6 +65,8 @@ class PresetFindings:
     reference: dict[str, tuple[float, float, float]] = field(default_factory=dict)
     #: the winners scored on the held-out cycles (:func:`held_out_scores`), when they have run
     held_out: pd.DataFrame = field(default_factory=pd.DataFrame)
+    #: how each SLMPC family's samples spread (:func:`sample_spread`)
+    spread: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 def mark_fronts(runs: pd.DataFrame) -> pd.DataFrame:
@@ -184,7 +186,34 @@ def preset_findings(preset: str, ok: pd.DataFrame, study) -> PresetFindings:
                           equal_comfort(runs, baseline),
                           points_of_interest(mpc, baseline, freq, tol) if len(mpc) else pd.DataFrame(),
                           points_of_interest(usable, baseline, freq, tol) if len(usable) else pd.DataFrame(),
-                          references)
+                          references, spread=sample_spread(runs, baseline, study.hypervolume_reference_rmse_c))
+
+
+#: A sample "equals the baseline" within this energy [kJ] (the study's spread criterion).
+SAME_AS_BASELINE_KJ = 0.1
+
+
+def sample_spread(runs: pd.DataFrame, baseline: pd.Series, off_edge_rmse_c: float) -> pd.DataFrame:
+    """How each SLMPC family's samples spread over the trade-off: the share within
+    :data:`SAME_AS_BASELINE_KJ` of the baseline's energy, the energy's interquartile range as a
+    share of the baseline's, the share that changes the clutch at all, the highest clutch
+    frequency, and the share beyond the compressor-off edge (whole-cycle RMSE above
+    ``off_edge_rmse_c``, the hypervolume reference: no longer air conditioning)."""
+    rows = []
+    for family in families.labels():
+        group = runs[runs.family == family]
+        if group.empty or families.is_peer(family):
+            continue
+        energy = group.energy_total_kj
+        q1, q3 = energy.quantile([0.25, 0.75])
+        rows.append({"family": family, "runs": len(group),
+                     "same_as_baseline_pct": 100.0 * float(((energy - baseline.energy_total_kj).abs()
+                                                             <= SAME_AS_BASELINE_KJ).mean()),
+                     "energy_iqr_pct": 100.0 * (q3 - q1) / baseline.energy_total_kj,
+                     "clutch_cycling_pct": 100.0 * float((group.clutch_changes >= 1).mean()),
+                     "clutch_changes_per_min": group.clutch_changes_per_min.max(),
+                     "off_edge_pct": 100.0 * float((group.rmse_c > off_edge_rmse_c).mean())})
+    return pd.DataFrame(rows)
 
 
 def held_out_scores(found: PresetFindings, held: pd.DataFrame, keys: list[str], cycle_name: str) -> pd.DataFrame:
@@ -272,9 +301,15 @@ def baseline_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
     return out.sort_values("saving_pct", ascending=False, kind="stable").reset_index(drop=True) if len(out) else out
 
 
+#: The smallest saving [% of the baseline's energy] the findings call a saving: the one decimal
+#: they print (a run that equals the baseline "saves 0.0 %").
+SAVING_SHOWN_PCT = 0.05
+
+
 def _saving(saving_pct: float, per_min: float) -> str:
-    """'saves 3.9 % at 0.0 clutch changes a minute' (or 'uses 1.2 % more')."""
-    amount = f"saves {saving_pct:.1f} %" if saving_pct >= 0 else f"uses {-saving_pct:.1f} % more"
+    """'saves 3.9 % at 0.0 clutch changes a minute' (or 'uses 1.2 % more', 'ties the baseline's energy')."""
+    amount = ("ties the baseline's energy" if abs(saving_pct) < SAVING_SHOWN_PCT else
+              f"saves {saving_pct:.1f} %" if saving_pct > 0 else f"uses {-saving_pct:.1f} % more")
     return f"{amount} at {per_min:.1f} clutch changes a minute"
 
 
@@ -302,8 +337,10 @@ def summary_sentences(found: PresetFindings, cycle_name: str) -> list[str]:
                 others.append(f"the paper's {name} SLMPC {_saving(row.iloc[0].saving_pct, row.iloc[0].clutch_changes_per_min)}")
         missing = [n for n in ("full", "clutch-only") if n in set(found.runs.family) and n not in set(at.family)]
         others += [f"no {n} sample keeps that comfort" for n in missing]
-        text.append(f"At the baseline's comfort (both RMSEs at most the baseline's), {top.family} "
-                    f"{_saving(top.saving_pct, top.clutch_changes_per_min)} ({top.energy_total_kj:.1f} kJ, "
+        lead = (f"{top.family} {_saving(top.saving_pct, top.clutch_changes_per_min)}"
+                if top.saving_pct >= SAVING_SHOWN_PCT else
+                f"no family saves energy: the closest, {top.family}, {_saving(top.saving_pct, top.clutch_changes_per_min)}")
+        text.append(f"At the baseline's comfort (both RMSEs at most the baseline's), {lead} ({top.energy_total_kj:.1f} kJ, "
                     f"{top.task_id})" + ("; " + "; ".join(others) if others else "") + ".")
     else:
         text.append("No run of any family keeps the baseline's comfort (both RMSEs at most the baseline's).")
@@ -349,10 +386,14 @@ def held_out_sentences(found: PresetFindings) -> list[str]:
         tally = group.family.value_counts()
         parts.append(f"{cycle}: " + ", ".join(f"{family} {count}" for family, count in tally.items()))
     own = table[table.scored_on == "chosen"].family.value_counts()
+    scored = found.held_out[found.held_out.scored_on == "held out"]
+    keeps = scored.groupby("family", sort=False).within_budget.mean().sort_values(ascending=False, kind="stable")
     return [f"Chosen on {chosen} and scored on {', '.join(dict.fromkeys(held.cycle))} (not chosen there), the "
             f"{len(own) and int(own.sum())} budgets (whole-cycle and settled, +0 … +1 K) are won by "
             + "; ".join(parts) + f" (on {chosen}: " + ", ".join(f"{f} {c}" for f, c in own.items())
-            + "). 'none': no family's winner keeps that budget on that cycle."]
+            + "). 'none': no family's winner keeps that budget on that cycle. Each family's winners keep "
+            "their budget on the held-out cycles in " + ", ".join(f"{100 * v:.0f} % ({f})" for f, v in keeps.items())
+            + " of the cases."]
 
 
 def paper_sentences(found: PresetFindings) -> list[str]:

@@ -162,6 +162,7 @@ def csv_tables(data: ReportData) -> dict[str, pd.DataFrame]:
                                                              "paper_k_tair", "paper_k_w", "paper_k_dpic"])),
             "pareto_hypervolume": stack(lambda f: f.hypervolume),
             "held_out": stack(lambda f: f.held_out),
+            "spread": stack(lambda f: f.spread),
             "fuel_economy": fuel_table(data)}
 
 
