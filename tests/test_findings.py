@@ -7,8 +7,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from study.report.findings import (baseline_comfort, equal_comfort, mark_fronts, non_dominated, summary_sentences,
-                                   winners, PresetFindings)
+from study.report.findings import baseline_comfort, equal_comfort, mark_fronts, non_dominated, winners, PresetFindings
+from study.report.sentences import summary_sentences
 from pareto_oracle import hypervolume_3d, non_dominated as oracle_front
 
 

@@ -16,7 +16,8 @@ from study.batch.task import Task, held_out_task_id
 from study.cli import app
 from study.config import load_config
 from study.report.findings import (PresetFindings, chosen_task_ids, equal_comfort, family_runs, held_out_scores,
-                                   held_out_sentences, held_out_winners)
+                                   held_out_winners)
+from study.report.sentences import held_out_sentences
 
 runner = CliRunner()
 #: Columns a rerun reproduces exactly (not timings, host or process).

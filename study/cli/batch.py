@@ -114,7 +114,7 @@ def do_report(resolved, store) -> None:
             path, tables, data = write_report(resolved, store)
     except StudyError as exc:
         fail(str(exc))
-    from study.report.findings import held_out_sentences, summary_sentences
+    from study.report.sentences import held_out_sentences, summary_sentences
     from study.report.tables import equal_comfort_wide, formatted, held_out_view, table1_by_metric, view_frame
     for note in data.notes:
         typer.echo(f"warning: {note}", err=True)

@@ -24,9 +24,8 @@ from plotly.offline import get_plotlyjs
 from plant.drive_cycle import sc03
 from study import families
 from study.config import ResolvedConfig
-from study.report.findings import (USABLE_RMSE_FACTOR, PresetFindings, ReportData, held_out_scores,
-                                   held_out_sentences, paper_sentences, preset_findings, slmpc_tally,
-                                   summary_sentences)
+from study.report.findings import USABLE_RMSE_FACTOR, PresetFindings, ReportData, held_out_scores, preset_findings
+from study.report.sentences import held_out_sentences, paper_sentences, slmpc_tally, summary_sentences
 from study.report.figures import figure4, timeseries_figure
 from study.report.tables import (POI_COLUMNS, PAPER_COLUMNS, csv_tables, equal_comfort_view, held_out_view,
                                  table1_by_metric, table_view, winners_view)
