@@ -44,23 +44,34 @@ THERMOSTAT_DRAWN = ("upper_band_k", "lower_band_k", "centre_from_settled_k", "mi
 SETPOINT_DRAWN = ("setpoint_offset_k",)
 
 
+def drawn_names(family: str) -> tuple[str, ...]:
+    """The parameters a rule-based family's draw (or search) sets, in draw order."""
+    return {"thermostat": THERMOSTAT_DRAWN, "setpoint": SETPOINT_DRAWN,
+            "thermostat-setpoint": THERMOSTAT_DRAWN + SETPOINT_DRAWN}[family]
+
+
+def peer_point(drawn: dict[str, float], settled_offset_k: Callable[[], float] | None) -> dict[str, float]:
+    """A rule-based family's parameters from drawn values: a thermostat band's
+    ``centre_offset_k`` is where the preset's baseline air settles, less T_ref
+    (``settled_offset_k()``), plus the drawn ``centre_from_settled_k`` (plus the set-point
+    offset for the combined peer, whose air settles that much warmer). Rounded to 9 digits."""
+    drawn = dict(drawn)
+    if "centre_from_settled_k" in drawn:
+        drawn["centre_offset_k"] = (settled_offset_k() + drawn.pop("centre_from_settled_k")
+                                    + drawn.get("setpoint_offset_k", 0.0))
+    return {name: float(round(value, 9)) for name, value in drawn.items()}
+
+
 def draw_peer_points(config, family: str, settled_offset_k: Callable[[], float]) -> list[dict[str, float]]:
     """``sampling.n_samples`` LHS points of a rule-based family's own parameters over
-    ``[peers.lhs]`` (the budget of an SLMPC scenario). ``settled_offset_k()``: where the preset's
-    baseline air settles, less T_ref [K], asked only by a family with a thermostat band; the
-    band's ``centre_offset_k`` is that plus the drawn ``centre_from_settled_k`` (plus the
-    set-point offset for the combined peer, whose air settles that much warmer)."""
+    ``[peers.lhs]`` (the budget of an SLMPC scenario), made into parameters by
+    :func:`peer_point`; ``settled_offset_k()`` is asked once, only by a family with a band."""
     study = config.study
-    names = {"thermostat": THERMOSTAT_DRAWN, "setpoint": SETPOINT_DRAWN,
-             "thermostat-setpoint": THERMOSTAT_DRAWN + SETPOINT_DRAWN}[family]
+    names = drawn_names(family)
     ranges = study.peers.lhs.ranges(names)
     sampler = qmc.LatinHypercube(d=len(names), rng=np.random.default_rng(study.sampling.seed + PEER_SEED_OFFSETS[family]))
     unit = sampler.random(study.sampling.n_samples)
     settled = settled_offset_k() if "centre_from_settled_k" in names else 0.0
-    points = []
-    for row in unit:
-        drawn = {name: float(lo + u * (hi - lo)) for name, (lo, hi), u in zip(names, ranges.values(), row)}
-        if "centre_from_settled_k" in drawn:
-            drawn["centre_offset_k"] = settled + drawn.pop("centre_from_settled_k") + drawn.get("setpoint_offset_k", 0.0)
-        points.append({name: float(round(value, 9)) for name, value in drawn.items()})
-    return points
+    return [peer_point({name: float(lo + u * (hi - lo)) for name, (lo, hi), u in zip(names, ranges.values(), row)},
+                       lambda: settled)
+            for row in unit]

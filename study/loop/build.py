@@ -14,6 +14,7 @@ validated against their declared ranges whatever path they come by.
 
 from __future__ import annotations
 
+import math
 import numbers
 
 from plant.configuration import ConfigError
@@ -97,10 +98,12 @@ _SETTLED_OFFSETS: dict[tuple[str, str], float] = {}
 
 def settled_offset_k(config: ResolvedConfig, preset: str) -> float:
     """Where the baseline's outlet air settles on ``preset`` (its settled mean, scored from
-    ``study.settled_from_s``) less T_ref [K]: one baseline run, remembered per configuration."""
+    ``study.settled_from_s``) less T_ref [K]: one baseline run, remembered per configuration. A
+    run too short to have a settled window gives 0 (T_ref itself)."""
     key = (config.hash(), preset)
     if key not in _SETTLED_OFFSETS:
         m = score(config, run_one(config, "baseline", preset=preset))
         reference_c = config.plants[preset].displacement_control.evaporator_air_reference_c
-        _SETTLED_OFFSETS[key] = float(m["settled_air_mean_c"]) - reference_c
+        settled = float(m["settled_air_mean_c"])
+        _SETTLED_OFFSETS[key] = settled - reference_c if math.isfinite(settled) else 0.0
     return _SETTLED_OFFSETS[key]
