@@ -113,6 +113,7 @@ def test_the_held_out_list_is_not_the_studys_identity_and_its_own_cycle_is_skipp
     result = runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert "Held-out scoring" not in (out / "report.html").read_text()
+    assert not (out / "held_out.csv").exists()   # no stale table from the report before
     assert set(pd.read_parquet(out / "results.parquet").cycle) >= {"US06"}
 
 

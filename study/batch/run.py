@@ -83,8 +83,9 @@ def execute_batch(config: ResolvedConfig, tasks: list[Task], config_hash: str) -
 
 def _task_row(config: ResolvedConfig, task: Task, config_hash: str) -> dict:
     """The identifying columns of a task's result row."""
+    tags = {"generation": task.generation} if task.generation is not None else {}
     return {"task_id": task.task_id, "preset": task.preset, "scenario": task.scenario,
-            "clutch": task.clutch, "sample_id": task.sample_id,
+            "clutch": task.clutch, "sample_id": task.sample_id, **tags,
             **{k: task.parameters.get(k, math.nan) for k in PARAMETER_COLUMNS},
             "cycle": config.cycle.name, "cycle_sha256": config.cycle.sha256,
             "config_hash": config_hash, "host": socket.gethostname(), "pid": os.getpid()}
@@ -229,9 +230,9 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
         raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")
     tasks = plan_tasks(config, samples)
     finished: dict[str, pd.DataFrame] = {}
-    pending = _pending(config, store, tasks, finished, digest, retry_failed, stream)
+    pending = pending_tasks(config, store, tasks, finished, digest, retry_failed, stream)
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
-    interrupted, used = _execute(config, store, pending, finished, progress, digest, workers=workers,
+    interrupted, used = execute_tasks(config, store, pending, finished, progress, digest, workers=workers,
                                  backend=backend, scheduler=scheduler, stream=stream, workers_named=workers_named)
     # Held-out scoring: once every task of the study's own cycle has a row, its winners are known.
     if not interrupted and all(t.task_id in finished for t in tasks):
@@ -239,7 +240,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
             held = plan_held_out(config, tasks, pd.concat([finished[t.task_id] for t in tasks], ignore_index=True),
                                  warn=progress.note)
             tasks += held
-            pending = _pending(config, store, held, finished, digest, retry_failed, stream)
+            pending = pending_tasks(config, store, held, finished, digest, retry_failed, stream)
             progress.add(len(held), done=len(held) - len(pending))
         except KeyboardInterrupt:
             interrupted, pending = True, [t for t in tasks if t.task_id not in finished]
@@ -248,7 +249,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
                 cycles = ", ".join(dict.fromkeys(t.cycle for t in held))
                 progress.note(f"held-out scoring: the equal-comfort winners chosen on {config.cycle.name}, "
                               f"{len(pending)} task(s) to run on {cycles}")
-            interrupted, more = _execute(config, store, pending, finished, progress, digest, workers=workers,
+            interrupted, more = execute_tasks(config, store, pending, finished, progress, digest, workers=workers,
                                          backend=backend, scheduler=scheduler, stream=stream,
                                          workers_named=workers_named)
             used = max(used, more)
@@ -282,7 +283,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     return rows
 
 
-def _pending(config: ResolvedConfig, store: StudyStore, tasks: list[Task], finished: dict, digest: str,
+def pending_tasks(config: ResolvedConfig, store: StudyStore, tasks: list[Task], finished: dict, digest: str,
              retry_failed: bool, stream) -> list[Task]:
     """The tasks of ``tasks`` still to run: no intact row of this configuration (damaged files and
     held-out rows of another cycle version are named on ``stream``), or a failed one with
@@ -297,7 +298,7 @@ def _pending(config: ResolvedConfig, store: StudyStore, tasks: list[Task], finis
     return [t for t in tasks if t.task_id not in finished]
 
 
-def _execute(config: ResolvedConfig, store: StudyStore, pending: list[Task], finished: dict, progress: Progress,
+def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task], finished: dict, progress: Progress,
              digest: str, *, workers: int, backend: str, scheduler: str | None, stream,
              workers_named: str) -> tuple[bool, int]:
     """Run ``pending`` on the workers, writing each row the moment it arrives (into the store and

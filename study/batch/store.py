@@ -11,6 +11,8 @@ Layout of ``outputs/<name>/``::
     study.json                  resolved configuration, its hash and the samples' SHA-256
     samples.parquet             LHS samples: unit-cube coordinates and scaled weights
     tasks/<task_id>.parquet     one result row per finished task (present and intact = done)
+    tune/<task_id>.parquet      the same, for the closed loops of the searches in tune.json (acstudy tune)
+    tune.json                   the searches run in this folder (study.batch.tune)
     timeseries/preset=<p>/scenario=<s>/<task_id>.parquet   per-second trajectory (hive-partitioned)
     results.parquet             all task rows, consolidated after each run (derived: rebuilt when stale)
     results.manifest.json       SHA-256 of results.parquet and of the task files it was consolidated from
@@ -51,8 +53,10 @@ def _warn(line: str) -> None:
 class StudyStore:
     """Read and write one study directory."""
 
-    def __init__(self, root: Path):
+    def __init__(self, root: Path, tasks_folder: str = "tasks"):
+        """``tasks_folder``: the task rows' folder; a search's (``tune``) stay apart from the study's."""
         self.root = Path(root)
+        self.tasks_folder = tasks_folder
         self._lock = StudyLock(self.root)
         self.run_log = RunLog(self.root / "runs.jsonl", self.lock)
 
@@ -71,7 +75,7 @@ class StudyStore:
 
     @property
     def tasks_dir(self) -> Path:
-        return self.root / "tasks"
+        return self.root / self.tasks_folder
 
     @property
     def timeseries_dir(self) -> Path:

@@ -17,6 +17,9 @@ class Task:
     #: a bundled cycle the task runs on instead of the study's (held-out scoring,
     #: :mod:`study.batch.held_out`); "" for the study's own cycle
     cycle: str = ""
+    #: the batch of an adaptive search that proposed the task (``acstudy tune``; its trial is
+    #: ``sample_id``); None for a study's own tasks
+    generation: int | None = None
 
     def on_cycle(self, key: str) -> "Task":
         """This task on the bundled cycle ``key`` instead of the study's (held-out scoring)."""

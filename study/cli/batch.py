@@ -137,8 +137,9 @@ def do_report(resolved, store) -> None:
                 typer.echo(f"\nheld-out scoring, preset {preset}: each budget's winner among the families' winners "
                            f"chosen on {resolved.cycle.name}, on each cycle:")
                 typer.echo(view_frame(held[0]).to_string(index=False))
-        typer.echo("\nPareto front and hypervolume:\n"
-                   + formatted(tables["pareto_hypervolume"]).to_string(index=False))
+        if "pareto_hypervolume" in tables:   # written once a baseline has finished
+            typer.echo("\nPareto front and hypervolume:\n"
+                       + formatted(tables["pareto_hypervolume"]).to_string(index=False))
     typer.echo(f"\nwrote {path} and CSV tables beside it ({', '.join(tables)}; "
                f"{time.perf_counter() - started:.1f} s)")
 

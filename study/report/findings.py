@@ -68,6 +68,8 @@ class PresetFindings:
     held_out: pd.DataFrame = field(default_factory=pd.DataFrame)
     #: how each SLMPC family's samples spread (:func:`sample_spread`)
     spread: pd.DataFrame = field(default_factory=pd.DataFrame)
+    #: the searches of this preset (study.report.tuning.Tuned), when the folder holds any
+    tuned: list = field(default_factory=list)
 
 
 def mark_fronts(runs: pd.DataFrame) -> pd.DataFrame:
@@ -223,7 +225,7 @@ def held_out_scores(found: PresetFindings, held: pd.DataFrame, keys: list[str], 
     saving against the baseline on the same cycle, the RMSE of the budget's kind and its change
     against that baseline [K], and whether the run stays within the baseline's RMSE + the budget
     there. Long form, one row per winner and cycle; ``scored_on`` is "chosen" or "held out"."""
-    if found.baseline is None or found.equal_comfort.empty or "task_id" not in found.equal_comfort:
+    if not keys or found.baseline is None or found.equal_comfort.empty or "task_id" not in found.equal_comfort:
         return pd.DataFrame()
     by_id = held.set_index("task_id", drop=False) if len(held) else pd.DataFrame()
     own = found.runs.set_index("task_id", drop=False)

@@ -26,6 +26,7 @@ from study import families
 from study.config import ResolvedConfig
 from study.report.findings import USABLE_RMSE_FACTOR, PresetFindings, ReportData, held_out_scores, preset_findings
 from study.report.sentences import held_out_sentences, paper_sentences, slmpc_tally, summary_sentences
+from study.report.tuning import convergence_figure, convergence_table, front_figure, tuned
 from study.report.figures import figure4, timeseries_figure
 from study.report.tables import (POI_COLUMNS, PAPER_COLUMNS, csv_tables, equal_comfort_view, held_out_view,
                                  table1_by_metric, table_view, winners_view)
@@ -51,6 +52,7 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
     keys = held_out_cycles(config)
     for found in findings.values():
         found.held_out = held_out_scores(found, held_rows, keys, config.cycle.name)
+        found.tuned = tuned(config, store, found)
     wall = rows["task_wall_time_s"]
     summary = {"tasks": len(planned), "rows": len(rows), "ok": len(ok), "failed": len(failed),
                "runs": store.run_log.read(), "task_wall_time_sum_s": float(wall.sum()),
@@ -153,6 +155,10 @@ def _preset_section(config: ResolvedConfig, store: StudyStore, data: ReportData,
         "reference": (f"{ref[0]:.1f}", f"{ref[1]:.1f}", f"{ref[2]:.1f}"),
         "hypervolume": table_view(found.hypervolume),
         "spread": table_view(found.spread) if not found.spread.empty else None,
+        "tuned": None if not found.tuned else {
+            "table": table_view(convergence_table(found.tuned)),
+            "convergence": _plot(f"{preset}-tune-convergence", convergence_figure(preset, found.tuned)),
+            "front": _plot(f"{preset}-tune-front", front_figure(preset, found.tuned, found))},
         "poi": table_view(found.poi.reindex(columns=POI_COLUMNS)) if poi else None,
         "poi_paper": table_view(found.poi.reindex(columns=PAPER_COLUMNS)) if poi else None,
         "poi_tolerance": f"{config.study.poi_tolerance_per_min:.2f}",
@@ -233,6 +239,10 @@ def write_report(config: ResolvedConfig, store: StudyStore) -> tuple[Path, dict[
     write_file(path, text.encode())
     write_file(store.root / "figure4.html", figure4_page(data).encode())
     write_file(store.root / PLOTLY_ASSET, get_plotlyjs().encode())
-    for name, frame in tables.items():
+    for name, frame in list(tables.items()):
+        if frame.empty:   # nothing to tabulate (no held-out cycles, no search): no file, not a stale one
+            (store.root / f"{name}.csv").unlink(missing_ok=True)
+            del tables[name]
+            continue
         write_file(store.root / f"{name}.csv", frame.to_csv(index=False).encode())
     return path, tables, data

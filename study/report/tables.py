@@ -10,6 +10,7 @@ from study import families
 from study.paper import BASELINE, fuel_with_ac_l_per_100km
 from study.report.findings import (COMFORT_BUDGETS_K, RMSE_KINDS, USABLE_RMSE_FACTOR, PresetFindings,
                                    ReportData, held_out_winners)
+from study.report.tuning import curves_table
 from study.schema import column, heading
 
 
@@ -163,6 +164,7 @@ def csv_tables(data: ReportData) -> dict[str, pd.DataFrame]:
             "pareto_hypervolume": stack(lambda f: f.hypervolume),
             "held_out": stack(lambda f: f.held_out),
             "spread": stack(lambda f: f.spread),
+            "tune_convergence": stack(lambda f: curves_table(f.tuned)),
             "fuel_economy": fuel_table(data)}
 
 

@@ -1,0 +1,233 @@
+"""``acstudy tune``: an adaptive multi-objective search of one controller family's parameters,
+run as tasks of the study's own store.
+
+The paper sampled its weights by Latin Hypercube and could not identify a Pareto front from the
+samples. A search instead proposes each batch of closed loops from the ones already run: optuna's
+multi-objective TPE sampler by default (a Parzen-estimator model of the good and the other runs,
+built for budgets of a few hundred evaluations), or its NSGA-II (one generation per batch). It
+minimises the study's three metrics (the whole-cycle or settled RMSE, W_T, the clutch frequency)
+within the ranges the study samples: an SLMPC scenario's calibrated ``[sampling]`` weights, or a
+rule-based peer's ``[peers.lhs]`` parameters, so the peers can be tuned with the same method and
+budget.
+
+Each evaluation is a task (``<preset>.tune-<scenario>-<sampler>-<rmse>-s<seed>-<trial>``) of the
+study's store: the same workers (joblib or Dask), identity checks and atomic rows, tagged with
+its trial and batch (``sample_id``, ``generation``). The optimizer is seeded and told the stored
+results in trial order, so it proposes the same trials again: a rerun after a kill replays the
+stored evaluations without simulating them and continues where it stopped, ending with the same
+rows as an uninterrupted search. The searches a study holds are listed in ``tune.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+
+import moocore
+import numpy as np
+import pandas as pd
+
+from study import families
+from study.batch.files import StudyError, write_file
+from study.batch.run import Progress, StudyInterrupted, execute_tasks, pending_tasks
+from study.batch.sampling import drawn_names, peer_point
+from study.batch.store import StudyStore
+from study.batch.task import Task
+from study.config import ResolvedConfig
+from study.loop.build import settled_offset_k
+
+#: The optimizers: optuna's multi-objective TPE (default) and NSGA-II.
+SAMPLERS = ("tpe", "nsga2")
+#: The RMSE a search minimises beside W_T and the clutch frequency.
+RMSE_COLUMNS = {"whole": "rmse_c", "settled": "rmse_settled_c"}
+#: The searches of a study folder, one JSON object each.
+SEARCHES_FILE = "tune.json"
+#: Where a study folder keeps its searches' rows (apart from the study's own tasks/).
+TASKS_FOLDER = "tune"
+
+
+@dataclass(frozen=True)
+class Search:
+    """One search: what it tunes, on which preset, with which optimizer, budget and seed."""
+    scenario: str
+    preset: str
+    budget: int = 150       # closed loops
+    batch: int = 10         # closed loops proposed at once (run in parallel); NSGA-II's population
+    seed: int = 0
+    sampler: str = "tpe"
+    rmse: str = "whole"
+
+    @property
+    def tag(self) -> str:
+        return f"tune-{self.scenario}-{self.sampler}-{self.rmse}-s{self.seed}"
+
+    def task_id(self, trial: int) -> str:
+        return f"{self.preset}.{self.tag}-{trial:04d}"
+
+    @property
+    def task_ids(self) -> list[str]:
+        return [self.task_id(i) for i in range(self.budget)]
+
+    def objectives(self) -> tuple[str, str, str]:
+        return (RMSE_COLUMNS[self.rmse], "energy_total_kj", "clutch_changes_per_min")
+
+
+def search_space(config: ResolvedConfig, search: Search) -> tuple[dict, dict]:
+    """The optuna distributions of the family's searched parameters, and those it holds fixed (a
+    range of zero width). SLMPC: the weights it studies over the configuration's ``[sampling]``
+    ranges (log where sampled in log); a built-in peer: its ``[peers.lhs]`` parameters."""
+    from optuna.distributions import FloatDistribution
+    family = families.family(search.scenario)
+    if family.is_mpc:
+        ranges = {name: getattr(config.study.sampling, name) for name in family.parameters}
+        return {name: FloatDistribution(r.low, r.high, log=r.scale == "log") for name, r in ranges.items()}, {}
+    if not family.drawn:
+        raise StudyError(f"--scenario {search.scenario!r}: tune searches the SLMPC scenarios "
+                         f"({', '.join(families.mpc_names())}) and the built-in peers (thermostat, setpoint, "
+                         "thermostat-setpoint), whose ranges the study declares")
+    space, fixed = {}, {}
+    for name, (low, high) in config.study.peers.lhs.ranges(drawn_names(family.drawn)).items():
+        if high > low:
+            space[name] = FloatDistribution(low, high)
+        else:
+            fixed[name] = low
+    return space, fixed
+
+
+def make_sampler(search: Search):
+    import optuna
+    if search.sampler == "nsga2":
+        return optuna.samplers.NSGAIISampler(population_size=search.batch, seed=search.seed)
+    return optuna.samplers.TPESampler(seed=search.seed)
+
+
+def hypervolume_share(points: np.ndarray, reference: tuple[float, float, float]) -> float:
+    """Hypervolume of the finite rows of ``points`` as a share of the box from the origin to
+    ``reference`` (the report's measure)."""
+    points = points[np.isfinite(points).all(axis=1)] if len(points) else points
+    box = reference[0] * reference[1] * reference[2]
+    return float(moocore.hypervolume(points, ref=reference)) / box if len(points) and box > 0 else 0.0
+
+
+def reference_point(config: ResolvedConfig, baseline_energy_kj: float) -> tuple[float, float, float]:
+    """The report's reference point: RMSE, the baseline's W_T, clutch frequency."""
+    study = config.study
+    return (study.hypervolume_reference_rmse_c, baseline_energy_kj, study.hypervolume_reference_clutch_per_min)
+
+
+def record_search(store: StudyStore, search: Search) -> None:
+    """Add ``search`` to the folder's ``tune.json`` (once)."""
+    known = searches(store)
+    if search not in known:
+        body = json.dumps([asdict(s) for s in known + [search]], indent=2).encode()
+        write_file(store.root / SEARCHES_FILE, body)
+
+
+def searches(store: StudyStore) -> list[Search]:
+    """The searches recorded in the folder's ``tune.json`` (none if there is none)."""
+    path = store.root / SEARCHES_FILE
+    if not path.exists():
+        return []
+    try:
+        return [Search(**entry) for entry in json.loads(path.read_bytes())]
+    except (OSError, ValueError, TypeError) as exc:
+        raise StudyError(f"{path}: unreadable list of searches ({exc}); restore it or remove it "
+                         "(the searches' task rows stay in tasks/)") from exc
+
+
+def run_search(config: ResolvedConfig, store: StudyStore, search: Search, *, workers: int,
+               backend: str = "loky", scheduler: str | None = None, stream=None,
+               workers_named: str | None = None) -> pd.DataFrame:
+    """Run (or resume) ``search`` in ``store``: batch after batch, ask the optimizer, run the
+    closed loops not stored yet, tell it every result in trial order. Returns the search's rows,
+    trial by trial. An interrupt keeps what finished and raises StudyInterrupted."""
+    import sys
+    import optuna
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    stream = stream or sys.stderr
+    family = families.family(search.scenario)
+    space, fixed = search_space(config, search)
+    digest = config.hash()
+    store = StudyStore(store.root, TASKS_FOLDER) if store.tasks_folder != TASKS_FOLDER else store
+    with store.lock("tune", create=True):
+        store.ensure_writable()
+        store.bind(config)
+        record_search(store, search)
+        baseline = _baseline_energy(config, store, search, digest, workers, backend, scheduler, stream)
+        reference = reference_point(config, baseline)
+        study = optuna.create_study(directions=["minimize"] * 3, sampler=make_sampler(search))
+        settled = (lambda: settled_offset_k(config, search.preset)) if "centre_from_settled_k" in space | fixed else None
+        finished: dict[str, pd.DataFrame] = {}
+        progress = Progress(search.budget, 0, stream)
+        told: list[pd.DataFrame] = []
+        for start in range(0, search.budget, search.batch):
+            trials = [study.ask(space) for _ in range(min(search.batch, search.budget - start))]
+            tasks = [_task(search, family, trial, fixed, settled, start // search.batch) for trial in trials]
+            pending = pending_tasks(config, store, tasks, finished, digest, False, stream)
+            progress.add(0, done=len(tasks) - len(pending))
+            interrupted, _ = execute_tasks(config, store, pending, finished, progress, digest, workers=workers,
+                                      backend=backend, scheduler=scheduler, stream=stream,
+                                      workers_named=workers_named or f"--workers {workers}")
+            if interrupted:   # a task file written just before the interrupt is kept too
+                progress.close()
+                finished.update(store.scan_tasks(digest, [t.task_id for t in pending if t.task_id not in finished]).rows)
+                kept = sum(t in finished for t in search.task_ids)
+                raise StudyInterrupted(f"{store.root}: tune interrupted with {kept} of {search.budget} "
+                                       "closed loops done and kept; run the same 'acstudy tune' again to resume")
+            for trial, task in zip(trials, tasks):
+                row = finished[task.task_id]
+                told.append(row)
+                ok = row["status"].iloc[0] == "ok"
+                values = [float(row[c].iloc[0]) for c in search.objectives()] if ok else []
+                if ok and all(math.isfinite(v) for v in values):
+                    study.tell(trial, values)
+                else:
+                    study.tell(trial, state=optuna.trial.TrialState.FAIL)
+            rows = pd.concat(told, ignore_index=True)
+            ok = rows[rows.status == "ok"]
+            share = hypervolume_share(ok[list(search.objectives())].to_numpy(dtype=float), reference) if len(ok) else 0.0
+            progress.note(f"tune {search.scenario}: {len(rows)}/{search.budget} closed loops, "
+                          f"hypervolume {share:.4f} of the box")
+        progress.close()
+        return pd.concat(told, ignore_index=True)
+
+
+def _task(search: Search, family, trial, fixed: dict, settled, generation: int) -> Task:
+    drawn = {**trial.params, **fixed}
+    parameters = drawn if family.is_mpc else peer_point(drawn, settled)
+    clutch = "relaxed" if family.is_mpc else "-"
+    return Task(search.task_id(trial.number), search.preset, search.scenario, clutch, trial.number,
+                {k: float(v) for k, v in parameters.items()}, family.module, generation=generation)
+
+
+def _baseline_energy(config, store, search, digest, workers, backend, scheduler, stream) -> float:
+    """The baseline's W_T on the search's preset (the reference point's energy): the stored
+    baseline row of the searches, else run as their task (a few milliseconds)."""
+    task = Task(f"{search.preset}.baseline", search.preset, "baseline", "-", -1, {})
+    finished: dict[str, pd.DataFrame] = {}
+    pending = pending_tasks(config, store, [task], finished, digest, False, stream)
+    if pending:
+        execute_tasks(config, store, pending, finished, Progress(1, 0, stream), digest, workers=1, backend=backend,
+                 scheduler=scheduler, stream=stream, workers_named="the baseline")
+    row = finished.get(task.task_id)
+    if row is None or row["status"].iloc[0] != "ok":
+        raise StudyError(f"{store.task_path(task.task_id)}: the baseline did not run, so the search has no "
+                         "reference point; see its error with 'acstudy run'")
+    return float(row["energy_total_kj"].iloc[0])
+
+
+def search_rows(config: ResolvedConfig, store: StudyStore, search: Search) -> pd.DataFrame:
+    """The intact rows of ``search`` in trial order (fewer than its budget while it is partial)."""
+    scan = StudyStore(store.root, TASKS_FOLDER).scan_tasks(config.hash(), search.task_ids)
+    rows = [scan.rows[t] for t in search.task_ids if t in scan.rows]
+    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+
+
+def convergence(rows: pd.DataFrame, objectives, reference) -> pd.DataFrame:
+    """Hypervolume share after each closed loop of ``rows`` (in their order): the convergence curve."""
+    points = rows[list(objectives)].to_numpy(dtype=float)
+    ok = (rows.status == "ok").to_numpy() if "status" in rows else np.ones(len(rows), dtype=bool)
+    return pd.DataFrame({"closed_loops": np.arange(1, len(rows) + 1),
+                         "hypervolume_share": [hypervolume_share(points[:n][ok[:n]], reference)
+                                               for n in range(1, len(rows) + 1)]})
