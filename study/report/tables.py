@@ -48,8 +48,13 @@ def equal_comfort_wide(found: PresetFindings, kind: str) -> pd.DataFrame:
     return pd.DataFrame(out).T.rename_axis("family").reset_index()
 
 
+def _signed(value: float, digits: int) -> str:
+    """``value`` with its sign, rounded first, so a value that rounds to zero reads +0.0, not -0.0."""
+    return f"{round(value, digits) + 0.0:+.{digits}f}"
+
+
 def _compact(saving_pct: float, per_min: float) -> str:
-    return f"{-saving_pct + 0.0:+.1f} % · {per_min:.1f}/min"
+    return f"{_signed(-saving_pct, 1)} % · {per_min:.1f}/min"
 
 
 def equal_comfort_view(found: PresetFindings, kind: str) -> dict:
@@ -118,7 +123,7 @@ def held_out_view(found: PresetFindings) -> tuple[dict, dict] | None:
                 if r is None or r.family == "none":
                     cells.append(("none", "none within budget"))
                 else:
-                    cells.append(("name", f"{r.family} {-r.saving_pct + 0.0:+.1f} %"))
+                    cells.append(("name", f"{r.family} {_signed(-r.saving_pct, 1)} %"))
             summary.append(cells)
     detail = []
     for (kind, budget, family), group in scores.groupby(["rmse", "budget_k", "family"], sort=False):
@@ -131,7 +136,7 @@ def held_out_view(found: PresetFindings) -> tuple[dict, dict] | None:
             r = by_cycle.loc[cycle]
             winner = best.get((kind, budget, cycle))
             cls = "over" if not r.within_budget else ("win" if winner is not None and winner.family == family else "")
-            cells.append((cls, f"{-r.saving_pct + 0.0:+.1f} % · {r.rmse_vs_baseline_k:+.2f} K"))
+            cells.append((cls, f"{_signed(-r.saving_pct, 1)} % · {_signed(r.rmse_vs_baseline_k, 2)} K"))
         detail.append(cells)
     return ({"headings": ["budget"] + [label[c] for c in cycles], "rows": summary},
             {"headings": ["budget", "chosen family"] + [label[c] for c in cycles], "rows": detail})
