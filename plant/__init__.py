@@ -6,7 +6,8 @@ would run the old kernels it inlined (measured: a stale entry also broke the arr
 the edited function). The compiled code of :mod:`plant` and :mod:`mpc` is therefore cached under
 a directory named by a digest of both packages' sources: ``<acstudy cache>/numba/<digest>``, or
 ``$NUMBA_CACHE_DIR/acstudy-<digest>`` when that is set. Any change to either package compiles
-afresh once; an unchanged install reuses its cache. If that cannot be written, a per-user,
+afresh once; an unchanged install reuses its cache, wherever it sits (a fresh clone of the same
+sources compiles nothing: see :func:`_cache_by_package`). If that cannot be written, a per-user,
 private folder in the system's temporary folder (still keyed by the digest) is used. This sets
 numba's cache location for the whole process (numba has one).
 """
@@ -71,6 +72,40 @@ def _point_numba_cache() -> None:
     chosen = preferred if _writable(preferred) else _private_fallback(preferred.name.removeprefix("acstudy-"))
     if chosen is not None:   # else (no writable folder at all) numba keeps its own choice
         config.CACHE_DIR = str(chosen)
+        _cache_by_package()
+
+
+def _cache_by_package() -> None:
+    """Cache :mod:`plant`'s and :mod:`mpc`'s functions under ``<cache>/<package>``, whatever
+    folder the sources sit in. numba's own locator names the folder by a hash of the source
+    file's absolute path, so every clone or install compiled afresh (~28-52 s) although the cache
+    folder is already keyed by the sources' digest and numba checks each file's content hash
+    (numba >= 0.59). Relies on numba's cache-locator classes; if they are not as expected, numba
+    keeps its own locators (each clone then compiles once)."""
+    try:
+        from numba.core import caching, config
+        impl = getattr(caching, "CacheImpl", None) or getattr(caching, "_CacheImpl")
+        base = caching.UserProvidedCacheLocator
+    except (ImportError, AttributeError):
+        return
+    root = Path(__file__).resolve().parents[1]
+
+    class PackageCacheLocator(base):
+        """numba's user-provided-folder locator, one sub-folder per acstudy package."""
+
+        def __init__(self, py_func, py_file):
+            super().__init__(py_func, py_file)
+            self._cache_path = os.path.join(config.CACHE_DIR, Path(py_file).resolve().parent.name)
+
+        @classmethod
+        def from_function(cls, py_func, py_file):
+            source = Path(py_file).resolve()
+            if source.parent.name not in COMPILED_PACKAGES or source.parent.parent != root:
+                return None
+            return super().from_function(py_func, py_file)
+
+    if not any(getattr(c, "__name__", "") == "PackageCacheLocator" for c in impl._locator_classes):
+        impl._locator_classes.insert(0, PackageCacheLocator)
 
 
 _point_numba_cache()

@@ -73,6 +73,33 @@ def test_compiled_code_is_cached_per_version_of_the_plant_and_mpc_sources(tmp_pa
     assert plant.sources_digest(tmp_path) != before
 
 
+def test_a_copy_of_the_sources_elsewhere_finds_the_same_compiled_cache(tmp_path):
+    """numba names a cache sub-folder by the source file's absolute path, so each clone compiled
+    afresh; acstudy's locator names it by the package, under the folder the sources' digest
+    names: the same sources anywhere (a fresh clone, files of another mtime) use one cache."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+    import numba.core.caching
+    import numba.core.config
+    import plant
+    from mpc import rollout
+    root = Path(plant.__file__).resolve().parents[1]
+    for package in plant.COMPILED_PACKAGES:
+        shutil.copytree(root / package, tmp_path / package, ignore=shutil.ignore_patterns("__pycache__"))
+    probe = ("import numba.core.caching, plant; from mpc import rollout; "
+             "print(plant.__file__); print(numba.core.caching.FunctionCache(rollout.rollout_qp_step.py_func)._cache_path)")
+    here = numba.core.caching.FunctionCache(rollout.rollout_qp_step.py_func)._cache_path
+    assert here == str(Path(numba.core.config.CACHE_DIR) / "mpc")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    there = subprocess.run([sys.executable, "-c", probe], cwd=tmp_path, env=env, capture_output=True, text=True,
+                           timeout=120)
+    assert there.returncode == 0, there.stderr
+    source, cache = there.stdout.split()
+    assert Path(source).parent.parent == tmp_path and cache == here
+
+
 def test_compiled_code_cache_falls_back_to_a_private_keyed_folder(tmp_path, monkeypatch):
     """With the acstudy cache unwritable, numba's cache goes to a folder of the temporary folder
     that only this user can write (the cache holds pickles), still keyed by the sources."""
