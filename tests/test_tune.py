@@ -64,8 +64,16 @@ def test_a_search_runs_in_the_study_store_and_the_report_shows_its_convergence(t
     page = (out / "report.html").read_text()
     assert "Tuned fronts, preset external (acstudy tune)" in page and SEARCH in page
     curves = pd.read_csv(out / "tune_convergence.csv")
-    assert set(curves.source) == {"tune", "LHS"} and len(curves[curves.source == "tune"]) == 8
+    assert set(curves.source) == {"tune", "study"} and len(curves[curves.source == "tune"]) == 8
     assert curves[curves.source == "tune"].hypervolume_share.is_monotonic_increasing
+    # the report reads the search's consolidated rows, and the task files once those change
+    from study.batch.tune import Search, search_rows
+    from study.config import load_config
+    config, search = load_config(cfg), Search("full", "external", budget=8, batch=4, seed=7)
+    assert (out / "tune" / f"{SEARCH}.consolidated").exists()
+    pd.testing.assert_frame_equal(search_rows(config, StudyStore(out), search)[SAME], rows)
+    (out / "tune" / f"external.{SEARCH}-0003.parquet").unlink()   # a lost row: the consolidation is stale
+    assert list(search_rows(config, StudyStore(out), search).sample_id) == [0, 1, 2, 4, 5, 6, 7]
 
 
 def test_the_same_seed_gives_the_same_rows_and_a_rerun_runs_nothing(tmp_path):
@@ -143,7 +151,7 @@ def test_a_peer_is_searched_over_its_own_ranges_with_its_band_where_the_air_sett
     result = runner.invoke(app, ["tune", "--scenario", "thermostat-setpoint", "--budget", "4", "--batch", "2",
                                  "--workers", "1", "--config", str(cfg), "--out", str(out)])
     assert result.exit_code == 0, result.output
-    rows = pd.concat([pd.read_parquet(p) for p in sorted((out / "tune").glob("*tune-thermostat-setpoint-*"))])
+    rows = pd.concat([pd.read_parquet(p) for p in sorted((out / "tune").glob("*tune-thermostat-setpoint-*.parquet"))])
     assert len(rows) == 4 and (rows.status == "ok").all()
     assert rows.upper_band_k.between(0.25, 4.0).all() and rows.lower_band_k.between(0.0, 3.0).all()
     assert (rows.min_on_s == 0).all() and (rows.min_off_s == 0).all()

@@ -20,6 +20,7 @@ rows as an uninterrupted search. The searches a study holds are listed in ``tune
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from dataclasses import asdict, dataclass
@@ -27,9 +28,11 @@ from dataclasses import asdict, dataclass
 import moocore
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from study import families
-from study.batch.files import StudyError, write_file
+from study.batch.files import StudyError, parquet_bytes, write_file
 from study.batch.run import Progress, StudyInterrupted, execute_tasks, pending_tasks
 from study.batch.sampling import drawn_names, peer_point
 from study.batch.store import StudyStore
@@ -190,7 +193,9 @@ def run_search(config: ResolvedConfig, store: StudyStore, search: Search, *, wor
             progress.note(f"tune {search.scenario}: {len(rows)}/{search.budget} closed loops, "
                           f"hypervolume {share:.4f} of the box")
         progress.close()
-        return pd.concat(told, ignore_index=True)
+        rows = pd.concat(told, ignore_index=True)
+        consolidate_search(store, search, rows)
+        return rows
 
 
 def _task(search: Search, family, trial, fixed: dict, settled, generation: int) -> Task:
@@ -217,11 +222,52 @@ def _baseline_energy(config, store, search, digest, workers, backend, scheduler,
     return float(row["energy_total_kj"].iloc[0])
 
 
+def _files_sha256(folder, task_ids: list[str]) -> str:
+    """SHA-256 over the names and bytes of the task files of ``task_ids`` that exist."""
+    digest = hashlib.sha256()
+    for task_id in task_ids:
+        path = folder / f"{task_id}.parquet"
+        if path.exists():
+            digest.update(f"{task_id}\0{hashlib.sha256(path.read_bytes()).hexdigest()}\n".encode())
+    return digest.hexdigest()
+
+
+def _consolidated(store: StudyStore, search: Search):
+    """The search's consolidated rows and their manifest (beside its task files, not ``*.parquet``)."""
+    folder = store.root / TASKS_FOLDER
+    return folder / f"{search.tag}.consolidated", folder / f"{search.tag}.consolidated.json"
+
+
+def consolidate_search(store: StudyStore, search: Search, rows: pd.DataFrame) -> None:
+    """Keep ``search``'s rows in one Parquet file with a manifest of the task files they come from
+    (reading ~150 task files, each checked, takes seconds; this file and its manifest, one)."""
+    data, (path, manifest) = parquet_bytes(rows), _consolidated(store, search)
+    write_file(path, data)
+    write_file(manifest, json.dumps({"rows_sha256": hashlib.sha256(data).hexdigest(), "rows": len(rows),
+                                     "task_files_sha256": _files_sha256(path.parent, search.task_ids)}).encode())
+
+
 def search_rows(config: ResolvedConfig, store: StudyStore, search: Search) -> pd.DataFrame:
-    """The intact rows of ``search`` in trial order (fewer than its budget while it is partial)."""
-    scan = StudyStore(store.root, TASKS_FOLDER).scan_tasks(config.hash(), search.task_ids)
+    """The intact rows of ``search`` in trial order (fewer than its budget while it is partial):
+    its consolidated file where its manifest still names the task files there, else the task
+    files themselves, each checked."""
+    store = StudyStore(store.root, TASKS_FOLDER)
+    path, manifest = _consolidated(store, search)
+    try:
+        recorded, data = json.loads(manifest.read_bytes()), path.read_bytes()
+        if (recorded["rows_sha256"] == hashlib.sha256(data).hexdigest()
+                and recorded["task_files_sha256"] == _files_sha256(path.parent, search.task_ids)):
+            rows = pq.read_table(pa.BufferReader(data)).to_pandas()
+            if len(rows) and set(rows.config_hash.astype(str)) == {config.hash()}:
+                return rows
+    except (OSError, ValueError, KeyError, TypeError, pa.ArrowException):
+        pass   # absent, damaged or stale: the task files are the record
+    scan = store.scan_tasks(config.hash(), search.task_ids)
     rows = [scan.rows[t] for t in search.task_ids if t in scan.rows]
-    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+    rows = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+    if len(rows) == search.budget:   # complete: the next reader reads one file (callers hold the lock)
+        consolidate_search(store, search, rows)
+    return rows
 
 
 def convergence(rows: pd.DataFrame, objectives, reference) -> pd.DataFrame:
