@@ -158,7 +158,8 @@ class Progress:
             self.stream.flush()
 
     def add(self, count: int, done: int = 0) -> None:
-        """``count`` more tasks (held-out scoring), ``done`` of them already finished."""
+        """``count`` more tasks (held-out scoring), ``done`` of them already finished (a search's
+        replayed trials)."""
         self.total += count
         self.done += done
         self.started_with += done
@@ -233,7 +234,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     pending = pending_tasks(config, store, tasks, finished, digest, retry_failed, stream)
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
     interrupted, used = execute_tasks(config, store, pending, finished, progress, digest, workers=workers,
-                                 backend=backend, scheduler=scheduler, stream=stream, workers_named=workers_named)
+                                      backend=backend, scheduler=scheduler, stream=stream, workers_named=workers_named)
     # Held-out scoring: once every task of the study's own cycle has a row, its winners are known.
     if not interrupted and all(t.task_id in finished for t in tasks):
         try:
@@ -250,8 +251,8 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
                 progress.note(f"held-out scoring: the equal-comfort winners chosen on {config.cycle.name}, "
                               f"{len(pending)} task(s) to run on {cycles}")
             interrupted, more = execute_tasks(config, store, pending, finished, progress, digest, workers=workers,
-                                         backend=backend, scheduler=scheduler, stream=stream,
-                                         workers_named=workers_named)
+                                              backend=backend, scheduler=scheduler, stream=stream,
+                                              workers_named=workers_named)
             used = max(used, more)
     # From here on an interrupt (only the first signal raises, see 'acstudy run') must not stop
     # the consolidation: it is noted and the step done again, so results.parquet always lists
@@ -284,7 +285,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
 
 
 def pending_tasks(config: ResolvedConfig, store: StudyStore, tasks: list[Task], finished: dict, digest: str,
-             retry_failed: bool, stream) -> list[Task]:
+                  retry_failed: bool, stream) -> list[Task]:
     """The tasks of ``tasks`` still to run: no intact row of this configuration (damaged files and
     held-out rows of another cycle version are named on ``stream``), or a failed one with
     ``retry_failed``. The intact rows kept go into ``finished``."""
@@ -299,8 +300,8 @@ def pending_tasks(config: ResolvedConfig, store: StudyStore, tasks: list[Task], 
 
 
 def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task], finished: dict, progress: Progress,
-             digest: str, *, workers: int, backend: str, scheduler: str | None, stream,
-             workers_named: str) -> tuple[bool, int]:
+                  digest: str, *, workers: int, backend: str, scheduler: str | None, stream,
+                  workers_named: str) -> tuple[bool, int]:
     """Run ``pending`` on the workers, writing each row the moment it arrives (into the store and
     ``finished``). Returns whether an interrupt stopped it, and the local workers started."""
     if not pending:

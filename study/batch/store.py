@@ -11,8 +11,7 @@ Layout of ``outputs/<name>/``::
     study.json                  resolved configuration, its hash and the samples' SHA-256
     samples.parquet             LHS samples: unit-cube coordinates and scaled weights
     tasks/<task_id>.parquet     one result row per finished task (present and intact = done)
-    tune/<task_id>.parquet      the same, for the closed loops of the searches in tune.json (acstudy tune),
-                                each search's rows also in tune/<search>.consolidated (with a manifest)
+    tune/<task_id>.parquet      the same for the searches in tune.json (acstudy tune; tune/<search>.consolidated)
     tune.json                   the searches run in this folder (study.batch.tune)
     timeseries/preset=<p>/scenario=<s>/<task_id>.parquet   per-second trajectory (hive-partitioned)
     results.parquet             all task rows, consolidated after each run (derived: rebuilt when stale)
