@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 #: What a rerun reproduces exactly (not timings, host or process).
 SAME = ["task_id", "sample_id", "generation", "k_tair", "k_w", "k_dpic", "energy_total_kj", "rmse_c",
         "clutch_changes", "status", "config_hash"]
-SEARCH = "tune-full-tpe-whole-s7"
+SEARCH = "tune-full-tpe-whole-b4-s7"
 
 
 def tune_config(tmp_path: Path, folder: str = "cfg") -> Path:
@@ -61,6 +61,7 @@ def test_a_search_runs_in_the_study_store_and_the_report_shows_its_convergence(t
     assert runner.invoke(app, ["run", "--workers", "1", "--config", str(cfg), "--out", str(out)]).exit_code == 0
     result = runner.invoke(app, ["report", "--config", str(cfg), "--out", str(out)])
     assert result.exit_code == 0 and "warning" not in result.output, result.output   # the study's rows stay consolidated
+    assert "searches (acstudy tune), preset external" in result.output and SEARCH in result.output
     page = (out / "report.html").read_text()
     assert "Tuned fronts, preset external (acstudy tune)" in page and SEARCH in page
     curves = pd.read_csv(out / "tune_convergence.csv")
@@ -157,3 +158,19 @@ def test_a_peer_is_searched_over_its_own_ranges_with_its_band_where_the_air_sett
     assert (rows.min_on_s == 0).all() and (rows.min_off_s == 0).all()
     shift = rows.setpoint_offset_k
     assert shift.between(0.0, 9.0).all() and (rows.centre_offset_k - shift).between(-1.0, 1.0).all()
+
+
+def test_a_longer_budget_extends_a_search_and_a_stored_trial_of_other_parameters_runs_again(tmp_path):
+    cfg, out = tune_config(tmp_path), tmp_path / "study"
+    assert tune(cfg, out, "--budget", "4").exit_code == 0
+    first = rows_of(out)
+    assert tune(cfg, out).exit_code == 0   # budget 8: the same first 4 trials, then 4 more
+    rows = rows_of(out)
+    pd.testing.assert_frame_equal(rows.iloc[:4], first)
+    assert len(rows) == 8 and [s["budget"] for s in json.loads((out / "tune.json").read_text())] == [8]
+    store = StudyStore(out, "tune")   # trial 2's file holding trial 1's parameters, intact
+    row = store.read_task_file(out / "tune" / f"external.{SEARCH}-0001.parquet").iloc[0].to_dict()
+    store.write_task({**row, "task_id": f"external.{SEARCH}-0002", "sample_id": 2}, None)
+    result = tune(cfg, out)
+    assert result.exit_code == 0 and "ran other parameters than the search proposes now" in result.output, result.output
+    pd.testing.assert_frame_equal(rows_of(out), rows)

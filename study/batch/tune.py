@@ -63,7 +63,9 @@ class Search:
 
     @property
     def tag(self) -> str:
-        return f"tune-{self.scenario}-{self.sampler}-{self.rmse}-s{self.seed}"
+        """What names its trials: everything that decides them but the budget (a longer budget
+        with the same batch proposes the same first trials, so it extends a search)."""
+        return f"tune-{self.scenario}-{self.sampler}-{self.rmse}-b{self.batch}-s{self.seed}"
 
     def task_id(self, trial: int) -> str:
         return f"{self.preset}.{self.tag}-{trial:04d}"
@@ -120,11 +122,13 @@ def reference_point(config: ResolvedConfig, baseline_energy_kj: float) -> tuple[
 
 
 def record_search(store: StudyStore, search: Search) -> None:
-    """Add ``search`` to the folder's ``tune.json`` (once)."""
+    """Add ``search`` to the folder's ``tune.json``: once per tag, with the largest budget run."""
     known = searches(store)
-    if search not in known:
-        body = json.dumps([asdict(s) for s in known + [search]], indent=2).encode()
-        write_file(store.root / SEARCHES_FILE, body)
+    same = [s for s in known if s.tag == search.tag]
+    if same and max(s.budget for s in same) >= search.budget:
+        return
+    kept = [s for s in known if s.tag != search.tag] + [search]
+    write_file(store.root / SEARCHES_FILE, json.dumps([asdict(s) for s in kept], indent=2).encode())
 
 
 def searches(store: StudyStore) -> list[Search]:
@@ -168,6 +172,12 @@ def run_search(config: ResolvedConfig, store: StudyStore, search: Search, *, wor
             trials = [study.ask(space) for _ in range(min(search.batch, search.budget - start))]
             tasks = [_task(search, family, trial, fixed, settled, start // search.batch) for trial in trials]
             pending = pending_tasks(config, store, tasks, finished, digest, False, stream)
+            for task in tasks:   # a stored trial of other parameters (a search of an older version)
+                if task.task_id in finished and not _same_parameters(finished[task.task_id], task):
+                    stream.write(f"{store.task_path(task.task_id)}: ran other parameters than the search "
+                                 "proposes now; running the trial again\n")
+                    del finished[task.task_id]
+                    pending.append(task)
             progress.add(0, done=len(tasks) - len(pending))
             interrupted, _ = execute_tasks(config, store, pending, finished, progress, digest, workers=workers,
                                       backend=backend, scheduler=scheduler, stream=stream,
@@ -196,6 +206,10 @@ def run_search(config: ResolvedConfig, store: StudyStore, search: Search, *, wor
         rows = pd.concat(told, ignore_index=True)
         consolidate_search(store, search, rows)
         return rows
+
+
+def _same_parameters(row: pd.DataFrame, task: Task) -> bool:
+    return all(name in row and float(row[name].iloc[0]) == value for name, value in task.parameters.items())
 
 
 def _task(search: Search, family, trial, fixed: dict, settled, generation: int) -> Task:

@@ -137,6 +137,11 @@ def do_report(resolved, store) -> None:
                 typer.echo(f"\nheld-out scoring, preset {preset}: each budget's winner among the families' winners "
                            f"chosen on {resolved.cycle.name}, on each cycle:")
                 typer.echo(view_frame(held[0]).to_string(index=False))
+        for preset, found in data.findings.items():
+            if found.tuned:
+                from study.report.tuning import convergence_table
+                typer.echo(f"\nsearches (acstudy tune), preset {preset}, hypervolume share beside the study's runs:")
+                typer.echo(formatted(convergence_table(found.tuned)).to_string(index=False))
         if "pareto_hypervolume" in tables:   # written once a baseline has finished
             typer.echo("\nPareto front and hypervolume:\n"
                        + formatted(tables["pareto_hypervolume"]).to_string(index=False))
