@@ -233,19 +233,18 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     finished: dict[str, pd.DataFrame] = {}
     pending = pending_tasks(config, store, tasks, finished, digest, retry_failed, stream)
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
-    interrupted, used = execute_tasks(config, store, pending, finished, progress, digest, workers=workers,
-                                      backend=backend, scheduler=scheduler, stream=stream, workers_named=workers_named)
-    # Held-out scoring: once every task of the study's own cycle has a row, its winners are known.
-    if not interrupted and all(t.task_id in finished for t in tasks):
-        try:
+    interrupted, used = False, 0
+    try:   # an interrupt between the phases, outside execute_tasks' own guard, stops the run the same way
+        interrupted, used = execute_tasks(config, store, pending, finished, progress, digest, workers=workers,
+                                          backend=backend, scheduler=scheduler, stream=stream,
+                                          workers_named=workers_named)
+        # Held-out scoring: once every task of the study's own cycle has a row, its winners are known.
+        if not interrupted and all(t.task_id in finished for t in tasks):
             held = plan_held_out(config, tasks, pd.concat([finished[t.task_id] for t in tasks], ignore_index=True),
                                  warn=progress.note)
             tasks += held
             pending = pending_tasks(config, store, held, finished, digest, retry_failed, stream)
             progress.add(len(held), done=len(held) - len(pending))
-        except KeyboardInterrupt:
-            interrupted, pending = True, [t for t in tasks if t.task_id not in finished]
-        else:
             if pending:
                 cycles = ", ".join(dict.fromkeys(t.cycle for t in held))
                 progress.note(f"held-out scoring: the equal-comfort winners chosen on {config.cycle.name}, "
@@ -254,6 +253,8 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
                                               backend=backend, scheduler=scheduler, stream=stream,
                                               workers_named=workers_named)
             used = max(used, more)
+    except KeyboardInterrupt:
+        interrupted = True
     # From here on an interrupt (only the first signal raises, see 'acstudy run') must not stop
     # the consolidation: it is noted and the step done again, so results.parquet always lists
     # every task kept. (A reader would notice a stale results.parquet and rebuild it, but a run
@@ -264,7 +265,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
             if interrupted:
                 # An interrupt between a task file's (atomic) write and its entry here leaves that
                 # task on disk only: take the intact files of the tasks not recorded.
-                unrecorded = [t.task_id for t in pending if t.task_id not in finished]
+                unrecorded = [t.task_id for t in tasks if t.task_id not in finished]
                 finished.update(store.scan_tasks(digest, unrecorded).rows)
             rows = store.consolidate([finished[t.task_id] for t in tasks if t.task_id in finished])
             break
