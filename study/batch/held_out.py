@@ -98,8 +98,8 @@ def study_rows(config: ResolvedConfig, store, tasks: list[Task]) -> tuple[pd.Dat
     rows = store.verified_results(config.hash(), ids)
     own = rows[rows.task_id.isin(set(ids))]
     held = plan_held_out(config, tasks, own) if set(ids) <= set(own.task_id) else []
-    held_ids = [t.task_id for t in held]
-    lacking = [t for t in held_ids if t not in set(rows.task_id)]
+    held_ids, have = [t.task_id for t in held], set(rows.task_id)
+    lacking = [t for t in held_ids if t not in have]
     if lacking:   # results.parquet rebuilt from the study's own tasks: read the held-out files too
         found = list(store.scan_tasks(config.hash(), lacking).rows.values())
         rows = pd.concat([rows, *found], ignore_index=True) if found else rows

@@ -25,7 +25,6 @@ import json
 import math
 from dataclasses import asdict, dataclass
 
-import moocore
 import numpy as np
 import pandas as pd
 import pyarrow as pa
@@ -39,6 +38,7 @@ from study.batch.store import StudyStore
 from study.batch.task import Task
 from study.config import ResolvedConfig
 from study.loop.build import settled_offset_k
+from study.report.findings import hypervolume_share, reference_point
 
 #: The optimizers: optuna's multi-objective TPE (default) and NSGA-II.
 SAMPLERS = ("tpe", "nsga2")
@@ -107,20 +107,6 @@ def make_sampler(search: Search):
     return optuna.samplers.TPESampler(seed=search.seed)
 
 
-def hypervolume_share(points: np.ndarray, reference: tuple[float, float, float]) -> float:
-    """Hypervolume of the finite rows of ``points`` as a share of the box from the origin to
-    ``reference`` (the report's measure)."""
-    points = points[np.isfinite(points).all(axis=1)] if len(points) else points
-    box = reference[0] * reference[1] * reference[2]
-    return float(moocore.hypervolume(points, ref=reference)) / box if len(points) and box > 0 else 0.0
-
-
-def reference_point(config: ResolvedConfig, baseline_energy_kj: float) -> tuple[float, float, float]:
-    """The report's reference point: RMSE, the baseline's W_T, clutch frequency."""
-    study = config.study
-    return (study.hypervolume_reference_rmse_c, baseline_energy_kj, study.hypervolume_reference_clutch_per_min)
-
-
 def record_search(store: StudyStore, search: Search) -> None:
     """Add ``search`` to the folder's ``tune.json``: once per tag, with the largest budget run."""
     known = searches(store)
@@ -162,7 +148,7 @@ def run_search(config: ResolvedConfig, store: StudyStore, search: Search, *, wor
         store.bind(config)
         record_search(store, search)
         baseline = _baseline_energy(config, store, search, digest, workers, backend, scheduler, stream)
-        reference = reference_point(config, baseline)
+        reference = reference_point(config.study, baseline)
         study = optuna.create_study(directions=["minimize"] * 3, sampler=make_sampler(search))
         settled = (lambda: settled_offset_k(config, search.preset)) if "centre_from_settled_k" in space | fixed else None
         finished: dict[str, pd.DataFrame] = {}
@@ -199,7 +185,7 @@ def run_search(config: ResolvedConfig, store: StudyStore, search: Search, *, wor
                     study.tell(trial, state=optuna.trial.TrialState.FAIL)
             rows = pd.concat(told, ignore_index=True)
             ok = rows[rows.status == "ok"]
-            share = hypervolume_share(ok[list(search.objectives())].to_numpy(dtype=float), reference) if len(ok) else 0.0
+            share = hypervolume_share(ok[list(search.objectives())].to_numpy(dtype=float), reference)
             progress.note(f"tune {search.scenario}: {len(rows)}/{search.budget} closed loops, "
                           f"hypervolume {share:.4f} of the box")
         progress.close()

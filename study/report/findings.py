@@ -91,6 +91,22 @@ def mark_fronts(runs: pd.DataFrame) -> pd.DataFrame:
     return runs
 
 
+def reference_point(study, baseline_energy_kj: float) -> tuple[float, float, float]:
+    """The report's reference point for the hypervolume: ``study``'s RMSE and clutch-frequency
+    references, the baseline's W_T."""
+    return (study.hypervolume_reference_rmse_c, float(baseline_energy_kj), study.hypervolume_reference_clutch_per_min)
+
+
+def hypervolume_share(points: np.ndarray, reference: tuple[float, float, float]) -> float:
+    """Hypervolume of the finite rows of ``points`` (n, 3) as a share of the box from the origin
+    to ``reference`` (all three objectives are >= 0): 0 without a point, NaN for an empty box."""
+    points = points[np.isfinite(points).all(axis=1)] if len(points) else points
+    box = reference[0] * reference[1] * reference[2]
+    if box <= 0:
+        return math.nan
+    return float(moocore.hypervolume(points, ref=reference)) / box if len(points) else 0.0
+
+
 def hypervolumes(runs: pd.DataFrame, references: dict[str, tuple[float, float, float]]) -> pd.DataFrame:
     """Per family (and all together) and RMSE kind: front size and the hypervolume as a share of
     the box from the origin to the reference point (all three objectives are >= 0)."""
@@ -98,15 +114,13 @@ def hypervolumes(runs: pd.DataFrame, references: dict[str, tuple[float, float, f
     groups = [("all families", runs)] + [(f, runs[runs.family == f]) for f in families.labels()
                                          if (runs.family == f).any()]
     for kind, ref in references.items():
-        box = ref[0] * ref[1] * ref[2]
         for label, group in groups:
             pts = group[list(objectives(kind))].to_numpy(dtype=float)
             pts = pts[np.isfinite(pts).all(axis=1)]
             front = non_dominated(pts) if len(pts) else np.zeros(0, dtype=bool)
             distinct = len(np.unique(pts[front].round(SAME_POINT_DIGITS), axis=0)) if front.any() else 0
-            hv = moocore.hypervolume(pts, ref=ref) if len(pts) else 0.0
             rows.append({"rmse": kind, "family": label, "runs": len(group),
-                         "front_points": distinct, "hypervolume_share": hv / box if box > 0 else math.nan})
+                         "front_points": distinct, "hypervolume_share": hypervolume_share(pts, ref)})
     return pd.DataFrame(rows)
 
 
@@ -178,8 +192,7 @@ def preset_findings(preset: str, ok: pd.DataFrame, study) -> PresetFindings:
     if baseline is None:
         empty = pd.DataFrame()
         return PresetFindings(preset, None, runs, empty, empty, empty, empty)
-    references = {kind: (study.hypervolume_reference_rmse_c, float(baseline.energy_total_kj),
-                         study.hypervolume_reference_clutch_per_min) for kind in RMSE_KINDS}
+    references = {kind: reference_point(study, baseline.energy_total_kj) for kind in RMSE_KINDS}
     mpc = runs[runs.scenario.isin(families.mpc_names()) & (runs.clutch == "relaxed")]
     if mpc.empty:
         mpc = runs[runs.scenario.isin(families.mpc_names())]

@@ -38,7 +38,7 @@ TIMESERIES_POIS = (2, 4)
 
 
 def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
-    from study.batch.held_out import held_out_cycles, study_rows
+    from study.batch.held_out import study_rows
     from study.batch.run import plan_tasks
     tasks = plan_tasks(config, store.read_samples())
     rows, held = study_rows(config, store, tasks)
@@ -49,7 +49,7 @@ def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
     held_ids = {t.task_id for t in held}
     own, held_rows = ok[~ok.task_id.isin(held_ids)], ok[ok.task_id.isin(held_ids)]
     findings = {p: preset_findings(p, own, config.study) for p in config.study.presets}
-    keys = held_out_cycles(config)
+    keys = list(dict.fromkeys(t.cycle for t in held))   # the held-out cycles, in plan order
     for found in findings.values():
         found.held_out = held_out_scores(found, held_rows, keys, config.cycle.name)
         found.tuned = tuned(config, store, found)

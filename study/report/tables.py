@@ -9,7 +9,7 @@ import pandas as pd
 from study import families
 from study.paper import BASELINE, fuel_with_ac_l_per_100km
 from study.report.findings import (COMFORT_BUDGETS_K, RMSE_KINDS, USABLE_RMSE_FACTOR, PresetFindings,
-                                   ReportData, held_out_winners)
+                                   ReportData, held_out_winners, winners)
 from study.report.tuning import curves_table
 from study.schema import column, heading
 
@@ -37,9 +37,8 @@ def equal_comfort_wide(found: PresetFindings, kind: str) -> pd.DataFrame:
     for family in [f for f in families.labels() if f in set(t.family)]:
         cells = {}
         for budget in COMFORT_BUDGETS_K:
-            row = t[(t.family == family) & (t.budget_k == budget)]
-            if len(row) and pd.notna(row.iloc[0].get("energy_total_kj")):
-                r = row.iloc[0]
+            r = _entry(t, family, budget)
+            if r is not None:
                 cells[f"≤ {r.rmse_limit_c:.2f} °C (+{budget:g})"] = (
                     f"{r.energy_total_kj:.1f} kJ ({-r.saving_pct + 0.0:+.1f} %) at {r.clutch_changes_per_min:.2f}/min")
             else:
@@ -57,25 +56,33 @@ def _compact(saving_pct: float, per_min: float) -> str:
     return f"{_signed(-saving_pct, 1)} % · {per_min:.1f}/min"
 
 
+def _entry(table: pd.DataFrame, family: str, budget: float) -> pd.Series | None:
+    """``family``'s equal-comfort row at ``budget`` in ``table`` (one RMSE kind), None where no
+    run of the family keeps that budget."""
+    row = table[(table.family == family) & (table.budget_k == budget)]
+    return row.iloc[0] if len(row) and pd.notna(row.iloc[0].get("energy_total_kj")) else None
+
+
+def _winning(found: PresetFindings, kind: str) -> dict[float, str]:
+    """Budget -> the family with the lowest energy within it (:func:`findings.winners`)."""
+    return {budget: family for budget, family, _energy, _gap in winners(found.equal_comfort, kind)}
+
+
 def equal_comfort_view(found: PresetFindings, kind: str) -> dict:
     """The equal-comfort table for the page: family x budget, 'ΔW_T % · n/min' (the kJ are in
     the CSV and the terminal's table), each budget's winner marked ``win``."""
     t = found.equal_comfort[found.equal_comfort.rmse == kind]
     present = [f for f in families.labels() if f in set(t.family) and f != "baseline"]
-    best = {budget: group.loc[group.energy_total_kj.idxmin()].family
-            for budget, group in t[t.energy_total_kj.notna()].groupby("budget_k")}
+    best = _winning(found, kind)
     base = float(found.baseline[RMSE_KINDS[kind]])
     headings = ["controller family"] + [f"≤ {base + b:.2f} °C (+{b:g} K)" for b in COMFORT_BUDGETS_K]
     rows = []
     for family in present:
         cells = [("name", family)]
         for budget in COMFORT_BUDGETS_K:
-            row = t[(t.family == family) & (t.budget_k == budget)]
-            if len(row) and pd.notna(row.iloc[0].get("energy_total_kj")):
-                r = row.iloc[0]
-                cells.append(("win" if best.get(budget) == family else "", _compact(r.saving_pct, r.clutch_changes_per_min)))
-            else:
-                cells.append(("none", "none"))
+            r = _entry(t, family, budget)
+            cells.append(("none", "none") if r is None else
+                         ("win" if best.get(budget) == family else "", _compact(r.saving_pct, r.clutch_changes_per_min)))
         rows.append(cells)
     return {"headings": headings, "rows": rows}
 
@@ -83,16 +90,15 @@ def equal_comfort_view(found: PresetFindings, kind: str) -> dict:
 def winners_view(found: PresetFindings) -> dict:
     """Budget x RMSE kind: the family with the lowest energy within it, 'family ΔW_T % · n/min'."""
     t = found.equal_comfort
+    best = {kind: _winning(found, kind) for kind in RMSE_KINDS}
     rows = []
     for budget in COMFORT_BUDGETS_K:
         cells = [("", f"+{budget:g} K")]
         for kind in RMSE_KINDS:
-            group = t[(t.rmse == kind) & (t.budget_k == budget) & t.energy_total_kj.notna()]
-            if group.empty:
-                cells.append(("none", "none"))
-                continue
-            r = group.loc[group.energy_total_kj.idxmin()]
-            cells.append(("name", f"{r.family} {_compact(r.saving_pct, r.clutch_changes_per_min)}"))
+            family = best[kind].get(budget)
+            r = None if family is None else _entry(t[t.rmse == kind], family, budget)
+            cells.append(("none", "none") if r is None else
+                         ("name", f"{r.family} {_compact(r.saving_pct, r.clutch_changes_per_min)}"))
         rows.append(cells)
     return {"headings": ["comfort budget", "whole-cycle RMSE", "settled RMSE"], "rows": rows}
 

@@ -11,7 +11,7 @@ import pandas as pd
 import plotly.graph_objects as go
 
 from study import families
-from study.batch.tune import Search, convergence, reference_point, search_rows, searches
+from study.batch.tune import Search, convergence, search_rows, searches
 from study.report.figures import front_2d
 from study.report.findings import USABLE_RMSE_FACTOR, PresetFindings, family_of
 from study.schema import heading
@@ -32,7 +32,6 @@ def tuned(config, store, found: PresetFindings) -> list[Tuned]:
     out = []
     if found.baseline is None:
         return out
-    reference = reference_point(config, float(found.baseline.energy_total_kj))
     for search in searches(store):
         if search.preset != found.preset:
             continue
@@ -41,6 +40,7 @@ def tuned(config, store, found: PresetFindings) -> list[Tuned]:
             continue
         label = family_of(search.scenario, "relaxed" if families.family(search.scenario).is_mpc else "-")
         own = found.runs[found.runs.family == label].sort_values("sample_id", kind="stable")
+        reference = found.reference[search.rmse]   # the report's, as its hypervolume table
         curves = [convergence(rows, search.objectives(), reference).assign(source="tune")]
         if len(own):
             curves.append(convergence(own, search.objectives(), reference).assign(source="study"))
