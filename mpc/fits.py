@@ -64,7 +64,12 @@ class IsentropicRiseFit:
 @njit(cache=True)
 def log_cubic(c, p_kpa):
     """y(p) = sum_k c_k (ln p)^k and dy/dp (:class:`LogPressureCubic`; compiled, for the models)."""
-    z = math.log(p_kpa)
+    return cubic_at(c, math.log(p_kpa), p_kpa)
+
+
+@njit(cache=True)
+def cubic_at(c, z, p_kpa):
+    """:func:`log_cubic` with z = ln p given: several fits of one pressure share its logarithm."""
     value = c[0] + z * (c[1] + z * (c[2] + z * c[3]))
     slope = (c[1] + z * (2.0 * c[2] + 3.0 * z * c[3])) / p_kpa
     return value, slope
@@ -73,7 +78,13 @@ def log_cubic(c, p_kpa):
 @njit(cache=True)
 def log_log_cubic(c, p_kpa):
     """y(p) = exp(sum_k c_k (ln p)^k) and dy/dp (:class:`LogLogCubic`)."""
-    log_y, dlog_dp = log_cubic(c, p_kpa)
+    return exp_cubic_at(c, math.log(p_kpa), p_kpa)
+
+
+@njit(cache=True)
+def exp_cubic_at(c, z, p_kpa):
+    """:func:`log_log_cubic` with z = ln p given."""
+    log_y, dlog_dp = cubic_at(c, z, p_kpa)
     y = math.exp(log_y)
     return y, y * dlog_dp
 

@@ -21,7 +21,7 @@ from mpc.layout import CLUTCH
 from mpc.linearization import Linearization
 from mpc.model import M_AIR_OUT, M_PE, M_POWER, M_THETA, PredictionModel
 from mpc.qp_records import step_record
-from mpc.structured import StructuredModel, measured_state
+from mpc.structured import TS, StructuredModel, held_terms, measured_state, state_terms, total_power_w
 from mpc.structured import evaluate as structured_evaluate
 
 #: Euler sub-step of a rollout [s]. The structured model's refrigerant-side pressure responds
@@ -66,22 +66,32 @@ def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time
 
 @njit(cache=True)
 def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps):
+    """The arithmetic of :func:`mpc.structured.evaluate`'s f and g, with what depends on the
+    inputs and theta alone (:func:`mpc.structured.held_terms`) taken once per command and no
+    array built per sub-step."""
     n = commands.shape[0]
     h = sample_time_s / substeps
     x = x0.copy()
     states = np.empty((n, x.shape[0]))
     outputs = np.empty((n, 2))
     u = np.zeros(4)
+    u[:commands.shape[1]] = commands[0]
+    held = held_terms(p, fits, u, theta, mu, p_meas)
     for i in range(n):
-        u[:commands.shape[1]] = commands[i]
-        for _ in range(substeps):
-            f = structured_evaluate(p, fits, x, u, theta, mu, p_meas, False)[0]
-            for j in range(x.shape[0]):   # x + h f, in place
-                x[j] += h * f[j]
+        if i > 0 and (commands[i] != commands[i - 1]).any():
+            u[:commands.shape[1]] = commands[i]
+            held = held_terms(p, fits, u, theta, mu, p_meas)
+        for _ in range(substeps):   # x + h f, in place
+            f0, f1, f2, f3, f4 = state_terms(p, fits, x, u, theta, mu, held)[0]
+            x[0] += h * f0
+            x[1] += h * f1
+            x[2] += h * f2
+            x[3] += h * f3
+            x[4] += h * f4
         states[i] = x
-        g = structured_evaluate(p, fits, x, u, theta, mu, p_meas, False)[1]
-        outputs[i, 0] = g[0] + bias[0]
-        outputs[i, 1] = g[1] + bias[1]
+        m_e = state_terms(p, fits, x, u, theta, mu, held)[1][4]
+        outputs[i, 0] = x[TS] + bias[0]
+        outputs[i, 1] = total_power_w(p, fits, x, u[0], m_e, held) + bias[1]
     return states, outputs
 
 

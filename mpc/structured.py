@@ -27,12 +27,15 @@ linearizes it every step and ``acstudy identify`` rolls it out thousands of time
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
 from mpc.fits import (FIT_CONDENSER_CAPACITANCE, FIT_CONDENSER_LIQUID_ENTHALPY, FIT_CONDENSER_SATURATION,
                       FIT_EVAPORATOR_CAPACITANCE, FIT_EVAPORATOR_SATURATION, FIT_EVAPORATOR_VAPOUR_DENSITY,
-                      FIT_ISENTROPIC_RISE, isentropic_rise_fit, log_cubic, log_log_cubic)
+                      FIT_ISENTROPIC_RISE, cubic_at, exp_cubic_at, isentropic_rise_fit, log_cubic,
+                      log_log_cubic)
 from mpc.model import (M_AIR_FLOW, M_AIR_IN, M_AIR_OUT, M_FLOW, M_PC, M_PE, M_POWER, M_THETA,
                        MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED, Q_C_SPEED_SQ,
                        conductance, model_fits, speed_partials)
@@ -100,15 +103,31 @@ def suction_setpoint(p, fits, offset_k):
 
 
 @njit(cache=True)
+def setpoint_terms(p, fits, setpoint_fraction):
+    """What the law's error subtracts at set-point offset fraction s: (p_set [kPa], or 0 for
+    outlet-air control; the offset s x offset_max [K]; de/ds)."""
+    offset = setpoint_fraction * p[SP_OFFSET_MAX_K]
+    if p[SP_SUCTION] != 0.0:
+        p_set, dp_dt = suction_setpoint(p, fits, offset)
+        return p_set, offset, -dp_dt * p[SP_OFFSET_MAX_K]
+    return 0.0, offset, -p[SP_OFFSET_MAX_K]
+
+
+@njit(cache=True)
+def error_from(p, x, p_set, offset):
+    """e of the law at x for :func:`setpoint_terms`' p_set and offset."""
+    if p[SP_SUCTION] != 0.0:
+        return x[PE] - p_set
+    return x[TS] - p[SP_REFERENCE_K] - offset
+
+
+@njit(cache=True)
 def control_error(p, fits, x, setpoint_fraction):
     """e of the law and de/ds: sensed air minus T_set [K], or suction pressure minus p_set
     [kPa], with the set-point shifted by s x offset_max kelvin (for the suction valve: p_set at
     T_sat(p_set) + offset, as the vehicle's ``setpoint``)."""
-    offset = setpoint_fraction * p[SP_OFFSET_MAX_K]
-    if p[SP_SUCTION] != 0.0:
-        p_set, dp_dt = suction_setpoint(p, fits, offset)
-        return x[PE] - p_set, -dp_dt * p[SP_OFFSET_MAX_K]
-    return x[TS] - p[SP_REFERENCE_K] - offset, -p[SP_OFFSET_MAX_K]
+    p_set, offset, de_ds = setpoint_terms(p, fits, setpoint_fraction)
+    return error_from(p, x, p_set, offset), de_ds
 
 
 @njit(cache=True)
@@ -149,63 +168,95 @@ def evaporator_air(p, q_e):
 
 
 @njit(cache=True)
-def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa, jacobians=True):
-    """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10), E and F (speed), at
-    (x, u = [pi_c, N_hat, X, s], theta). ``jacobians=False`` (a rollout: f and g only) returns
-    empty arrays in their place, the same f and g."""
-    p_c, p_e, t_w, integ = x[PC], x[PE], x[TW], x[INTEGRATOR]
-    t_s = x[TS]
-    pi_c, fan, ags, s_frac = u[0], u[1], u[2], u[3]
-    q_e, t_in_c, t_in_e, h_in_c, v, h_in_comp = theta[1], theta[2], theta[3], theta[4], theta[5], theta[6]
-    suction = p[SP_SUCTION] != 0.0
+def held_terms(p, fits, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa):
+    """The terms of :func:`evaluate` that depend on the inputs u and on theta only, not on x, so a
+    rollout computes them once per step: the condenser's eq. (7) air flow and eq. (6) conductance,
+    the evaporator's air side, the law's set-point, the suction density at the measured pressure,
+    the parasitic, fan and drag powers (eq. 9)."""
+    fan, ags = u[1], u[2]
+    q_e, v = theta[1], theta[5]
+    q_c = Q_C_FAN * fan + Q_C_SPEED * v + Q_C_SPEED_SQ * v * v + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
+    g_c, dg_c = conductance(p[SP_RHO_CP], p[SP_FLOW_EXPONENT], q_c, p[SP_CONDENSER_AIR_UA],
+                            p[SP_CONDENSER_AIR_REFERENCE_FLOW])
+    g_e, eps = evaporator_air(p, q_e)
+    p_set, offset, de_ds = setpoint_terms(p, fits, u[3])
+    rho_meas, _ = log_log_cubic(fits[FIT_EVAPORATOR_VAPOUR_DENSITY], measured_evaporator_pressure_kpa)
+    parasitic = parasitic_power_w(p, flow_per_stroke, rho_meas)  # at the measured speed, held like theta
+    w_fan = q_c * p[SP_FAN_PRESSURE_PA] * fan * fan / p[SP_FAN_EFFICIENCY]
+    drag_k = p[SP_AIR_DENSITY] * v * v * p[SP_MOMENTUM_LOSS]
+    extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
+    return q_c, g_c, dg_c, g_e, eps, p_set, offset, de_ds, rho_meas, parasitic, w_fan, drag_k * extra_flow
+
+
+@njit(cache=True)
+def state_terms(p, fits, x, u, theta, flow_per_stroke, held):
+    """f = dx/dt at x under u with ``held`` (:func:`held_terms`), and the state's terms the
+    Jacobians read; each pressure's logarithm is taken once for all its fits."""
+    g_c, g_e, eps, p_set, offset, rho_meas = held[1], held[3], held[4], held[5], held[6], held[8]
+    p_c, p_e, t_w, t_s, integ = x[PC], x[PE], x[TW], x[TS], x[INTEGRATOR]
+    pi_c = u[0]
+    t_in_c, t_in_e, h_in_c, h_in_comp = theta[2], theta[3], theta[4], theta[6]
 
     # The displacement law and the engaged flow m_e = D mu(p_e).
-    e, de_ds = control_error(p, fits, x, s_frac)
+    e = error_from(p, x, p_set, offset)
     d_stroke, inside = stroke(p, e, integ)
-    kp, ki = p[SP_PROPORTIONAL_GAIN], p[SP_INTEGRAL_GAIN]
-    rho_meas, _ = log_log_cubic(fits[FIT_EVAPORATOR_VAPOUR_DENSITY], measured_evaporator_pressure_kpa)
-    rho, drho = log_log_cubic(fits[FIT_EVAPORATOR_VAPOUR_DENSITY], p_e)
+    log_pe, log_pc = math.log(p_e), math.log(p_c)
+    rho, drho = exp_cubic_at(fits[FIT_EVAPORATOR_VAPOUR_DENSITY], log_pe, p_e)
     mu, dmu = flow_per_stroke * rho / rho_meas, flow_per_stroke * drho / rho_meas
     m_e = d_stroke * mu
     flow = pi_c * m_e
 
     # Condenser: eq. (6) with eq. (7) air flow.
-    q_c = Q_C_FAN * fan + Q_C_SPEED * v + Q_C_SPEED_SQ * v * v + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
-    dq_dfan = Q_C_FAN + Q_C_AGS_FAN * ags
-    dq_dags = Q_C_AGS_FAN * fan + Q_C_AGS_SPEED * v
-    g_c, dg_c = conductance(p[SP_RHO_CP], p[SP_FLOW_EXPONENT], q_c, p[SP_CONDENSER_AIR_UA],
-                            p[SP_CONDENSER_AIR_REFERENCE_FLOW])
-    t_c, dt_c = log_cubic(fits[FIT_CONDENSER_SATURATION], p_c)
-    h_l, dh_l = log_cubic(fits[FIT_CONDENSER_LIQUID_ENTHALPY], p_c)
-    cap_c, dcap_c = log_cubic(fits[FIT_CONDENSER_CAPACITANCE], p_c)
+    t_c, dt_c = cubic_at(fits[FIT_CONDENSER_SATURATION], log_pc, p_c)
+    h_l, dh_l = cubic_at(fits[FIT_CONDENSER_LIQUID_ENTHALPY], log_pc, p_c)
+    cap_c, dcap_c = cubic_at(fits[FIT_CONDENSER_CAPACITANCE], log_pc, p_c)
     num_c = -g_c * (t_c - t_in_c) + flow * (h_in_c - h_l)
 
     # Evaporator refrigerant, wall, outlet air and sensor.
-    t_e, dt_e = log_cubic(fits[FIT_EVAPORATOR_SATURATION], p_e)
-    cap_e, dcap_e = log_cubic(fits[FIT_EVAPORATOR_CAPACITANCE], p_e)
-    ua_r = p[SP_REFRIGERANT_UA]
-    q_ref = ua_r * (t_w - t_e)
+    t_e, dt_e = cubic_at(fits[FIT_EVAPORATOR_SATURATION], log_pe, p_e)
+    cap_e, dcap_e = cubic_at(fits[FIT_EVAPORATOR_CAPACITANCE], log_pe, p_e)
+    q_ref = p[SP_REFRIGERANT_UA] * (t_w - t_e)
     num_e = q_ref + flow * (h_l - h_in_comp)
-    g_e, eps = evaporator_air(p, q_e)
-    c_w = p[SP_WALL_HEAT_CAPACITY]
     t_out = t_w + (t_in_e - t_w) * eps
-    tau = p[SP_SENSOR_TIME_CONSTANT]
+    rates = (num_c / cap_c, num_e / cap_e, (g_e * (t_in_e - t_w) - q_ref) / p[SP_WALL_HEAT_CAPACITY],
+             (t_out - t_s) / p[SP_SENSOR_TIME_CONSTANT], integrator_rate(p, e, integ))
+    return rates, (d_stroke, inside, mu, dmu, m_e, flow, t_c, dt_c, h_l, dh_l, cap_c, dcap_c, num_c,
+                   dt_e, cap_e, dcap_e, num_e)
 
-    f = np.array([num_c / cap_c, num_e / cap_e, (g_e * (t_in_e - t_w) - q_ref) / c_w,
-                  (t_out - t_s) / tau, integrator_rate(p, e, integ)])
 
-    # Outputs: sensed air and eq. (9) power.
-    dh_s, ddh_pc, ddh_pe = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], p_c, p_e)
-    eta = p[SP_COMPRESSOR_EFFICIENCY]
-    fan_pressure, fan_efficiency = p[SP_FAN_PRESSURE_PA], p[SP_FAN_EFFICIENCY]
-    w_fan = q_c * fan_pressure * fan * fan / fan_efficiency
-    drag_k = p[SP_AIR_DENSITY] * v * v * p[SP_MOMENTUM_LOSS]
-    extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
-    parasitic = parasitic_power_w(p, flow_per_stroke, rho_meas)  # at the measured speed, held like theta
-    g = np.array([t_s, pi_c * (m_e * dh_s / eta + parasitic) + w_fan + drag_k * extra_flow])
+@njit(cache=True)
+def total_power_w(p, fits, x, pi_c, m_e, held):
+    """W_total of eq. (9): the engaged compressor's isentropic power and parasitic, fan and drag."""
+    dh_s = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])[0]
+    return pi_c * (m_e * dh_s / p[SP_COMPRESSOR_EFFICIENCY] + held[9]) + held[10] + held[11]
+
+
+@njit(cache=True)
+def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa, jacobians=True):
+    """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10), E and F (speed), at
+    (x, u = [pi_c, N_hat, X, s], theta). ``jacobians=False`` (f and g only) returns empty arrays
+    in their place, the same f and g."""
+    held = held_terms(p, fits, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa)
+    q_c, g_c, dg_c, g_e, eps, _p_set, _offset, de_ds, _rho_meas, parasitic, _w_fan, _drag = held
+    rates, terms = state_terms(p, fits, x, u, theta, flow_per_stroke, held)
+    d_stroke, inside, mu, dmu, m_e, flow, t_c, dt_c, h_l, dh_l, cap_c, dcap_c, num_c, dt_e, cap_e, dcap_e, num_e = terms
+    p_c, p_e = x[PC], x[PE]
+    pi_c, fan, ags, v = u[0], u[1], u[2], theta[5]
+    t_in_c, h_in_c, h_in_comp = theta[2], theta[4], theta[6]
+    suction = p[SP_SUCTION] != 0.0
+    kp, ki = p[SP_PROPORTIONAL_GAIN], p[SP_INTEGRAL_GAIN]
+    dq_dfan = Q_C_FAN + Q_C_AGS_FAN * ags
+    dq_dags = Q_C_AGS_FAN * fan + Q_C_AGS_SPEED * v
+    ua_r, c_w, tau = p[SP_REFRIGERANT_UA], p[SP_WALL_HEAT_CAPACITY], p[SP_SENSOR_TIME_CONSTANT]
+    f = np.array(rates)
+    g = np.array([x[TS], total_power_w(p, fits, x, pi_c, m_e, held)])
     if not jacobians:
         none = np.empty((0, 0))
         return f, g, none, none, none, none, np.empty(0), np.empty(0)
+    dh_s, ddh_pc, ddh_pe = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], p_c, p_e)
+    eta = p[SP_COMPRESSOR_EFFICIENCY]
+    fan_pressure, fan_efficiency = p[SP_FAN_PRESSURE_PA], p[SP_FAN_EFFICIENCY]
+    drag_k = p[SP_AIR_DENSITY] * v * v * p[SP_MOMENTUM_LOSS]
 
     # The Jacobians.
     dm_e = np.zeros(N_STATES)          # d m_e / d x

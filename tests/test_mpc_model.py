@@ -116,6 +116,34 @@ def test_structured_model_jacobians_match_central_differences(regulated):
     assert checked >= 10
 
 
+@pytest.mark.parametrize("regulated", ["outlet_air", "suction_pressure"])
+def test_the_compiled_rollout_is_the_interpreted_loop_over_evaluate_bit_for_bit(regulated):
+    """The rollout takes what depends on inputs and theta alone once per command and no array
+    per sub-step (mpc.structured.held_terms, state_terms): the same f and g as evaluate's, to
+    the bit, over commands that switch the clutch and move fan, AGS and set-point."""
+    import dataclasses
+    from mpc.rollout import RolloutStart, rollout
+    from mpc.structured import StructuredModel
+    cfg = MPCConfig()
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, structure="plant",
+                                                             displacement_regulated=regulated))
+    model = StructuredModel(cfg, "R134a", 277.15)
+    rng = np.random.default_rng(21)
+    for x2, u, theta, p_meas in random_points(12, seed=9):
+        wall = rng.uniform(275, 290)
+        x0 = np.array([x2[0], x2[1], wall, wall + rng.uniform(-1, 1), rng.uniform(0, 1)])
+        mu = rng.uniform(0.02, 0.1)
+        commands = np.tile(u, (30, 1))
+        commands[10:, 0] = 1.0 - np.round(u[0])
+        commands[20:, 1:] = rng.uniform(0, 1, size=3)
+        compiled = (model.parameters, model.fit_table, theta, mu, p_meas)
+        start = RolloutStart(x0, lambda x, v: model.evaluate(x, v, theta, mu, p_meas), rng.normal(size=2), compiled)
+        fast = rollout(start, commands, 1.0)
+        interpreted = rollout(dataclasses.replace(start, compiled=None), commands, 1.0)
+        np.testing.assert_array_equal(fast[0], interpreted[0])
+        np.testing.assert_array_equal(fast[1], interpreted[1])
+
+
 def test_speed_partials_match_central_differences(model):
     import dataclasses
     from mpc.structured import StructuredModel
