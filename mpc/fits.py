@@ -61,13 +61,13 @@ class IsentropicRiseFit:
         return isentropic_rise_fit(np.array(self.coefficients), p_c, p_e)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def log_cubic(c, p_kpa):
     """y(p) = sum_k c_k (ln p)^k and dy/dp (:class:`LogPressureCubic`; compiled, for the models)."""
     return cubic_at(c, math.log(p_kpa), p_kpa)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cubic_at(c, z, p_kpa):
     """:func:`log_cubic` with z = ln p given: several fits of one pressure share its logarithm."""
     value = c[0] + z * (c[1] + z * (c[2] + z * c[3]))
@@ -75,13 +75,30 @@ def cubic_at(c, z, p_kpa):
     return value, slope
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def cubic_row(fits, row, z, p_kpa):
+    """:func:`cubic_at` of the fit in ``row`` of a fit table, read in place (a row view costs a
+    reference count per call, more than the cubic)."""
+    value = fits[row, 0] + z * (fits[row, 1] + z * (fits[row, 2] + z * fits[row, 3]))
+    slope = (fits[row, 1] + z * (2.0 * fits[row, 2] + 3.0 * z * fits[row, 3])) / p_kpa
+    return value, slope
+
+
+@njit(cache=True, error_model="numpy")
+def exp_cubic_row(fits, row, z, p_kpa):
+    """:func:`exp_cubic_at` of the fit in ``row`` of a fit table, read in place."""
+    log_y, dlog_dp = cubic_row(fits, row, z, p_kpa)
+    y = math.exp(log_y)
+    return y, y * dlog_dp
+
+
+@njit(cache=True, error_model="numpy")
 def log_log_cubic(c, p_kpa):
     """y(p) = exp(sum_k c_k (ln p)^k) and dy/dp (:class:`LogLogCubic`)."""
     return exp_cubic_at(c, math.log(p_kpa), p_kpa)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def exp_cubic_at(c, z, p_kpa):
     """:func:`log_log_cubic` with z = ln p given."""
     log_y, dlog_dp = cubic_at(c, z, p_kpa)
@@ -89,7 +106,7 @@ def exp_cubic_at(c, z, p_kpa):
     return y, y * dlog_dp
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def isentropic_rise_fit(a, p_c, p_e):
     """dh_s and its partials d/dp_c, d/dp_e (:class:`IsentropicRiseFit`)."""
     if p_c <= p_e:

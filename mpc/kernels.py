@@ -35,7 +35,7 @@ EXPM_TAYLOR_ORDER = 10
 EXPM_SCALED_NORM = 0.5
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _matmul(a, b, out):
     n, k = a.shape
     m = b.shape[1]
@@ -47,7 +47,7 @@ def _matmul(a, b, out):
             out[i, j] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def expm_top(top):
     """The first rows of expm(M) for the square M whose first rows are ``top`` (k x n) and whose
     other rows are zero, as in the augmented matrix of exact ZOH: scaling and squaring a Taylor
@@ -83,7 +83,7 @@ def expm_top(top):
     return e
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _top_product(a, b, out):
     """First rows of [[a], [0 I]] @ [[b], [0 I]] (see :func:`expm_top`)."""
     k_rows, n = a.shape
@@ -97,7 +97,7 @@ def _top_product(a, b, out):
             out[i, j] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def discretize(a, b, f, sample_time_s, exact):
     """A_d, B_d and drift d (eqs. 3-5 Euler, or exact ZOH eq. A9 by one augmented exponential,
     expm([[A, B, f], [0, 0, 0]] T) = [[A_d, B_d, d], [0, I, 0]])."""
@@ -115,7 +115,7 @@ def discretize(a, b, f, sample_time_s, exact):
     return e[:, :nx].copy(), e[:, nx:nx + nu].copy(), e[:, nx + nu].copy()
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_out):
     """Fill X (n_p, n_kept, n_z + 1) and Y (n_p, 2, n_z + 1) for :func:`mpc.qp.predict`.
 
@@ -181,7 +181,7 @@ def predict(a_d, b_d, drift, c, d, g, inputs, response_index, moves, x_out, y_ou
             row[nz] = cs[i + 1, o, na] + g[o]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def assemble(x_pred, y_pred, x_op, u_op, reference_k, asm, out):
     """Fill ``out`` (:class:`mpc.qp_records.QPArrays`: P, q, A, l, u) of the condensed QP from a
     prediction and the run's :class:`mpc.qp_records.Assembly`, as
@@ -259,7 +259,7 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, asm, out):
     return constant
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def build_qp(a, b, f, c, d, g, bias, x_op, u_op, step):
     """One controller step's QP from the linearization in one call: :func:`discretize`,
     :func:`predict` into the buffers, the output bias on every predicted output, :func:`assemble`
@@ -276,7 +276,7 @@ def build_qp(a, b, f, c, d, g, bias, x_op, u_op, step):
     return assemble(x_buf, y_buf, x_op, u_op, step.reference_k, step.assembly, step.out)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def measured_qp(a, b, f, c, d, g, x_op, u_op, measured_air_out_k, measured_power_w, bias_correction, step):
     """:func:`build_qp` with the output bias of this step's measurement (measured minus modelled
     y, when ``bias_correction``): how both models' ``qp_step`` end. ``step`` is the
@@ -287,7 +287,7 @@ def measured_qp(a, b, f, c, d, g, x_op, u_op, measured_air_out_k, measured_power
     return build_qp(a, b, f, c, d, g, bias, x_op, u_op, step)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gather(dense, rows, cols):
     """dense[rows, cols] (a sparse pattern's values in its order: OSQP's Px and Ax), without
     numpy's fancy-indexing cost per step."""
@@ -297,7 +297,7 @@ def gather(dense, rows, cols):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slacks, clutch_moves, clutch_level,
                             patterns):
     """The exact clutch of clutch-only control: with the clutch the only commanded input (its
@@ -367,7 +367,7 @@ def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slac
     return best, best_cost
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def place_clutch_effect(x_out, y_out, state_effect, output_effect, columns, times):
     """Each clutch move's columns of a prediction X (n_p, n_kept, n_z + 1) and Y (n_p, 2, n_z + 1)
     from the effect per unit move of switching the clutch at step 0, ``state_effect`` (n_p, >=

@@ -58,7 +58,7 @@ M_THETA = M_FLOW   # theta = measured[M_THETA:M_THETA + 7]
  PM_FAN_EFFICIENCY, PM_AIR_DENSITY, PM_MOMENTUM_LOSS) = range(12)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def conductance(rho_cp: float, exponent: float, flow: float, ua_ref: float,
                 flow_ref: float) -> tuple[float, float]:
     """G(Q) = rho c_p Q (1 - exp(-NTU)) [W/K] and dG/dQ, NTU = UA(Q) / (rho c_p Q) (eq. 6),
@@ -83,7 +83,7 @@ def model_fits(config: MPCConfig, refrigerant: str, evaporator_wall_j_per_k: flo
         m.evaporator_volume_l * 1e-3, m.evaporator_void_fraction, evaporator_wall_j_per_k)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def speed_partials(air_density_kg_per_m3, momentum_loss_fraction, fan_max_total_pressure_pa, fan_efficiency,
                    v, fan, ags, dg_c, t_c, t_in_c, cap_c):
     """d(dp_c/dt)/dv [kPa/s per m/s] and dW_total/dv [W per m/s] through eq. (7)'s air flow,
@@ -97,7 +97,7 @@ def speed_partials(air_density_kg_per_m3, momentum_loss_fraction, fan_max_total_
     return d_pc, d_power
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def evaluate(p, fits, x, u, theta, measured_evaporator_pressure_kpa):
     """Dynamics f, outputs g and the analytic Jacobians A, B, C, D (eq. 10), E and F (speed) of
     eqs. (6)-(9) at (x, u = [pi_c, N_hat, X, s], theta); ``p`` is
@@ -181,7 +181,7 @@ def evaluate(p, fits, x, u, theta, measured_evaporator_pressure_kpa):
             np.array([0.0, d_power]))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def qp_step(p, fits, measured, integrator, u_op, bias_correction, *step):
     """A controller step's QP from the measurement array in one call, for eqs. (6)-(9): the
     measured pressures as the state, :func:`evaluate` there (theta held), then

@@ -71,7 +71,7 @@ class QPStep(NamedTuple):
 assert (len(Prediction._fields), len(Assembly._fields), len(QPArrays._fields)) == (7, 18, 5)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def step_record(fields):
     """The :class:`QPStep` of its fields spread into ``fields`` (prediction, reference_k,
     assembly, out), inside compiled code (no cost there)."""

@@ -10,6 +10,7 @@ it (simulation error), and the MPC can take its free response from it
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -21,7 +22,7 @@ from mpc.layout import CLUTCH
 from mpc.linearization import Linearization
 from mpc.model import M_AIR_OUT, M_PE, M_POWER, M_THETA, PredictionModel
 from mpc.qp_records import step_record
-from mpc.structured import TS, StructuredModel, held_terms, measured_state, state_terms, total_power_w
+from mpc.structured import PE, TS, StructuredModel, engaged_flow, held_terms, measured_state, state_terms, total_power_w
 from mpc.structured import evaluate as structured_evaluate
 
 #: Euler sub-step of a rollout [s]. The structured model's refrigerant-side pressure responds
@@ -51,7 +52,7 @@ REFINE_FACTOR = 4
 REFINEMENTS = 3
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps):
     """:func:`rollout` of the structured model (:func:`mpc.structured.evaluate`) in one call:
     at ``substeps`` Euler sub-steps a step, refined (:data:`REFINE_FACTOR`) where it diverges."""
@@ -64,7 +65,7 @@ def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time
     return states, outputs
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps):
     """The arithmetic of :func:`mpc.structured.evaluate`'s f and g, with what depends on the
     inputs and theta alone (:func:`mpc.structured.held_terms`) taken once per command and no
@@ -78,7 +79,10 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
     u[:commands.shape[1]] = commands[0]
     held = held_terms(p, fits, u, theta, mu, p_meas)
     for i in range(n):
-        if i > 0 and (commands[i] != commands[i - 1]).any():
+        changed = False
+        for j in range(commands.shape[1]):
+            changed |= i > 0 and commands[i, j] != commands[i - 1, j]
+        if changed:
             u[:commands.shape[1]] = commands[i]
             held = held_terms(p, fits, u, theta, mu, p_meas)
         for _ in range(substeps):   # x + h f, in place
@@ -89,7 +93,7 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
             x[3] += h * f3
             x[4] += h * f4
         states[i] = x
-        m_e = state_terms(p, fits, x, u, theta, mu, held)[1][4]
+        m_e = engaged_flow(p, fits, x, mu, held, math.log(x[PE]))[5]
         outputs[i, 0] = x[TS] + bias[0]
         outputs[i, 1] = total_power_w(p, fits, x, u[0], m_e, held) + bias[1]
     return states, outputs
@@ -167,7 +171,7 @@ def clutch_switch_effect(start: RolloutStart, held: np.ndarray, free: tuple[np.n
     return (states - free[0]) / size, (outputs - free[1]) / size
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def clutch_switched(held):
     """``held`` (n, 3 or 4) with the clutch switched over all n steps, and the switch's size
     (+1 engaging, -1 releasing)."""
@@ -178,7 +182,7 @@ def clutch_switched(held):
     return switched, size
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch_columns, clutch_times,
                     substeps, *step):
     """A controller step's QP with the structured model's nonlinear free response in one call

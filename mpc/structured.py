@@ -34,7 +34,7 @@ from numba import njit
 
 from mpc.fits import (FIT_CONDENSER_CAPACITANCE, FIT_CONDENSER_LIQUID_ENTHALPY, FIT_CONDENSER_SATURATION,
                       FIT_EVAPORATOR_CAPACITANCE, FIT_EVAPORATOR_SATURATION, FIT_EVAPORATOR_VAPOUR_DENSITY,
-                      FIT_ISENTROPIC_RISE, cubic_at, exp_cubic_at, isentropic_rise_fit, log_cubic,
+                      FIT_ISENTROPIC_RISE, cubic_row, exp_cubic_row, isentropic_rise_fit, log_cubic,
                       log_log_cubic)
 from mpc.model import (M_AIR_FLOW, M_AIR_IN, M_AIR_OUT, M_FLOW, M_PC, M_PE, M_POWER, M_THETA,
                        MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED, Q_C_SPEED_SQ,
@@ -58,7 +58,7 @@ N_STATES = 5
 CM3_M3 = 1e-6
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def parasitic_power_w(p, flow_per_stroke, suction_vapour_density):
     """Drag of an engaged compressor at its present speed (beyond eq. 9; why declutching saves
     energy): P = P_coil + tau omega. The speed comes from the flow per unit stroke at the
@@ -89,7 +89,7 @@ class DisplacementEstimate:
 
 # --- the vehicle's displacement control law (compiled) -----------------------------------------
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def suction_setpoint(p, fits, offset_k):
     """p_set(offset) [kPa] and dp_set/d offset [kPa/K]: the model's saturation fit inverted by
     Newton steps from the base set-point."""
@@ -102,7 +102,7 @@ def suction_setpoint(p, fits, offset_k):
     return p_set, 1.0 / log_cubic(fit, p_set)[1]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def setpoint_terms(p, fits, setpoint_fraction):
     """What the law's error subtracts at set-point offset fraction s: (p_set [kPa], or 0 for
     outlet-air control; the offset s x offset_max [K]; de/ds)."""
@@ -113,7 +113,7 @@ def setpoint_terms(p, fits, setpoint_fraction):
     return 0.0, offset, -p[SP_OFFSET_MAX_K]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def error_from(p, x, p_set, offset):
     """e of the law at x for :func:`setpoint_terms`' p_set and offset."""
     if p[SP_SUCTION] != 0.0:
@@ -121,7 +121,7 @@ def error_from(p, x, p_set, offset):
     return x[TS] - p[SP_REFERENCE_K] - offset
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def control_error(p, fits, x, setpoint_fraction):
     """e of the law and de/ds: sensed air minus T_set [K], or suction pressure minus p_set
     [kPa], with the set-point shifted by s x offset_max kelvin (for the suction valve: p_set at
@@ -130,7 +130,7 @@ def control_error(p, fits, x, setpoint_fraction):
     return error_from(p, x, p_set, offset), de_ds
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stroke(p, e, integrator):
     """D = clamp(K_p e + I, D_min, 1) and dD/draw (1 inside the bounds, else 0)."""
     raw = p[SP_PROPORTIONAL_GAIN] * e + integrator
@@ -142,7 +142,7 @@ def stroke(p, e, integrator):
     return raw, 1.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def integrator_rate(p, e, integrator):
     """dI/dt = K_i e, frozen while the law saturates outward (conditional integration)."""
     raw = p[SP_PROPORTIONAL_GAIN] * e + integrator
@@ -151,14 +151,14 @@ def integrator_rate(p, e, integrator):
     return p[SP_INTEGRAL_GAIN] * e
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def integrated(p, fits, x, dt_s, setpoint_fraction, integrator):
     """The integrator after one step of ``dt_s`` of the law at ``x`` (explicit Euler)."""
     e, _ = control_error(p, fits, x, setpoint_fraction)
     return integrator + dt_s * integrator_rate(p, e, integrator)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def evaporator_air(p, q_e):
     """Evaporator air conductance G_e [W/K] and exp(-NTU_e) at blower flow ``q_e``."""
     rho_cp = p[SP_RHO_CP]
@@ -167,7 +167,7 @@ def evaporator_air(p, q_e):
     return g_e, 1.0 - g_e / (rho_cp * max(q_e, MIN_AIR_FLOW_M3_PER_S))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def held_terms(p, fits, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa):
     """The terms of :func:`evaluate` that depend on the inputs u and on theta only, not on x, so a
     rollout computes them once per step: the condenser's eq. (7) air flow and eq. (6) conductance,
@@ -188,33 +188,40 @@ def held_terms(p, fits, u, theta, flow_per_stroke, measured_evaporator_pressure_
     return q_c, g_c, dg_c, g_e, eps, p_set, offset, de_ds, rho_meas, parasitic, w_fan, drag_k * extra_flow
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def engaged_flow(p, fits, x, flow_per_stroke, held, log_pe):
+    """The displacement law and the engaged flow m_e = D mu(p_e) at x, with ``log_pe`` = ln p_e:
+    (e, D, dD/draw, mu, dmu/dp_e, m_e)."""
+    p_set, offset, rho_meas = held[5], held[6], held[8]
+    e = error_from(p, x, p_set, offset)
+    d_stroke, inside = stroke(p, e, x[INTEGRATOR])
+    rho, drho = exp_cubic_row(fits, FIT_EVAPORATOR_VAPOUR_DENSITY, log_pe, x[PE])
+    mu, dmu = flow_per_stroke * rho / rho_meas, flow_per_stroke * drho / rho_meas
+    return e, d_stroke, inside, mu, dmu, d_stroke * mu
+
+
+@njit(cache=True, error_model="numpy")
 def state_terms(p, fits, x, u, theta, flow_per_stroke, held):
     """f = dx/dt at x under u with ``held`` (:func:`held_terms`), and the state's terms the
     Jacobians read; each pressure's logarithm is taken once for all its fits."""
-    g_c, g_e, eps, p_set, offset, rho_meas = held[1], held[3], held[4], held[5], held[6], held[8]
+    g_c, g_e, eps = held[1], held[3], held[4]
     p_c, p_e, t_w, t_s, integ = x[PC], x[PE], x[TW], x[TS], x[INTEGRATOR]
     pi_c = u[0]
     t_in_c, t_in_e, h_in_c, h_in_comp = theta[2], theta[3], theta[4], theta[6]
 
-    # The displacement law and the engaged flow m_e = D mu(p_e).
-    e = error_from(p, x, p_set, offset)
-    d_stroke, inside = stroke(p, e, integ)
     log_pe, log_pc = math.log(p_e), math.log(p_c)
-    rho, drho = exp_cubic_at(fits[FIT_EVAPORATOR_VAPOUR_DENSITY], log_pe, p_e)
-    mu, dmu = flow_per_stroke * rho / rho_meas, flow_per_stroke * drho / rho_meas
-    m_e = d_stroke * mu
+    e, d_stroke, inside, mu, dmu, m_e = engaged_flow(p, fits, x, flow_per_stroke, held, log_pe)
     flow = pi_c * m_e
 
     # Condenser: eq. (6) with eq. (7) air flow.
-    t_c, dt_c = cubic_at(fits[FIT_CONDENSER_SATURATION], log_pc, p_c)
-    h_l, dh_l = cubic_at(fits[FIT_CONDENSER_LIQUID_ENTHALPY], log_pc, p_c)
-    cap_c, dcap_c = cubic_at(fits[FIT_CONDENSER_CAPACITANCE], log_pc, p_c)
+    t_c, dt_c = cubic_row(fits, FIT_CONDENSER_SATURATION, log_pc, p_c)
+    h_l, dh_l = cubic_row(fits, FIT_CONDENSER_LIQUID_ENTHALPY, log_pc, p_c)
+    cap_c, dcap_c = cubic_row(fits, FIT_CONDENSER_CAPACITANCE, log_pc, p_c)
     num_c = -g_c * (t_c - t_in_c) + flow * (h_in_c - h_l)
 
     # Evaporator refrigerant, wall, outlet air and sensor.
-    t_e, dt_e = cubic_at(fits[FIT_EVAPORATOR_SATURATION], log_pe, p_e)
-    cap_e, dcap_e = cubic_at(fits[FIT_EVAPORATOR_CAPACITANCE], log_pe, p_e)
+    t_e, dt_e = cubic_row(fits, FIT_EVAPORATOR_SATURATION, log_pe, p_e)
+    cap_e, dcap_e = cubic_row(fits, FIT_EVAPORATOR_CAPACITANCE, log_pe, p_e)
     q_ref = p[SP_REFRIGERANT_UA] * (t_w - t_e)
     num_e = q_ref + flow * (h_l - h_in_comp)
     t_out = t_w + (t_in_e - t_w) * eps
@@ -224,14 +231,14 @@ def state_terms(p, fits, x, u, theta, flow_per_stroke, held):
                    dt_e, cap_e, dcap_e, num_e)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def total_power_w(p, fits, x, pi_c, m_e, held):
     """W_total of eq. (9): the engaged compressor's isentropic power and parasitic, fan and drag."""
     dh_s = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])[0]
     return pi_c * (m_e * dh_s / p[SP_COMPRESSOR_EFFICIENCY] + held[9]) + held[10] + held[11]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa, jacobians=True):
     """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10), E and F (speed), at
     (x, u = [pi_c, N_hat, X, s], theta). ``jacobians=False`` (f and g only) returns empty arrays
@@ -309,7 +316,7 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     return f, g, A, B, C, D, e_v, np.array([0.0, d_power])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def measured_state(p, fits, measured, integrator, setpoint_fraction):
     """x from a measurement array, the wall by inverting the air-side map at the sensed air, and
     mu_meas, theta_1 over the stroke the law gives there (:meth:`StructuredModel.estimate`)."""
@@ -321,7 +328,7 @@ def measured_state(p, fits, measured, integrator, setpoint_fraction):
     return x, measured[M_FLOW] / d_stroke
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def qp_step(p, fits, measured, integrator, u_op, bias_correction, *step):
     """A controller step's QP from the measurement array in one call: the state estimate, the
     model and its Jacobians at (x, u_op) (theta held), then :func:`mpc.kernels.measured_qp` (the

@@ -15,7 +15,7 @@ from plant.properties import AIR_SPECIFIC_HEAT_J_PER_KG_K, air_density_kg_per_m3
  CB_SOLAR_TO_INTERIOR_W, CB_AIR_HEAT_CAPACITY, CB_INTERIOR_HEAT_CAPACITY, CB_AIR_MASS_KG) = range(9)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cabin_rates(p, air_k, interior_k, humidity_ratio, supply_air_k, supply_mass_flow_kg_per_s,
                 supply_humidity_in, condensed_kg_per_kg):
     """Cabin air and interior temperature rates [K/s] and humidity-ratio rate [1/s]: supply air

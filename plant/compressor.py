@@ -39,7 +39,7 @@ class CompressorFlow(NamedTuple):
     shaft_power_w: float
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def compressor_flow(p, rise_table, rise_grid, discharge_kpa, suction_kpa, saturation_k, suction_k,
                     suction_density, suction_enthalpy, displacement_fraction, clutch_engagement,
                     speed_rpm, parasitic_power_w):
@@ -68,7 +68,7 @@ class CompressorModel:
                                     config.isentropic_efficiency], dtype=float)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def displacement_command(proportional_gain, integral_gain, min_fraction, measured, setpoint, integrator):
     """The displacement PI's stroke command within [min, 1] and its integrator rate [1/s], zero
     while the command is saturated the same way (conditional-integration anti-windup)."""

@@ -25,7 +25,7 @@ class ValveFlow(NamedTuple):
     flow_kg_per_s: float
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def valve_flow(p, inlet_kpa, outlet_kpa, outlet_saturation_k, bulb_k, inlet_density):
     """Opening (fraction of the TXV port; 1 for an orifice tube) and flow [kg/s]: orifice flow
     C_d A sqrt(2 rho dp), a TXV's area in proportion to bulb superheat."""

@@ -20,14 +20,14 @@ Q_C_AGS_FAN = 0.2039
 Q_C_AGS_SPEED = 0.002671
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def condenser_air_flow_m3_per_s(fan_speed: float, ags_opening: float, speed_mps: float) -> float:
     """Condenser air flow Q_c [m3/s], paper eq. (7)."""
     return (Q_C_FAN * fan_speed + Q_C_SPEED * speed_mps + Q_C_SPEED_SQ * speed_mps * speed_mps
             + Q_C_AGS_FAN * ags_opening * fan_speed + Q_C_AGS_SPEED * ags_opening * speed_mps)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def drag_coefficient_increase(air_flow_m3_per_s: float, closed_off_flow_m3_per_s: float,
                               speed_mps: float, frontal_area_m2: float,
                               momentum_loss_fraction: float) -> float:
@@ -48,7 +48,7 @@ FAN_PRESSURE_PA, FAN_EFFICIENCY, FRONTAL_AREA_M2, MOMENTUM_LOSS_FRACTION = range
 N_FRONT_END_PARAMETERS = 4
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def front_end_flow(p, fan_speed, ags_opening, speed_mps, closed_off_flow_m3_per_s, drag_power_per_cd_w):
     """Condenser air flow Q_c [m3/s] (eq. 7), fan electric power Q_c dp_t / eta_fan with
     dp_t ~ N_hat^2 [W] and underhood drag power (eq. 9) [W] at one instant; ``p`` is

@@ -26,14 +26,14 @@ from plant.properties import (AIR_SPECIFIC_HEAT_J_PER_KG_K, PA_PER_KPA, WATER_AI
 LITRE_M3 = 1e-3
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def void_fraction(rho_liquid, rho_vapour, mass_kg, volume_m3):
     """Mean void fraction gamma of a two-phase volume holding ``mass_kg``; outside (0, 1) the
     exchanger has left the two-phase region its model covers (the plant reports it)."""
     return (rho_liquid - mass_kg / volume_m3) / (rho_liquid - rho_vapour)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def two_phase_pressure_rate_kpa_per_s(energy_rate_w: float, mass_rate_kg_per_s: float,
                                       void_fraction: float, saturation: SaturationState,
                                       volume_m3: float) -> float:
@@ -76,7 +76,7 @@ class CondenserState(NamedTuple):
     wall_rate_k_per_s: float
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def condenser_state(p, saturation, mass_kg, wall_k, air_in_k, air_flow_m3_per_s, air_density):
     """The condenser at one instant, a :class:`CondenserState`: the outlet density is what the
     expansion device sees, the air heat (wall -> cooling air) what the condenser rejects. The
@@ -146,7 +146,7 @@ class EvaporatorState(NamedTuple):
     wall_rate_k_per_s: float
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def evaporator_state(p, saturation, mass_kg, wall_k, cabin_air_k, cabin_humidity_ratio):
     """The evaporator at one instant, an :class:`EvaporatorState`; the caller checks that its
     void fraction lies in (0, 1)."""

@@ -63,7 +63,7 @@ PARAMETER_BLOCKS = ("front_end", "condenser", "evaporator", "compressor", "valve
                     "shift_speeds", "gear_ratios")
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def block(params, at_field):
     """The parameter block starting at ``params[at_field]`` (a view)."""
     return params[int(params[at_field]):int(params[at_field + 1])]
@@ -116,7 +116,7 @@ RECORD_FIELDS = ("compressor_power_w", "fan_power_w", "drag_power_w", "condenser
 OK, OFF_TABLE, CONDENSER_NOT_TWO_PHASE, EVAPORATOR_NOT_TWO_PHASE, NON_FINITE = range(5)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def conditions(params, speed_mps, out):
     """What vehicle speed ``speed_mps`` fixes for a control step, into ``out``
     (:data:`CONDITION_FIELDS`)."""
@@ -145,7 +145,7 @@ def conditions(params, speed_mps, out):
     out[CN_DRAG_PER_CD] = 0.5 * cp[CP_AMBIENT_DENSITY] * cp[CP_FRONTAL_AREA_M2] * math.pow(speed_mps, 3.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def evaluate(s, plant_p, rows, rise_table, rise_grid, at, out):
     """All components at state ``s`` and the refrigerant balances joining them, into ``out``
     (:data:`SIGNAL_FIELDS`); returns a status code (the void fraction that left (0, 1) in
@@ -198,7 +198,7 @@ def evaluate(s, plant_p, rows, rise_table, rise_grid, at, out):
     return OK
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def advance(s, plant_p, rows, rise_table, rise_grid, at, clutch_cmd, fan_cmd, ags_cmd, setpoint, signals,
             record):
     """Integrate one control step in place on ``s`` holding the commands (clutch 0/1, fan and
@@ -277,7 +277,7 @@ MEASUREMENT_FIELDS = ("time_s", "evaporator_air_out_k", "total_power_w", "conden
                       "vehicle_speed_mps", "compressor_inlet_enthalpy_j_per_kg")
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def measure(s, plant_p, rows, rise_table, rise_grid, time_s, speed_mps, at, signals, out):
     """What the sensors report at state ``s`` and vehicle speed ``speed_mps``: the conditions of
     that speed into ``at``, every signal into ``signals`` and :data:`MEASUREMENT_FIELDS` into

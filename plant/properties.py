@@ -140,7 +140,7 @@ class RefrigerantTables:
         return isentropic_rise(self.isentropic_rise_table, self.isentropic_grid, suction_kpa, discharge_kpa)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def saturation_row(rows, p_min_kpa, inv_step_per_kpa, p_kpa):
     """Saturation fields (order of ``SATURATION_FIELDS``) at ``p_kpa``, linear between the rows
     of the table ``rows`` (n, 12); clamped to the table's ends."""
@@ -169,7 +169,7 @@ def saturation_row(rows, p_min_kpa, inv_step_per_kpa, p_kpa):
 ISE_S0, ISE_DS, ISE_D0, ISE_DD, ISE_XI_TOP, ISE_XJ_TOP = range(6)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def isentropic_rise(table, grid, suction_kpa, discharge_kpa):
     """Isentropic enthalpy rise [J/kg] from saturated vapour at ``suction_kpa`` to
     ``discharge_kpa``, bilinear in ``table`` (suction x discharge), clamped to the grid."""
@@ -211,13 +211,13 @@ WATER_LATENT_HEAT_J_PER_KG = 2.47e6
 WATER_AIR_MOLAR_RATIO = 0.62198
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def air_density_kg_per_m3(temperature_k: float, pressure_kpa: float) -> float:
     """Dry-air density from the ideal-gas law."""
     return pressure_kpa * 1000.0 / (AIR_GAS_CONSTANT_J_PER_KG_K * temperature_k)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def water_saturation_pressure_kpa(temperature_k: float) -> float:
     """Saturation pressure of water over liquid (Magnus-Tetens, Alduchov & Eskridge 1996)."""
     t_c = temperature_k - KELVIN
