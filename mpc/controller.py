@@ -26,7 +26,7 @@ import numpy as np
 
 from mpc.clutch_patterns import ClutchPatterns
 from mpc.model import PredictionModel
-from mpc.structured import DisplacementEstimate, StructuredModel
+from mpc.structured_model import DisplacementEstimate, StructuredModel
 from mpc.parameters import CLUTCH_TREATMENTS, MPCConfig
 from mpc.rollout import clutch_switch_effect, rollout, rollout_start
 from mpc import kernels

@@ -19,10 +19,12 @@ eqs. (6)-(9)'s condenser and power equations and adds what is missing, still con
 
 Outputs y = [T_s, W_total] (eq. 29, with eq. 9 power). The unmeasured wall and integrator are
 estimated each step: the integrator by running the same control law on the measured sensor
-temperature (:class:`DisplacementEstimate`), the wall from the measured outlet air by inverting
-the air-side map. Parameters are in ``[model]`` of ``mpc.toml`` (identified by ``acstudy
+temperature (:class:`mpc.structured_model.DisplacementEstimate`), the wall from the measured
+outlet air by inverting the air-side map. Parameters are in ``[model]`` of ``mpc.toml`` (identified by ``acstudy
 identify``). The model's equations are compiled (numba, on-disk cache): the controller
-linearizes it every step and ``acstudy identify`` rolls it out thousands of times.
+linearizes it every step and ``acstudy identify`` rolls it out thousands of times. This module
+holds the compiled equations; :class:`mpc.structured_model.StructuredModel` is the model as an
+object, with its parameters packed into the array they read.
 """
 
 from __future__ import annotations
@@ -38,17 +40,15 @@ from mpc.fits import (FIT_CONDENSER_CAPACITANCE, FIT_CONDENSER_LIQUID_ENTHALPY, 
                       log_log_cubic)
 from mpc.model import (M_AIR_FLOW, M_AIR_IN, M_AIR_OUT, M_FLOW, M_PC, M_PE, M_POWER, M_THETA,
                        MIN_AIR_FLOW_M3_PER_S, Q_C_AGS_FAN, Q_C_AGS_SPEED, Q_C_FAN, Q_C_SPEED, Q_C_SPEED_SQ,
-                       conductance, model_fits, speed_partials)
-from mpc.linearization import Linearization
+                       conductance, speed_partials)
 from mpc import kernels
-from mpc.parameters import MPCConfig
 from mpc.qp_records import step_record
 
 #: State indices of the structured model.
 PC, PE, TW, TS, INTEGRATOR = range(5)
 N_STATES = 5
 
-#: Entries of :attr:`StructuredModel.parameters`, the array the compiled model reads.
+#: Entries of :attr:`mpc.structured_model.StructuredModel.parameters`, the array the compiled model reads.
 (SP_RHO_CP, SP_FLOW_EXPONENT, SP_CONDENSER_AIR_UA, SP_CONDENSER_AIR_REFERENCE_FLOW, SP_EVAPORATOR_AIR_UA,
  SP_EVAPORATOR_AIR_REFERENCE_FLOW, SP_REFRIGERANT_UA, SP_WALL_HEAT_CAPACITY, SP_SENSOR_TIME_CONSTANT,
  SP_COMPRESSOR_EFFICIENCY, SP_SWEPT_VOLUME_M3, SP_DRAG_TORQUE_N_M, SP_COIL_POWER_W, SP_FAN_PRESSURE_PA,
@@ -66,25 +66,6 @@ def parasitic_power_w(p, flow_per_stroke, suction_vapour_density):
     volumetric efficiency: omega = 2 pi mu / (rho_g V_swept) [rad/s]."""
     omega = 2.0 * np.pi * flow_per_stroke / (suction_vapour_density * p[SP_SWEPT_VOLUME_M3])
     return p[SP_COIL_POWER_W] + p[SP_DRAG_TORQUE_N_M] * omega
-
-
-class DisplacementEstimate:
-    """The controller's copy of the vehicle's displacement control law, run on measurements.
-
-    It integrates the same error the vehicle's controller sees (the sensed outlet air, or the
-    suction pressure for a mechanical valve) once per control step, with the same conditional
-    anti-windup, so its integrator tracks the vehicle's without reading it.
-    """
-
-    def __init__(self, model: "StructuredModel"):
-        self.model = model
-        self.integrator = model.params.displacement_min_fraction
-
-    def update(self, x, dt_s: float, setpoint_fraction: float = 0.0) -> None:
-        """One step of the law, with the set-point offset fraction s applied over it."""
-        m = self.model
-        self.integrator = integrated(m.parameters, m.fit_table, np.asarray(x, dtype=float), float(dt_s),
-                                     float(setpoint_fraction), float(self.integrator))
 
 
 # --- the vehicle's displacement control law (compiled) -----------------------------------------
@@ -319,7 +300,7 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
 @njit(cache=True, error_model="numpy")
 def measured_state(p, fits, measured, integrator, setpoint_fraction):
     """x from a measurement array, the wall by inverting the air-side map at the sensed air, and
-    mu_meas, theta_1 over the stroke the law gives there (:meth:`StructuredModel.estimate`)."""
+    mu_meas, theta_1 over the stroke the law gives there (:meth:`mpc.structured_model.StructuredModel.estimate`)."""
     _g_e, eps = evaporator_air(p, measured[M_AIR_FLOW])
     t_out = measured[M_AIR_OUT]
     wall = (t_out - eps * measured[M_AIR_IN]) / (1.0 - eps)
@@ -338,85 +319,3 @@ def qp_step(p, fits, measured, integrator, u_op, bias_correction, *step):
     f, g, a, b, c, d, _e, _f = evaluate(p, fits, x, u_op, measured[M_THETA:M_THETA + 7], mu, measured[M_PE])
     return x, kernels.measured_qp(a, b, f, c, d, g, x[:2], u_op, measured[M_AIR_OUT], measured[M_POWER],
                                   bias_correction, step_record(step))
-
-
-class StructuredModel:
-    """The five-state model with the plant's structure; ``evaluate`` gives f, g and Jacobians
-    (the compiled :func:`evaluate` on this model's :attr:`parameters` and fit table)."""
-
-    n_states = N_STATES
-    #: The controller step's one compiled call (:meth:`mpc.qp.QPBuilder.build_measured`).
-    step_kernel = staticmethod(qp_step)
-
-    def __init__(self, config: MPCConfig, refrigerant: str, reference_k: float):
-        m = config.model
-        self.params = m
-        self.reference_k = reference_k
-        # The wall is a state here, so the evaporator's pressure capacitance holds refrigerant only.
-        self.fits = model_fits(config, refrigerant, 0.0)
-        self.fit_table = self.fits.table()
-        self.rho_cp = m.air_density_kg_per_m3 * m.air_specific_heat_j_per_kg_k
-        self.suction = m.displacement_regulated == "suction_pressure"
-        self.offset_max_k = config.constraints.setpoint_offset_max_k
-        kp, ki = self.gain()
-        values = {SP_RHO_CP: self.rho_cp, SP_FLOW_EXPONENT: m.air_side_flow_exponent,
-                  SP_CONDENSER_AIR_UA: m.condenser_air_ua_w_per_k,
-                  SP_CONDENSER_AIR_REFERENCE_FLOW: m.condenser_air_reference_flow_m3_per_s,
-                  SP_EVAPORATOR_AIR_UA: m.evaporator_air_ua_w_per_k,
-                  SP_EVAPORATOR_AIR_REFERENCE_FLOW: m.evaporator_air_reference_flow_m3_per_s,
-                  SP_REFRIGERANT_UA: m.evaporator_refrigerant_ua_w_per_k,
-                  SP_WALL_HEAT_CAPACITY: m.evaporator_wall_heat_capacity_j_per_k,
-                  SP_SENSOR_TIME_CONSTANT: m.sensor_time_constant_s,
-                  SP_COMPRESSOR_EFFICIENCY: m.compressor_efficiency,
-                  SP_SWEPT_VOLUME_M3: m.compressor_displacement_cm3 * CM3_M3 * m.compressor_volumetric_efficiency,
-                  SP_DRAG_TORQUE_N_M: m.compressor_drag_torque_n_m, SP_COIL_POWER_W: m.clutch_coil_power_w,
-                  SP_FAN_PRESSURE_PA: m.fan_max_total_pressure_pa, SP_FAN_EFFICIENCY: m.fan_efficiency,
-                  SP_AIR_DENSITY: m.air_density_kg_per_m3, SP_MOMENTUM_LOSS: m.momentum_loss_fraction,
-                  SP_SUCTION: 1.0 if self.suction else 0.0, SP_PROPORTIONAL_GAIN: kp, SP_INTEGRAL_GAIN: ki,
-                  SP_MIN_STROKE: m.displacement_min_fraction, SP_REFERENCE_K: reference_k,
-                  SP_OFFSET_MAX_K: self.offset_max_k,
-                  SP_SUCTION_SETPOINT_KPA: m.displacement_suction_setpoint_kpa}
-        self.parameters = np.array([values[i] for i in range(len(values))], dtype=float)
-
-    # --- the vehicle's displacement control law ----------------------------------------------
-
-    def control_error(self, x, setpoint_fraction: float = 0.0) -> tuple[float, float]:
-        """e of the law and de/ds (:func:`control_error`)."""
-        return control_error(self.parameters, self.fit_table, np.asarray(x, dtype=float), float(setpoint_fraction))
-
-    def suction_setpoint(self, offset_k: float) -> tuple[float, float]:
-        """p_set(offset) [kPa] and dp_set/d offset [kPa/K] (:func:`suction_setpoint`)."""
-        return suction_setpoint(self.parameters, self.fit_table, float(offset_k))
-
-    def gain(self) -> tuple[float, float]:
-        m = self.params
-        if self.suction:
-            return m.displacement_suction_proportional_gain_per_kpa, m.displacement_suction_integral_gain_per_kpa_s
-        return m.displacement_proportional_gain_per_k, m.displacement_integral_gain_per_k_s
-
-    def stroke(self, e: float, integrator: float) -> tuple[float, float]:
-        """D = clamp(K_p e + I, D_min, 1) and dD/draw (:func:`stroke`)."""
-        return stroke(self.parameters, float(e), float(integrator))
-
-    # --- state estimate from measurements ----------------------------------------------------
-
-    def state(self, measurements, integrator: float) -> np.ndarray:
-        """x from a measurement: the wall by inverting the air-side map at the sensed air
-        (:func:`measured_state`)."""
-        return self.estimate(measurements, integrator)[0]
-
-    def estimate(self, measurements, integrator: float, setpoint_fraction: float = 0.0) -> tuple[np.ndarray, float]:
-        """:meth:`state` of a measurement and mu_meas [kg/s per unit stroke], theta_1 over the
-        stroke the law gives there (:func:`measured_state`, as the controller step's one call)."""
-        return measured_state(self.parameters, self.fit_table, np.array(measurements, dtype=float),
-                              float(integrator), float(setpoint_fraction))
-
-    # --- dynamics ------------------------------------------------------------------------------
-
-    def evaluate(self, x, u, theta, flow_per_stroke: float, measured_evaporator_pressure_kpa: float) -> Linearization:
-        """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10) at (x, u, theta)."""
-        u4 = np.zeros(4)
-        u4[:len(u)] = u
-        return Linearization(*evaluate(self.parameters, self.fit_table, np.asarray(x, dtype=float), u4,
-                                       np.asarray(theta, dtype=float), float(flow_per_stroke),
-                                       float(measured_evaporator_pressure_kpa)))

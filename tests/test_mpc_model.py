@@ -87,7 +87,7 @@ def test_one_step_mismatch_against_the_plant_is_bounded_and_reported(default_con
 @pytest.mark.parametrize("regulated", ["outlet_air", "suction_pressure"])
 def test_structured_model_jacobians_match_central_differences(regulated):
     import dataclasses
-    from mpc.structured import StructuredModel
+    from mpc.structured_model import StructuredModel
     cfg = MPCConfig()
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, structure="plant",
                                                              displacement_regulated=regulated))
@@ -123,7 +123,7 @@ def test_the_compiled_rollout_is_the_interpreted_loop_over_evaluate_bit_for_bit(
     the bit, over commands that switch the clutch and move fan, AGS and set-point."""
     import dataclasses
     from mpc.rollout import RolloutStart, rollout
-    from mpc.structured import StructuredModel
+    from mpc.structured_model import StructuredModel
     cfg = MPCConfig()
     cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, structure="plant",
                                                              displacement_regulated=regulated))
@@ -146,7 +146,7 @@ def test_the_compiled_rollout_is_the_interpreted_loop_over_evaluate_bit_for_bit(
 
 def test_speed_partials_match_central_differences(model):
     import dataclasses
-    from mpc.structured import StructuredModel
+    from mpc.structured_model import StructuredModel
     structured = StructuredModel(dataclasses.replace(MPCConfig(), model=dataclasses.replace(
         MPCConfig().model, structure="plant")), "R134a", 277.15)
     for x, u, theta, p_meas in random_points(10, seed=12):

@@ -15,7 +15,7 @@ from mpc.layout import CLUTCH
 from mpc.model import PredictionModel
 from mpc.parameters import MPCConfig
 from mpc.rollout import clutch_switch_effect, rollout, rollout_start
-from mpc.structured import DisplacementEstimate, StructuredModel
+from mpc.structured_model import DisplacementEstimate, StructuredModel
 from plant.interface import Measurements
 from plant.parameters import PlantConfig
 from study.config import ResolvedConfig
