@@ -136,6 +136,16 @@ class PredictionModel:
     displacement_suction_proportional_gain_per_kpa: float = param(0.02, "1/kPa", lo=0, hi=1, source="'plant' structure, suction control: full stroke over ~50 kPa")
     displacement_suction_integral_gain_per_kpa_s: float = param(0.002, "1/(kPa s)", lo=0, hi=1, source="'plant' structure, suction control: ~10 s integral time")
 
+    def __post_init__(self):
+        # The structured model divides by both (mpc/structured.py: the state estimate's flow per
+        # unit stroke, the coil wall's rate); compiled with IEEE division, a zero would not raise
+        # but fill every prediction with inf and nan.
+        if self.structure == "plant":
+            for key in ("displacement_min_fraction", "evaporator_wall_heat_capacity_j_per_k"):
+                if getattr(self, key) <= 0.0:
+                    raise ValueError(f"key 'model.{key}' must be above 0 with model.structure = 'plant' "
+                                     f"(the structured model divides by it); got {getattr(self, key)}")
+
 
 #: How the SLMPC decides the clutch: the relaxed QP rounded at 0.5 (the paper's), the exact
 #: enumeration of its patterns over the moves, or patterns priced by nonlinear rollouts
