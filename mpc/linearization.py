@@ -1,5 +1,5 @@
 """The contract between a prediction model and the QP: a model's evaluation at one operating
-point (eq. 10), which both models (:mod:`mpc.model`, :mod:`mpc.structured`) return and the QP
+point (eq. 10), which both models (:mod:`mpc.model`, :mod:`mpc.structured_model`) return and the QP
 (:mod:`mpc.qp`) and rollouts (:mod:`mpc.rollout`) consume."""
 
 from __future__ import annotations

@@ -23,8 +23,8 @@ from mpc.linearization import Linearization
 from mpc.model import M_AIR_OUT, M_PE, M_POWER, M_THETA, PredictionModel
 from mpc.qp_records import step_record
 from mpc.structured import PE, TS, engaged_flow, held_terms, measured_state, state_terms, total_power_w
-from mpc.structured_model import StructuredModel
 from mpc.structured import evaluate as structured_evaluate
+from mpc.structured_model import StructuredModel
 
 #: Euler sub-step of a rollout [s]. The structured model's refrigerant-side pressure responds
 #: in well under a second; a 0.2-s step stays within 0.1 K of outlet air and 100 W of power of a

@@ -151,7 +151,7 @@ def evaporator_air(p, q_e):
 @njit(cache=True, error_model="numpy")
 def held_terms(p, fits, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa):
     """The terms of :func:`evaluate` that depend on the inputs u and on theta only, not on x, so a
-    rollout computes them once per step: the condenser's eq. (7) air flow and eq. (6) conductance,
+    rollout computes them once per command: the condenser's eq. (7) air flow and eq. (6) conductance,
     the evaporator's air side, the law's set-point, the suction density at the measured pressure,
     the parasitic, fan and drag powers (eq. 9)."""
     fan, ags = u[1], u[2]

@@ -43,7 +43,7 @@ class DisplacementEstimate:
 
 class StructuredModel:
     """The five-state model with the plant's structure; ``evaluate`` gives f, g and Jacobians
-    (the compiled :func:`evaluate` on this model's :attr:`parameters` and fit table)."""
+    (the compiled :func:`mpc.structured.evaluate` on this model's :attr:`parameters` and fit table)."""
 
     n_states = N_STATES
     #: The controller step's one compiled call (:meth:`mpc.qp.QPBuilder.build_measured`).
@@ -82,11 +82,11 @@ class StructuredModel:
     # --- the vehicle's displacement control law ----------------------------------------------
 
     def control_error(self, x, setpoint_fraction: float = 0.0) -> tuple[float, float]:
-        """e of the law and de/ds (:func:`control_error`)."""
+        """e of the law and de/ds (:func:`mpc.structured.control_error`)."""
         return control_error(self.parameters, self.fit_table, np.asarray(x, dtype=float), float(setpoint_fraction))
 
     def suction_setpoint(self, offset_k: float) -> tuple[float, float]:
-        """p_set(offset) [kPa] and dp_set/d offset [kPa/K] (:func:`suction_setpoint`)."""
+        """p_set(offset) [kPa] and dp_set/d offset [kPa/K] (:func:`mpc.structured.suction_setpoint`)."""
         return suction_setpoint(self.parameters, self.fit_table, float(offset_k))
 
     def gain(self) -> tuple[float, float]:
@@ -96,19 +96,19 @@ class StructuredModel:
         return m.displacement_proportional_gain_per_k, m.displacement_integral_gain_per_k_s
 
     def stroke(self, e: float, integrator: float) -> tuple[float, float]:
-        """D = clamp(K_p e + I, D_min, 1) and dD/draw (:func:`stroke`)."""
+        """D = clamp(K_p e + I, D_min, 1) and dD/draw (:func:`mpc.structured.stroke`)."""
         return stroke(self.parameters, float(e), float(integrator))
 
     # --- state estimate from measurements ----------------------------------------------------
 
     def state(self, measurements, integrator: float) -> np.ndarray:
         """x from a measurement: the wall by inverting the air-side map at the sensed air
-        (:func:`measured_state`)."""
+        (:func:`mpc.structured.measured_state`)."""
         return self.estimate(measurements, integrator)[0]
 
     def estimate(self, measurements, integrator: float, setpoint_fraction: float = 0.0) -> tuple[np.ndarray, float]:
         """:meth:`state` of a measurement and mu_meas [kg/s per unit stroke], theta_1 over the
-        stroke the law gives there (:func:`measured_state`, as the controller step's one call)."""
+        stroke the law gives there (:func:`mpc.structured.measured_state`, as the controller step's one call)."""
         return measured_state(self.parameters, self.fit_table, np.array(measurements, dtype=float),
                               float(integrator), float(setpoint_fraction))
 

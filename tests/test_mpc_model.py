@@ -138,10 +138,44 @@ def test_the_compiled_rollout_is_the_interpreted_loop_over_evaluate_bit_for_bit(
         commands[20:, 1:] = rng.uniform(0, 1, size=3)
         compiled = (model.parameters, model.fit_table, theta, mu, p_meas)
         start = RolloutStart(x0, lambda x, v: model.evaluate(x, v, theta, mu, p_meas), rng.normal(size=2), compiled)
-        fast = rollout(start, commands, 1.0)
-        interpreted = rollout(dataclasses.replace(start, compiled=None), commands, 1.0)
-        np.testing.assert_array_equal(fast[0], interpreted[0])
-        np.testing.assert_array_equal(fast[1], interpreted[1])
+        for columns in (4, 3):   # full-setpoint's four inputs, full control's three
+            fast = rollout(start, commands[:, :columns], 1.0)
+            interpreted = rollout(dataclasses.replace(start, compiled=None), commands[:, :columns], 1.0)
+            np.testing.assert_array_equal(fast[0], interpreted[0])
+            np.testing.assert_array_equal(fast[1], interpreted[1])
+
+
+#: evaluate's f, g, A[p_e, p_e] and D[W, clutch] at one state, as f27aaa1's evaluate gave them
+#: (before it was split into held_terms, engaged_flow, state_terms and total_power_w).
+PINNED_EVALUATE = {
+    "outlet_air": (["-0x1.99e9f8e6638c1p+4", "0x1.63152b58cffa5p+8", "-0x1.b02c1b4976c4dp+2", "0x1.a02b71effaf00p+1",
+                    "-0x1.16872b020c417p-6"], ["0x1.1700000000000p+8", "0x1.3708c018dbe52p+10"],
+                   "-0x1.c079009b61e3fp+1", "0x1.1770b775247e0p+10"),
+    "suction_pressure": (["-0x1.51c96c70e797ep+5", "0x1.88ece8409df87p+8", "-0x1.b02c1b4976c4dp+2",
+                          "0x1.a02b71effaf00p+1", "0x0.0p+0"], ["0x1.1700000000000p+8", "0x1.2a1dce940a12bp+9"],
+                         "-0x1.a60108a26a58ep+1", "0x1.d5db7a993688cp+8"),
+}
+
+
+@pytest.mark.parametrize("regulated", sorted(PINNED_EVALUATE))
+def test_the_structured_model_evaluates_as_before_its_split(regulated):
+    """A refactor of the compiled equations keeps their values: to 1e-14 relative (the same
+    operations give the same bits on this machine; another libm may differ in the last place)."""
+    import dataclasses
+    from mpc import structured
+    from mpc.structured_model import StructuredModel
+    cfg = MPCConfig()
+    cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, structure="plant",
+                                                             displacement_regulated=regulated))
+    model = StructuredModel(cfg, "R134a", 277.15)
+    x = np.array([1500.0, 280.0, 281.5, 279.0, 0.4])
+    u = np.array([1.0, 0.6, 0.5, 0.3])
+    theta = np.array([0.03, 0.1, 308.0, 300.0, 4.3e5, 12.0, 4.05e5])
+    f, g, a, _b, _c, d, _e, _f = structured.evaluate(model.parameters, model.fit_table, x, u, theta, 0.05, 285.0)
+    f_pinned, g_pinned, a_pe, d_w = PINNED_EVALUATE[regulated]
+    got = [*f, *g, a[1, 1], d[1, 0]]
+    expected = [float.fromhex(v) for v in [*f_pinned, *g_pinned, a_pe, d_w]]
+    np.testing.assert_allclose(got, expected, rtol=1e-14, atol=0.0)
 
 
 def test_speed_partials_match_central_differences(model):
