@@ -105,8 +105,8 @@ class SetpointGrid:
 class PeerSampling:
     """Latin Hypercube ranges [low, high] of the rule-based peers' own parameters, each family
     drawn ``sampling.n_samples`` times (the budget of an SLMPC scenario): the thermostat and the
-    set-point shift with ``peers.sampling = "lhs"``, the combined thermostat-setpoint peer always
-    (it has no grid). The thermostat band's centre is drawn relative to where the preset's air
+    set-point shift with ``peers.sampling = "lhs"`` (with ``"grid+lhs"``, the default, after their
+    grid, up to that many runs), the combined thermostat-setpoint peer always (it has no grid). The thermostat band's centre is drawn relative to where the preset's air
     settles: the settled outlet-air mean of its baseline run, measured when the study is planned."""
     upper_band_k: tuple[float, ...] = param((0.25, 4.0), "K", lo=0, hi=20, source="the thermostat grid's span: 0.25-4 K, production hysteresis (~1-3 K) both ways")
     lower_band_k: tuple[float, ...] = param((0.0, 3.0), "K", lo=0, hi=20, source="the thermostat grid's span")
@@ -128,7 +128,7 @@ class PeerSampling:
 
 @configuration
 class Peers:
-    sampling: str = param("grid", "-", choices=("grid", "lhs"), source="'grid': the thermostat's band pairs and the set-point's even shifts below; 'lhs': as many Latin Hypercube samples of each family's own parameters as an SLMPC scenario has ([peers.lhs])")
+    sampling: str = param("grid+lhs", "-", choices=("grid", "lhs", "grid+lhs"), source="'grid+lhs': each family's grid below, then Latin Hypercube samples of its own parameters ([peers.lhs]) up to sampling.n_samples runs, the budget of an SLMPC scenario, with the grid's corners (the 0.25/0.25-K band at T_ref) that draws rarely reach; 'grid': the grids alone; 'lhs': n_samples draws alone")
     thermostat: ThermostatGrid = section(ThermostatGrid)
     setpoint: SetpointGrid = section(SetpointGrid)
     lhs: PeerSampling = section(PeerSampling)

@@ -102,6 +102,32 @@ def test_thermostat_setpoint_cycles_on_a_shifted_setpoint(config):
     assert score(config, traj)["clutch_changes"] > 6
 
 
+def test_the_default_peer_runs_are_their_grid_then_draws_up_to_an_slmpc_scenarios_budget(tmp_path):
+    """peers.sampling = "grid+lhs" (the default): each family with a grid runs it first, unchanged,
+    then LHS draws of its own parameters until it has sampling.n_samples runs; the combined peer,
+    which has no grid, that many draws."""
+    from study.batch.run import plan_tasks
+    from study.batch.sampling import draw_peer_points, draw_samples
+    from study.config import load_config
+    from study.families import family
+    from study.loop.build import settled_offset_k
+    (tmp_path / "study.toml").write_text('[sampling]\nn_samples = 50\n')
+    cfg = load_config(tmp_path)
+    assert cfg.study.peers.sampling == "grid+lhs"
+    tasks = plan_tasks(cfg, draw_samples(cfg.study.sampling))
+    for name, grid_runs in (("thermostat", 42), ("setpoint", 37), ("thermostat-setpoint", 0)):
+        points = [t.parameters for t in tasks if t.scenario == name]
+        assert len(points) == 50
+        grid = family(name).study_points(cfg, "external") if grid_runs else []
+        assert points[:grid_runs] == grid and len(grid) == grid_runs
+        drawn = draw_peer_points(cfg, family(name).drawn, lambda: settled_offset_k(cfg, "external"),
+                                 count=50 - grid_runs)
+        assert points[grid_runs:] == drawn
+    (tmp_path / "study.toml").write_text('[sampling]\nn_samples = 20\n')
+    small = load_config(tmp_path)   # a grid larger than the budget runs whole, without draws
+    assert len([t for t in plan_tasks(small, draw_samples(small.study.sampling)) if t.scenario == "thermostat"]) == 42
+
+
 def test_peer_lhs_gives_each_family_the_budget_of_an_slmpc_scenario(tmp_path):
     """peers.sampling = "lhs": thermostat, set-point and combined peer each get sampling.n_samples
     runs, seeded; the thermostat's band centres lie within [peers.lhs] centre_from_settled_k of
@@ -130,3 +156,12 @@ def test_peer_lhs_gives_each_family_the_budget_of_an_slmpc_scenario(tmp_path):
     (tmp_path / "study.toml").write_text('[peers.lhs]\nmin_on_s = [30, 0]\n')
     with pytest.raises(ConfigError, match=r"peers\.lhs\.min_on_s"):
         load_config(tmp_path)
+
+
+def test_the_report_says_how_the_peers_were_run(tmp_path):
+    from study.config import load_config
+    from study.report.html import peers_text
+    assert "grids, then Latin Hypercube samples of their own parameters up to 300 runs each" in peers_text(load_config(None))
+    for mode, fragment in (("grid", "grids alone"), ("lhs", "300 Latin Hypercube samples of each family")):
+        (tmp_path / "study.toml").write_text(f'[peers]\nsampling = "{mode}"\n')
+        assert fragment in peers_text(load_config(tmp_path))

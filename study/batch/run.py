@@ -51,13 +51,23 @@ def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
 
 
 def peer_points(config: ResolvedConfig, family, preset: str) -> list[dict]:
-    """A rule-based family's runs on ``preset``: its grid (``[peers] sampling = "grid"``), or as
+    """A rule-based family's runs on ``preset``: its grid (``[peers] sampling = "grid"``); as
     many LHS draws of its own parameters as an SLMPC scenario has (``"lhs"``, and always for a
     drawn family without a grid), a thermostat band centred where the preset's baseline air
-    settles (:func:`study.loop.build.settled_offset_k`)."""
-    if family.drawn and (family.points is None or config.study.peers.sampling == "lhs"):
-        return draw_peer_points(config, family.drawn, lambda: settled_offset_k(config, preset))
-    return family.study_points(config, preset)
+    settles (:func:`study.loop.build.settled_offset_k`); or its grid and then draws up to that
+    budget (``"grid+lhs"``, the default)."""
+    mode = config.study.peers.sampling
+
+    def settled() -> float:   # asked once, only by a family with a band
+        return settled_offset_k(config, preset)
+
+    if family.drawn and (family.points is None or mode == "lhs"):
+        return draw_peer_points(config, family.drawn, settled)
+    points = family.study_points(config, preset)
+    fill = config.study.sampling.n_samples - len(points)
+    if family.drawn and mode == "grid+lhs" and fill > 0:
+        points = points + draw_peer_points(config, family.drawn, settled, count=fill)
+    return points
 
 
 #: Most tasks sent to a worker in one message. Small enough that a killed run loses little and

@@ -62,15 +62,16 @@ def peer_point(drawn: dict[str, float], settled_offset_k: Callable[[], float] | 
     return {name: float(round(value, 9)) for name, value in drawn.items()}
 
 
-def draw_peer_points(config, family: str, settled_offset_k: Callable[[], float]) -> list[dict[str, float]]:
-    """``sampling.n_samples`` LHS points of a rule-based family's own parameters over
-    ``[peers.lhs]`` (the budget of an SLMPC scenario), made into parameters by
+def draw_peer_points(config, family: str, settled_offset_k: Callable[[], float],
+                     count: int | None = None) -> list[dict[str, float]]:
+    """``count`` (default ``sampling.n_samples``, the budget of an SLMPC scenario) LHS points of a
+    rule-based family's own parameters over ``[peers.lhs]``, made into parameters by
     :func:`peer_point`; ``settled_offset_k()`` is asked once, only by a family with a band."""
     study = config.study
     names = drawn_names(family)
     ranges = study.peers.lhs.ranges(names)
     sampler = qmc.LatinHypercube(d=len(names), rng=np.random.default_rng(study.sampling.seed + PEER_SEED_OFFSETS[family]))
-    unit = sampler.random(study.sampling.n_samples)
+    unit = sampler.random(study.sampling.n_samples if count is None else count)
     settled = settled_offset_k() if "centre_from_settled_k" in names else 0.0
     return [peer_point({name: float(lo + u * (hi - lo)) for name, (lo, hi), u in zip(names, ranges.values(), row)},
                        lambda: settled)

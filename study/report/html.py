@@ -182,6 +182,15 @@ def sampling_text(config: ResolvedConfig) -> str:
             f"{config.sampling_source or 'the embedded defaults'}")
 
 
+def peers_text(config: ResolvedConfig) -> str:
+    """How the rule-based peers were run (``[peers] sampling``), in one line."""
+    n = config.study.sampling.n_samples
+    return {"grid+lhs": f"the thermostat's and the set-point's grids, then Latin Hypercube samples of their own "
+                        f"parameters up to {n} runs each; the combined peer {n} samples",
+            "grid": f"the thermostat's and the set-point's grids alone; the combined peer {n} samples",
+            "lhs": f"{n} Latin Hypercube samples of each family's own parameters"}[config.study.peers.sampling]
+
+
 def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple[str, dict[str, pd.DataFrame]]:
     """report.html's text (templates/report.html.j2) and the tables written as CSV."""
     tables = csv_tables(data)
@@ -207,6 +216,7 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
         name=config.study.name, plotly_asset=PLOTLY_ASSET, fmu=fmu,
         settled_from_s=f"{config.study.settled_from_s:.0f}", partial=partial, run=run,
         table1=table_view(table1_by_metric(tables["table1"])), cycle=s["cycle"], sampling=sampling_text(config),
+        peers=peers_text(config),
         table1_note=None if config.cycle.sha256 == sc03().sha256 else (
             f"The paper's baseline ran SC03; ours ran {s['cycle']}, another drive: the columns are not "
             "comparable value for value."),

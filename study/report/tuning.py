@@ -58,9 +58,12 @@ def tuned(config, store, found: PresetFindings) -> list[Tuned]:
 
 def study_sampling(config, scenario: str) -> str:
     """How the study ran a family: "LHS" samples (every SLMPC, a peer without a grid or with
-    ``[peers] sampling = "lhs"``) or its "grid" (study.batch.run.peer_points)."""
+    ``[peers] sampling = "lhs"``), its "grid", or its "grid and LHS" (study.batch.run.peer_points)."""
     family = families.family(scenario)
-    return "LHS" if family.is_mpc or family.points is None or config.study.peers.sampling == "lhs" else "grid"
+    mode = config.study.peers.sampling
+    if family.is_mpc or family.points is None or mode == "lhs":
+        return "LHS"
+    return "grid and LHS" if family.drawn and mode == "grid+lhs" else "grid"
 
 
 def _own(item: Tuned) -> str:
