@@ -58,7 +58,8 @@ def test_the_winners_run_again_on_each_held_out_cycle_in_the_same_store(tmp_path
     held = rows[rows.cycle != "SC03"]
     assert set(held.task_id) == ({f"external.{key}.baseline" for key in ("udds", "us06")}
                                  | {held_out_task_id(t, "external", key) for t in chosen for key in ("udds", "us06")})
-    assert (held.status == "ok").all() and len(rows) == 1 + 3 + 2 + len(held)
+    # the baseline, 3 full samples, the thermostat's 2 grid bands and 1 draw (3 runs, n_samples), the held-out runs
+    assert (held.status == "ok").all() and len(rows) == 1 + 3 + 3 + len(held)
     store, own = StudyStore(out), rows.set_index("task_id")
     for key, label in (("udds", "UDDS"), ("us06", "US06")):
         cycle = bundled_cycle(key)
