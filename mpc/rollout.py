@@ -76,6 +76,8 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
     x = x0.copy()
     states = np.empty((n, x.shape[0]))
     outputs = np.empty((n, 2))
+    if n == 0:   # no command to hold (and no first row to read)
+        return states, outputs
     u = np.zeros(4)
     u[:commands.shape[1]] = commands[0]
     held = held_terms(p, fits, u, theta, mu, p_meas)

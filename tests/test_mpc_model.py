@@ -139,6 +139,7 @@ def test_the_compiled_rollout_is_the_interpreted_loop_over_evaluate_bit_for_bit(
         compiled = (model.parameters, model.fit_table, theta, mu, p_meas)
         start = RolloutStart(x0, lambda x, v: model.evaluate(x, v, theta, mu, p_meas), rng.normal(size=2), compiled)
         for columns in (4, 3):   # full-setpoint's four inputs, full control's three
+            assert [a.shape for a in rollout(start, commands[:0, :columns], 1.0)] == [(0, 5), (0, 2)]
             fast = rollout(start, commands[:, :columns], 1.0)
             interpreted = rollout(dataclasses.replace(start, compiled=None), commands[:, :columns], 1.0)
             np.testing.assert_array_equal(fast[0], interpreted[0])
