@@ -165,3 +165,5 @@ def test_the_report_says_how_the_peers_were_run(tmp_path):
     for mode, fragment in (("grid", "grids alone"), ("lhs", "300 Latin Hypercube samples of each family")):
         (tmp_path / "study.toml").write_text(f'[peers]\nsampling = "{mode}"\n')
         assert fragment in peers_text(load_config(tmp_path))
+    (tmp_path / "study.toml").write_text('scenarios = ["clutch-only", "full"]\n')   # the paper's study
+    assert peers_text(load_config(tmp_path)) == "none in this study"

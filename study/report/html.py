@@ -184,6 +184,8 @@ def sampling_text(config: ResolvedConfig) -> str:
 
 def peers_text(config: ResolvedConfig) -> str:
     """How the rule-based peers were run (``[peers] sampling``), in one line."""
+    if all(families.family(name).is_mpc for name in config.study.scenarios):
+        return "none in this study"
     n = config.study.sampling.n_samples
     return {"grid+lhs": f"the thermostat's and the set-point's grids, then Latin Hypercube samples of their own "
                         f"parameters up to {n} runs each; the combined peer {n} samples",
