@@ -62,48 +62,44 @@ class IsentropicRiseFit:
 
 
 @njit(cache=True, error_model="numpy")
-def log_cubic(c, p_kpa):
-    """y(p) = sum_k c_k (ln p)^k and dy/dp (:class:`LogPressureCubic`; compiled, for the models)."""
-    return cubic_at(c, math.log(p_kpa), p_kpa)
+def _cubic(c0, c1, c2, c3, z, p_kpa):
+    """sum_k c_k z^k at z = ln p and its slope d/dp."""
+    value = c0 + z * (c1 + z * (c2 + z * c3))
+    slope = (c1 + z * (2.0 * c2 + 3.0 * z * c3)) / p_kpa
+    return value, slope
 
 
 @njit(cache=True, error_model="numpy")
-def cubic_at(c, z, p_kpa):
-    """:func:`log_cubic` with z = ln p given: several fits of one pressure share its logarithm."""
-    value = c[0] + z * (c[1] + z * (c[2] + z * c[3]))
-    slope = (c[1] + z * (2.0 * c[2] + 3.0 * z * c[3])) / p_kpa
-    return value, slope
+def _exp(log_y, dlog_dp):
+    """y = exp(log y) and dy/dp from d(log y)/dp."""
+    y = math.exp(log_y)
+    return y, y * dlog_dp
+
+
+@njit(cache=True, error_model="numpy")
+def log_cubic(c, p_kpa):
+    """y(p) = sum_k c_k (ln p)^k and dy/dp (:class:`LogPressureCubic`; compiled, for the models)."""
+    return _cubic(c[0], c[1], c[2], c[3], math.log(p_kpa), p_kpa)
 
 
 @njit(cache=True, error_model="numpy")
 def cubic_row(fits, row, z, p_kpa):
-    """:func:`cubic_at` of the fit in ``row`` of a fit table, read in place (a row view costs a
-    reference count per call, more than the cubic)."""
-    value = fits[row, 0] + z * (fits[row, 1] + z * (fits[row, 2] + z * fits[row, 3]))
-    slope = (fits[row, 1] + z * (2.0 * fits[row, 2] + 3.0 * z * fits[row, 3])) / p_kpa
-    return value, slope
-
-
-@njit(cache=True, error_model="numpy")
-def exp_cubic_row(fits, row, z, p_kpa):
-    """:func:`exp_cubic_at` of the fit in ``row`` of a fit table, read in place."""
-    log_y, dlog_dp = cubic_row(fits, row, z, p_kpa)
-    y = math.exp(log_y)
-    return y, y * dlog_dp
+    """:func:`log_cubic` of the fit in ``row`` of a fit table, read in place (a row view costs a
+    reference count per call, more than the cubic), with z = ln p given: several fits of one
+    pressure share its logarithm."""
+    return _cubic(fits[row, 0], fits[row, 1], fits[row, 2], fits[row, 3], z, p_kpa)
 
 
 @njit(cache=True, error_model="numpy")
 def log_log_cubic(c, p_kpa):
     """y(p) = exp(sum_k c_k (ln p)^k) and dy/dp (:class:`LogLogCubic`)."""
-    return exp_cubic_at(c, math.log(p_kpa), p_kpa)
+    return _exp(*log_cubic(c, p_kpa))
 
 
 @njit(cache=True, error_model="numpy")
-def exp_cubic_at(c, z, p_kpa):
-    """:func:`log_log_cubic` with z = ln p given."""
-    log_y, dlog_dp = cubic_at(c, z, p_kpa)
-    y = math.exp(log_y)
-    return y, y * dlog_dp
+def exp_cubic_row(fits, row, z, p_kpa):
+    """:func:`log_log_cubic` of the fit in ``row`` of a fit table, as :func:`cubic_row`."""
+    return _exp(*cubic_row(fits, row, z, p_kpa))
 
 
 @njit(cache=True, error_model="numpy")

@@ -22,7 +22,8 @@ from mpc.layout import CLUTCH
 from mpc.linearization import Linearization
 from mpc.model import M_AIR_OUT, M_PE, M_POWER, M_THETA, PredictionModel
 from mpc.qp_records import step_record
-from mpc.structured import PE, TS, engaged_flow, held_terms, measured_state, state_terms, total_power_w
+from mpc.fits import FIT_ISENTROPIC_RISE, isentropic_rise_fit
+from mpc.structured import PC, PE, TS, engaged_flow, held_terms, measured_state, state_terms, total_power_w
 from mpc.structured import evaluate as structured_evaluate
 from mpc.structured_model import StructuredModel
 
@@ -83,8 +84,8 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
     held = held_terms(p, fits, u, theta, mu, p_meas)
     for i in range(n):
         changed = False
-        for j in range(commands.shape[1]):
-            changed |= i > 0 and commands[i, j] != commands[i - 1, j]
+        for j in range(commands.shape[1] if i > 0 else 0):   # step 0's are taken above
+            changed |= commands[i, j] != commands[i - 1, j]
         if changed:
             u[:commands.shape[1]] = commands[i]
             held = held_terms(p, fits, u, theta, mu, p_meas)
@@ -98,7 +99,8 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
         states[i] = x
         m_e = engaged_flow(p, fits, x, mu, held, math.log(x[PE]))[5]
         outputs[i, 0] = x[TS] + bias[0]
-        outputs[i, 1] = total_power_w(p, fits, x, u[0], m_e, held) + bias[1]
+        dh_s = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])[0]
+        outputs[i, 1] = total_power_w(p, u[0], m_e, dh_s, held) + bias[1]
     return states, outputs
 
 

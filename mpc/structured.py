@@ -166,7 +166,7 @@ def held_terms(p, fits, u, theta, flow_per_stroke, measured_evaporator_pressure_
     w_fan = q_c * p[SP_FAN_PRESSURE_PA] * fan * fan / p[SP_FAN_EFFICIENCY]
     drag_k = p[SP_AIR_DENSITY] * v * v * p[SP_MOMENTUM_LOSS]
     extra_flow = Q_C_FAN * fan + Q_C_AGS_FAN * ags * fan + Q_C_AGS_SPEED * ags * v
-    return q_c, g_c, dg_c, g_e, eps, p_set, offset, de_ds, rho_meas, parasitic, w_fan, drag_k * extra_flow
+    return q_c, g_c, dg_c, g_e, eps, p_set, offset, de_ds, rho_meas, parasitic, w_fan, drag_k, drag_k * extra_flow
 
 
 @njit(cache=True, error_model="numpy")
@@ -213,10 +213,10 @@ def state_terms(p, fits, x, u, theta, flow_per_stroke, held):
 
 
 @njit(cache=True, error_model="numpy")
-def total_power_w(p, fits, x, pi_c, m_e, held):
-    """W_total of eq. (9): the engaged compressor's isentropic power and parasitic, fan and drag."""
-    dh_s = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])[0]
-    return pi_c * (m_e * dh_s / p[SP_COMPRESSOR_EFFICIENCY] + held[9]) + held[10] + held[11]
+def total_power_w(p, pi_c, m_e, dh_s, held):
+    """W_total of eq. (9): the engaged compressor's isentropic power (``dh_s`` the isentropic
+    rise, :func:`mpc.fits.isentropic_rise_fit`) and parasitic, fan and drag."""
+    return pi_c * (m_e * dh_s / p[SP_COMPRESSOR_EFFICIENCY] + held[9]) + held[10] + held[12]
 
 
 @njit(cache=True, error_model="numpy")
@@ -225,7 +225,7 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     (x, u = [pi_c, N_hat, X, s], theta). ``jacobians=False`` (f and g only) returns empty arrays
     in their place, the same f and g."""
     held = held_terms(p, fits, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa)
-    q_c, g_c, dg_c, g_e, eps, _p_set, _offset, de_ds, _rho_meas, parasitic, _w_fan, _drag = held
+    q_c, g_c, dg_c, g_e, eps, _p_set, _offset, de_ds, _rho_meas, parasitic, _w_fan, drag_k, _drag = held
     rates, terms = state_terms(p, fits, x, u, theta, flow_per_stroke, held)
     d_stroke, inside, mu, dmu, m_e, flow, t_c, dt_c, h_l, dh_l, cap_c, dcap_c, num_c, dt_e, cap_e, dcap_e, num_e = terms
     p_c, p_e = x[PC], x[PE]
@@ -236,15 +236,14 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     dq_dfan = Q_C_FAN + Q_C_AGS_FAN * ags
     dq_dags = Q_C_AGS_FAN * fan + Q_C_AGS_SPEED * v
     ua_r, c_w, tau = p[SP_REFRIGERANT_UA], p[SP_WALL_HEAT_CAPACITY], p[SP_SENSOR_TIME_CONSTANT]
+    dh_s, ddh_pc, ddh_pe = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], p_c, p_e)
     f = np.array(rates)
-    g = np.array([x[TS], total_power_w(p, fits, x, pi_c, m_e, held)])
+    g = np.array([x[TS], total_power_w(p, pi_c, m_e, dh_s, held)])
     if not jacobians:
         none = np.empty((0, 0))
         return f, g, none, none, none, none, np.empty(0), np.empty(0)
-    dh_s, ddh_pc, ddh_pe = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], p_c, p_e)
     eta = p[SP_COMPRESSOR_EFFICIENCY]
     fan_pressure, fan_efficiency = p[SP_FAN_PRESSURE_PA], p[SP_FAN_EFFICIENCY]
-    drag_k = p[SP_AIR_DENSITY] * v * v * p[SP_MOMENTUM_LOSS]
 
     # The Jacobians.
     dm_e = np.zeros(N_STATES)          # d m_e / d x
