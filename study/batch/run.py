@@ -50,23 +50,35 @@ def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
     return tasks
 
 
-def peer_points(config: ResolvedConfig, family, preset: str) -> list[dict]:
-    """A rule-based family's runs on ``preset``: its grid (``[peers] sampling = "grid"``); as
-    many LHS draws of its own parameters as an SLMPC scenario has (``"lhs"``, and always for a
-    drawn family without a grid), a thermostat band centred where the preset's baseline air
-    settles (:func:`study.loop.build.settled_offset_k`); or its grid and then draws up to that
-    budget (``"grid+lhs"``, the default)."""
+def peer_design(config: ResolvedConfig, family, preset: str) -> str:
+    """How the study runs a rule-based family on ``preset``: ``"lhs"`` (``[peers] sampling =
+    "lhs"``, and always for a drawn family without a grid), ``"grid"``, or ``"grid+lhs"`` (the
+    default, where the family draws and its grid has fewer runs than an SLMPC scenario)."""
     mode = config.study.peers.sampling
+    if family.drawn and (family.points is None or mode == "lhs"):
+        return "lhs"
+    if (family.drawn and mode == "grid+lhs"
+            and len(family.study_points(config, preset)) < config.study.sampling.n_samples):
+        return "grid+lhs"
+    return "grid"
+
+
+def peer_points(config: ResolvedConfig, family, preset: str) -> list[dict]:
+    """A rule-based family's runs on ``preset`` by its :func:`peer_design`: its grid; as many
+    LHS draws of its own parameters as an SLMPC scenario has, a thermostat band centred where
+    the preset's baseline air settles (:func:`study.loop.build.settled_offset_k`); or its grid
+    and then draws up to that budget."""
+    design = peer_design(config, family, preset)
 
     def settled() -> float:   # asked once, only by a family with a band
         return settled_offset_k(config, preset)
 
-    if family.drawn and (family.points is None or mode == "lhs"):
+    if design == "lhs":
         return draw_peer_points(config, family.drawn, settled)
     points = family.study_points(config, preset)
-    fill = config.study.sampling.n_samples - len(points)
-    if family.drawn and mode == "grid+lhs" and fill > 0:
-        points = points + draw_peer_points(config, family.drawn, settled, count=fill)
+    if design == "grid+lhs":
+        points = points + draw_peer_points(config, family.drawn, settled,
+                                           count=config.study.sampling.n_samples - len(points))
     return points
 
 

@@ -10,7 +10,7 @@ within the ranges the study samples: an SLMPC scenario's calibrated ``[sampling]
 rule-based peer's ``[peers.lhs]`` parameters, so the peers can be tuned with the same method and
 budget.
 
-Each evaluation is a task (``<preset>.tune-<scenario>-<sampler>-<rmse>-s<seed>-<trial>``) of the
+Each evaluation is a task (``<preset>.tune-<scenario>-<sampler>-<rmse>-b<batch>-s<seed>-<trial>``) of the
 study's store: the same workers (joblib or Dask), identity checks and atomic rows, tagged with
 its trial and batch (``sample_id``, ``generation``). The optimizer is seeded and told the stored
 results in trial order, so it proposes the same trials again: a rerun after a kill replays the
@@ -20,6 +20,7 @@ rows as an uninterrupted search. The searches a study holds are listed in ``tune
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -38,12 +39,8 @@ from study.batch.store import StudyStore
 from study.batch.task import Task
 from study.config import ResolvedConfig
 from study.loop.build import settled_offset_k
-from study.report.findings import hypervolume_share, reference_point
+from study.report.findings import hypervolume_share, objectives, reference_point
 
-#: The optimizers: optuna's multi-objective TPE (default) and NSGA-II.
-SAMPLERS = ("tpe", "nsga2")
-#: The RMSE a search minimises beside W_T and the clutch frequency.
-RMSE_COLUMNS = {"whole": "rmse_c", "settled": "rmse_settled_c"}
 #: The searches of a study folder, one JSON object each.
 SEARCHES_FILE = "tune.json"
 #: Where a study folder keeps its searches' rows (apart from the study's own tasks/).
@@ -75,7 +72,9 @@ class Search:
         return [self.task_id(i) for i in range(self.budget)]
 
     def objectives(self) -> tuple[str, str, str]:
-        return (RMSE_COLUMNS[self.rmse], "energy_total_kj", "clutch_changes_per_min")
+        """The RMSE it minimises, W_T and the clutch frequency: the report's
+        (:func:`study.report.findings.objectives`)."""
+        return objectives(self.rmse)
 
 
 def search_space(config: ResolvedConfig, search: Search) -> tuple[dict, dict]:
@@ -101,6 +100,7 @@ def search_space(config: ResolvedConfig, search: Search) -> tuple[dict, dict]:
 
 
 def make_sampler(search: Search):
+    """The optimizer: optuna's multi-objective TPE (``"tpe"``, the default) or NSGA-II (``"nsga2"``)."""
     import optuna
     if search.sampler == "nsga2":
         return optuna.samplers.NSGAIISampler(population_size=search.batch, seed=search.seed)
@@ -126,7 +126,7 @@ def searches(store: StudyStore) -> list[Search]:
         return [Search(**entry) for entry in json.loads(path.read_bytes())]
     except (OSError, ValueError, TypeError) as exc:
         raise StudyError(f"{path}: unreadable list of searches ({exc}); restore it or remove it "
-                         "(the searches' task rows stay in tasks/)") from exc
+                         f"(the searches' task rows stay in {TASKS_FOLDER}/)") from exc
 
 
 def run_search(config: ResolvedConfig, store: StudyStore, search: Search, *, workers: int,
@@ -150,7 +150,8 @@ def run_search(config: ResolvedConfig, store: StudyStore, search: Search, *, wor
         baseline = _baseline_energy(config, store, search, digest, workers, backend, scheduler, stream)
         reference = reference_point(config.study, baseline)
         study = optuna.create_study(directions=["minimize"] * 3, sampler=make_sampler(search))
-        settled = (lambda: settled_offset_k(config, search.preset)) if "centre_from_settled_k" in space | fixed else None
+        settled = (functools.cache(lambda: settled_offset_k(config, search.preset))   # asked once, not per trial
+                   if "centre_from_settled_k" in space | fixed else None)
         finished: dict[str, pd.DataFrame] = {}
         progress = Progress(search.budget, 0, stream)
         told: list[pd.DataFrame] = []
@@ -189,8 +190,7 @@ def run_search(config: ResolvedConfig, store: StudyStore, search: Search, *, wor
             progress.note(f"tune {search.scenario}: {len(rows)}/{search.budget} closed loops, "
                           f"hypervolume {share:.4f} of the box")
         progress.close()
-        rows = pd.concat(told, ignore_index=True)
-        consolidate_search(store, search, rows)
+        consolidate_search(store, search, rows)   # the last batch's rows: every trial's
         return rows
 
 
@@ -213,8 +213,10 @@ def _baseline_energy(config, store, search, digest, workers, backend, scheduler,
     finished: dict[str, pd.DataFrame] = {}
     pending = pending_tasks(config, store, [task], finished, digest, False, stream)
     if pending:
-        execute_tasks(config, store, pending, finished, Progress(1, 0, stream), digest, workers=1, backend=backend,
-                 scheduler=scheduler, stream=stream, workers_named="the baseline")
+        progress = Progress(1, 0, stream)
+        execute_tasks(config, store, pending, finished, progress, digest, workers=1, backend=backend,
+                      scheduler=scheduler, stream=stream, workers_named="the baseline")
+        progress.close()
     row = finished.get(task.task_id)
     if row is None or row["status"].iloc[0] != "ok":
         raise StudyError(f"{store.task_path(task.task_id)}: the baseline did not run, so the search has no "

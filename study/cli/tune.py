@@ -13,6 +13,8 @@ import typer
 from study.cli.common import (Backend, ConfigOpt, CycleOpt, OutOpt, PlantMapOpt, PlantOpt, PresetOpt, check_workers,
                               controller_family, fail, load_inputs, study_store, workers_of)
 
+# Literal here, so the command line starts without importing the search and the report
+# (study.batch.tune.make_sampler's optimizers; study.report.findings.RMSE_KINDS).
 Sampler = Enum("Sampler", {"tpe": "tpe", "nsga2": "nsga2"}, type=str)
 Rmse = Enum("Rmse", {"whole": "whole", "settled": "settled"}, type=str)
 

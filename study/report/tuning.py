@@ -11,6 +11,7 @@ import pandas as pd
 import plotly.graph_objects as go
 
 from study import families
+from study.batch.run import peer_design
 from study.batch.tune import Search, convergence, search_rows, searches
 from study.report.figures import front_2d
 from study.report.findings import USABLE_RMSE_FACTOR, PresetFindings, family_of
@@ -48,7 +49,7 @@ def tuned(config, store, found: PresetFindings) -> list[Tuned]:
         final = curves[curves.source == "tune"].hypervolume_share.iloc[-1]
         study_curve = curves[curves.source == "study"]
         summary = {"search": search.tag, "family": label, "runs": len(rows), "hypervolume_share": final,
-                   "study_sampling": study_sampling(config, search.scenario), "study_runs": len(study_curve),
+                   "study_sampling": study_sampling(config, search.scenario, search.preset), "study_runs": len(study_curve),
                    "study_hypervolume_share": study_curve.hypervolume_share.iloc[-1] if len(study_curve) else np.nan,
                    "study_at_same_runs": (study_curve.hypervolume_share.iloc[min(len(rows), len(study_curve)) - 1]
                                           if len(study_curve) else np.nan)}
@@ -56,14 +57,13 @@ def tuned(config, store, found: PresetFindings) -> list[Tuned]:
     return out
 
 
-def study_sampling(config, scenario: str) -> str:
-    """How the study ran a family: "LHS" samples (every SLMPC, a peer without a grid or with
-    ``[peers] sampling = "lhs"``), its "grid", or its "grid and LHS" (study.batch.run.peer_points)."""
+def study_sampling(config, scenario: str, preset: str) -> str:
+    """How the study ran a family on ``preset``: "LHS" samples (every SLMPC), or a peer's
+    :func:`study.batch.run.peer_design`: "LHS", its "grid", or its "grid and LHS"."""
     family = families.family(scenario)
-    mode = config.study.peers.sampling
-    if family.is_mpc or family.points is None or mode == "lhs":
+    if family.is_mpc:
         return "LHS"
-    return "grid and LHS" if family.drawn and mode == "grid+lhs" else "grid"
+    return {"lhs": "LHS", "grid": "grid", "grid+lhs": "grid and LHS"}[peer_design(config, family, preset)]
 
 
 def _own(item: Tuned) -> str:
