@@ -28,7 +28,7 @@ SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml", "controllers.toml")
 #: The weight ranges ``acstudy ranges`` found for each shipped preset (``calibration/<preset>.toml``).
 SHIPPED_CALIBRATION = Path(__file__).resolve().parent / "calibration"
 #: The studied weights, each a ``[sampling.<weight>]`` range.
-CALIBRATED_WEIGHTS = ("k_dpic", "k_tair", "k_w")
+CALIBRATED_WEIGHTS = ("k_dpic", "k_tair", "k_w", "k_dsetpoint")
 #: Where the identified models shipped with acstudy live (``acstudy identify`` output).
 SHIPPED_IDENTIFIED = Path(mpc_package.__file__).resolve().parent / "identified"
 
@@ -234,8 +234,8 @@ def calibrated(study: StudyConfig, sampling_table, directory: Path | None,
     ranges = table.get("sampling")
     unknown = sorted(set(table) - {"sampling"}) or sorted(set(ranges or {}) - set(CALIBRATED_WEIGHTS))
     if unknown or not isinstance(ranges, dict):
-        raise ConfigError(f"{path}: expected only [sampling.k_dpic], [sampling.k_tair] and [sampling.k_w] "
-                          "tables, as 'acstudy ranges --output' writes" + (f"; found {unknown[0]!r}" if unknown else ""))
+        raise ConfigError(f"{path}: expected only " + ", ".join(f"[sampling.{w}]" for w in CALIBRATED_WEIGHTS)
+                          + " tables, as 'acstudy ranges --output' writes" + (f"; found {unknown[0]!r}" if unknown else ""))
     taken = {w: ranges[w] for w in CALIBRATED_WEIGHTS if w in ranges and w not in named}
     sampling = from_mapping(type(study.sampling), taken, file=str(path), prefix="sampling.", base=study.sampling)
     source = f"the calibration of preset {preset} ({path.name}, acstudy ranges)"

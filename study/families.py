@@ -284,12 +284,13 @@ def _build_slmpc(name: str) -> Callable[[Setup, dict], Any]:
     return build
 
 
-def _slmpc_weights() -> dict[str, ParameterRange]:
-    """The three studied weights of eq. 37 with their declared ranges (mpc.parameters.Weights)."""
+def _slmpc_weights(names=("k_tair", "k_w", "k_dpic")) -> dict[str, ParameterRange]:
+    """Studied weights with their declared ranges (mpc.parameters.Weights): the three of eq. 37,
+    and for full-setpoint also the set-point's move weight ``k_dsetpoint``."""
     from mpc.parameters import Weights
     fields = {f.name: f for f in dataclasses.fields(Weights)}
     return {name: ParameterRange(fields[name].default, fields[name].metadata["lo"], fields[name].metadata["hi"])
-            for name in ("k_tair", "k_w", "k_dpic")}
+            for name in names}
 
 
 def _peer_ranges() -> tuple[dict[str, ParameterRange], dict[str, ParameterRange]]:
@@ -323,7 +324,8 @@ def _register_builtins() -> None:
             ("clutch-only", ("clutch_command",), ("#1f77b4", "#0b3d6b", "#6baed6"), "SLMPC commanding the clutch (paper 3.4.5)"),
             ("full", BASE_INPUTS, ("#d62728", "#7a1010", "#fc8d59"), "SLMPC commanding clutch, fan and AGS (paper 3.4.5)"),
             ("full-setpoint", offset, ("#9467bd", "#4b2a6b", "#c2a5cf"), "full control and the displacement set-point")):
-        register(Family(name, _build_slmpc(name), inputs=inputs, is_mpc=True, parameters=weights,
+        studied = {**weights, **_slmpc_weights(("k_dsetpoint",))} if name == "full-setpoint" else weights
+        register(Family(name, _build_slmpc(name), inputs=inputs, is_mpc=True, parameters=studied,
                         measurements=THETA_MEASUREMENTS, color=colors[0], exact_color=colors[1],
                         patterns_color=colors[2], summary=summary,
                         builder_checks_ranges=True))

@@ -59,6 +59,10 @@ class Sampling:
     k_dpic: WeightRange = section(lambda: WeightRange(1.0, 3.16228, "linear"))
     k_tair: WeightRange = section(lambda: WeightRange(1.0, 100000.0, "log"))
     k_w: WeightRange = section(lambda: WeightRange(1.0, 56.2341, "log"))
+    # full-setpoint's fourth weight, the set-point's move weight (beyond the paper), raised as
+    # K_dpi_c is: until the set-point's settled direction changes stop changing (at eq. 37's
+    # centres: 0 a minute from 5.6e4 on). Drawn as a column of its own (study.batch.sampling).
+    k_dsetpoint: WeightRange = section(lambda: WeightRange(1.0, 56234.1, "log"))
 
 
 @configuration

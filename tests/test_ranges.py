@@ -48,6 +48,23 @@ def test_each_high_end_meets_the_papers_criterion_on_its_own_sweep(tmp_path):
     assert by_weight["k_w"].held == {"k_dpic": math.sqrt(1000.0), "k_tair": math.sqrt(50.0)}
     low, high, scale = result.ranges["k_w"]
     assert low == 1.0 and high == by_weight["k_w"].high
+    assert "k_dsetpoint" not in result.ranges   # full-setpoint's own, not assessed here
+
+
+def test_full_setpoint_raises_its_setpoint_weight_until_the_setpoints_reversals_stop_changing(tmp_path):
+    """K_dsetpoint, assessed for full-setpoint alone, with the paper's three at eq. 37's centres;
+    its high end meets the K_dpi_c-style criterion on the set-point's direction changes."""
+    cfg = load_config(short_config(tmp_path))
+    result = assess_ranges(cfg, ["full-setpoint"], workers=1)
+    assert set(result.ranges) == {"k_dpic", "k_tair", "k_w", "k_dsetpoint"}
+    s = next(s for s in result.sweeps if s.weight == "k_dsetpoint")
+    assert s.held == {"k_dpic": math.sqrt(1000.0), "k_tair": math.sqrt(50.0), "k_w": math.sqrt(50.0)}
+    series = [m["setpoint_reversals_per_min"] for m in s.metrics]
+    at, tolerance = s.values.index(s.high), cfg.study.poi_tolerance_per_min
+    assert all(abs(v - series[at]) <= tolerance for v in series[at:]), series
+    assert at == 0 or any(abs(v - series[at - 1]) > tolerance for v in series[at:]), series
+    assert series[0] > series[-1]   # a light move weight lets the set-point move back and forth
+    assert "[sampling.k_dsetpoint]" in result.fragment()
 
 
 def test_acstudy_ranges_writes_a_sampling_fragment_a_study_loads(tmp_path):

@@ -18,7 +18,7 @@ from study.config import load_config
 from study.settings import Sampling, WeightRange
 from pareto_oracle import hypervolume_3d, non_dominated
 from study.batch.run import run_study
-from study.batch.sampling import WEIGHTS, draw_samples
+from study.batch.sampling import SAMPLED_WEIGHTS, WEIGHTS, draw_samples
 from study.batch.store import StudyStore
 from cli_helpers import snapshot
 
@@ -44,10 +44,10 @@ def test_lhs_is_stratified_and_seeded():
     s = Sampling(n_samples=50, seed=3)
     a, b = draw_samples(s), draw_samples(s)
     pd.testing.assert_frame_equal(a, b)
-    for w in WEIGHTS:  # one point per stratum in every dimension
+    for w in SAMPLED_WEIGHTS:  # one point per stratum in every dimension
         strata = np.floor(a[f"unit_{w}"] * 50).astype(int)
         assert sorted(strata) == list(range(50))
-    for w in WEIGHTS:   # within the configured range, log-spaced where the range is log-sampled
+    for w in SAMPLED_WEIGHTS:   # within the configured range, log-spaced where the range is log-sampled
         r = getattr(s, w)
         assert a[w].between(r.low, r.high).all()
         expected = (np.exp(np.log(r.low) + a[f"unit_{w}"] * np.log(r.high / r.low)) if r.scale == "log"
@@ -56,6 +56,21 @@ def test_lhs_is_stratified_and_seeded():
     assert not draw_samples(Sampling(n_samples=50, seed=4)).equals(a)
     log = draw_samples(Sampling(n_samples=50, seed=3, k_dpic=WeightRange(1.0, 1000.0, "log")))
     np.testing.assert_allclose(np.log10(log.k_dpic), 3 * log.unit_k_dpic)
+
+
+def test_the_paper_weights_are_one_draw_and_the_setpoint_weight_a_column_of_its_own():
+    """The paper's three weights are the 3-D Latin Hypercube of the seed, whatever else is drawn;
+    full-setpoint's k_dsetpoint is not a copy or a permutation of any of them."""
+    from scipy.stats import qmc
+    s = Sampling(n_samples=40, seed=11)
+    frame = draw_samples(s)
+    unit = qmc.LatinHypercube(d=3, rng=np.random.default_rng(11)).random(40)
+    for j, w in enumerate(WEIGHTS):
+        np.testing.assert_array_equal(frame[f"unit_{w}"], unit[:, j])
+    own = frame["unit_k_dsetpoint"].to_numpy()
+    for w in WEIGHTS:
+        assert abs(np.corrcoef(own, frame[f"unit_{w}"])[0, 1]) < 0.5
+        assert not np.array_equal(np.sort(own), np.sort(frame[f"unit_{w}"]))
 
 
 @pytest.mark.multiprocess

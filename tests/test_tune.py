@@ -54,7 +54,8 @@ def test_a_search_runs_in_the_study_store_and_the_report_shows_its_convergence(t
     assert (rows.config_hash == study["config_hash"]).all()
     assert json.loads((out / "tune.json").read_text())[0]["seed"] == 7
     assert not (out / "tasks").exists() or not list((out / "tasks").glob("*tune*"))   # apart from the study's rows
-    sampling = {w: (r["low"], r["high"]) for w, r in study["config"]["study"]["sampling"].items() if w.startswith("k_")}
+    sampling = {w: (r["low"], r["high"]) for w, r in study["config"]["study"]["sampling"].items()
+                if w in ("k_tair", "k_w", "k_dpic")}   # full's weights (k_dsetpoint is full-setpoint's)
     for weight, (low, high) in sampling.items():   # within the ranges the study samples
         assert rows[weight].between(low, high).all(), weight
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0

@@ -15,6 +15,14 @@ The paper's criteria (Section 4.1, for eq. 37), as measured here:
   the clutch never engages or the whole-cycle RMSE exceeds the report's reference
   (``study.hypervolume_reference_rmse_c``: beyond it the run is no longer air conditioning).
 
+- K_dsetpoint (full-setpoint's move weight of the displacement set-point, beyond the paper, so
+  no criterion of its own): raised as K_dpi_c is, the set-point being the actuator it prices,
+  until the set-point's settled direction changes (``setpoint_reversals_per_min``) stop
+  changing, within the same tolerance. It is assessed for full-setpoint only, with the paper's
+  three weights at their centres; while they are swept, it stays at the configuration's
+  ``weights.k_dsetpoint`` on the first pass (the ranges of the three are then the ones the
+  assessment found before this fourth weight was studied).
+
 Each end is then refined by ``REFINEMENTS`` bisections (in log) between the grid values that
 bracket it. The lower ends stay the configuration's (the paper's 1: the procedure raises weights,
 it does not lower them). The weights held while one is swept: the geometric centres of eq. 37's
@@ -46,6 +54,10 @@ from study.loop.build import run_one, score
 from study.paper import EQ37_RANGES
 
 WEIGHTS = ("k_dpic", "k_tair", "k_w")
+#: full-setpoint's fourth studied weight, and the scenario that has it.
+SETPOINT_WEIGHT, SETPOINT_SCENARIO = "k_dsetpoint", "full-setpoint"
+#: The metric each frequency-type criterion watches.
+FREQUENCY_METRIC = {"k_dpic": "clutch_changes_per_min", SETPOINT_WEIGHT: "setpoint_reversals_per_min"}
 #: Grid: from the range's lower end in steps of 10^(1/2) up to ``GRID_CAP`` (the weights' own
 #: configuration bound is 1e6 for K_Tair and K_W).
 GRID_STEPS_PER_DECADE = 2
@@ -141,7 +153,7 @@ class Assessment:
                 on, above = (on, middle) if _off(m, self.config) else (middle, above)
             s.high = on
         else:
-            key = "clutch_changes_per_min" if weight == "k_dpic" else "rmse_c"
+            key = FREQUENCY_METRIC.get(weight, "rmse_c")
             series = [m[key] for m in metrics]
             i = steady_from(series, tolerance)
             if i is None:
@@ -167,7 +179,7 @@ class Assessment:
         return s
 
     def tolerance(self, weight: str):
-        if weight == "k_dpic":
+        if weight in FREQUENCY_METRIC:
             return lambda value: self.config.study.poi_tolerance_per_min
         return lambda value: RMSE_TOLERANCE * abs(value)
 
@@ -187,10 +199,16 @@ class RangeResult:
         """The ``[sampling]`` tables for study.toml, or for a configuration directory's
         ``calibration/<preset>.toml`` (``where``: what was assessed, in words)."""
         lines = [f"# acstudy ranges: the paper's 4.1 sensitivity assessment on {where}"]
-        for weight in WEIGHTS:
+        for weight in self.ranges:
             low, high, scale = self.ranges[weight]
             lines += ["", f"[sampling.{weight}]", f"low = {low:.6g}", f"high = {high:.6g}", f'scale = "{scale}"']
         return "\n".join(lines) + "\n"
+
+
+def studied(scenario: str) -> tuple[str, ...]:
+    """The weights the assessment sweeps for ``scenario``: the paper's three, and K_dsetpoint for
+    full-setpoint."""
+    return WEIGHTS + ((SETPOINT_WEIGHT,) if scenario == SETPOINT_SCENARIO else ())
 
 
 def assess_ranges(config: ResolvedConfig, scenarios: list[str] | None = None, workers: int = 1,
@@ -198,28 +216,31 @@ def assess_ranges(config: ResolvedConfig, scenarios: list[str] | None = None, wo
     """Section 4.1 for each SLMPC scenario of ``scenarios`` (default: the study's): one pass (the
     paper's), or ``rounds`` passes, each with the held weights at the centres of the ranges the
     last one found, stopping early once every high end moves by less than ``SETTLED_RATIO``
-    (module docstring: they do not settle on this controller)."""
+    (module docstring: they do not settle on this controller). The ranges are those of the
+    weights some assessed scenario studies (K_dsetpoint only with full-setpoint)."""
     scenarios = scenarios or [s for s in config.study.scenarios if families.family(s).is_mpc]
     if not scenarios:
         raise ValueError("no SLMPC scenario to assess: name one of " + ", ".join(families.mpc_names()))
     sampling = config.study.sampling
-    lows = {w: getattr(sampling, w).low for w in WEIGHTS}
-    highs = {w: EQ37_RANGES[w][1] for w in WEIGHTS}
+    weights = [w for w in WEIGHTS + (SETPOINT_WEIGHT,) if any(w in studied(s) for s in scenarios)]
+    lows = {w: getattr(sampling, w).low for w in weights}
+    highs = {w: EQ37_RANGES[w][1] if w in EQ37_RANGES else getattr(sampling, w).high for w in weights}
     centre = {w: math.sqrt(low * high) for w, (low, high) in EQ37_RANGES.items()}   # the first pass's
     assessment = Assessment(config, workers, progress)
     sweeps, history = [], []
     for round_ in range(rounds):
-        sweeps = [assessment.sweep(scenario, weight, {w: v for w, v in centre.items() if w != weight}, lows[weight])
-                  for scenario in scenarios for weight in WEIGHTS]
+        sweeps = [assessment.sweep(scenario, weight, {w: v for w, v in centre.items() if w != weight and w in studied(scenario)},
+                                   lows[weight])
+                  for scenario in scenarios for weight in studied(scenario)]
         new = {}
-        for weight in WEIGHTS:
+        for weight in weights:
             high = max(s.high for s in sweeps if s.weight == weight)
             new[weight] = max(high, lows[weight] * 10 ** (1 / GRID_STEPS_PER_DECADE))   # a range, even if flat
         history.append(dict(new))
-        settled = all(max(new[w], highs[w]) / min(new[w], highs[w]) <= SETTLED_RATIO for w in WEIGHTS)
+        settled = all(max(new[w], highs[w]) / min(new[w], highs[w]) <= SETTLED_RATIO for w in weights)
         highs = new
-        centre = {w: math.sqrt(lows[w] * highs[w]) for w in WEIGHTS}
+        centre = {w: math.sqrt(lows[w] * highs[w]) for w in weights}
         if settled and round_ > 0:
             break
-    ranges = {w: (lows[w], highs[w], "log" if highs[w] > LOG_SCALE_SPAN * lows[w] else "linear") for w in WEIGHTS}
+    ranges = {w: (lows[w], highs[w], "log" if highs[w] > LOG_SCALE_SPAN * lows[w] else "linear") for w in weights}
     return RangeResult(sweeps, ranges, history)

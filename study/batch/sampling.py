@@ -1,7 +1,11 @@
-"""Latin Hypercube samples of the three MPC weights (paper 4.1, eq. 37).
+"""Latin Hypercube samples of the three MPC weights (paper 4.1, eq. 37), and of the set-point's
+move weight that only full-setpoint studies.
 
-One seeded draw of ``scipy.stats.qmc.LatinHypercube`` in the unit cube, stored twice: the
-unit-cube coordinates and the weights scaled to their ranges (linear or log per weight).
+One seeded draw of ``scipy.stats.qmc.LatinHypercube`` in the unit cube of the paper's three
+weights, and one of its own for ``k_dsetpoint`` (seed + :data:`SETPOINT_WEIGHT_SEED_OFFSET`): the
+four columns are still a Latin Hypercube (each column one point per stratum, in an independent
+random order), and the paper's three are the same draw whether or not a study runs full-setpoint.
+Each is stored twice: the unit-cube coordinates and the weight scaled to its range (linear or log).
 """
 
 from __future__ import annotations
@@ -16,6 +20,12 @@ from study.settings import Sampling, WeightRange
 
 #: Weight order of the sample columns (the paper's eq. 37 order).
 WEIGHTS = ("k_dpic", "k_tair", "k_w")
+#: The weight drawn on its own, after the paper's three (full-setpoint's fourth).
+SETPOINT_WEIGHT = "k_dsetpoint"
+#: Every sampled weight, in column order.
+SAMPLED_WEIGHTS = WEIGHTS + (SETPOINT_WEIGHT,)
+#: Added to ``sampling.seed`` for the ``k_dsetpoint`` column's draw (the peers take 1-3).
+SETPOINT_WEIGHT_SEED_OFFSET = 4
 
 
 def scale(unit: np.ndarray, rng: WeightRange) -> np.ndarray:
@@ -26,11 +36,12 @@ def scale(unit: np.ndarray, rng: WeightRange) -> np.ndarray:
 
 
 def draw_samples(sampling: Sampling) -> pd.DataFrame:
-    """``n_samples`` LHS points: columns sample_id, unit_<w> and <w> for each weight."""
-    sampler = qmc.LatinHypercube(d=len(WEIGHTS), rng=np.random.default_rng(sampling.seed))
-    unit = sampler.random(sampling.n_samples)
+    """``n_samples`` LHS points: columns sample_id, unit_<w> and <w> for each sampled weight."""
+    paper = qmc.LatinHypercube(d=len(WEIGHTS), rng=np.random.default_rng(sampling.seed)).random(sampling.n_samples)
+    own = qmc.LatinHypercube(d=1, rng=np.random.default_rng(sampling.seed + SETPOINT_WEIGHT_SEED_OFFSET))
+    unit = np.column_stack([paper, own.random(sampling.n_samples)])
     frame = pd.DataFrame({"sample_id": np.arange(sampling.n_samples)})
-    for j, name in enumerate(WEIGHTS):
+    for j, name in enumerate(SAMPLED_WEIGHTS):
         frame[f"unit_{name}"] = unit[:, j]
         frame[name] = scale(unit[:, j], getattr(sampling, name))
     return frame

@@ -287,10 +287,13 @@ def ranges(
         held = ", ".join(f"{k} = {v:.3g}" for k, v in s.held.items())
         end = "the grid's end (still changing)" if s.reached_cap else f"{s.high:.4g}"
         typer.echo(f"{s.scenario}: {s.weight} swept ({held}): high end {end}")
-        typer.echo(f"  {'value':>10} {'RMSE':>6} {'settled':>8} {'W_T kJ':>8} {'n/min':>6} {'engaged':>8}")
+        setpoint = s.scenario == "full-setpoint"   # its set-point's settled direction changes a minute
+        typer.echo(f"  {'value':>10} {'RMSE':>6} {'settled':>8} {'W_T kJ':>8} {'n/min':>6} {'engaged':>8}"
+                   + (f" {'s rev/min':>9}" if setpoint else ""))
         for v, m in zip(s.values, s.metrics):
             typer.echo(f"  {v:>10.4g} {m['rmse_c']:>6.2f} {m['rmse_settled_c']:>8.2f} {m['energy_total_kj']:>8.1f} "
-                       f"{m['clutch_changes_per_min']:>6.2f} {m['clutch_engaged_fraction']:>8.2f}")
+                       f"{m['clutch_changes_per_min']:>6.2f} {m['clutch_engaged_fraction']:>8.2f}"
+                       + (f" {m['setpoint_reversals_per_min']:>9.2f}" if setpoint else ""))
     fragment = result.fragment(f"{resolved.cycle.name}, preset {resolved.preset}, "
                                f"{', '.join(sorted({s.scenario for s in result.sweeps}))}")
     typer.echo(fragment)

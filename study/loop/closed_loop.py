@@ -12,7 +12,7 @@ v_k, the controller returns commands, and the plant integrates one second holdin
 
 Metrics (docs/plants.md, "Comfort metrics"): T_eao RMSE (eq. 36) over the whole run and settled
 (after a fixed pull-down time), W_T and its parts, clutch changes per minute of the run's own
-length, fan/AGS travel and reversals.
+length, fan/AGS travel and fan, AGS and displacement set-point reversals.
 """
 
 from __future__ import annotations
@@ -36,6 +36,9 @@ SLACK_USE_THRESHOLD_KPA = 1e-3
 #: A command step smaller than this (fraction of full travel) is no movement when counting
 #: direction changes: numerical noise of a converged QP is not an actuator reversal.
 DIRECTION_DEADBAND = 1e-3
+#: The same for the displacement set-point offset [K]: 1e-3 of the default 9-K travel
+#: (``constraints.setpoint_offset_max_k``), rounded up to 0.01 K.
+SETPOINT_DIRECTION_DEADBAND_K = 0.01
 
 
 @dataclass
@@ -212,6 +215,8 @@ def metrics(traj: Trajectory, *, settled_from_s: float = SETTLED_FROM_S,
         "ags_travel": float(np.sum(np.abs(np.diff(ags)))),
         "ags_reversals_per_min": _direction_changes(ags[settled]) / settled_minutes,
         "setpoint_offset_mean_k": float(np.mean(s["setpoint_offset_command_k"])),
+        "setpoint_reversals_per_min": _direction_changes(s["setpoint_offset_command_k"][settled],
+                                                         SETPOINT_DIRECTION_DEADBAND_K) / settled_minutes,
         "qp_failures": int(np.sum(s["qp_failed"])),
         "slack_steps": int(np.count_nonzero(slack > SLACK_USE_THRESHOLD_KPA)),
         "max_slack_kpa": float(np.max(slack)) if slack.size else 0.0,
