@@ -98,7 +98,7 @@ TIER_STYLE = {
     "none": {"label": "on neither front (faded)", "size": 6, "symbol": "circle", "opacity": 0.35,
              "line": 0},
 }
-HOVER_PARAMETERS = ("k_tair", "k_w", "k_dpic", "upper_band_k", "lower_band_k", "centre_offset_k", "setpoint_offset_k")
+HOVER_PARAMETERS = ("k_tair", "k_w", "k_dpic", "k_dsetpoint", "upper_band_k", "lower_band_k", "centre_offset_k", "setpoint_offset_k")
 
 
 def _hover(df: pd.DataFrame) -> list[str]:

@@ -156,7 +156,7 @@ def points_of_interest(results: pd.DataFrame, baseline: pd.Series, frequencies, 
             row = {"poi": poi, "scenario": scenario, "target_per_min": f, "candidates": len(pool)}
             if len(pool):
                 best = pool.loc[pool.energy_total_kj.idxmin()]
-                row.update({k: best[k] for k in ("task_id", "k_tair", "k_w", "k_dpic", "rmse_c", "rmse_settled_c",
+                row.update({k: best.get(k, math.nan) for k in ("task_id", "k_tair", "k_w", "k_dpic", "k_dsetpoint", "rmse_c", "rmse_settled_c",
                                                   "energy_total_kj", "clutch_changes_per_min")})
                 row["energy_vs_baseline_pct"] = 100 * (best.energy_total_kj / baseline.energy_total_kj - 1)
                 row["rmse_vs_baseline_pct"] = 100 * (best.rmse_c / baseline.rmse_c - 1)

@@ -164,7 +164,7 @@ def _preset_section(config: ResolvedConfig, store: StudyStore, data: ReportData,
         "poi_tolerance": f"{config.study.poi_tolerance_per_min:.2f}",
         "poi_usable": (table_view(found.poi_usable.reindex(columns=POI_COLUMNS))
                        if not found.poi_usable.empty else None),
-        "table3": (table_view(found.poi.reindex(columns=["poi", "scenario", "task_id", "k_tair", "k_w", "k_dpic",
+        "table3": (table_view(found.poi.reindex(columns=["poi", "scenario", "task_id", "k_tair", "k_w", "k_dpic", "k_dsetpoint",
                                                           "paper_k_tair", "paper_k_w", "paper_k_dpic"]))
                    if poi else None),
         "notes": notes,

@@ -170,7 +170,7 @@ def csv_tables(data: ReportData) -> dict[str, pd.DataFrame]:
             "equal_comfort": stack(lambda f: f.equal_comfort),
             "table2": stack(lambda f: f.poi.reindex(columns=POI_COLUMNS + PAPER_COLUMNS[2:])),
             "table2b_usable": stack(lambda f: f.poi_usable.reindex(columns=POI_COLUMNS + PAPER_COLUMNS[2:])),
-            "table3": stack(lambda f: f.poi.reindex(columns=["poi", "scenario", "task_id", "k_tair", "k_w", "k_dpic",
+            "table3": stack(lambda f: f.poi.reindex(columns=["poi", "scenario", "task_id", "k_tair", "k_w", "k_dpic", "k_dsetpoint",
                                                              "paper_k_tair", "paper_k_w", "paper_k_dpic"])),
             "pareto_hypervolume": stack(lambda f: f.hypervolume),
             "held_out": stack(lambda f: f.held_out),
