@@ -68,3 +68,15 @@ def test_a_pulldown_that_never_happens_reads_never(tmp_path):
     m = json.loads(runner.invoke(app, ["simulate", "--config", str(tmp_path), "--json"]).stdout,
                    parse_constant=lambda name: pytest.fail(f"{name} is not JSON"))
     assert m["pulldown_time_s"] is None
+
+
+def test_simulate_passes_full_setpoints_move_weight_and_a_lighter_one_moves_the_setpoint_more(tmp_path):
+    (tmp_path / "plant.toml").write_text("[simulation]\nrun_length_s = 120\n")
+    runs = {}
+    for weight in ("10", "1e6"):
+        result = runner.invoke(app, ["simulate", "--controller", "full-setpoint", "--k-dsetpoint", weight,
+                                     "--config", str(tmp_path), "--json"])
+        assert result.exit_code == 0, result.output
+        runs[weight] = json.loads(result.stdout)
+        assert runs[weight]["parameters"]["k_dsetpoint"] == float(weight)
+    assert runs["10"]["setpoint_reversals_per_min"] > runs["1e6"]["setpoint_reversals_per_min"]

@@ -333,6 +333,8 @@ def test_bad_peer_and_cycle_options_exit_2(tmp_path):
              (["simulate", "--preset", "turbo"], "unknown plant preset"),
              (["simulate", "--controller", "thermostat", "--lower-band", "-0.5"], "--lower-band = -0.5"),
              (["simulate", "--controller", "baseline", "--upper-band", "1"], "does not apply"),
+             (["simulate", "--controller", "full", "--k-dsetpoint", "100"], "--k-dsetpoint does not apply"),
+             (["simulate", "--controller", "full-setpoint", "--k-dsetpoint", "-1"], "--k-dsetpoint"),
              (["run", "--config", str(bad_band), "--out", str(tmp_path / "x")], "peers.thermostat.upper_band_k[0]")]
     long_cfg = tmp_path / "long"
     long_cfg.mkdir()

@@ -179,7 +179,7 @@ def table1(config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMap
 
 
 def sweep(
-    weight: Annotated[str, typer.Option(help="the parameter swept: k_tair, k_w or k_dpic for an SLMPC, or one of the family's own")],
+    weight: Annotated[str, typer.Option(help="the parameter swept: k_tair, k_w or k_dpic for an SLMPC, k_dsetpoint for full-setpoint, or one of the family's own")],
     values: Annotated[str, typer.Option(help="comma list of values")],
     controller: Annotated[str, typer.Option(help=controller_help("the family whose parameter is swept"))] = "clutch-only",
     clutch: Annotated[ClutchTreatment, typer.Option()] = ClutchTreatment.relaxed,

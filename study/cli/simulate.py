@@ -22,6 +22,7 @@ def simulate(
     k_tair: KTairOpt = None,
     k_w: KWOpt = None,
     k_dpic: KDpicOpt = None,
+    k_dsetpoint: Annotated[Optional[float], typer.Option("--k-dsetpoint", help="full-setpoint: K_ds, the set-point's move weight (default from mpc.toml, 2000)")] = None,
     upper_band: Annotated[Optional[float], typer.Option("--upper-band", help="thermostat: engage above T_ref + this [K] (default 1)")] = None,
     lower_band: Annotated[Optional[float], typer.Option("--lower-band", help="thermostat: release below T_ref - this [K] (default 0)")] = None,
     min_on: Annotated[Optional[float], typer.Option("--min-on", help="thermostat: minimum clutch on time [s] (default 0)")] = None,
@@ -38,10 +39,11 @@ def simulate(
 
     family = controller_family(controller)
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
-    given = {"k_tair": k_tair, "k_w": k_w, "k_dpic": k_dpic, "upper_band_k": upper_band,
+    given = {"k_tair": k_tair, "k_w": k_w, "k_dpic": k_dpic, "k_dsetpoint": k_dsetpoint, "upper_band_k": upper_band,
              "lower_band_k": lower_band, "min_on_s": min_on, "min_off_s": min_off,
              "setpoint_offset_k": setpoint_offset}
-    option = {"k_tair": "--k-tair", "k_w": "--k-w", "k_dpic": "--k-dpic", "upper_band_k": "--upper-band",
+    option = {"k_tair": "--k-tair", "k_w": "--k-w", "k_dpic": "--k-dpic", "k_dsetpoint": "--k-dsetpoint",
+              "upper_band_k": "--upper-band",
               "lower_band_k": "--lower-band", "min_on_s": "--min-on", "min_off_s": "--min-off",
               "setpoint_offset_k": "--setpoint-offset"}
     parameters = {k: v for k, v in given.items() if v is not None}
