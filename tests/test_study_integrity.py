@@ -174,7 +174,8 @@ def flip_energy_byte(path: Path) -> None:
     meta = pq.ParquetFile(path).metadata
     chunk = meta.row_group(0).column(meta.schema.names.index("energy_total_kj"))
     value = struct.pack("<d", pd.read_parquet(path).energy_total_kj.iloc[0])
-    at = data.index(value, chunk.dictionary_page_offset, chunk.data_page_offset)
+    start = chunk.dictionary_page_offset or chunk.data_page_offset   # the column's pages
+    at = data.index(value, start, start + chunk.total_compressed_size)
     data[at] ^= 0x01
     path.write_bytes(bytes(data))
     assert pd.read_parquet(path).energy_total_kj.iloc[0] != struct.unpack("<d", value)[0]

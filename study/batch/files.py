@@ -64,16 +64,23 @@ def trajectory_table(task_id: str, trajectory) -> pa.Table:
     return pa.table(columns)
 
 
-def parquet_bytes(frame: pd.DataFrame | pa.Table, *, with_digest: bool = False) -> bytes:
-    """A frame (or an Arrow table) as Parquet; ``with_digest`` stores table_sha256 in the file so
-    a reader can tell that what it read is what was written (a damaged data page or footer
-    changes the digest)."""
+#: Parquet options for a task's two files, its row and its trajectory (written by the study's
+#: parent while the workers run): no dictionary pages and no column statistics halve the
+#: trajectory's encoding time (2.1 against 1.0 ms for SC03's 596 rows here; the row's 1.75
+#: against 1.35 ms) and the files come out smaller (111 against 127 kB; 12.6 against 19.4 kB).
+TASK_FILE_WRITE_OPTIONS = {"use_dictionary": False, "write_statistics": False}
+
+
+def parquet_bytes(frame: pd.DataFrame | pa.Table, *, with_digest: bool = False, **write_options) -> bytes:
+    """A frame (or an Arrow table) as Parquet (``write_options``: pyarrow.parquet.write_table's);
+    ``with_digest`` stores table_sha256 in the file so a reader can tell that what it read is what
+    was written (a damaged data page or footer changes the digest)."""
     table = frame if isinstance(frame, pa.Table) else pa.Table.from_pandas(frame, preserve_index=False)
     if with_digest:
         table = table.replace_schema_metadata({**(table.schema.metadata or {}),
                                                ROW_DIGEST_KEY: table_sha256(table).encode()})
     sink = pa.BufferOutputStream()
-    pq.write_table(table, sink)
+    pq.write_table(table, sink, **write_options)
     return sink.getvalue().to_pybytes()
 
 

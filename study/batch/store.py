@@ -33,8 +33,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from study.batch.files import (ROW_DIGEST_KEY, TASK_COLUMNS, InvalidTaskFile, StudyError, arrow_array,
-                               atomic_write_parquet, parquet_bytes, table_sha256, write_file)
+from study.batch.files import (ROW_DIGEST_KEY, TASK_COLUMNS, TASK_FILE_WRITE_OPTIONS, InvalidTaskFile, StudyError,
+                               arrow_array, atomic_write_parquet, parquet_bytes, table_sha256, write_file)
 from study.batch.lock import StudyLock
 from study.batch.run_log import RunLog
 from study.config import ResolvedConfig
@@ -219,7 +219,7 @@ class StudyStore:
         with self.lock():
             series = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
             if trajectory is not None:
-                data = parquet_bytes(trajectory)
+                data = parquet_bytes(trajectory, **TASK_FILE_WRITE_OPTIONS)
                 write_file(series, data)
                 row = {**row, "timeseries_sha256": hashlib.sha256(data).hexdigest()}
             else:  # a failed task has no trajectory; drop one left by an earlier attempt
@@ -228,28 +228,27 @@ class StudyStore:
             table = pa.table({name: pa.array(np.asarray([value]), from_pandas=True)   # NaN: a null float
                               if isinstance(value, (float, np.floating)) else arrow_array([value])
                               for name, value in row.items()})
-            write_file(self.task_path(row["task_id"]), parquet_bytes(table, with_digest=True))
+            write_file(self.task_path(row["task_id"]), parquet_bytes(table, with_digest=True, **TASK_FILE_WRITE_OPTIONS))
             return pd.DataFrame([row])
 
     def read_task_file(self, path: Path) -> pd.DataFrame:
         """One task's row, checked: readable, the bytes read are the bytes written (a SHA-256 of
         its contents in the file's metadata), the columns the store relies on, the task id of its
         file name, and its trajectory file's SHA-256. Raises InvalidTaskFile saying what is wrong."""
-        try:
-            table = pq.read_table(path)
+        try:   # a ParquetFile over the bytes: a third of read_table's time (its dataset machinery)
+            table = pq.ParquetFile(pa.BufferReader(path.read_bytes())).read(use_threads=False)
         except Exception as exc:  # pyarrow raises several types for a damaged file
             raise InvalidTaskFile(f"unreadable ({type(exc).__name__}: {str(exc).splitlines()[0]})") from exc
         recorded = (table.schema.metadata or {}).get(ROW_DIGEST_KEY, b"").decode(errors="replace")
         if recorded != table_sha256(table):
             raise InvalidTaskFile("its contents differ from what was written (SHA-256 mismatch)"
                                   if recorded else "it carries no content digest")
-        missing = [c for c in TASK_COLUMNS if c not in table.column_names]
+        names = set(table.column_names)
+        missing = [c for c in TASK_COLUMNS if c not in names]
         if missing or table.num_rows != 1:
             raise InvalidTaskFile(f"expected one row with columns {list(TASK_COLUMNS)}; "
                                   f"found {table.num_rows} row(s), missing {missing}")
-        # The digest covers names and values; pandas' own notes in the metadata are not needed.
-        frame = table.replace_schema_metadata(None).to_pandas()
-        row = frame.iloc[0]
+        row = {name: table.column(name)[0].as_py() for name in ("task_id", "preset", "scenario", "timeseries_sha256")}
         if row["task_id"] != path.stem:
             raise InvalidTaskFile(f"holds task {row['task_id']!r}, not {path.stem!r}")
         if row["timeseries_sha256"]:
@@ -261,7 +260,8 @@ class StudyStore:
             if actual != row["timeseries_sha256"]:
                 raise InvalidTaskFile(f"its trajectory {series} differs from what was written "
                                       "(SHA-256 mismatch)")
-        return frame
+        # The digest covers names and values; pandas' own notes in the metadata are not needed.
+        return table.replace_schema_metadata(None).to_pandas()
 
     def scan_tasks(self, config_hash: str | None = None, task_ids: list[str] | None = None) -> TaskScan:
         """Check the task files (``task_ids``, or every file): intact rows, and why the others are
