@@ -256,14 +256,15 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     pending = pending_tasks(config, store, tasks, finished, digest, retry_failed, stream)
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
     interrupted, used = False, 0
+    chosen = None   # the study cycle's rows as one frame, once complete (concatenated once: ~1 s)
     try:   # an interrupt between the phases, outside execute_tasks' own guard, stops the run the same way
         interrupted, used = execute_tasks(config, store, pending, finished, progress, digest, workers=workers,
                                           backend=backend, scheduler=scheduler, stream=stream,
                                           workers_named=workers_named)
         # Held-out scoring: once every task of the study's own cycle has a row, its winners are known.
         if not interrupted and all(t.task_id in finished for t in tasks):
-            held = plan_held_out(config, tasks, pd.concat([finished[t.task_id] for t in tasks], ignore_index=True),
-                                 warn=progress.note)
+            chosen = (len(tasks), pd.concat([finished[t.task_id] for t in tasks], ignore_index=True))
+            held = plan_held_out(config, tasks, chosen[1], warn=progress.note)
             tasks += held
             pending = pending_tasks(config, store, held, finished, digest, retry_failed, stream)
             progress.add(len(held), done=len(held) - len(pending))
@@ -289,7 +290,8 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
                 # task on disk only: take the intact files of the tasks not recorded.
                 unrecorded = [t.task_id for t in tasks if t.task_id not in finished]
                 finished.update(store.scan_tasks(digest, unrecorded).rows)
-            rows = store.consolidate([finished[t.task_id] for t in tasks if t.task_id in finished])
+            head, rows = (0, []) if chosen is None else (chosen[0], [chosen[1]])
+            rows = store.consolidate(rows + [finished[t.task_id] for t in tasks[head:] if t.task_id in finished])
             break
         except KeyboardInterrupt:
             interrupted = True

@@ -304,7 +304,7 @@ class StudyStore:
         return digest.hexdigest(), count
 
     def consolidate(self, rows: list[pd.DataFrame] | None = None) -> pd.DataFrame:
-        """Write results.parquet from ``rows`` (one-row frames; default: every intact task file),
+        """Write results.parquet from ``rows`` (frames of task rows; default: every intact task file),
         then results.manifest.json: the SHA-256 of results.parquet and of the task files. A
         process stopped between the two leaves a manifest that no longer matches, so the next
         reader rebuilds results.parquet instead of trusting it."""
