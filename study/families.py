@@ -2,7 +2,7 @@
 the report's order and colours read this registry.
 
 A :class:`Family` holds what the rest of acstudy needs to know of one kind of controller: its
-name, the inputs it commands, whether it is an SLMPC (LHS samples of the three weights, clutch
+name, the inputs it commands, whether it is an SLMPC (LHS samples of its weights, clutch
 treatments, the QP's diagnostics), its tunable parameters with their ranges, the plant signals it
 reads beyond the required three, its colour (order is registration order) and how to build it.
 

@@ -16,7 +16,7 @@ from study import families
 
 #: The study's default scenarios: every registered family but the baseline (which every study
 #: runs once per preset): the SLMPC scenarios (paper 3.4.5 and, beyond it, full control that also
-#: commands the displacement set-point; LHS samples of the three weights, per clutch treatment)
+#: commands the displacement set-point; LHS samples of their weights, per clutch treatment)
 #: and the rule-based peers (a grid of their own parameters each). Declared in study.families.
 SCENARIOS = families.mpc_names() + tuple(n for n in families.names() if n != "baseline" and n not in families.mpc_names())
 #: Default settled-comfort rule: scored from this time on [s] (the pull-down from the soaked
@@ -28,6 +28,11 @@ WARM_BAND_K = 2.0
 HELD_OUT_CYCLES = ("udds", "hwfet", "us06")
 #: A study name is one folder under outputs/: no separator, no '..', not hidden, not empty.
 STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
+
+
+#: The three weights of eq. 37, in the paper's order; full-setpoint's fourth and its scenario.
+PAPER_WEIGHTS = ("k_dpic", "k_tair", "k_w")
+SETPOINT_WEIGHT, SETPOINT_SCENARIO = "k_dsetpoint", "full-setpoint"
 
 
 @configuration
@@ -182,10 +187,17 @@ class StudyConfig:
             except ConfigError as exc:
                 raise ConfigError(f"key 'scenarios[{i}]': {exc}") from None
 
+    def sampled_weights(self) -> tuple[str, ...]:
+        """The weights the study samples: eq. 37's three, and full-setpoint's own K_dsetpoint if
+        it runs full-setpoint (a study without it neither draws nor hashes that range)."""
+        return PAPER_WEIGHTS + ((SETPOINT_WEIGHT,) if SETPOINT_SCENARIO in self.scenarios else ())
+
     def result_defining(self) -> dict:
         """The part of the study configuration that changes results (not name or workers)."""
         from plant.configuration import to_dict
         d = to_dict(self)
+        if SETPOINT_WEIGHT not in self.sampled_weights():
+            d["sampling"].pop(SETPOINT_WEIGHT)   # a range no task reads
         d.pop("name")
         d.pop("workers")
         d.pop("cycle")  # the resolved cycle's content hash stands in the identity instead

@@ -114,3 +114,41 @@ def test_a_study_samples_its_first_presets_calibration_unless_study_toml_names_a
     with pytest.raises(ConfigError) as error:
         load_config(tmp_path)
     assert "calibration/mechanical.toml" in str(error.value) and "'k_pe'" in str(error.value)
+
+
+def test_a_study_without_full_setpoint_neither_draws_nor_hashes_its_weight(tmp_path):
+    """configs/paper names the paper's three ranges and runs no full-setpoint: its ranges come
+    from its study.toml alone, its samples have no k_dsetpoint column, and the range is not part
+    of its identity (so its studies from before K_dsetpoint was sampled still match)."""
+    from pathlib import Path
+    from study.batch.sampling import draw_samples
+    paper = load_config(Path(__file__).resolve().parents[1] / "configs" / "paper")
+    assert paper.sampling_source.endswith("study.toml [sampling]")
+    assert "k_dsetpoint" not in draw_samples(paper.study.sampling, paper.study.sampled_weights())
+    plain, other = tmp_path / "plain", tmp_path / "other"
+    for folder, extra in ((plain, ""), (other, '[sampling.k_dsetpoint]\nlow = 1.0\nhigh = 10.0\n')):
+        folder.mkdir()
+        (folder / "study.toml").write_text('scenarios = ["full"]\n' + extra)
+    assert load_config(plain).hash() == load_config(other).hash()
+    for folder in (plain, other):
+        (folder / "study.toml").write_text((folder / "study.toml").read_text().replace('["full"]', '["full-setpoint"]'))
+    assert load_config(plain).hash() != load_config(other).hash()
+
+
+def test_a_calibration_without_the_setpoint_weight_takes_it_from_the_shipped_one_and_says_so(tmp_path):
+    (tmp_path / "study.toml").write_text('presets = ["mechanical"]\n')
+    (tmp_path / "calibration").mkdir()
+    (tmp_path / "calibration" / "mechanical.toml").write_text(
+        '[sampling.k_w]\nlow = 1.0\nhigh = 20.0\nscale = "log"\n')
+    cfg = load_config(tmp_path)
+    shipped = load_config(None, preset="mechanical").study.sampling
+    assert cfg.study.sampling.k_w.high == 20.0 and cfg.study.sampling.k_dsetpoint == shipped.k_dsetpoint
+    assert cfg.study.sampling.k_tair == shipped.k_tair
+    assert "shipped" in cfg.sampling_source and "for k_dsetpoint" not in cfg.sampling_source.split("shipped")[0]
+
+
+def test_a_sampled_range_the_controller_refuses_is_refused_when_the_configuration_loads(tmp_path):
+    (tmp_path / "study.toml").write_text('[sampling.k_dsetpoint]\nlow = 2e6\nhigh = 5e6\nscale = "log"\n')
+    with pytest.raises(ConfigError) as error:
+        load_config(tmp_path)
+    assert "study.toml" in str(error.value) and "sampling.k_dsetpoint" in str(error.value) and "1e+06" in str(error.value)

@@ -80,7 +80,7 @@ def test_workers_1_and_2_give_identical_rows(tmp_path):
     for workers in (1, 2):
         store = StudyStore(tmp_path / f"w{workers}")
         store.bind(config)
-        store.write_samples(draw_samples(config.study.sampling))
+        store.write_samples(draw_samples(config.study.sampling, config.study.sampled_weights()))
         out = run_study(config, store, workers=workers, stream=open(os.devnull, "w"))
         rows.append(out.sort_values("task_id").reset_index(drop=True))
     assert len(rows[0]) == 1 + 2 * 3
@@ -510,3 +510,13 @@ def test_sweep_offers_each_family_its_own_parameters():
     assert "not a parameter of thermostat; expected upper_band_k, lower_band_k, min_on_s, min_off_s" in result.stderr
     result = runner.invoke(app, ["sweep", "--weight", "k_w", "--values", "1", "--controller", "baseline"])
     assert result.exit_code == 2 and "has no parameters to sweep" in result.stderr
+
+
+def test_samples_drawn_without_the_setpoint_weight_are_named_as_such_for_full_setpoint(tmp_path):
+    from study.batch.files import StudyError
+    store = StudyStore(tmp_path / "study")
+    store.write_samples(draw_samples(Sampling(n_samples=5, seed=1), WEIGHTS))
+    assert len(store.read_samples()) == 5   # enough for clutch-only and full
+    with pytest.raises(StudyError) as error:
+        store.read_samples(SAMPLED_WEIGHTS)
+    assert "['k_dsetpoint']" in str(error.value) and "acstudy sample" in str(error.value)

@@ -52,10 +52,9 @@ from study import families
 from study.config import ResolvedConfig
 from study.loop.build import run_one, score
 from study.paper import EQ37_RANGES
+from study.settings import PAPER_WEIGHTS, SETPOINT_SCENARIO, SETPOINT_WEIGHT
 
-WEIGHTS = ("k_dpic", "k_tair", "k_w")
-#: full-setpoint's fourth studied weight, and the scenario that has it.
-SETPOINT_WEIGHT, SETPOINT_SCENARIO = "k_dsetpoint", "full-setpoint"
+WEIGHTS = PAPER_WEIGHTS
 #: The metric each frequency-type criterion watches.
 FREQUENCY_METRIC = {"k_dpic": "clutch_changes_per_min", SETPOINT_WEIGHT: "setpoint_reversals_per_min"}
 #: Grid: from the range's lower end in steps of 10^(1/2) up to ``GRID_CAP`` (the weights' own

@@ -66,8 +66,8 @@ def trajectory_table(task_id: str, trajectory) -> pa.Table:
 
 #: Parquet options for a task's two files, its row and its trajectory (written by the study's
 #: parent while the workers run): no dictionary pages and no column statistics halve the
-#: trajectory's encoding time (2.1 against 1.0 ms for SC03's 596 rows here; the row's 1.75
-#: against 1.35 ms) and the files come out smaller (111 against 127 kB; 12.6 against 19.4 kB).
+#: trajectory's encoding time (2.1 ms with them, 1.0 ms without, for SC03's 596 rows here; the
+#: row's 1.75 and 1.35 ms) and the files come out smaller (127 and 111 kB; 19.4 and 12.6 kB).
 TASK_FILE_WRITE_OPTIONS = {"use_dictionary": False, "write_statistics": False}
 
 

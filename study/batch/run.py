@@ -247,7 +247,7 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     digest = config.hash()
     store.check_identity(config)  # before the samples, so another configuration is named as such
     sampling = config.study.sampling
-    samples = store.verify_samples(draw_samples(sampling), sampling.seed)
+    samples = store.verify_samples(draw_samples(sampling, config.study.sampled_weights()), sampling.seed)
     store.bind(config, samples_sha256=samples_sha256(samples))
     if backend == "dask" and not scheduler:
         raise StudyError("--backend dask needs --scheduler ADDRESS (e.g. tcp://host:8786)")

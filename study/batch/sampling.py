@@ -16,13 +16,12 @@ import numpy as np
 import pandas as pd
 from scipy.stats import qmc
 
-from study.settings import Sampling, WeightRange
+from study.settings import PAPER_WEIGHTS, SETPOINT_WEIGHT, Sampling, WeightRange
 
-#: Weight order of the sample columns (the paper's eq. 37 order).
-WEIGHTS = ("k_dpic", "k_tair", "k_w")
-#: The weight drawn on its own, after the paper's three (full-setpoint's fourth).
-SETPOINT_WEIGHT = "k_dsetpoint"
-#: Every sampled weight, in column order.
+#: Weight order of the sample columns (the paper's eq. 37 order), then the weight drawn on its
+#: own after them (full-setpoint's fourth).
+WEIGHTS = PAPER_WEIGHTS
+#: Every weight a study may sample, in column order.
 SAMPLED_WEIGHTS = WEIGHTS + (SETPOINT_WEIGHT,)
 #: Added to ``sampling.seed`` for the ``k_dsetpoint`` column's draw (the peers take 1-3).
 SETPOINT_WEIGHT_SEED_OFFSET = 4
@@ -35,13 +34,16 @@ def scale(unit: np.ndarray, rng: WeightRange) -> np.ndarray:
     return rng.low + unit * (rng.high - rng.low)
 
 
-def draw_samples(sampling: Sampling) -> pd.DataFrame:
-    """``n_samples`` LHS points: columns sample_id, unit_<w> and <w> for each sampled weight."""
+def draw_samples(sampling: Sampling, weights: tuple[str, ...] = SAMPLED_WEIGHTS) -> pd.DataFrame:
+    """``n_samples`` LHS points: columns sample_id, unit_<w> and <w> for each of ``weights`` (the
+    paper's three, and ``k_dsetpoint`` where the study samples it: StudyConfig.sampled_weights)."""
     paper = qmc.LatinHypercube(d=len(WEIGHTS), rng=np.random.default_rng(sampling.seed)).random(sampling.n_samples)
-    own = qmc.LatinHypercube(d=1, rng=np.random.default_rng(sampling.seed + SETPOINT_WEIGHT_SEED_OFFSET))
-    unit = np.column_stack([paper, own.random(sampling.n_samples)])
+    unit = paper
+    if SETPOINT_WEIGHT in weights:
+        own = qmc.LatinHypercube(d=1, rng=np.random.default_rng(sampling.seed + SETPOINT_WEIGHT_SEED_OFFSET))
+        unit = np.column_stack([paper, own.random(sampling.n_samples)])
     frame = pd.DataFrame({"sample_id": np.arange(sampling.n_samples)})
-    for j, name in enumerate(SAMPLED_WEIGHTS):
+    for j, name in enumerate(SAMPLED_WEIGHTS[:unit.shape[1]]):
         frame[f"unit_{name}"] = unit[:, j]
         frame[name] = scale(unit[:, j], getattr(sampling, name))
     return frame

@@ -180,17 +180,17 @@ class StudyStore:
         with self.lock(create=True):
             atomic_write_parquet(self.samples_path, samples)
 
-    def read_samples(self) -> pd.DataFrame:
-        if not self.samples_path.exists():
+    def read_samples(self, weights: tuple[str, ...] = ("k_tair", "k_w", "k_dpic")) -> pd.DataFrame:
+        if not self.samples_path.exists():   # ``weights``: the study's sampled ones, each a column
             raise StudyError(f"{self.samples_path}: no samples file; run 'acstudy sample' first")
         try:
             frame = pd.read_parquet(self.samples_path)
         except Exception as exc:  # pyarrow raises several types for a damaged file
             raise StudyError(f"{self.samples_path}: corrupt samples file ({exc})") from exc
-        needed = {"sample_id", "k_tair", "k_w", "k_dpic"}
+        needed = {"sample_id", *weights}
         missing = needed - set(frame.columns)
         if missing:
-            raise StudyError(f"{self.samples_path}: missing columns {sorted(missing)}")
+            raise StudyError(f"{self.samples_path}: missing columns {sorted(missing)} that this configuration samples; remove it and run 'acstudy sample' to draw them")
         return frame
 
     def verify_samples(self, drawn: pd.DataFrame, seed: int) -> pd.DataFrame:

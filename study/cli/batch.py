@@ -18,7 +18,7 @@ def do_sample(resolved, store) -> None:
     from study.batch.files import StudyError, samples_sha256
     check_scenarios(resolved)
     sampling = resolved.study.sampling
-    samples = draw_samples(sampling)
+    samples = draw_samples(sampling, resolved.study.sampled_weights())
     try:
         with store.lock("sample", create=True):
             store.check_identity(resolved)

@@ -6,7 +6,7 @@ own objects (no shared mutable state with other workers) and returns a trajector
 A controller is named by its family (``baseline``, the rule-based peers ``thermostat``,
 ``setpoint`` and ``thermostat-setpoint``, the SLMPC scenarios ``clutch-only``, ``full`` and
 ``full-setpoint``), a clutch treatment for the SLMPC, and a dict of the family's own parameters:
-the three studied weights for the SLMPC (``k_tair``, ``k_w``, ``k_dpic``), ``upper_band_k``,
+the studied weights for the SLMPC (``k_tair``, ``k_w``, ``k_dpic``; full-setpoint also ``k_dsetpoint``), ``upper_band_k``,
 ``lower_band_k``, ``min_on_s``, ``min_off_s``, ``centre_offset_k`` for the thermostat,
 ``setpoint_offset_k`` for the set-point shift, both sets for the combined peer. Parameters are
 validated against their declared ranges whatever path they come by.

@@ -40,7 +40,7 @@ TIMESERIES_POIS = (2, 4)
 def analyse(config: ResolvedConfig, store: StudyStore) -> ReportData:
     from study.batch.held_out import study_rows
     from study.batch.run import plan_tasks
-    tasks = plan_tasks(config, store.read_samples())
+    tasks = plan_tasks(config, store.read_samples(config.study.sampled_weights()))
     rows, held = study_rows(config, store, tasks)
     planned = [t.task_id for t in tasks + held]
     ok = rows[rows.status == "ok"].copy()
