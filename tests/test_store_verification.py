@@ -358,3 +358,28 @@ def test_a_refused_report_keeps_an_existing_lock_file(finished):
     (out / "samples.parquet").unlink()
     assert invoke("report", cfg, out).exit_code == 2
     assert (out / "study.lock").read_bytes() == b""
+
+
+def test_a_resumed_scan_takes_rows_from_a_verified_results_file_and_still_hashes_trajectories(finished, monkeypatch):
+    """While results.parquet's manifest matches the task files, a resumed run's scan takes the
+    rows from it (no task file is parsed) and they equal the files' own; a changed trajectory is
+    still caught, and a changed task file sends the scan back to the files."""
+    cfg, out = finished
+    store = StudyStore(out)
+    ids = sorted(p.stem for p in (out / "tasks").glob("*.parquet"))
+    digest = store.read_manifest()["config_hash"]
+    by_files = store.scan_tasks()
+    monkeypatch.setattr(StudyStore, "read_task_file", lambda self, path: pytest.fail(f"parsed {path}"))
+    fast = store.scan_tasks(digest, ids)
+    assert sorted(fast.rows) == ids and not fast.invalid
+    for task_id in ids:
+        own = by_files.rows[task_id]
+        pd.testing.assert_frame_equal(fast.rows[task_id][own.columns], own, check_dtype=False)
+    row = fast.rows[BASELINE].iloc[0]
+    series = store.timeseries_path(row["preset"], row["scenario"], BASELINE)
+    series.write_bytes(series.read_bytes()[:-8])
+    assert "its trajectory" in store.scan_tasks(digest, ids).invalid[BASELINE]
+    monkeypatch.undo()
+    task = out / "tasks" / f"{ids[-1]}.parquet"
+    task.write_bytes(task.read_bytes()[:-8])          # the manifest no longer matches: files again
+    assert "unreadable" in store.scan_tasks(digest, ids).invalid[ids[-1]]

@@ -97,8 +97,7 @@ class StudyStore:
 
     # the writer's lock
     def lock(self, command: str = "write", *, create: bool = False):
-        """Hold the study's exclusive lock while writing (re-entrant within this store); see
-        :meth:`study.batch.lock.StudyLock.hold`."""
+        """The study's exclusive lock while writing (re-entrant here; study.batch.lock.StudyLock.hold)."""
         return self._lock.hold(command, create=create)
 
     def require_study(self) -> None:
@@ -119,11 +118,9 @@ class StudyStore:
             raise StudyError(f"{self.root}: output directory is not writable ({exc.strerror})") from exc
 
     def check_identity(self, config: ResolvedConfig, *, samples_sha256: str | None = None) -> None:
-        """Refuse a configuration (or samples) other than the one this directory's results belong to.
-
-        The identity is study.json's configuration hash and samples digest; without study.json it is
-        the configuration hash carried by the intact task rows. Reads only, so a refusal changes nothing.
-        """
+        """Refuse a configuration (or samples) other than the one this directory's results belong to:
+        study.json's configuration hash and samples digest, without study.json the configuration
+        hash the intact task rows carry. Reads only, so a refusal changes nothing."""
         digest = config.hash()
         if self.manifest.exists():
             stored = self.read_manifest()
@@ -170,9 +167,8 @@ class StudyStore:
             raise StudyError(f"{self.manifest}: unreadable study manifest ({exc})") from exc
         if not isinstance(stored, dict):
             kind = {list: "an array", str: "a string", bool: "a boolean", type(None): "null"}.get(type(stored), "a number")
-            raise StudyError(f"{self.manifest}: holds {kind}, expected the JSON object acstudy writes "
-                             "(config_hash, config, samples_sha256); restore it, or remove it (the task rows "
-                             "then name the configuration)")
+            raise StudyError(f"{self.manifest}: holds {kind}, expected the JSON object acstudy writes (config_hash, "
+                             "config, samples_sha256); restore it, or remove it (the task rows then name the configuration)")
         return stored
 
     # samples
@@ -252,28 +248,41 @@ class StudyStore:
         if row["task_id"] != path.stem:
             raise InvalidTaskFile(f"holds task {row['task_id']!r}, not {path.stem!r}")
         if row["timeseries_sha256"]:
-            series = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
-            try:
-                actual = hashlib.sha256(series.read_bytes()).hexdigest()
-            except OSError as exc:
-                raise InvalidTaskFile(f"its trajectory {series} is unreadable ({exc.strerror})") from exc
-            if actual != row["timeseries_sha256"]:
-                raise InvalidTaskFile(f"its trajectory {series} differs from what was written "
-                                      "(SHA-256 mismatch)")
+            self.trajectory_bytes(row, InvalidTaskFile)
         # The digest covers names and values; pandas' own notes in the metadata are not needed.
         return table.replace_schema_metadata(None).to_pandas()
 
+    def trajectory_bytes(self, row, error=StudyError) -> bytes:
+        """A row's trajectory file, checked against its recorded SHA-256 (else ``error`` names it)."""
+        path = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
+        lead = f"its trajectory {path} is" if error is InvalidTaskFile else f"{path}: trajectory"
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise error(f"{lead} unreadable ({exc.strerror})") from exc
+        if hashlib.sha256(data).hexdigest() != row["timeseries_sha256"]:
+            raise error(f"{lead.removesuffix(' is')} differs from what was written (SHA-256 mismatch)")
+        return data
+
     def scan_tasks(self, config_hash: str | None = None, task_ids: list[str] | None = None) -> TaskScan:
         """Check the task files (``task_ids``, or every file): intact rows, and why the others are
-        not. With ``config_hash``, a row of another configuration is not intact either."""
+        not; with ``config_hash``, a row of another configuration is not intact either. For
+        ``task_ids`` (a resumed run), while results.parquet is the consolidation of the task files on
+        disk (:meth:`results_problem`: their bytes' SHA-256), a row comes from it, its trajectory hashed."""
         if task_ids is None:
             paths = sorted(self.tasks_dir.glob("*.parquet")) if self.tasks_dir.exists() else []
         else:
             paths = [p for p in map(self.task_path, task_ids) if p.exists()]
+        consolidated = {} if task_ids is None or not paths or self.results_problem() else {
+            t: row.reset_index(drop=True) for t, row in pd.read_parquet(self.results_path).groupby("task_id", sort=False)}
         scan = TaskScan({}, {})
         for path in paths:
             try:
-                frame = self.read_task_file(path)
+                frame = consolidated.get(path.stem)
+                if frame is None:
+                    frame = self.read_task_file(path)
+                elif frame["timeseries_sha256"].iloc[0]:
+                    self.trajectory_bytes(frame.iloc[0], InvalidTaskFile)
                 stored = str(frame["config_hash"].iloc[0])
                 if config_hash is not None and stored != config_hash:
                     raise InvalidTaskFile(f"holds a result of configuration {stored}, not this study's {config_hash}")
@@ -284,8 +293,7 @@ class StudyStore:
         return scan
 
     def read_task_rows(self) -> pd.DataFrame:
-        rows = list(self.scan_tasks().rows.values())
-        return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame()
+        return pd.concat(rows, ignore_index=True) if (rows := list(self.scan_tasks().rows.values())) else pd.DataFrame()
 
     def task_files_sha256(self) -> tuple[str, int]:
         """SHA-256 over the name and bytes of every file in tasks/ (damaged ones too), and their
@@ -351,11 +359,10 @@ class StudyStore:
         return None
 
     def verified_results(self, config_hash: str, task_ids: list[str], warn=None) -> pd.DataFrame:
-        """The rows of results.parquet if it is the consolidation of the task files now on disk
-        and of configuration ``config_hash``; otherwise rebuilt from the intact task files of
-        ``task_ids`` (in that order, as a run writes it), with one line to ``warn`` saying why.
-        results.parquet is derived from the checksummed task files, so it is never trusted by
-        itself. Raises StudyError if there is nothing to rebuild it from."""
+        """The rows of results.parquet if it is the consolidation of the task files now on disk and
+        of configuration ``config_hash`` (never trusted by itself); otherwise rebuilt from the intact
+        task files of ``task_ids`` (in that order, as a run writes it), one line to ``warn`` saying
+        why. Raises StudyError if there is nothing to rebuild it from."""
         warn = warn or _warn
         with self.lock():
             problem = self.results_problem()
@@ -383,17 +390,10 @@ class StudyStore:
             return frame
 
     def read_trajectory(self, row) -> pd.DataFrame:
-        """The trajectory of a result row (a task's ``preset``, ``scenario``, ``task_id`` and
-        ``timeseries_sha256``), checked against the SHA-256 its row records. Raises StudyError
-        naming the file if it is missing, unreadable or not what was written. Reads that one
-        file, not the whole dataset, so a damaged trajectory elsewhere does not matter."""
+        """A result row's trajectory, checked (:meth:`trajectory_bytes`): that one file, not the whole
+        dataset, so a damaged trajectory elsewhere does not matter."""
+        data = self.trajectory_bytes(row)
         path = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
-        try:
-            data = path.read_bytes()
-        except OSError as exc:
-            raise StudyError(f"{path}: trajectory unreadable ({exc.strerror})") from exc
-        if hashlib.sha256(data).hexdigest() != row["timeseries_sha256"]:
-            raise StudyError(f"{path}: trajectory differs from what was written (SHA-256 mismatch)")
         try:
             return pq.read_table(pa.BufferReader(data)).to_pandas()
         except Exception as exc:  # pyarrow raises several types for a damaged file
