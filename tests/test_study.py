@@ -487,6 +487,7 @@ def test_progress_draws_a_rich_bar_on_a_terminal_and_lines_elsewhere():
         progress.close()
     assert "4/4" in tty.getvalue() and "0 failed" in tty.getvalue()
     assert log.getvalue().strip().splitlines()[-1].startswith("[#") and "4/4 done" in log.getvalue()
+    assert "1 done before this run" in log.getvalue() and "1 done before this run" in tty.getvalue()   # resumed
 
 
 @pytest.mark.report

@@ -207,7 +207,8 @@ class Progress:
         rate = (self.done - self.started_with) / max(now - self.start, 1e-9)
         eta = self.eta_s(now)
         eta_text = f"{eta:5.0f} s" if math.isfinite(eta) else "   -- "
-        return f"{self.failed} failed, {rate:4.1f} tasks/s, ETA {eta_text}"
+        kept = f"{self.started_with} done before this run, " if self.started_with else ""   # a resume
+        return f"{self.failed} failed, {kept}{rate:4.1f} tasks/s, ETA {eta_text}"
 
     def line(self, now: float) -> str:
         width = 30
