@@ -22,13 +22,13 @@ from plant.fmu_map import THETA_MEASUREMENTS, FMUSource
 from plant.parameters import PlantConfig
 from plant.presets import DEFAULT_PRESET, preset_config
 from study import families
-from study.settings import PAPER_WEIGHTS, SETPOINT_WEIGHT, StudyConfig
+from study.settings import SAMPLED_WEIGHTS, StudyConfig
 
 SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml", "controllers.toml")
 #: The weight ranges ``acstudy ranges`` found for each shipped preset (``calibration/<preset>.toml``).
 SHIPPED_CALIBRATION = Path(__file__).resolve().parent / "calibration"
 #: The studied weights, each a ``[sampling.<weight>]`` range.
-CALIBRATED_WEIGHTS = PAPER_WEIGHTS + (SETPOINT_WEIGHT,)
+CALIBRATED_WEIGHTS = SAMPLED_WEIGHTS
 #: Where the identified models shipped with acstudy live (``acstudy identify`` output).
 SHIPPED_IDENTIFIED = Path(mpc_package.__file__).resolve().parent / "identified"
 

@@ -30,9 +30,18 @@ HELD_OUT_CYCLES = ("udds", "hwfet", "us06")
 STUDY_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")
 
 
-#: The three weights of eq. 37, in the paper's order; full-setpoint's fourth and its scenario.
+#: The three weights of eq. 37, in the paper's order; full-setpoint's fourth; every weight a
+#: study may sample, in that order.
 PAPER_WEIGHTS = ("k_dpic", "k_tair", "k_w")
-SETPOINT_WEIGHT, SETPOINT_SCENARIO = "k_dsetpoint", "full-setpoint"
+SETPOINT_WEIGHT = "k_dsetpoint"
+SAMPLED_WEIGHTS = PAPER_WEIGHTS + (SETPOINT_WEIGHT,)
+
+
+def studied_weights(scenario: str) -> tuple[str, ...]:
+    """The sampled weights an SLMPC scenario reads: those among its family's parameters
+    (study.families: the paper's three, and full-setpoint's K_dsetpoint); none for a peer."""
+    family = families.family(scenario)
+    return tuple(w for w in SAMPLED_WEIGHTS if w in family.parameters) if family.is_mpc else ()
 
 
 @configuration
@@ -189,8 +198,10 @@ class StudyConfig:
 
     def sampled_weights(self) -> tuple[str, ...]:
         """The weights the study samples: eq. 37's three, and full-setpoint's own K_dsetpoint if
-        it runs full-setpoint (a study without it neither draws nor hashes that range)."""
-        return PAPER_WEIGHTS + ((SETPOINT_WEIGHT,) if SETPOINT_SCENARIO in self.scenarios else ())
+        a scenario reads it (:func:`studied_weights`; a study without one neither draws nor
+        hashes that range)."""
+        read = {w for s in self.scenarios for w in studied_weights(s)}
+        return tuple(w for w in SAMPLED_WEIGHTS if w in PAPER_WEIGHTS or w in read)
 
     def result_defining(self) -> dict:
         """The part of the study configuration that changes results (not name or workers)."""

@@ -52,9 +52,8 @@ from study import families
 from study.config import ResolvedConfig
 from study.loop.build import run_one, score
 from study.paper import EQ37_RANGES
-from study.settings import PAPER_WEIGHTS, SETPOINT_SCENARIO, SETPOINT_WEIGHT
+from study.settings import SAMPLED_WEIGHTS, SETPOINT_WEIGHT, studied_weights
 
-WEIGHTS = PAPER_WEIGHTS
 #: The metric each frequency-type criterion watches.
 FREQUENCY_METRIC = {"k_dpic": "clutch_changes_per_min", SETPOINT_WEIGHT: "setpoint_reversals_per_min"}
 #: Grid: from the range's lower end in steps of 10^(1/2) up to ``GRID_CAP`` (the weights' own
@@ -204,12 +203,6 @@ class RangeResult:
         return "\n".join(lines) + "\n"
 
 
-def studied(scenario: str) -> tuple[str, ...]:
-    """The weights the assessment sweeps for ``scenario``: the paper's three, and K_dsetpoint for
-    full-setpoint."""
-    return WEIGHTS + ((SETPOINT_WEIGHT,) if scenario == SETPOINT_SCENARIO else ())
-
-
 def assess_ranges(config: ResolvedConfig, scenarios: list[str] | None = None, workers: int = 1,
                   rounds: int = 1, progress=None) -> RangeResult:
     """Section 4.1 for each SLMPC scenario of ``scenarios`` (default: the study's): one pass (the
@@ -221,16 +214,17 @@ def assess_ranges(config: ResolvedConfig, scenarios: list[str] | None = None, wo
     if not scenarios:
         raise ValueError("no SLMPC scenario to assess: name one of " + ", ".join(families.mpc_names()))
     sampling = config.study.sampling
-    weights = [w for w in WEIGHTS + (SETPOINT_WEIGHT,) if any(w in studied(s) for s in scenarios)]
+    studied = {s: studied_weights(s) for s in scenarios}   # the paper's three; full-setpoint's K_dsetpoint too
+    weights = [w for w in SAMPLED_WEIGHTS if any(w in studied[s] for s in scenarios)]
     lows = {w: getattr(sampling, w).low for w in weights}
     highs = {w: EQ37_RANGES[w][1] if w in EQ37_RANGES else getattr(sampling, w).high for w in weights}
     centre = {w: math.sqrt(low * high) for w, (low, high) in EQ37_RANGES.items()}   # the first pass's
     assessment = Assessment(config, workers, progress)
     sweeps, history = [], []
     for round_ in range(rounds):
-        sweeps = [assessment.sweep(scenario, weight, {w: v for w, v in centre.items() if w != weight and w in studied(scenario)},
+        sweeps = [assessment.sweep(scenario, weight, {w: v for w, v in centre.items() if w != weight and w in studied[scenario]},
                                    lows[weight])
-                  for scenario in scenarios for weight in studied(scenario)]
+                  for scenario in scenarios for weight in studied[scenario]]
         new = {}
         for weight in weights:
             high = max(s.high for s in sweeps if s.weight == weight)

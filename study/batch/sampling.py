@@ -16,13 +16,11 @@ import numpy as np
 import pandas as pd
 from scipy.stats import qmc
 
-from study.settings import PAPER_WEIGHTS, SETPOINT_WEIGHT, Sampling, WeightRange
+from study.settings import PAPER_WEIGHTS, SAMPLED_WEIGHTS, SETPOINT_WEIGHT, Sampling, WeightRange
 
-#: Weight order of the sample columns (the paper's eq. 37 order), then the weight drawn on its
-#: own after them (full-setpoint's fourth).
+#: Weight order of the sample columns (the paper's eq. 37 order); SAMPLED_WEIGHTS adds the weight
+#: drawn on its own after them (full-setpoint's fourth).
 WEIGHTS = PAPER_WEIGHTS
-#: Every weight a study may sample, in column order.
-SAMPLED_WEIGHTS = WEIGHTS + (SETPOINT_WEIGHT,)
 #: Added to ``sampling.seed`` for the ``k_dsetpoint`` column's draw (the peers take 1-3).
 SETPOINT_WEIGHT_SEED_OFFSET = 4
 

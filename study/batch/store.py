@@ -38,6 +38,7 @@ from study.batch.files import (ROW_DIGEST_KEY, TASK_COLUMNS, TASK_FILE_WRITE_OPT
 from study.batch.lock import StudyLock
 from study.batch.run_log import RunLog
 from study.config import ResolvedConfig
+from study.settings import PAPER_WEIGHTS
 
 
 @dataclass
@@ -176,16 +177,14 @@ class StudyStore:
         with self.lock(create=True):
             atomic_write_parquet(self.samples_path, samples)
 
-    def read_samples(self, weights: tuple[str, ...] = ("k_tair", "k_w", "k_dpic")) -> pd.DataFrame:
+    def read_samples(self, weights: tuple[str, ...] = PAPER_WEIGHTS) -> pd.DataFrame:
         if not self.samples_path.exists():   # ``weights``: the study's sampled ones, each a column
             raise StudyError(f"{self.samples_path}: no samples file; run 'acstudy sample' first")
         try:
             frame = pd.read_parquet(self.samples_path)
         except Exception as exc:  # pyarrow raises several types for a damaged file
             raise StudyError(f"{self.samples_path}: corrupt samples file ({exc})") from exc
-        needed = {"sample_id", *weights}
-        missing = needed - set(frame.columns)
-        if missing:
+        if missing := {"sample_id", *weights} - set(frame.columns):
             raise StudyError(f"{self.samples_path}: missing columns {sorted(missing)} that this configuration samples; remove it and run 'acstudy sample' to draw them")
         return frame
 

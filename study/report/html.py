@@ -177,7 +177,7 @@ def sampling_text(config: ResolvedConfig) -> str:
     """The sampled weight ranges and where they come from, in one line."""
     sampling = config.study.sampling
     studied = [("K_Δπc", sampling.k_dpic), ("K_Tair", sampling.k_tair), ("K_W", sampling.k_w)]
-    if "full-setpoint" in config.study.scenarios:
+    if "k_dsetpoint" in config.study.sampled_weights():
         studied.append(("full-setpoint's K_Δs", sampling.k_dsetpoint))
     ranges = ", ".join(f"{label} {r.low:g}–{r.high:g} ({r.scale})" for label, r in studied)
     return (f"{sampling.n_samples} Latin Hypercube samples (seed {sampling.seed}) of {ranges}, from "
