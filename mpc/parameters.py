@@ -11,7 +11,9 @@ the tracking terms outweighed the clutch move ~100:1 and K_dpic had no effect be
 
 from __future__ import annotations
 
-from mpc.layout import Layout
+import dataclasses
+
+from mpc.layout import SCENARIO_INPUTS, SETPOINT, Layout
 from plant.configuration import configuration, param, section
 
 
@@ -59,9 +61,18 @@ class Weights:
     k_ags: float = param(0.0, "-", lo=0, hi=1e6, source="0: with reference 0 it pulls the AGS shut; its drag is already in W_total (paper: 1)")
     k_dfan: float = param(2000.0, "-", lo=0, hi=1e6, source="fan move weight: the smallest of 30, 100, 300, 1000, 2000 that keeps the fan within 4 direction changes a minute after pull-down on SC03 (docs/controllers.md 'Cost terms'; paper: 1)")
     k_dags: float = param(2000.0, "-", lo=0, hi=1e6, source="AGS move weight, as k_dfan (paper: 1)")
+    k_tair_with_setpoint: float = param(300.0, "-", lo=0, hi=1e6, source="K_Tair of a scenario that commands the displacement set-point (full-setpoint) where no K_Tair is given (simulate, oracle, bench; a study samples it): the smallest of 10, 30, 100, 300, 1000 that keeps its settled RMSE within the baseline's + 0.2 K on SC03, UDDS, HWFET, US06 and SC03 at 25 and 43 C (docs/controllers.md 'Default weights'); at k_tair the free set-point is 0.8-2.1 K warmer settled")
     k_dsetpoint: float = param(2000.0, "-", lo=0, hi=1e6, source="full-setpoint scenario: move weight on the set-point offset fraction s, as k_dfan per full range (beyond the paper); no magnitude term, as for fan and AGS")
     energy_cost: str = param("quadratic", "-", choices=("quadratic", "linear"), source="K_W on (W/s_W)^2 with reference 0 (the paper's) or K_W on W/s_W (economic: energy is the integral of power)")
     move_weight_reference_k_w: float = param(10.0, "-", lo=0, hi=1e6, source="k_dfan, k_dags and k_dsetpoint count per this K_W (they scale with K_W / this): what a fan or AGS move is worth is the energy it saves, so a weight sample trades energy, comfort and clutch wear, not actuator smoothness; 10 = the default K_W the move weights were chosen at; 0 = fixed move weights (configs/paper)")
+
+
+    def for_scenario(self, scenario: str) -> Weights:
+        """The weights ``scenario`` runs with where none is given: K_Tair is
+        ``k_tair_with_setpoint`` for a scenario that commands the displacement set-point."""
+        if SETPOINT in SCENARIO_INPUTS.get(scenario, ()):
+            return dataclasses.replace(self, k_tair=self.k_tair_with_setpoint)
+        return self
 
 
 @configuration

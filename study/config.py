@@ -153,8 +153,10 @@ class ResolvedConfig:
         """Hash of what determines results: plant (each preset) and controller configuration,
         the drive cycle's content, the study's sampling, scenarios and peers (not the worker
         count or output name)."""
-        return config_hash({**self._identity(), "study": self.study.result_defining(),
-                            "cycle": self.cycle.identity()})
+        identity = self._identity()
+        # Every study task gives its SLMPC's K_Tair (a sample), so this default is read by none.
+        identity["mpc"]["weights"].pop("k_tair_with_setpoint")
+        return config_hash({**identity, "study": self.study.result_defining(), "cycle": self.cycle.identity()})
 
 
 def load_config(directory: Path | None, *, preset: str | None = None,

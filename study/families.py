@@ -275,7 +275,7 @@ def _build_slmpc(name: str) -> Callable[[Setup, dict], Any]:
 
         config = setup.config
         mpc = config.mpc_for(setup.preset)
-        weights = from_mapping(type(mpc.weights), parameters, file="MPC weights", base=mpc.weights)
+        weights = from_mapping(type(mpc.weights), parameters, file="MPC weights", base=mpc.weights.for_scenario(name))
         preview = (np.array(config.cycle.per_second(int(round(config.run_length_s(setup.preset)))))
                    if mpc.horizon.speed_preview else None)
         return SLMPCController(dataclasses.replace(mpc, weights=weights), scenario=name, clutch=setup.clutch,

@@ -27,6 +27,16 @@ def test_nested_override_keeps_other_defaults(tmp_path):
     assert cfg.hash() != ResolvedConfig().hash()
 
 
+def test_full_setpoint_default_k_tair_is_its_own_and_no_study_task_hashes_it(tmp_path):
+    from study.loop.build import parameters_in_effect
+    (tmp_path / "mpc.toml").write_text("[weights]\nk_tair_with_setpoint = 100.0\n")
+    cfg = load_config(tmp_path)
+    assert parameters_in_effect(cfg, "full-setpoint")["k_tair"] == 100.0
+    assert parameters_in_effect(cfg, "full-setpoint", {"k_tair": 7.0})["k_tair"] == 7.0
+    assert parameters_in_effect(cfg, "full")["k_tair"] == cfg.mpc.weights.k_tair == 10.0
+    assert cfg.hash() == ResolvedConfig().hash()   # every study task samples K_Tair
+
+
 @pytest.mark.parametrize("name, text, fragments", [
     ("plant.toml", "[ambient]\ntemperature_c = 99.0\n",
      ["plant.toml", "ambient.temperature_c", "[-20, 55] degC"]),

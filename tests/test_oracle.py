@@ -62,6 +62,26 @@ def test_oracle_run_and_realized_cost_are_consistent():
     assert only_k_w(20.0) == pytest.approx(2.0 * only_k_w(10.0), rel=1e-12)
 
 
+def test_realized_cost_prices_set_point_moves_at_the_scenario_s_weights():
+    """A full-setpoint run's cost counts its set-point moves at K_ds per unit of K_W, as the QP
+    does, and takes full-setpoint's default K_Tair (weights.k_tair_with_setpoint)."""
+    cfg = short(30)
+    traj = run_one(cfg, "full-setpoint")
+    moved = dataclasses.replace(traj, signals={**traj.signals})
+    offset = np.zeros_like(traj.signals["setpoint_offset_command_k"])
+    offset[10:20] = 4.5                       # up half the range and back: two moves of 0.5
+    moved.signals["setpoint_offset_command_k"] = offset
+    flat = dataclasses.replace(traj, signals={**traj.signals, "setpoint_offset_command_k": 0.0 * offset})
+    w = cfg.mpc.weights
+    assert w.for_scenario("full-setpoint").k_tair == w.k_tair_with_setpoint != w.k_tair
+    assert w.for_scenario("full") is w
+    extra = realized_cost(cfg, moved, scenario="full-setpoint") - realized_cost(cfg, flat, scenario="full-setpoint")
+    assert extra == pytest.approx(w.k_dsetpoint * (w.k_w / w.move_weight_reference_k_w) * 2 * 0.5 ** 2, rel=1e-9)
+    tracking = realized_cost(cfg, flat, {"k_w": 0.0, "k_dpic": 0.0}, scenario="full-setpoint")
+    assert tracking == pytest.approx(w.k_tair_with_setpoint / w.k_tair
+                                     * realized_cost(cfg, flat, {"k_w": 0.0, "k_dpic": 0.0}, scenario="full"), rel=1e-12)
+
+
 def test_oracle_command_prints_both_and_refuses_a_run_past_the_cycle():
     from typer.testing import CliRunner
     from study.cli import app

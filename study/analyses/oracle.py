@@ -124,22 +124,27 @@ def oracle_run(config: ResolvedConfig, scenario: str, parameters: dict | None = 
     return closed_loop(plant, oracle, config.cycle, config.run_length_s(preset))
 
 
-def realized_cost(config: ResolvedConfig, trajectory: Trajectory, parameters: dict | None = None) -> float:
+def realized_cost(config: ResolvedConfig, trajectory: Trajectory, parameters: dict | None = None,
+                  scenario: str = "full") -> float:
     """The SLMPC's stage cost summed over the run on what actually happened: K_Tair on the
     sensed outlet air's deviation, K_W on power (quadratic or linear as configured), K_dpi_c,
-    K_dN, K_dX on the applied moves (these two per unit of K_W, as the QP counts them); the same
-    scaling and per-10-step stage weight."""
-    w = config.mpc.weights
-    k = {**{"k_tair": w.k_tair, "k_w": w.k_w, "k_dpic": w.k_dpic}, **(parameters or {})}
+    K_dN, K_dX and K_ds on the applied moves (the last three per unit of K_W, as the QP counts
+    them); the same scaling and per-10-step stage weight. Weights not in ``parameters`` are
+    ``scenario``'s defaults (mpc.parameters.Weights.for_scenario)."""
+    w = config.mpc.weights.for_scenario(scenario)
+    k = {**{"k_tair": w.k_tair, "k_w": w.k_w, "k_dpic": w.k_dpic, "k_dsetpoint": w.k_dsetpoint}, **(parameters or {})}
     sc, h = config.mpc.scaling, config.mpc.horizon
     stage = h.reference_horizon_steps / h.prediction_steps
     s = trajectory.signals
     err = (s["evaporator_air_sensed_c"] - trajectory.reference_c) / sc.temperature_scale_k
     power = s["total_power_w"] / sc.power_scale_w
     energy = power if w.energy_cost == "linear" else power ** 2
-    # The continuous inputs' move weights count per unit of K_W, as in the QP (mpc/qp.py).
+    # The continuous inputs' move weights count per unit of K_W, as in the QP (mpc/qp.py); the
+    # set-point moves as a fraction of its range.
     per_k_w = k["k_w"] / w.move_weight_reference_k_w if w.move_weight_reference_k_w > 0 else 1.0
+    setpoint_fraction = s["setpoint_offset_command_k"] / config.mpc.constraints.setpoint_offset_max_k
     moves = (k["k_dpic"] * np.diff(s["clutch_command"]) ** 2
-             + per_k_w * (w.k_dfan * np.diff(s["fan_speed_command"]) ** 2 + w.k_dags * np.diff(s["ags_command"]) ** 2))
+             + per_k_w * (w.k_dfan * np.diff(s["fan_speed_command"]) ** 2 + w.k_dags * np.diff(s["ags_command"]) ** 2
+                          + k["k_dsetpoint"] * np.diff(setpoint_fraction) ** 2))
     return float(stage * np.sum(k["k_tair"] * err ** 2 + k["k_w"] * energy) + np.sum(moves))
 

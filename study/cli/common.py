@@ -149,7 +149,7 @@ CycleOpt = Annotated[Optional[str], typer.Option("--cycle", help=f"drive cycle: 
 PresetOpt = Annotated[Optional[str], typer.Option("--preset", help=f"plant preset: {', '.join(PRESETS)}; default: study.toml's presets, 'external'")]
 PlantOpt = Annotated[Optional[str], typer.Option("--plant", help="fmu:PATH.fmu: run on an FMI 2.0 co-simulation FMU instead of the bundled plant (with --plant-map; docs/own-plant-or-controller.md)")]
 PlantMapOpt = Annotated[Optional[Path], typer.Option("--plant-map", help="TOML mapping the FMU's variables and units to the plant interface (with --plant)")]
-KTairOpt = Annotated[Optional[float], typer.Option("--k-tair", help="SLMPC: K_Tair weight (default from mpc.toml)")]
+KTairOpt = Annotated[Optional[float], typer.Option("--k-tair", help="SLMPC: K_Tair weight (default from mpc.toml: k_tair, or k_tair_with_setpoint for full-setpoint)")]
 KWOpt = Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight (default from mpc.toml)")]
 KDpicOpt = Annotated[Optional[float], typer.Option("--k-dpic", help="SLMPC: K_dpi_c weight (default from mpc.toml)")]
 

@@ -58,7 +58,7 @@ def oracle(
     costs = {}
     for label, traj in runs.items():
         m = score(resolved, traj)
-        costs[label] = realized_cost(resolved, traj, weights)
+        costs[label] = realized_cost(resolved, traj, weights, controller.value)
         settled = COLUMNS["rmse_settled_c"].format(m["rmse_settled_c"])
         typer.echo(f"{label:8} {costs[label]:>10.2f} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.2f} "
                    f"{settled:>8} {m['clutch_changes_per_min']:>6.2f}")

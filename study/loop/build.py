@@ -61,7 +61,7 @@ def parameters_in_effect(config: ResolvedConfig, controller: str, parameters: di
     parameters = {**config.controllers.get(controller, {}), **(parameters or {})}
     defaults = family.defaults()
     if family.is_mpc:
-        weights = config.mpc_for(preset).weights
+        weights = config.mpc_for(preset).weights.for_scenario(controller)
         defaults = {name: getattr(weights, name) for name in family.parameters}
     return {name: (float(v) if isinstance(v, numbers.Real) else v)
             for name, v in {**defaults, **parameters}.items()}
