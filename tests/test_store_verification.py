@@ -3,6 +3,8 @@
 line. A damaged run log or trajectory is one line, not a traceback. Consolidation survives an
 interrupt, and the lock survives a deleted study.lock."""
 
+import hashlib
+import json
 import os
 import shutil
 import signal
@@ -383,3 +385,28 @@ def test_a_resumed_scan_takes_rows_from_a_verified_results_file_and_still_hashes
     task = out / "tasks" / f"{ids[-1]}.parquet"
     task.write_bytes(task.read_bytes()[:-8])          # the manifest no longer matches: files again
     assert "unreadable" in store.scan_tasks(digest, ids).invalid[ids[-1]]
+
+
+def test_an_unreadable_results_file_that_matches_its_manifest_sends_the_scan_to_the_task_files(finished, monkeypatch):
+    """A results.parquet whose SHA-256 its manifest records but that pyarrow cannot read (only a
+    pyarrow unable to read its own file could leave one) costs the shortcut, not the resume; and
+    rebuilding a stale results file checks the task files against it once, not twice."""
+    cfg, out = finished
+    store = StudyStore(out)
+    ids = sorted(p.stem for p in (out / "tasks").glob("*.parquet"))
+    digest = store.read_manifest()["config_hash"]
+    by_files = store.scan_tasks()
+    garbage = b"PAR1 not a parquet file"
+    manifest = json.loads(store.results_manifest_path.read_bytes())
+    store.results_path.write_bytes(garbage)
+    store.results_manifest_path.write_text(json.dumps({**manifest, "results_sha256": hashlib.sha256(garbage).hexdigest()}))
+    assert store.results_problem() is None
+    scan = store.scan_tasks(digest, ids)
+    assert sorted(scan.rows) == ids and not scan.invalid
+    pd.testing.assert_frame_equal(scan.rows[BASELINE], by_files.rows[BASELINE])
+    calls = []
+    real = StudyStore.results_problem
+    monkeypatch.setattr(StudyStore, "results_problem", lambda self: calls.append(1) or real(self))
+    warned = []
+    rebuilt = store.verified_results(digest, ids, warn=warned.append)
+    assert len(rebuilt) == len(ids) and "unreadable" in warned[0] and len(calls) == 1

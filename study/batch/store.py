@@ -58,38 +58,14 @@ class StudyStore:
         """``tasks_folder``: the task rows' folder; a search's (``tune``) stay apart from the study's."""
         self.root = Path(root)
         self.tasks_folder = tasks_folder
+        self.lock_path, self.manifest = self.root / "study.lock", self.root / "study.json"
+        self.samples_path, self.tasks_dir = self.root / "samples.parquet", self.root / tasks_folder
+        self.timeseries_dir = self.root / "timeseries"
+        self.results_path, self.results_manifest_path = self.root / "results.parquet", self.root / "results.manifest.json"
         self._lock = StudyLock(self.root)
         self.run_log = RunLog(self.root / "runs.jsonl", self.lock)
 
     # paths
-    @property
-    def lock_path(self) -> Path:
-        return self.root / "study.lock"
-
-    @property
-    def manifest(self) -> Path:
-        return self.root / "study.json"
-
-    @property
-    def samples_path(self) -> Path:
-        return self.root / "samples.parquet"
-
-    @property
-    def tasks_dir(self) -> Path:
-        return self.root / self.tasks_folder
-
-    @property
-    def timeseries_dir(self) -> Path:
-        return self.root / "timeseries"
-
-    @property
-    def results_path(self) -> Path:
-        return self.root / "results.parquet"
-
-    @property
-    def results_manifest_path(self) -> Path:
-        return self.root / "results.manifest.json"
-
     def task_path(self, task_id: str) -> Path:
         return self.tasks_dir / f"{task_id}.parquet"
 
@@ -263,17 +239,24 @@ class StudyStore:
             raise error(f"{lead.removesuffix(' is')} differs from what was written (SHA-256 mismatch)")
         return data
 
-    def scan_tasks(self, config_hash: str | None = None, task_ids: list[str] | None = None) -> TaskScan:
+    def scan_tasks(self, config_hash: str | None = None, task_ids: list[str] | None = None,
+                   from_results: bool = True) -> TaskScan:
         """Check the task files (``task_ids``, or every file): intact rows, and why the others are
         not; with ``config_hash``, a row of another configuration is not intact either. For
-        ``task_ids`` (a resumed run), while results.parquet is the consolidation of the task files on
-        disk (:meth:`results_problem`: their bytes' SHA-256), a row comes from it, its trajectory hashed."""
+        ``task_ids`` (a resumed run) and ``from_results``, while results.parquet is the consolidation
+        of the task files on disk (:meth:`results_problem`: their bytes' SHA-256) and readable, a
+        row comes from it, its trajectory hashed."""
         if task_ids is None:
             paths = sorted(self.tasks_dir.glob("*.parquet")) if self.tasks_dir.exists() else []
         else:
             paths = [p for p in map(self.task_path, task_ids) if p.exists()]
-        consolidated = {} if task_ids is None or not paths or self.results_problem() else {
-            t: row.reset_index(drop=True) for t, row in pd.read_parquet(self.results_path).groupby("task_id", sort=False)}
+        consolidated = {}
+        if task_ids is not None and paths and from_results and self.results_problem() is None:
+            try:   # pyarrow raises several types for a damaged file: then the task files are read
+                consolidated = {t: row.reset_index(drop=True)
+                                for t, row in pd.read_parquet(self.results_path).groupby("task_id", sort=False)}
+            except Exception:
+                pass
         scan = TaskScan({}, {})
         for path in paths:
             try:
@@ -374,7 +357,7 @@ class StudyStore:
                     if "config_hash" in frame and set(frame["config_hash"].astype(str)) == {config_hash}:
                         return frame
                     problem = f"holds rows of another configuration than {config_hash}"
-            scan = self.scan_tasks(config_hash, task_ids)
+            scan = self.scan_tasks(config_hash, task_ids, from_results=False)   # its problem is known
             rows = [scan.rows[t] for t in task_ids if t in scan.rows]
             if not rows:
                 if problem == "absent":
