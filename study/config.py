@@ -150,9 +150,10 @@ class ResolvedConfig:
                    controllers=controller_tables(record.get("controllers", {}), source))
 
     def hash(self) -> str:
-        """Hash of what determines results: plant (each preset) and controller configuration,
-        the drive cycle's content, the study's sampling, scenarios and peers (not the worker
-        count or output name)."""
+        """Hash of what determines a study's results: plant (each preset) and controller
+        configuration, the drive cycle's content, the study's sampling, scenarios and peers (not
+        the worker count or output name, nor full-setpoint's default K_Tair, which no study task
+        reads; a single run's record names the weights it ran with)."""
         identity = self._identity()
         # Every study task gives its SLMPC's K_Tair (a sample), so this default is read by none.
         identity["mpc"]["weights"].pop("k_tair_with_setpoint")

@@ -10,7 +10,6 @@ from plant.vehicle import VehiclePlant
 from study.config import ResolvedConfig
 from study.analyses.oracle import OracleController, oracle_run, realized_cost
 from study.loop.build import make_controller, run_one
-from study.loop.closed_loop import closed_loop
 
 
 def short(seconds):
@@ -75,8 +74,13 @@ def test_realized_cost_prices_set_point_moves_at_the_scenario_s_weights():
     w = cfg.mpc.weights
     assert w.for_scenario("full-setpoint").k_tair == w.k_tair_with_setpoint != w.k_tair
     assert w.for_scenario("full") is w
-    extra = realized_cost(cfg, moved, scenario="full-setpoint") - realized_cost(cfg, flat, scenario="full-setpoint")
-    assert extra == pytest.approx(w.k_dsetpoint * (w.k_w / w.move_weight_reference_k_w) * 2 * 0.5 ** 2, rel=1e-9)
+    assert make_controller(cfg, "full-setpoint").config.weights.k_tair == w.k_tair_with_setpoint
+    assert make_controller(cfg, "full-setpoint", parameters={"k_tair": 7.0}).config.weights.k_tair == 7.0
+    assert make_controller(cfg, "full").config.weights.k_tair == w.k_tair
+    k_w = 2.5 * w.move_weight_reference_k_w          # the set-point's move weight counts per K_W
+    extra = (realized_cost(cfg, moved, {"k_w": k_w}, scenario="full-setpoint")
+             - realized_cost(cfg, flat, {"k_w": k_w}, scenario="full-setpoint"))
+    assert extra == pytest.approx(w.k_dsetpoint * 2.5 * 2 * 0.5 ** 2, rel=1e-9)
     tracking = realized_cost(cfg, flat, {"k_w": 0.0, "k_dpic": 0.0}, scenario="full-setpoint")
     assert tracking == pytest.approx(w.k_tair_with_setpoint / w.k_tair
                                      * realized_cost(cfg, flat, {"k_w": 0.0, "k_dpic": 0.0}, scenario="full"), rel=1e-12)

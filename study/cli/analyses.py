@@ -218,8 +218,10 @@ def sweep(
         results = run_weight_sets(resolved, jobs, workers)
     except ConfigError as exc:
         fail(str(exc))
+    from study.loop.build import parameters_in_effect
+    held = {k: v for k, v in parameters_in_effect(resolved, controller, base).items() if k != weight}
     typer.echo(f"{controller}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
-               f"sweeping {weight} with {plain_values(base) or 'defaults'}")
+               f"sweeping {weight} with {plain_values(held) or 'defaults'}")
     typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}")
     for v, r in zip(points, results):
         typer.echo(f"{v:>10g} {r['rmse_c']:>10.2f} {r['rmse_settled_c']:>8.2f} {r['energy_total_kj']:>9.1f} "
