@@ -18,7 +18,7 @@ def short(seconds):
     return dataclasses.replace(cfg, plants={"external": plant})
 
 
-@pytest.mark.parametrize("scenario", ["clutch-only", "full"])
+@pytest.mark.parametrize("scenario", ["clutch-only", "full", "full-setpoint"])
 def test_the_oracle_never_does_worse_than_the_slmpc_on_its_own_cost(scenario):
     """At plant states along a run, the SLMPC's plan costs at least the oracle's under the
     oracle's (the plant's own) prediction."""
@@ -46,6 +46,28 @@ def test_the_oracle_never_does_worse_than_the_slmpc_on_its_own_cost(scenario):
             checked += 1
         plant.advance(u, speeds[k])
     assert checked == 3
+
+
+def test_the_oracle_rolls_the_set_point_out_on_the_plant():
+    """Full-setpoint's oracle predicts a set-point move by the plant's own response to it: the
+    outlet air follows the shifted set-point up and the compressor draws less."""
+    from plant.interface import Commands
+    cfg = short(120)
+    plant = VehiclePlant(cfg.plant)
+    speeds = cfg.cycle.per_second(120)
+    oracle = OracleController(make_controller(cfg, "full-setpoint"), plant, speeds)
+    plant.reset()
+    oracle.reset()
+    for k in range(90):   # past pull-down
+        plant.advance(Commands(1, 0.5, 1.0), speeds[k])
+    oracle.k = 90
+    held = np.tile([1.0, 0.5, 1.0, 0.0], (25, 1))
+    raised = held.copy()
+    raised[:, 3] = 0.5                        # half the set-point's range: +4.5 K
+    state, now = list(plant.state), plant.time_s
+    base, up = oracle._rollout(state, now, held), oracle._rollout(state, now, raised)
+    assert up[-1, 0] > base[-1, 0] + 2.0
+    assert up[:, 1].mean() < base[:, 1].mean() - 100.0
 
 
 def test_oracle_run_and_realized_cost_are_consistent():

@@ -4,8 +4,8 @@ internal state, which no controller sees.
 
 Each step the oracle copies the plant's state and rolls the plant forward over the horizon with
 the cycle's true speeds (a perfect preview): once holding the last applied input, and once per
-move variable with that move perturbed (the clutch flipped, fan and AGS by
-``ORACLE_STEP``). The differences give the prediction as affine maps of the moves, exactly the
+move variable with that move perturbed (the clutch flipped; fan, AGS and, for full-setpoint, the
+set-point fraction by ``ORACLE_STEP``). The differences give the prediction as affine maps of the moves, exactly the
 form the SLMPC's linearized model gives, and the same :class:`mpc.qp.QPBuilder` turns it into
 the same QP, solved and rounded the same way. The gap between the SLMPC and the oracle on the
 same weights is what a better prediction model could still win on this plant.
@@ -24,7 +24,7 @@ from study.config import ResolvedConfig
 from study.loop.build import make_controller
 from study.loop.closed_loop import Trajectory, closed_loop
 
-#: Perturbation of a fan or AGS move in the finite-difference rollouts (fraction of travel).
+#: Perturbation of a fan, AGS or set-point move in the finite-difference rollouts (fraction of travel).
 ORACLE_STEP = 0.1
 
 
@@ -46,9 +46,10 @@ class OracleController:
         self.k = 0
 
     def _rollout(self, start_state, start_time, inputs: np.ndarray) -> np.ndarray:
-        """Plant outputs over the horizon for an input sequence (n_p, 3): rows
-        [T_sensed K, W_total W, p_c kPa, p_e kPa] at steps 1..n_p."""
+        """Plant outputs over the horizon for an input sequence (n_p, 4: clutch, fan, AGS and
+        set-point fraction): rows [T_sensed K, W_total W, p_c kPa, p_e kPa] at steps 1..n_p."""
         plant = self.plant
+        setpoint_k = self.slmpc.config.constraints.setpoint_offset_max_k
         plant.state = list(start_state)
         plant.time_s = start_time
         n = len(inputs)
@@ -56,7 +57,7 @@ class OracleController:
         last = len(self.speeds) - 1
         for i in range(n):
             u = inputs[i]
-            rec = plant.advance(Commands(int(u[0] >= 0.5), float(u[1]), float(u[2])),
+            rec = plant.advance(Commands(int(u[0] >= 0.5), float(u[1]), float(u[2]), float(u[3]) * setpoint_k),
                                 self.speeds[min(self.k + i, last)])
             s = plant.state
             out[i] = (s[T_SENSOR], rec.compressor_power_w + rec.fan_power_w + rec.drag_power_w,
@@ -111,9 +112,6 @@ def oracle_run(config: ResolvedConfig, scenario: str, parameters: dict | None = 
                preset: str | None = None, clutch: str = "relaxed") -> Trajectory:
     """Closed loop of the oracle for one SLMPC scenario, weight set and clutch treatment
     (``relaxed`` or ``patterns``, each pattern priced by a rollout of the plant)."""
-    if scenario not in ("clutch-only", "full"):
-        raise ValueError(f"the oracle rolls out the paper's three actuators; scenario {scenario!r} "
-                         "is not supported (clutch-only or full)")
     preset = preset or config.preset
     plant = VehiclePlant(config.plants[preset])
     if clutch not in ("relaxed", "patterns"):

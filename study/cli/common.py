@@ -152,6 +152,7 @@ PlantMapOpt = Annotated[Optional[Path], typer.Option("--plant-map", help="TOML m
 KTairOpt = Annotated[Optional[float], typer.Option("--k-tair", help="SLMPC: K_Tair weight (default from mpc.toml: k_tair, or k_tair_with_setpoint for full-setpoint)")]
 KWOpt = Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight (default from mpc.toml)")]
 KDpicOpt = Annotated[Optional[float], typer.Option("--k-dpic", help="SLMPC: K_dpi_c weight (default from mpc.toml)")]
+KDsetpointOpt = Annotated[Optional[float], typer.Option("--k-dsetpoint", help="full-setpoint: K_ds, the set-point's move weight (default from mpc.toml, 2000)")]
 
 
 def plain_values(values: dict) -> str:

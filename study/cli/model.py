@@ -13,13 +13,14 @@ import typer
 
 from plant.configuration import ConfigError
 from plant.drive_cycle import DriveCycleError
-from study.cli.common import (ConfigOpt, CycleOpt, KDpicOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt,
+from study.cli.common import (ConfigOpt, CycleOpt, KDpicOpt, KDsetpointOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt,
                               check_writable_folder, fail, load_inputs, number_list, plain_values, refuse_fmu,
                               require_model_data, warn_short_run, write_outputs)
 
 class MPCName(str, Enum):
     clutch_only = "clutch-only"
     full = "full"
+    full_setpoint = "full-setpoint"
 
 
 class OracleClutch(str, Enum):
@@ -33,6 +34,7 @@ def oracle(
     k_tair: KTairOpt = None,
     k_w: KWOpt = None,
     k_dpic: KDpicOpt = None,
+    k_dsetpoint: KDsetpointOpt = None,
     run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length; the oracle rolls the plant over the horizon for every move, about 0.02 s a step: ~13 s for SC03)")] = None,
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
@@ -46,7 +48,8 @@ def oracle(
     from study.schema import COLUMNS
 
     resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
-    weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic)) if v is not None}
+    weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic), ("k_dsetpoint", k_dsetpoint))
+               if v is not None}
     try:
         runs = {"SLMPC": run_one(resolved, controller.value, clutch.value, weights),
                 "oracle": oracle_run(resolved, controller.value, weights, clutch=clutch.value)}

@@ -11,7 +11,7 @@ import typer
 from plant.configuration import ConfigError, to_toml
 from plant.fmu_map import FMUError
 from plant.vehicle import NonPhysicalStateError
-from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KTairOpt, KWOpt, PlantMapOpt,
+from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KDsetpointOpt, KTairOpt, KWOpt, PlantMapOpt,
                               PlantOpt, PresetOpt, check_writable_folder, controller_family, controller_help, fail,
                               format_metrics, json_ready, load_inputs, plain_values, warn_short_run, write_outputs)
 
@@ -22,7 +22,7 @@ def simulate(
     k_tair: KTairOpt = None,
     k_w: KWOpt = None,
     k_dpic: KDpicOpt = None,
-    k_dsetpoint: Annotated[Optional[float], typer.Option("--k-dsetpoint", help="full-setpoint: K_ds, the set-point's move weight (default from mpc.toml, 2000)")] = None,
+    k_dsetpoint: KDsetpointOpt = None,
     upper_band: Annotated[Optional[float], typer.Option("--upper-band", help="thermostat: engage above T_ref + this [K] (default 1)")] = None,
     lower_band: Annotated[Optional[float], typer.Option("--lower-band", help="thermostat: release below T_ref - this [K] (default 0)")] = None,
     min_on: Annotated[Optional[float], typer.Option("--min-on", help="thermostat: minimum clutch on time [s] (default 0)")] = None,
