@@ -50,7 +50,7 @@ class Layout:
                        if (i + 1) % pressure_every == 0 or i == prediction_steps - 1 or i < pressure_every)
         return cls(tuple(inputs), prediction_steps, times, checks)
 
-    @property
+    @cached_property
     def control_steps(self) -> int:
         return len(self.move_times)
 
@@ -65,25 +65,25 @@ class Layout:
         """The commanded inputs' indices into u, as an integer array (for compiled kernels)."""
         return np.asarray(self.inputs, dtype=np.int64)
 
-    @property
+    @cached_property
     def n_moves(self) -> int:
         return len(self.inputs) * self.control_steps
 
-    @property
+    @cached_property
     def n_z(self) -> int:
         return self.n_moves + 4
 
-    @property
+    @cached_property
     def slack(self) -> tuple[tuple[int, int], tuple[int, int]]:
         """((condenser low, high), (evaporator low, high)) slack indices."""
         n = self.n_moves
         return (n, n + 1), (n + 2, n + 3)
 
-    @property
+    @cached_property
     def n_input_rows(self) -> int:
         return self.n_moves
 
-    @property
+    @cached_property
     def n_rows(self) -> int:
         return self.n_input_rows + 4 * len(self.pressure_steps) + 4
 
