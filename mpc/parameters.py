@@ -66,7 +66,6 @@ class Weights:
     energy_cost: str = param("quadratic", "-", choices=("quadratic", "linear"), source="K_W on (W/s_W)^2 with reference 0 (the paper's) or K_W on W/s_W (economic: energy is the integral of power)")
     move_weight_reference_k_w: float = param(10.0, "-", lo=0, hi=1e6, source="k_dfan, k_dags and k_dsetpoint count per this K_W (they scale with K_W / this): what a fan or AGS move is worth is the energy it saves, so a weight sample trades energy, comfort and clutch wear, not actuator smoothness; 10 = the default K_W the move weights were chosen at; 0 = fixed move weights (configs/paper)")
 
-
     def for_scenario(self, scenario: str) -> Weights:
         """The weights ``scenario`` runs with where none is given: K_Tair is
         ``k_tair_with_setpoint`` for a scenario that commands the displacement set-point."""
