@@ -235,11 +235,11 @@ def test_identify_says_how_long_a_cycle_it_needs(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
-def test_the_oracle_refuses_the_setpoint_scenario():
+def test_the_oracle_refuses_a_rule_based_family():
     from study.config import ResolvedConfig
     from study.analyses.oracle import oracle_run
-    with pytest.raises(ValueError, match="full-setpoint"):
-        oracle_run(ResolvedConfig(), "full-setpoint")
+    with pytest.raises(ValueError, match="'thermostat' is not an SLMPC scenario"):
+        oracle_run(ResolvedConfig(), "thermostat")
 
 
 def test_the_setpoint_offset_gets_its_own_panel_only_when_it_moves(tmp_path):

@@ -20,6 +20,7 @@ import numpy as np
 from mpc.controller import CLUTCH, SLMPCController
 from plant.interface import Commands, Measurements, StepStatus
 from plant.vehicle import T_SENSOR, VehiclePlant
+from study import families
 from study.config import ResolvedConfig
 from study.loop.build import make_controller
 from study.loop.closed_loop import Trajectory, closed_loop
@@ -112,6 +113,9 @@ def oracle_run(config: ResolvedConfig, scenario: str, parameters: dict | None = 
                preset: str | None = None, clutch: str = "relaxed") -> Trajectory:
     """Closed loop of the oracle for one SLMPC scenario, weight set and clutch treatment
     (``relaxed`` or ``patterns``, each pattern priced by a rollout of the plant)."""
+    if not families.family(scenario).is_mpc:
+        raise ValueError(f"the oracle replaces an SLMPC's prediction; {scenario!r} is not an SLMPC scenario "
+                         f"({', '.join(families.mpc_names())})")
     preset = preset or config.preset
     plant = VehiclePlant(config.plants[preset])
     if clutch not in ("relaxed", "patterns"):
