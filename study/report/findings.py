@@ -129,6 +129,9 @@ def equal_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
     baseline + budget, with its clutch frequency and saving against the baseline."""
     rows = []
     present = [f for f in families.labels() if f in set(runs.family)]
+    # Only the columns read: a boolean mask takes every column, and an Arrow string column's take
+    # is slow (0.65 of 0.76 s for a default study's 1801 rows with all columns).
+    runs = runs[["family", "task_id", "energy_total_kj", "clutch_changes_per_min", *RMSE_KINDS.values()]]
     for kind, col in RMSE_KINDS.items():
         for budget in COMFORT_BUDGETS_K:
             limit = float(baseline[col]) + budget + 1e-9
@@ -148,6 +151,9 @@ def equal_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
 def points_of_interest(results: pd.DataFrame, baseline: pd.Series, frequencies, tolerance) -> pd.DataFrame:
     """Per SLMPC family and paper frequency: the lowest-energy run within +-tolerance of it."""
     rows = []
+    read = ("scenario", "task_id", "k_tair", "k_w", "k_dpic", "k_dsetpoint", "rmse_c", "rmse_settled_c",
+            "energy_total_kj", "clutch_changes_per_min")
+    results = results[[c for c in read if c in results.columns]]   # only these, as in equal_comfort
     for poi, f in enumerate(frequencies, start=1):
         for scenario in ("full", "clutch-only", "full-setpoint"):
             pool = results[(results.scenario == scenario)
