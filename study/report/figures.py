@@ -102,12 +102,16 @@ HOVER_PARAMETERS = ("k_tair", "k_w", "k_dpic", "k_dsetpoint", "upper_band_k", "l
 
 
 def _hover(df: pd.DataFrame) -> list[str]:
+    # Column lists, not itertuples: iterating the rows' Arrow-backed columns one value at a time
+    # was most of the report's Figure 4 time.
+    params = {heading(k): df[k].tolist() for k in HOVER_PARAMETERS if k in df.columns}
+    task, rmse, settled, energy, clutch = (df[c].tolist() for c in (
+        "task_id", "rmse_c", "rmse_settled_c", "energy_total_kj", "clutch_changes_per_min"))
     out = []
-    for r in df.itertuples():
-        params = ", ".join(f"{heading(k)} {getattr(r, k):.2f}" for k in HOVER_PARAMETERS
-                           if pd.notna(getattr(r, k, float("nan"))))
-        out.append(f"{r.task_id}<br>{params}<br>RMSE {r.rmse_c:.2f} °C (settled {r.rmse_settled_c:.2f}), "
-                   f"W_T {r.energy_total_kj:.0f} kJ, n_Δπc {r.clutch_changes_per_min:.2f}/min")
+    for i in range(len(task)):
+        shown = ", ".join(f"{name} {values[i]:.2f}" for name, values in params.items() if pd.notna(values[i]))
+        out.append(f"{task[i]}<br>{shown}<br>RMSE {rmse[i]:.2f} °C (settled {settled[i]:.2f}), "
+                   f"W_T {energy[i]:.0f} kJ, n_Δπc {clutch[i]:.2f}/min")
     return out
 
 
