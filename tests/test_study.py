@@ -289,6 +289,24 @@ def test_workers_get_tasks_in_batches_that_cover_each_task_once(n_tasks, workers
     assert all(len(c) == size for c in chunks[:-1]) and size <= TASKS_PER_BATCH
 
 
+def test_workers_start_one_slmpc_batch_beside_the_peers_and_end_on_short_tasks():
+    """Execution order: one batch of SLMPC tasks first (a cold cache compiles the controller
+    there while the other worker runs peers), the peers' last two batches a worker at the end,
+    every task once; the plan's order is not changed."""
+    from study.batch.run import batches, execution_order, plan_tasks
+    config = load_config(None)
+    tasks = plan_tasks(config, draw_samples(config.study.sampling, config.study.sampled_weights()))
+    order = execution_order(tasks, 2)
+    assert sorted(t.task_id for t in order) == sorted(t.task_id for t in tasks)
+    first, *_ = chunks = batches(order, 2)
+    is_mpc = {"clutch-only", "full", "full-setpoint"}
+    assert len(first) == 8 and all(t.scenario in is_mpc for t in first)
+    assert not any(t.scenario in is_mpc for t in order[8:8 + 100])          # then the peers
+    assert not any(t.scenario in is_mpc for chunk in chunks[-4:] for t in chunk)
+    assert [t.task_id for t in tasks][0] == "external.baseline"             # the plan as it was
+    assert execution_order([], 2) == [] and execution_order(tasks[:1], 2) == tasks[:1]
+
+
 @pytest.mark.parametrize("option", [["--cycle", "udds"], ["--cycle", "CSV"], ["--preset", "mechanical"]])
 def test_resume_with_another_cycle_or_preset_is_refused_and_files_untouched(tmp_path, finished_study, option):
     cfg, out = finished_study

@@ -97,6 +97,18 @@ def batches(tasks: list, workers: int) -> list[list]:
     return [tasks[i:i + size] for i in range(0, len(tasks), size)]
 
 
+def execution_order(tasks: list[Task], workers: int) -> list[Task]:
+    """The order the workers get ``tasks`` in (results keep the plan's): one batch of SLMPC
+    tasks, the rule-based ones but their last two batches a worker, the other SLMPC tasks, then
+    those. On a cold numba cache the first worker compiles the controller while the others run
+    the peers, which need only the plant's kernels; warm, short tasks still end the run."""
+    slmpc = [t for t in tasks if families.family(t.scenario, t.module).is_mpc]
+    rules = [t for t in tasks if not families.family(t.scenario, t.module).is_mpc]
+    head = len(batches(tasks, workers)[0]) if tasks else 0
+    tail = min(len(rules), 2 * head * max(workers, 1))
+    return slmpc[:head] + rules[:len(rules) - tail] + slmpc[head:] + rules[len(rules) - tail:]
+
+
 def execute_batch(config: ResolvedConfig, tasks: list[Task], config_hash: str) -> list:
     """:func:`execute_task` for each task of a batch, in order (a held-out task on its own
     cycle, :mod:`study.batch.held_out`)."""
@@ -339,7 +351,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
         warning = check_local_workers(workers, workers_named)
         if warning:
             stream.write(warning + "\n")
-    jobs = [(config, batch, digest) for batch in batches(pending, workers)]
+    jobs = [(config, batch, digest) for batch in batches(execution_order(pending, workers), workers)]
     try:
         with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
             if backend == "dask":
