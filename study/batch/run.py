@@ -102,8 +102,9 @@ def execution_order(tasks: list[Task], workers: int) -> list[Task]:
     tasks, the rule-based ones but their last two batches a worker, the other SLMPC tasks, then
     those. On a cold numba cache the first worker compiles the controller while the others run
     the peers, which need only the plant's kernels; warm, short tasks still end the run."""
-    slmpc = [t for t in tasks if families.family(t.scenario, t.module).is_mpc]
-    rules = [t for t in tasks if not families.family(t.scenario, t.module).is_mpc]
+    slmpc, rules = [], []
+    for t in tasks:
+        (slmpc if families.family(t.scenario, t.module).is_mpc else rules).append(t)
     head = len(batches(tasks, workers)[0]) if tasks else 0
     tail = min(len(rules), 2 * head * max(workers, 1))
     return slmpc[:head] + rules[:len(rules) - tail] + slmpc[head:] + rules[len(rules) - tail:]

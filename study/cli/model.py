@@ -13,14 +13,13 @@ import typer
 
 from plant.configuration import ConfigError
 from plant.drive_cycle import DriveCycleError
+from study import families
 from study.cli.common import (ConfigOpt, CycleOpt, KDpicOpt, KDsetpointOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt,
                               check_writable_folder, fail, load_inputs, number_list, plain_values, refuse_fmu,
                               require_model_data, warn_short_run, write_outputs)
 
-class MPCName(str, Enum):
-    clutch_only = "clutch-only"
-    full = "full"
-    full_setpoint = "full-setpoint"
+#: The oracle's --controller choices: every SLMPC scenario (study.families).
+MPCName = Enum("MPCName", {name: name for name in families.mpc_names()}, type=str)
 
 
 class OracleClutch(str, Enum):
@@ -29,7 +28,7 @@ class OracleClutch(str, Enum):
 
 
 def oracle(
-    controller: Annotated[MPCName, typer.Option(help="SLMPC scenario")] = MPCName.full,
+    controller: Annotated[MPCName, typer.Option(help="SLMPC scenario")] = MPCName("full"),
     clutch: Annotated[OracleClutch, typer.Option(help="clutch treatment of both: the relaxed QP rounded, or patterns priced by rollouts (the oracle's by the plant's)")] = OracleClutch.relaxed,
     k_tair: KTairOpt = None,
     k_w: KWOpt = None,

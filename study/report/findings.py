@@ -151,9 +151,9 @@ def equal_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
 def points_of_interest(results: pd.DataFrame, baseline: pd.Series, frequencies, tolerance) -> pd.DataFrame:
     """Per SLMPC family and paper frequency: the lowest-energy run within +-tolerance of it."""
     rows = []
-    read = ("scenario", "task_id", "k_tair", "k_w", "k_dpic", "k_dsetpoint", "rmse_c", "rmse_settled_c",
-            "energy_total_kj", "clutch_changes_per_min")
-    results = results[[c for c in read if c in results.columns]]   # only these, as in equal_comfort
+    shown = ("task_id", "k_tair", "k_w", "k_dpic", "k_dsetpoint", "rmse_c", "rmse_settled_c",
+             "energy_total_kj", "clutch_changes_per_min")
+    results = results[[c for c in ("scenario", *shown) if c in results.columns]]   # only these, as in equal_comfort
     for poi, f in enumerate(frequencies, start=1):
         for scenario in ("full", "clutch-only", "full-setpoint"):
             pool = results[(results.scenario == scenario)
@@ -162,8 +162,7 @@ def points_of_interest(results: pd.DataFrame, baseline: pd.Series, frequencies, 
             row = {"poi": poi, "scenario": scenario, "target_per_min": f, "candidates": len(pool)}
             if len(pool):
                 best = pool.loc[pool.energy_total_kj.idxmin()]
-                row.update({k: best.get(k, math.nan) for k in ("task_id", "k_tair", "k_w", "k_dpic", "k_dsetpoint", "rmse_c", "rmse_settled_c",
-                                                  "energy_total_kj", "clutch_changes_per_min")})
+                row.update({k: best.get(k, math.nan) for k in shown})
                 row["energy_vs_baseline_pct"] = 100 * (best.energy_total_kj / baseline.energy_total_kj - 1)
                 row["rmse_vs_baseline_pct"] = 100 * (best.rmse_c / baseline.rmse_c - 1)
             for k in ("rmse_c", "energy_total_kj", "clutch_changes_per_min", "k_tair", "k_w", "k_dpic"):

@@ -24,6 +24,7 @@ from plotly.offline import get_plotlyjs
 from plant.drive_cycle import sc03
 from study import families
 from study.config import ResolvedConfig
+from study.settings import SETPOINT_WEIGHT
 from study.report.findings import USABLE_RMSE_FACTOR, PresetFindings, ReportData, held_out_scores, preset_findings
 from study.report.sentences import held_out_sentences, paper_sentences, slmpc_tally, summary_sentences
 from study.report.tuning import convergence_figure, convergence_table, front_figure, tuned
@@ -177,7 +178,7 @@ def sampling_text(config: ResolvedConfig) -> str:
     """The sampled weight ranges and where they come from, in one line."""
     sampling = config.study.sampling
     studied = [("K_Δπc", sampling.k_dpic), ("K_Tair", sampling.k_tair), ("K_W", sampling.k_w)]
-    if "k_dsetpoint" in config.study.sampled_weights():
+    if SETPOINT_WEIGHT in config.study.sampled_weights():
         studied.append(("full-setpoint's K_Δs", sampling.k_dsetpoint))
     ranges = ", ".join(f"{label} {r.low:g}–{r.high:g} ({r.scale})" for label, r in studied)
     return (f"{sampling.n_samples} Latin Hypercube samples (seed {sampling.seed}) of {ranges}, from "
