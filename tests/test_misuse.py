@@ -364,3 +364,7 @@ def test_an_import_that_an_interrupt_broke_ends_as_the_interrupt(monkeypatch):
     result = CliRunner().invoke(app, ["simulate"])
     assert result.exit_code == 128 + signal.SIGINT, result.output
     assert result.output.strip() == "error: interrupted; no output was left half-written"
+
+
+def test_the_oracles_comfort_search_refuses_a_zero_k_tair():
+    refused(["oracle", "--match-comfort", "baseline", "--k-tair", "0"], "--match-comfort", "--k-tair > 0")

@@ -131,3 +131,74 @@ def test_the_oracle_prices_clutch_patterns_by_the_plants_own_rollouts():
     assert np.all(np.diff(changes) >= cfg.mpc.clutch_patterns.dwell_s)
     with pytest.raises(ValueError, match="'relaxed' or 'patterns'"):
         oracle_run(cfg, "full", clutch="exact")
+
+
+def trial(k_tair, rmse, settled, energy=1000.0):
+    return {"k_tair": k_tair, "rmse_c": rmse, "rmse_settled_c": settled, "energy_total_kj": energy,
+            "clutch_changes_per_min": 0.0}
+
+
+def test_the_comfort_search_brackets_then_trisects_in_log_k_tair():
+    """From the start it steps down a decade a round while the comfort holds, up while it fails,
+    then trisects the bracket; meeting means both RMSEs within the limits (1e-9 K slack)."""
+    from study.analyses.oracle import BRACKET_FACTORS, ComfortSearch
+    search = ComfortSearch(4.0, 1.0)
+    assert search.next_k_tair(100.0, 1e6) == [100.0, 100.0 / BRACKET_FACTORS[0]]
+    search.trials += [trial(100.0, 3.9, 0.9), trial(100.0 / 10 ** 0.5, 3.95, 1.0 + 5e-10)]
+    assert not search.bracketed
+    assert search.next_k_tair(100.0, 1e6) == pytest.approx([10.0 ** 1.5 / f for f in BRACKET_FACTORS])
+    search.trials += [trial(10.0, 4.1, 0.9), trial(10.0 ** 0.5, 4.2, 1.1)]   # whole-cycle RMSE fails at 10
+    assert search.bracketed
+    assert search.next_k_tair(100.0, 1e6) == pytest.approx([10.0 ** (1 + 0.5 / 3), 10.0 ** (1 + 1.0 / 3)])
+    failing = ComfortSearch(4.0, 1.0, [trial(1e5, 4.5, 0.9)])
+    assert failing.next_k_tair(1e5, 1e6) == [1e5 * 10 ** 0.5, 1e6]   # up, within the weight's range
+    assert ComfortSearch(4.0, 1.0, [trial(1e6, 4.5, 0.9)]).next_k_tair(1e6, 1e6) == []
+    # a settled limit that is not finite (a run too short to settle) is not checked
+    assert ComfortSearch(4.0, float("nan")).meets(trial(1.0, 3.0, float("nan")))
+
+
+def test_the_comfort_search_keeps_the_least_energy_that_meets_the_comfort():
+    from study.analyses.oracle import ComfortSearch
+    search = ComfortSearch(4.0, 1.0, [trial(30.0, 3.9, 0.9, 1010.0), trial(20.0, 3.99, 0.95, 1002.0),
+                                      trial(10.0, 4.2, 1.2, 990.0)])
+    assert search.best["k_tair"] == 20.0
+    assert ComfortSearch(3.0, 1.0, search.trials).best is None
+
+
+@pytest.mark.cycle
+def test_the_oracle_at_a_comfort_level_meets_it_with_less_energy_than_at_a_stricter_one():
+    """On a short run: the search's best meets the limits, every trial is an oracle run at its
+    K_Tair (the first the known one, not rerun), and a looser comfort costs no more energy."""
+    from study.analyses.oracle import _oracle_metrics, oracle_at_comfort
+    cfg = short(120)
+    weights = {"k_tair": 10.0, "k_w": 10.0, "k_dpic": 100.0}
+    known = _oracle_metrics(cfg, "full", weights, None, "relaxed")
+    seen = []
+    strict = oracle_at_comfort(cfg, "full", weights, (known["rmse_c"], known["rmse_settled_c"]), refinements=1,
+                               workers=1, known=known, progress=lambda t, meets: seen.append((t, meets)))
+    assert strict.trials[0] == known and seen[0] == (known, True)
+    assert len(strict.trials) == len(seen) >= 3
+    assert strict.meets(strict.best)
+    looser = oracle_at_comfort(cfg, "full", weights, (known["rmse_c"] + 0.5, known["rmse_settled_c"] + 0.5),
+                               refinements=1, workers=1, known=known)
+    assert looser.best["energy_total_kj"] <= strict.best["energy_total_kj"]
+    again = _oracle_metrics(cfg, "full", {**weights, "k_tair": strict.trials[-1]["k_tair"]}, None, "relaxed")
+    assert again == strict.trials[-1]
+
+
+@pytest.mark.cycle
+def test_oracle_match_comfort_prints_the_trail_and_the_oracle_beside_the_slmpc(tmp_path):
+    """``acstudy oracle --match-comfort slmpc``: every trial a line, then the oracle's least
+    energy at the SLMPC run's comfort and how the SLMPC's energy compares (it meets its own)."""
+    import re
+    from typer.testing import CliRunner
+    from study.cli import app
+    (tmp_path / "plant.toml").write_text("[simulation]\nrun_length_s = 60.0\n")
+    result = CliRunner().invoke(app, ["oracle", "--match-comfort", "slmpc", "--workers", "1", "--config", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    trail = re.findall(r"^\s+[\d.e+]+\s+[\d.]+\s+[\d.]+\s+\S+\s+[\d.]+  (yes|no)$", result.output, re.M)
+    assert len(trail) >= 4 and "yes" in trail
+    oracle_kj = float(re.search(r"oracle at that comfort: ([\d.]+) kJ", result.output).group(1))
+    slmpc_kj, gap = map(float, re.search(r"SLMPC at these weights: ([\d.]+) kJ .* it uses ([+-][\d.]+) % against",
+                                         result.output).groups())
+    assert gap == pytest.approx(100 * (slmpc_kj / oracle_kj - 1), abs=100 * 0.1 / oracle_kj)   # kJ printed to 0.1

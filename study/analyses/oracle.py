@@ -9,20 +9,30 @@ set-point fraction by ``ORACLE_STEP``). The differences give the prediction as a
 form the SLMPC's linearized model gives, and the same :class:`mpc.qp.QPBuilder` turns it into
 the same QP, solved and rounded the same way. The gap between the SLMPC and the oracle on the
 same weights is what a better prediction model could still win on this plant.
+
+On the same weights the oracle lands elsewhere on the trade-off (with a perfect model the same
+cost buys comfort: docs/results.md), so its energy alone is no bound at a comfort level.
+:func:`oracle_at_comfort` therefore searches the oracle's K_Tair, the other weights held, for
+the least energy at a given comfort (both RMSEs within limits): the oracle's point at the
+SLMPC's or the baseline's comfort, what the same cost with a perfect model uses there.
 """
 
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
+from joblib import Parallel, delayed
 
 from mpc.controller import CLUTCH, SLMPCController
 from plant.interface import Commands, Measurements, StepStatus
 from plant.vehicle import T_SENSOR, VehiclePlant
 from study import families
 from study.config import ResolvedConfig
-from study.loop.build import make_controller
+from study.loop.build import make_controller, parameters_in_effect, score
 from study.loop.closed_loop import Trajectory, closed_loop
 
 #: Perturbation of a fan, AGS or set-point move in the finite-difference rollouts (fraction of travel).
@@ -150,3 +160,97 @@ def realized_cost(config: ResolvedConfig, trajectory: Trajectory, parameters: di
                           + k["k_dsetpoint"] * np.diff(setpoint_fraction) ** 2))
     return float(stage * np.sum(k["k_tair"] * err ** 2 + k["k_w"] * energy) + np.sum(moves))
 
+
+#: The oracle's metrics a comfort search records per trial.
+TRIAL_METRICS = ("energy_total_kj", "rmse_c", "rmse_settled_c", "clutch_changes_per_min")
+#: K_Tair steps while the comfort level is not yet bracketed: each round tries the last K_Tair
+#: times or over these factors (two runs a round, one per worker), so a round spans a decade.
+BRACKET_FACTORS = (10 ** 0.5, 10.0)
+#: Bracketing rounds before the search gives up (three decades either way).
+MAX_BRACKET_ROUNDS = 3
+
+
+@dataclass
+class ComfortSearch:
+    """The oracle's K_Tair search at a comfort level: every trial (k_tair and
+    :data:`TRIAL_METRICS`, in the order run) and whether it met both limits."""
+    limit_rmse_c: float
+    limit_settled_c: float
+    trials: list[dict] = field(default_factory=list)
+
+    def meets(self, trial: dict) -> bool:
+        """Both RMSEs within the limits (a limit that is not finite, as a settled RMSE of a run
+        too short to settle, is not checked); the study's equal-comfort rule, 1e-9 K slack."""
+        return all(not math.isfinite(limit) or trial[key] <= limit + 1e-9
+                   for key, limit in (("rmse_c", self.limit_rmse_c), ("rmse_settled_c", self.limit_settled_c)))
+
+    @property
+    def best(self) -> dict | None:
+        """The least-energy trial that meets the comfort level (None: no trial does)."""
+        meeting = [t for t in self.trials if self.meets(t)]
+        return min(meeting, key=lambda t: t["energy_total_kj"]) if meeting else None
+
+    @property
+    def bracketed(self) -> bool:
+        """Whether some trial meets the comfort level and some does not."""
+        return len({self.meets(t) for t in self.trials}) == 2
+
+    def next_k_tair(self, start: float, upper: float) -> list[float]:
+        """The next round's K_Tair values (two, one per worker), or [] when there is nowhere left
+        to look. RMSE is taken to fall as K_Tair rises (the trail shows where it does not): the
+        search brackets the least K_Tair that meets the comfort, then trisects the bracket in
+        log K_Tair. The first round tries ``start`` and a step below it (with a perfect model the
+        same cost buys comfort, so the oracle at the SLMPC's K_Tair usually meets it)."""
+        if not self.trials:
+            return [start, start / BRACKET_FACTORS[0]]
+        meeting = [t["k_tair"] for t in self.trials if self.meets(t)]
+        failing = [t["k_tair"] for t in self.trials if not self.meets(t)]
+        high = min(meeting, default=None)
+        low = max([k for k in failing if high is None or k < high], default=None)
+        if low is None:   # meets down to `high`: look lower
+            return [high / f for f in BRACKET_FACTORS]
+        if high is None:   # fails up to `low`: look higher, within the weight's range
+            return sorted({min(low * f, upper) for f in BRACKET_FACTORS} - {low}) if low < upper else []
+        step = (math.log(high) - math.log(low)) / 3.0
+        return [math.exp(math.log(low) + step), math.exp(math.log(low) + 2.0 * step)]
+
+
+def _oracle_metrics(config: ResolvedConfig, scenario: str, parameters: dict, preset: str | None,
+                    clutch: str) -> dict:
+    m = score(config, oracle_run(config, scenario, parameters, preset, clutch))
+    return {"k_tair": parameters["k_tair"], **{k: m[k] for k in TRIAL_METRICS}}
+
+
+def oracle_at_comfort(config: ResolvedConfig, scenario: str, parameters: dict | None, limits: tuple[float, float],
+                      preset: str | None = None, clutch: str = "relaxed", refinements: int = 3, workers: int = 2,
+                      progress: Callable[[dict, bool], None] | None = None, known: dict | None = None) -> ComfortSearch:
+    """The oracle's least energy with whole-cycle and settled RMSE within ``limits`` [degC]:
+    K_Tair searched (:meth:`ComfortSearch.next_k_tair`), from ``parameters``' (or the
+    scenario's default) K_Tair, the other weights held. Two oracle runs a round on ``workers``
+    processes: up to :data:`MAX_BRACKET_ROUNDS` rounds to bracket the comfort level, then
+    ``refinements`` rounds that each shrink the bracket three times (SC03: ~13 s a round).
+    ``progress(trial, meets)`` is called per trial. ``known``: the oracle's metrics at
+    ``parameters`` already run (:data:`TRIAL_METRICS`), taken as the first trial."""
+    held = parameters_in_effect(config, scenario, parameters, preset)
+    if not held["k_tair"] > 0.0:
+        raise ValueError(f"the comfort search steps K_Tair on a log scale; it needs K_Tair > 0, not {held['k_tair']:g}")
+    upper = families.family(scenario).parameters["k_tair"].hi
+    search = ComfortSearch(*limits)
+    if known is not None:
+        search.trials.append({"k_tair": held["k_tair"], **{k: known[k] for k in TRIAL_METRICS}})
+        if progress is not None:
+            progress(search.trials[0], search.meets(search.trials[0]))
+    rounds = {False: 0, True: 0}   # bracketing, refining
+    with Parallel(n_jobs=max(1, workers)) as parallel:
+        while True:
+            values = search.next_k_tair(held["k_tair"], upper)
+            phase = search.bracketed
+            if not values or rounds[phase] >= (refinements if phase else MAX_BRACKET_ROUNDS + 1):
+                return search
+            rounds[phase] += 1
+            trials = parallel(delayed(_oracle_metrics)(config, scenario, {**held, "k_tair": k}, preset, clutch)
+                              for k in values)
+            for trial in trials:
+                search.trials.append(trial)
+                if progress is not None:
+                    progress(trial, search.meets(trial))

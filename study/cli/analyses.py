@@ -18,7 +18,7 @@ from plant.configuration import ConfigError, did_you_mean
 from plant.drive_cycle import MAX_SPEED_MPS
 from plant.presets import PRESETS
 from study import families
-from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, PlantMapOpt, PlantOpt, PresetOpt,
+from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, PlantMapOpt, PlantOpt, PresetOpt, WorkersOpt,
                               check_workers, check_writable_folder, controller_family, controller_help, fail,
                               load_inputs, number, number_list, pd_options, plain_values, refuse_fmu, write_output)
 
@@ -129,9 +129,6 @@ def _compile_cost(controller, config, preset, cycle, plant=None, plant_map=None)
                f"numba cache (compiles the kernels it runs once per machine) and "
                f"{walls[1]:.1f} s with the cache warm ({walls[0] - walls[1]:.1f} s of compilation)")
     sys.stdout.flush()
-
-
-WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=512, help="parallel simulations (joblib)")]
 
 
 def table2(

@@ -153,6 +153,7 @@ KTairOpt = Annotated[Optional[float], typer.Option("--k-tair", help="SLMPC: K_Ta
 KWOpt = Annotated[Optional[float], typer.Option("--k-w", help="SLMPC: K_W weight (default from mpc.toml)")]
 KDpicOpt = Annotated[Optional[float], typer.Option("--k-dpic", help="SLMPC: K_dpi_c weight (default from mpc.toml)")]
 KDsetpointOpt = Annotated[Optional[float], typer.Option("--k-dsetpoint", help="full-setpoint: K_ds, the set-point's move weight (default from mpc.toml, 2000)")]
+WorkersOpt = Annotated[int, typer.Option("--workers", min=1, max=512, help="parallel simulations (joblib)")]
 
 
 def plain_values(values: dict) -> str:

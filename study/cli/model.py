@@ -15,7 +15,7 @@ from plant.configuration import ConfigError
 from plant.drive_cycle import DriveCycleError
 from study import families
 from study.cli.common import (ConfigOpt, CycleOpt, KDpicOpt, KDsetpointOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt,
-                              check_writable_folder, fail, load_inputs, number_list, plain_values, refuse_fmu,
+                              WorkersOpt, check_workers, check_writable_folder, fail, load_inputs, number_list, plain_values, refuse_fmu,
                               require_model_data, warn_short_run, write_outputs)
 
 #: The oracle's --controller choices: every SLMPC scenario (study.families).
@@ -25,6 +25,11 @@ MPCName = Enum("MPCName", {name: name for name in families.mpc_names()}, type=st
 class OracleClutch(str, Enum):
     relaxed = "relaxed"
     patterns = "patterns"
+
+
+class MatchComfort(str, Enum):
+    slmpc = "slmpc"
+    baseline = "baseline"
 
 
 def oracle(
@@ -38,9 +43,12 @@ def oracle(
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
+    match_comfort: Annotated[Optional[MatchComfort], typer.Option("--match-comfort", help="then search the oracle's K_Tair (the other weights held) for its least energy with both RMSEs within the SLMPC run's or the baseline's: what the same cost with a perfect model uses at that comfort (SC03: 7-9 rounds of two oracle runs, ~2 min)")] = None,
+    workers: WorkersOpt = 2,
 ):
     """The oracle bound: the SLMPC's cost with the plant itself as the prediction (perfect speed
-    preview), beside the SLMPC on the same weights."""
+    preview), beside the SLMPC on the same weights; with --match-comfort, the oracle at the
+    SLMPC's or the baseline's comfort (docs/results.md, "The oracle at equal comfort")."""
     refuse_fmu(plant, "oracle", "its prediction copies and rolls out the plant's state", plant_map)
     from study.analyses.oracle import oracle_run, realized_cost
     from study.loop.build import run_one, score
@@ -49,6 +57,11 @@ def oracle(
     resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
     weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic), ("k_dsetpoint", k_dsetpoint))
                if v is not None}
+    if match_comfort is not None:
+        check_workers(workers, f"--workers {workers}")
+        from study.loop.build import parameters_in_effect
+        if not parameters_in_effect(resolved, controller.value, weights)["k_tair"] > 0.0:
+            fail("--match-comfort steps K_Tair on a log scale: it needs --k-tair > 0")
     try:
         runs = {"SLMPC": run_one(resolved, controller.value, clutch.value, weights),
                 "oracle": oracle_run(resolved, controller.value, weights, clutch=clutch.value)}
@@ -65,7 +78,52 @@ def oracle(
         typer.echo(f"{label:8} {costs[label]:>10.2f} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.2f} "
                    f"{settled:>8} {m['clutch_changes_per_min']:>6.2f}")
     typer.echo(f"the SLMPC's realized cost is {100 * (costs['SLMPC'] / costs['oracle'] - 1):+.1f} % against the oracle's")
+    if match_comfort is not None:
+        _oracle_at_comfort(resolved, controller.value, clutch.value, weights, match_comfort,
+                           {label: score(resolved, traj) for label, traj in runs.items()}, workers)
     warn_short_run(resolved)
+
+
+def _oracle_at_comfort(resolved, scenario: str, clutch: str, weights: dict, match: MatchComfort,
+                       scored: dict, workers: int) -> None:
+    """``acstudy oracle --match-comfort``: the search's trail and the oracle's energy at the comfort."""
+    from study.analyses.oracle import oracle_at_comfort
+    from study.loop.build import run_one, score
+
+    baseline = score(resolved, run_one(resolved, "baseline"))
+    slmpc = scored["SLMPC"]
+    level = slmpc if match is MatchComfort.slmpc else baseline
+    limits = (level["rmse_c"], level["rmse_settled_c"])
+    typer.echo(f"\nthe oracle at the {'SLMPC run' if match is MatchComfort.slmpc else 'baseline'}'s comfort "
+               f"(RMSE <= {limits[0]:.2f}, settled <= {limits[1]:.2f} °C): K_Tair searched, {workers} oracle runs at a time")
+    typer.echo(f"{'K_Tair':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}  meets")
+
+    def progress(trial, meets):
+        typer.echo(f"{trial['k_tair']:>10.4g} {trial['energy_total_kj']:>9.1f} {trial['rmse_c']:>6.2f} "
+                   f"{trial['rmse_settled_c']:>8.2f} {trial['clutch_changes_per_min']:>6.2f}  {'yes' if meets else 'no'}")
+
+    try:
+        search = oracle_at_comfort(resolved, scenario, weights, limits, clutch=clutch, workers=workers,
+                                   progress=progress, known=scored["oracle"])
+    except ValueError as exc:
+        fail(f"--match-comfort: {exc}")
+    base_kj = baseline["energy_total_kj"]
+
+    def against_baseline(kj):
+        return f"{100 * (kj / base_kj - 1):+.2f} % against the baseline's {base_kj:.1f} kJ"
+
+    best = search.best
+    if best is None:
+        typer.echo("no oracle trial met that comfort (the trail above); the search ends at K_Tair's range")
+        return
+    typer.echo(f"oracle at that comfort: {best['energy_total_kj']:.1f} kJ at K_Tair {best['k_tair']:.4g} "
+               f"({against_baseline(best['energy_total_kj'])})")
+    if search.meets(slmpc):
+        gap = 100 * (slmpc["energy_total_kj"] / best["energy_total_kj"] - 1)
+        typer.echo(f"SLMPC at these weights: {slmpc['energy_total_kj']:.1f} kJ ({against_baseline(slmpc['energy_total_kj'])}); "
+                   f"it uses {gap:+.2f} % against the oracle at the same comfort")
+    else:
+        typer.echo(f"SLMPC at these weights: {slmpc['rmse_c']:.2f} / {slmpc['rmse_settled_c']:.2f} °C, outside that comfort")
 
 
 def with_run_length(resolved, run_length: Optional[float]):
