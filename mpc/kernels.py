@@ -48,6 +48,22 @@ def _matmul(a, b, out):
 
 
 @njit(cache=True, error_model="numpy")
+def copy_into(destination, source):
+    """destination[:] = source (1-D, or a row), entry by entry: numba compiles an array assigned
+    into a slice with a shape-mismatch message, ~4.5 s of a cold compile (tests/test_property_cache.py)."""
+    for i in range(source.shape[0]):
+        destination[i] = source[i]
+
+
+@njit(cache=True, error_model="numpy")
+def copy_matrix(destination, source):
+    """destination[:, :] = source for 2-D arrays, as :func:`copy_into`."""
+    for i in range(source.shape[0]):
+        for j in range(source.shape[1]):
+            destination[i, j] = source[i, j]
+
+
+@njit(cache=True, error_model="numpy")
 def expm_top(top):
     """The first rows of expm(M) for the square M whose first rows are ``top`` (k x n) and whose
     other rows are zero, as in the augmented matrix of exact ZOH: scaling and squaring a Taylor
@@ -79,7 +95,7 @@ def expm_top(top):
                 e[i, j] = tmp[i, j] / k + (1.0 if i == j else 0.0)
     for _ in range(squarings):
         _top_product(e, e, tmp)
-        e[:, :] = tmp
+        e, tmp = tmp, e   # swapped, not copied (:func:`copy_into`)
     return e
 
 
@@ -213,7 +229,7 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, asm, out):
             rows[magnitude_start[j] + i, nz] = u_op[magnitude_input[j]]
     # P = 2 sum_r w_r a_r a_r', q = 2 sum_r w_r b_r a_r + linear slack, constant = sum_r w_r b_r^2
     p_out[:, :] = 0.0
-    q_out[:] = asm.linear_slack
+    copy_into(q_out, asm.linear_slack)
     constant = 0.0
     for idx in range(weighted.shape[0]):
         r = weighted[idx]
@@ -233,7 +249,7 @@ def assemble(x_pred, y_pred, x_op, u_op, reference_k, asm, out):
             for col in range(nz):
                 q_out[col] += linear_energy_weight * rows[n_p + i, col]
             constant += linear_energy_weight * rows[n_p + i, nz]
-    a_out[:, :] = asm.a_const
+    copy_matrix(a_out, asm.a_const)
     lo_out[:] = 0.0
     hi_out[:] = 0.0
     for j in range(input_rows.shape[0]):   # hard input bounds (30)
@@ -361,7 +377,7 @@ def cheapest_clutch_pattern(p, q, constant, a, lower, upper, pressure_rows, slac
             cost += z[i] * (0.5 * row + q[i])
         if cost < best_cost:
             best_cost = cost
-            best[:] = z
+            copy_into(best, z)
     if not math.isfinite(best_cost):
         return best, np.nan
     return best, best_cost

@@ -80,14 +80,14 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
     if n == 0:   # no command to hold (and no first row to read)
         return states, outputs
     u = np.zeros(4)
-    u[:commands.shape[1]] = commands[0]
+    kernels.copy_into(u, commands[0])
     held = held_terms(p, fits, u, theta, mu, p_meas)
     for i in range(n):
         changed = False
         for j in range(commands.shape[1] if i > 0 else 0):   # step 0's are taken above
             changed |= commands[i, j] != commands[i - 1, j]
         if changed:
-            u[:commands.shape[1]] = commands[i]
+            kernels.copy_into(u, commands[i])
             held = held_terms(p, fits, u, theta, mu, p_meas)
         for _ in range(substeps):   # x + h f, in place
             f0, f1, f2, f3, f4 = state_terms(p, fits, x, u, theta, mu, held)[0]
@@ -96,7 +96,7 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
             x[2] += h * f2
             x[3] += h * f3
             x[4] += h * f4
-        states[i] = x
+        kernels.copy_into(states[i], x)
         m_e = engaged_flow(p, fits, x, mu, held, math.log(x[PE]))[5]
         outputs[i, 0] = x[TS] + bias[0]
         dh_s = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])[0]
@@ -212,7 +212,7 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
     n_p, nz = x_buf.shape[0], x_buf.shape[2] - 1
     held = np.empty((n_p, u_op.shape[0]))
     for i in range(n_p):
-        held[i] = u_op
+        kernels.copy_into(held[i], u_op)
     free_x, free_y = compiled_rollout(p, fits, theta, mu, p_meas, x, held, bias, pred.sample_time_s, substeps)
     a_d, b_d, _drift = kernels.discretize(a, b, f, pred.sample_time_s, pred.exact)
     kernels.predict(a_d, b_d, np.zeros(f.shape[0]), c, d, g, pred.inputs, pred.response_index, pred.moves,

@@ -253,10 +253,12 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     dm_e += mu * inside * (kp * de)
     dm_e[INTEGRATOR] += mu * inside
 
+    # Rows entry by entry (mpc.kernels.copy_into says why).
     A = np.zeros((N_STATES, N_STATES))
-    A[PC] = (h_in_c - h_l) * pi_c * dm_e / cap_c
+    for j in range(N_STATES):
+        A[PC, j] = (h_in_c - h_l) * pi_c * dm_e[j] / cap_c
+        A[PE, j] = (h_l - h_in_comp) * pi_c * dm_e[j] / cap_e
     A[PC, PC] += (-g_c * dt_c - flow * dh_l) / cap_c - num_c * dcap_c / cap_c ** 2
-    A[PE] = (h_l - h_in_comp) * pi_c * dm_e / cap_e
     A[PE, PC] += flow * dh_l / cap_e
     A[PE, PE] += -ua_r * dt_e / cap_e - num_e * dcap_e / cap_e ** 2
     A[PE, TW] += ua_r / cap_e
@@ -265,7 +267,8 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     A[TS, TW] = (1.0 - eps) / tau
     A[TS, TS] = -1.0 / tau
     if f[INTEGRATOR] != 0.0:  # d(dI/dt)/dx = K_i de/dx while the integrator runs
-        A[INTEGRATOR] = ki * de
+        for j in range(N_STATES):
+            A[INTEGRATOR, j] = ki * de[j]
 
     B = np.zeros((N_STATES, 4))
     dm_ds = mu * inside * kp * de_ds    # d m_e / d s: the law strokes against the new set-point
@@ -280,7 +283,8 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
 
     C = np.zeros((2, N_STATES))
     C[0, TS] = 1.0
-    C[1] = pi_c * dh_s * dm_e / eta
+    for j in range(N_STATES):
+        C[1, j] = pi_c * dh_s * dm_e[j] / eta
     C[1, PC] += pi_c * m_e * ddh_pc / eta
     C[1, PE] += pi_c * m_e * ddh_pe / eta
     fan_power_per_fan = (dq_dfan * fan * fan + 2.0 * q_c * fan) * fan_pressure / fan_efficiency

@@ -124,3 +124,26 @@ def test_compiled_code_cache_falls_back_to_a_private_keyed_folder(tmp_path, monk
     assert chosen == tmp_path / f"acstudy-numba-{os.getuid()}" / digest
     mode = chosen.parent.stat().st_mode
     assert not mode & (stat.S_IWGRP | stat.S_IWOTH | stat.S_IRWXO)
+
+
+def test_no_compiled_kernel_carries_numbas_slice_assignment_error_message():
+    """An array assigned into a slice or a row (``a[:] = b``, ``a[i] = row``) makes numba compile
+    its shape-mismatch message, f-strings of both shapes: ~4.5 s of a cold compile. The kernels
+    copy through :func:`mpc.kernels.copy_into` instead. Every compiled function in this install's
+    cache (this version of the sources) names the message's overload if one of them does."""
+    import dataclasses
+    from pathlib import Path
+
+    import numba.core.config
+
+    from study.config import ResolvedConfig
+    from study.loop.build import run_one
+    cfg = ResolvedConfig()
+    plant = dataclasses.replace(cfg.plant, simulation=dataclasses.replace(cfg.plant.simulation, run_length_s=5))
+    cfg = dataclasses.replace(cfg, plants={"external": plant})
+    for controller, clutch in (("baseline", "relaxed"), ("full", "relaxed"), ("full-setpoint", "relaxed"),
+                               ("clutch-only", "exact"), ("full", "patterns")):
+        run_one(cfg, controller, clutch)   # compiled now, or loaded from the cache
+    compiled = list(Path(numba.core.config.CACHE_DIR).rglob("*.nbc"))
+    assert len(compiled) >= 20
+    assert [f.name for f in compiled if b"raise_with_shape_context" in f.read_bytes()] == []
