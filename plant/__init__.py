@@ -10,10 +10,17 @@ afresh once; an unchanged install reuses its cache, wherever it sits (a fresh cl
 sources compiles nothing: see :func:`_cache_by_package`). If that cannot be written, a per-user,
 private folder in the system's temporary folder (still keyed by the digest) is used. This sets
 numba's cache location for the whole process (numba has one).
+
+Every edit or upgrade of either package leaves a folder behind (5-25 MB each), so the folders
+of other versions beside the one in use are removed once none has used them for
+:data:`PRUNE_AFTER_DAYS`, beyond the :data:`KEEP_VERSIONS` used last (:func:`prune_compiled_caches`).
 """
 
 import hashlib
 import os
+import re
+import shutil
+import time
 from pathlib import Path
 
 
@@ -38,6 +45,34 @@ def compiled_cache_dir() -> Path:
         return Path(os.environ["NUMBA_CACHE_DIR"]) / f"acstudy-{digest}"
     from plant.property_cache import cache_dir
     return cache_dir() / "numba" / digest
+
+
+#: Compiled-code folders of other source versions are removed once unused this long [days] ...
+PRUNE_AFTER_DAYS = 30.0
+#: ... beyond this many used last (the one in use counts).
+KEEP_VERSIONS = 8
+
+
+def prune_compiled_caches(in_use: Path, now_s: float | None = None) -> list[Path]:
+    """Mark ``in_use`` (this version's folder) as used now and remove the version folders beside
+    it unused for :data:`PRUNE_AFTER_DAYS`, beyond the :data:`KEEP_VERSIONS` used last. A folder's
+    last use is its modification time, set at each import that chooses it. Returns the folders
+    removed; what cannot be read or removed (another process may be at it) is left."""
+    now_s = time.time() if now_s is None else now_s
+    try:
+        os.utime(in_use, (now_s, now_s))
+        # A version folder is named by the sources' digest (prefixed under a user's NUMBA_CACHE_DIR).
+        pattern = re.compile(r"acstudy-[0-9a-f]{16}" if in_use.name.startswith("acstudy-") else r"[0-9a-f]{16}")
+        versions = [(d.stat().st_mtime, d) for d in in_use.parent.iterdir() if d.is_dir() and pattern.fullmatch(d.name)]
+    except OSError:
+        return []
+    versions.sort(reverse=True)
+    removed = []
+    for used_s, folder in versions[KEEP_VERSIONS:]:
+        if folder != in_use and now_s - used_s > PRUNE_AFTER_DAYS * 86400.0:
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed
 
 
 def _writable(directory: Path) -> bool:
@@ -73,6 +108,7 @@ def _point_numba_cache() -> None:
     if chosen is not None:   # else (no writable folder at all) numba keeps its own choice
         config.CACHE_DIR = str(chosen)
         _cache_by_package()
+        prune_compiled_caches(chosen)
 
 
 def _cache_by_package() -> None:

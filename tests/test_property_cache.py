@@ -147,3 +147,37 @@ def test_no_compiled_kernel_carries_numbas_slice_assignment_error_message():
     compiled = list(Path(numba.core.config.CACHE_DIR).rglob("*.nbc"))
     assert len(compiled) >= 20
     assert [f.name for f in compiled if b"raise_with_shape_context" in f.read_bytes()] == []
+
+
+def test_compiled_code_of_versions_long_unused_is_pruned_beyond_the_last_used(tmp_path):
+    """Each version of the sources leaves a compiled-code folder; the import that chooses one
+    marks it used and removes the others unused for PRUNE_AFTER_DAYS beyond the KEEP_VERSIONS
+    used last. Folders not named like a version are never touched."""
+    import plant
+    day = 86400.0
+    now = 1_000_000_000.0
+    versions = []
+    for i in range(12):   # used 0, 10, ..., 110 days ago
+        folder = tmp_path / f"{i:016x}"
+        (folder / "mpc").mkdir(parents=True)
+        os.utime(folder, (now - 10 * i * day, now - 10 * i * day))
+        versions.append(folder)
+    other = tmp_path / "not-a-version"
+    other.mkdir()
+    os.utime(other, (0.0, 0.0))
+    in_use = versions[11]   # the oldest, chosen again now
+    removed = plant.prune_compiled_caches(in_use, now_s=now)
+    # in use (now) and the seven used last are kept; of the rest, only those unused > 30 days go
+    assert sorted(removed) == sorted(versions[7:11])
+    assert all(v.exists() for v in versions[:7]) and in_use.exists() and other.exists()
+    assert in_use.stat().st_mtime == now
+    assert plant.prune_compiled_caches(tmp_path / "missing0123456789", now_s=now) == []
+    prefixed = tmp_path / "user"   # under a user's NUMBA_CACHE_DIR only acstudy-<digest> folders count
+    for i in range(10):
+        (prefixed / f"acstudy-{i:016x}").mkdir(parents=True)
+        os.utime(prefixed / f"acstudy-{i:016x}", (0.0, 0.0))
+    (prefixed / f"{0:016x}").mkdir()
+    os.utime(prefixed / f"{0:016x}", (0.0, 0.0))
+    removed = plant.prune_compiled_caches(prefixed / f"acstudy-{0:016x}", now_s=now)
+    assert len(removed) == 2 and all(r.name.startswith("acstudy-") for r in removed)
+    assert (prefixed / f"{0:016x}").exists()
