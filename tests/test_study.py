@@ -456,7 +456,7 @@ def test_report_loads_plotly_once_from_a_file_beside_it_and_heads_tables_for_peo
 
 def test_first_eta_ignores_worker_start_up():
     import io
-    from study.batch.run import Progress
+    from study.batch.progress import Progress
     now = [0.0]
     progress = Progress(100, 0, io.StringIO(), clock=lambda: now[0])
     now[0] = 30.0                                    # a slow first task: worker start-up
@@ -466,6 +466,31 @@ def test_first_eta_ignores_worker_start_up():
         now[0] = 30.0 + 0.2 * k
         progress.update(True)
     assert progress.eta_s(now[0]) == pytest.approx(95 * 0.2, rel=1e-9)
+
+
+def test_the_eta_prices_each_remaining_task_at_its_familys_median_time():
+    """Peers run ~10 times faster than an SLMPC: with the kinds known, the ETA waits until every
+    kind still to run has a finished task, then counts each at its kind's median (robust to a
+    first task that compiled), scaled by the measured throughput."""
+    import io
+    from study.batch.progress import Progress
+    now = [0.0]
+    progress = Progress(24, 0, io.StringIO(), clock=lambda: now[0])
+    progress.expect(["full"] * 10 + ["thermostat"] * 10)   # 4 more (a later generation) not yet expected
+    for k in range(5):                                      # peers first, 0.1 s each, one worker
+        now[0] = 0.1 * (k + 1)
+        progress.update(True, "thermostat", 0.1)
+    assert progress.eta_s(now[0]) == float("inf")           # no SLMPC has finished: no ETA
+    for k, seconds in enumerate((30.0, 1.0, 1.0, 1.0)):       # the first compiled
+        now[0] += seconds
+        progress.update(True, "full", seconds)
+    median_full = 1.0
+    done_units = 4 * 0.1 + 4 * median_full                  # after the first task: 4 peers, 4 SLMPC
+    to_go = 6 * median_full + 5 * 0.1 + 4 * done_units / 8
+    assert progress.eta_s(now[0]) == pytest.approx(to_go * (now[0] - 0.1) / done_units, rel=1e-12)
+    plain = Progress(24, 0, io.StringIO(), clock=lambda: now[0])   # kinds unknown: the plain rate
+    plain.first_done_at, plain.done = 0.0, 5
+    assert plain.eta_s(2.0) == pytest.approx(19 * 2.0 / 4)
 
 
 def test_version_flag():
@@ -492,7 +517,7 @@ def test_report_names_missing_tasks_and_refuses_another_configuration(tmp_path, 
 
 def test_progress_draws_a_rich_bar_on_a_terminal_and_lines_elsewhere():
     import io
-    from study.batch.run import Progress
+    from study.batch.progress import Progress
 
     class Terminal(io.StringIO):
         def isatty(self):

@@ -27,6 +27,7 @@ from study.batch.files import StudyError, samples_sha256, trajectory_table
 from study.batch.store import StudyStore
 from study.batch.task import Task
 from study.batch.held_out import plan_held_out, stale_cycle_rows, task_config
+from study.batch.progress import Progress
 
 
 def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
@@ -152,87 +153,6 @@ def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
     return row, frame
 
 
-class Progress:
-    """Completed / failed counts and an ETA on stderr: a ``rich.progress`` bar on a terminal, a
-    line every 5 s otherwise (logs, CI).
-
-    The rate is measured from the first finished task on, so worker start-up (imports, property
-    tables) does not inflate the first ETA; it is shown once ``MIN_TASKS_FOR_ETA`` more finished.
-    """
-
-    MIN_TASKS_FOR_ETA = 3
-
-    def __init__(self, total: int, already: int, stream, clock=time.perf_counter):
-        self.total, self.done, self.failed = total, already, 0
-        self.stream = stream
-        self.clock = clock
-        self.start = clock()
-        self.first_done_at = None
-        self.started_with = already
-        self.last_print = 0.0
-        self.bar = None
-        if hasattr(stream, "isatty") and stream.isatty():
-            from rich.console import Console
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn
-            self.bar = Bar(BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
-                           console=Console(file=stream), transient=False)
-            self.bar_task = self.bar.add_task("tasks", total=total, completed=already, status="")
-            self.bar.start()
-
-    def update(self, ok: bool) -> None:
-        self.done += 1
-        self.failed += 0 if ok else 1
-        now = self.clock()
-        if self.first_done_at is None:
-            self.first_done_at = now
-        if self.bar is not None:
-            self.bar.update(self.bar_task, completed=self.done, status=self.status(now))
-        elif now - self.last_print > 5.0 or self.done == self.total:
-            self.last_print = now
-            self.stream.write(self.line(now) + "\n")
-            self.stream.flush()
-
-    def add(self, count: int, done: int = 0) -> None:
-        """``count`` more tasks (held-out scoring), ``done`` of them already finished (a search's
-        replayed trials)."""
-        self.total += count
-        self.done += done
-        self.started_with += done
-        if self.bar is not None:
-            self.bar.update(self.bar_task, total=self.total, completed=self.done)
-
-    def note(self, text: str) -> None:
-        """One line of news (e.g. a cluster without workers) beside the progress."""
-        if self.bar is not None:
-            self.bar.console.print(text, markup=False, highlight=False)
-        else:
-            self.stream.write(text + "\n")
-            self.stream.flush()
-
-    def eta_s(self, now: float) -> float:
-        """Seconds to go at the rate since the first finished task (inf until it is known)."""
-        since_first = self.done - self.started_with - 1
-        if self.first_done_at is None or since_first < self.MIN_TASKS_FOR_ETA or now <= self.first_done_at:
-            return math.inf
-        return (self.total - self.done) * (now - self.first_done_at) / since_first
-
-    def status(self, now: float) -> str:
-        rate = (self.done - self.started_with) / max(now - self.start, 1e-9)
-        eta = self.eta_s(now)
-        eta_text = f"{eta:5.0f} s" if math.isfinite(eta) else "   -- "
-        kept = f"{self.started_with} done before this run, " if self.started_with else ""   # a resume
-        return f"{self.failed} failed, {kept}{rate:4.1f} tasks/s, ETA {eta_text}"
-
-    def line(self, now: float) -> str:
-        width = 30
-        filled = int(width * self.done / max(self.total, 1))
-        return f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} done, {self.status(now)}"
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.stop()
-
-
 class StudyInterrupted(KeyboardInterrupt):
     """A run stopped by Ctrl-C or SIGTERM after writing every finished task and results.parquet."""
 
@@ -338,6 +258,11 @@ def pending_tasks(config: ResolvedConfig, store: StudyStore, tasks: list[Task], 
     return [t for t in tasks if t.task_id not in finished]
 
 
+def cost_kind(scenario: str) -> str:
+    """What a task's run costs, for the ETA: an SLMPC's closed loop takes ~10 times a rule's."""
+    return "SLMPC" if families.family(scenario).is_mpc else "rule-based"
+
+
 def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task], finished: dict, progress: Progress,
                   digest: str, *, workers: int, backend: str, scheduler: str | None, stream,
                   workers_named: str) -> tuple[bool, int]:
@@ -352,6 +277,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
         warning = check_local_workers(workers, workers_named)
         if warning:
             stream.write(warning + "\n")
+    progress.expect(cost_kind(t.scenario) for t in pending)
     jobs = [(config, batch, digest) for batch in batches(execution_order(pending, workers), workers)]
     try:
         with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
@@ -365,7 +291,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
                 for batch_results in results:
                     for row, frame in batch_results:
                         finished[row["task_id"]] = store.write_task(row, frame)
-                        progress.update(row["status"] == "ok")
+                        progress.update(row["status"] == "ok", cost_kind(row["scenario"]), row.get("task_wall_time_s"))
     except WorkerDied as exc:
         # A worker's process died (e.g. a crash in an FMU's binary): run each unfinished task
         # in a process of its own, and record the one whose process dies as a failed row.
@@ -379,7 +305,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
                 except WorkerDied as died:
                     row, frame = crashed_task_row(config, task, digest, str(died)), None
                 finished[row["task_id"]] = store.write_task(row, frame)
-                progress.update(row["status"] == "ok")
+                progress.update(row["status"] == "ok", cost_kind(row["scenario"]), row.get("task_wall_time_s"))
         except KeyboardInterrupt:
             return True, workers
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line

@@ -33,7 +33,8 @@ import pyarrow.parquet as pq
 
 from study import families
 from study.batch.files import StudyError, parquet_bytes, write_file
-from study.batch.run import Progress, StudyInterrupted, execute_tasks, pending_tasks
+from study.batch.progress import Progress
+from study.batch.run import StudyInterrupted, execute_tasks, pending_tasks
 from study.batch.sampling import drawn_names, peer_point
 from study.batch.store import StudyStore
 from study.batch.task import Task

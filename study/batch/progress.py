@@ -1,0 +1,124 @@
+"""The progress of a study's tasks on stderr: counts, failures and an ETA (:class:`Progress`)."""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections import Counter
+from typing import Iterable
+
+
+class Progress:
+    """Completed / failed counts and an ETA on stderr: a ``rich.progress`` bar on a terminal, a
+    line every 5 s otherwise (logs, CI).
+
+    The rate is measured from the first finished task on, so worker start-up (imports, property
+    tables) does not inflate the first ETA; it is shown once ``MIN_TASKS_FOR_ETA`` more finished.
+    Where the kinds of the tasks to run are known (:meth:`expect`: SLMPC or rule-based, whose
+    runs differ tenfold in cost), each remaining task counts at the median time of its kind's
+    finished ones, and the ETA waits ("--") until every kind still to run has finished one: the
+    rate of the tasks so far alone was optimistic while peers finished and a worker still
+    compiled the controller (a first study on a new machine: "ETA 17 s" with a minute to go).
+    """
+
+    MIN_TASKS_FOR_ETA = 3
+
+    def __init__(self, total: int, already: int, stream, clock=time.perf_counter):
+        self.total, self.done, self.failed = total, already, 0
+        self.stream = stream
+        self.clock = clock
+        self.start = clock()
+        self.first_done_at = None
+        self.started_with = already
+        self.last_print = 0.0
+        self.bar = None
+        self.pending: Counter[str] = Counter()   # tasks to run per kind, where :meth:`expect` named them
+        self.seconds: dict[str, list[float]] = {}   # finished tasks' own times per kind
+        self.after_first: Counter[str] = Counter()   # tasks finished after the first, per kind
+        if hasattr(stream, "isatty") and stream.isatty():
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn
+            self.bar = Bar(BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
+                           console=Console(file=stream), transient=False)
+            self.bar_task = self.bar.add_task("tasks", total=total, completed=already, status="")
+            self.bar.start()
+
+    def expect(self, kinds: Iterable[str]) -> None:
+        """The kinds of tasks about to run (one entry per task), for the ETA."""
+        self.pending.update(kinds)
+
+    def update(self, ok: bool, kind: str | None = None, seconds: float | None = None) -> None:
+        """One task finished: ``kind`` and its own time ``seconds`` (where :meth:`expect` named kinds)."""
+        self.done += 1
+        self.failed += 0 if ok else 1
+        now = self.clock()
+        if kind is not None and self.pending[kind] > 0:
+            self.pending[kind] -= 1
+            if seconds is not None and math.isfinite(seconds):
+                self.seconds.setdefault(kind, []).append(seconds)
+            if self.first_done_at is not None:
+                self.after_first[kind] += 1
+        if self.first_done_at is None:
+            self.first_done_at = now
+        if self.bar is not None:
+            self.bar.update(self.bar_task, completed=self.done, status=self.status(now))
+        elif now - self.last_print > 5.0 or self.done == self.total:
+            self.last_print = now
+            self.stream.write(self.line(now) + "\n")
+            self.stream.flush()
+
+    def add(self, count: int, done: int = 0) -> None:
+        """``count`` more tasks (held-out scoring), ``done`` of them already finished (a search's
+        replayed trials)."""
+        self.total += count
+        self.done += done
+        self.started_with += done
+        if self.bar is not None:
+            self.bar.update(self.bar_task, total=self.total, completed=self.done)
+
+    def note(self, text: str) -> None:
+        """One line of news (e.g. a cluster without workers) beside the progress."""
+        if self.bar is not None:
+            self.bar.console.print(text, markup=False, highlight=False)
+        else:
+            self.stream.write(text + "\n")
+            self.stream.flush()
+
+    def eta_s(self, now: float) -> float:
+        """Seconds to go at the rate since the first finished task (inf until it is known), each
+        task weighted by its kind's median time where kinds are known."""
+        since_first = self.done - self.started_with - 1
+        if self.first_done_at is None or since_first < self.MIN_TASKS_FOR_ETA or now <= self.first_done_at:
+            return math.inf
+        remaining = {kind: n for kind, n in self.pending.items() if n > 0}
+        if not remaining:
+            return (self.total - self.done) * (now - self.first_done_at) / since_first
+        if any(kind not in self.seconds for kind in remaining):
+            return math.inf   # a kind still to run has no time yet
+        median = {kind: statistics.median(times) for kind, times in self.seconds.items()}
+        done = sum(n * median[kind] for kind, n in self.after_first.items())
+        counted = sum(self.after_first.values())
+        if done <= 0.0 or counted == 0:
+            return math.inf
+        # Tasks not yet expected (an adaptive search's later generations) count as the average
+        # finished one.
+        unexpected = max(0, self.total - self.done - sum(remaining.values()))
+        to_go = sum(n * median[kind] for kind, n in remaining.items()) + unexpected * done / counted
+        return to_go * (now - self.first_done_at) / done
+
+    def status(self, now: float) -> str:
+        rate = (self.done - self.started_with) / max(now - self.start, 1e-9)
+        eta = self.eta_s(now)
+        eta_text = f"{eta:5.0f} s" if math.isfinite(eta) else "   -- "
+        kept = f"{self.started_with} done before this run, " if self.started_with else ""   # a resume
+        return f"{self.failed} failed, {kept}{rate:4.1f} tasks/s, ETA {eta_text}"
+
+    def line(self, now: float) -> str:
+        width = 30
+        filled = int(width * self.done / max(self.total, 1))
+        return f"[{'#' * filled}{'.' * (width - filled)}] {self.done}/{self.total} done, {self.status(now)}"
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
