@@ -290,9 +290,9 @@ def test_workers_get_tasks_in_batches_that_cover_each_task_once(n_tasks, workers
 
 
 def test_workers_start_one_slmpc_batch_beside_the_peers_and_end_on_short_tasks():
-    """Execution order: one batch of SLMPC tasks first (a cold cache compiles the controller
-    there while the other worker runs peers), the peers' last two batches a worker at the end,
-    every task once; the plan's order is not changed."""
+    """Execution order: one batch of SLMPC tasks first, of every scenario (a cold cache compiles
+    the controller there while the other worker runs peers; the ETA learns each one's cost), the
+    peers' last two batches a worker at the end, every task once; the plan's order is not changed."""
     from study.batch.run import batches, execution_order, plan_tasks
     config = load_config(None)
     tasks = plan_tasks(config, draw_samples(config.study.sampling, config.study.sampled_weights()))
@@ -301,6 +301,7 @@ def test_workers_start_one_slmpc_batch_beside_the_peers_and_end_on_short_tasks()
     first, *_ = chunks = batches(order, 2)
     is_mpc = {"clutch-only", "full", "full-setpoint"}
     assert len(first) == 8 and all(t.scenario in is_mpc for t in first)
+    assert {t.scenario for t in first} == is_mpc                            # the scenarios in turn
     assert not any(t.scenario in is_mpc for t in order[8:8 + 100])          # then the peers
     assert not any(t.scenario in is_mpc for chunk in chunks[-4:] for t in chunk)
     assert [t.task_id for t in tasks][0] == "external.baseline"             # the plan as it was
@@ -487,7 +488,9 @@ def test_the_eta_prices_each_remaining_task_at_its_familys_median_time():
     median_full = 1.0
     done_units = 4 * 0.1 + 4 * median_full                  # after the first task: 4 peers, 4 SLMPC
     to_go = 6 * median_full + 5 * 0.1 + 4 * done_units / 8
-    assert progress.eta_s(now[0]) == pytest.approx(to_go * (now[0] - 0.1) / done_units, rel=1e-12)
+    assert progress.eta_s(now[0]) == pytest.approx(to_go * (now[0] - 0.1) / done_units, rel=1e-12)   # a cluster
+    progress.workers = 2                                    # two local workers share what is left
+    assert progress.eta_s(now[0]) == pytest.approx(to_go / 2, rel=1e-12)
     plain = Progress(24, 0, io.StringIO(), clock=lambda: now[0])   # kinds unknown: the plain rate
     plain.first_done_at, plain.done = 0.0, 5
     assert plain.eta_s(2.0) == pytest.approx(19 * 2.0 / 4)

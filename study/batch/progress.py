@@ -15,11 +15,13 @@ class Progress:
 
     The rate is measured from the first finished task on, so worker start-up (imports, property
     tables) does not inflate the first ETA; it is shown once ``MIN_TASKS_FOR_ETA`` more finished.
-    Where the kinds of the tasks to run are known (:meth:`expect`: SLMPC or rule-based, whose
-    runs differ tenfold in cost), each remaining task counts at the median time of its kind's
-    finished ones, and the ETA waits ("--") until every kind still to run has finished one: the
-    rate of the tasks so far alone was optimistic while peers finished and a worker still
-    compiled the controller (a first study on a new machine: "ETA 17 s" with a minute to go).
+    Where the kinds of the tasks to run are known (:meth:`expect`: their families, whose runs
+    differ up to twentyfold in cost), each remaining task counts at the median time of its kind's
+    finished ones, divided among the local workers (or scaled by the throughput so far on a
+    cluster), and the ETA waits ("--") until every kind still to run has finished one: the rate
+    of the tasks so far alone was optimistic while peers finished and a worker still compiled
+    the controller (a first study on a new machine: "ETA 17 s" with a minute to go), and the
+    throughput since the first task pessimistic after that compile (328 s with 89 s to go).
     """
 
     MIN_TASKS_FOR_ETA = 3
@@ -36,6 +38,7 @@ class Progress:
         self.pending: Counter[str] = Counter()   # tasks to run per kind, where :meth:`expect` named them
         self.seconds: dict[str, list[float]] = {}   # finished tasks' own times per kind
         self.after_first: Counter[str] = Counter()   # tasks finished after the first, per kind
+        self.workers: int | None = None
         if hasattr(stream, "isatty") and stream.isatty():
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn
@@ -44,9 +47,11 @@ class Progress:
             self.bar_task = self.bar.add_task("tasks", total=total, completed=already, status="")
             self.bar.start()
 
-    def expect(self, kinds: Iterable[str]) -> None:
-        """The kinds of tasks about to run (one entry per task), for the ETA."""
+    def expect(self, kinds: Iterable[str], workers: int | None = None) -> None:
+        """The kinds of tasks about to run (one entry per task), for the ETA, and how many local
+        workers run them (None: unknown, a cluster's; the ETA then scales by the throughput)."""
         self.pending.update(kinds)
+        self.workers = workers
 
     def update(self, ok: bool, kind: str | None = None, seconds: float | None = None) -> None:
         """One task finished: ``kind`` and its own time ``seconds`` (where :meth:`expect` named kinds)."""
@@ -105,7 +110,9 @@ class Progress:
         # finished one.
         unexpected = max(0, self.total - self.done - sum(remaining.values()))
         to_go = sum(n * median[kind] for kind, n in remaining.items()) + unexpected * done / counted
-        return to_go * (now - self.first_done_at) / done
+        if self.workers:   # local workers, each running its tasks one after another
+            return to_go / self.workers
+        return to_go * (now - self.first_done_at) / done   # at the throughput measured so far
 
     def status(self, now: float) -> str:
         rate = (self.done - self.started_with) / max(now - self.start, 1e-9)

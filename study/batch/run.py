@@ -8,6 +8,7 @@ they arrive. A killed run loses at most the batches in flight.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import socket
@@ -102,10 +103,17 @@ def execution_order(tasks: list[Task], workers: int) -> list[Task]:
     """The order the workers get ``tasks`` in (results keep the plan's): one batch of SLMPC
     tasks, the rule-based ones but their last two batches a worker, the other SLMPC tasks, then
     those. On a cold numba cache the first worker compiles the controller while the others run
-    the peers, which need only the plant's kernels; warm, short tasks still end the run."""
-    slmpc, rules = [], []
+    the peers, which need only the plant's kernels; warm, short tasks still end the run. The
+    SLMPC tasks take their scenarios in turn, so each scenario's cost is known early (the ETA,
+    :class:`study.batch.progress.Progress`: full-setpoint's runs take twice clutch-only's)."""
+    by_scenario: dict[str, list[Task]] = {}
+    rules = []
     for t in tasks:
-        (slmpc if families.family(t.scenario, t.module).is_mpc else rules).append(t)
+        if families.family(t.scenario, t.module).is_mpc:
+            by_scenario.setdefault(t.scenario, []).append(t)
+        else:
+            rules.append(t)
+    slmpc = [t for turn in itertools.zip_longest(*by_scenario.values()) for t in turn if t is not None]
     head = len(batches(tasks, workers)[0]) if tasks else 0
     tail = min(len(rules), 2 * head * max(workers, 1))
     return slmpc[:head] + rules[:len(rules) - tail] + slmpc[head:] + rules[len(rules) - tail:]
@@ -258,11 +266,6 @@ def pending_tasks(config: ResolvedConfig, store: StudyStore, tasks: list[Task], 
     return [t for t in tasks if t.task_id not in finished]
 
 
-def cost_kind(scenario: str) -> str:
-    """What a task's run costs, for the ETA: an SLMPC's closed loop takes ~10 times a rule's."""
-    return "SLMPC" if families.family(scenario).is_mpc else "rule-based"
-
-
 def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task], finished: dict, progress: Progress,
                   digest: str, *, workers: int, backend: str, scheduler: str | None, stream,
                   workers_named: str) -> tuple[bool, int]:
@@ -277,7 +280,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
         warning = check_local_workers(workers, workers_named)
         if warning:
             stream.write(warning + "\n")
-    progress.expect(cost_kind(t.scenario) for t in pending)
+    progress.expect((t.scenario for t in pending), workers if backend != "dask" else None)
     jobs = [(config, batch, digest) for batch in batches(execution_order(pending, workers), workers)]
     try:
         with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
@@ -291,7 +294,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
                 for batch_results in results:
                     for row, frame in batch_results:
                         finished[row["task_id"]] = store.write_task(row, frame)
-                        progress.update(row["status"] == "ok", cost_kind(row["scenario"]), row.get("task_wall_time_s"))
+                        progress.update(row["status"] == "ok", row["scenario"], row.get("task_wall_time_s"))
     except WorkerDied as exc:
         # A worker's process died (e.g. a crash in an FMU's binary): run each unfinished task
         # in a process of its own, and record the one whose process dies as a failed row.
@@ -305,7 +308,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
                 except WorkerDied as died:
                     row, frame = crashed_task_row(config, task, digest, str(died)), None
                 finished[row["task_id"]] = store.write_task(row, frame)
-                progress.update(row["status"] == "ok", cost_kind(row["scenario"]), row.get("task_wall_time_s"))
+                progress.update(row["status"] == "ok", row["scenario"], row.get("task_wall_time_s"))
         except KeyboardInterrupt:
             return True, workers
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line
