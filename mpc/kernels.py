@@ -49,8 +49,8 @@ def _matmul(a, b, out):
 
 @njit(cache=True, error_model="numpy")
 def copy_into(destination, source):
-    """destination[:] = source (1-D, or a row), entry by entry: numba compiles an array assigned
-    into a slice with a shape-mismatch message, ~4.5 s of a cold compile (tests/test_property_cache.py)."""
+    """destination[:] = source (1-D, or a row; unchecked: it must hold source's entries): numba compiles a
+    slice assignment with a shape-mismatch message, ~5 s of a cold compile (tests/test_property_cache.py)."""
     for i in range(source.shape[0]):
         destination[i] = source[i]
 

@@ -59,10 +59,13 @@ def prune_compiled_caches(in_use: Path, now_s: float | None = None) -> list[Path
     last use is its modification time, set at each import that chooses it. Returns the folders
     removed; what cannot be read or removed (another process may be at it) is left."""
     now_s = time.time() if now_s is None else now_s
+    # A version folder is named by the sources' digest (prefixed under a user's NUMBA_CACHE_DIR);
+    # a process's own fresh temporary folder (the last fallback) is not one, nor are its neighbours.
+    pattern = re.compile(r"acstudy-[0-9a-f]{16}" if in_use.name.startswith("acstudy-") else r"[0-9a-f]{16}")
+    if not pattern.fullmatch(in_use.name):
+        return []
     try:
         os.utime(in_use, (now_s, now_s))
-        # A version folder is named by the sources' digest (prefixed under a user's NUMBA_CACHE_DIR).
-        pattern = re.compile(r"acstudy-[0-9a-f]{16}" if in_use.name.startswith("acstudy-") else r"[0-9a-f]{16}")
         versions = [(d.stat().st_mtime, d) for d in in_use.parent.iterdir() if d.is_dir() and pattern.fullmatch(d.name)]
     except OSError:
         return []
@@ -71,7 +74,8 @@ def prune_compiled_caches(in_use: Path, now_s: float | None = None) -> list[Path
     for used_s, folder in versions[KEEP_VERSIONS:]:
         if folder != in_use and now_s - used_s > PRUNE_AFTER_DAYS * 86400.0:
             shutil.rmtree(folder, ignore_errors=True)
-            removed.append(folder)
+            if not folder.exists():
+                removed.append(folder)
     return removed
 
 

@@ -1,6 +1,7 @@
 """The oracle bound: the SLMPC's cost with plant rollouts as the prediction."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -178,7 +179,8 @@ def test_the_oracle_at_a_comfort_level_meets_it_with_less_energy_than_at_a_stric
                                workers=1, known=known, progress=lambda t, meets: seen.append((t, meets)))
     assert strict.trials[0] == known and seen[0] == (known, True)
     assert len(strict.trials) == len(seen) >= 3
-    assert strict.meets(strict.best)
+    meeting = [t for t in strict.trials if strict.meets(t)]
+    assert strict.best == min(meeting, key=lambda t: t["energy_total_kj"]) and strict.ended
     looser = oracle_at_comfort(cfg, "full", weights, (known["rmse_c"] + 0.5, known["rmse_settled_c"] + 0.5),
                                refinements=1, workers=1, known=known)
     assert looser.best["energy_total_kj"] <= strict.best["energy_total_kj"]
@@ -202,3 +204,34 @@ def test_oracle_match_comfort_prints_the_trail_and_the_oracle_beside_the_slmpc(t
     slmpc_kj, gap = map(float, re.search(r"SLMPC at these weights: ([\d.]+) kJ .* it uses ([+-][\d.]+) % against",
                                          result.output).groups())
     assert gap == pytest.approx(100 * (slmpc_kj / oracle_kj - 1), abs=100 * 0.1 / oracle_kj)   # kJ printed to 0.1
+
+
+def fake_oracle(monkeypatch, reachable_from):
+    """An oracle whose comfort holds from K_Tair ``reachable_from`` up (RMSE falls with K_Tair,
+    energy rises), in place of the closed loops."""
+    import study.analyses.oracle as oracle
+
+    def metrics(config, scenario, parameters, preset, clutch):
+        k = parameters["k_tair"]
+        return trial(k, 4.0 if k >= reachable_from else 4.5, 1.0, 1000.0 + math.log10(k))
+    monkeypatch.setattr(oracle, "_oracle_metrics", metrics)
+    return oracle
+
+
+@pytest.mark.parametrize("start, reachable_from, ended", [
+    (10.0, 2e5, "rounds without bracketing"), (1e5, 1e7, "upper limit 1e+06"),
+    (10.0, 30.0, "the bracket refined"), (10.0, 1e-9, "rounds without bracketing")])
+def test_the_comfort_search_stops_and_says_why(monkeypatch, start, reachable_from, ended):
+    """A comfort reached only beyond the rounds' reach (3.5 decades from 10), beyond K_Tair's
+    range, bracketed (then refined to within a few per cent of the edge), or met everywhere tried."""
+    oracle = fake_oracle(monkeypatch, reachable_from)
+    search = oracle.oracle_at_comfort(ResolvedConfig(), "full", {"k_tair": start}, (4.0, 1.0), workers=1)
+    assert ended in search.ended
+    rounds = (len(search.trials) + 1) // 2
+    assert rounds <= oracle.MAX_BRACKET_ROUNDS + 3
+    if reachable_from == 30.0:
+        assert search.bracketed and 30.0 <= search.best["k_tair"] <= 30.0 * 1.1
+    elif reachable_from == 1e-9:
+        assert search.best["k_tair"] == min(t["k_tair"] for t in search.trials) < 10.0 / 10 ** 3
+    else:
+        assert search.best is None

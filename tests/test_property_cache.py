@@ -128,7 +128,7 @@ def test_compiled_code_cache_falls_back_to_a_private_keyed_folder(tmp_path, monk
 
 def test_no_compiled_kernel_carries_numbas_slice_assignment_error_message():
     """An array assigned into a slice or a row (``a[:] = b``, ``a[i] = row``) makes numba compile
-    its shape-mismatch message, f-strings of both shapes: ~4.5 s of a cold compile. The kernels
+    its shape-mismatch message, f-strings of both shapes: ~5 s of a cold compile. The kernels
     copy through :func:`mpc.kernels.copy_into` instead. Every compiled function in this install's
     cache (this version of the sources) names the message's overload if one of them does."""
     import dataclasses
@@ -157,21 +157,25 @@ def test_compiled_code_of_versions_long_unused_is_pruned_beyond_the_last_used(tm
     day = 86400.0
     now = 1_000_000_000.0
     versions = []
-    for i in range(12):   # used 0, 10, ..., 110 days ago
+    for i, age in enumerate((0, 1, 2, 3, 4, 5, 6, 20, 40, 50, 60, 70)):   # days since last used
         folder = tmp_path / f"{i:016x}"
         (folder / "mpc").mkdir(parents=True)
-        os.utime(folder, (now - 10 * i * day, now - 10 * i * day))
+        os.utime(folder, (now - age * day, now - age * day))
         versions.append(folder)
     other = tmp_path / "not-a-version"
     other.mkdir()
     os.utime(other, (0.0, 0.0))
     in_use = versions[11]   # the oldest, chosen again now
     removed = plant.prune_compiled_caches(in_use, now_s=now)
-    # in use (now) and the seven used last are kept; of the rest, only those unused > 30 days go
-    assert sorted(removed) == sorted(versions[7:11])
-    assert all(v.exists() for v in versions[:7]) and in_use.exists() and other.exists()
+    # in use (now) and the seven used last are kept; of the rest only those unused > 30 days go,
+    # not the one of 20 days
+    assert sorted(removed) == sorted(versions[8:11])
+    assert all(v.exists() for v in versions[:8]) and in_use.exists() and other.exists()
     assert in_use.stat().st_mtime == now
-    assert plant.prune_compiled_caches(tmp_path / "missing0123456789", now_s=now) == []
+    assert plant.prune_compiled_caches(tmp_path / "0123456789abcdef", now_s=now) == []   # missing
+    fresh = tmp_path / "acstudy-numba-0123456789abcdef-x1y2"   # a process's fresh temporary folder
+    fresh.mkdir()
+    assert plant.prune_compiled_caches(fresh, now_s=now) == []
     prefixed = tmp_path / "user"   # under a user's NUMBA_CACHE_DIR only acstudy-<digest> folders count
     for i in range(10):
         (prefixed / f"acstudy-{i:016x}").mkdir(parents=True)

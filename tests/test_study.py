@@ -491,6 +491,26 @@ def test_the_eta_prices_each_remaining_task_at_its_familys_median_time():
     assert progress.eta_s(now[0]) == pytest.approx(to_go * (now[0] - 0.1) / done_units, rel=1e-12)   # a cluster
     progress.workers = 2                                    # two local workers share what is left
     assert progress.eta_s(now[0]) == pytest.approx(to_go / 2, rel=1e-12)
+
+
+def test_the_eta_survives_tasks_without_a_time_and_shares_the_last_ones_among_fewer_workers():
+    """A crashed worker's row has no time: a kind whose every task crashed leaves the ETA on the
+    others (it raised KeyError once that kind had no task left), and with fewer tasks left than
+    workers the idle ones do not shorten it."""
+    import io
+    from study.batch.progress import Progress
+    now = [0.0]
+    progress = Progress(10, 0, io.StringIO(), clock=lambda: now[0])
+    progress.expect(["crashes"] * 5 + ["runs"] * 5, workers=4)
+    for _ in range(5):
+        now[0] += 0.1
+        progress.update(False, "crashes", float("nan"))
+    for _ in range(3):
+        now[0] += 1.0
+        progress.update(True, "runs", 1.0)
+    assert progress.eta_s(now[0]) == pytest.approx(2 * 1.0 / 2)   # two left, on two of the four workers
+    progress.update(True, "runs", 1.0)
+    assert progress.status(now[0]).endswith("s")
     plain = Progress(24, 0, io.StringIO(), clock=lambda: now[0])   # kinds unknown: the plain rate
     plain.first_done_at, plain.done = 0.0, 5
     assert plain.eta_s(2.0) == pytest.approx(19 * 2.0 / 4)

@@ -166,8 +166,10 @@ TRIAL_METRICS = ("energy_total_kj", "rmse_c", "rmse_settled_c", "clutch_changes_
 #: K_Tair steps while the comfort level is not yet bracketed: each round tries the last K_Tair
 #: times or over these factors (two runs a round, one per worker), so a round spans a decade.
 BRACKET_FACTORS = (10 ** 0.5, 10.0)
-#: Bracketing rounds before the search gives up (three decades either way).
-MAX_BRACKET_ROUNDS = 3
+#: Bracketing rounds before the search stops: the first tries the start and half a decade below
+#: it (a known first trial: a half and a whole decade below), each later one a decade further, so
+#: the search looks 3.5 (with a known trial 4) decades either way.
+MAX_BRACKET_ROUNDS = 4
 
 
 @dataclass
@@ -177,6 +179,8 @@ class ComfortSearch:
     limit_rmse_c: float
     limit_settled_c: float
     trials: list[dict] = field(default_factory=list)
+    #: why the search stopped (set by :func:`oracle_at_comfort`)
+    ended: str = ""
 
     def meets(self, trial: dict) -> bool:
         """Both RMSEs within the limits (a limit that is not finite, as a settled RMSE of a run
@@ -229,6 +233,7 @@ def oracle_at_comfort(config: ResolvedConfig, scenario: str, parameters: dict | 
     scenario's default) K_Tair, the other weights held. Two oracle runs a round on ``workers``
     processes: up to :data:`MAX_BRACKET_ROUNDS` rounds to bracket the comfort level, then
     ``refinements`` rounds that each shrink the bracket three times (SC03: ~13 s a round).
+    :attr:`ComfortSearch.ended` says why it stopped.
     ``progress(trial, meets)`` is called per trial. ``known``: the oracle's metrics at
     ``parameters`` already run (:data:`TRIAL_METRICS`), taken as the first trial."""
     held = parameters_in_effect(config, scenario, parameters, preset)
@@ -245,7 +250,12 @@ def oracle_at_comfort(config: ResolvedConfig, scenario: str, parameters: dict | 
         while True:
             values = search.next_k_tair(held["k_tair"], upper)
             phase = search.bracketed
-            if not values or rounds[phase] >= (refinements if phase else MAX_BRACKET_ROUNDS + 1):
+            if not values or rounds[phase] >= (refinements if phase else MAX_BRACKET_ROUNDS):
+                lowest = min(t["k_tair"] for t in search.trials)
+                search.ended = ("the bracket refined" if phase else
+                                f"K_Tair's upper limit {upper:g} reached" if not values else
+                                f"{MAX_BRACKET_ROUNDS} rounds without bracketing the comfort, at K_Tair "
+                                f"{lowest if search.best else max(t['k_tair'] for t in search.trials):g}")
                 return search
             rounds[phase] += 1
             trials = parallel(delayed(_oracle_metrics)(config, scenario, {**held, "k_tair": k}, preset, clutch)

@@ -15,7 +15,7 @@ class Progress:
 
     The rate is measured from the first finished task on, so worker start-up (imports, property
     tables) does not inflate the first ETA; it is shown once ``MIN_TASKS_FOR_ETA`` more finished.
-    Where the kinds of the tasks to run are known (:meth:`expect`: their families, whose runs
+    Where the kinds of the tasks to run are known (:meth:`expect`: family and cycle, whose runs
     differ up to twentyfold in cost), each remaining task counts at the median time of its kind's
     finished ones, divided among the local workers (or scaled by the throughput so far on a
     cluster), and the ETA waits ("--") until every kind still to run has finished one: the rate
@@ -60,10 +60,10 @@ class Progress:
         now = self.clock()
         if kind is not None and self.pending[kind] > 0:
             self.pending[kind] -= 1
-            if seconds is not None and math.isfinite(seconds):
+            if seconds is not None and math.isfinite(seconds):   # a crashed worker's row has none
                 self.seconds.setdefault(kind, []).append(seconds)
-            if self.first_done_at is not None:
-                self.after_first[kind] += 1
+                if self.first_done_at is not None:
+                    self.after_first[kind] += 1
         if self.first_done_at is None:
             self.first_done_at = now
         if self.bar is not None:
@@ -111,7 +111,7 @@ class Progress:
         unexpected = max(0, self.total - self.done - sum(remaining.values()))
         to_go = sum(n * median[kind] for kind, n in remaining.items()) + unexpected * done / counted
         if self.workers:   # local workers, each running its tasks one after another
-            return to_go / self.workers
+            return to_go / min(self.workers, sum(remaining.values()) + unexpected)
         return to_go * (now - self.first_done_at) / done   # at the throughput measured so far
 
     def status(self, now: float) -> str:

@@ -280,7 +280,8 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
         warning = check_local_workers(workers, workers_named)
         if warning:
             stream.write(warning + "\n")
-    progress.expect((t.scenario for t in pending), workers if backend != "dask" else None)
+    kinds = {t.task_id: f"{t.scenario} on {t.cycle or 'the study cycle'}" for t in pending}   # for the ETA
+    progress.expect(kinds.values(), workers if backend != "dask" else None)
     jobs = [(config, batch, digest) for batch in batches(execution_order(pending, workers), workers)]
     try:
         with dask_client(scheduler) if backend == "dask" else nullcontext() as client:
@@ -294,7 +295,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
                 for batch_results in results:
                     for row, frame in batch_results:
                         finished[row["task_id"]] = store.write_task(row, frame)
-                        progress.update(row["status"] == "ok", row["scenario"], row.get("task_wall_time_s"))
+                        progress.update(row["status"] == "ok", kinds.get(row["task_id"]), row.get("task_wall_time_s"))
     except WorkerDied as exc:
         # A worker's process died (e.g. a crash in an FMU's binary): run each unfinished task
         # in a process of its own, and record the one whose process dies as a failed row.
@@ -308,7 +309,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
                 except WorkerDied as died:
                     row, frame = crashed_task_row(config, task, digest, str(died)), None
                 finished[row["task_id"]] = store.write_task(row, frame)
-                progress.update(row["status"] == "ok", row["scenario"], row.get("task_wall_time_s"))
+                progress.update(row["status"] == "ok", kinds.get(row["task_id"]), row.get("task_wall_time_s"))
         except KeyboardInterrupt:
             return True, workers
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM turned into it by the command line

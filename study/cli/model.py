@@ -43,7 +43,7 @@ def oracle(
     cycle: CycleOpt = None,
     preset: PresetOpt = None,
     config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
-    match_comfort: Annotated[Optional[MatchComfort], typer.Option("--match-comfort", help="then search the oracle's K_Tair (the other weights held) for its least energy with both RMSEs within the SLMPC run's or the baseline's: what the same cost with a perfect model uses at that comfort (SC03: 7-9 rounds of two oracle runs, ~2 min)")] = None,
+    match_comfort: Annotated[Optional[MatchComfort], typer.Option("--match-comfort", help="then search the oracle's K_Tair (the other weights held) for its least energy with both RMSEs within the SLMPC run's or the baseline's: what the same cost with a perfect model uses at that comfort, K_Tair retuned (SC03: 2-7 rounds of two oracle runs, on up to two --workers; 30 s to 2 min)")] = None,
     workers: WorkersOpt = 2,
 ):
     """The oracle bound: the SLMPC's cost with the plant itself as the prediction (perfect speed
@@ -95,15 +95,16 @@ def _oracle_at_comfort(resolved, scenario: str, clutch: str, weights: dict, matc
     level = slmpc if match is MatchComfort.slmpc else baseline
     limits = (level["rmse_c"], level["rmse_settled_c"])
     typer.echo(f"\nthe oracle at the {'SLMPC run' if match is MatchComfort.slmpc else 'baseline'}'s comfort "
-               f"(RMSE <= {limits[0]:.2f}, settled <= {limits[1]:.2f} °C): K_Tair searched, {workers} oracle runs at a time")
-    typer.echo(f"{'K_Tair':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}  meets")
+               f"(RMSE <= {limits[0]:.3f}, settled <= {limits[1]:.3f} °C): K_Tair searched, "
+               f"{min(workers, 2)} oracle runs at a time")
+    typer.echo(f"{'K_Tair':>10} {'W_T kJ':>9} {'RMSE':>7} {'settled':>8} {'n/min':>6}  meets")
 
     def progress(trial, meets):
-        typer.echo(f"{trial['k_tair']:>10.4g} {trial['energy_total_kj']:>9.1f} {trial['rmse_c']:>6.2f} "
-                   f"{trial['rmse_settled_c']:>8.2f} {trial['clutch_changes_per_min']:>6.2f}  {'yes' if meets else 'no'}")
+        typer.echo(f"{trial['k_tair']:>10.4g} {trial['energy_total_kj']:>9.1f} {trial['rmse_c']:>7.3f} "
+                   f"{trial['rmse_settled_c']:>8.3f} {trial['clutch_changes_per_min']:>6.2f}  {'yes' if meets else 'no'}")
 
     try:
-        search = oracle_at_comfort(resolved, scenario, weights, limits, clutch=clutch, workers=workers,
+        search = oracle_at_comfort(resolved, scenario, weights, limits, clutch=clutch, workers=min(workers, 2),
                                    progress=progress, known=scored["oracle"])
     except ValueError as exc:
         fail(f"--match-comfort: {exc}")
@@ -114,10 +115,13 @@ def _oracle_at_comfort(resolved, scenario: str, clutch: str, weights: dict, matc
 
     best = search.best
     if best is None:
-        typer.echo("no oracle trial met that comfort (the trail above); the search ends at K_Tair's range")
+        typer.echo(f"no oracle trial met that comfort (the trail above): the search stopped with {search.ended}")
         return
     typer.echo(f"oracle at that comfort: {best['energy_total_kj']:.1f} kJ at K_Tair {best['k_tair']:.4g} "
                f"({against_baseline(best['energy_total_kj'])})")
+    if not search.bracketed:
+        typer.echo(f"  every trial met the comfort: the search stopped with {search.ended}; a lower K_Tair, "
+                   "untried, may use less")
     if search.meets(slmpc):
         gap = 100 * (slmpc["energy_total_kj"] / best["energy_total_kj"] - 1)
         typer.echo(f"SLMPC at these weights: {slmpc['energy_total_kj']:.1f} kJ ({against_baseline(slmpc['energy_total_kj'])}); "
