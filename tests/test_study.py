@@ -516,6 +516,30 @@ def test_the_eta_survives_tasks_without_a_time_and_shares_the_last_ones_among_fe
     assert plain.eta_s(2.0) == pytest.approx(19 * 2.0 / 4)
 
 
+def test_the_eta_prices_a_kind_by_three_times_or_its_group_and_takes_a_resumes_times():
+    """One task that compiled the kernels (30 s) must not price its kind: a kind needs three
+    times, else its group's (SLMPC or rule-based) three price it; a resume seeds the kept times."""
+    import io
+    from study.batch.progress import Progress
+    now = [0.0]
+    progress = Progress(20, 0, io.StringIO(), clock=lambda: now[0])
+    progress.expect([("SLMPC", "a")] * 10 + [("SLMPC", "b")] * 10, workers=1)
+    for seconds in (30.0, 0.1, 0.1, 0.1):
+        now[0] += seconds
+        progress.update(True, ("SLMPC", "a"), seconds)
+    assert progress.price_s(("SLMPC", "a")) == pytest.approx(0.1)
+    assert progress.price_s(("SLMPC", "b")) == pytest.approx(0.1)     # the group's median
+    assert progress.eta_s(now[0]) == pytest.approx(16 * 0.1)
+    resumed = Progress(10, 5, io.StringIO(), clock=lambda: now[0])
+    for _ in range(3):
+        resumed.seed(("rule-based", "c"), 0.01)
+    resumed.expect([("rule-based", "c")] * 5, workers=2)
+    for _ in range(4):
+        now[0] += 0.01
+        resumed.update(True, ("rule-based", "c"), 0.01)
+    assert resumed.eta_s(now[0]) == pytest.approx(0.01)                # one left, one worker busy
+
+
 def test_version_flag():
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0 and result.output.startswith("acstudy ")
@@ -553,7 +577,7 @@ def test_progress_draws_a_rich_bar_on_a_terminal_and_lines_elsewhere():
         progress.close()
     assert "4/4" in tty.getvalue() and "0 failed" in tty.getvalue()
     assert log.getvalue().strip().splitlines()[-1].startswith("[#") and "4/4 done" in log.getvalue()
-    assert "1 done before this run" in log.getvalue() and "1 done before this run" in tty.getvalue()   # resumed
+    assert "1 done before" in log.getvalue() and "1 done before" in tty.getvalue()   # resumed
 
 
 @pytest.mark.report

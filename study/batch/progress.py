@@ -17,14 +17,18 @@ class Progress:
     tables) does not inflate the first ETA; it is shown once ``MIN_TASKS_FOR_ETA`` more finished.
     Where the kinds of the tasks to run are known (:meth:`expect`: family and cycle, whose runs
     differ up to twentyfold in cost), each remaining task counts at the median time of its kind's
-    finished ones, divided among the local workers (or scaled by the throughput so far on a
-    cluster), and the ETA waits ("--") until every kind still to run has finished one: the rate
+    finished ones (:meth:`price_s`; a resume's earlier ones too, :meth:`seed`), divided among the
+    local workers (or scaled by the throughput so far on a cluster), and the ETA waits ("--")
+    until every kind still to run, or its group, has three times: the rate
     of the tasks so far alone was optimistic while peers finished and a worker still compiled
     the controller (a first study on a new machine: "ETA 17 s" with a minute to go), and the
     throughput since the first task pessimistic after that compile (328 s with 89 s to go).
     """
 
     MIN_TASKS_FOR_ETA = 3
+    #: Times a kind needs before its median prices it (else its group's): a first task that
+    #: compiled the kernels (~30 s) must not set a kind's price alone.
+    MIN_TIMES_PER_KIND = 3
 
     def __init__(self, total: int, already: int, stream, clock=time.perf_counter):
         self.total, self.done, self.failed = total, already, 0
@@ -39,10 +43,11 @@ class Progress:
         self.seconds: dict[str, list[float]] = {}   # finished tasks' own times per kind
         self.after_first: Counter[str] = Counter()   # tasks finished after the first, per kind
         self.workers: int | None = None
+        self._medians: dict = {}   # median times per kind and group, until the next time of theirs
         if hasattr(stream, "isatty") and stream.isatty():
             from rich.console import Console
             from rich.progress import BarColumn, MofNCompleteColumn, Progress as Bar, TextColumn
-            self.bar = Bar(BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
+            self.bar = Bar(BarColumn(bar_width=16), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
                            console=Console(file=stream), transient=False)
             self.bar_task = self.bar.add_task("tasks", total=total, completed=already, status="")
             self.bar.start()
@@ -61,7 +66,7 @@ class Progress:
         if kind is not None and self.pending[kind] > 0:
             self.pending[kind] -= 1
             if seconds is not None and math.isfinite(seconds):   # a crashed worker's row has none
-                self.seconds.setdefault(kind, []).append(seconds)
+                self.seed(kind, seconds)
                 if self.first_done_at is not None:
                     self.after_first[kind] += 1
         if self.first_done_at is None:
@@ -90,26 +95,50 @@ class Progress:
             self.stream.write(text + "\n")
             self.stream.flush()
 
+    def seed(self, kind, seconds: float) -> None:
+        """A task of ``kind`` finished in an earlier run (a resume): its time prices the kind."""
+        if math.isfinite(seconds):
+            self.seconds.setdefault(kind, []).append(seconds)
+            self._medians.pop(kind, None)
+            self._medians.pop(("group", _group(kind)), None)
+
+    def _median(self, key, times: list[float]) -> float:
+        if key not in self._medians:
+            self._medians[key] = statistics.median(times)
+        return self._medians[key]
+
+    def price_s(self, kind) -> float | None:
+        """A task's expected time: its kind's median with :data:`MIN_TIMES_PER_KIND` times, else
+        its group's (SLMPC or rule-based, the kind's first entry), else None (not known yet)."""
+        own = self.seconds.get(kind, [])
+        if len(own) >= self.MIN_TIMES_PER_KIND:
+            return self._median(kind, own)
+        group = _group(kind)
+        times = [t for k, ts in self.seconds.items() if _group(k) == group for t in ts]
+        if len(times) >= self.MIN_TIMES_PER_KIND:
+            return self._median(("group", group), times)
+        return None
+
     def eta_s(self, now: float) -> float:
         """Seconds to go at the rate since the first finished task (inf until it is known), each
-        task weighted by its kind's median time where kinds are known."""
+        task weighted by its kind's median time where kinds are known (:meth:`price_s`)."""
         since_first = self.done - self.started_with - 1
         if self.first_done_at is None or since_first < self.MIN_TASKS_FOR_ETA or now <= self.first_done_at:
             return math.inf
         remaining = {kind: n for kind, n in self.pending.items() if n > 0}
         if not remaining:
             return (self.total - self.done) * (now - self.first_done_at) / since_first
-        if any(kind not in self.seconds for kind in remaining):
-            return math.inf   # a kind still to run has no time yet
-        median = {kind: statistics.median(times) for kind, times in self.seconds.items()}
-        done = sum(n * median[kind] for kind, n in self.after_first.items())
-        counted = sum(self.after_first.values())
+        prices = {kind: self.price_s(kind) for kind in {*remaining, *self.after_first}}
+        if any(prices[kind] is None for kind in remaining):
+            return math.inf   # a kind still to run has no time yet, nor has its group
+        done = sum(n * prices[kind] for kind, n in self.after_first.items() if prices[kind] is not None)
+        counted = sum(n for kind, n in self.after_first.items() if prices[kind] is not None)
         if done <= 0.0 or counted == 0:
             return math.inf
         # Tasks not yet expected (an adaptive search's later generations) count as the average
         # finished one.
         unexpected = max(0, self.total - self.done - sum(remaining.values()))
-        to_go = sum(n * median[kind] for kind, n in remaining.items()) + unexpected * done / counted
+        to_go = sum(n * prices[kind] for kind, n in remaining.items()) + unexpected * done / counted
         if self.workers:   # local workers, each running its tasks one after another
             return to_go / min(self.workers, sum(remaining.values()) + unexpected)
         return to_go * (now - self.first_done_at) / done   # at the throughput measured so far
@@ -118,7 +147,7 @@ class Progress:
         rate = (self.done - self.started_with) / max(now - self.start, 1e-9)
         eta = self.eta_s(now)
         eta_text = f"{eta:5.0f} s" if math.isfinite(eta) else "   -- "
-        kept = f"{self.started_with} done before this run, " if self.started_with else ""   # a resume
+        kept = f"{self.started_with} done before, " if self.started_with else ""   # a resume
         return f"{self.failed} failed, {kept}{rate:4.1f} tasks/s, ETA {eta_text}"
 
     def line(self, now: float) -> str:
@@ -129,3 +158,8 @@ class Progress:
     def close(self) -> None:
         if self.bar is not None:
             self.bar.stop()
+
+
+def _group(kind) -> str:
+    """A kind's group: the first entry of a (group, name) kind, else the kind itself."""
+    return kind[0] if isinstance(kind, tuple) else kind

@@ -197,6 +197,9 @@ def _run_pending(config: ResolvedConfig, store: StudyStore, *, workers: int,
     finished: dict[str, pd.DataFrame] = {}
     pending = pending_tasks(config, store, tasks, finished, digest, retry_failed, stream)
     progress = Progress(len(tasks), len(tasks) - len(pending), stream)
+    for t in tasks:   # a resume: the kept tasks' times price what is left
+        if t.task_id in finished:
+            progress.seed(cost_kind(t), float(finished[t.task_id]["task_wall_time_s"].iloc[0]))
     interrupted, used = False, 0
     chosen = None   # the study cycle's rows as one frame, once complete (concatenated once: ~1 s)
     try:   # an interrupt between the phases, outside execute_tasks' own guard, stops the run the same way
@@ -266,6 +269,12 @@ def pending_tasks(config: ResolvedConfig, store: StudyStore, tasks: list[Task], 
     return [t for t in tasks if t.task_id not in finished]
 
 
+def cost_kind(task: Task) -> tuple[str, str]:
+    """What a task's run costs, for the ETA: (SLMPC or rule-based, its family on its cycle)."""
+    group = "SLMPC" if families.family(task.scenario, task.module).is_mpc else "rule-based"
+    return group, f"{task.scenario} on {task.cycle or 'the study cycle'}"
+
+
 def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task], finished: dict, progress: Progress,
                   digest: str, *, workers: int, backend: str, scheduler: str | None, stream,
                   workers_named: str) -> tuple[bool, int]:
@@ -280,7 +289,7 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
         warning = check_local_workers(workers, workers_named)
         if warning:
             stream.write(warning + "\n")
-    kinds = {t.task_id: f"{t.scenario} on {t.cycle or 'the study cycle'}" for t in pending}   # for the ETA
+    kinds = {t.task_id: cost_kind(t) for t in pending}   # for the ETA
     progress.expect(kinds.values(), workers if backend != "dask" else None)
     jobs = [(config, batch, digest) for batch in batches(execution_order(pending, workers), workers)]
     try:
