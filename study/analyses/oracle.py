@@ -34,6 +34,7 @@ from study import families
 from study.config import ResolvedConfig
 from study.loop.build import make_controller, parameters_in_effect, score
 from study.loop.closed_loop import Trajectory, closed_loop
+from study.report.findings import COMFORT_SLACK_K
 
 #: Perturbation of a fan, AGS or set-point move in the finite-difference rollouts (fraction of travel).
 ORACLE_STEP = 0.1
@@ -166,6 +167,9 @@ TRIAL_METRICS = ("energy_total_kj", "rmse_c", "rmse_settled_c", "clutch_changes_
 #: K_Tair steps while the comfort level is not yet bracketed: each round tries the last K_Tair
 #: times or over these factors (two runs a round, one per worker), so a round spans a decade.
 BRACKET_FACTORS = (10 ** 0.5, 10.0)
+#: Oracle runs a round of the comfort search (one per worker): :meth:`ComfortSearch.next_k_tair`
+#: proposes this many K_Tair values at a time (a bracketing step each, or the trisection's two).
+RUNS_PER_ROUND = len(BRACKET_FACTORS)
 #: Bracketing rounds before the search stops: the first tries the start and half a decade below
 #: it (a known first trial: a half and a whole decade below), each later one a decade further, so
 #: the search looks 3.5 (with a known trial 4) decades either way.
@@ -184,8 +188,9 @@ class ComfortSearch:
 
     def meets(self, trial: dict) -> bool:
         """Both RMSEs within the limits (a limit that is not finite, as a settled RMSE of a run
-        too short to settle, is not checked); the study's equal-comfort rule, 1e-9 K slack."""
-        return all(not math.isfinite(limit) or trial[key] <= limit + 1e-9
+        too short to settle, is not checked): the report's equal-comfort rule for one run
+        (:func:`study.report.findings.baseline_comfort`), with its slack."""
+        return all(not math.isfinite(limit) or trial[key] <= limit + COMFORT_SLACK_K
                    for key, limit in (("rmse_c", self.limit_rmse_c), ("rmse_settled_c", self.limit_settled_c)))
 
     @property
@@ -200,7 +205,7 @@ class ComfortSearch:
         return len({self.meets(t) for t in self.trials}) == 2
 
     def next_k_tair(self, start: float, upper: float) -> list[float]:
-        """The next round's K_Tair values (two, one per worker), or [] when there is nowhere left
+        """The next round's K_Tair values (:data:`RUNS_PER_ROUND`), or [] when there is nowhere left
         to look. RMSE is taken to fall as K_Tair rises (the trail shows where it does not): the
         search brackets the least K_Tair that meets the comfort, then trisects the bracket in
         log K_Tair. The first round tries ``start`` and a step below it (with a perfect model the

@@ -6,7 +6,7 @@ import math
 import statistics
 import time
 from collections import Counter
-from typing import Iterable
+from typing import Hashable, Iterable
 
 
 class Progress:
@@ -39,9 +39,10 @@ class Progress:
         self.started_with = already
         self.last_print = 0.0
         self.bar = None
-        self.pending: Counter[str] = Counter()   # tasks to run per kind, where :meth:`expect` named them
-        self.seconds: dict[str, list[float]] = {}   # finished tasks' own times per kind
-        self.after_first: Counter[str] = Counter()   # tasks finished after the first, per kind
+        self.pending: Counter[Hashable] = Counter()   # tasks to run per kind, where :meth:`expect` named them
+        self.seconds: dict[Hashable, list[float]] = {}   # finished tasks' own times per kind
+        self.group_seconds: dict[Hashable, list[float]] = {}   # the same per group (:func:`_group`)
+        self.after_first: Counter[Hashable] = Counter()   # tasks finished after the first, per kind
         self.workers: int | None = None
         self._medians: dict = {}   # median times per kind and group, until the next time of theirs
         if hasattr(stream, "isatty") and stream.isatty():
@@ -52,13 +53,13 @@ class Progress:
             self.bar_task = self.bar.add_task("tasks", total=total, completed=already, status="")
             self.bar.start()
 
-    def expect(self, kinds: Iterable[str], workers: int | None = None) -> None:
+    def expect(self, kinds: Iterable[Hashable], workers: int | None = None) -> None:
         """The kinds of tasks about to run (one entry per task), for the ETA, and how many local
         workers run them (None: unknown, a cluster's; the ETA then scales by the throughput)."""
         self.pending.update(kinds)
         self.workers = workers
 
-    def update(self, ok: bool, kind: str | None = None, seconds: float | None = None) -> None:
+    def update(self, ok: bool, kind: Hashable | None = None, seconds: float | None = None) -> None:
         """One task finished: ``kind`` and its own time ``seconds`` (where :meth:`expect` named kinds)."""
         self.done += 1
         self.failed += 0 if ok else 1
@@ -95,10 +96,11 @@ class Progress:
             self.stream.write(text + "\n")
             self.stream.flush()
 
-    def seed(self, kind, seconds: float) -> None:
+    def seed(self, kind: Hashable, seconds: float) -> None:
         """A task of ``kind`` finished in an earlier run (a resume): its time prices the kind."""
         if math.isfinite(seconds):
             self.seconds.setdefault(kind, []).append(seconds)
+            self.group_seconds.setdefault(_group(kind), []).append(seconds)
             self._medians.pop(kind, None)
             self._medians.pop(("group", _group(kind)), None)
 
@@ -107,16 +109,15 @@ class Progress:
             self._medians[key] = statistics.median(times)
         return self._medians[key]
 
-    def price_s(self, kind) -> float | None:
+    def price_s(self, kind: Hashable) -> float | None:
         """A task's expected time: its kind's median with :data:`MIN_TIMES_PER_KIND` times, else
         its group's (SLMPC or rule-based, the kind's first entry), else None (not known yet)."""
         own = self.seconds.get(kind, [])
         if len(own) >= self.MIN_TIMES_PER_KIND:
             return self._median(kind, own)
-        group = _group(kind)
-        times = [t for k, ts in self.seconds.items() if _group(k) == group for t in ts]
-        if len(times) >= self.MIN_TIMES_PER_KIND:
-            return self._median(("group", group), times)
+        group = self.group_seconds.get(_group(kind), [])
+        if len(group) >= self.MIN_TIMES_PER_KIND:
+            return self._median(("group", _group(kind)), group)
         return None
 
     def eta_s(self, now: float) -> float:
@@ -160,6 +161,6 @@ class Progress:
             self.bar.stop()
 
 
-def _group(kind) -> str:
+def _group(kind: Hashable) -> Hashable:
     """A kind's group: the first entry of a (group, name) kind, else the kind itself."""
     return kind[0] if isinstance(kind, tuple) else kind

@@ -58,6 +58,8 @@ def oracle(
     weights = {k: v for k, v in (("k_tair", k_tair), ("k_w", k_w), ("k_dpic", k_dpic), ("k_dsetpoint", k_dsetpoint))
                if v is not None}
     if match_comfort is not None:
+        from study.analyses.oracle import RUNS_PER_ROUND
+        workers = min(workers, RUNS_PER_ROUND)   # a round runs no more at a time
         check_workers(workers, f"--workers {workers}")
         from study.loop.build import parameters_in_effect
         if not parameters_in_effect(resolved, controller.value, weights)["k_tair"] > 0.0:
@@ -70,17 +72,16 @@ def oracle(
     typer.echo(f"{controller.value}/{clutch.value} on {resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset "
                f"{resolved.preset}, weights {plain_values(weights) or 'default'}")
     typer.echo(f"{'':8} {'cost':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
-    costs = {}
+    costs, scored = {}, {}
     for label, traj in runs.items():
-        m = score(resolved, traj)
+        m = scored[label] = score(resolved, traj)
         costs[label] = realized_cost(resolved, traj, weights, controller.value)
         settled = COLUMNS["rmse_settled_c"].format(m["rmse_settled_c"])
         typer.echo(f"{label:8} {costs[label]:>10.2f} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.2f} "
                    f"{settled:>8} {m['clutch_changes_per_min']:>6.2f}")
     typer.echo(f"the SLMPC's realized cost is {100 * (costs['SLMPC'] / costs['oracle'] - 1):+.1f} % against the oracle's")
     if match_comfort is not None:
-        _oracle_at_comfort(resolved, controller.value, clutch.value, weights, match_comfort,
-                           {label: score(resolved, traj) for label, traj in runs.items()}, workers)
+        _oracle_at_comfort(resolved, controller.value, clutch.value, weights, match_comfort, scored, workers)
     warn_short_run(resolved)
 
 
@@ -96,7 +97,7 @@ def _oracle_at_comfort(resolved, scenario: str, clutch: str, weights: dict, matc
     limits = (level["rmse_c"], level["rmse_settled_c"])
     typer.echo(f"\nthe oracle at the {'SLMPC run' if match is MatchComfort.slmpc else 'baseline'}'s comfort "
                f"(RMSE <= {limits[0]:.3f}, settled <= {limits[1]:.3f} °C): K_Tair searched, "
-               f"{min(workers, 2)} oracle runs at a time")
+               f"{workers} oracle runs at a time")
     typer.echo(f"{'K_Tair':>10} {'W_T kJ':>9} {'RMSE':>7} {'settled':>8} {'n/min':>6}  meets")
 
     def progress(trial, meets):
@@ -104,7 +105,7 @@ def _oracle_at_comfort(resolved, scenario: str, clutch: str, weights: dict, matc
                    f"{trial['rmse_settled_c']:>8.3f} {trial['clutch_changes_per_min']:>6.2f}  {'yes' if meets else 'no'}")
 
     try:
-        search = oracle_at_comfort(resolved, scenario, weights, limits, clutch=clutch, workers=min(workers, 2),
+        search = oracle_at_comfort(resolved, scenario, weights, limits, clutch=clutch, workers=workers,
                                    progress=progress, known=scored["oracle"])
     except ValueError as exc:
         fail(f"--match-comfort: {exc}")

@@ -24,6 +24,8 @@ from study.batch.task import held_out_task_id
 RMSE_KINDS = {"whole": "rmse_c", "settled": "rmse_settled_c"}
 #: Comfort budgets of the equal-comfort table [K above the baseline's RMSE].
 COMFORT_BUDGETS_K = (0.0, 0.1, 0.25, 0.5, 1.0)
+#: Slack of "RMSE within the limit" [K]: a run at the baseline's own RMSE, recomputed, meets it.
+COMFORT_SLACK_K = 1e-9
 #: "Usable" runs keep the whole-cycle RMSE within this factor of the baseline's (Table 2b).
 USABLE_RMSE_FACTOR = 1.25
 #: Rounding [digits] under which two outcomes count as the same point on a front.
@@ -134,10 +136,10 @@ def equal_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
     runs = runs[["family", "task_id", "energy_total_kj", "clutch_changes_per_min", *RMSE_KINDS.values()]]
     for kind, col in RMSE_KINDS.items():
         for budget in COMFORT_BUDGETS_K:
-            limit = float(baseline[col]) + budget + 1e-9
+            limit = float(baseline[col]) + budget + COMFORT_SLACK_K
             for family in present:
                 pool = runs[(runs.family == family) & (runs[col] <= limit)]
-                row = {"rmse": kind, "budget_k": budget, "rmse_limit_c": limit - 1e-9, "family": family,
+                row = {"rmse": kind, "budget_k": budget, "rmse_limit_c": limit - COMFORT_SLACK_K, "family": family,
                        "candidates": len(pool)}
                 if len(pool):
                     best = pool.loc[pool.energy_total_kj.idxmin()]
@@ -262,7 +264,7 @@ def held_out_scores(found: PresetFindings, held: pd.DataFrame, keys: list[str], 
                          "scored_on": role, "cycle": cycle, "energy_total_kj": run.energy_total_kj,
                          "saving_pct": 100.0 * (1.0 - run.energy_total_kj / base.energy_total_kj),
                          "rmse_c": run[col], "rmse_vs_baseline_k": run[col] - base[col],
-                         "within_budget": bool(run[col] <= base[col] + r.budget_k + 1e-9),
+                         "within_budget": bool(run[col] <= base[col] + r.budget_k + COMFORT_SLACK_K),
                          "clutch_changes_per_min": run.clutch_changes_per_min})
     return pd.DataFrame(rows)
 
@@ -305,9 +307,9 @@ def baseline_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
     """Per family but the baseline: the lowest-W_T run at the baseline's comfort, both its
     whole-cycle and its settled RMSE at most the baseline's (the settled one only where the run
     has a settled window), with its saving and clutch frequency. Sorted by saving, best first."""
-    within = runs.rmse_c <= float(baseline.rmse_c) + 1e-9
+    within = runs.rmse_c <= float(baseline.rmse_c) + COMFORT_SLACK_K
     if pd.notna(baseline.rmse_settled_c):
-        within &= runs.rmse_settled_c <= float(baseline.rmse_settled_c) + 1e-9
+        within &= runs.rmse_settled_c <= float(baseline.rmse_settled_c) + COMFORT_SLACK_K
     rows = []
     for family in families.labels():
         pool = runs[within & (runs.family == family)]
