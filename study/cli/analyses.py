@@ -20,7 +20,8 @@ from plant.presets import PRESETS
 from study import families
 from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, PlantMapOpt, PlantOpt, PresetOpt, WorkersOpt,
                               check_workers, check_writable_folder, controller_family, controller_help, fail,
-                              load_inputs, number, number_list, pd_options, plain_values, refuse_fmu, write_output)
+                              load_inputs, number_list, parameter_assignments, pd_options, plain_values, refuse_fmu,
+                              write_output)
 
 
 #: bench case suffix -> the SLMPC clutch treatment it runs.
@@ -198,15 +199,7 @@ def sweep(
              f"({', '.join(families.mpc_names())}) sweep their weights")
     if weight not in bounds:
         fail(f"--weight {weight!r}: not a parameter of {controller}{did_you_mean(weight, bounds)}; expected {listed}")
-    base = {}
-    for item in (part.strip() for part in fixed.split(",") if part.strip()):
-        name, equals, value = (part.strip() for part in item.partition("="))
-        if not equals:
-            fail(f"--fixed {item!r}: expected name=number with a name of {listed}")
-        if name not in bounds:
-            fail(f"--fixed {item!r}: unknown parameter {name!r}; expected {listed}")
-        lo, hi = bounds[name]
-        base[name] = number(f"--fixed {name}", value, lo, hi, f"a value in [{lo:g}, {hi:g}]")
+    base = parameter_assignments("--fixed", fixed, family)
     points = number_list("--values", values, *bounds[weight], f"{weight} values")
     resolved = load_inputs(config, preset, cycle, plant, plant_map)
     jobs = [(controller, clutch.value, {**base, weight: v}) for v in points]

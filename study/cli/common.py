@@ -71,6 +71,23 @@ def number_list(option: str, text: str, lo: float, hi: float, what: str) -> list
     return values
 
 
+def parameter_assignments(option: str, text: str, family: families.Family) -> dict[str, float]:
+    """``text``, a comma list of name=number for ``family``'s parameters (e.g.
+    'k_tair=10,k_w=10'), each within its range, or exit 2 naming the option and what is allowed."""
+    bounds = {name: (r.lo, r.hi) for name, r in family.parameters.items()}
+    listed = ", ".join(bounds) or "none: this family has no parameters"
+    values = {}
+    for item in (part.strip() for part in text.split(",") if part.strip()):
+        name, equals, value = (part.strip() for part in item.partition("="))
+        if not equals:
+            fail(f"{option} {item!r}: expected name=number with a name of {listed}")
+        if name not in bounds:
+            fail(f"{option} {item!r}: unknown parameter {name!r}{did_you_mean(name, bounds)}; expected {listed}")
+        lo, hi = bounds[name]
+        values[name] = number(f"{option} {name}", value, lo, hi, f"a value in [{lo:g}, {hi:g}]")
+    return values
+
+
 def write_output(path: Path, data: bytes) -> None:
     """Write one output file atomically, or exit 2 naming it (read-only folder, full disk)."""
     write_outputs({path: data})

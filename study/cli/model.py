@@ -14,9 +14,10 @@ import typer
 from plant.configuration import ConfigError
 from plant.drive_cycle import DriveCycleError
 from study import families
-from study.cli.common import (ConfigOpt, CycleOpt, KDpicOpt, KDsetpointOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt, PresetOpt,
-                              WorkersOpt, check_workers, check_writable_folder, fail, load_inputs, number_list, plain_values, refuse_fmu,
-                              require_model_data, warn_short_run, write_outputs)
+from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KDsetpointOpt, KTairOpt, KWOpt, PlantMapOpt,
+                              PlantOpt, PresetOpt, WorkersOpt, check_workers, check_writable_folder, controller_family,
+                              controller_help, fail, load_inputs, number_list, parameter_assignments, plain_values,
+                              refuse_fmu, require_model_data, warn_short_run, write_outputs)
 
 #: The oracle's --controller choices: every SLMPC scenario (study.families).
 MPCName = Enum("MPCName", {name: name for name in families.mpc_names()}, type=str)
@@ -25,6 +26,11 @@ MPCName = Enum("MPCName", {name: name for name in families.mpc_names()}, type=st
 class OracleClutch(str, Enum):
     relaxed = "relaxed"
     patterns = "patterns"
+
+
+class SeedComfort(str, Enum):
+    seed = "seed"
+    baseline = "baseline"
 
 
 class MatchComfort(str, Enum):
@@ -145,10 +151,16 @@ def with_run_length(resolved, run_length: Optional[float]):
 
 
 def bound(
-    inputs: Annotated[str, typer.Option(help="the inputs scheduled, a comma list of setpoint, fan, ags (the clutch stays engaged)")] = "setpoint",
-    block: Annotated[int, typer.Option("--block-s", help="seconds each scheduled value holds", min=1, max=3600)] = 10,
-    budget: Annotated[float, typer.Option("--budget-k", help="comfort level: the baseline's whole-cycle and settled RMSE plus this [K] (the report's equal-comfort budgets)", min=0.0, max=20.0)] = 0.0,
-    iterations: Annotated[int, typer.Option(help="outer iterations of the method of multipliers (each up to 30 L-BFGS-B steps)", min=1, max=100)] = 8,
+    inputs: Annotated[Optional[str], typer.Option(help="the inputs scheduled, a comma list of setpoint, fan, ags (the clutch stays engaged); default setpoint. Not with --seed, which searches the seed's own clutch, fan and AGS")] = None,
+    block: Annotated[Optional[int], typer.Option("--block-s", help="seconds each scheduled value (with --seed: each fan and AGS step) holds; default 10 (with --seed 30)", min=1, max=3600)] = None,
+    budget: Annotated[float, typer.Option("--budget-k", help="comfort level: the baseline's whole-cycle and settled RMSE plus this [K] (the report's equal-comfort budgets); with --seed, added to --comfort's RMSEs", min=0.0, max=20.0)] = 0.0,
+    iterations: Annotated[Optional[int], typer.Option(help="outer iterations of the method of multipliers (each up to 30 L-BFGS-B steps); default 8. Not with --seed (see --rounds)", min=1, max=100)] = None,
+    seed: Annotated[Optional[str], typer.Option("--seed", help=controller_help("start from this controller's run and improve its own commands, clutch switches included (docs/controllers.md, \"The seeded bound\")"))] = None,
+    seed_parameters: Annotated[str, typer.Option("--seed-parameters", help="the seed's parameters, e.g. 'k_tair=3207.3,k_w=55.2,k_dpic=1.77' or 'upper_band_k=0,lower_band_k=1.25' (default: the family's defaults)")] = "",
+    seed_clutch: Annotated[ClutchTreatment, typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed")] = ClutchTreatment.relaxed,
+    comfort: Annotated[Optional[SeedComfort], typer.Option(help="with --seed: the comfort level kept, the seed's own RMSEs or the baseline's (each plus --budget-k)")] = None,
+    max_clutch_rate: Annotated[Optional[float], typer.Option("--max-clutch-rate", help="with --seed: clutch changes a minute allowed (default: the seed's own)", min=0.0, max=60.0)] = None,
+    rounds: Annotated[Optional[int], typer.Option(help="with --seed: rounds of the local search, default 10 (it also stops after a round that keeps no change)", min=1, max=200)] = None,
     run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length)")] = None,
     output: Annotated[Optional[Path], typer.Option("--output", help="write the bound's per-second trajectory (every signal) to this CSV")] = None,
     cycle: CycleOpt = None,
@@ -157,15 +169,39 @@ def bound(
 ):
     """The equal-comfort bound: the least energy a schedule of the set-point, fan or AGS uses on
     the plant at the baseline's comfort, with the whole cycle known (docs/controllers.md, "The
-    equal-comfort bound"). SC03 with the set-point: a few minutes; with all three inputs, ten."""
+    equal-comfort bound"). SC03 with the set-point: a few minutes; with all three inputs, ten.
+    With --seed, a controller's run with its clutch switches, fan and AGS improved by a local
+    search at its own comfort (or the baseline's) and clutch rate (or --max-clutch-rate): SC03,
+    5-60 s."""
     refuse_fmu(plant, "bound", "it restarts the plant from saved states", plant_map)
+    if output is not None:
+        check_writable_folder("--output", output.parent)
+    if seed is not None:
+        for name, given in (("--inputs", inputs), ("--iterations", iterations)):
+            if given is not None:
+                fail(f"{name}: not with --seed (it searches the seed's own commands; --rounds sets its length)")
+        resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
+        result = _seeded(resolved, seed, seed_parameters, seed_clutch.value, (comfort or SeedComfort.seed).value,
+                         budget, max_clutch_rate, block or 30, rounds or 10)
+    else:
+        for name, given in (("--seed-parameters", seed_parameters or None), ("--comfort", comfort),
+                            ("--max-clutch-rate", max_clutch_rate), ("--rounds", rounds)):
+            if given is not None:
+                fail(f"{name}: only with --seed")
+        result = _schedule_bound(config, preset, cycle, run_length, inputs or "setpoint", block or 10, budget,
+                                 iterations or 8)
+    if output is not None:
+        write_outputs({output: result.trajectory.to_frame().to_csv(index=False).encode()})
+        typer.echo(f"wrote {output}")
+
+
+def _schedule_bound(config, preset, cycle, run_length, inputs, block, budget, iterations):
+    """``acstudy bound`` without --seed: :func:`study.analyses.bound.equal_comfort_bound`."""
     from study.analyses.bound import BOUND_INPUTS, equal_comfort_bound
 
     names = tuple(p.strip() for p in inputs.split(",") if p.strip())
     if not names or len(set(names)) != len(names) or any(n not in BOUND_INPUTS for n in names):
         fail(f"--inputs {inputs!r}: a comma list of {', '.join(BOUND_INPUTS)}, each at most once")
-    if output is not None:
-        check_writable_folder("--output", output.parent)
     resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
     typer.echo(f"bound of {','.join(names)} in {block}-s blocks on {resolved.cycle.name} "
                f"({resolved.run_length_s():.0f} s), preset {resolved.preset}, comfort: baseline + {budget:g} K")
@@ -187,10 +223,41 @@ def bound(
     typer.echo(f"saving {100 * result.saving:.2f} % at the comfort level, set-point offset mean "
                f"{m['setpoint_offset_mean_k']:.2f} K, {result.evaluations} plant runs (most partial), "
                f"{result.wall_time_s:.0f} s")
-    if output is not None:
-        write_outputs({output: result.trajectory.to_frame().to_csv(index=False).encode()})
-        typer.echo(f"wrote {output}")
     warn_short_run(resolved)
+    return result
+
+
+def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_clutch_rate, block, rounds):
+    """``acstudy bound --seed``: :func:`study.analyses.seeded_bound.seeded_bound`, printed."""
+    from study.analyses.seeded_bound import seeded_bound
+
+    family = controller_family(seed, "--seed")
+    parameters = parameter_assignments("--seed-parameters", seed_parameters, family)
+    cap = "the seed's rate" if max_clutch_rate is None else f"{max_clutch_rate:g} changes a minute"
+    typer.echo(f"seeded bound from {seed} ({plain_values(parameters) or 'defaults'}) on {resolved.cycle.name} "
+               f"({resolved.run_length_s():.0f} s), preset {resolved.preset}, comfort: the {comfort}'s + {budget:g} K, "
+               f"clutch: {cap} at most")
+
+    def progress(round_, step):
+        typer.echo(f"  round {round_ + 1}/{rounds}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
+                   f"{step['rmse_settled_c']:.3f} C, {step['clutch_changes']} clutch changes, {step['kept']} "
+                   f"changes kept ({step['evaluations']} runs)", err=True)
+
+    try:
+        result = seeded_bound(resolved, seed, parameters, seed_clutch, comfort=comfort, budget_k=budget,
+                              max_clutch_rate=max_clutch_rate, block_s=block, rounds=rounds, progress=progress)
+    except (ConfigError, ValueError) as exc:
+        fail(str(exc))
+    typer.echo(f"{'':10} {'W_T kJ':>9} {'saving':>8} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
+    for label, m in (("baseline", result.baseline), ("seed", result.seed), ("bound", result.metrics)):
+        typer.echo(f"{label:10} {m['energy_total_kj']:>9.1f} {100 * result.saving(m):>7.2f}% {m['rmse_c']:>6.3f} "
+                   f"{m['rmse_settled_c']:>8.3f} {m['clutch_changes_per_min']:>6.2f}")
+    gap = 100 * (result.seed["energy_total_kj"] / result.metrics["energy_total_kj"] - 1)
+    typer.echo(f"limits: RMSE {result.limits_c[0]:.3f} / {result.limits_c[1]:.3f} C, {result.max_changes} clutch changes; "
+               f"the seed uses {gap:+.2f} % against the bound; {result.evaluations} plant runs (most partial), "
+               f"{result.wall_time_s:.0f} s")
+    warn_short_run(resolved)
+    return result
 
 
 class MismatchModel(str, Enum):

@@ -1,0 +1,263 @@
+"""The seeded bound (``acstudy bound --seed CONTROLLER``): a closed-loop run's own commands,
+clutch included, improved on the plant with the whole cycle known, never leaving a comfort level
+or a cap on clutch changes.
+
+The equal-comfort bound (:mod:`study.analyses.bound`) keeps the clutch engaged, so it says nothing
+about what clutch cycling buys; and the receding-horizon oracle (:mod:`study.analyses.oracle`)
+minimises the SLMPC's weighted cost, which can end using more energy than the SLMPC at the same
+comfort (docs/results.md, "The oracle at equal comfort"). This search starts from a run instead:
+
+1. The seed (an SLMPC's run or a peer's, :func:`study.loop.build.run_one`) is replayed as its
+   per-second commands (clutch, fan, AGS, set-point offset) on a fresh plant: the same run, value
+   for value (:class:`ReplayController`; tests/test_seeded_bound.py).
+2. A local search changes those commands, one change at a time, and keeps a change only if the
+   run then uses less energy while both RMSEs stay within the comfort level and the clutch, as
+   the study counts it (applied, after the safety switches), changes no more often than the cap:
+
+   - each clutch switch moved later or earlier by each of :data:`SWITCH_SHIFTS_S` (coarse to
+     fine; never across its neighbouring switches);
+   - each clutch interval between two switches removed (two changes fewer);
+   - the fan and the AGS shifted by :data:`FAN_STEP` / :data:`AGS_STEP` of their travel, either
+     way, over each block of ``block_s`` seconds (clipped to [0, 1]).
+
+   Each candidate is simulated from the plant state saved at its first changed second. A round
+   tries every change once; the search ends after a round that kept none, or ``rounds`` rounds.
+
+It only ever descends from the seed, so what it returns never uses more energy than the seed at
+the same comfort and clutch rate; and its commands are a run the plant really makes, so the true
+least energy there is at most what it prints. For an SLMPC's seed that is the SLMPC's gap to
+what the plant allows with the same actuators, the same comfort and no more clutch cycling. It
+is a local search from one seed, not a proof: another seed can end lower.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
+from plant.vehicle import VehiclePlant
+from study.analyses.bound import COMFORT_TOLERANCE_K
+from study.config import ResolvedConfig
+from study.loop.build import run_one, score
+from study.loop.closed_loop import Trajectory, closed_loop
+
+#: Shifts of a clutch switch tried, coarse to fine [s]: from a quarter of a typical SLMPC on/off
+#: interval (about a minute at 2-4 changes a minute) down to the 1-s control step.
+SWITCH_SHIFTS_S = (16, 8, 4, 2, 1)
+#: Steps of the fan and the AGS command over a block, as a share of their travel: a tenth of the
+#: fan's (0.1 is about 30 W of fan power here), a quarter of the AGS's (a vane position apart).
+FAN_STEP = 0.1
+AGS_STEP = 0.25
+#: A change is kept if it saves more than this [kJ]: far below the 0.1-kJ resolution the report
+#: prints, far above the summation's rounding.
+IMPROVEMENT_KJ = 1e-6
+#: The replayed signals, in :class:`Commands` order.
+COMMAND_SIGNALS = ("clutch_command", "fan_speed_command", "ags_command", "setpoint_offset_command_k")
+CLUTCH, FAN, AGS = 0, 1, 2
+
+
+class ReplayController:
+    """Plays a per-second command table (n, 4; :data:`COMMAND_SIGNALS` order), whatever the
+    measurements say. Plant interface only."""
+
+    name = "seeded schedule"
+
+    def __init__(self, commands: np.ndarray):
+        self.commands = np.asarray(commands, dtype=float)
+
+    def reset(self) -> None:
+        pass
+
+    def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
+        u = self.commands[min(int(round(m.time_s)), len(self.commands) - 1)]
+        return Commands(u[0] != 0.0, float(u[1]), float(u[2]), float(u[3])), NO_SOLVE   # the plant's reading
+
+
+def seed_commands(trajectory: Trajectory) -> np.ndarray:
+    """A run's per-second commands as a :class:`ReplayController` table."""
+    return np.column_stack([np.asarray(trajectory.signals[name], dtype=float) for name in COMMAND_SIGNALS])
+
+
+@dataclass
+class SeededResult:
+    """The seed and what the search made of it: ``metrics`` are the study's of its closed loop."""
+    seed: dict[str, float]
+    metrics: dict[str, float]
+    baseline: dict[str, float]
+    commands: np.ndarray                 # (n, 4), COMMAND_SIGNALS
+    trajectory: Trajectory
+    limits_c: tuple[float, float]        # whole-cycle and settled RMSE limits
+    max_changes: int                     # applied clutch changes allowed over the run
+    history: list[dict] = field(default_factory=list)
+    evaluations: int = 0
+    wall_time_s: float = 0.0
+
+    def saving(self, metrics: dict[str, float] | None = None) -> float:
+        """Energy saved against the baseline (a fraction): the result's, or ``metrics``'."""
+        return 1.0 - (metrics or self.metrics)["energy_total_kj"] / self.baseline["energy_total_kj"]
+
+
+class _Replay:
+    """Runs a command table on the plant from any second, from the states saved by the last
+    accepted run, and keeps that run's per-second power, outlet-air error and applied clutch."""
+
+    def __init__(self, config: ResolvedConfig, preset: str, commands: np.ndarray):
+        self.plant = VehiclePlant(config.plants[preset])
+        self.n = len(commands)
+        self.speeds = config.cycle.per_second(self.n)
+        self.settled = np.arange(self.n) >= config.study.settled_from_s
+        self.plant.reset()
+        self.reference = self.plant.reference_k
+        self.states = [(self.plant.state.copy(), self.plant.time_s)]
+        self.commands = np.array(commands, dtype=float)
+        self.evaluations = 0
+        self.power, self.error, self.applied, self.states = self._run(self.commands, 0)
+
+    def _run(self, commands: np.ndarray, k0: int):
+        plant = self.plant
+        plant.state, plant.time_s = self.states[k0][0].copy(), self.states[k0][1]
+        steps = self.n - k0
+        power, error, applied = np.empty(steps), np.empty(steps), np.empty(steps)
+        states = self.states[:k0]
+        for k in range(k0, self.n):
+            states.append((plant.state.copy(), plant.time_s))
+            u = commands[k]
+            rec = plant.advance(Commands(u[0] != 0.0, u[1], u[2], u[3]), self.speeds[k])
+            power[k - k0] = rec.compressor_power_w + rec.fan_power_w + rec.drag_power_w
+            error[k - k0] = rec.evaporator_air_out_k - self.reference   # as metrics() scores it
+            applied[k - k0] = rec.clutch_applied
+        self.evaluations += 1
+        return (np.concatenate([self.power[:k0], power]) if k0 else power,
+                np.concatenate([self.error[:k0], error]) if k0 else error,
+                np.concatenate([self.applied[:k0], applied]) if k0 else applied, states)
+
+    def values(self, power, error, applied) -> tuple[float, float, float, int]:
+        """Energy [kJ], whole-cycle and settled RMSE [K], applied clutch changes."""
+        sq = error * error
+        return (float(power.sum()) * 1e-3, math.sqrt(sq.mean()), math.sqrt(sq[self.settled].mean()),
+                int(np.count_nonzero(np.diff(applied))))
+
+    def current(self):
+        return self.values(self.power, self.error, self.applied)
+
+    def attempt(self, commands: np.ndarray, k0: int, accept) -> bool:
+        """Run ``commands`` (equal to the current ones before second ``k0``); keep them if
+        ``accept(values)`` says so."""
+        run = self._run(commands, k0)
+        if accept(self.values(*run[:3])):
+            self.power, self.error, self.applied, self.states = run
+            self.commands = commands
+            return True
+        return False
+
+
+def _switch_move(clutch: np.ndarray, i: int, shift: int, later: bool):
+    """(first changed second, new clutch column) with switch ``i`` of ``clutch`` moved ``shift``
+    seconds later (the earlier value held longer) or earlier, or None where that reaches its
+    neighbouring switch (or the run's start or end)."""
+    switches = np.flatnonzero(np.diff(clutch)) + 1
+    s = switches[i]
+    new = clutch.copy()
+    if later:
+        if s + shift >= (switches[i + 1] if i + 1 < len(switches) else len(clutch)):
+            return None
+        new[s:s + shift] = clutch[s - 1]
+        return s, new
+    if s - shift <= (switches[i - 1] if i > 0 else 0):
+        return None
+    new[s - shift:s] = clutch[s]
+    return s - shift, new
+
+
+def _switch_count(clutch: np.ndarray) -> int:
+    return int(np.count_nonzero(np.diff(clutch)))
+
+
+def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | None = None,
+                 clutch: str = "relaxed", *, comfort: str = "seed", budget_k: float = 0.0,
+                 max_clutch_rate: float | None = None, block_s: int = 30, rounds: int = 10,
+                 preset: str | None = None, progress=None) -> SeededResult:
+    """The seed run of ``controller`` (``parameters``, ``clutch``), improved by the module's
+    local search at a comfort level: the seed's own RMSEs (``comfort="seed"``) or the baseline's
+    plus ``budget_k`` (``"baseline"``), with at most the seed's clutch changes or
+    ``max_clutch_rate`` a minute. ``progress(round, step)`` follows each round. Raises ValueError
+    if the seed itself is outside that comfort level or cap (it is the search's start)."""
+    if comfort not in ("seed", "baseline"):
+        raise ValueError(f"comfort {comfort!r}: expected seed or baseline")
+    preset = preset or config.preset
+    started = time.perf_counter()
+    seed_run = run_one(config, controller, clutch, parameters, preset)
+    seed = score(config, seed_run)
+    baseline = score(config, run_one(config, "baseline", preset=preset))
+    source = seed if comfort == "seed" else baseline
+    limits = (source["rmse_c"] + budget_k, source["rmse_settled_c"] + budget_k)
+    n = len(seed_run.signals["time_s"])
+    minutes = seed_run.run_length_s / 60.0
+    seed_changes = int(round(seed["clutch_changes_per_min"] * minutes))
+    max_changes = seed_changes if max_clutch_rate is None else int(math.floor(max_clutch_rate * minutes + 1e-9))
+    replay = _Replay(config, preset, seed_commands(seed_run))
+    energy, whole, settled, changes = replay.current()
+    if whole > limits[0] + COMFORT_TOLERANCE_K or settled > limits[1] + COMFORT_TOLERANCE_K:
+        raise ValueError(f"the seed ({controller}) runs at RMSE {whole:.3f} / {settled:.3f} C, outside the "
+                         f"comfort level {limits[0]:.3f} / {limits[1]:.3f} C (the {comfort}'s + {budget_k:g} K): "
+                         "the search starts from a seed that meets it")
+    if changes > max_changes:
+        raise ValueError(f"the seed ({controller}) changes the clutch {changes} times ({changes / minutes:.2f} a "
+                         f"minute), more than the cap of {max_changes} ({max_clutch_rate:g} a minute): the "
+                         "search starts from a seed within it")
+
+    def accept(values):
+        return (values[0] < replay.current()[0] - IMPROVEMENT_KJ and values[1] <= limits[0] + COMFORT_TOLERANCE_K
+                and values[2] <= limits[1] + COMFORT_TOLERANCE_K and values[3] <= max_changes)
+
+    def attempt(clutch_column=None, signal=None, k0=0, values=None) -> bool:
+        candidate = replay.commands.copy()
+        if clutch_column is not None:
+            candidate[:, CLUTCH] = clutch_column
+        else:
+            candidate[k0:k0 + block_s, signal] = values
+        return replay.attempt(candidate, k0, accept)
+
+    history = []
+    for round_ in range(rounds):
+        kept = 0
+        for shift in SWITCH_SHIFTS_S:     # the switches keep their order and count
+            for i in range(_switch_count(replay.commands[:, CLUTCH])):
+                for later in (True, False):
+                    move = _switch_move(replay.commands[:, CLUTCH], i, shift, later)
+                    if move is not None:
+                        kept += attempt(move[1], k0=move[0])
+        i = 0
+        while i + 1 < _switch_count(replay.commands[:, CLUTCH]):   # interval i: switches i to i + 1
+            clutch_column = replay.commands[:, CLUTCH]
+            switches = np.flatnonzero(np.diff(clutch_column)) + 1
+            filled = clutch_column.copy()
+            filled[switches[i]:switches[i + 1]] = clutch_column[switches[i] - 1]
+            if attempt(filled, k0=int(switches[i])):
+                kept += 1      # two switches fewer: the next interval is now interval i
+            else:
+                i += 1
+        for signal, step in ((FAN, FAN_STEP), (AGS, AGS_STEP)):
+            for k0 in range(0, n, block_s):
+                for direction in (-1.0, 1.0):
+                    block = replay.commands[k0:k0 + block_s, signal]
+                    shifted = np.clip(block + direction * step, 0.0, 1.0)
+                    if not np.array_equal(shifted, block):
+                        kept += attempt(signal=signal, k0=k0, values=shifted)
+        energy, whole, settled, changes = replay.current()
+        entry = {"round": round_, "energy_kj": energy, "rmse_c": whole, "rmse_settled_c": settled,
+                 "clutch_changes": changes, "kept": kept, "evaluations": replay.evaluations}
+        history.append(entry)
+        if progress is not None:
+            progress(round_, entry)
+        if not kept:
+            break
+    # The result as the study scores a run: the closed loop of the commands found.
+    trajectory = closed_loop(VehiclePlant(config.plants[preset]), ReplayController(replay.commands),
+                             config.cycle, config.run_length_s(preset))
+    return SeededResult(seed, score(config, trajectory), baseline, replay.commands, trajectory, limits,
+                        max_changes, history, replay.evaluations, time.perf_counter() - started)

@@ -1,0 +1,94 @@
+"""The seeded bound: a run's own commands, clutch switches included, improved on the plant at a
+comfort level and a clutch-rate cap, never using more energy than the run it started from."""
+
+import numpy as np
+import pytest
+
+from plant.vehicle import VehiclePlant
+from study.analyses.seeded_bound import (ReplayController, _Replay, _switch_move, seed_commands, seeded_bound)
+from study.cli import app
+from study.loop.build import run_one, score
+from study.loop.closed_loop import closed_loop
+from tests.cli_helpers import refused, runner
+from tests.test_bound import short
+
+#: A thermostat that cycles within the first 240 s (pull-down ends near 100 s).
+CYCLING = {"upper_band_k": 0.0, "lower_band_k": 1.25}
+
+
+def replayed(cfg, commands):
+    return score(cfg, closed_loop(VehiclePlant(cfg.plant), ReplayController(commands), cfg.cycle, cfg.run_length_s()))
+
+
+def test_a_replayed_run_is_the_run_and_a_restart_from_a_saved_second_is_the_whole_run():
+    cfg = short(240)
+    seed = run_one(cfg, "thermostat", parameters=CYCLING)
+    m = score(cfg, seed)
+    assert m["clutch_changes_per_min"] > 1.0   # the seed cycles: there are switches to move
+    again = replayed(cfg, seed_commands(seed))
+    for key in ("energy_total_kj", "rmse_c", "rmse_settled_c", "clutch_changes_per_min"):
+        assert again[key] == pytest.approx(m[key], rel=1e-12), key
+    replay = _Replay(cfg, "external", seed_commands(seed))
+    energy, whole, settled, changes = replay.current()
+    assert (energy, whole, settled) == pytest.approx((m["energy_total_kj"], m["rmse_c"], m["rmse_settled_c"]), rel=1e-12)
+    assert changes == round(m["clutch_changes_per_min"] * 4)
+    # a change from second 150 on, run from the state saved there, is the closed loop of the changed table
+    changed = replay.commands.copy()
+    changed[150:180, 1] = 1.0                              # the fan full on for 30 s
+    run = replay._run(changed, 150)
+    whole_run = replayed(cfg, changed)
+    values = replay.values(*run[:3])
+    assert values[:3] == pytest.approx((whole_run["energy_total_kj"], whole_run["rmse_c"], whole_run["rmse_settled_c"]),
+                                       rel=1e-12)
+    assert values[0] != pytest.approx(energy, rel=1e-6)   # the change is seen
+
+
+def test_a_switch_moves_within_its_neighbours_only():
+    clutch = np.array([1, 1, 1, 0, 0, 1, 1, 1, 1, 1], dtype=float)   # switches at 3 and 5
+    k0, later = _switch_move(clutch, 0, 1, later=True)
+    assert k0 == 3 and later.tolist() == [1, 1, 1, 1, 0, 1, 1, 1, 1, 1]
+    k0, earlier = _switch_move(clutch, 0, 2, later=False)
+    assert k0 == 1 and earlier.tolist() == [1, 0, 0, 0, 0, 1, 1, 1, 1, 1]
+    assert _switch_move(clutch, 0, 2, later=True) is None     # would reach the next switch
+    assert _switch_move(clutch, 0, 3, later=False) is None    # would reach the run's start
+    assert _switch_move(clutch, 1, 5, later=True) is None     # would reach the run's end
+    k0, later = _switch_move(clutch, 1, 4, later=True)
+    assert k0 == 5 and later.tolist() == [1, 1, 1, 0, 0, 0, 0, 0, 0, 1]
+
+
+def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
+    cfg = short(240)
+    result = seeded_bound(cfg, "thermostat", CYCLING, rounds=3)
+    seed, m = result.seed, result.metrics
+    assert m["energy_total_kj"] < seed["energy_total_kj"] - 0.1   # it finds something to take
+    assert m["rmse_c"] <= seed["rmse_c"] + 1e-4 and m["rmse_settled_c"] <= seed["rmse_settled_c"] + 1e-4
+    assert result.limits_c == pytest.approx((seed["rmse_c"], seed["rmse_settled_c"]))
+    assert round(m["clutch_changes_per_min"] * 4) <= result.max_changes == round(seed["clutch_changes_per_min"] * 4)
+    energies = [step["energy_kj"] for step in result.history]
+    assert all(b <= a for a, b in zip(energies, energies[1:]))   # a descent, round by round
+    assert energies[-1] == pytest.approx(m["energy_total_kj"], rel=1e-12)   # the closed loop of what it kept
+    # a lower clutch cap is met too; the baseline's comfort is another level
+    capped = seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=seed["clutch_changes_per_min"] + 0.5, rounds=1)
+    assert capped.max_changes == int(np.floor((seed["clutch_changes_per_min"] + 0.5) * 4 + 1e-9))
+    with pytest.raises(ValueError, match="more than the cap of 0"):
+        seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=0.0)
+    with pytest.raises(ValueError, match="outside the comfort level"):
+        seeded_bound(cfg, "setpoint", {"setpoint_offset_k": 6.0}, comfort="baseline")   # 6 K warmer
+
+
+def test_acstudy_bound_seeded_prints_the_seed_and_the_bound_and_refuses_bad_input(tmp_path):
+    out = tmp_path / "seeded.csv"
+    result = runner.invoke(app, ["bound", "--seed", "thermostat", "--seed-parameters", "upper_band_k=0,lower_band_k=1.25",
+                                 "--run-length", "240", "--rounds", "1", "--output", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "seeded bound from thermostat (upper_band_k = 0.0, lower_band_k = 1.25)" in result.stdout
+    assert "the seed uses +" in result.stdout and "round 1/1" in result.stderr
+    assert out.read_text().startswith("time_s,")
+    refused(["bound", "--seed", "thermostat", "--inputs", "fan"], "--inputs", "not with --seed")
+    refused(["bound", "--comfort", "seed"], "--comfort", "only with --seed")
+    refused(["bound", "--rounds", "3"], "--rounds", "only with --seed")
+    refused(["bound", "--seed", "thermostat", "--seed-parameters", "k_w=3"], "--seed-parameters 'k_w=3'",
+            "unknown parameter 'k_w'")
+    refused(["bound", "--seed", "thermostatt"], "--seed 'thermostatt'")
+    refused(["bound", "--seed", "thermostat", "--max-clutch-rate", "0", "--run-length", "240"],
+            "more than the cap of 0")
