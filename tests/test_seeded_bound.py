@@ -61,7 +61,7 @@ def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
     result = seeded_bound(cfg, "thermostat", CYCLING, rounds=3)
     seed, m = result.seed, result.metrics
     assert m["energy_total_kj"] < seed["energy_total_kj"] - 0.1   # it finds something to take
-    assert m["rmse_c"] <= seed["rmse_c"] + 1e-4 and m["rmse_settled_c"] <= seed["rmse_settled_c"] + 1e-4
+    assert m["rmse_c"] <= seed["rmse_c"] + 1e-9 and m["rmse_settled_c"] <= seed["rmse_settled_c"] + 1e-9
     assert result.limits_c == pytest.approx((seed["rmse_c"], seed["rmse_settled_c"]))
     assert round(m["clutch_changes_per_min"] * 4) <= result.max_changes == round(seed["clutch_changes_per_min"] * 4)
     energies = [step["energy_kj"] for step in result.history]

@@ -12,7 +12,9 @@ comfort (docs/results.md, "The oracle at equal comfort"). This search starts fro
    for value (:class:`ReplayController`; tests/test_seeded_bound.py).
 2. A local search changes those commands, one change at a time, and keeps a change only if the
    run then uses less energy while both RMSEs stay within the comfort level and the clutch, as
-   the study counts it (applied, after the safety switches), changes no more often than the cap:
+   the study counts it (applied, after the safety switches), changes no more often than the cap
+   (within the study's own slack, :data:`study.report.findings.COMFORT_SLACK_K`, so the result
+   counts as at that comfort in the report's equal-comfort tables):
 
    - each clutch switch moved later or earlier by each of :data:`SWITCH_SHIFTS_S` (coarse to
      fine; never across its neighbouring switches);
@@ -40,10 +42,10 @@ import numpy as np
 
 from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.vehicle import VehiclePlant
-from study.analyses.bound import COMFORT_TOLERANCE_K
 from study.config import ResolvedConfig
 from study.loop.build import run_one, score
 from study.loop.closed_loop import Trajectory, closed_loop
+from study.report.findings import COMFORT_SLACK_K
 
 #: Shifts of a clutch switch tried, coarse to fine [s]: from a quarter of a typical SLMPC on/off
 #: interval (about a minute at 2-4 changes a minute) down to the 1-s control step.
@@ -201,7 +203,7 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
     max_changes = seed_changes if max_clutch_rate is None else int(math.floor(max_clutch_rate * minutes + 1e-9))
     replay = _Replay(config, preset, seed_commands(seed_run))
     energy, whole, settled, changes = replay.current()
-    if whole > limits[0] + COMFORT_TOLERANCE_K or settled > limits[1] + COMFORT_TOLERANCE_K:
+    if whole > limits[0] + COMFORT_SLACK_K or settled > limits[1] + COMFORT_SLACK_K:
         raise ValueError(f"the seed ({controller}) runs at RMSE {whole:.3f} / {settled:.3f} C, outside the "
                          f"comfort level {limits[0]:.3f} / {limits[1]:.3f} C (the {comfort}'s + {budget_k:g} K): "
                          "the search starts from a seed that meets it")
@@ -211,8 +213,8 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
                          "search starts from a seed within it")
 
     def accept(values):
-        return (values[0] < replay.current()[0] - IMPROVEMENT_KJ and values[1] <= limits[0] + COMFORT_TOLERANCE_K
-                and values[2] <= limits[1] + COMFORT_TOLERANCE_K and values[3] <= max_changes)
+        return (values[0] < replay.current()[0] - IMPROVEMENT_KJ and values[1] <= limits[0] + COMFORT_SLACK_K
+                and values[2] <= limits[1] + COMFORT_SLACK_K and values[3] <= max_changes)
 
     def attempt(clutch_column=None, signal=None, k0=0, values=None) -> bool:
         candidate = replay.commands.copy()
