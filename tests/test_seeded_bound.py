@@ -67,6 +67,9 @@ def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
     energies = [step["energy_kj"] for step in result.history]
     assert all(b <= a for a, b in zip(energies, energies[1:]))   # a descent, round by round
     assert energies[-1] == pytest.approx(m["energy_total_kj"], rel=1e-12)   # the closed loop of what it kept
+    by_kind = result.saved_by_kind()   # what each kind of change saved adds up to the whole saving
+    assert sum(kj for _, kj in by_kind.values()) == pytest.approx(seed["energy_total_kj"] - m["energy_total_kj"], rel=1e-9)
+    assert all(kj > 0 for count, kj in by_kind.values() if count) and sum(c for c, _ in by_kind.values()) > 0
     # a lower clutch cap is met too; the baseline's comfort is another level
     capped = seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=seed["clutch_changes_per_min"] + 0.5, rounds=1)
     assert capped.max_changes == int(np.floor((seed["clutch_changes_per_min"] + 0.5) * 4 + 1e-9))

@@ -60,6 +60,8 @@ IMPROVEMENT_KJ = 1e-6
 #: The replayed signals, in :class:`Commands` order.
 COMMAND_SIGNALS = ("clutch_command", "fan_speed_command", "ags_command", "setpoint_offset_command_k")
 CLUTCH, FAN, AGS = 0, 1, 2
+#: The kinds of change the search tries, as its history counts them.
+MOVE_KINDS = ("switch moved", "interval removed", "fan stepped", "AGS stepped")
 
 
 class ReplayController:
@@ -97,6 +99,11 @@ class SeededResult:
     history: list[dict] = field(default_factory=list)
     evaluations: int = 0
     wall_time_s: float = 0.0
+
+    def saved_by_kind(self) -> dict[str, tuple[int, float]]:
+        """(changes kept, kJ saved) per kind of change (:data:`MOVE_KINDS`) over every round."""
+        return {kind: (sum(step["kept_by_kind"][kind] for step in self.history),
+                       sum(step["saved_kj_by_kind"][kind] for step in self.history)) for kind in MOVE_KINDS}
 
     def saving(self, metrics: dict[str, float] | None = None) -> float:
         """Energy saved against the baseline (a fraction): the result's, or ``metrics``'."""
@@ -216,47 +223,52 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
         return (values[0] < replay.current()[0] - IMPROVEMENT_KJ and values[1] <= limits[0] + COMFORT_SLACK_K
                 and values[2] <= limits[1] + COMFORT_SLACK_K and values[3] <= max_changes)
 
-    def attempt(clutch_column=None, signal=None, k0=0, values=None) -> bool:
+    def attempt(kind, clutch_column=None, signal=None, k0=0, values=None) -> bool:
+        """Try one change of ``kind`` (:data:`MOVE_KINDS`); count what a kept one saved."""
         candidate = replay.commands.copy()
         if clutch_column is not None:
             candidate[:, CLUTCH] = clutch_column
         else:
             candidate[k0:k0 + block_s, signal] = values
-        return replay.attempt(candidate, k0, accept)
+        before = replay.current()[0]
+        if not replay.attempt(candidate, k0, accept):
+            return False
+        kept[kind] += 1
+        saved[kind] += before - replay.current()[0]
+        return True
 
     history = []
     for round_ in range(rounds):
-        kept = 0
+        kept, saved = dict.fromkeys(MOVE_KINDS, 0), dict.fromkeys(MOVE_KINDS, 0.0)   # this round's, by kind
         for shift in SWITCH_SHIFTS_S:     # the switches keep their order and count
             for i in range(_switch_count(replay.commands[:, CLUTCH])):
                 for later in (True, False):
                     move = _switch_move(replay.commands[:, CLUTCH], i, shift, later)
                     if move is not None:
-                        kept += attempt(move[1], k0=move[0])
+                        attempt("switch moved", move[1], k0=move[0])
         i = 0
         while i + 1 < _switch_count(replay.commands[:, CLUTCH]):   # interval i: switches i to i + 1
             clutch_column = replay.commands[:, CLUTCH]
             switches = np.flatnonzero(np.diff(clutch_column)) + 1
             filled = clutch_column.copy()
             filled[switches[i]:switches[i + 1]] = clutch_column[switches[i] - 1]
-            if attempt(filled, k0=int(switches[i])):
-                kept += 1      # two switches fewer: the next interval is now interval i
-            else:
-                i += 1
-        for signal, step in ((FAN, FAN_STEP), (AGS, AGS_STEP)):
+            if not attempt("interval removed", filled, k0=int(switches[i])):
+                i += 1    # else two switches fewer: the next interval is now interval i
+        for signal, kind, step in ((FAN, "fan stepped", FAN_STEP), (AGS, "AGS stepped", AGS_STEP)):
             for k0 in range(0, n, block_s):
                 for direction in (-1.0, 1.0):
                     block = replay.commands[k0:k0 + block_s, signal]
                     shifted = np.clip(block + direction * step, 0.0, 1.0)
                     if not np.array_equal(shifted, block):
-                        kept += attempt(signal=signal, k0=k0, values=shifted)
+                        attempt(kind, signal=signal, k0=k0, values=shifted)
         energy, whole, settled, changes = replay.current()
         entry = {"round": round_, "energy_kj": energy, "rmse_c": whole, "rmse_settled_c": settled,
-                 "clutch_changes": changes, "kept": kept, "evaluations": replay.evaluations}
+                 "clutch_changes": changes, "kept": sum(kept.values()), "kept_by_kind": kept,
+                 "saved_kj_by_kind": saved, "evaluations": replay.evaluations}
         history.append(entry)
         if progress is not None:
             progress(round_, entry)
-        if not kept:
+        if not entry["kept"]:
             break
     # The result as the study scores a run: the closed loop of the commands found.
     trajectory = closed_loop(VehiclePlant(config.plants[preset]), ReplayController(replay.commands),

@@ -252,6 +252,8 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
     for label, m in (("baseline", result.baseline), ("seed", result.seed), ("bound", result.metrics)):
         typer.echo(f"{label:10} {m['energy_total_kj']:>9.1f} {100 * result.saving(m):>7.2f}% {m['rmse_c']:>6.3f} "
                    f"{m['rmse_settled_c']:>8.3f} {m['clutch_changes_per_min']:>6.2f}")
+    typer.echo("saved by: " + "; ".join(f"{kind} {kj:.1f} kJ ({count} kept)"
+                                        for kind, (count, kj) in result.saved_by_kind().items()))
     gap = 100 * (result.seed["energy_total_kj"] / result.metrics["energy_total_kj"] - 1)
     typer.echo(f"limits: RMSE {result.limits_c[0]:.3f} / {result.limits_c[1]:.3f} C, {result.max_changes} clutch changes; "
                f"the seed uses {gap:+.2f} % against the bound; {result.evaluations} plant runs (most partial), "
