@@ -70,13 +70,22 @@ def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
     by_kind = result.saved_by_kind()   # what each kind of change saved adds up to the whole saving
     assert sum(kj for _, kj in by_kind.values()) == pytest.approx(seed["energy_total_kj"] - m["energy_total_kj"], rel=1e-9)
     assert all(kj > 0 for count, kj in by_kind.values() if count) and sum(c for c, _ in by_kind.values()) > 0
+    # by default only the seed's own actuators: a thermostat's fan and AGS stay the baseline logic's
+    assert result.inputs == ("clutch",)
+    seed_table = seed_commands(run_one(cfg, "thermostat", parameters=CYCLING))
+    np.testing.assert_array_equal(result.commands[:, 1:], seed_table[:, 1:])
+    wider = seeded_bound(cfg, "thermostat", CYCLING, rounds=1, inputs=("clutch", "fan", "ags"))
+    assert wider.metrics["energy_total_kj"] <= wider.seed["energy_total_kj"]
+    assert not np.array_equal(wider.commands[:, 1], seed_table[:, 1])   # the fan was searched
+    with pytest.raises(ValueError, match="the seed baseline commands none of them"):
+        seeded_bound(cfg, "baseline")
     # a lower clutch cap is met too; the baseline's comfort is another level
     capped = seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=seed["clutch_changes_per_min"] + 0.5, rounds=1)
     assert capped.max_changes == int(np.floor((seed["clutch_changes_per_min"] + 0.5) * 4 + 1e-9))
     with pytest.raises(ValueError, match="more than the cap of 0"):
         seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=0.0)
     with pytest.raises(ValueError, match="outside the comfort level"):
-        seeded_bound(cfg, "setpoint", {"setpoint_offset_k": 6.0}, comfort="baseline")   # 6 K warmer
+        seeded_bound(cfg, "setpoint", {"setpoint_offset_k": 6.0}, comfort="baseline", inputs=("fan",))   # 6 K warmer
 
 
 def test_acstudy_bound_seeded_prints_the_seed_and_the_bound_and_refuses_bad_input(tmp_path):
@@ -85,11 +94,13 @@ def test_acstudy_bound_seeded_prints_the_seed_and_the_bound_and_refuses_bad_inpu
                                  "--run-length", "240", "--rounds", "1", "--output", str(out)])
     assert result.exit_code == 0, result.output
     assert "seeded bound from thermostat (upper_band_k = 0.0, lower_band_k = 1.25)" in result.stdout
+    assert "searching the commands thermostat sends" in result.stdout
     assert "the seed uses +" in result.stdout and "round 1/1" in result.stderr
     assert out.read_text().startswith("time_s,")
     refused(["bound", "--seed", "thermostat", "--inputs", "fan"], "--inputs", "not with --seed")
     refused(["bound", "--comfort", "seed"], "--comfort", "only with --seed")
     refused(["bound", "--rounds", "3"], "--rounds", "only with --seed")
+    refused(["bound", "--seed", "thermostat", "--search", "fan,setpoint"], "--search 'fan,setpoint'", "clutch, fan, ags")
     refused(["bound", "--seed", "thermostat", "--seed-parameters", "k_w=3"], "--seed-parameters 'k_w=3'",
             "unknown parameter 'k_w'")
     refused(["bound", "--seed", "thermostatt"], "--seed 'thermostatt'")

@@ -20,7 +20,10 @@ comfort (docs/results.md, "The oracle at equal comfort"). This search starts fro
      fine; never across its neighbouring switches);
    - each clutch interval between two switches removed (two changes fewer);
    - the fan and the AGS shifted by :data:`FAN_STEP` / :data:`AGS_STEP` of their travel, either
-     way, over each block of ``block_s`` seconds (clipped to [0, 1]).
+     way, over each block of ``block_s`` seconds (clipped to [0, 1]);
+
+   each only for an input searched: by default those the seed's family commands (the seed's
+   actuators), or any of clutch, fan and AGS (e.g. full's three from a thermostat's run).
 
    Each candidate is simulated from the plant state saved at its first changed second. A round
    tries every change once; the search ends after a round that kept none, or ``rounds`` rounds.
@@ -42,6 +45,7 @@ import numpy as np
 
 from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.vehicle import VehiclePlant
+from study import families
 from study.config import ResolvedConfig
 from study.loop.build import run_one, score
 from study.loop.closed_loop import Trajectory, closed_loop
@@ -60,6 +64,8 @@ IMPROVEMENT_KJ = 1e-6
 #: The replayed signals, in :class:`Commands` order.
 COMMAND_SIGNALS = ("clutch_command", "fan_speed_command", "ags_command", "setpoint_offset_command_k")
 CLUTCH, FAN, AGS = 0, 1, 2
+#: The inputs the search may change, and the command of a family (``study.families``) each is.
+SEARCHED_INPUTS = {"clutch": "clutch_command", "fan": "fan_speed_command", "ags": "ags_command"}
 #: The kinds of change the search tries, as its history counts them.
 MOVE_KINDS = ("switch moved", "interval removed", "fan stepped", "AGS stepped")
 
@@ -96,6 +102,7 @@ class SeededResult:
     trajectory: Trajectory
     limits_c: tuple[float, float]        # whole-cycle and settled RMSE limits
     max_changes: int                     # applied clutch changes allowed over the run
+    inputs: tuple[str, ...]              # the commands searched (SEARCHED_INPUTS)
     history: list[dict] = field(default_factory=list)
     evaluations: int = 0
     wall_time_s: float = 0.0
@@ -189,14 +196,24 @@ def _switch_count(clutch: np.ndarray) -> int:
 def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | None = None,
                  clutch: str = "relaxed", *, comfort: str = "seed", budget_k: float = 0.0,
                  max_clutch_rate: float | None = None, block_s: int = 30, rounds: int = 10,
-                 preset: str | None = None, progress=None) -> SeededResult:
+                 inputs: tuple[str, ...] | None = None, preset: str | None = None, progress=None) -> SeededResult:
     """The seed run of ``controller`` (``parameters``, ``clutch``), improved by the module's
     local search at a comfort level: the seed's own RMSEs (``comfort="seed"``) or the baseline's
     plus ``budget_k`` (``"baseline"``), with at most the seed's clutch changes or
-    ``max_clutch_rate`` a minute. ``progress(round, step)`` follows each round. Raises ValueError
-    if the seed itself is outside that comfort level or cap (it is the search's start)."""
+    ``max_clutch_rate`` a minute. ``inputs`` (of :data:`SEARCHED_INPUTS`) are the commands it may
+    change; by default those the seed's family commands (clutch-only: the clutch; its fan and AGS
+    stay the baseline logic's as they ran), so the result uses the seed's own actuators.
+    ``progress(round, step)`` follows each round. Raises ValueError if the seed itself is outside
+    that comfort level or cap (it is the search's start), or there is no input to change."""
     if comfort not in ("seed", "baseline"):
         raise ValueError(f"comfort {comfort!r}: expected seed or baseline")
+    commanded = families.family(controller).inputs
+    if inputs is None:
+        inputs = tuple(name for name, command in SEARCHED_INPUTS.items() if command in commanded)
+    if not inputs or any(name not in SEARCHED_INPUTS for name in inputs) or len(set(inputs)) != len(inputs):
+        raise ValueError(f"inputs {','.join(inputs) or 'none'} (the seed {controller} commands "
+                         f"{', '.join(commanded) or 'none of them'}): name each of {', '.join(SEARCHED_INPUTS)} "
+                         "to search at most once")
     preset = preset or config.preset
     started = time.perf_counter()
     seed_run = run_one(config, controller, clutch, parameters, preset)
@@ -240,14 +257,14 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
     history = []
     for round_ in range(rounds):
         kept, saved = dict.fromkeys(MOVE_KINDS, 0), dict.fromkeys(MOVE_KINDS, 0.0)   # this round's, by kind
-        for shift in SWITCH_SHIFTS_S:     # the switches keep their order and count
+        for shift in SWITCH_SHIFTS_S if "clutch" in inputs else ():   # switches keep their order and count
             for i in range(_switch_count(replay.commands[:, CLUTCH])):
                 for later in (True, False):
                     move = _switch_move(replay.commands[:, CLUTCH], i, shift, later)
                     if move is not None:
                         attempt("switch moved", move[1], k0=move[0])
         i = 0
-        while i + 1 < _switch_count(replay.commands[:, CLUTCH]):   # interval i: switches i to i + 1
+        while "clutch" in inputs and i + 1 < _switch_count(replay.commands[:, CLUTCH]):   # switches i to i + 1
             clutch_column = replay.commands[:, CLUTCH]
             switches = np.flatnonzero(np.diff(clutch_column)) + 1
             filled = clutch_column.copy()
@@ -255,6 +272,8 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
             if not attempt("interval removed", filled, k0=int(switches[i])):
                 i += 1    # else two switches fewer: the next interval is now interval i
         for signal, kind, step in ((FAN, "fan stepped", FAN_STEP), (AGS, "AGS stepped", AGS_STEP)):
+            if ("fan", "ags")[signal - FAN] not in inputs:
+                continue
             for k0 in range(0, n, block_s):
                 for direction in (-1.0, 1.0):
                     block = replay.commands[k0:k0 + block_s, signal]
@@ -274,4 +293,4 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
     trajectory = closed_loop(VehiclePlant(config.plants[preset]), ReplayController(replay.commands),
                              config.cycle, config.run_length_s(preset))
     return SeededResult(seed, score(config, trajectory), baseline, replay.commands, trajectory, limits,
-                        max_changes, history, replay.evaluations, time.perf_counter() - started)
+                        max_changes, tuple(inputs), history, replay.evaluations, time.perf_counter() - started)

@@ -159,6 +159,7 @@ def bound(
     seed_parameters: Annotated[str, typer.Option("--seed-parameters", help="the seed's parameters, e.g. 'k_tair=3207.3,k_w=55.2,k_dpic=1.77' or 'upper_band_k=0,lower_band_k=1.25' (default: the family's defaults)")] = "",
     seed_clutch: Annotated[ClutchTreatment, typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed")] = ClutchTreatment.relaxed,
     comfort: Annotated[Optional[SeedComfort], typer.Option(help="with --seed: the comfort level kept, the seed's own RMSEs or the baseline's (each plus --budget-k)")] = None,
+    search: Annotated[Optional[str], typer.Option(help="with --seed: the commands changed, a comma list of clutch, fan, ags (default: those the seed's family commands, e.g. the clutch alone for clutch-only and thermostat)")] = None,
     max_clutch_rate: Annotated[Optional[float], typer.Option("--max-clutch-rate", help="with --seed: clutch changes a minute allowed (default: the seed's own)", min=0.0, max=60.0)] = None,
     rounds: Annotated[Optional[int], typer.Option(help="with --seed: rounds of the local search, default 10 (it also stops after a round that keeps no change)", min=1, max=200)] = None,
     run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length)")] = None,
@@ -182,10 +183,10 @@ def bound(
                 fail(f"{name}: not with --seed (it searches the seed's own commands; --rounds sets its length)")
         resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
         result = _seeded(resolved, seed, seed_parameters, seed_clutch.value, (comfort or SeedComfort.seed).value,
-                         budget, max_clutch_rate, block or 30, rounds or 10)
+                         budget, max_clutch_rate, block or 30, rounds or 10, search)
     else:
         for name, given in (("--seed-parameters", seed_parameters or None), ("--comfort", comfort),
-                            ("--max-clutch-rate", max_clutch_rate), ("--rounds", rounds)):
+                            ("--max-clutch-rate", max_clutch_rate), ("--rounds", rounds), ("--search", search)):
             if given is not None:
                 fail(f"{name}: only with --seed")
         result = _schedule_bound(config, preset, cycle, run_length, inputs or "setpoint", block or 10, budget,
@@ -227,16 +228,19 @@ def _schedule_bound(config, preset, cycle, run_length, inputs, block, budget, it
     return result
 
 
-def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_clutch_rate, block, rounds):
+def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_clutch_rate, block, rounds, search):
     """``acstudy bound --seed``: :func:`study.analyses.seeded_bound.seeded_bound`, printed."""
-    from study.analyses.seeded_bound import seeded_bound
+    from study.analyses.seeded_bound import SEARCHED_INPUTS, seeded_bound
 
     family = controller_family(seed, "--seed")
     parameters = parameter_assignments("--seed-parameters", seed_parameters, family)
+    inputs = None if search is None else tuple(p.strip() for p in search.split(",") if p.strip())
+    if inputs is not None and (not inputs or len(set(inputs)) != len(inputs) or any(n not in SEARCHED_INPUTS for n in inputs)):
+        fail(f"--search {search!r}: a comma list of {', '.join(SEARCHED_INPUTS)}, each at most once")
     cap = "the seed's rate" if max_clutch_rate is None else f"{max_clutch_rate:g} changes a minute"
     typer.echo(f"seeded bound from {seed} ({plain_values(parameters) or 'defaults'}) on {resolved.cycle.name} "
                f"({resolved.run_length_s():.0f} s), preset {resolved.preset}, comfort: the {comfort}'s + {budget:g} K, "
-               f"clutch: {cap} at most")
+               f"clutch: {cap} at most, searching {search or 'the commands ' + seed + ' sends'}")
 
     def progress(round_, step):
         typer.echo(f"  round {round_ + 1}/{rounds}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
@@ -245,7 +249,8 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
 
     try:
         result = seeded_bound(resolved, seed, parameters, seed_clutch, comfort=comfort, budget_k=budget,
-                              max_clutch_rate=max_clutch_rate, block_s=block, rounds=rounds, progress=progress)
+                              max_clutch_rate=max_clutch_rate, block_s=block, rounds=rounds, inputs=inputs,
+                              progress=progress)
     except (ConfigError, ValueError) as exc:
         fail(str(exc))
     typer.echo(f"{'':10} {'W_T kJ':>9} {'saving':>8} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
