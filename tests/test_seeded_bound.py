@@ -77,6 +77,11 @@ def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
     wider = seeded_bound(cfg, "thermostat", CYCLING, rounds=1, inputs=("clutch", "fan", "ags"))
     assert wider.metrics["energy_total_kj"] <= wider.seed["energy_total_kj"]
     assert not np.array_equal(wider.commands[:, 1], seed_table[:, 1])   # the fan was searched
+    # the set-point peer's offset is searched in its own travel
+    shifted = seeded_bound(cfg, "setpoint", {"setpoint_offset_k": 1.0}, rounds=1)
+    assert shifted.inputs == ("setpoint",) and shifted.saved_by_kind()["set-point stepped"][0] > 0
+    offsets = shifted.commands[:, 3]
+    assert offsets.min() >= 0.0 and offsets.max() <= cfg.mpc.constraints.setpoint_offset_max_k
     with pytest.raises(ValueError, match="the seed baseline commands none of them"):
         seeded_bound(cfg, "baseline")
     # a lower clutch cap is met too; the baseline's comfort is another level
@@ -100,7 +105,7 @@ def test_acstudy_bound_seeded_prints_the_seed_and_the_bound_and_refuses_bad_inpu
     refused(["bound", "--seed", "thermostat", "--inputs", "fan"], "--inputs", "not with --seed")
     refused(["bound", "--comfort", "seed"], "--comfort", "only with --seed")
     refused(["bound", "--rounds", "3"], "--rounds", "only with --seed")
-    refused(["bound", "--seed", "thermostat", "--search", "fan,setpoint"], "--search 'fan,setpoint'", "clutch, fan, ags")
+    refused(["bound", "--seed", "thermostat", "--search", "fan,drag"], "--search 'fan,drag'", "clutch, fan, ags, setpoint")
     refused(["bound", "--seed", "thermostat", "--seed-parameters", "k_w=3"], "--seed-parameters 'k_w=3'",
             "unknown parameter 'k_w'")
     refused(["bound", "--seed", "thermostatt"], "--seed 'thermostatt'")

@@ -19,11 +19,13 @@ comfort (docs/results.md, "The oracle at equal comfort"). This search starts fro
    - each clutch switch moved later or earlier by each of :data:`SWITCH_SHIFTS_S` (coarse to
      fine; never across its neighbouring switches);
    - each clutch interval between two switches removed (two changes fewer);
-   - the fan and the AGS shifted by :data:`FAN_STEP` / :data:`AGS_STEP` of their travel, either
-     way, over each block of ``block_s`` seconds (clipped to [0, 1]);
+   - the fan and the AGS shifted by :data:`FAN_STEP` / :data:`AGS_STEP` of their travel, and the
+     displacement set-point offset by :data:`SETPOINT_STEP_K`, either way, over each block of
+     ``block_s`` seconds (clipped to their travel: [0, 1]; the set-point [0, the SLMPC's
+     ``constraints.setpoint_offset_max_k``]);
 
    each only for an input searched: by default those the seed's family commands (the seed's
-   actuators), or any of clutch, fan and AGS (e.g. full's three from a thermostat's run).
+   actuators), or any of :data:`SEARCHED_INPUTS` (e.g. full's three from a thermostat's run).
 
    Each candidate is simulated from the plant state saved at its first changed second. A round
    tries every change once; the search ends after a round that kept none, or ``rounds`` rounds.
@@ -58,16 +60,20 @@ SWITCH_SHIFTS_S = (16, 8, 4, 2, 1)
 #: fan's (0.1 is about 30 W of fan power here), a quarter of the AGS's (a vane position apart).
 FAN_STEP = 0.1
 AGS_STEP = 0.25
+#: The step of the displacement set-point offset over a block [K]: 0.25 K, the set-point peer's
+#: grid step (configs/study.toml, [peers.setpoint]), a thirty-sixth of its 9-K travel.
+SETPOINT_STEP_K = 0.25
 #: A change is kept if it saves more than this [kJ]: far below the 0.1-kJ resolution the report
 #: prints, far above the summation's rounding.
 IMPROVEMENT_KJ = 1e-6
 #: The replayed signals, in :class:`Commands` order.
 COMMAND_SIGNALS = ("clutch_command", "fan_speed_command", "ags_command", "setpoint_offset_command_k")
-CLUTCH, FAN, AGS = 0, 1, 2
+CLUTCH, FAN, AGS, SETPOINT = 0, 1, 2, 3
 #: The inputs the search may change, and the command of a family (``study.families``) each is.
-SEARCHED_INPUTS = {"clutch": "clutch_command", "fan": "fan_speed_command", "ags": "ags_command"}
+SEARCHED_INPUTS = {"clutch": "clutch_command", "fan": "fan_speed_command", "ags": "ags_command",
+                   "setpoint": "displacement_setpoint_offset_k"}
 #: The kinds of change the search tries, as its history counts them.
-MOVE_KINDS = ("switch moved", "interval removed", "fan stepped", "AGS stepped")
+MOVE_KINDS = ("switch moved", "interval removed", "fan stepped", "AGS stepped", "set-point stepped")
 
 
 class ReplayController:
@@ -226,6 +232,7 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
     seed_changes = int(round(seed["clutch_changes_per_min"] * minutes))
     max_changes = seed_changes if max_clutch_rate is None else int(math.floor(max_clutch_rate * minutes + 1e-9))
     replay = _Replay(config, preset, seed_commands(seed_run))
+    setpoint_max_k = config.mpc_for(preset).constraints.setpoint_offset_max_k   # the SLMPC's travel
     energy, whole, settled, changes = replay.current()
     if whole > limits[0] + COMFORT_SLACK_K or settled > limits[1] + COMFORT_SLACK_K:
         raise ValueError(f"the seed ({controller}) runs at RMSE {whole:.3f} / {settled:.3f} C, outside the "
@@ -271,13 +278,15 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
             filled[switches[i]:switches[i + 1]] = clutch_column[switches[i] - 1]
             if not attempt("interval removed", filled, k0=int(switches[i])):
                 i += 1    # else two switches fewer: the next interval is now interval i
-        for signal, kind, step in ((FAN, "fan stepped", FAN_STEP), (AGS, "AGS stepped", AGS_STEP)):
-            if ("fan", "ags")[signal - FAN] not in inputs:
+        for name, signal, step, top in (("fan", FAN, FAN_STEP, 1.0), ("ags", AGS, AGS_STEP, 1.0),
+                                        ("setpoint", SETPOINT, SETPOINT_STEP_K, setpoint_max_k)):
+            if name not in inputs:
                 continue
+            kind = MOVE_KINDS[signal + 1]
             for k0 in range(0, n, block_s):
                 for direction in (-1.0, 1.0):
                     block = replay.commands[k0:k0 + block_s, signal]
-                    shifted = np.clip(block + direction * step, 0.0, 1.0)
+                    shifted = np.clip(block + direction * step, 0.0, top)
                     if not np.array_equal(shifted, block):
                         attempt(kind, signal=signal, k0=k0, values=shifted)
         energy, whole, settled, changes = replay.current()

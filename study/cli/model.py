@@ -151,7 +151,7 @@ def with_run_length(resolved, run_length: Optional[float]):
 
 
 def bound(
-    inputs: Annotated[Optional[str], typer.Option(help="the inputs scheduled, a comma list of setpoint, fan, ags (the clutch stays engaged); default setpoint. Not with --seed, which searches the seed's own clutch, fan and AGS")] = None,
+    inputs: Annotated[Optional[str], typer.Option(help="the inputs scheduled, a comma list of setpoint, fan, ags (the clutch stays engaged); default setpoint. Not with --seed, which searches the seed's own commands (--search)")] = None,
     block: Annotated[Optional[int], typer.Option("--block-s", help="seconds each scheduled value (with --seed: each fan and AGS step) holds; default 10 (with --seed 30)", min=1, max=3600)] = None,
     budget: Annotated[float, typer.Option("--budget-k", help="comfort level: the baseline's whole-cycle and settled RMSE plus this [K] (the report's equal-comfort budgets); with --seed, added to --comfort's RMSEs", min=0.0, max=20.0)] = 0.0,
     iterations: Annotated[Optional[int], typer.Option(help="outer iterations of the method of multipliers (each up to 30 L-BFGS-B steps); default 8. Not with --seed (see --rounds)", min=1, max=100)] = None,
@@ -159,7 +159,7 @@ def bound(
     seed_parameters: Annotated[str, typer.Option("--seed-parameters", help="the seed's parameters, e.g. 'k_tair=3207.3,k_w=55.2,k_dpic=1.77' or 'upper_band_k=0,lower_band_k=1.25' (default: the family's defaults)")] = "",
     seed_clutch: Annotated[ClutchTreatment, typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed")] = ClutchTreatment.relaxed,
     comfort: Annotated[Optional[SeedComfort], typer.Option(help="with --seed: the comfort level kept, the seed's own RMSEs or the baseline's (each plus --budget-k)")] = None,
-    search: Annotated[Optional[str], typer.Option(help="with --seed: the commands changed, a comma list of clutch, fan, ags (default: those the seed's family commands, e.g. the clutch alone for clutch-only and thermostat)")] = None,
+    search: Annotated[Optional[str], typer.Option(help="with --seed: the commands changed, a comma list of clutch, fan, ags, setpoint (default: those the seed's family commands, e.g. the clutch alone for clutch-only and thermostat)")] = None,
     max_clutch_rate: Annotated[Optional[float], typer.Option("--max-clutch-rate", help="with --seed: clutch changes a minute allowed (default: the seed's own)", min=0.0, max=60.0)] = None,
     rounds: Annotated[Optional[int], typer.Option(help="with --seed: rounds of the local search, default 10 (it also stops after a round that keeps no change)", min=1, max=200)] = None,
     run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length)")] = None,
