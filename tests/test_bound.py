@@ -85,3 +85,5 @@ def test_acstudy_bound_prints_the_bound_and_refuses_bad_input(tmp_path):
     refused(["bound", "--inputs", "fan,fan"], "--inputs 'fan,fan'")
     refused(["bound", "--plant", "fmu:x.fmu"], "bound")
     refused(["bound", "--run-length", "100", "--block-s", "200"], "block length 200 s", "run length (100 s)")
+    refused(["bound", "--run-length", "60", "--inputs", "fan"], "the run ends at 60 s", "study.settled_from_s = 60 s",
+            "--run-length")

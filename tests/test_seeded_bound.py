@@ -5,7 +5,10 @@ import numpy as np
 import pytest
 
 from plant.vehicle import VehiclePlant
-from study.analyses.seeded_bound import (ReplayController, _Replay, _switch_move, seed_commands, seeded_bound)
+import dataclasses
+
+from study.analyses.seeded_bound import (SETPOINT_STEP_K, ReplayController, _interval_inserted, _interval_removed,
+                                         _Replay, _switch_move, seed_commands, seeded_bound)
 from study.cli import app
 from study.loop.build import run_one, score
 from study.loop.closed_loop import closed_loop
@@ -41,6 +44,13 @@ def test_a_replayed_run_is_the_run_and_a_restart_from_a_saved_second_is_the_whol
     assert values[:3] == pytest.approx((whole_run["energy_total_kj"], whole_run["rmse_c"], whole_run["rmse_settled_c"]),
                                        rel=1e-12)
     assert values[0] != pytest.approx(energy, rel=1e-6)   # the change is seen
+    # and a clutch change: the applied clutch and its count too
+    flipped = replay.commands.copy()
+    flipped[150:165, 0] = 1.0 - flipped[150:165, 0]
+    run = replay._run(flipped, 150)
+    closed = closed_loop(VehiclePlant(cfg.plant), ReplayController(flipped), cfg.cycle, cfg.run_length_s())
+    np.testing.assert_array_equal(run[2], closed.signals["clutch_applied"])
+    assert replay.values(*run[:3])[3] == score(cfg, closed)["clutch_changes"] != changes
 
 
 def test_a_switch_moves_within_its_neighbours_only():
@@ -54,6 +64,17 @@ def test_a_switch_moves_within_its_neighbours_only():
     assert _switch_move(clutch, 1, 5, later=True) is None     # would reach the run's end
     k0, later = _switch_move(clutch, 1, 4, later=True)
     assert k0 == 5 and later.tolist() == [1, 1, 1, 0, 0, 0, 0, 0, 0, 1]
+
+
+def test_an_interval_is_removed_or_inserted_whole():
+    clutch = np.array([1, 1, 1, 0, 0, 1, 1, 1, 1, 1], dtype=float)   # switches at 3 and 5
+    k0, removed = _interval_removed(clutch, 0)
+    assert k0 == 3 and removed.tolist() == [1.0] * 10
+    k0, inserted = _interval_inserted(clutch, 6, 2)
+    assert k0 == 6 and inserted.tolist() == [1, 1, 1, 0, 0, 1, 0, 0, 1, 1]
+    assert _interval_inserted(clutch, 5, 2) is None    # would touch the switch at 5
+    assert _interval_inserted(clutch, 7, 3) is None    # would end with the run
+    assert _interval_inserted(clutch, 0, 2) is None    # would start with the run
 
 
 def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
@@ -77,17 +98,27 @@ def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
     wider = seeded_bound(cfg, "thermostat", CYCLING, rounds=1, inputs=("clutch", "fan", "ags"))
     assert wider.metrics["energy_total_kj"] <= wider.seed["energy_total_kj"]
     assert not np.array_equal(wider.commands[:, 1], seed_table[:, 1])   # the fan was searched
-    # the set-point peer's offset is searched in its own travel
+    # the set-point peer's offset is searched, a step at a time, also beyond the SLMPC's 9-K travel
     shifted = seeded_bound(cfg, "setpoint", {"setpoint_offset_k": 1.0}, rounds=1)
     assert shifted.inputs == ("setpoint",) and shifted.saved_by_kind()["set-point stepped"][0] > 0
-    offsets = shifted.commands[:, 3]
-    assert offsets.min() >= 0.0 and offsets.max() <= cfg.mpc.constraints.setpoint_offset_max_k
+    wide = seeded_bound(cfg, "setpoint", {"setpoint_offset_k": 11.0}, rounds=1)
+    assert np.abs(wide.commands[:, 3] - 11.0).max() <= SETPOINT_STEP_K + 1e-12
+    # with room under the cap, intervals are inserted: from the baseline, which never cycles
+    inserted = seeded_bound(cfg, "baseline", comfort="baseline", budget_k=0.5, max_clutch_rate=4, rounds=1,
+                            inputs=("clutch",))
+    count, kj = inserted.saved_by_kind()["interval inserted"]
+    assert count >= 1 and kj > 0 and inserted.metrics["clutch_changes"] <= inserted.max_changes == 16
+    assert set(inserted.saved_by_kind()) == {"switch moved", "interval removed", "interval inserted"}
+    with pytest.raises(ValueError, match="before the settled window starts"):
+        seeded_bound(short(60), "thermostat", CYCLING)
+    with pytest.raises(ValueError, match="not with an FMU plant"):
+        seeded_bound(dataclasses.replace(cfg, plant_source="fmu:x.fmu"), "thermostat", CYCLING)
     with pytest.raises(ValueError, match="the seed baseline commands none of them"):
         seeded_bound(cfg, "baseline")
     # a lower clutch cap is met too; the baseline's comfort is another level
     capped = seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=seed["clutch_changes_per_min"] + 0.5, rounds=1)
     assert capped.max_changes == int(np.floor((seed["clutch_changes_per_min"] + 0.5) * 4 + 1e-9))
-    with pytest.raises(ValueError, match="more than the cap of 0"):
+    with pytest.raises(ValueError, match="more than --max-clutch-rate 0 allows"):
         seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=0.0)
     with pytest.raises(ValueError, match="outside the comfort level"):
         seeded_bound(cfg, "setpoint", {"setpoint_offset_k": 6.0}, comfort="baseline", inputs=("fan",))   # 6 K warmer
@@ -98,16 +129,20 @@ def test_acstudy_bound_seeded_prints_the_seed_and_the_bound_and_refuses_bad_inpu
     result = runner.invoke(app, ["bound", "--seed", "thermostat", "--seed-parameters", "upper_band_k=0,lower_band_k=1.25",
                                  "--run-length", "240", "--rounds", "1", "--output", str(out)])
     assert result.exit_code == 0, result.output
-    assert "seeded bound from thermostat (upper_band_k = 0.0, lower_band_k = 1.25)" in result.stdout
-    assert "searching the commands thermostat sends" in result.stdout
+    assert "seeded bound from thermostat (upper_band_k = 0.0, lower_band_k = 1.25, min_on_s = 0.0" in result.stdout
+    assert "searching clutch" in result.stdout
     assert "the seed uses +" in result.stdout and "round 1/1" in result.stderr
     assert out.read_text().startswith("time_s,")
     refused(["bound", "--seed", "thermostat", "--inputs", "fan"], "--inputs", "not with --seed")
     refused(["bound", "--comfort", "seed"], "--comfort", "only with --seed")
     refused(["bound", "--rounds", "3"], "--rounds", "only with --seed")
-    refused(["bound", "--seed", "thermostat", "--search", "fan,drag"], "--search 'fan,drag'", "clutch, fan, ags, setpoint")
+    refused(["bound", "--seed", "thermostat", "--search", "fan,drag"], "--search", "clutch, fan, ags, setpoint")
+    refused(["bound", "--seed-clutch", "exact"], "--seed-clutch", "only with --seed")
+    refused(["bound", "--seed", "thermostat", "--seed-clutch", "exact"], "--seed-clutch", "not an SLMPC")
+    refused(["bound", "--seed", "thermostat", "--block-s", "10"], "--block-s", "only the clutch")
+    refused(["bound", "--seed", "baseline"], "nothing to search", "--search")
     refused(["bound", "--seed", "thermostat", "--seed-parameters", "k_w=3"], "--seed-parameters 'k_w=3'",
             "unknown parameter 'k_w'")
     refused(["bound", "--seed", "thermostatt"], "--seed 'thermostatt'")
     refused(["bound", "--seed", "thermostat", "--max-clutch-rate", "0", "--run-length", "240"],
-            "more than the cap of 0")
+            "more than --max-clutch-rate 0 allows", "allow at least")

@@ -229,6 +229,10 @@ def equal_comfort_bound(config: ResolvedConfig, inputs: tuple[str, ...] = ("setp
     run_length = int(round(config.run_length_s(preset)))
     if not 0 < block_s <= run_length:
         raise ValueError(f"block length {block_s} s: between 1 s and the run length ({run_length} s)")
+    if not run_length > config.study.settled_from_s:
+        raise ValueError(f"the run ends at {run_length} s, before the settled window starts (study.settled_from_s = "
+                         f"{config.study.settled_from_s:g} s): the settled RMSE the bound holds is undefined; run "
+                         "longer (--run-length)")
     started = time.perf_counter()
     baseline = score(config, run_one(config, "baseline", preset=preset))
     limits = (baseline["rmse_c"] + budget_k, baseline["rmse_settled_c"] + budget_k)

@@ -19,6 +19,8 @@ comfort (docs/results.md, "The oracle at equal comfort"). This search starts fro
    - each clutch switch moved later or earlier by each of :data:`SWITCH_SHIFTS_S` (coarse to
      fine; never across its neighbouring switches);
    - each clutch interval between two switches removed (two changes fewer);
+   - while the cap leaves room, an interval of the opposite value inserted, each of
+     :data:`INSERT_LENGTHS_S` long, every :data:`INSERT_EVERY_S` seconds (two changes more);
    - the fan and the AGS shifted by :data:`FAN_STEP` / :data:`AGS_STEP` of their travel, and the
      displacement set-point offset by :data:`SETPOINT_STEP_K`, either way, over each block of
      ``block_s`` seconds (clipped to their travel: [0, 1]; the set-point [0, the SLMPC's
@@ -63,6 +65,14 @@ AGS_STEP = 0.25
 #: The step of the displacement set-point offset over a block [K]: 0.25 K, the set-point peer's
 #: grid step (configs/study.toml, [peers.setpoint]), a thirty-sixth of its 9-K travel.
 SETPOINT_STEP_K = 0.25
+#: Inserted clutch intervals (the value opposite to the one around them) [s], tried every
+#: ``INSERT_EVERY_S`` seconds while the cap leaves room for two more changes: the thermostat's
+#: on/off intervals at 4-11 changes a minute last 10-30 s.
+INSERT_LENGTHS_S = (8, 16, 32)
+INSERT_EVERY_S = 10
+#: A clutch-rate cap is read as printed, to 0.01 a minute: ``--max-clutch-rate 13.89`` admits the
+#: 138 changes of a run printed at 13.89 a minute (13.893 over 9.93 minutes).
+RATE_RESOLUTION_PER_MIN = 0.01
 #: A change is kept if it saves more than this [kJ]: far below the 0.1-kJ resolution the report
 #: prints, far above the summation's rounding.
 IMPROVEMENT_KJ = 1e-6
@@ -72,8 +82,9 @@ CLUTCH, FAN, AGS, SETPOINT = 0, 1, 2, 3
 #: The inputs the search may change, and the command of a family (``study.families``) each is.
 SEARCHED_INPUTS = {"clutch": "clutch_command", "fan": "fan_speed_command", "ags": "ags_command",
                    "setpoint": "displacement_setpoint_offset_k"}
-#: The kinds of change the search tries, as its history counts them.
-MOVE_KINDS = ("switch moved", "interval removed", "fan stepped", "AGS stepped", "set-point stepped")
+#: The kinds of change the search tries, as its history counts them, and the input each changes.
+MOVE_KINDS = {"switch moved": "clutch", "interval removed": "clutch", "interval inserted": "clutch",
+              "fan stepped": "fan", "AGS stepped": "ags", "set-point stepped": "setpoint"}
 
 
 class ReplayController:
@@ -114,9 +125,11 @@ class SeededResult:
     wall_time_s: float = 0.0
 
     def saved_by_kind(self) -> dict[str, tuple[int, float]]:
-        """(changes kept, kJ saved) per kind of change (:data:`MOVE_KINDS`) over every round."""
+        """(changes kept, kJ saved) per kind of change (:data:`MOVE_KINDS`) of the inputs
+        searched, over every round."""
         return {kind: (sum(step["kept_by_kind"][kind] for step in self.history),
-                       sum(step["saved_kj_by_kind"][kind] for step in self.history)) for kind in MOVE_KINDS}
+                       sum(step["saved_kj_by_kind"][kind] for step in self.history))
+                for kind, name in MOVE_KINDS.items() if name in self.inputs}
 
     def saving(self, metrics: dict[str, float] | None = None) -> float:
         """Energy saved against the baseline (a fraction): the result's, or ``metrics``'."""
@@ -160,7 +173,8 @@ class _Replay:
     def values(self, power, error, applied) -> tuple[float, float, float, int]:
         """Energy [kJ], whole-cycle and settled RMSE [K], applied clutch changes."""
         sq = error * error
-        return (float(power.sum()) * 1e-3, math.sqrt(sq.mean()), math.sqrt(sq[self.settled].mean()),
+        settled = sq[self.settled]
+        return (float(power.sum()) * 1e-3, math.sqrt(sq.mean()), math.sqrt(settled.mean()) if settled.size else math.nan,
                 int(np.count_nonzero(np.diff(applied))))
 
     def current(self):
@@ -195,8 +209,48 @@ def _switch_move(clutch: np.ndarray, i: int, shift: int, later: bool):
     return s - shift, new
 
 
+def _interval_removed(clutch: np.ndarray, i: int):
+    """(first changed second, new clutch column) with the interval between switches ``i`` and
+    ``i + 1`` filled with the value before it: two changes fewer."""
+    switches = np.flatnonzero(np.diff(clutch)) + 1
+    new = clutch.copy()
+    new[switches[i]:switches[i + 1]] = clutch[switches[i] - 1]
+    return int(switches[i]), new
+
+
+def _interval_inserted(clutch: np.ndarray, start: int, length: int):
+    """(start, new clutch column) with ``length`` seconds of the value opposite to the one
+    around them from ``start``: two changes more; None unless [start - 1, start + length] holds
+    one value (no switch moved or merged) and the interval ends before the run does."""
+    end = start + length
+    if start < 1 or end >= len(clutch) or np.any(clutch[start - 1:end + 1] != clutch[start]):
+        return None
+    new = clutch.copy()
+    new[start:end] = 0.0 if clutch[start] != 0.0 else 1.0
+    return start, new
+
+
 def _switch_count(clutch: np.ndarray) -> int:
+    """Commanded clutch changes (the applied ones, after the safety switches, are the cap's)."""
     return int(np.count_nonzero(np.diff(clutch)))
+
+
+def searched_inputs(controller: str, inputs: tuple[str, ...] | None = None) -> tuple[str, ...]:
+    """The inputs the search changes: ``inputs``, checked, or by default those of
+    :data:`SEARCHED_INPUTS` the family ``controller`` commands. Raises ValueError (naming
+    ``--search``) when none is left or a name is unknown or repeated."""
+    commanded = families.family(controller).inputs
+    if inputs is None:
+        inputs = tuple(name for name, command in SEARCHED_INPUTS.items() if command in commanded)
+    if not inputs or any(name not in SEARCHED_INPUTS for name in inputs) or len(set(inputs)) != len(inputs):
+        raise ValueError(f"nothing to search: {','.join(inputs) or 'no input'} (the seed {controller} commands "
+                         f"{', '.join(commanded) or 'none of them'}); name the commands to change with --search, a "
+                         f"comma list of {', '.join(SEARCHED_INPUTS)}, each at most once")
+    return tuple(inputs)
+
+
+#: The inputs stepped over blocks of ``block_s`` seconds (the clutch's changes are per second).
+BLOCK_INPUTS = ("fan", "ags", "setpoint")
 
 
 def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | None = None,
@@ -206,20 +260,23 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
     """The seed run of ``controller`` (``parameters``, ``clutch``), improved by the module's
     local search at a comfort level: the seed's own RMSEs (``comfort="seed"``) or the baseline's
     plus ``budget_k`` (``"baseline"``), with at most the seed's clutch changes or
-    ``max_clutch_rate`` a minute. ``inputs`` (of :data:`SEARCHED_INPUTS`) are the commands it may
-    change; by default those the seed's family commands (clutch-only: the clutch; its fan and AGS
-    stay the baseline logic's as they ran), so the result uses the seed's own actuators.
-    ``progress(round, step)`` follows each round. Raises ValueError if the seed itself is outside
-    that comfort level or cap (it is the search's start), or there is no input to change."""
+    ``max_clutch_rate`` a minute (read to :data:`RATE_RESOLUTION_PER_MIN`; room above the seed's
+    changes is for inserted intervals). ``inputs`` (of :data:`SEARCHED_INPUTS`) are the commands
+    it may change; by default those the seed's family commands (clutch-only: the clutch; its fan
+    and AGS stay the baseline logic's as they ran), so the result uses the seed's own actuators.
+    ``progress(round, step)`` follows each round. Raises ValueError for an FMU plant (the search
+    restarts the bundled plant from saved states), a run that ends before the settled window,
+    no input to change, or a seed outside the comfort level or the cap (it is the search's
+    start); the messages name the command line's options."""
     if comfort not in ("seed", "baseline"):
-        raise ValueError(f"comfort {comfort!r}: expected seed or baseline")
-    commanded = families.family(controller).inputs
-    if inputs is None:
-        inputs = tuple(name for name, command in SEARCHED_INPUTS.items() if command in commanded)
-    if not inputs or any(name not in SEARCHED_INPUTS for name in inputs) or len(set(inputs)) != len(inputs):
-        raise ValueError(f"inputs {','.join(inputs) or 'none'} (the seed {controller} commands "
-                         f"{', '.join(commanded) or 'none of them'}): name each of {', '.join(SEARCHED_INPUTS)} "
-                         "to search at most once")
+        raise ValueError(f"comfort {comfort!r} (--comfort): expected seed or baseline")
+    if config.plant_source is not None:
+        raise ValueError("the seeded bound restarts the bundled plant from saved states: not with an FMU plant (--plant)")
+    if not config.run_length_s(preset) > config.study.settled_from_s:
+        raise ValueError(f"the run ends at {config.run_length_s(preset):g} s, before the settled window starts "
+                         f"(study.settled_from_s = {config.study.settled_from_s:g} s): the settled RMSE the "
+                         "search holds is undefined; run longer (--run-length)")
+    inputs = searched_inputs(controller, inputs)
     preset = preset or config.preset
     started = time.perf_counter()
     seed_run = run_one(config, controller, clutch, parameters, preset)
@@ -229,29 +286,34 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
     limits = (source["rmse_c"] + budget_k, source["rmse_settled_c"] + budget_k)
     n = len(seed_run.signals["time_s"])
     minutes = seed_run.run_length_s / 60.0
-    seed_changes = int(round(seed["clutch_changes_per_min"] * minutes))
-    max_changes = seed_changes if max_clutch_rate is None else int(math.floor(max_clutch_rate * minutes + 1e-9))
+    max_changes = (int(seed["clutch_changes"]) if max_clutch_rate is None
+                   else int(math.floor((max_clutch_rate + RATE_RESOLUTION_PER_MIN / 2) * minutes)))
     replay = _Replay(config, preset, seed_commands(seed_run))
-    setpoint_max_k = config.mpc_for(preset).constraints.setpoint_offset_max_k   # the SLMPC's travel
+    seed_setpoints = replay.commands[:, SETPOINT]
+    setpoint_travel = (min(0.0, float(seed_setpoints.min())),   # the SLMPC's, or the seed's own if wider
+                       max(config.mpc_for(preset).constraints.setpoint_offset_max_k, float(seed_setpoints.max())))
     energy, whole, settled, changes = replay.current()
     if whole > limits[0] + COMFORT_SLACK_K or settled > limits[1] + COMFORT_SLACK_K:
         raise ValueError(f"the seed ({controller}) runs at RMSE {whole:.3f} / {settled:.3f} C, outside the "
-                         f"comfort level {limits[0]:.3f} / {limits[1]:.3f} C (the {comfort}'s + {budget_k:g} K): "
-                         "the search starts from a seed that meets it")
+                         f"comfort level {limits[0]:.3f} / {limits[1]:.3f} C (--comfort {comfort}, --budget-k "
+                         f"{budget_k:g}): the search starts from a seed that meets it")
     if changes > max_changes:
+        needed = math.ceil(100 * changes / minutes) / 100
         raise ValueError(f"the seed ({controller}) changes the clutch {changes} times ({changes / minutes:.2f} a "
-                         f"minute), more than the cap of {max_changes} ({max_clutch_rate:g} a minute): the "
-                         "search starts from a seed within it")
+                         f"minute), more than --max-clutch-rate {max_clutch_rate:g} allows ({max_changes}): the "
+                         f"search starts from a seed within the cap; allow at least {needed:.2f}")
 
     def accept(values):
         return (values[0] < replay.current()[0] - IMPROVEMENT_KJ and values[1] <= limits[0] + COMFORT_SLACK_K
-                and values[2] <= limits[1] + COMFORT_SLACK_K and values[3] <= max_changes)
+                and (values[2] <= limits[1] + COMFORT_SLACK_K) and values[3] <= max_changes)
 
-    def attempt(kind, clutch_column=None, signal=None, k0=0, values=None) -> bool:
-        """Try one change of ``kind`` (:data:`MOVE_KINDS`); count what a kept one saved."""
+    def attempt(kind, move=None, signal=None, k0=0, values=None) -> bool:
+        """Try one change of ``kind`` (:data:`MOVE_KINDS`): a new clutch column (``move`` =
+        (first changed second, column)) or ``values`` of ``signal`` over the block from ``k0``;
+        count what a kept one saved."""
         candidate = replay.commands.copy()
-        if clutch_column is not None:
-            candidate[:, CLUTCH] = clutch_column
+        if move is not None:
+            k0, candidate[:, CLUTCH] = move
         else:
             candidate[k0:k0 + block_s, signal] = values
         before = replay.current()[0]
@@ -262,33 +324,42 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
         return True
 
     history = []
+    steps = (("fan", FAN, FAN_STEP, (0.0, 1.0)), ("ags", AGS, AGS_STEP, (0.0, 1.0)),
+             ("setpoint", SETPOINT, SETPOINT_STEP_K, setpoint_travel))
     for round_ in range(rounds):
         kept, saved = dict.fromkeys(MOVE_KINDS, 0), dict.fromkeys(MOVE_KINDS, 0.0)   # this round's, by kind
-        for shift in SWITCH_SHIFTS_S if "clutch" in inputs else ():   # switches keep their order and count
-            for i in range(_switch_count(replay.commands[:, CLUTCH])):
-                for later in (True, False):
-                    move = _switch_move(replay.commands[:, CLUTCH], i, shift, later)
-                    if move is not None:
-                        attempt("switch moved", move[1], k0=move[0])
-        i = 0
-        while "clutch" in inputs and i + 1 < _switch_count(replay.commands[:, CLUTCH]):   # switches i to i + 1
-            clutch_column = replay.commands[:, CLUTCH]
-            switches = np.flatnonzero(np.diff(clutch_column)) + 1
-            filled = clutch_column.copy()
-            filled[switches[i]:switches[i + 1]] = clutch_column[switches[i] - 1]
-            if not attempt("interval removed", filled, k0=int(switches[i])):
-                i += 1    # else two switches fewer: the next interval is now interval i
-        for name, signal, step, top in (("fan", FAN, FAN_STEP, 1.0), ("ags", AGS, AGS_STEP, 1.0),
-                                        ("setpoint", SETPOINT, SETPOINT_STEP_K, setpoint_max_k)):
+        if "clutch" in inputs:
+            for shift in SWITCH_SHIFTS_S:     # the switches keep their order and count
+                for i in range(_switch_count(replay.commands[:, CLUTCH])):
+                    for later in (True, False):   # once one way is kept, the other would undo it
+                        move = _switch_move(replay.commands[:, CLUTCH], i, shift, later)
+                        if move is not None and attempt("switch moved", move):
+                            break
+            i = 0
+            while i + 1 < _switch_count(replay.commands[:, CLUTCH]):
+                if not attempt("interval removed", _interval_removed(replay.commands[:, CLUTCH], i)):
+                    i += 1    # else two switches fewer: the next interval is now interval i
+            for start in range(INSERT_EVERY_S, n, INSERT_EVERY_S):
+                for length in INSERT_LENGTHS_S:
+                    if replay.current()[3] + 2 > max_changes:
+                        break
+                    move = _interval_inserted(replay.commands[:, CLUTCH], start, length)
+                    if move is not None and attempt("interval inserted", move):
+                        break
+        for name, signal, step, (low, high) in steps:
             if name not in inputs:
                 continue
-            kind = MOVE_KINDS[signal + 1]
+            kind = next(k for k, v in MOVE_KINDS.items() if v == name)
             for k0 in range(0, n, block_s):
-                for direction in (-1.0, 1.0):
+                tried = []
+                for direction in (-1.0, 1.0):   # once one way is kept, the other would undo it
                     block = replay.commands[k0:k0 + block_s, signal]
-                    shifted = np.clip(block + direction * step, 0.0, top)
-                    if not np.array_equal(shifted, block):
-                        attempt(kind, signal=signal, k0=k0, values=shifted)
+                    shifted = np.clip(block + direction * step, low, high)
+                    if np.array_equal(shifted, block) or any(np.array_equal(shifted, t) for t in tried):
+                        continue
+                    tried.append(shifted)
+                    if attempt(kind, signal=signal, k0=k0, values=shifted):
+                        break
         energy, whole, settled, changes = replay.current()
         entry = {"round": round_, "energy_kj": energy, "rmse_c": whole, "rmse_settled_c": settled,
                  "clutch_changes": changes, "kept": sum(kept.values()), "kept_by_kind": kept,

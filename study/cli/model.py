@@ -152,15 +152,15 @@ def with_run_length(resolved, run_length: Optional[float]):
 
 def bound(
     inputs: Annotated[Optional[str], typer.Option(help="the inputs scheduled, a comma list of setpoint, fan, ags (the clutch stays engaged); default setpoint. Not with --seed, which searches the seed's own commands (--search)")] = None,
-    block: Annotated[Optional[int], typer.Option("--block-s", help="seconds each scheduled value (with --seed: each fan and AGS step) holds; default 10 (with --seed 30)", min=1, max=3600)] = None,
+    block: Annotated[Optional[int], typer.Option("--block-s", help="seconds each scheduled value (with --seed: each fan, AGS and set-point step) holds; default 10 (with --seed 30)", min=1, max=3600)] = None,
     budget: Annotated[float, typer.Option("--budget-k", help="comfort level: the baseline's whole-cycle and settled RMSE plus this [K] (the report's equal-comfort budgets); with --seed, added to --comfort's RMSEs", min=0.0, max=20.0)] = 0.0,
     iterations: Annotated[Optional[int], typer.Option(help="outer iterations of the method of multipliers (each up to 30 L-BFGS-B steps); default 8. Not with --seed (see --rounds)", min=1, max=100)] = None,
     seed: Annotated[Optional[str], typer.Option("--seed", help=controller_help("start from this controller's run and improve its own commands, clutch switches included (docs/controllers.md, \"The seeded bound\")"))] = None,
     seed_parameters: Annotated[str, typer.Option("--seed-parameters", help="the seed's parameters, e.g. 'k_tair=3207.3,k_w=55.2,k_dpic=1.77' or 'upper_band_k=0,lower_band_k=1.25' (default: the family's defaults)")] = "",
-    seed_clutch: Annotated[ClutchTreatment, typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed")] = ClutchTreatment.relaxed,
+    seed_clutch: Annotated[Optional[ClutchTreatment], typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed (default relaxed)")] = None,
     comfort: Annotated[Optional[SeedComfort], typer.Option(help="with --seed: the comfort level kept, the seed's own RMSEs or the baseline's (each plus --budget-k)")] = None,
     search: Annotated[Optional[str], typer.Option(help="with --seed: the commands changed, a comma list of clutch, fan, ags, setpoint (default: those the seed's family commands, e.g. the clutch alone for clutch-only and thermostat)")] = None,
-    max_clutch_rate: Annotated[Optional[float], typer.Option("--max-clutch-rate", help="with --seed: clutch changes a minute allowed (default: the seed's own)", min=0.0, max=60.0)] = None,
+    max_clutch_rate: Annotated[Optional[float], typer.Option("--max-clutch-rate", help="with --seed: clutch changes a minute allowed, read to 0.01 (default: the seed's own number); the seed must be within it, and room above its changes is for inserted intervals", min=0.0, max=60.0)] = None,
     rounds: Annotated[Optional[int], typer.Option(help="with --seed: rounds of the local search, default 10 (it also stops after a round that keeps no change)", min=1, max=200)] = None,
     run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length)")] = None,
     output: Annotated[Optional[Path], typer.Option("--output", help="write the bound's per-second trajectory (every signal) to this CSV")] = None,
@@ -171,9 +171,9 @@ def bound(
     """The equal-comfort bound: the least energy a schedule of the set-point, fan or AGS uses on
     the plant at the baseline's comfort, with the whole cycle known (docs/controllers.md, "The
     equal-comfort bound"). SC03 with the set-point: a few minutes; with all three inputs, ten.
-    With --seed, a controller's run with its clutch switches, fan and AGS improved by a local
-    search at its own comfort (or the baseline's) and clutch rate (or --max-clutch-rate): SC03,
-    5-60 s."""
+    With --seed, a controller's run with its own commands (clutch switches, fan, AGS, set-point)
+    improved by a local search at its own comfort (or the baseline's) and clutch rate (or
+    --max-clutch-rate): SC03, 2-20 s (docs/controllers.md, "The seeded bound")."""
     refuse_fmu(plant, "bound", "it restarts the plant from saved states", plant_map)
     if output is not None:
         check_writable_folder("--output", output.parent)
@@ -182,11 +182,12 @@ def bound(
             if given is not None:
                 fail(f"{name}: not with --seed (it searches the seed's own commands; --rounds sets its length)")
         resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
-        result = _seeded(resolved, seed, seed_parameters, seed_clutch.value, (comfort or SeedComfort.seed).value,
-                         budget, max_clutch_rate, block or 30, rounds or 10, search)
+        result = _seeded(resolved, seed, seed_parameters, seed_clutch, (comfort or SeedComfort.seed).value,
+                         budget, max_clutch_rate, block, rounds or 10, search)
     else:
         for name, given in (("--seed-parameters", seed_parameters or None), ("--comfort", comfort),
-                            ("--max-clutch-rate", max_clutch_rate), ("--rounds", rounds), ("--search", search)):
+                            ("--max-clutch-rate", max_clutch_rate), ("--rounds", rounds), ("--search", search),
+                            ("--seed-clutch", seed_clutch)):
             if given is not None:
                 fail(f"{name}: only with --seed")
         result = _schedule_bound(config, preset, cycle, run_length, inputs or "setpoint", block or 10, budget,
@@ -230,17 +231,26 @@ def _schedule_bound(config, preset, cycle, run_length, inputs, block, budget, it
 
 def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_clutch_rate, block, rounds, search):
     """``acstudy bound --seed``: :func:`study.analyses.seeded_bound.seeded_bound`, printed."""
-    from study.analyses.seeded_bound import SEARCHED_INPUTS, seeded_bound
+    from study.analyses.seeded_bound import BLOCK_INPUTS, searched_inputs, seeded_bound
+    from study.loop.build import parameters_in_effect
 
     family = controller_family(seed, "--seed")
     parameters = parameter_assignments("--seed-parameters", seed_parameters, family)
-    inputs = None if search is None else tuple(p.strip() for p in search.split(",") if p.strip())
-    if inputs is not None and (not inputs or len(set(inputs)) != len(inputs) or any(n not in SEARCHED_INPUTS for n in inputs)):
-        fail(f"--search {search!r}: a comma list of {', '.join(SEARCHED_INPUTS)}, each at most once")
-    cap = "the seed's rate" if max_clutch_rate is None else f"{max_clutch_rate:g} changes a minute"
-    typer.echo(f"seeded bound from {seed} ({plain_values(parameters) or 'defaults'}) on {resolved.cycle.name} "
-               f"({resolved.run_length_s():.0f} s), preset {resolved.preset}, comfort: the {comfort}'s + {budget:g} K, "
-               f"clutch: {cap} at most, searching {search or 'the commands ' + seed + ' sends'}")
+    if seed_clutch is not None and not family.is_mpc:
+        fail(f"--seed-clutch: {seed} is not an SLMPC; a clutch treatment is for {', '.join(families.mpc_names())}")
+    try:
+        inputs = searched_inputs(seed, None if search is None else tuple(p.strip() for p in search.split(",") if p.strip()))
+    except ValueError as exc:
+        fail(str(exc))
+    if block is not None and not set(inputs) & set(BLOCK_INPUTS):
+        fail(f"--block-s: the search changes only the clutch ({','.join(inputs)}), which moves per second; "
+             f"name fan, ags or setpoint in --search to step them over blocks")
+    treatment = (seed_clutch or ClutchTreatment.relaxed).value
+    cap = "the seed's changes" if max_clutch_rate is None else f"{max_clutch_rate:g} changes a minute"
+    in_effect = plain_values(parameters_in_effect(resolved, seed, parameters)) or "no parameters"
+    typer.echo(f"seeded bound from {seed}{'/' + treatment if family.is_mpc else ''} ({in_effect}) on "
+               f"{resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset {resolved.preset}; comfort: the "
+               f"{comfort}'s + {budget:g} K; clutch: {cap} at most; searching {','.join(inputs)}")
 
     def progress(round_, step):
         typer.echo(f"  round {round_ + 1}/{rounds}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
@@ -248,8 +258,8 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
                    f"changes kept ({step['evaluations']} runs)", err=True)
 
     try:
-        result = seeded_bound(resolved, seed, parameters, seed_clutch, comfort=comfort, budget_k=budget,
-                              max_clutch_rate=max_clutch_rate, block_s=block, rounds=rounds, inputs=inputs,
+        result = seeded_bound(resolved, seed, parameters, treatment, comfort=comfort, budget_k=budget,
+                              max_clutch_rate=max_clutch_rate, block_s=block or 30, rounds=rounds, inputs=inputs,
                               progress=progress)
     except (ConfigError, ValueError) as exc:
         fail(str(exc))
