@@ -146,3 +146,28 @@ def test_acstudy_bound_seeded_prints_the_seed_and_the_bound_and_refuses_bad_inpu
     refused(["bound", "--seed", "thermostatt"], "--seed 'thermostatt'")
     refused(["bound", "--seed", "thermostat", "--max-clutch-rate", "0", "--run-length", "240"],
             "more than --max-clutch-rate 0 allows", "allow at least")
+
+
+def test_acstudy_bound_seeds_from_a_study_sample_of_the_same_configuration(tmp_path):
+    cfg = tmp_path / "cfg"
+    cfg.mkdir()
+    (cfg / "study.toml").write_text('name = "s"\nscenarios = ["clutch-only"]\nheld_out_cycles = []\n'
+                                    '[sampling]\nn_samples = 2\n')
+    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 150\n")
+    out = tmp_path / "study"
+    for args in (["sample"], ["run", "--workers", "1"]):
+        result = runner.invoke(app, [*args, "--config", str(cfg), "--out", str(out)])
+        assert result.exit_code == 0, result.output
+    import pandas as pd
+    sample = pd.read_parquet(out / "samples.parquet").set_index("sample_id").loc[1]
+    result = runner.invoke(app, ["bound", "--seed", "clutch-only", "--seed-sample", "1", "--config", str(cfg),
+                                 "--out", str(out), "--rounds", "1"])
+    assert result.exit_code == 0, result.output
+    assert f"k_tair = {float(sample['k_tair'])!r}" in result.stdout   # the sample's own weights, to the last digit
+    refused(["bound", "--seed", "clutch-only", "--seed-sample", "7", "--config", cfg, "--out", out],
+            "--seed-sample 7", "no clutch-only row", "samples are 0-1")
+    refused(["bound", "--seed", "clutch-only", "--seed-sample", "1", "--seed-parameters", "k_w=3", "--config", cfg,
+             "--out", out], "--seed-sample", "not with --seed-parameters")
+    refused(["bound", "--seed", "clutch-only", "--out", out], "--out", "--seed-sample")
+    refused(["bound", "--seed", "clutch-only", "--seed-sample", "1", "--out", out], "--seed-sample",
+            "holds results of configuration")   # the default configuration is not the study's

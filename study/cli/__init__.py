@@ -6,6 +6,7 @@
     batch.py     sample, run, report, study
     analyses.py  bench, table2, table1, sweep, plant-map
     model.py     oracle, mismatch, identify
+    bound.py     bound
     tune.py      tune
 
 The command modules define plain functions; this module registers them on :data:`app`, so no
@@ -20,7 +21,7 @@ import typer
 
 from plant.configuration import ConfigError
 from plant.fmu_map import FMUError
-from study.cli import analyses, batch, model, simulate, tune
+from study.cli import analyses, batch, bound, model, simulate, tune
 from study.cli.common import EXIT_BAD_INPUT
 from study.cli.errors import OneLineErrors
 
@@ -58,6 +59,6 @@ for name, command in (("simulate", simulate.simulate), ("config", simulate.show_
                       ("sample", batch.sample), ("run", batch.run), ("report", batch.report),
                       ("study", batch.study), ("tune", tune.tune), ("bench", analyses.bench), ("table2", analyses.table2),
                       ("table1", analyses.table1), ("sweep", analyses.sweep), ("ranges", analyses.ranges),
-                      ("plant-map", analyses.plant_map_command), ("oracle", model.oracle), ("bound", model.bound),
+                      ("plant-map", analyses.plant_map_command), ("oracle", model.oracle), ("bound", bound.bound),
                       ("mismatch", model.mismatch), ("identify", model.identify)):
     app.command(name)(command)

@@ -3,6 +3,7 @@ configuration and checking outputs before work starts."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from enum import Enum
 from pathlib import Path
@@ -243,3 +244,14 @@ def check_workers(count: int, named: str) -> None:
         typer.echo(warning, err=True)
 
 
+def with_run_length(resolved, run_length: Optional[float]):
+    """``resolved`` with every preset's run length set to ``--run-length`` (None: unchanged), or exit 2."""
+    if run_length is None:
+        return resolved
+    try:
+        resolved.cycle.run_length_s(run_length)
+    except DriveCycleError as exc:
+        fail(str(exc).replace("simulation.run_length_s", "--run-length"))
+    plants = {name: dataclasses.replace(p, simulation=dataclasses.replace(p.simulation, run_length_s=run_length))
+              for name, p in resolved.plants.items()}
+    return dataclasses.replace(resolved, plants=plants)

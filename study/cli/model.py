@@ -1,9 +1,9 @@
 """``acstudy oracle``, ``mismatch`` and ``identify``: the prediction model against the plant
-(the oracle's perfect model, the one-step mismatch, identification)."""
+(the oracle's perfect model, the one-step mismatch, identification). ``bound`` is in
+:mod:`study.cli.bound`."""
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from enum import Enum
 from pathlib import Path
@@ -12,12 +12,11 @@ from typing import Annotated, Optional
 import typer
 
 from plant.configuration import ConfigError
-from plant.drive_cycle import DriveCycleError
 from study import families
-from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, KDpicOpt, KDsetpointOpt, KTairOpt, KWOpt, PlantMapOpt,
-                              PlantOpt, PresetOpt, WorkersOpt, check_workers, check_writable_folder, controller_family,
-                              controller_help, fail, load_inputs, number_list, parameter_assignments, plain_values,
-                              refuse_fmu, require_model_data, warn_short_run, write_outputs)
+from study.cli.common import (ConfigOpt, CycleOpt, KDpicOpt, KDsetpointOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt,
+                              PresetOpt, WorkersOpt, check_workers, check_writable_folder, fail, load_inputs,
+                              number_list, plain_values, refuse_fmu, require_model_data, warn_short_run,
+                              with_run_length, write_outputs)
 
 #: The oracle's --controller choices: every SLMPC scenario (study.families).
 MPCName = Enum("MPCName", {name: name for name in families.mpc_names()}, type=str)
@@ -26,11 +25,6 @@ MPCName = Enum("MPCName", {name: name for name in families.mpc_names()}, type=st
 class OracleClutch(str, Enum):
     relaxed = "relaxed"
     patterns = "patterns"
-
-
-class SeedComfort(str, Enum):
-    seed = "seed"
-    baseline = "baseline"
 
 
 class MatchComfort(str, Enum):
@@ -135,146 +129,6 @@ def _oracle_at_comfort(resolved, scenario: str, clutch: str, weights: dict, matc
                    f"it uses {gap:+.2f} % against the oracle at the same comfort")
     else:
         typer.echo(f"SLMPC at these weights: {slmpc['rmse_c']:.2f} / {slmpc['rmse_settled_c']:.2f} °C, outside that comfort")
-
-
-def with_run_length(resolved, run_length: Optional[float]):
-    """``resolved`` with every preset's run length set to ``--run-length`` (None: unchanged), or exit 2."""
-    if run_length is None:
-        return resolved
-    try:
-        resolved.cycle.run_length_s(run_length)
-    except DriveCycleError as exc:
-        fail(str(exc).replace("simulation.run_length_s", "--run-length"))
-    plants = {name: dataclasses.replace(p, simulation=dataclasses.replace(p.simulation, run_length_s=run_length))
-              for name, p in resolved.plants.items()}
-    return dataclasses.replace(resolved, plants=plants)
-
-
-def bound(
-    inputs: Annotated[Optional[str], typer.Option(help="the inputs scheduled, a comma list of setpoint, fan, ags (the clutch stays engaged); default setpoint. Not with --seed, which searches the seed's own commands (--search)")] = None,
-    block: Annotated[Optional[int], typer.Option("--block-s", help="seconds each scheduled value (with --seed: each fan, AGS and set-point step) holds; default 10 (with --seed 30)", min=1, max=3600)] = None,
-    budget: Annotated[float, typer.Option("--budget-k", help="comfort level: the baseline's whole-cycle and settled RMSE plus this [K] (the report's equal-comfort budgets); with --seed, added to --comfort's RMSEs", min=0.0, max=20.0)] = 0.0,
-    iterations: Annotated[Optional[int], typer.Option(help="outer iterations of the method of multipliers (each up to 30 L-BFGS-B steps); default 8. Not with --seed (see --rounds)", min=1, max=100)] = None,
-    seed: Annotated[Optional[str], typer.Option("--seed", help=controller_help("start from this controller's run and improve its own commands, clutch switches included (docs/controllers.md, \"The seeded bound\")"))] = None,
-    seed_parameters: Annotated[str, typer.Option("--seed-parameters", help="the seed's parameters, e.g. 'k_tair=3207.3,k_w=55.2,k_dpic=1.77' or 'upper_band_k=0,lower_band_k=1.25' (default: the family's defaults)")] = "",
-    seed_clutch: Annotated[Optional[ClutchTreatment], typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed (default relaxed)")] = None,
-    comfort: Annotated[Optional[SeedComfort], typer.Option(help="with --seed: the comfort level kept, the seed's own RMSEs or the baseline's (each plus --budget-k)")] = None,
-    search: Annotated[Optional[str], typer.Option(help="with --seed: the commands changed, a comma list of clutch, fan, ags, setpoint (default: those the seed's family commands, e.g. the clutch alone for clutch-only and thermostat)")] = None,
-    max_clutch_rate: Annotated[Optional[float], typer.Option("--max-clutch-rate", help="with --seed: clutch changes a minute allowed, read to 0.01 (default: the seed's own number); the seed must be within it, and room above its changes is for inserted intervals", min=0.0, max=60.0)] = None,
-    rounds: Annotated[Optional[int], typer.Option(help="with --seed: rounds of the local search, default 10 (it also stops after a round that keeps no change)", min=1, max=200)] = None,
-    run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length)")] = None,
-    output: Annotated[Optional[Path], typer.Option("--output", help="write the bound's per-second trajectory (every signal) to this CSV")] = None,
-    cycle: CycleOpt = None,
-    preset: PresetOpt = None,
-    config: ConfigOpt = None, plant: PlantOpt = None, plant_map: PlantMapOpt = None,
-):
-    """The equal-comfort bound: the least energy a schedule of the set-point, fan or AGS uses on
-    the plant at the baseline's comfort, with the whole cycle known (docs/controllers.md, "The
-    equal-comfort bound"). SC03 with the set-point: a few minutes; with all three inputs, ten.
-    With --seed, a controller's run with its own commands (clutch switches, fan, AGS, set-point)
-    improved by a local search at its own comfort (or the baseline's) and clutch rate (or
-    --max-clutch-rate): SC03, 2-20 s (docs/controllers.md, "The seeded bound")."""
-    refuse_fmu(plant, "bound", "it restarts the plant from saved states", plant_map)
-    if output is not None:
-        check_writable_folder("--output", output.parent)
-    if seed is not None:
-        for name, given in (("--inputs", inputs), ("--iterations", iterations)):
-            if given is not None:
-                fail(f"{name}: not with --seed (it searches the seed's own commands; --rounds sets its length)")
-        resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
-        result = _seeded(resolved, seed, seed_parameters, seed_clutch, (comfort or SeedComfort.seed).value,
-                         budget, max_clutch_rate, block, rounds or 10, search)
-    else:
-        for name, given in (("--seed-parameters", seed_parameters or None), ("--comfort", comfort),
-                            ("--max-clutch-rate", max_clutch_rate), ("--rounds", rounds), ("--search", search),
-                            ("--seed-clutch", seed_clutch)):
-            if given is not None:
-                fail(f"{name}: only with --seed")
-        result = _schedule_bound(config, preset, cycle, run_length, inputs or "setpoint", block or 10, budget,
-                                 iterations or 8)
-    if output is not None:
-        write_outputs({output: result.trajectory.to_frame().to_csv(index=False).encode()})
-        typer.echo(f"wrote {output}")
-
-
-def _schedule_bound(config, preset, cycle, run_length, inputs, block, budget, iterations):
-    """``acstudy bound`` without --seed: :func:`study.analyses.bound.equal_comfort_bound`."""
-    from study.analyses.bound import BOUND_INPUTS, equal_comfort_bound
-
-    names = tuple(p.strip() for p in inputs.split(",") if p.strip())
-    if not names or len(set(names)) != len(names) or any(n not in BOUND_INPUTS for n in names):
-        fail(f"--inputs {inputs!r}: a comma list of {', '.join(BOUND_INPUTS)}, each at most once")
-    resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
-    typer.echo(f"bound of {','.join(names)} in {block}-s blocks on {resolved.cycle.name} "
-               f"({resolved.run_length_s():.0f} s), preset {resolved.preset}, comfort: baseline + {budget:g} K")
-
-    def progress(outer, step):
-        state = ("outside the comfort level, scaled back to it" if step["restored"] else "meets the comfort level")
-        typer.echo(f"  iteration {outer + 1}/{iterations}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
-                   f"{step['rmse_settled_c']:.3f} C, {state}", err=True)
-
-    try:
-        result = equal_comfort_bound(resolved, names, block, budget, outer_iterations=iterations, progress=progress)
-    except (ConfigError, ValueError) as exc:
-        fail(str(exc))
-    b, m = result.baseline, result.metrics
-    typer.echo(f"{'':10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'limit':>13}")
-    typer.echo(f"{'baseline':10} {b['energy_total_kj']:>9.1f} {b['rmse_c']:>6.3f} {b['rmse_settled_c']:>8.3f}")
-    typer.echo(f"{'bound':10} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.3f} {m['rmse_settled_c']:>8.3f} "
-               f"{result.limits_c[0]:>6.3f} {result.limits_c[1]:>6.3f}")
-    typer.echo(f"saving {100 * result.saving:.2f} % at the comfort level, set-point offset mean "
-               f"{m['setpoint_offset_mean_k']:.2f} K, {result.evaluations} plant runs (most partial), "
-               f"{result.wall_time_s:.0f} s")
-    warn_short_run(resolved)
-    return result
-
-
-def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_clutch_rate, block, rounds, search):
-    """``acstudy bound --seed``: :func:`study.analyses.seeded_bound.seeded_bound`, printed."""
-    from study.analyses.seeded_bound import BLOCK_INPUTS, searched_inputs, seeded_bound
-    from study.loop.build import parameters_in_effect
-
-    family = controller_family(seed, "--seed")
-    parameters = parameter_assignments("--seed-parameters", seed_parameters, family)
-    if seed_clutch is not None and not family.is_mpc:
-        fail(f"--seed-clutch: {seed} is not an SLMPC; a clutch treatment is for {', '.join(families.mpc_names())}")
-    try:
-        inputs = searched_inputs(seed, None if search is None else tuple(p.strip() for p in search.split(",") if p.strip()))
-    except ValueError as exc:
-        fail(str(exc))
-    if block is not None and not set(inputs) & set(BLOCK_INPUTS):
-        fail(f"--block-s: the search changes only the clutch ({','.join(inputs)}), which moves per second; "
-             f"name fan, ags or setpoint in --search to step them over blocks")
-    treatment = (seed_clutch or ClutchTreatment.relaxed).value
-    cap = "the seed's changes" if max_clutch_rate is None else f"{max_clutch_rate:g} changes a minute"
-    in_effect = plain_values(parameters_in_effect(resolved, seed, parameters)) or "no parameters"
-    typer.echo(f"seeded bound from {seed}{'/' + treatment if family.is_mpc else ''} ({in_effect}) on "
-               f"{resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset {resolved.preset}; comfort: the "
-               f"{comfort}'s + {budget:g} K; clutch: {cap} at most; searching {','.join(inputs)}")
-
-    def progress(round_, step):
-        typer.echo(f"  round {round_ + 1}/{rounds}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
-                   f"{step['rmse_settled_c']:.3f} C, {step['clutch_changes']} clutch changes, {step['kept']} "
-                   f"changes kept ({step['evaluations']} runs)", err=True)
-
-    try:
-        result = seeded_bound(resolved, seed, parameters, treatment, comfort=comfort, budget_k=budget,
-                              max_clutch_rate=max_clutch_rate, block_s=block or 30, rounds=rounds, inputs=inputs,
-                              progress=progress)
-    except (ConfigError, ValueError) as exc:
-        fail(str(exc))
-    typer.echo(f"{'':10} {'W_T kJ':>9} {'saving':>8} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
-    for label, m in (("baseline", result.baseline), ("seed", result.seed), ("bound", result.metrics)):
-        typer.echo(f"{label:10} {m['energy_total_kj']:>9.1f} {100 * result.saving(m):>7.2f}% {m['rmse_c']:>6.3f} "
-                   f"{m['rmse_settled_c']:>8.3f} {m['clutch_changes_per_min']:>6.2f}")
-    typer.echo("saved by: " + "; ".join(f"{kind} {kj:.1f} kJ ({count} kept)"
-                                        for kind, (count, kj) in result.saved_by_kind().items()))
-    gap = 100 * (result.seed["energy_total_kj"] / result.metrics["energy_total_kj"] - 1)
-    typer.echo(f"limits: RMSE {result.limits_c[0]:.3f} / {result.limits_c[1]:.3f} C, {result.max_changes} clutch changes; "
-               f"the seed uses {gap:+.2f} % against the bound; {result.evaluations} plant runs (most partial), "
-               f"{result.wall_time_s:.0f} s")
-    warn_short_run(resolved)
-    return result
 
 
 class MismatchModel(str, Enum):
