@@ -1,5 +1,6 @@
 """What the command-line tests share: a runner, the one-line refusal check, a study invocation,
-a byte-for-byte snapshot of a folder, and a study run in a process of its own."""
+a byte-for-byte snapshot of a folder, a study run in a process of its own, and the small
+clutch-only study's configuration, sampled and run."""
 
 from __future__ import annotations
 
@@ -65,3 +66,19 @@ def wait_for_tasks(out: Path, count: int, proc: subprocess.Popen, timeout: float
             return
         time.sleep(poll_s)
     raise AssertionError(f"the run did not reach {count} finished tasks (exit {proc.poll()})")
+
+
+def clutch_only_config(folder: Path, run_length_s: float = 30) -> Path:
+    """The configuration of the shared study: 2 clutch-only samples, 30-s runs (or ``run_length_s``)."""
+    cfg = folder / "cfg"
+    cfg.mkdir(exist_ok=True)
+    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\nheld_out_cycles = []\n[sampling]\nn_samples = 2\n')
+    (cfg / "plant.toml").write_text(f"[simulation]\nrun_length_s = {run_length_s:g}\n")
+    return cfg
+
+
+def sample_and_run(cfg: Path, out: Path) -> None:
+    """``acstudy sample`` and ``acstudy run --workers 1`` of configuration ``cfg`` into ``out``."""
+    for args in (["sample"], ["run", "--workers", "1"]):
+        result = runner.invoke(app, [*args, "--config", str(cfg), "--out", str(out)])
+        assert result.exit_code == 0, result.output

@@ -14,12 +14,12 @@ import shutil
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
 from plant.drive_cycle import sc03
 from study.config import ResolvedConfig
 from study.loop.build import run_one
 from study.loop.closed_loop import metrics
+from tests.cli_helpers import clutch_only_config, sample_and_run
 
 #: The marker description that makes a registered marker a cause of slowness.
 IMPLIES_SLOW = "(implies slow)"
@@ -54,25 +54,13 @@ def baseline_run(default_config):
     return traj, metrics(traj)
 
 
-def clutch_only_config(folder: Path) -> Path:
-    """The configuration of the shared study: 2 clutch-only samples, 30-s runs."""
-    cfg = folder / "cfg"
-    cfg.mkdir(exist_ok=True)
-    (cfg / "study.toml").write_text('name = "t"\nscenarios = ["clutch-only"]\nheld_out_cycles = []\n[sampling]\nn_samples = 2\n')
-    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 30\n")
-    return cfg
-
-
 @pytest.fixture(scope="session")
 def clutch_only_study(tmp_path_factory) -> tuple[Path, Path]:
     """A finished 3-task study (baseline + 2 clutch-only samples, 30 s each), run once per session
     with one worker. Tests take a copy (:func:`clutch_only_finished`): they change what they get."""
-    from study.cli import app
     base = tmp_path_factory.mktemp("clutch-only-study")
     cfg, out = clutch_only_config(base), base / "study"
-    for args in (["sample"], ["run", "--workers", "1"]):
-        result = CliRunner().invoke(app, [*args, "--config", str(cfg), "--out", str(out)])
-        assert result.exit_code == 0, result.output
+    sample_and_run(cfg, out)
     return cfg, out
 
 

@@ -1,18 +1,20 @@
 """The seeded bound: a run's own commands, clutch switches included, improved on the plant at a
 comfort level and a clutch-rate cap, never using more energy than the run it started from."""
 
+import dataclasses
+
 import numpy as np
+import pandas as pd
 import pytest
 
 from plant.vehicle import VehiclePlant
-import dataclasses
 
 from study.analyses.seeded_bound import (SETPOINT_STEP_K, ReplayController, _interval_inserted, _interval_removed,
                                          _Replay, _switch_move, seed_commands, seeded_bound)
 from study.cli import app
 from study.loop.build import run_one, score
 from study.loop.closed_loop import closed_loop
-from tests.cli_helpers import refused, runner
+from tests.cli_helpers import clutch_only_config, refused, runner, sample_and_run
 from tests.test_bound import short
 
 #: A thermostat that cycles within the first 240 s (pull-down ends near 100 s).
@@ -149,16 +151,8 @@ def test_acstudy_bound_seeded_prints_the_seed_and_the_bound_and_refuses_bad_inpu
 
 
 def test_acstudy_bound_seeds_from_a_study_sample_of_the_same_configuration(tmp_path):
-    cfg = tmp_path / "cfg"
-    cfg.mkdir()
-    (cfg / "study.toml").write_text('name = "s"\nscenarios = ["clutch-only"]\nheld_out_cycles = []\n'
-                                    '[sampling]\nn_samples = 2\n')
-    (cfg / "plant.toml").write_text("[simulation]\nrun_length_s = 150\n")
-    out = tmp_path / "study"
-    for args in (["sample"], ["run", "--workers", "1"]):
-        result = runner.invoke(app, [*args, "--config", str(cfg), "--out", str(out)])
-        assert result.exit_code == 0, result.output
-    import pandas as pd
+    cfg, out = clutch_only_config(tmp_path, run_length_s=150), tmp_path / "study"   # past the settled window
+    sample_and_run(cfg, out)
     sample = pd.read_parquet(out / "samples.parquet").set_index("sample_id").loc[1]
     result = runner.invoke(app, ["bound", "--seed", "clutch-only", "--seed-sample", "1", "--config", str(cfg),
                                  "--out", str(out), "--rounds", "1"])

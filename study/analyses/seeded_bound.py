@@ -294,8 +294,8 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
                        max(config.mpc_for(preset).constraints.setpoint_offset_max_k, float(seed_setpoints.max())))
     energy, whole, settled, changes = replay.current()
     if whole > limits[0] + COMFORT_SLACK_K or settled > limits[1] + COMFORT_SLACK_K:
-        raise ValueError(f"the seed ({controller}) runs at RMSE {whole:.3f} / {settled:.3f} C, outside the "
-                         f"comfort level {limits[0]:.3f} / {limits[1]:.3f} C (--comfort {comfort}, --budget-k "
+        raise ValueError(f"the seed ({controller}) runs at RMSE {whole:.3f} / {settled:.3f} °C, outside the "
+                         f"comfort level {limits[0]:.3f} / {limits[1]:.3f} °C (--comfort {comfort}, --budget-k "
                          f"{budget_k:g}): the search starts from a seed that meets it")
     if changes > max_changes:
         needed = math.ceil(100 * changes / minutes) / 100

@@ -92,7 +92,7 @@ def _schedule_bound(config, preset, cycle, run_length, inputs, block, budget, it
     def progress(outer, step):
         state = ("outside the comfort level, scaled back to it" if step["restored"] else "meets the comfort level")
         typer.echo(f"  iteration {outer + 1}/{iterations}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
-                   f"{step['rmse_settled_c']:.3f} C, {state}", err=True)
+                   f"{step['rmse_settled_c']:.3f} °C, {state}", err=True)
 
     try:
         result = equal_comfort_bound(resolved, names, block, budget, outer_iterations=iterations, progress=progress)
@@ -163,7 +163,7 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
 
     def progress(round_, step):
         typer.echo(f"  round {round_ + 1}/{rounds}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
-                   f"{step['rmse_settled_c']:.3f} C, {step['clutch_changes']} clutch changes, {step['kept']} "
+                   f"{step['rmse_settled_c']:.3f} °C, {step['clutch_changes']} clutch changes, {step['kept']} "
                    f"changes kept ({step['evaluations']} runs)", err=True)
 
     try:
@@ -179,7 +179,7 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
     typer.echo("saved by: " + "; ".join(f"{kind} {kj:.1f} kJ ({count} kept)"
                                         for kind, (count, kj) in result.saved_by_kind().items()))
     gap = 100 * (result.seed["energy_total_kj"] / result.metrics["energy_total_kj"] - 1)
-    typer.echo(f"limits: RMSE {result.limits_c[0]:.3f} / {result.limits_c[1]:.3f} C, {result.max_changes} clutch changes; "
+    typer.echo(f"limits: RMSE {result.limits_c[0]:.3f} / {result.limits_c[1]:.3f} °C, {result.max_changes} clutch changes; "
                f"the seed uses {gap:+.2f} % against the bound; {result.evaluations} plant runs (most partial), "
                f"{result.wall_time_s:.0f} s")
     warn_short_run(resolved)

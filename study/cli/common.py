@@ -83,7 +83,7 @@ def parameter_assignments(option: str, text: str, family: families.Family) -> di
         if not equals:
             fail(f"{option} {item!r}: expected name=number with a name of {listed}")
         if name not in bounds:
-            fail(f"{option} {item!r}: unknown parameter {name!r}{did_you_mean(name, bounds)}; expected {listed}")
+            fail(f"{option} {item!r}: unknown parameter {name!r}; expected {listed}{did_you_mean(name, bounds)}")
         lo, hi = bounds[name]
         values[name] = number(f"{option} {name}", value, lo, hi, f"a value in [{lo:g}, {hi:g}]")
     return values
