@@ -23,8 +23,9 @@ comfort (docs/results.md, "The oracle at equal comfort"). This search starts fro
      :data:`INSERT_LENGTHS_S` long, every :data:`INSERT_EVERY_S` seconds (two changes more);
    - the fan and the AGS shifted by :data:`FAN_STEP` / :data:`AGS_STEP` of their travel, and the
      displacement set-point offset by :data:`SETPOINT_STEP_K`, either way, over each block of
-     ``block_s`` seconds (clipped to their travel: [0, 1]; the set-point [0, the SLMPC's
-     ``constraints.setpoint_offset_max_k``]);
+     ``block_s`` seconds (clipped to their travel: [0, 1]; the set-point from 0 to the SLMPC's
+     ``constraints.setpoint_offset_max_k``, widened to the seed's own offsets, e.g. a set-point
+     peer's up to 12 K);
 
    each only for an input searched: by default those the seed's family commands (the seed's
    actuators), or any of :data:`SEARCHED_INPUTS` (e.g. full's three from a thermostat's run).
