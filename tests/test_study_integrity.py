@@ -300,6 +300,7 @@ def test_an_interrupt_right_after_a_task_file_is_written_keeps_that_task_in_the_
     assert kept == sorted(calls) and sorted(pd.read_parquet(out / "results.parquet").task_id) == kept
     result = invoke("run", cfg, out, "--workers", "1")
     assert result.exit_code == 0 and len(pd.read_parquet(out / "results.parquet")) == 3, result.output
+    assert "3 tasks ok, 0 failed, 2 of them kept from before" in result.output   # the summary says it resumed
 
 
 # --- 6. failed tasks run again on request -----------------------------------------------

@@ -67,7 +67,10 @@ def do_run(resolved, store, workers, backend, scheduler, retry_failed=False, wor
             signal.signal(sig, handler)
     failed = rows[rows.status != "ok"] if not rows.empty else rows
     ok = len(rows) - len(failed)
-    typer.echo(f"{store.root}: {ok} tasks ok, {len(failed)} failed "
+    entries = store.run_log.read(warn=lambda line: typer.echo(line, err=True))
+    ran = entries[-1].get("tasks_run") if entries else None
+    kept = f", {len(rows) - ran} of them kept from before" if isinstance(ran, int) and 0 < len(rows) - ran else ""
+    typer.echo(f"{store.root}: {ok} tasks ok, {len(failed)} failed{kept} "
                f"({time.perf_counter() - started:.1f} s this run)")
     warn_short_run(resolved)
     for r in failed.itertuples():
