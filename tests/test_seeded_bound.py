@@ -115,7 +115,7 @@ def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
         seeded_bound(short(60), "thermostat", CYCLING)
     with pytest.raises(ValueError, match="not with an FMU plant"):
         seeded_bound(dataclasses.replace(cfg, plant_source="fmu:x.fmu"), "thermostat", CYCLING)
-    with pytest.raises(ValueError, match="the seed baseline commands none of them"):
+    with pytest.raises(ValueError, match="the seed baseline commands none of clutch"):
         seeded_bound(cfg, "baseline")
     # a lower clutch cap is met too; the baseline's comfort is another level
     capped = seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=seed["clutch_changes_per_min"] + 0.5, rounds=1)

@@ -245,8 +245,8 @@ def searched_inputs(controller: str, inputs: tuple[str, ...] | None = None) -> t
         inputs = tuple(name for name, command in SEARCHED_INPUTS.items() if command in commanded)
     if not inputs or any(name not in SEARCHED_INPUTS for name in inputs) or len(set(inputs)) != len(inputs):
         raise ValueError(f"nothing to search: {','.join(inputs) or 'no input'} (the seed {controller} commands "
-                         f"{', '.join(commanded) or 'none of them'}); name the commands to change with --search, a "
-                         f"comma list of {', '.join(SEARCHED_INPUTS)}, each at most once")
+                         f"{', '.join(commanded) or 'none of clutch, fan, AGS and set-point'}); name the commands "
+                         f"to change with --search, a comma list of {', '.join(SEARCHED_INPUTS)}, each at most once")
     return tuple(inputs)
 
 

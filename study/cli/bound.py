@@ -152,8 +152,8 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
     except ValueError as exc:
         fail(str(exc))
     if block is not None and not set(inputs) & set(BLOCK_INPUTS):
-        fail(f"--block-s: the search changes only the clutch ({','.join(inputs)}), which moves per second; "
-             f"name fan, ags or setpoint in --search to step them over blocks")
+        fail("--block-s: the search changes only the clutch, which moves per second; name fan, ags or "
+             "setpoint in --search to step them over blocks")
     treatment = (seed_clutch or ClutchTreatment.relaxed).value
     cap = "the seed's changes" if max_clutch_rate is None else f"{max_clutch_rate:g} changes a minute"
     in_effect = plain_values(parameters_in_effect(resolved, seed, parameters)) or "no parameters"
