@@ -158,6 +158,7 @@ def test_acstudy_bound_seeds_from_a_study_sample_of_the_same_configuration(tmp_p
                                  "--out", str(out), "--rounds", "1"])
     assert result.exit_code == 0, result.output
     assert f"k_tair = {float(sample['k_tair'])!r}" in result.stdout   # the sample's own weights, to the last digit
+    assert "seeded bound from clutch-only/relaxed (" in result.stdout   # and its row's clutch treatment
     refused(["bound", "--seed", "clutch-only", "--seed-sample", "7", "--config", cfg, "--out", out],
             "--seed-sample 7", "no clutch-only row", "samples are 0-1")
     refused(["bound", "--seed", "clutch-only", "--seed-sample", "1", "--seed-parameters", "k_w=3", "--config", cfg,

@@ -30,7 +30,7 @@ def bound(
     iterations: Annotated[Optional[int], typer.Option(help="outer iterations of the method of multipliers (each up to 30 L-BFGS-B steps); default 8. Not with --seed (see --rounds)", min=1, max=100)] = None,
     seed: Annotated[Optional[str], typer.Option("--seed", help=controller_help("start from this controller's run and improve its own commands, clutch switches included (docs/controllers.md, \"The seeded bound\")"))] = None,
     seed_parameters: Annotated[str, typer.Option("--seed-parameters", help="the seed's parameters, e.g. 'k_tair=3207.3,k_w=55.2,k_dpic=1.77' or 'upper_band_k=0,lower_band_k=1.25' (default: the family's defaults)")] = "",
-    seed_sample: Annotated[Optional[int], typer.Option("--seed-sample", help="with --seed: take the seed's parameters from this sample of a finished study (its row on the study's cycle and preset), in --out", min=0)] = None,
+    seed_sample: Annotated[Optional[int], typer.Option("--seed-sample", help="with --seed: take the seed's parameters (and clutch treatment) from this sample of a finished study (its row on the study's cycle and preset), in --out", min=0)] = None,
     out: OutOpt = None,
     seed_clutch: Annotated[Optional[ClutchTreatment], typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed (default relaxed)")] = None,
     comfort: Annotated[Optional[SeedComfort], typer.Option(help="with --seed: the comfort level kept, the seed's own RMSEs or the baseline's (each plus --budget-k)")] = None,
@@ -60,7 +60,8 @@ def bound(
         if seed_sample is not None:
             if seed_parameters:
                 fail("--seed-sample: not with --seed-parameters (the sample's row holds the parameters)")
-            seed_parameters = _sample_parameters(resolved, seed, seed_sample, out)
+            seed_parameters, row_clutch = _sample_parameters(resolved, seed, seed_sample, out)
+            seed_clutch = seed_clutch or (ClutchTreatment(row_clutch) if row_clutch in ClutchTreatment.__members__ else None)
         elif out is not None:
             fail("--out: the study folder of --seed-sample; give --seed-sample too")
         result = _seeded(resolved, seed, seed_parameters, seed_clutch, (comfort or SeedComfort.seed).value,
@@ -110,10 +111,10 @@ def _schedule_bound(config, preset, cycle, run_length, inputs, block, budget, it
     return result
 
 
-def _sample_parameters(resolved, seed: str, sample: int, out) -> str:
+def _sample_parameters(resolved, seed: str, sample: int, out) -> tuple[str, str]:
     """The parameters of ``seed``'s row for ``sample`` in the study in ``out`` (on the study's
-    cycle and the preset), as a --seed-parameters list; exit 2 if the study is another
-    configuration's or has no such row."""
+    cycle and the preset), as a --seed-parameters list, and the row's clutch treatment; exit 2
+    if the study is another configuration's or has no such row."""
     import math
 
     from study.batch.files import StudyError
@@ -135,7 +136,7 @@ def _sample_parameters(resolved, seed: str, sample: int, out) -> str:
     row = chosen.iloc[0]
     names = [name for name in families.family(seed).parameters if name in PARAMETER_COLUMNS
              and not math.isnan(float(row[name]))]
-    return ",".join(f"{name}={float(row[name])!r}" for name in names)
+    return ",".join(f"{name}={float(row[name])!r}" for name in names), str(row.get("clutch", ""))
 
 
 def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_clutch_rate, block, rounds, search):
