@@ -15,7 +15,6 @@ from pathlib import Path
 
 import pytest
 
-from plant.drive_cycle import sc03
 from study.config import ResolvedConfig
 from study.loop.build import run_one
 from study.loop.closed_loop import metrics
