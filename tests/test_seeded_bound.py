@@ -34,7 +34,7 @@ def test_a_replayed_run_is_the_run_and_a_restart_from_a_saved_second_is_the_whol
     for key in ("energy_total_kj", "rmse_c", "rmse_settled_c", "clutch_changes_per_min"):
         assert again[key] == pytest.approx(m[key], rel=1e-12), key
     replay = _Replay(cfg, "external", seed_commands(seed))
-    energy, whole, settled, changes = replay.current()
+    energy, whole, settled, changes = replay.current
     assert (energy, whole, settled) == pytest.approx((m["energy_total_kj"], m["rmse_c"], m["rmse_settled_c"]), rel=1e-12)
     assert changes == round(m["clutch_changes_per_min"] * 4)
     # a change from second 150 on, run from the state saved there, is the closed loop of the changed table

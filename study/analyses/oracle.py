@@ -34,7 +34,7 @@ from study import families
 from study.config import ResolvedConfig
 from study.loop.build import make_controller, parameters_in_effect, score
 from study.loop.closed_loop import Trajectory, closed_loop
-from study.report.findings import COMFORT_SLACK_K
+from study.report.findings import within_comfort
 
 #: Perturbation of a fan, AGS or set-point move in the finite-difference rollouts (fraction of travel).
 ORACLE_STEP = 0.1
@@ -187,11 +187,8 @@ class ComfortSearch:
     ended: str = ""
 
     def meets(self, trial: dict) -> bool:
-        """Both RMSEs within the limits (a limit that is not finite, as a settled RMSE of a run
-        too short to settle, is not checked): the report's equal-comfort rule for one run
-        (:func:`study.report.findings.baseline_comfort`), with its slack."""
-        return all(not math.isfinite(limit) or trial[key] <= limit + COMFORT_SLACK_K
-                   for key, limit in (("rmse_c", self.limit_rmse_c), ("rmse_settled_c", self.limit_settled_c)))
+        """Both RMSEs within the limits: :func:`study.report.findings.within_comfort`."""
+        return within_comfort(trial["rmse_c"], trial["rmse_settled_c"], (self.limit_rmse_c, self.limit_settled_c))
 
     @property
     def best(self) -> dict | None:

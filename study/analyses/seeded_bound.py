@@ -54,7 +54,7 @@ from study import families
 from study.config import ResolvedConfig
 from study.loop.build import run_one, score
 from study.loop.closed_loop import Trajectory, closed_loop
-from study.report.findings import COMFORT_SLACK_K
+from study.report.findings import within_comfort
 
 #: Shifts of a clutch switch tried, coarse to fine [s]: from a quarter of a typical SLMPC on/off
 #: interval (about a minute at 2-4 changes a minute) down to the 1-s control step.
@@ -152,6 +152,7 @@ class _Replay:
         self.commands = np.array(commands, dtype=float)
         self.evaluations = 0
         self.power, self.error, self.applied, self.states = self._run(self.commands, 0)
+        self.current = self.values(self.power, self.error, self.applied)   # the kept run's values
 
     def _run(self, commands: np.ndarray, k0: int):
         plant = self.plant
@@ -178,16 +179,14 @@ class _Replay:
         return (float(power.sum()) * 1e-3, math.sqrt(sq.mean()), math.sqrt(settled.mean()) if settled.size else math.nan,
                 int(np.count_nonzero(np.diff(applied))))
 
-    def current(self):
-        return self.values(self.power, self.error, self.applied)
-
     def attempt(self, commands: np.ndarray, k0: int, accept) -> bool:
         """Run ``commands`` (equal to the current ones before second ``k0``); keep them if
         ``accept(values)`` says so."""
         run = self._run(commands, k0)
-        if accept(self.values(*run[:3])):
+        values = self.values(*run[:3])
+        if accept(values):
             self.power, self.error, self.applied, self.states = run
-            self.commands = commands
+            self.commands, self.current = commands, values
             return True
         return False
 
@@ -293,8 +292,8 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
     seed_setpoints = replay.commands[:, SETPOINT]
     setpoint_travel = (min(0.0, float(seed_setpoints.min())),   # the SLMPC's, or the seed's own if wider
                        max(config.mpc_for(preset).constraints.setpoint_offset_max_k, float(seed_setpoints.max())))
-    energy, whole, settled, changes = replay.current()
-    if whole > limits[0] + COMFORT_SLACK_K or settled > limits[1] + COMFORT_SLACK_K:
+    energy, whole, settled, changes = replay.current
+    if not within_comfort(whole, settled, limits):
         raise ValueError(f"the seed ({controller}) runs at RMSE {whole:.3f} / {settled:.3f} °C, outside the "
                          f"comfort level {limits[0]:.3f} / {limits[1]:.3f} °C (--comfort {comfort}, --budget-k "
                          f"{budget_k:g}): the search starts from a seed that meets it")
@@ -305,8 +304,8 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
                          f"search starts from a seed within the cap; allow at least {needed:.2f}")
 
     def accept(values):
-        return (values[0] < replay.current()[0] - IMPROVEMENT_KJ and values[1] <= limits[0] + COMFORT_SLACK_K
-                and (values[2] <= limits[1] + COMFORT_SLACK_K) and values[3] <= max_changes)
+        return (values[0] < replay.current[0] - IMPROVEMENT_KJ and within_comfort(values[1], values[2], limits)
+                and values[3] <= max_changes)
 
     def attempt(kind, move=None, signal=None, k0=0, values=None) -> bool:
         """Try one change of ``kind`` (:data:`MOVE_KINDS`): a new clutch column (``move`` =
@@ -317,11 +316,11 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
             k0, candidate[:, CLUTCH] = move
         else:
             candidate[k0:k0 + block_s, signal] = values
-        before = replay.current()[0]
+        before = replay.current[0]
         if not replay.attempt(candidate, k0, accept):
             return False
         kept[kind] += 1
-        saved[kind] += before - replay.current()[0]
+        saved[kind] += before - replay.current[0]
         return True
 
     history = []
@@ -342,7 +341,7 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
                     i += 1    # else two switches fewer: the next interval is now interval i
             for start in range(INSERT_EVERY_S, n, INSERT_EVERY_S):
                 for length in INSERT_LENGTHS_S:
-                    if replay.current()[3] + 2 > max_changes:
+                    if replay.current[3] + 2 > max_changes:
                         break
                     move = _interval_inserted(replay.commands[:, CLUTCH], start, length)
                     if move is not None and attempt("interval inserted", move):
@@ -361,7 +360,7 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
                     tried.append(shifted)
                     if attempt(kind, signal=signal, k0=k0, values=shifted):
                         break
-        energy, whole, settled, changes = replay.current()
+        energy, whole, settled, changes = replay.current
         entry = {"round": round_, "energy_kj": energy, "rmse_c": whole, "rmse_settled_c": settled,
                  "clutch_changes": changes, "kept": sum(kept.values()), "kept_by_kind": kept,
                  "saved_kj_by_kind": saved, "evaluations": replay.evaluations}

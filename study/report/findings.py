@@ -26,6 +26,15 @@ RMSE_KINDS = {"whole": "rmse_c", "settled": "rmse_settled_c"}
 COMFORT_BUDGETS_K = (0.0, 0.1, 0.25, 0.5, 1.0)
 #: Slack of "RMSE within the limit" [K]: a run at the baseline's own RMSE, recomputed, meets it.
 COMFORT_SLACK_K = 1e-9
+
+
+def within_comfort(rmse_c: float, rmse_settled_c: float, limits: tuple[float, float]) -> bool:
+    """Both RMSEs of one run within ``limits`` (whole-cycle, settled) [degC], with
+    :data:`COMFORT_SLACK_K`; a limit that is not finite (the settled RMSE of a run too short to
+    settle) is not checked. The equal-comfort rule for one run; :func:`baseline_comfort` is its
+    form on a frame of runs."""
+    return all(not math.isfinite(limit) or value <= limit + COMFORT_SLACK_K
+               for value, limit in ((rmse_c, limits[0]), (rmse_settled_c, limits[1])))
 #: "Usable" runs keep the whole-cycle RMSE within this factor of the baseline's (Table 2b).
 USABLE_RMSE_FACTOR = 1.25
 #: Rounding [digits] under which two outcomes count as the same point on a front.
@@ -306,7 +315,8 @@ def winners(table: pd.DataFrame, kind: str) -> list[tuple[float, str, float, flo
 def baseline_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
     """Per family but the baseline: the lowest-W_T run at the baseline's comfort, both its
     whole-cycle and its settled RMSE at most the baseline's (the settled one only where the run
-    has a settled window), with its saving and clutch frequency. Sorted by saving, best first."""
+    has a settled window), with its saving and clutch frequency. Sorted by saving, best first.
+    :func:`within_comfort` is the same rule for one run."""
     within = runs.rmse_c <= float(baseline.rmse_c) + COMFORT_SLACK_K
     if pd.notna(baseline.rmse_settled_c):
         within &= runs.rmse_settled_c <= float(baseline.rmse_settled_c) + COMFORT_SLACK_K
