@@ -9,8 +9,9 @@ import pytest
 
 from plant.vehicle import VehiclePlant
 
-from study.analyses.seeded_bound import (SETPOINT_STEP_K, ReplayController, _interval_inserted, _interval_removed,
-                                         _Replay, _switch_move, seed_commands, seeded_bound)
+from study.analyses.replay import Replay, ReplayController, seed_commands
+from study.analyses.seeded_bound import (SETPOINT_STEP_K, TO_THE_CAP, CapNotMet, _interval_inserted, _interval_removed,
+                                         _switch_move, clutch_rate_frontier, seeded_bound)
 from study.cli import app
 from study.loop.build import run_one, score
 from study.loop.closed_loop import closed_loop
@@ -33,7 +34,7 @@ def test_a_replayed_run_is_the_run_and_a_restart_from_a_saved_second_is_the_whol
     again = replayed(cfg, seed_commands(seed))
     for key in ("energy_total_kj", "rmse_c", "rmse_settled_c", "clutch_changes_per_min"):
         assert again[key] == pytest.approx(m[key], rel=1e-12), key
-    replay = _Replay(cfg, "external", seed_commands(seed))
+    replay = Replay(cfg, "external", seed_commands(seed))
     energy, whole, settled, changes = replay.current
     assert (energy, whole, settled) == pytest.approx((m["energy_total_kj"], m["rmse_c"], m["rmse_settled_c"]), rel=1e-12)
     assert changes == round(m["clutch_changes_per_min"] * 4)
@@ -110,7 +111,7 @@ def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
                             inputs=("clutch",))
     count, kj = inserted.saved_by_kind()["interval inserted"]
     assert count >= 1 and kj > 0 and inserted.metrics["clutch_changes"] <= inserted.max_changes == 16
-    assert set(inserted.saved_by_kind()) == {"switch moved", "interval removed", "interval inserted"}
+    assert set(inserted.saved_by_kind()) == {"switch moved", "interval removed", "interval inserted"}   # no cap stage
     with pytest.raises(ValueError, match="before the settled window starts"):
         seeded_bound(short(60), "thermostat", CYCLING)
     with pytest.raises(ValueError, match="not with an FMU plant"):
@@ -120,10 +121,38 @@ def test_the_search_descends_from_the_seed_within_its_comfort_and_clutch_cap():
     # a lower clutch cap is met too; the baseline's comfort is another level
     capped = seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=seed["clutch_changes_per_min"] + 0.5, rounds=1)
     assert capped.max_changes == int(np.floor((seed["clutch_changes_per_min"] + 0.5) * 4 + 1e-9))
-    with pytest.raises(ValueError, match="more than --max-clutch-rate 0 allows"):
-        seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=0.0)
+    with pytest.raises(ValueError, match=r"removing its intervals within the comfort level leaves 5 \(1.25 a minute\), "
+                                         "more than --max-clutch-rate 0 allows .*allow at least 1.25"):
+        seeded_bound(cfg, "thermostat", CYCLING, max_clutch_rate=0.0)   # each removal leaves the seed's own comfort
     with pytest.raises(ValueError, match="outside the comfort level"):
         seeded_bound(cfg, "setpoint", {"setpoint_offset_k": 6.0}, comfort="baseline", inputs=("fan",))   # 6 K warmer
+
+
+def test_a_cap_below_the_seed_is_met_by_removing_intervals_and_each_cap_starts_from_the_last():
+    cfg = short(240)
+    seed = score(cfg, run_one(cfg, "thermostat", parameters=CYCLING))
+    assert seed["clutch_changes"] == 5   # 1.25 a minute
+    first, second = clutch_rate_frontier(cfg, "thermostat", CYCLING, rates=(1.0, 0.5), budget_k=0.5, rounds=1)
+    for result, allowed in ((first, 4), (second, 2)):
+        m = result.metrics
+        assert result.max_changes == allowed and m["clutch_changes"] <= allowed
+        assert m["rmse_c"] <= seed["rmse_c"] + 0.5 + 1e-9 and m["rmse_settled_c"] <= seed["rmse_settled_c"] + 0.5 + 1e-9
+        stage = result.history[0]
+        assert stage["round"] == TO_THE_CAP and stage["kept"] >= 1   # intervals removed first
+        by_kind = result.saved_by_kind()   # the cap stage included, the savings add up from where the cap started
+        assert sum(kj for _, kj in by_kind.values()) == pytest.approx(
+            result.start_energy_kj - m["energy_total_kj"], rel=1e-9)
+    assert first.start_energy_kj == pytest.approx(seed["energy_total_kj"], rel=1e-12)
+    assert second.start_energy_kj == pytest.approx(first.metrics["energy_total_kj"], rel=1e-12)
+    assert second.saved_by_kind()[TO_THE_CAP][1] < 0   # meeting the lower cap costs energy here
+    for rates in ((0.5, 1.0), (1.0, 1.0), (None, 1.0), ()):
+        with pytest.raises(ValueError, match="each below the one before"):
+            clutch_rate_frontier(cfg, "thermostat", CYCLING, rates=rates)
+    with pytest.raises(ValueError, match="does not change the clutch; name it in --search"):
+        clutch_rate_frontier(cfg, "thermostat", CYCLING, rates=(0.5,), inputs=("fan",))
+    with pytest.raises(CapNotMet, match="the result at 1 a minute changes the clutch 3 times") as refused_cap:
+        clutch_rate_frontier(cfg, "thermostat", CYCLING, rates=(1.0, 0.0), budget_k=0.5, rounds=1)
+    assert [r.rate_cap for r in refused_cap.value.results] == [1.0]   # the caps met before it are kept
 
 
 def test_acstudy_bound_seeded_prints_the_seed_and_the_bound_and_refuses_bad_input(tmp_path):
@@ -146,8 +175,23 @@ def test_acstudy_bound_seeded_prints_the_seed_and_the_bound_and_refuses_bad_inpu
     refused(["bound", "--seed", "thermostat", "--seed-parameters", "k_w=3"], "--seed-parameters 'k_w=3'",
             "unknown parameter 'k_w'")
     refused(["bound", "--seed", "thermostatt"], "--seed 'thermostatt'")
-    refused(["bound", "--seed", "thermostat", "--max-clutch-rate", "0", "--run-length", "240"],
-            "more than --max-clutch-rate 0 allows", "allow at least")
+    refused(["bound", "--seed", "thermostat", "--seed-parameters", "upper_band_k=0,lower_band_k=1.25", "--max-clutch-rate",
+             "0", "--run-length", "240"], "leaves 5", "more than --max-clutch-rate 0 allows", "allow at least 1.25")
+    for rates in ("2,3", "x", "61", "4,,3"):
+        refused(["bound", "--seed", "thermostat", "--max-clutch-rate", rates], f"--max-clutch-rate {rates!r}",
+                "each below the one before")
+    frontier = runner.invoke(app, ["bound", "--seed", "thermostat", "--seed-parameters", "upper_band_k=0,lower_band_k=1.25",
+                                   "--run-length", "240", "--rounds", "1", "--budget-k", "0.5", "--max-clutch-rate", "1,0.5"])
+    assert frontier.exit_code == 0, frontier.output
+    assert "clutch: 1, then 0.5 changes a minute at most" in frontier.stdout
+    assert "\ncap 1 " in frontier.stdout and "\ncap 0.5 " in frontier.stdout and "saved at the last cap, from" in frontier.stdout
+    assert "the seed cycles above the cap" in frontier.stdout and "to the cap: 1 intervals removed" in frontier.stderr
+    stopped = runner.invoke(app, ["bound", "--seed", "thermostat", "--seed-parameters", "upper_band_k=0,lower_band_k=1.25",
+                                  "--run-length", "240", "--rounds", "1", "--budget-k", "0.5", "--max-clutch-rate", "1,0"])
+    assert stopped.exit_code == 2 and "Traceback" not in stopped.output
+    assert stopped.stderr.strip().splitlines()[-1].startswith(
+        "error: the result at 1 a minute changes the clutch 3 times (0.75 a minute); removing its intervals")
+    assert "\ncap 1 " in stopped.stdout and "\ncap 0 " not in stopped.stdout   # the cap met before it is printed
 
 
 def test_acstudy_bound_seeds_from_a_study_sample_of_the_same_configuration(tmp_path):

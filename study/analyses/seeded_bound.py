@@ -33,8 +33,15 @@ comfort (docs/results.md, "The oracle at equal comfort"). This search starts fro
    Each candidate is simulated from the plant state saved at its first changed second. A round
    tries every change once; the search ends after a round that kept none, or ``rounds`` rounds.
 
-It only ever descends from the seed, so what it returns never uses more energy than the seed at
-the same comfort and clutch rate; and its commands are a run the plant really makes, so the true
+   A seed that changes the clutch more often than the cap is first brought within it: the
+   interval whose removal leaves the least energy with both RMSEs within the comfort level is
+   removed, again and again, until the applied changes meet the cap (:func:`_meet_cap`; the
+   energy may rise, and the saving it reports counts from the seed). With several caps
+   (:func:`clutch_rate_frontier`, descending) each cap's result is the next one's start: what
+   the plant allows, from that seed, at each clutch rate.
+
+Within the seed's own cap it only ever descends from the seed, so what it returns never uses
+more energy than the seed at the same comfort and clutch rate; and its commands are a run the plant really makes, so the true
 least energy there is at most what it prints. For an SLMPC's seed that is the SLMPC's gap to
 what the plant allows with the same actuators, the same comfort and no more clutch cycling. It
 is a local search from one seed, not a proof: another seed can end lower.
@@ -48,9 +55,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.vehicle import VehiclePlant
 from study import families
+from study.analyses.replay import AGS, CLUTCH, FAN, SETPOINT, Replay, ReplayController, seed_commands
 from study.config import ResolvedConfig
 from study.loop.build import run_one, score
 from study.loop.closed_loop import Trajectory, closed_loop
@@ -77,37 +84,14 @@ RATE_RESOLUTION_PER_MIN = 0.01
 #: A change is kept if it saves more than this [kJ]: far below the 0.1-kJ resolution the report
 #: prints, far above the summation's rounding.
 IMPROVEMENT_KJ = 1e-6
-#: The replayed signals, in :class:`Commands` order.
-COMMAND_SIGNALS = ("clutch_command", "fan_speed_command", "ags_command", "setpoint_offset_command_k")
-CLUTCH, FAN, AGS, SETPOINT = 0, 1, 2, 3
 #: The inputs the search may change, and the command of a family (``study.families``) each is.
 SEARCHED_INPUTS = {"clutch": "clutch_command", "fan": "fan_speed_command", "ags": "ags_command",
                    "setpoint": "displacement_setpoint_offset_k"}
 #: The kinds of change the search tries, as its history counts them, and the input each changes.
-MOVE_KINDS = {"switch moved": "clutch", "interval removed": "clutch", "interval inserted": "clutch",
-              "fan stepped": "fan", "AGS stepped": "ags", "set-point stepped": "setpoint"}
-
-
-class ReplayController:
-    """Plays a per-second command table (n, 4; :data:`COMMAND_SIGNALS` order), whatever the
-    measurements say. Plant interface only."""
-
-    name = "seeded schedule"
-
-    def __init__(self, commands: np.ndarray):
-        self.commands = np.asarray(commands, dtype=float)
-
-    def reset(self) -> None:
-        pass
-
-    def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
-        u = self.commands[min(int(round(m.time_s)), len(self.commands) - 1)]
-        return Commands(u[0] != 0.0, float(u[1]), float(u[2]), float(u[3])), NO_SOLVE   # the plant's reading
-
-
-def seed_commands(trajectory: Trajectory) -> np.ndarray:
-    """A run's per-second commands as a :class:`ReplayController` table."""
-    return np.column_stack([np.asarray(trajectory.signals[name], dtype=float) for name in COMMAND_SIGNALS])
+MOVE_KINDS = {"removed to meet the cap": "clutch", "switch moved": "clutch", "interval removed": "clutch",
+              "interval inserted": "clutch", "fan stepped": "fan", "AGS stepped": "ags", "set-point stepped": "setpoint"}
+#: The kind of the cap stage's removals (:func:`_meet_cap`): the one kind whose saving can be negative.
+TO_THE_CAP = "removed to meet the cap"
 
 
 @dataclass
@@ -121,74 +105,24 @@ class SeededResult:
     limits_c: tuple[float, float]        # whole-cycle and settled RMSE limits
     max_changes: int                     # applied clutch changes allowed over the run
     inputs: tuple[str, ...]              # the commands searched (SEARCHED_INPUTS)
+    rate_cap: float | None = None        # the cap asked for, changes a minute (None: the seed's own number)
+    start_energy_kj: float = math.nan    # where this cap's search started: the seed, or the cap before
     history: list[dict] = field(default_factory=list)
     evaluations: int = 0
     wall_time_s: float = 0.0
 
     def saved_by_kind(self) -> dict[str, tuple[int, float]]:
         """(changes kept, kJ saved) per kind of change (:data:`MOVE_KINDS`) of the inputs
-        searched, over every round."""
+        searched, over the cap stage (if it ran) and every round: they add up to
+        ``start_energy_kj`` less the result's energy."""
         return {kind: (sum(step["kept_by_kind"][kind] for step in self.history),
                        sum(step["saved_kj_by_kind"][kind] for step in self.history))
-                for kind, name in MOVE_KINDS.items() if name in self.inputs}
+                for kind, name in MOVE_KINDS.items() if name in self.inputs
+                and (kind != TO_THE_CAP or any(step["round"] == TO_THE_CAP for step in self.history))}
 
     def saving(self, metrics: dict[str, float] | None = None) -> float:
         """Energy saved against the baseline (a fraction): the result's, or ``metrics``'."""
         return 1.0 - (metrics or self.metrics)["energy_total_kj"] / self.baseline["energy_total_kj"]
-
-
-class _Replay:
-    """Runs a command table on the plant from any second, from the states saved by the last
-    accepted run, and keeps that run's per-second power, outlet-air error and applied clutch."""
-
-    def __init__(self, config: ResolvedConfig, preset: str, commands: np.ndarray):
-        self.plant = VehiclePlant(config.plants[preset])
-        self.n = len(commands)
-        self.speeds = config.cycle.per_second(self.n)
-        self.settled = np.arange(self.n) >= config.study.settled_from_s
-        self.plant.reset()
-        self.reference = self.plant.reference_k
-        self.states = [(self.plant.state.copy(), self.plant.time_s)]
-        self.commands = np.array(commands, dtype=float)
-        self.evaluations = 0
-        self.power, self.error, self.applied, self.states = self._run(self.commands, 0)
-        self.current = self.values(self.power, self.error, self.applied)   # the kept run's values
-
-    def _run(self, commands: np.ndarray, k0: int):
-        plant = self.plant
-        plant.state, plant.time_s = self.states[k0][0].copy(), self.states[k0][1]
-        steps = self.n - k0
-        power, error, applied = np.empty(steps), np.empty(steps), np.empty(steps)
-        states = self.states[:k0]
-        for k in range(k0, self.n):
-            states.append((plant.state.copy(), plant.time_s))
-            u = commands[k]
-            rec = plant.advance(Commands(u[0] != 0.0, u[1], u[2], u[3]), self.speeds[k])
-            power[k - k0] = rec.compressor_power_w + rec.fan_power_w + rec.drag_power_w
-            error[k - k0] = rec.evaporator_air_out_k - self.reference   # as metrics() scores it
-            applied[k - k0] = rec.clutch_applied
-        self.evaluations += 1
-        return (np.concatenate([self.power[:k0], power]) if k0 else power,
-                np.concatenate([self.error[:k0], error]) if k0 else error,
-                np.concatenate([self.applied[:k0], applied]) if k0 else applied, states)
-
-    def values(self, power, error, applied) -> tuple[float, float, float, int]:
-        """Energy [kJ], whole-cycle and settled RMSE [K], applied clutch changes."""
-        sq = error * error
-        settled = sq[self.settled]
-        return (float(power.sum()) * 1e-3, math.sqrt(sq.mean()), math.sqrt(settled.mean()) if settled.size else math.nan,
-                int(np.count_nonzero(np.diff(applied))))
-
-    def attempt(self, commands: np.ndarray, k0: int, accept) -> bool:
-        """Run ``commands`` (equal to the current ones before second ``k0``); keep them if
-        ``accept(values)`` says so."""
-        run = self._run(commands, k0)
-        values = self.values(*run[:3])
-        if accept(values):
-            self.power, self.error, self.applied, self.states = run
-            self.commands, self.current = commands, values
-            return True
-        return False
 
 
 def _switch_move(clutch: np.ndarray, i: int, shift: int, later: bool):
@@ -253,23 +187,50 @@ def searched_inputs(controller: str, inputs: tuple[str, ...] | None = None) -> t
 BLOCK_INPUTS = ("fan", "ags", "setpoint")
 
 
+class CapNotMet(ValueError):
+    """A cap the cap stage could not remove intervals down to; ``results`` are the caps before it."""
+
+    def __init__(self, message: str, results: list[SeededResult]):
+        super().__init__(message)
+        self.results = results
+
+
 def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | None = None,
-                 clutch: str = "relaxed", *, comfort: str = "seed", budget_k: float = 0.0,
-                 max_clutch_rate: float | None = None, block_s: int = 30, rounds: int = 10,
-                 inputs: tuple[str, ...] | None = None, preset: str | None = None, progress=None) -> SeededResult:
+                 clutch: str = "relaxed", *, max_clutch_rate: float | None = None, **options) -> SeededResult:
     """The seed run of ``controller`` (``parameters``, ``clutch``), improved by the module's
-    local search at a comfort level: the seed's own RMSEs (``comfort="seed"``) or the baseline's
-    plus ``budget_k`` (``"baseline"``), with at most the seed's clutch changes or
-    ``max_clutch_rate`` a minute (read to :data:`RATE_RESOLUTION_PER_MIN`; room above the seed's
-    changes is for inserted intervals). ``inputs`` (of :data:`SEARCHED_INPUTS`) are the commands
-    it may change; by default those the seed's family commands (clutch-only: the clutch; its fan
-    and AGS stay the baseline logic's as they ran), so the result uses the seed's own actuators.
-    ``progress(round, step)`` follows each round. Raises ValueError for an FMU plant (the search
-    restarts the bundled plant from saved states), a run that ends before the settled window,
-    no input to change, or a seed outside the comfort level or the cap (it is the search's
-    start); the messages name the command line's options."""
+    local search at a comfort level, with at most the seed's clutch changes or
+    ``max_clutch_rate`` a minute: :func:`clutch_rate_frontier` at that one cap (``options`` are
+    its keywords)."""
+    return clutch_rate_frontier(config, controller, parameters, clutch, rates=(max_clutch_rate,), **options)[0]
+
+
+def clutch_rate_frontier(config: ResolvedConfig, controller: str, parameters: dict | None = None,
+                         clutch: str = "relaxed", *, rates: tuple[float | None, ...] = (None,), comfort: str = "seed",
+                         budget_k: float = 0.0, block_s: int = 30, rounds: int = 10,
+                         inputs: tuple[str, ...] | None = None, preset: str | None = None,
+                         progress=None) -> list[SeededResult]:
+    """The seed run of ``controller`` (``parameters``, ``clutch``), improved by the module's
+    local search at a comfort level, the seed's own RMSEs (``comfort="seed"``) or the baseline's,
+    plus ``budget_k`` (``"baseline"``), at each clutch cap of ``rates`` in turn: changes a
+    minute (read to :data:`RATE_RESOLUTION_PER_MIN`), descending, or None alone for the seed's
+    own number of changes. A cap below the seed's changes is met first by removing intervals
+    (:func:`_meet_cap`); room above them is for inserted intervals. Each cap starts from the cap
+    before's commands; one :class:`SeededResult` per cap.
+
+    ``inputs`` (of :data:`SEARCHED_INPUTS`) are the commands it may change; by default those the
+    seed's family commands (clutch-only: the clutch; its fan and AGS stay the baseline logic's as
+    they ran), so the result uses the seed's own actuators. ``progress(stage, entry)`` follows the
+    cap stage (``stage`` :data:`TO_THE_CAP`) and each round (``stage`` its number from 0). Raises
+    ValueError for an FMU plant (the search restarts the bundled plant from saved states), a run
+    that ends before the settled window, no input to change, caps not descending, a seed outside
+    the comfort level, or a cap the seed's intervals cannot be removed down to within it; the
+    messages name the command line's options."""
     if comfort not in ("seed", "baseline"):
         raise ValueError(f"comfort {comfort!r} (--comfort): expected seed or baseline")
+    if not rates or (None in rates and len(rates) > 1) or any(
+            later >= earlier for earlier, later in zip(rates, rates[1:])):
+        raise ValueError(f"--max-clutch-rate {','.join(map(str, rates))}: one rate, or rates each below the one "
+                         "before (each cap's search starts from the one before)")
     if config.plant_source is not None:
         raise ValueError("the seeded bound restarts the bundled plant from saved states: not with an FMU plant (--plant)")
     if not config.run_length_s(preset) > config.study.settled_from_s:
@@ -284,24 +245,85 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
     baseline = score(config, run_one(config, "baseline", preset=preset))
     source = seed if comfort == "seed" else baseline
     limits = (source["rmse_c"] + budget_k, source["rmse_settled_c"] + budget_k)
-    n = len(seed_run.signals["time_s"])
     minutes = seed_run.run_length_s / 60.0
-    max_changes = (int(seed["clutch_changes"]) if max_clutch_rate is None
-                   else int(math.floor((max_clutch_rate + RATE_RESOLUTION_PER_MIN / 2) * minutes)))
-    replay = _Replay(config, preset, seed_commands(seed_run))
+    replay = Replay(config, preset, seed_commands(seed_run))
     seed_setpoints = replay.commands[:, SETPOINT]
     setpoint_travel = (min(0.0, float(seed_setpoints.min())),   # the SLMPC's, or the seed's own if wider
                        max(config.mpc_for(preset).constraints.setpoint_offset_max_k, float(seed_setpoints.max())))
-    energy, whole, settled, changes = replay.current
+    _, whole, settled, _ = replay.current
     if not within_comfort(whole, settled, limits):
         raise ValueError(f"the seed ({controller}) runs at RMSE {whole:.3f} / {settled:.3f} °C, outside the "
                          f"comfort level {limits[0]:.3f} / {limits[1]:.3f} °C (--comfort {comfort}, --budget-k "
                          f"{budget_k:g}): the search starts from a seed that meets it")
-    if changes > max_changes:
-        needed = math.ceil(100 * changes / minutes) / 100
-        raise ValueError(f"the seed ({controller}) changes the clutch {changes} times ({changes / minutes:.2f} a "
-                         f"minute), more than --max-clutch-rate {max_clutch_rate:g} allows ({max_changes}): the "
-                         f"search starts from a seed within the cap; allow at least {needed:.2f}")
+    results = []
+    for rate in rates:
+        max_changes = (int(seed["clutch_changes"]) if rate is None
+                       else int(math.floor((rate + RATE_RESOLUTION_PER_MIN / 2) * minutes)))
+        start_kj, start_changes, history = replay.current[0], replay.current[3], []
+        start = f"the seed ({controller})" if not results else f"the result at {results[-1].rate_cap:g} a minute"
+        if start_changes > max_changes:
+            if "clutch" not in inputs:
+                raise ValueError(f"--max-clutch-rate {rate:g}: the seed ({controller}) changes the clutch "
+                                 f"{start_changes} times, more than it allows ({max_changes}), and the search "
+                                 "does not change the clutch; name it in --search")
+            removed, _ = _meet_cap(replay, limits, max_changes)
+            if replay.current[3] > max_changes:
+                reached = replay.current[3]
+                needed = math.ceil(100 * reached / minutes) / 100
+                raise CapNotMet(f"{start} changes the clutch {start_changes} times ({start_changes / minutes:.2f} "
+                                f"a minute); removing its intervals within the comfort level leaves {reached} "
+                                f"({reached / minutes:.2f} a minute), more than --max-clutch-rate {rate:g} allows "
+                                f"({max_changes}): allow at least {needed:.2f}", results)
+            history.append(_entry(TO_THE_CAP, replay, {TO_THE_CAP: removed}, {TO_THE_CAP: start_kj - replay.current[0]}))
+            if progress is not None:
+                progress(TO_THE_CAP, history[-1])
+        history += _descend(replay, limits, max_changes, inputs, block_s, rounds, setpoint_travel, progress)
+        # The result as the study scores a run: the closed loop of the commands found.
+        trajectory = closed_loop(VehiclePlant(config.plants[preset]), ReplayController(replay.commands),
+                                 config.cycle, config.run_length_s(preset))
+        results.append(SeededResult(seed, score(config, trajectory), baseline, replay.commands.copy(), trajectory,
+                                    limits, max_changes, tuple(inputs), rate, start_kj, history,
+                                    replay.evaluations, time.perf_counter() - started))
+    return results
+
+
+def _entry(stage, replay: Replay, kept: dict, saved: dict) -> dict:
+    """A stage's history entry: where it left the run, and the changes it kept and saved by kind."""
+    energy, whole, settled, changes = replay.current
+    return {"round": stage, "energy_kj": energy, "rmse_c": whole, "rmse_settled_c": settled,
+            "clutch_changes": changes, "kept": sum(kept.values()),
+            "kept_by_kind": {kind: kept.get(kind, 0) for kind in MOVE_KINDS},
+            "saved_kj_by_kind": {kind: saved.get(kind, 0.0) for kind in MOVE_KINDS}, "evaluations": replay.evaluations}
+
+
+def _meet_cap(replay: Replay, limits: tuple[float, float], max_changes: int) -> tuple[int, float]:
+    """Remove clutch intervals until the applied changes meet ``max_changes``: each time the one
+    whose removal leaves the least energy (the first of equals) among those that keep both RMSEs
+    within ``limits`` and lower the applied changes. Stops early when none does. Returns the
+    intervals removed and the energy [kJ] they added (negative: saved)."""
+    before, removed = replay.current[0], 0
+    while replay.current[3] > max_changes:
+        best = None
+        for i in range(_switch_count(replay.commands[:, CLUTCH]) - 1):
+            k0, column = _interval_removed(replay.commands[:, CLUTCH], i)
+            candidate = replay.commands.copy()
+            candidate[:, CLUTCH] = column
+            run = replay._run(candidate, k0)
+            values = replay.values(*run[:3])
+            if (values[3] < replay.current[3] and within_comfort(values[1], values[2], limits)
+                    and (best is None or values[0] < best[2][0])):
+                best = (candidate, run, values)
+        if best is None:
+            break
+        replay.keep(*best)
+        removed += 1
+    return removed, replay.current[0] - before
+
+
+def _descend(replay: Replay, limits, max_changes: int, inputs, block_s: int, rounds: int, setpoint_travel,
+             progress) -> list[dict]:
+    """The rounds of the local search (the module's docstring) on ``replay``; their history."""
+    n = replay.n
 
     def accept(values):
         return (values[0] < replay.current[0] - IMPROVEMENT_KJ and within_comfort(values[1], values[2], limits)
@@ -360,17 +382,9 @@ def seeded_bound(config: ResolvedConfig, controller: str, parameters: dict | Non
                     tried.append(shifted)
                     if attempt(kind, signal=signal, k0=k0, values=shifted):
                         break
-        energy, whole, settled, changes = replay.current
-        entry = {"round": round_, "energy_kj": energy, "rmse_c": whole, "rmse_settled_c": settled,
-                 "clutch_changes": changes, "kept": sum(kept.values()), "kept_by_kind": kept,
-                 "saved_kj_by_kind": saved, "evaluations": replay.evaluations}
-        history.append(entry)
+        history.append(_entry(round_, replay, kept, saved))
         if progress is not None:
-            progress(round_, entry)
-        if not entry["kept"]:
+            progress(round_, history[-1])
+        if not history[-1]["kept"]:
             break
-    # The result as the study scores a run: the closed loop of the commands found.
-    trajectory = closed_loop(VehiclePlant(config.plants[preset]), ReplayController(replay.commands),
-                             config.cycle, config.run_length_s(preset))
-    return SeededResult(seed, score(config, trajectory), baseline, replay.commands, trajectory, limits,
-                        max_changes, tuple(inputs), history, replay.evaluations, time.perf_counter() - started)
+    return history

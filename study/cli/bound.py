@@ -35,7 +35,7 @@ def bound(
     seed_clutch: Annotated[Optional[ClutchTreatment], typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed (default relaxed)")] = None,
     comfort: Annotated[Optional[SeedComfort], typer.Option(help="with --seed: the comfort level kept, the seed's own RMSEs or the baseline's (each plus --budget-k)")] = None,
     search: Annotated[Optional[str], typer.Option(help="with --seed: the commands changed, a comma list of clutch, fan, ags, setpoint (default: those the seed's family commands, e.g. the clutch alone for clutch-only and thermostat)")] = None,
-    max_clutch_rate: Annotated[Optional[float], typer.Option("--max-clutch-rate", help="with --seed: clutch changes a minute allowed, read to 0.01 (default: the seed's own number); the seed must be within it, and room above its changes is for inserted intervals", min=0.0, max=60.0)] = None,
+    max_clutch_rate: Annotated[Optional[str], typer.Option("--max-clutch-rate", help="with --seed: clutch changes a minute allowed, read to 0.01 (default: the seed's own number); a seed above it first has intervals removed, room above its changes is for inserted intervals. A descending comma list (e.g. 10,7,5,4) searches at each cap in turn, each from the one before, and prints the frontier")] = None,
     rounds: Annotated[Optional[int], typer.Option(help="with --seed: rounds of the local search, default 10 (it also stops after a round that keeps no change)", min=1, max=200)] = None,
     run_length: Annotated[Optional[float], typer.Option("--run-length", help="seconds to simulate (default: the cycle's own length)")] = None,
     output: Annotated[Optional[Path], typer.Option("--output", help="write the bound's per-second trajectory (every signal) to this CSV")] = None,
@@ -48,7 +48,8 @@ def bound(
     equal-comfort bound"). SC03 with the set-point: a few minutes; with all three inputs, ten.
     With --seed, a controller's run with its own commands (clutch switches, fan, AGS, set-point)
     improved by a local search at its own comfort (or the baseline's) and clutch rate (or
-    --max-clutch-rate): SC03, 2-20 s (docs/controllers.md, "The seeded bound")."""
+    --max-clutch-rate, or each of a descending list of them): SC03, 2-20 s a cap
+    (docs/controllers.md, "The seeded bound")."""
     refuse_fmu(plant, "bound", "it restarts the plant from saved states", plant_map)
     if output is not None:
         check_writable_folder("--output", output.parent)
@@ -141,7 +142,7 @@ def _sample_parameters(resolved, seed: str, sample: int, out) -> tuple[str, str]
 
 def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_clutch_rate, block, rounds, search):
     """``acstudy bound --seed``: :func:`study.analyses.seeded_bound.seeded_bound`, printed."""
-    from study.analyses.seeded_bound import BLOCK_INPUTS, searched_inputs, seeded_bound
+    from study.analyses.seeded_bound import BLOCK_INPUTS, TO_THE_CAP, CapNotMet, clutch_rate_frontier, searched_inputs
     from study.loop.build import parameters_in_effect
 
     family = controller_family(seed, "--seed")
@@ -156,32 +157,63 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
         fail("--block-s: the search changes only the clutch, which moves per second; name fan, ags or "
              "setpoint in --search to step them over blocks")
     treatment = (seed_clutch or ClutchTreatment.relaxed).value
-    cap = "the seed's changes" if max_clutch_rate is None else f"{max_clutch_rate:g} changes a minute"
+    rates = _rates(max_clutch_rate)
+    cap = "the seed's changes" if rates == (None,) else f"{', then '.join(f'{r:g}' for r in rates)} changes a minute"
     in_effect = plain_values(parameters_in_effect(resolved, seed, parameters)) or "no parameters"
     typer.echo(f"seeded bound from {seed}{'/' + treatment if family.is_mpc else ''} ({in_effect}) on "
                f"{resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset {resolved.preset}; comfort: the "
                f"{comfort}'s + {budget:g} K; clutch: {cap} at most; searching {','.join(inputs)}")
 
-    def progress(round_, step):
-        typer.echo(f"  round {round_ + 1}/{rounds}: {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / "
-                   f"{step['rmse_settled_c']:.3f} °C, {step['clutch_changes']} clutch changes, {step['kept']} "
-                   f"changes kept ({step['evaluations']} runs)", err=True)
+    def progress(stage, step):
+        what = (f"  to the cap: {step['kept']} intervals removed" if stage == TO_THE_CAP
+                else f"  round {stage + 1}/{rounds}: {step['kept']} changes kept")
+        typer.echo(f"{what}, {step['energy_kj']:.1f} kJ, RMSE {step['rmse_c']:.3f} / {step['rmse_settled_c']:.3f} °C, "
+                   f"{step['clutch_changes']} clutch changes ({step['evaluations']} runs)", err=True)
 
     try:
-        result = seeded_bound(resolved, seed, parameters, treatment, comfort=comfort, budget_k=budget,
-                              max_clutch_rate=max_clutch_rate, block_s=block or 30, rounds=rounds, inputs=inputs,
-                              progress=progress)
+        results = clutch_rate_frontier(resolved, seed, parameters, treatment, rates=rates, comfort=comfort,
+                                       budget_k=budget, block_s=block or 30, rounds=rounds, inputs=inputs,
+                                       progress=progress)
+    except CapNotMet as exc:
+        if exc.results:   # the caps met before it
+            _frontier_table(exc.results)
+        fail(str(exc))
     except (ConfigError, ValueError) as exc:
         fail(str(exc))
-    typer.echo(f"{'':10} {'W_T kJ':>9} {'saving':>8} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
-    for label, m in (("baseline", result.baseline), ("seed", result.seed), ("bound", result.metrics)):
-        typer.echo(f"{label:10} {m['energy_total_kj']:>9.1f} {100 * result.saving(m):>7.2f}% {m['rmse_c']:>6.3f} "
-                   f"{m['rmse_settled_c']:>8.3f} {m['clutch_changes_per_min']:>6.2f}")
-    typer.echo("saved by: " + "; ".join(f"{kind} {kj:.1f} kJ ({count} kept)"
-                                        for kind, (count, kj) in result.saved_by_kind().items()))
+    result = results[-1]
+    _frontier_table(results)
+    typer.echo(("saved by: " if len(results) == 1 else f"saved at the last cap, from {result.start_energy_kj:.1f} kJ: ")
+               + "; ".join(f"{kind} {kj:.1f} kJ ({count} kept)" for kind, (count, kj) in result.saved_by_kind().items()))
     gap = 100 * (result.seed["energy_total_kj"] / result.metrics["energy_total_kj"] - 1)
+    against = (f"the seed uses {gap:+.2f} % against the bound" if result.max_changes >= result.seed["clutch_changes"]
+               else "the seed cycles above the cap, so the result bounds the seed's strategy below the cap, not the seed")
     typer.echo(f"limits: RMSE {result.limits_c[0]:.3f} / {result.limits_c[1]:.3f} °C, {result.max_changes} clutch changes; "
-               f"the seed uses {gap:+.2f} % against the bound; {result.evaluations} plant runs (most partial), "
-               f"{result.wall_time_s:.0f} s")
+               f"{against}; {result.evaluations} plant runs (most partial), {result.wall_time_s:.0f} s")
     warn_short_run(resolved)
     return result
+
+
+def _frontier_table(results) -> None:
+    """The baseline, the seed and each cap's result: energy, saving, both RMSEs, clutch rate."""
+    last = results[-1]
+    typer.echo(f"{'':10} {'W_T kJ':>9} {'saving':>8} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
+    rows = [("baseline", last.baseline), ("seed", last.seed)]
+    rows += [("bound" if r.rate_cap is None else f"cap {r.rate_cap:g}", r.metrics) for r in results]
+    for label, m in rows:
+        typer.echo(f"{label:10} {m['energy_total_kj']:>9.1f} {100 * last.saving(m):>7.2f}% {m['rmse_c']:>6.3f} "
+                   f"{m['rmse_settled_c']:>8.3f} {m['clutch_changes_per_min']:>6.2f}")
+
+
+def _rates(given: str | None) -> tuple[float | None, ...]:
+    """--max-clutch-rate's caps: (None,) for the seed's own, else the comma list's numbers, each
+    0-60 changes a minute and below the one before (exit 2 otherwise)."""
+    if given is None:
+        return (None,)
+    try:
+        rates = tuple(float(part) for part in given.split(","))
+    except ValueError:
+        rates = ()
+    if not rates or any(not 0.0 <= r <= 60.0 for r in rates) or any(b >= a for a, b in zip(rates, rates[1:])):
+        fail(f"--max-clutch-rate {given!r}: clutch changes a minute, 0-60, or a comma list of them each below "
+             "the one before (e.g. 10,7,5,4)")
+    return rates
