@@ -2,6 +2,7 @@
 comfort level and a clutch-rate cap, never using more energy than the run it started from."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pandas as pd
@@ -13,6 +14,7 @@ from study.analyses.replay import Replay, ReplayController, seed_commands
 from study.analyses.seeded_bound import (SETPOINT_STEP_K, TO_THE_CAP, CapNotMet, _interval_inserted, _interval_removed,
                                          _switch_move, clutch_rate_frontier, seeded_bound)
 from study.cli import app
+from study.config import load_config
 from study.loop.build import run_one, score
 from study.loop.closed_loop import closed_loop
 from tests.cli_helpers import clutch_only_config, refused, runner, sample_and_run
@@ -210,3 +212,48 @@ def test_acstudy_bound_seeds_from_a_study_sample_of_the_same_configuration(tmp_p
     refused(["bound", "--seed", "clutch-only", "--out", out], "--out", "--seed-sample")
     refused(["bound", "--seed", "clutch-only", "--seed-sample", "1", "--out", out], "--seed-sample",
             "holds results of configuration")   # the default configuration is not the study's
+
+
+def test_acstudy_bound_searches_from_every_run_of_a_study_and_a_rerun_resumes(tmp_path):
+    cfg, out = clutch_only_config(tmp_path, run_length_s=150), tmp_path / "study"
+    sample_and_run(cfg, out)
+    table = tmp_path / "seeds.csv"
+    args = ["bound", "--seed", "clutch-only", "--seed-sample", "all", "--config", str(cfg), "--out", str(out),
+            "--rounds", "1", "--workers", "1", "--table", str(table)]
+    first = runner.invoke(app, args)
+    assert first.exit_code == 0, first.output
+    rows = pd.read_parquet(out / "results.parquet")
+    runs = rows[rows["scenario"] == "clutch-only"]
+    assert f"from each of {len(runs)} distinct clutch-only runs ({len(runs)} samples)" in first.stdout
+    assert first.stderr.count("  seed ") == len(runs) and "best so far sample" in first.stderr
+    seeds = pd.read_csv(table)
+    assert sorted(seeds["sample_id"]) == sorted(runs["sample_id"])
+    assert (seeds["bound_energy_kj"] <= seeds["seed_energy_kj"] + 1e-9).all()   # each search descends from its seed
+    assert seeds["bound_energy_kj"].is_monotonic_increasing                     # best first
+    best = seeds.iloc[0]
+    assert f"best {best['bound_saving_pct']:.2f} %" in first.stdout
+    for _, seed in seeds.iterrows():   # each row is that sample's own seeded bound
+        alone = seeded_bound(load_config(cfg), "clutch-only", sample_weights(runs, int(seed["sample_id"])), rounds=1)
+        assert alone.metrics["energy_total_kj"] == pytest.approx(seed["bound_energy_kj"], rel=1e-12)
+    # killed after the first seed: the file keeps what finished, and a rerun searches only the rest
+    kept = next((out / "seeded").glob("*.json"))
+    body = json.loads(kept.read_text())
+    body["outcomes"] = body["outcomes"][:1]
+    kept.write_text(json.dumps(body))
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0, again.output
+    assert "1 searched before, kept in" in again.stdout and again.stderr.count("  seed ") == len(runs) - 1
+    pd.testing.assert_frame_equal(pd.read_csv(table), seeds)
+    # other options are another sweep; bad input is refused
+    capped = runner.invoke(app, args[:-2] + ["--max-clutch-rate", "0", "--comfort", "baseline", "--budget-k", "1"])
+    assert capped.exit_code == 0, capped.output
+    assert "searched before" not in capped.stdout and len(list((out / "seeded").glob("*.json"))) == 2
+    refused(["bound", "--seed", "clutch-only", "--seed-sample", "-1", "--out", out], "--seed-sample '-1'", "or 'all'")
+    refused(["bound", "--seed", "clutch-only", "--table", tmp_path / "t.csv"], "--table", "only with --seed-sample all")
+    refused(["bound", "--seed", "thermostat", "--seed-sample", "all", "--config", cfg, "--out", out],
+            "--seed-sample all", "no ok thermostat run")
+
+
+def sample_weights(runs, sample_id: int) -> dict:
+    row = runs.set_index("sample_id").loc[sample_id]
+    return {name: float(row[name]) for name in ("k_tair", "k_w", "k_dpic")}

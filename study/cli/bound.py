@@ -30,7 +30,9 @@ def bound(
     iterations: Annotated[Optional[int], typer.Option(help="outer iterations of the method of multipliers (each up to 30 L-BFGS-B steps); default 8. Not with --seed (see --rounds)", min=1, max=100)] = None,
     seed: Annotated[Optional[str], typer.Option("--seed", help=controller_help("start from this controller's run and improve its own commands, clutch switches included (docs/controllers.md, \"The seeded bound\")"))] = None,
     seed_parameters: Annotated[str, typer.Option("--seed-parameters", help="the seed's parameters, e.g. 'k_tair=3207.3,k_w=55.2,k_dpic=1.77' or 'upper_band_k=0,lower_band_k=1.25' (default: the family's defaults)")] = "",
-    seed_sample: Annotated[Optional[int], typer.Option("--seed-sample", help="with --seed: take the seed's parameters (and clutch treatment) from this sample of a finished study (its row on the study's cycle and preset), in --out", min=0)] = None,
+    seed_sample: Annotated[Optional[str], typer.Option("--seed-sample", help="with --seed: take the seed's parameters (and clutch treatment) from this sample of a finished study (its row on the study's cycle and preset), in --out; 'all': search from each of the family's distinct runs there (in parallel, resumable) and report the best")] = None,
+    workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="with --seed-sample all: parallel searches (joblib; default 2)")] = None,
+    table: Annotated[Optional[Path], typer.Option("--table", help="with --seed-sample all: write one row per seed (its samples, the seed's and each cap's energy, saving, RMSEs and clutch rate) to this CSV")] = None,
     out: OutOpt = None,
     seed_clutch: Annotated[Optional[ClutchTreatment], typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed (default relaxed)")] = None,
     comfort: Annotated[Optional[SeedComfort], typer.Option(help="with --seed: the comfort level kept, the seed's own RMSEs or the baseline's (each plus --budget-k)")] = None,
@@ -58,19 +60,31 @@ def bound(
             if given is not None:
                 fail(f"{name}: not with --seed (it searches the seed's own commands; --rounds sets its length)")
         resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
-        if seed_sample is not None:
-            if seed_parameters:
-                fail("--seed-sample: not with --seed-parameters (the sample's row holds the parameters)")
-            seed_parameters, row_clutch = _sample_parameters(resolved, seed, seed_sample, out)
-            seed_clutch = seed_clutch or (ClutchTreatment(row_clutch) if row_clutch in ClutchTreatment.__members__ else None)
-        elif out is not None:
-            fail("--out: the study folder of --seed-sample; give --seed-sample too")
-        result = _seeded(resolved, seed, seed_parameters, seed_clutch, (comfort or SeedComfort.seed).value,
-                         budget, max_clutch_rate, block, rounds or 10, search)
+        sample = _sample_number(seed_sample)
+        if seed_parameters and seed_sample is not None:
+            fail("--seed-sample: not with --seed-parameters (the sample's row holds the parameters)")
+        for name, given in (("--table", table), ("--workers", workers)):
+            if given is not None and sample != "all":
+                fail(f"{name}: only with --seed-sample all")
+        if sample == "all":
+            from study.cli.bound_sweep import seeded_sweep
+            result = seeded_sweep(resolved, seed, seed_clutch, (comfort or SeedComfort.seed).value, budget,
+                                  _rates(max_clutch_rate), block, rounds or 10, _searched(seed, search, block), out,
+                                  workers or 2, table, output is not None)
+        else:
+            if sample is not None:
+                seed_parameters, row_clutch = _sample_parameters(resolved, seed, sample, out)
+                seed_clutch = seed_clutch or (ClutchTreatment(row_clutch) if row_clutch in ClutchTreatment.__members__
+                                              else None)
+            elif out is not None:
+                fail("--out: the study folder of --seed-sample; give --seed-sample too")
+            result = _seeded(resolved, seed, seed_parameters, seed_clutch, (comfort or SeedComfort.seed).value,
+                             budget, max_clutch_rate, block, rounds or 10, search)
     else:
         for name, given in (("--seed-parameters", seed_parameters or None), ("--comfort", comfort),
                             ("--max-clutch-rate", max_clutch_rate), ("--rounds", rounds), ("--search", search),
-                            ("--seed-clutch", seed_clutch), ("--seed-sample", seed_sample), ("--out", out)):
+                            ("--seed-clutch", seed_clutch), ("--seed-sample", seed_sample), ("--out", out),
+                            ("--table", table), ("--workers", workers)):
             if given is not None:
                 fail(f"{name}: only with --seed")
         result = _schedule_bound(config, preset, cycle, run_length, inputs or "setpoint", block or 10, budget,
@@ -118,16 +132,9 @@ def _sample_parameters(resolved, seed: str, sample: int, out) -> tuple[str, str]
     if the study is another configuration's or has no such row."""
     import math
 
-    from study.batch.files import StudyError
     from study.loop.build import PARAMETER_COLUMNS
 
-    store = study_store(resolved, out)
-    try:
-        store.require_study()
-        store.check_identity(resolved)
-        rows = store.verified_results(resolved.hash(), [], warn=lambda line: typer.echo(line, err=True))
-    except StudyError as exc:
-        fail(f"--seed-sample: {exc}")
+    rows, store = study_rows(resolved, out)
     chosen = rows[(rows["scenario"] == seed) & (rows["sample_id"] == sample) & (rows["cycle"] == resolved.cycle.name)
                   & (rows["preset"] == resolved.preset)]
     if chosen.empty:
@@ -142,20 +149,14 @@ def _sample_parameters(resolved, seed: str, sample: int, out) -> tuple[str, str]
 
 def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_clutch_rate, block, rounds, search):
     """``acstudy bound --seed``: :func:`study.analyses.seeded_bound.seeded_bound`, printed."""
-    from study.analyses.seeded_bound import BLOCK_INPUTS, TO_THE_CAP, CapNotMet, clutch_rate_frontier, searched_inputs
+    from study.analyses.seeded_bound import TO_THE_CAP, CapNotMet, clutch_rate_frontier
     from study.loop.build import parameters_in_effect
 
     family = controller_family(seed, "--seed")
     parameters = parameter_assignments("--seed-parameters", seed_parameters, family)
     if seed_clutch is not None and not family.is_mpc:
         fail(f"--seed-clutch: {seed} is not an SLMPC; a clutch treatment is for {', '.join(families.mpc_names())}")
-    try:
-        inputs = searched_inputs(seed, None if search is None else tuple(p.strip() for p in search.split(",") if p.strip()))
-    except ValueError as exc:
-        fail(str(exc))
-    if block is not None and not set(inputs) & set(BLOCK_INPUTS):
-        fail("--block-s: the search changes only the clutch, which moves per second; name fan, ags or "
-             "setpoint in --search to step them over blocks")
+    inputs = _searched(seed, search, block)
     treatment = (seed_clutch or ClutchTreatment.relaxed).value
     rates = _rates(max_clutch_rate)
     cap = "the seed's changes" if rates == (None,) else f"{', then '.join(f'{r:g}' for r in rates)} changes a minute"
@@ -191,6 +192,47 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
                f"{against}; {result.evaluations} plant runs (most partial), {result.wall_time_s:.0f} s")
     warn_short_run(resolved)
     return result
+
+
+def study_rows(resolved, out):
+    """The verified rows of the study in ``out`` and its store; exit 2 if it is not a study of
+    this configuration."""
+    from study.batch.files import StudyError
+
+    store = study_store(resolved, out)
+    try:
+        store.require_study()
+        store.check_identity(resolved)
+        rows = store.verified_results(resolved.hash(), [], warn=lambda line: typer.echo(line, err=True))
+    except StudyError as exc:
+        fail(f"--seed-sample: {exc}")
+    return rows, store
+
+
+def _searched(seed: str, search: str | None, block: int | None) -> tuple[str, ...]:
+    """--search's inputs (default: those the seed's family commands), or exit 2."""
+    from study.analyses.seeded_bound import BLOCK_INPUTS, searched_inputs
+    try:
+        inputs = searched_inputs(seed, None if search is None else tuple(p.strip() for p in search.split(",") if p.strip()))
+    except ValueError as exc:
+        fail(str(exc))
+    if block is not None and not set(inputs) & set(BLOCK_INPUTS):
+        fail("--block-s: the search changes only the clutch, which moves per second; name fan, ags or "
+             "setpoint in --search to step them over blocks")
+    return inputs
+
+
+def _sample_number(given: str | None) -> int | str | None:
+    """--seed-sample: a sample number (0 or more) or 'all', or exit 2."""
+    if given is None or given == "all":
+        return given
+    try:
+        number = int(given)
+    except ValueError:
+        number = -1
+    if number < 0:
+        fail(f"--seed-sample {given!r}: a sample number (0 or more) or 'all'")
+    return number
 
 
 def _frontier_table(results) -> None:
