@@ -14,7 +14,7 @@ from plant.configuration import ConfigError
 from study import families
 from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, OutOpt, PlantMapOpt, PlantOpt, PresetOpt,
                               check_writable_folder, controller_family, controller_help, fail, load_inputs,
-                              parameter_assignments, plain_values, refuse_fmu, study_store, warn_short_run,
+                              parameter_assignments, plain_values, refuse_fmu, study_rows, warn_short_run,
                               with_run_length, write_outputs)
 
 
@@ -192,21 +192,6 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
                f"{against}; {result.evaluations} plant runs (most partial), {result.wall_time_s:.0f} s")
     warn_short_run(resolved)
     return result
-
-
-def study_rows(resolved, out):
-    """The verified rows of the study in ``out`` and its store; exit 2 if it is not a study of
-    this configuration."""
-    from study.batch.files import StudyError
-
-    store = study_store(resolved, out)
-    try:
-        store.require_study()
-        store.check_identity(resolved)
-        rows = store.verified_results(resolved.hash(), [], warn=lambda line: typer.echo(line, err=True))
-    except StudyError as exc:
-        fail(f"--seed-sample: {exc}")
-    return rows, store
 
 
 def _searched(seed: str, search: str | None, block: int | None) -> tuple[str, ...]:

@@ -10,7 +10,7 @@ from pathlib import Path
 import typer
 
 from study import families
-from study.cli.common import check_workers, controller_family, fail, write_outputs
+from study.cli.common import check_workers, controller_family, fail, study_rows, write_outputs
 
 #: Seeds listed at the end, best first (``--table`` writes them all).
 SHOWN = 10
@@ -26,7 +26,6 @@ def seeded_sweep(resolved, seed: str, seed_clutch, comfort: str, budget: float, 
                                              search_seed, study_seeds, sweep_key)
     from study.batch.executors import local_results
     from study.batch.files import StudyError
-    from study.cli.bound import study_rows
 
     family = controller_family(seed, "--seed")
     if seed_clutch is not None and not family.is_mpc:

@@ -214,6 +214,21 @@ def study_store(resolved, out: Optional[Path]):
     return StudyStore(out if out is not None else Path("outputs") / resolved.study.name)
 
 
+def study_rows(resolved, out, option: str = "--seed-sample"):
+    """The verified rows of the study in ``out`` and its store; exit 2, naming ``option``, if it
+    is not a study of this configuration."""
+    from study.batch.files import StudyError
+
+    store = study_store(resolved, out)
+    try:
+        store.require_study()
+        store.check_identity(resolved)
+        rows = store.verified_results(resolved.hash(), [], warn=lambda line: typer.echo(line, err=True))
+    except StudyError as exc:
+        fail(f"{option}: {exc}")
+    return rows, store
+
+
 def check_scenarios(resolved) -> None:
     """Exit 2 before a study writes anything if a scenario cannot run with its controller."""
     from study.config import check_study_scenarios
