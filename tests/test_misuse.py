@@ -310,8 +310,8 @@ def test_sc03_by_name_runs_596_s_and_its_file_by_path_600_s_as_the_readme_says()
     assert resolve_cycle("sc03").run_length_s() == 596.0
     assert resolve_cycle(str(path)).run_length_s() == 600.0
     assert resolve_cycle(str(path)).run_length_s(596.0) == 596.0
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    assert "`--cycle sc03` runs the published\n596 s" in readme and "runs to its last time stamp, 600 s" in readme
+    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text().split())   # however it wraps
+    assert "`--cycle sc03` runs the published 596 s" in readme and "the same file as a path runs to 600 s" in readme
 
 
 # --- text that matches the code ---------------------------------------------------------------------

@@ -160,8 +160,11 @@ PINNED_EVALUATE = {
 
 @pytest.mark.parametrize("regulated", sorted(PINNED_EVALUATE))
 def test_the_structured_model_evaluates_as_before_its_split(regulated):
-    """A refactor of the compiled equations keeps their values: to 1e-14 relative (the same
-    operations give the same bits on this machine; another libm may differ in the last place)."""
+    """A refactor of the compiled equations keeps their values: to 1e-12 relative. The same
+    operations give the same bits on one machine, but the pinned values came from another CPU:
+    on an AMD EPYC, f[p_c] (a difference of two near-equal heat flows over the capacitance)
+    differs from them by 2.1e-14 relative, a few units in the last place of its terms (numba
+    compiles for the CPU it runs on, libm differs). A changed equation moves them far more."""
     import dataclasses
     from mpc import structured
     from mpc.structured_model import StructuredModel
@@ -176,7 +179,7 @@ def test_the_structured_model_evaluates_as_before_its_split(regulated):
     f_pinned, g_pinned, a_pe, d_w = PINNED_EVALUATE[regulated]
     got = [*f, *g, a[1, 1], d[1, 0]]
     expected = [float.fromhex(v) for v in [*f_pinned, *g_pinned, a_pe, d_w]]
-    np.testing.assert_allclose(got, expected, rtol=1e-14, atol=0.0)
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=0.0)
 
 
 def test_speed_partials_match_central_differences(model):
