@@ -12,7 +12,7 @@ import typer
 
 from plant.configuration import ConfigError
 from study import families
-from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, OutOpt, PlantMapOpt, PlantOpt, PresetOpt,
+from study.cli.common import (ClutchTreatment, ConfigOpt, CycleOpt, PlantMapOpt, PlantOpt, PresetOpt,
                               check_writable_folder, controller_family, controller_help, fail, load_inputs,
                               parameter_assignments, plain_values, refuse_fmu, study_rows, warn_short_run,
                               with_run_length, write_outputs)
@@ -30,10 +30,10 @@ def bound(
     iterations: Annotated[Optional[int], typer.Option(help="outer iterations of the method of multipliers (each up to 30 L-BFGS-B steps); default 8. Not with --seed (see --rounds)", min=1, max=100)] = None,
     seed: Annotated[Optional[str], typer.Option("--seed", help=controller_help("start from this controller's run and improve its own commands, clutch switches included (docs/controllers.md, \"The seeded bound\")"))] = None,
     seed_parameters: Annotated[str, typer.Option("--seed-parameters", help="the seed's parameters, e.g. 'k_tair=3207.3,k_w=55.2,k_dpic=1.77' or 'upper_band_k=0,lower_band_k=1.25' (default: the family's defaults)")] = "",
-    seed_sample: Annotated[Optional[str], typer.Option("--seed-sample", help="with --seed: take the seed's parameters (and clutch treatment) from this sample of a finished study (its row on the study's cycle and preset), in --out; 'all': search from each of the family's distinct runs there (in parallel, resumable) and report the best")] = None,
+    seed_sample: Annotated[Optional[str], typer.Option("--seed-sample", metavar="N|all", help="with --seed: take the seed's parameters and clutch treatment (--seed-clutch overrides it) from sample number N's row of the finished study in --out (its row on the study's cycle and preset); 'all': search from each of the family's distinct runs there (in parallel, resumable) and print the best")] = None,
     workers: Annotated[Optional[int], typer.Option("--workers", min=1, max=512, help="with --seed-sample all: parallel searches (joblib; default 2)")] = None,
-    table: Annotated[Optional[Path], typer.Option("--table", help="with --seed-sample all: write one row per seed (its samples, the seed's and each cap's energy, saving, RMSEs and clutch rate) to this CSV")] = None,
-    out: OutOpt = None,
+    table: Annotated[Optional[Path], typer.Option("--table", help="with --seed-sample all: write one row per seed to this CSV: its sample and the samples whose run is the same, the seed's energy, saving and clutch rate, and the same with both RMSEs at each --max-clutch-rate cap")] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="with --seed-sample: the finished study's folder it reads (default: outputs/<study name>); --output and --table are what this command writes")] = None,
     seed_clutch: Annotated[Optional[ClutchTreatment], typer.Option("--seed-clutch", help="the seed's clutch treatment, for an SLMPC seed (default relaxed)")] = None,
     comfort: Annotated[Optional[SeedComfort], typer.Option(help="with --seed: the comfort level kept, the seed's own RMSEs or the baseline's (each plus --budget-k)")] = None,
     search: Annotated[Optional[str], typer.Option(help="with --seed: the commands changed, a comma list of clutch, fan, ags, setpoint (default: those the seed's family commands, e.g. the clutch alone for clutch-only and thermostat)")] = None,
