@@ -244,10 +244,14 @@ def test_acstudy_bound_searches_from_every_run_of_a_study_and_a_rerun_resumes(tm
     assert again.exit_code == 0, again.output
     assert "1 searched before, kept in" in again.stdout and again.stderr.count("  seed ") == len(runs) - 1
     pd.testing.assert_frame_equal(pd.read_csv(table), seeds)
-    # other options are another sweep; bad input is refused
-    capped = runner.invoke(app, args[:-2] + ["--max-clutch-rate", "0", "--comfort", "baseline", "--budget-k", "1"])
+    # other options are another sweep, and --output writes the best seed's run; bad input is refused
+    run = tmp_path / "best.csv"
+    capped = runner.invoke(app, args[:-2] + ["--max-clutch-rate", "0", "--comfort", "baseline", "--budget-k", "1",
+                                             "--output", str(run)])
     assert capped.exit_code == 0, capped.output
     assert "searched before" not in capped.stdout and len(list((out / "seeded").glob("*.json"))) == 2
+    assert "searching again from sample" in capped.stderr and run.read_text().startswith("time_s,")
+    assert pd.read_csv(run)["clutch_applied"].diff().abs().sum() == 0   # the cap of 0: the clutch never changes
     refused(["bound", "--seed", "clutch-only", "--seed-sample", "-1", "--out", out], "--seed-sample '-1'", "or 'all'")
     refused(["bound", "--seed", "clutch-only", "--table", tmp_path / "t.csv"], "--table", "only with --seed-sample all")
     refused(["bound", "--seed", "thermostat", "--seed-sample", "all", "--config", cfg, "--out", out],
