@@ -43,7 +43,7 @@ def test_a_replayed_run_is_the_run_and_a_restart_from_a_saved_second_is_the_whol
     # a change from second 150 on, run from the state saved there, is the closed loop of the changed table
     changed = replay.commands.copy()
     changed[150:180, 1] = 1.0                              # the fan full on for 30 s
-    run = replay._run(changed, 150)
+    run = replay.run(changed, 150)
     whole_run = replayed(cfg, changed)
     values = replay.values(*run[:3])
     assert values[:3] == pytest.approx((whole_run["energy_total_kj"], whole_run["rmse_c"], whole_run["rmse_settled_c"]),
@@ -52,7 +52,7 @@ def test_a_replayed_run_is_the_run_and_a_restart_from_a_saved_second_is_the_whol
     # and a clutch change: the applied clutch and its count too
     flipped = replay.commands.copy()
     flipped[150:165, 0] = 1.0 - flipped[150:165, 0]
-    run = replay._run(flipped, 150)
+    run = replay.run(flipped, 150)
     closed = closed_loop(VehiclePlant(cfg.plant), ReplayController(flipped), cfg.cycle, cfg.run_length_s())
     np.testing.assert_array_equal(run[2], closed.signals["clutch_applied"])
     assert replay.values(*run[:3])[3] == score(cfg, closed)["clutch_changes"] != changes

@@ -55,10 +55,13 @@ class Replay:
         self.states = [(self.plant.state.copy(), self.plant.time_s)]
         self.commands = np.array(commands, dtype=float)
         self.evaluations = 0
-        self.power, self.error, self.applied, self.states = self._run(self.commands, 0)
+        self.power, self.error, self.applied, self.states = self.run(self.commands, 0)
         self.current = self.values(self.power, self.error, self.applied)   # the kept run's values
 
-    def _run(self, commands: np.ndarray, k0: int):
+    def run(self, commands: np.ndarray, k0: int):
+        """``commands`` (equal to the current ones before second ``k0``) run from second ``k0``: the
+        whole run's per-second power, outlet-air error and applied clutch, and the states saved
+        (what :meth:`keep` takes). Keeps nothing."""
         plant = self.plant
         plant.state, plant.time_s = self.states[k0][0].copy(), self.states[k0][1]
         steps = self.n - k0
@@ -86,7 +89,7 @@ class Replay:
     def attempt(self, commands: np.ndarray, k0: int, accept) -> bool:
         """Run ``commands`` (equal to the current ones before second ``k0``); keep them if
         ``accept(values)`` says so."""
-        run = self._run(commands, k0)
+        run = self.run(commands, k0)
         values = self.values(*run[:3])
         if accept(values):
             self.keep(commands, run, values)
@@ -94,6 +97,6 @@ class Replay:
         return False
 
     def keep(self, commands: np.ndarray, run, values) -> None:
-        """Make ``commands`` (whose :meth:`_run` gave ``run`` and ``values``) the current ones."""
+        """Make ``commands`` (whose :meth:`run` gave ``run`` and ``values``) the current ones."""
         self.power, self.error, self.applied, self.states = run
         self.commands, self.current = commands, values

@@ -308,7 +308,7 @@ def _meet_cap(replay: Replay, limits: tuple[float, float], max_changes: int) -> 
             k0, column = _interval_removed(replay.commands[:, CLUTCH], i)
             candidate = replay.commands.copy()
             candidate[:, CLUTCH] = column
-            run = replay._run(candidate, k0)
+            run = replay.run(candidate, k0)
             values = replay.values(*run[:3])
             if (values[3] < replay.current[3] and within_comfort(values[1], values[2], limits)
                     and (best is None or values[0] < best[2][0])):

@@ -71,12 +71,13 @@ def study_seeds(rows: pd.DataFrame, controller: str, limits_c: tuple[float, floa
     seeds, outside, seen = [], 0, {}
     for _, row in runs.iterrows():
         identity = tuple(float(row[c]) for c in RUN_IDENTITY)
-        if identity in seen:
-            seen[identity].same_as.append(int(row["sample_id"]))
+        if identity in seen:   # the same run: listed with its seed (None: outside the comfort)
+            if seen[identity] is not None:
+                seen[identity].same_as.append(int(row["sample_id"]))
             continue
         if limits_c is not None and not within_comfort(float(row["rmse_c"]), float(row["rmse_settled_c"]), limits_c):
             outside += 1
-            seen[identity] = Seed(-1, [], {}, "", 0.0, 0.0)   # its duplicates are outside too
+            seen[identity] = None
             continue
         parameters = {n: float(row[n]) for n in names if not math.isnan(float(row[n]))}
         seed = Seed(int(row["sample_id"]), [], parameters, str(row.get("clutch", "") or "relaxed"),

@@ -59,6 +59,8 @@ def bound(
         for name, given in (("--inputs", inputs), ("--iterations", iterations)):
             if given is not None:
                 fail(f"{name}: not with --seed (it searches the seed's own commands; --rounds sets its length)")
+        if seed_clutch is not None and not controller_family(seed, "--seed").is_mpc:
+            fail(f"--seed-clutch: {seed} is not an SLMPC; a clutch treatment is for {', '.join(families.mpc_names())}")
         resolved = with_run_length(load_inputs(config, preset, cycle), run_length)
         sample = _sample_number(seed_sample)
         if seed_parameters and seed_sample is not None:
@@ -154,8 +156,6 @@ def _seeded(resolved, seed, seed_parameters, seed_clutch, comfort, budget, max_c
 
     family = controller_family(seed, "--seed")
     parameters = parameter_assignments("--seed-parameters", seed_parameters, family)
-    if seed_clutch is not None and not family.is_mpc:
-        fail(f"--seed-clutch: {seed} is not an SLMPC; a clutch treatment is for {', '.join(families.mpc_names())}")
     inputs = _searched(seed, search, block)
     treatment = (seed_clutch or ClutchTreatment.relaxed).value
     rates = _rates(max_clutch_rate)

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import typer
 
-from study import families
 from study.cli.common import check_workers, controller_family, fail, study_rows, write_outputs
 
 #: Seeds listed at the end, best first (``--table`` writes them all).
@@ -28,8 +27,6 @@ def seeded_sweep(resolved, seed: str, seed_clutch, comfort: str, budget: float, 
     from study.batch.files import StudyError
 
     family = controller_family(seed, "--seed")
-    if seed_clutch is not None and not family.is_mpc:
-        fail(f"--seed-clutch: {seed} is not an SLMPC; a clutch treatment is for {', '.join(families.mpc_names())}")
     rows, store = study_rows(resolved, out)
     rows = rows[(rows["cycle"] == resolved.cycle.name) & (rows["preset"] == resolved.preset)]
     if family.is_mpc:
@@ -46,9 +43,9 @@ def seeded_sweep(resolved, seed: str, seed_clutch, comfort: str, budget: float, 
     if not seeds:
         fail(f"--seed-sample all: {store.results_path} has no ok {seed} run on {resolved.cycle.name}, preset "
              f"{resolved.preset}" + (f", within {level}" if limits else ""))
-    options = {"rates": list(rates), "comfort": comfort, "budget_k": budget, "block_s": block or 30, "rounds": rounds,
-               "inputs": list(inputs)}
-    path = outcome_path(store.root, sweep_key(resolved, seed, {**options, "clutch": seed_clutch and seed_clutch.value}))
+    search = {"rates": tuple(rates), "comfort": comfort, "budget_k": budget, "block_s": block or 30,
+              "rounds": rounds, "inputs": inputs}   # clutch_rate_frontier's keywords
+    path = outcome_path(store.root, sweep_key(resolved, seed, {**search, "clutch": seed_clutch and seed_clutch.value}))
     wanted = {s.sample_id for s in seeds}
     done = {k: o for k, o in load_outcomes(path).items() if k in wanted}
     samples = len(seeds) + sum(len(s.same_as) for s in seeds)
@@ -59,8 +56,6 @@ def seeded_sweep(resolved, seed: str, seed_clutch, comfort: str, budget: float, 
                + (f"; {len(done)} searched before, kept in {path}" if done else ""))
     todo = [s for s in seeds if s.sample_id not in done]
     check_workers(min(workers, max(1, len(todo))), f"--workers {workers}")
-    search = {"rates": tuple(rates), "comfort": comfort, "budget_k": budget, "block_s": block or 30,
-              "rounds": rounds, "inputs": inputs}
     baseline_kj = float(base["energy_total_kj"])
     keeping = True
     try:
@@ -68,7 +63,7 @@ def seeded_sweep(resolved, seed: str, seed_clutch, comfort: str, budget: float, 
             done[outcome.sample_id] = outcome
             if keeping:
                 try:
-                    save_outcomes(path, done, options)
+                    save_outcomes(path, done, search)
                 except (StudyError, OSError) as exc:
                     keeping = False
                     typer.echo(f"warning: {exc}; the sweep goes on but cannot resume", err=True)
