@@ -64,7 +64,16 @@ class Weights:
     k_tair_with_setpoint: float = param(300.0, "-", lo=0, hi=1e6, source="K_Tair of a scenario that commands the displacement set-point (full-setpoint) where no K_Tair is given (simulate, sweep, bench; a study samples it; [weights] k_tair does not reach it): the smallest of 10, 30, 100, 300, 1000 that keeps its settled RMSE within the baseline's + 0.2 K on SC03, UDDS, HWFET, US06 and SC03 at 25 and 43 C (docs/controllers.md 'Default weights'); at k_tair the free set-point is 0.8-2.1 K warmer settled")
     k_dsetpoint: float = param(2000.0, "-", lo=0, hi=1e6, source="full-setpoint scenario: move weight on the set-point offset fraction s, as k_dfan per full range (beyond the paper); no magnitude term, as for fan and AGS")
     energy_cost: str = param("quadratic", "-", choices=("quadratic", "linear"), source="K_W on (W/s_W)^2 with reference 0 (the paper's) or K_W on W/s_W (economic: energy is the integral of power)")
-    move_weight_reference_k_w: float = param(10.0, "-", lo=0, hi=1e6, source="k_dfan, k_dags and k_dsetpoint count per this K_W (they scale with K_W / this): what a fan or AGS move is worth is the energy it saves, so a weight sample trades energy, comfort and clutch wear, not actuator smoothness; 10 = the default K_W the move weights were chosen at; 0 = fixed move weights (configs/paper)")
+    move_weight_reference_k_w: float = param(10.0, "-", lo=0, hi=1e6, source="k_dfan and k_dags count per this K_W (they scale with K_W / this): what a fan or AGS move is worth is the energy it saves, so a weight sample trades energy, comfort and clutch wear, not actuator smoothness; 10 = the default K_W the move weights were chosen at; 0 = fixed move weights (configs/paper)")
+    setpoint_move_weight_reference_k_tair: float = param(0.0, "-", lo=0, hi=1e6, source="k_dsetpoint counts per this K_Tair (it scales with K_Tair / this) where above 0; 0 = per K_W, as k_dfan (move_weight_reference_k_w). The set-point is the reference of the vehicle's outlet-air control, so its move weight against the comfort term sets how fast it acts on the predicted air: per K_W, full-setpoint's energy goes both ways along K_Tair and along K_W; per K_Tair (300, k_tair_with_setpoint, leaves the default run unchanged) each sweep moves energy and both RMSEs one way over its whole range. Not yet the default: through the ranges' union rule it widens K_W's range for the paper's scenarios (docs/controllers.md 'Cost terms')")
+
+    def move_weight_scales(self, k_tair: float, k_w: float) -> tuple[float, float]:
+        """The factors on (k_dfan and k_dags, k_dsetpoint) at these K_Tair and K_W: K_W /
+        move_weight_reference_k_w and K_Tair / setpoint_move_weight_reference_k_tair (1 where a
+        reference is 0; the set-point's follows the fan's where its own reference is 0)."""
+        per_k_w = k_w / self.move_weight_reference_k_w if self.move_weight_reference_k_w > 0 else 1.0
+        reference = self.setpoint_move_weight_reference_k_tair
+        return per_k_w, (k_tair / reference if reference > 0 else per_k_w)
 
     def for_scenario(self, scenario: str) -> Weights:
         """The weights ``scenario`` runs with where none is given: K_Tair is

@@ -512,6 +512,24 @@ def test_fan_and_ags_move_weights_count_per_unit_of_k_w():
                 assert b.weights[first_move_row + lay.move_index(j, k)] == pytest.approx(expected, rel=1e-12)
 
 
+def test_setpoint_move_weight_counts_per_k_w_or_per_k_tair():
+    """weights.setpoint_move_weight_reference_k_tair: 0 (the default) weighs the set-point's
+    moves k_dsetpoint K_W / move_weight_reference_k_w, as the fan's; above 0, k_dsetpoint K_Tair /
+    the reference, whatever K_W (the fan's still per K_W)."""
+    from mpc.layout import SETPOINT
+    for k_tair, k_w, reference, setpoint_factor in ((30.0, 3.1, 0.0, 0.31), (30.0, 3.1, 300.0, 0.1),
+                                                    (3000.0, 35.0, 300.0, 10.0), (300.0, 10.0, 300.0, 1.0)):
+        cfg = dataclasses.replace(MPCConfig(), weights=dataclasses.replace(
+            MPCConfig().weights, k_tair=k_tair, k_w=k_w, k_dfan=2000.0, k_dsetpoint=700.0,
+            setpoint_move_weight_reference_k_tair=reference))
+        ctl = controller("full-setpoint", config=cfg)
+        lay, b = ctl.layout, ctl.builder
+        first_move_row = 4 * lay.prediction_steps + len(lay.inputs) * lay.prediction_steps
+        for j in range(lay.control_steps):
+            assert b.weights[first_move_row + lay.move_index(j, SETPOINT)] == pytest.approx(700.0 * setpoint_factor, rel=1e-12)
+            assert b.weights[first_move_row + lay.move_index(j, 1)] == pytest.approx(2000.0 * k_w / 10.0, rel=1e-12)
+
+
 @pytest.mark.parametrize("energy_cost", ["quadratic", "linear"])
 def test_compiled_qp_assembly_equals_the_cost_term_by_term(energy_cost):
     """The compiled P, q, constant and pressure rows (mpc/kernels.py) against the cost of

@@ -104,6 +104,11 @@ def test_realized_cost_prices_set_point_moves_at_the_scenario_s_weights():
     extra = (realized_cost(cfg, moved, {"k_w": k_w}, scenario="full-setpoint")
              - realized_cost(cfg, flat, {"k_w": k_w}, scenario="full-setpoint"))
     assert extra == pytest.approx(w.k_dsetpoint * 2.5 * 2 * 0.5 ** 2, rel=1e-9)
+    per_k_tair = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, weights=dataclasses.replace(
+        w, setpoint_move_weight_reference_k_tair=300.0)))   # or per K_Tair, as in the QP
+    extra = (realized_cost(per_k_tair, moved, {"k_w": k_w, "k_tair": 60.0}, scenario="full-setpoint")
+             - realized_cost(per_k_tair, flat, {"k_w": k_w, "k_tair": 60.0}, scenario="full-setpoint"))
+    assert extra == pytest.approx(w.k_dsetpoint * 0.2 * 2 * 0.5 ** 2, rel=1e-9)
     tracking = realized_cost(cfg, flat, {"k_w": 0.0, "k_dpic": 0.0}, scenario="full-setpoint")
     assert tracking == pytest.approx(w.k_tair_with_setpoint / w.k_tair
                                      * realized_cost(cfg, flat, {"k_w": 0.0, "k_dpic": 0.0}, scenario="full"), rel=1e-12)

@@ -152,13 +152,13 @@ def realized_cost(config: ResolvedConfig, trajectory: Trajectory, parameters: di
     err = (s["evaporator_air_sensed_c"] - trajectory.reference_c) / sc.temperature_scale_k
     power = s["total_power_w"] / sc.power_scale_w
     energy = power if w.energy_cost == "linear" else power ** 2
-    # The continuous inputs' move weights count per unit of K_W, as in the QP (mpc/qp.py); the
+    # The move weights scale as in the QP (mpc/qp.py, weights.move_weight_scales); the
     # set-point moves as a fraction of its range.
-    per_k_w = k["k_w"] / w.move_weight_reference_k_w if w.move_weight_reference_k_w > 0 else 1.0
+    per_k_w, per_k_tair = w.move_weight_scales(k["k_tair"], k["k_w"])
     setpoint_fraction = s["setpoint_offset_command_k"] / config.mpc.constraints.setpoint_offset_max_k
     moves = (k["k_dpic"] * np.diff(s["clutch_command"]) ** 2
-             + per_k_w * (w.k_dfan * np.diff(s["fan_speed_command"]) ** 2 + w.k_dags * np.diff(s["ags_command"]) ** 2
-                          + k["k_dsetpoint"] * np.diff(setpoint_fraction) ** 2))
+             + per_k_w * (w.k_dfan * np.diff(s["fan_speed_command"]) ** 2 + w.k_dags * np.diff(s["ags_command"]) ** 2)
+             + per_k_tair * k["k_dsetpoint"] * np.diff(setpoint_fraction) ** 2)
     return float(stage * np.sum(k["k_tair"] * err ** 2 + k["k_w"] * energy) + np.sum(moves))
 
 
