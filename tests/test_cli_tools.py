@@ -28,6 +28,26 @@ def test_sweep_prints_one_line_per_value(tmp_path):
     assert freq[0] >= freq[1]
 
 
+def test_a_setpoint_sweep_also_prints_the_set_points_mean_offset_and_reversals(tmp_path):
+    """Full-setpoint's sweep adds the set-point's mean offset and direction changes a minute,
+    those of the run's own metrics; a family without the set-point does not print them."""
+    from study.loop.build import run_one
+    from study.loop.closed_loop import metrics
+    from study.config import load_config
+    config = short_config(tmp_path, 150)
+    result = runner.invoke(app, ["sweep", "--controller", "full-setpoint", "--weight", "k_dsetpoint", "--values",
+                                 "30", "--fixed", "k_tair=300,k_w=10", "--config", str(config), "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    header, line = [l for l in result.output.splitlines() if l.split() and l.split()[0] in ("k_dsetpoint", "30")]
+    assert header.split()[-3:] == ["K", "s", "rev/min"]
+    m = metrics(run_one(load_config(config), "full-setpoint", "relaxed", {"k_tair": 300.0, "k_w": 10.0, "k_dsetpoint": 30.0}))
+    assert [float(x) for x in line.split()[-2:]] == [round(m["setpoint_offset_mean_k"], 2),
+                                                     round(m["setpoint_reversals_per_min"], 2)]
+    assert m["setpoint_offset_mean_k"] > 0
+    plain = runner.invoke(app, ["sweep", "--weight", "k_w", "--values", "10", "--config", str(config), "--workers", "1"])
+    assert "rev/min" not in plain.output
+
+
 @pytest.mark.parametrize("args, fragment", [
     (["--weight", "k_x", "--values", "1"], "expected k_tair, k_w, k_dpic"),
     (["--weight", "k_w", "--values", "one"], "--values 'one': not a number"),

@@ -20,9 +20,13 @@ SUMMARY_METRICS = ("rmse_c", "rmse_settled_c", "seconds_warm_s", "energy_total_k
                    "slack_steps")
 
 
+#: What a weight set's run also reports (``acstudy sweep`` prints them for a set-point family).
+SETPOINT_METRICS = ("setpoint_offset_mean_k", "setpoint_reversals_per_min")
+
+
 def _task(config, controller, clutch, parameters):
     m = score(config, run_one(config, controller, clutch, parameters))
-    return {k: m[k] for k in SUMMARY_METRICS}
+    return {k: m[k] for k in SUMMARY_METRICS + SETPOINT_METRICS}
 
 
 def run_weight_sets(config: ResolvedConfig, jobs: list[tuple[str, str, dict | None]],

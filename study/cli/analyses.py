@@ -212,11 +212,16 @@ def sweep(
     held = {k: v for k, v in parameters_in_effect(resolved, controller, base).items() if k != weight}
     typer.echo(f"{controller}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
                f"sweeping {weight} with {plain_values(held) or 'defaults'}")
-    typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}")
+    from mpc.layout import SETPOINT
+    from mpc.parameters import SCENARIO_INPUTS
+    setpoint = SETPOINT in SCENARIO_INPUTS.get(controller, ())   # and its mean offset and reversals
+    typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}"
+               + (f" {'offset K':>9} {'s rev/min':>10}" if setpoint else ""))
     for v, r in zip(points, results):
         typer.echo(f"{v:>10g} {r['rmse_c']:>10.2f} {r['rmse_settled_c']:>8.2f} {r['energy_total_kj']:>9.1f} "
                    f"{r['clutch_changes_per_min']:>11.2f} {r['clutch_engaged_fraction']:>8.2f} "
-                   f"{r['energy_fan_kj']:>7.1f} {r['energy_drag_kj']:>8.1f}")
+                   f"{r['energy_fan_kj']:>7.1f} {r['energy_drag_kj']:>8.1f}"
+                   + (f" {r['setpoint_offset_mean_k']:>9.2f} {r['setpoint_reversals_per_min']:>10.2f}" if setpoint else ""))
 
 
 def plant_map_command(
