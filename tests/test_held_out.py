@@ -123,19 +123,19 @@ def test_an_interrupt_in_the_held_out_phase_resumes_to_the_rows_of_an_uninterrup
     run(held_out_config(tmp_path, folder="a"), whole)
     cfg, out = held_out_config(tmp_path, folder="b"), tmp_path / "study"
     assert runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)]).exit_code == 0
-    real, written = StudyStore.write_task, []
+    real, written = StudyStore.write_encoded, []
 
-    def interrupted_in_held_out(self, row, trajectory):
-        frame = real(self, row, trajectory)
+    def interrupted_in_held_out(self, task):
+        frame, row = real(self, task), task.row
         written.append(row["task_id"])
         if row["cycle"] != "SC03" and sum(t.count(".") == 2 for t in written) == 2:
             raise KeyboardInterrupt
         return frame
 
-    monkeypatch.setattr(StudyStore, "write_task", interrupted_in_held_out)
+    monkeypatch.setattr(StudyStore, "write_encoded", interrupted_in_held_out)
     result = runner.invoke(app, ["run", "--workers", "1", "--config", str(cfg), "--out", str(out)])
     assert result.exit_code == 130 and "interrupted with" in result.output, result.output
-    monkeypatch.setattr(StudyStore, "write_task", real)
+    monkeypatch.setattr(StudyStore, "write_encoded", real)
     result = runner.invoke(app, ["run", "--workers", "1", "--config", str(cfg), "--out", str(out)])
     assert result.exit_code == 0, result.output
     resumed = pd.read_parquet(out / "results.parquet")[SAME].sort_values("task_id", ignore_index=True)

@@ -283,19 +283,19 @@ def test_an_interrupt_right_after_a_task_file_is_written_keeps_that_task_in_the_
     cfg = study_config(tmp_path)
     out = tmp_path / "study"
     assert invoke("sample", cfg, out).exit_code == 0
-    real, calls = StudyStore.write_task, []
+    real, calls = StudyStore.write_encoded, []
 
-    def written_then_interrupted(self, row, trajectory):
-        calls.append(row["task_id"])
-        frame = real(self, row, trajectory)
+    def written_then_interrupted(self, task):
+        calls.append(task.row["task_id"])
+        frame = real(self, task)
         if len(calls) == 2:
             raise KeyboardInterrupt
         return frame
 
-    monkeypatch.setattr(StudyStore, "write_task", written_then_interrupted)
+    monkeypatch.setattr(StudyStore, "write_encoded", written_then_interrupted)
     result = invoke("run", cfg, out, "--workers", "1")
     assert result.exit_code != 0 and "interrupted with 2 of 3 tasks done" in result.output, result.output
-    monkeypatch.setattr(StudyStore, "write_task", real)
+    monkeypatch.setattr(StudyStore, "write_encoded", real)
     kept = sorted(StudyStore(out).scan_tasks().rows)
     assert kept == sorted(calls) and sorted(pd.read_parquet(out / "results.parquet").task_id) == kept
     result = invoke("run", cfg, out, "--workers", "1")

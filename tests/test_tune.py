@@ -91,19 +91,19 @@ def test_the_same_seed_gives_the_same_rows_and_a_rerun_runs_nothing(tmp_path):
 def test_an_interrupted_search_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path, monkeypatch):
     cfg = tune_config(tmp_path)
     assert tune(cfg, tmp_path / "whole").exit_code == 0
-    real, written = StudyStore.write_task, []
+    real, written = StudyStore.write_encoded, []
 
-    def interrupted(self, row, trajectory):
-        frame = real(self, row, trajectory)
+    def interrupted(self, task):
+        frame, row = real(self, task), task.row
         written.append(row["task_id"])
         if len(written) == 6:   # the baseline, then five trials: in the second batch
             raise KeyboardInterrupt
         return frame
 
-    monkeypatch.setattr(StudyStore, "write_task", interrupted)
+    monkeypatch.setattr(StudyStore, "write_encoded", interrupted)
     result = tune(cfg, tmp_path / "cut")
     assert result.exit_code == 130 and "tune interrupted with 5 of 8 closed loops done and kept" in result.output, result.output
-    monkeypatch.setattr(StudyStore, "write_task", real)
+    monkeypatch.setattr(StudyStore, "write_encoded", real)
     result = tune(cfg, tmp_path / "cut")
     assert result.exit_code == 0, result.output
     pd.testing.assert_frame_equal(rows_of(tmp_path / "cut"), rows_of(tmp_path / "whole"))

@@ -7,6 +7,9 @@ import errno
 import hashlib
 import json
 from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
 
 import pandas as pd
 import pyarrow as pa
@@ -64,8 +67,8 @@ def trajectory_table(task_id: str, trajectory) -> pa.Table:
     return pa.table(columns)
 
 
-#: Parquet options for a task's two files, its row and its trajectory (written by the study's
-#: parent while the workers run): no dictionary pages and no column statistics halve the
+#: Parquet options for a task's two files, its row and its trajectory (encoded by the worker
+#: that ran it, :func:`encode_task`): no dictionary pages and no column statistics halve the
 #: trajectory's encoding time (2.1 ms with them, 1.0 ms without, for SC03's 596 rows here; the
 #: row's 1.75 and 1.35 ms) and the files come out smaller (127 and 111 kB; 19.4 and 12.6 kB).
 TASK_FILE_WRITE_OPTIONS = {"use_dictionary": False, "write_statistics": False}
@@ -82,6 +85,26 @@ def parquet_bytes(frame: pd.DataFrame | pa.Table, *, with_digest: bool = False, 
     sink = pa.BufferOutputStream()
     pq.write_table(table, sink, **write_options)
     return sink.getvalue().to_pybytes()
+
+
+class EncodedTask(NamedTuple):
+    """A finished task as its two files' bytes (:func:`encode_task`): encoded where it ran, so
+    the study's parent, which writes every task on a machine the workers keep busy, only writes."""
+    row: dict                        # the row, with the trajectory's SHA-256
+    trajectory_bytes: bytes | None   # the trajectory's Parquet file; None for a failed task
+    row_bytes: bytes                 # the row's Parquet file, its content digest inside
+
+
+def encode_task(row: dict, trajectory: pd.DataFrame | pa.Table | None) -> EncodedTask:
+    """A task's row and trajectory as the files the store writes: the trajectory's Parquet bytes,
+    then the row naming their SHA-256 ("" for none), as one Arrow row straight from its values
+    as pandas would convert them (NaN a null float; a tenth of a DataFrame's time)."""
+    data = None if trajectory is None else parquet_bytes(trajectory, **TASK_FILE_WRITE_OPTIONS)
+    row = {**row, "timeseries_sha256": "" if data is None else hashlib.sha256(data).hexdigest()}
+    table = pa.table({name: pa.array(np.asarray([value]), from_pandas=True)
+                      if isinstance(value, (float, np.floating)) else arrow_array([value])
+                      for name, value in row.items()})
+    return EncodedTask(row, data, parquet_bytes(table, with_digest=True, **TASK_FILE_WRITE_OPTIONS))
 
 
 #: What to do about a failed write, by its cause.

@@ -24,7 +24,7 @@ from study.batch.executors import (WorkerDied, check_local_workers, dask_client,
 from study import families
 from study.loop.build import PARAMETER_COLUMNS, run_one, score, settled_offset_k
 from study.batch.sampling import draw_peer_points, draw_samples
-from study.batch.files import StudyError, samples_sha256, trajectory_table
+from study.batch.files import EncodedTask, StudyError, encode_task, samples_sha256, trajectory_table
 from study.batch.store import StudyStore
 from study.batch.task import Task
 from study.batch.held_out import plan_held_out, stale_cycle_rows, task_config
@@ -142,8 +142,9 @@ def crashed_task_row(config: ResolvedConfig, task: Task, config_hash: str, reaso
                      "a crash in its binary", "traceback": ""}
 
 
-def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
-    """Run one task; never raises: a failure becomes a row with its message."""
+def execute_task(config: ResolvedConfig, task: Task, config_hash: str) -> EncodedTask:
+    """Run one task and encode its files (the parent only writes them); never raises: a failure
+    becomes a row with its message."""
     started = time.perf_counter()
     row = _task_row(config, task, config_hash)
     try:
@@ -158,7 +159,7 @@ def execute_task(config: ResolvedConfig, task: Task, config_hash: str):
                    traceback=traceback.format_exc(limit=3))
         frame = None
     row["task_wall_time_s"] = time.perf_counter() - started
-    return row, frame
+    return encode_task(row, frame)
 
 
 class StudyInterrupted(KeyboardInterrupt):
@@ -302,8 +303,9 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
                 results = local_results(execute_batch, jobs, workers)
             with closing(results):   # an interrupt stops the workers here, not when collected
                 for batch_results in results:
-                    for row, frame in batch_results:
-                        finished[row["task_id"]] = store.write_task(row, frame)
+                    for encoded in batch_results:
+                        row = encoded.row
+                        finished[row["task_id"]] = store.write_encoded(encoded)
                         progress.update(row["status"] == "ok", kinds.get(row["task_id"]), row.get("task_wall_time_s"))
     except WorkerDied as exc:
         # A worker's process died (e.g. a crash in an FMU's binary): run each unfinished task
@@ -314,10 +316,11 @@ def execute_tasks(config: ResolvedConfig, store: StudyStore, pending: list[Task]
         try:
             for task in remaining:
                 try:
-                    [(row, frame)] = isolated_result(execute_batch, (config, [task], digest))
+                    [encoded] = isolated_result(execute_batch, (config, [task], digest))
                 except WorkerDied as died:
-                    row, frame = crashed_task_row(config, task, digest, str(died)), None
-                finished[row["task_id"]] = store.write_task(row, frame)
+                    encoded = encode_task(crashed_task_row(config, task, digest, str(died)), None)
+                row = encoded.row
+                finished[row["task_id"]] = store.write_encoded(encoded)
                 progress.update(row["status"] == "ok", kinds.get(row["task_id"]), row.get("task_wall_time_s"))
         except KeyboardInterrupt:
             return True, workers

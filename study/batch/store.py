@@ -28,13 +28,12 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from study.batch.files import (ROW_DIGEST_KEY, TASK_COLUMNS, TASK_FILE_WRITE_OPTIONS, InvalidTaskFile, StudyError,
-                               arrow_array, atomic_write_parquet, parquet_bytes, table_sha256, write_file)
+from study.batch.files import (ROW_DIGEST_KEY, TASK_COLUMNS, EncodedTask, InvalidTaskFile, StudyError,
+                               atomic_write_parquet, encode_task, parquet_bytes, table_sha256, write_file)
 from study.batch.lock import StudyLock
 from study.batch.run_log import RunLog
 from study.config import ResolvedConfig
@@ -184,22 +183,20 @@ class StudyStore:
 
     # tasks
     def write_task(self, row: dict, trajectory: pd.DataFrame | pa.Table | None) -> pd.DataFrame:
+        """:meth:`write_encoded` of the task's files, encoded here (:func:`encode_task`)."""
+        return self.write_encoded(encode_task(row, trajectory))
+
+    def write_encoded(self, task: EncodedTask) -> pd.DataFrame:
         """Trajectory first, then the row naming the trajectory's SHA-256: a row on disk means the
-        task is complete. Returns the row as written. The row goes to Arrow straight from its
-        values, as pandas would convert them (:func:`_arrow`), in a tenth of the time."""
+        task is complete. Returns the row as written."""
+        row = task.row
         with self.lock():
             series = self.timeseries_path(row["preset"], row["scenario"], row["task_id"])
-            if trajectory is not None:
-                data = parquet_bytes(trajectory, **TASK_FILE_WRITE_OPTIONS)
-                write_file(series, data)
-                row = {**row, "timeseries_sha256": hashlib.sha256(data).hexdigest()}
+            if task.trajectory_bytes is not None:
+                write_file(series, task.trajectory_bytes)
             else:  # a failed task has no trajectory; drop one left by an earlier attempt
                 series.unlink(missing_ok=True)
-                row = {**row, "timeseries_sha256": ""}
-            table = pa.table({name: pa.array(np.asarray([value]), from_pandas=True)   # NaN: a null float
-                              if isinstance(value, (float, np.floating)) else arrow_array([value])
-                              for name, value in row.items()})
-            write_file(self.task_path(row["task_id"]), parquet_bytes(table, with_digest=True, **TASK_FILE_WRITE_OPTIONS))
+            write_file(self.task_path(row["task_id"]), task.row_bytes)
             return pd.DataFrame([row])
 
     def read_task_file(self, path: Path) -> pd.DataFrame:
