@@ -10,7 +10,6 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
