@@ -5,7 +5,7 @@ import math
 import pytest
 
 from plant.configuration import ConfigError
-from study.analyses.ranges import RMSE_TOLERANCE, _off, assess_ranges, grid, steady_from
+from study.analyses.ranges import RMSE_TOLERANCE, RangeResult, Sweep, _off, assess_ranges, grid, steady_from
 from study.cli import app
 from study.config import load_config
 from tests.cli_helpers import refused, runner
@@ -77,6 +77,25 @@ def test_acstudy_ranges_writes_a_sampling_fragment_a_study_loads(tmp_path):
     loaded = load_config(cfg_dir).study.sampling
     assert loaded.k_w.high > loaded.k_w.low == 1.0
     refused(["ranges", "--scenarios", "thermostat"], "--scenarios", "thermostat")
+
+
+def test_the_command_says_how_much_of_k_ws_union_range_lies_past_a_scenarios_edge(monkeypatch):
+    """One [sampling] serves every scenario: where one scenario's K_W edge is below the written
+    end, the share of the range (in its scale) past that edge is printed; none where they agree."""
+    import study.analyses.ranges as ranges
+    sweeps = [Sweep("clutch-only", "k_w", {}, high=100.0), Sweep("full", "k_w", {}, high=75.0),
+              Sweep("full", "k_tair", {}, high=10.0)]
+    union = RangeResult(sweeps, {"k_w": (1.0, 100.0, "log"), "k_tair": (1.0, 1e5, "log")}, [])
+    [(scenario, own, share)] = union.past_edge()
+    assert (scenario, own) == ("full", 75.0) and share == pytest.approx(math.log(100 / 75) / math.log(100))
+    linear = RangeResult(sweeps[:2], {"k_w": (1.0, 100.0, "linear")}, [])
+    assert linear.past_edge()[0][2] == pytest.approx(25 / 99)
+    assert RangeResult(sweeps[:1], {"k_w": (1.0, 100.0, "log")}, []).past_edge() == []
+    monkeypatch.setattr(ranges, "assess_ranges", lambda *args, **kwargs: union)
+    result = runner.invoke(app, ["ranges", "--workers", "1"])
+    assert result.exit_code == 0, result.output
+    assert ("note: k_w's range ends at 100, the union over the scenarios; full stops air-conditioning "
+            "past 75 at the held weights, so 6 % of the range (log) lies past its edge") in result.stdout
 
 
 @pytest.mark.cycle

@@ -193,6 +193,18 @@ class RangeResult:
     ranges: dict[str, tuple[float, float, str]]
     rounds: list[dict[str, float]]      # each round's high ends
 
+    def past_edge(self) -> list[tuple[str, float, float]]:
+        """(scenario, its own K_W end, the share of the written K_W range above that end, in the
+        range's scale) for each scenario whose edge (where it stops air-conditioning at the held
+        weights) lies below the written end: one ``[sampling]`` serves every scenario, so the
+        union reaches past the others' edges."""
+        if "k_w" not in self.ranges:
+            return []
+        low, high, scale = self.ranges["k_w"]
+        f = math.log if scale == "log" else float
+        return [(s.scenario, s.high, (f(high) - f(s.high)) / (f(high) - f(low)))
+                for s in self.sweeps if s.weight == "k_w" and s.high < high * (1 - 1e-9)]
+
     def fragment(self, where: str = "this configuration") -> str:
         """The ``[sampling]`` tables for study.toml, or for a configuration directory's
         ``calibration/<preset>.toml`` (``where``: what was assessed, in words)."""
