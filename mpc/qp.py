@@ -107,8 +107,9 @@ class QPBuilder:
         self.moves = layout.cumulative_moves()
         na = len(layout.inputs)
         magnitude = {0: w.k_pic, 1: w.k_fan, 2: w.k_ags, 3: 0.0}
-        # The fan's and AGS's move weights count per unit of K_W, the set-point's per unit of
-        # K_Tair (weights.move_weight_scales); the clutch's K_dpic never scales.
+        # The fan's and AGS's move weights count per unit of K_W, the set-point's too or, with
+        # weights.setpoint_move_weight_reference_k_tair, per unit of K_Tair
+        # (weights.move_weight_scales); the clutch's K_dpic never scales.
         per_k_w, per_k_tair = w.move_weight_scales(w.k_tair, w.k_w)
         rate = {0: w.k_dpic, 1: w.k_dfan * per_k_w, 2: w.k_dags * per_k_w, 3: w.k_dsetpoint * per_k_tair}
         # Stage weights count per reference horizon (the paper's 10 steps), so a weight keeps

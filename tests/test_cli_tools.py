@@ -46,6 +46,10 @@ def test_a_setpoint_sweep_also_prints_the_set_points_mean_offset_and_reversals(t
     assert m["setpoint_offset_mean_k"] > 0
     plain = runner.invoke(app, ["sweep", "--weight", "k_w", "--values", "10", "--config", str(config), "--workers", "1"])
     assert "rev/min" not in plain.output
+    peer = runner.invoke(app, ["sweep", "--controller", "setpoint", "--weight", "setpoint_offset_k", "--values", "2",
+                               "--config", str(config), "--workers", "1"])   # a rule-based family with the set-point
+    assert peer.exit_code == 0 and "rev/min" in peer.output, peer.output
+    assert float([l for l in peer.output.splitlines() if l.split() and l.split()[0] == "2"][0].split()[-2]) == 2.0
 
 
 @pytest.mark.parametrize("args, fragment", [

@@ -169,6 +169,31 @@ def test_a_failing_task_is_recorded_and_the_study_goes_on(tmp_path, monkeypatch)
     assert (rows[rows.status == "ok"].scenario != "full").all() and len(rows) == 5
 
 
+def test_a_task_whose_files_cannot_be_encoded_is_a_failed_row_not_a_lost_batch(tmp_path, monkeypatch):
+    """The worker encodes each task's files (study.batch.files.encode_task); if a run's
+    trajectory cannot be encoded, that task is a failed row without a trajectory and the
+    others of its batch are written."""
+    import study.batch.run as run_module
+    real = run_module.encode_task
+
+    def trajectory_refused(row, trajectory):
+        if trajectory is not None and row["scenario"] == "full":
+            raise ValueError("synthetic encoding failure")
+        return real(row, trajectory)
+
+    monkeypatch.setattr(run_module, "encode_task", trajectory_refused)
+    cfg = small_config(tmp_path, n_samples=2, run_length=30)
+    out = tmp_path / "unencodable"
+    runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)])
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "1"])
+    assert result.exit_code == 1
+    rows = pd.read_parquet(out / "results.parquet")
+    failed = rows[rows.status == "failed"]
+    assert len(rows) == 5 and sorted(failed.scenario) == ["full", "full"]
+    assert failed.error.str.contains("ValueError encoding its files: synthetic encoding failure").all()
+    assert (failed.timeseries_sha256 == "").all() and (rows[rows.status == "ok"].timeseries_sha256 != "").all()
+
+
 @pytest.fixture(scope="session")
 def built_study(tmp_path_factory):
     """A finished 5-task study (baseline + 2 samples of clutch-only and full, 30 s each), run once."""

@@ -141,8 +141,8 @@ def realized_cost(config: ResolvedConfig, trajectory: Trajectory, parameters: di
                   scenario: str = "full") -> float:
     """The SLMPC's stage cost summed over the run on what actually happened: K_Tair on the
     sensed outlet air's deviation, K_W on power (quadratic or linear as configured), K_dpi_c,
-    K_dN, K_dX and K_ds on the applied moves (the last three per unit of K_W, as the QP counts
-    them); the same scaling and per-10-step stage weight. Weights not in ``parameters`` are
+    K_dN, K_dX and K_ds on the applied moves (scaled as the QP scales them,
+    mpc.parameters.Weights.move_weight_scales); the same scaling and per-10-step stage weight. Weights not in ``parameters`` are
     ``scenario``'s defaults (mpc.parameters.Weights.for_scenario)."""
     w = config.mpc.weights.for_scenario(scenario)
     k = {**{"k_tair": w.k_tair, "k_w": w.k_w, "k_dpic": w.k_dpic, "k_dsetpoint": w.k_dsetpoint}, **(parameters or {})}

@@ -66,8 +66,8 @@ def trajectory_table(task_id: str, trajectory) -> pa.Table:
     return pa.table(columns)
 
 
-#: Parquet options for a task's two files, its row and its trajectory (encoded by the worker
-#: that ran it, :func:`encode_task`): no dictionary pages and no column statistics halve the
+#: Parquet options for a task's two files, its row and its trajectory (:func:`encode_task`, in
+#: the worker that ran it during a study): no dictionary pages and no column statistics halve the
 #: trajectory's encoding time (2.1 ms with them, 1.0 ms without, for SC03's 596 rows here; the
 #: row's 1.75 and 1.35 ms) and the files come out smaller (127 and 111 kB; 19.4 and 12.6 kB).
 TASK_FILE_WRITE_OPTIONS = {"use_dictionary": False, "write_statistics": False}

@@ -159,7 +159,12 @@ def execute_task(config: ResolvedConfig, task: Task, config_hash: str) -> Encode
                    traceback=traceback.format_exc(limit=3))
         frame = None
     row["task_wall_time_s"] = time.perf_counter() - started
-    return encode_task(row, frame)
+    try:
+        return encode_task(row, frame)
+    except Exception as exc:  # a run whose files cannot be encoded is a failed task, not a lost batch
+        row.update(status="failed", error=f"{type(exc).__name__} encoding its files: {exc}",
+                   traceback=traceback.format_exc(limit=3))
+        return encode_task(row, None)
 
 
 class StudyInterrupted(KeyboardInterrupt):

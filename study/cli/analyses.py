@@ -212,8 +212,7 @@ def sweep(
     held = {k: v for k, v in parameters_in_effect(resolved, controller, base).items() if k != weight}
     typer.echo(f"{controller}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
                f"sweeping {weight} with {plain_values(held) or 'defaults'}")
-    from mpc.layout import SCENARIO_INPUTS, SETPOINT
-    setpoint = SETPOINT in SCENARIO_INPUTS.get(controller, ())   # and its mean offset and reversals
+    setpoint = "displacement_setpoint_offset_k" in family.inputs   # and its mean offset and reversals
     typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}"
                + (f" {'offset K':>9} {'s rev/min':>10}" if setpoint else ""))
     for v, r in zip(points, results):
