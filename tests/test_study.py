@@ -148,6 +148,16 @@ def test_unreachable_scheduler_fails_fast(tmp_path):
     assert not (out / "tasks").exists()
 
 
+def run_with_failures(out: Path):
+    """Sample and run a 5-task study (2 samples, 30 s) in ``out`` in this process, which must
+    end with exit code 1 (a task failed); its result rows."""
+    cfg = small_config(out.parent, n_samples=2, run_length=30)
+    runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)])
+    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "1"])
+    assert result.exit_code == 1, result.output
+    return pd.read_parquet(out / "results.parquet")
+
+
 def test_a_failing_task_is_recorded_and_the_study_goes_on(tmp_path, monkeypatch):
     import study.batch.run as run_module
     real = run_module.run_one
@@ -158,12 +168,7 @@ def test_a_failing_task_is_recorded_and_the_study_goes_on(tmp_path, monkeypatch)
         return real(config, controller, clutch, parameters, preset)
 
     monkeypatch.setattr(run_module, "run_one", flaky)
-    cfg = small_config(tmp_path, n_samples=2, run_length=30)
-    out = tmp_path / "flaky"
-    runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)])
-    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "1"])
-    assert result.exit_code == 1
-    rows = pd.read_parquet(out / "results.parquet")
+    rows = run_with_failures(tmp_path / "flaky")
     failed = rows[rows.status == "failed"]
     assert len(failed) == 2 and failed.error.str.contains("synthetic plant failure").all()
     assert (rows[rows.status == "ok"].scenario != "full").all() and len(rows) == 5
@@ -182,12 +187,7 @@ def test_a_task_whose_files_cannot_be_encoded_is_a_failed_row_not_a_lost_batch(t
         return real(row, trajectory)
 
     monkeypatch.setattr(run_module, "encode_task", trajectory_refused)
-    cfg = small_config(tmp_path, n_samples=2, run_length=30)
-    out = tmp_path / "unencodable"
-    runner.invoke(app, ["sample", "--config", str(cfg), "--out", str(out)])
-    result = runner.invoke(app, ["run", "--config", str(cfg), "--out", str(out), "--workers", "1"])
-    assert result.exit_code == 1
-    rows = pd.read_parquet(out / "results.parquet")
+    rows = run_with_failures(tmp_path / "unencodable")
     failed = rows[rows.status == "failed"]
     assert len(rows) == 5 and sorted(failed.scenario) == ["full", "full"]
     assert failed.error.str.contains("ValueError encoding its files: synthetic encoding failure").all()
