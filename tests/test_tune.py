@@ -13,6 +13,7 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
+from study.batch.files import encode_task
 from study.batch.store import StudyStore
 from study.cli import app
 
@@ -171,7 +172,7 @@ def test_a_longer_budget_extends_a_search_and_a_stored_trial_of_other_parameters
     assert len(rows) == 8 and [s["budget"] for s in json.loads((out / "tune.json").read_text())] == [8]
     store = StudyStore(out, "tune")   # trial 2's file holding trial 1's parameters, intact
     row = store.read_task_file(out / "tune" / f"external.{SEARCH}-0001.parquet").iloc[0].to_dict()
-    store.write_task({**row, "task_id": f"external.{SEARCH}-0002", "sample_id": 2}, None)
+    store.write_encoded(encode_task({**row, "task_id": f"external.{SEARCH}-0002", "sample_id": 2}, None))
     result = tune(cfg, out)
     assert result.exit_code == 0 and "ran other parameters than the search proposes now" in result.output, result.output
     pd.testing.assert_frame_equal(rows_of(out), rows)

@@ -33,7 +33,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from study.batch.files import (ROW_DIGEST_KEY, TASK_COLUMNS, EncodedTask, InvalidTaskFile, StudyError,
-                               atomic_write_parquet, encode_task, parquet_bytes, table_sha256, write_file)
+                               atomic_write_parquet, parquet_bytes, table_sha256, write_file)
 from study.batch.lock import StudyLock
 from study.batch.run_log import RunLog
 from study.config import ResolvedConfig
@@ -182,10 +182,6 @@ class StudyStore:
         return stored
 
     # tasks
-    def write_task(self, row: dict, trajectory: pd.DataFrame | pa.Table | None) -> pd.DataFrame:
-        """:meth:`write_encoded` of the task's files, encoded here (:func:`encode_task`)."""
-        return self.write_encoded(encode_task(row, trajectory))
-
     def write_encoded(self, task: EncodedTask) -> pd.DataFrame:
         """Trajectory first, then the row naming the trajectory's SHA-256: a row on disk means the
         task is complete. Returns the row as written."""

@@ -282,7 +282,7 @@ def ranges(
         held = ", ".join(f"{k} = {v:.3g}" for k, v in s.held.items())
         end = "the grid's end (still changing)" if s.reached_cap else f"{s.high:.4g}"
         typer.echo(f"{s.scenario}: {s.weight} swept ({held}): high end {end}")
-        setpoint = s.scenario == "full-setpoint"   # its set-point's settled direction changes a minute
+        setpoint = "displacement_setpoint_offset_k" in families.family(s.scenario).inputs   # its reversals a minute
         typer.echo(f"  {'value':>10} {'RMSE':>6} {'settled':>8} {'W_T kJ':>8} {'n/min':>6} {'engaged':>8}"
                    + (f" {'s rev/min':>9}" if setpoint else ""))
         for v, m in zip(s.values, s.metrics):

@@ -214,9 +214,9 @@ def study_store(resolved, out: Optional[Path]):
     return StudyStore(out if out is not None else Path("outputs") / resolved.study.name)
 
 
-def study_rows(resolved, out, option: str = "--seed-sample"):
-    """The verified rows of the study in ``out`` and its store; exit 2, naming ``option``, if it
-    is not a study of this configuration."""
+def study_rows(resolved, out):
+    """The verified rows of the study in ``out`` and its store (``--seed-sample``'s); exit 2 if
+    it is not a study of this configuration."""
     from study.batch.files import StudyError
 
     store = study_store(resolved, out)
@@ -225,7 +225,7 @@ def study_rows(resolved, out, option: str = "--seed-sample"):
         store.check_identity(resolved)
         rows = store.verified_results(resolved.hash(), [], warn=lambda line: typer.echo(line, err=True))
     except StudyError as exc:
-        fail(f"{option}: {exc}")
+        fail(f"--seed-sample: {exc}")
     return rows, store
 
 
