@@ -82,6 +82,11 @@ def _declared_fields(cls: type) -> tuple:
 def check_declared(obj: Any) -> None:
     """Every declared field of configuration ``obj`` against its declaration (see
     :func:`configuration`)."""
+    for f in dataclasses.fields(obj):
+        cls = f.metadata.get("tables")
+        if cls is not None and not (isinstance(getattr(obj, f.name), tuple)
+                                    and all(isinstance(t, cls) for t in getattr(obj, f.name))):
+            raise ConfigError(f"key '{f.name}': expected a list of {cls.__name__} tables, got {plain(getattr(obj, f.name))}")
     for name, kind, inner, meta in _declared_fields(type(obj)):
         value = getattr(obj, name)
         if inner is not None:
@@ -96,6 +101,12 @@ def check_declared(obj: Any) -> None:
 def section(cls: type) -> Any:
     """Declare a nested configuration table whose defaults come from ``cls``."""
     return dataclasses.field(default_factory=cls, metadata={"section": True})
+
+
+def tables(cls: type, default: tuple = (), source: str = "") -> Any:
+    """Declare a list of configuration tables of ``cls`` (TOML's array of tables,
+    ``[[section.name]]``); each table is checked as ``cls`` checks itself."""
+    return dataclasses.field(default_factory=lambda: tuple(default), metadata={"tables": cls, "source": source})
 
 
 def _allowed_text(meta: dict) -> str:
@@ -168,6 +179,13 @@ def from_mapping(cls: type, mapping: dict, *, file: str = "<defaults>", prefix: 
                                         base=getattr(base, name))
             continue
         origin = typing.get_origin(kind)
+        if origin is tuple and dataclasses.is_dataclass(typing.get_args(kind)[0]):   # an array of tables
+            inner = typing.get_args(kind)[0]
+            if not isinstance(value, list):
+                raise ConfigError(f"{where}: expected a list of tables ([[{prefix}{name}]]), got {plain(value)}")
+            values[name] = tuple(from_mapping(inner, item, file=file, prefix=f"{prefix}{name}[{i}].")
+                                 for i, item in enumerate(value))
+            continue
         if origin is tuple:
             inner = typing.get_args(kind)[0]
             if not isinstance(value, list):
@@ -234,6 +252,9 @@ def describe(obj: Any, prefix: str = "") -> list[dict]:
     for f in dataclasses.fields(obj):
         if f.metadata.get("section"):
             rows += describe(getattr(obj, f.name), prefix=f"{prefix}{f.name}.")
+        elif f.metadata.get("tables"):
+            rows.append({"key": prefix + f.name, "default": getattr(obj, f.name), "unit": "",
+                         "allowed": f"a list of [[{prefix}{f.name}]] tables", "source": f.metadata.get("source", "")})
         else:
             rows.append({"key": prefix + f.name, "default": getattr(obj, f.name),
                          "unit": f.metadata.get("unit", ""), "allowed": _allowed_text(f.metadata),
@@ -255,9 +276,9 @@ def to_toml(obj: Any) -> str:
         return repr(v)
 
     def emit(o, table: str):
-        scalars, subs = [], []
+        scalars, subs, arrays = [], [], []
         for f in dataclasses.fields(o):
-            (subs if f.metadata.get("section") else scalars).append(f)
+            (subs if f.metadata.get("section") else arrays if f.metadata.get("tables") else scalars).append(f)
         if table and scalars:
             lines.append(f"\n[{table}]")
         for f in scalars:
@@ -275,6 +296,10 @@ def to_toml(obj: Any) -> str:
             lines.append(f"{f.name} = {fmt(getattr(o, f.name))}  # {comment}")
         for f in subs:
             emit(getattr(o, f.name), f"{table}.{f.name}" if table else f.name)
+        for f in arrays:
+            for item in getattr(o, f.name):
+                lines.append(f"\n[[{table}.{f.name}]]" if table else f"\n[[{f.name}]]")
+                lines.extend(f"{g.name} = {fmt(getattr(item, g.name))}" for g in dataclasses.fields(item))
 
     emit(obj, "")
     return "\n".join(lines).lstrip("\n") + "\n"
