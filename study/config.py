@@ -22,13 +22,10 @@ from plant.fmu_map import THETA_MEASUREMENTS, FMUSource
 from plant.parameters import PlantConfig
 from plant.presets import DEFAULT_PRESET, preset_config
 from study import families
-from study.settings import SAMPLED_WEIGHTS, StudyConfig
+from study.settings import StudyConfig
+from study.weight_ranges import calibrated, split_sampling
 
 SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml", "controllers.toml")
-#: The weight ranges ``acstudy ranges`` found for each shipped preset (``calibration/<preset>.toml``).
-SHIPPED_CALIBRATION = Path(__file__).resolve().parent / "calibration"
-#: The studied weights, each a ``[sampling.<weight>]`` range.
-CALIBRATED_WEIGHTS = SAMPLED_WEIGHTS
 #: Where the identified models shipped with acstudy live (``acstudy identify`` output).
 SHIPPED_IDENTIFIED = Path(mpc_package.__file__).resolve().parent / "identified"
 
@@ -180,12 +177,17 @@ def load_config(directory: Path | None, *, preset: str | None = None,
             files[path.name] = path
     mpc = load_section_file(MPCConfig, files["mpc.toml"]) if "mpc.toml" in files else MPCConfig()
     study_table = load_toml(files["study.toml"]) if "study.toml" in files else {}
-    study = from_mapping(StudyConfig, study_table, file=str(files["study.toml"])) if "study.toml" in files else StudyConfig()
+    study_file = str(files.get("study.toml", "study.toml"))
+    shared_sampling, own_ranges = split_sampling(study_table.get("sampling"), study_file)
+    if "sampling" in study_table:
+        study_table = {**study_table, "sampling": shared_sampling}
+    study = from_mapping(StudyConfig, study_table, file=study_file) if "study.toml" in files else StudyConfig()
+    if "scenario_ranges" in (shared_sampling or {}):   # the [[sampling.scenario_ranges]] form, as a record has it
+        own_ranges += study.sampling.scenario_ranges
     if preset is not None:
         preset_config(preset)  # unknown name -> one-line ConfigError
         study = dataclasses.replace(study, presets=(preset,))
-    study, sampling_source = calibrated(study, study_table.get("sampling"), directory,
-                                        str(files.get("study.toml", "study.toml")))
+    study, sampling_source = calibrated(study, shared_sampling, own_ranges, directory, study_file)
     plant_table = load_toml(files["plant.toml"]) if "plant.toml" in files else {}
     plant_file = str(files.get("plant.toml", "<defaults>"))
     plants = {name: from_mapping(PlantConfig, plant_table, file=plant_file, base=preset_config(name))
@@ -215,62 +217,6 @@ def load_config(directory: Path | None, *, preset: str | None = None,
                 "(model.structure = 'plant', the default; its refrigerant-side pressure is too fast "
                 "for 1-s Euler steps); use 'euler' with model.structure = 'paper'")
     return resolved
-
-
-def calibrated(study: StudyConfig, sampling_table, directory: Path | None,
-               study_file: str) -> tuple[StudyConfig, str]:
-    """The study with its weight ranges: each ``[sampling.<weight>]`` that study.toml names, the
-    others the study samples (:meth:`StudyConfig.sampled_weights`) from the calibration of its
-    first preset (``acstudy ranges``, the paper's 4.1 assessment, on that preset): the
-    configuration directory's ``calibration/<preset>.toml`` if there is one, else the shipped
-    ``study/calibration/<preset>.toml``; a weight the directory's file lacks (one written before
-    full-setpoint's K_dsetpoint was assessed, or without full-setpoint) from the shipped one. A
-    study of several presets samples one set of weights for all, its first preset's. Returns the
-    study and where its ranges come from, in words."""
-    sampled = study.sampled_weights()
-    named = set(sampling_table or {}) & set(CALIBRATED_WEIGHTS)
-    preset = study.presets[0]
-    if set(sampled) <= named:
-        check_weight_bounds(study.sampling, sampled, dict.fromkeys(sampled, study_file))
-        return study, f"{study_file} [sampling]"
-    shipped = SHIPPED_CALIBRATION / f"{preset}.toml"
-    own = Path(directory) / "calibration" / f"{preset}.toml" if directory is not None else None
-    files = [p for p in (own, shipped) if p is not None and p.is_file()]
-    if not files:
-        return study, f"the embedded defaults (no calibration of preset {preset!r}: acstudy ranges makes one)"
-    sampling, taken_from = study.sampling, {}
-    for path in files:
-        table = load_toml(path)
-        ranges = table.get("sampling")
-        unknown = sorted(set(table) - {"sampling"}) or sorted(set(ranges or {}) - set(CALIBRATED_WEIGHTS))
-        if unknown or not isinstance(ranges, dict):
-            raise ConfigError(f"{path}: expected only " + ", ".join(f"[sampling.{w}]" for w in CALIBRATED_WEIGHTS)
-                              + " tables, as 'acstudy ranges --output' writes" + (f"; found {unknown[0]!r}" if unknown else ""))
-        taken = {w: ranges[w] for w in sampled if w in ranges and w not in named and w not in taken_from}
-        if taken:
-            sampling = from_mapping(type(study.sampling), taken, file=str(path), prefix="sampling.", base=sampling)
-            taken_from.update({w: path for w in taken})
-    parts = [f"the calibration of preset {preset} ({path.name}{', shipped' if path == shipped and own in files else ''}, "
-             f"acstudy ranges)" + ("" if len(set(taken_from.values())) == 1 else
-                                    f" for {', '.join(w for w in sampled if taken_from.get(w) == path)}")
-             for path in dict.fromkeys(taken_from.values())]
-    source = " and ".join(parts) or "the embedded defaults"
-    if named:
-        source += f", and {study_file} for {', '.join(sorted(named & set(sampled)))}"
-    check_weight_bounds(sampling, sampled, {w: str(taken_from.get(w, study_file)) for w in sampled})
-    return dataclasses.replace(study, sampling=sampling), source
-
-
-def check_weight_bounds(sampling, weights, files: dict[str, str]) -> None:
-    """Refuse a sampled range the controller would refuse: every task of it would fail."""
-    from mpc.parameters import Weights
-    bounds = {f.name: (f.metadata["lo"], f.metadata["hi"]) for f in dataclasses.fields(Weights)}
-    for w in weights:
-        r, (lo, hi) = getattr(sampling, w), bounds[w]
-        if r.low < lo or r.high > hi:
-            raise ConfigError(f"{files[w]}: key 'sampling.{w}': the range {r.low:g}-{r.high:g} leaves the "
-                              f"controller's allowed {lo:g}-{hi:g} for {w} (mpc.toml [weights]); every sample "
-                              "beyond it would fail")
 
 
 def controller_tables(tables: dict, file: str) -> dict[str, dict]:

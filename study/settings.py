@@ -8,7 +8,7 @@ import re
 
 import numpy as np
 
-from plant.configuration import ConfigError, configuration, did_you_mean, param, section
+from plant.configuration import ConfigError, configuration, did_you_mean, param, section, tables
 from plant.drive_cycle import BUNDLED_CYCLES
 from plant.presets import DEFAULT_PRESET, PRESETS
 from mpc.parameters import CLUTCH_TREATMENTS
@@ -49,8 +49,8 @@ class WeightRange:
     """A studied weight's sampled range. The defaults (:class:`Sampling`) are what `acstudy
     ranges`, the paper's Section 4.1 assessment, finds on the default configuration (docs/study.md
     "Weight ranges"); configs/paper samples eq. 37's ranges linearly, as the paper."""
-    low: float = param(1.0, "-", lo=0, hi=1e7, source="lower end: eq. 37's 1 (the 4.1 assessment raises weights from it)")
-    high: float = param(50.0, "-", lo=0, hi=1e7, source="upper end: where the 4.1 criterion holds on this controller (acstudy ranges); eq. 37: 50 (K_Tair, K_W), 1000 (K_dpi_c)")
+    low: float = param(1.0, "-", lo=0, hi=1e9, source="lower end: eq. 37's 1 (the 4.1 assessment raises weights from it)")
+    high: float = param(50.0, "-", lo=0, hi=1e9, source="upper end: where the 4.1 criterion holds on this controller (acstudy ranges); eq. 37: 50 (K_Tair, K_W), 1000 (K_dpi_c)")
     scale: str = param("linear", "-", choices=("linear", "log"), source="'log' where the range spans more than a decade (acstudy ranges); the paper samples linearly")
 
     def __post_init__(self):
@@ -58,6 +58,24 @@ class WeightRange:
             raise ValueError(f"a weight range needs high > low (got low = {self.low}, high = {self.high})")
         if self.scale == "log" and self.low <= 0:
             raise ValueError("a 'log' weight range needs low > 0")
+
+
+@configuration
+class ScenarioRange:
+    """One SLMPC scenario's own range of one weight (``[sampling.<scenario>.<weight>]`` in
+    study.toml and the calibration files): the paper's 4.1 assessment finds each scenario's edges
+    apart (``acstudy ranges``), so a scenario samples the same unit-cube draw over its own range."""
+    scenario: str = param("full", "-", source="an SLMPC scenario of the study")
+    weight: str = param("k_w", "-", choices=SAMPLED_WEIGHTS, source="the weight this range is of")
+    low: float = param(1.0, "-", lo=0, hi=1e9, source="as [sampling.<weight>] low")
+    high: float = param(50.0, "-", lo=0, hi=1e9, source="as [sampling.<weight>] high")
+    scale: str = param("linear", "-", choices=("linear", "log"), source="as [sampling.<weight>] scale")
+
+    def __post_init__(self):
+        self.weight_range()   # high > low, a log range above 0
+
+    def weight_range(self) -> "WeightRange":
+        return WeightRange(self.low, self.high, self.scale)
 
 
 @configuration
@@ -75,8 +93,35 @@ class Sampling:
     k_w: WeightRange = section(lambda: WeightRange(1.0, 56.2341, "log"))
     # full-setpoint's fourth weight, the set-point's move weight (beyond the paper), raised as
     # K_dpi_c is: until the set-point's settled direction changes stop changing (at eq. 37's
-    # centres: 0 a minute from 5.6e4 on). Drawn as a column of its own (study.batch.sampling).
-    k_dsetpoint: WeightRange = section(lambda: WeightRange(1.0, 56234.1, "log"))
+    # centres: 0 a minute from 1.78e6 on). Drawn as a column of its own (study.batch.sampling).
+    k_dsetpoint: WeightRange = section(lambda: WeightRange(1.0, 1.77828e6, "log"))
+    # The ranges above are those the paper's two scenarios share (the union over them, as eq. 37
+    # serves both); full-setpoint samples its own where its edges differ (on external it stops
+    # air-conditioning past K_W 178, they past 56.2): [sampling.<scenario>.<weight>].
+    scenario_ranges: tuple[ScenarioRange, ...] = tables(ScenarioRange, (ScenarioRange("full-setpoint", "k_w", 1.0, 177.828, "log"),), source="an SLMPC scenario's own range of a weight, [sampling.<scenario>.<weight>] (acstudy ranges writes one where a scenario beyond eq. 37, full-setpoint, has an edge of its own); a weight no table names for a scenario takes [sampling.<weight>]")
+
+    def __post_init__(self):
+        seen = set()
+        for r in self.scenario_ranges:
+            key = f"key 'sampling.{r.scenario}.{r.weight}'"
+            if (r.scenario, r.weight) in seen:
+                raise ValueError(f"{key} is given twice")
+            seen.add((r.scenario, r.weight))
+            try:
+                studied = studied_weights(r.scenario)
+            except ConfigError as exc:
+                raise ConfigError(f"{key}: {exc}") from None
+            if r.weight not in studied:
+                raise ConfigError(f"{key}: {r.scenario!r} samples no {r.weight}; " + (
+                    f"it samples {', '.join(studied)}" if studied else
+                    f"it is not an SLMPC scenario ({', '.join(families.mpc_names())} or package.module:Class)"))
+
+    def range_for(self, scenario: str, weight: str) -> WeightRange:
+        """The range ``scenario`` samples ``weight`` over: its own, else the shared one."""
+        for r in self.scenario_ranges:
+            if r.scenario == scenario and r.weight == weight:
+                return r.weight_range()
+        return getattr(self, weight)
 
 
 @configuration
@@ -209,6 +254,11 @@ class StudyConfig:
         d = to_dict(self)
         if SETPOINT_WEIGHT not in self.sampled_weights():
             d["sampling"].pop(SETPOINT_WEIGHT)   # a range no task reads
+        # A scenario's own ranges count where the study runs that scenario (the calibration
+        # names all three SLMPCs'); none at all keeps the identity of a study from before them.
+        d["sampling"]["scenario_ranges"] = [r for r in d["sampling"]["scenario_ranges"] if r["scenario"] in self.scenarios]
+        if not d["sampling"]["scenario_ranges"]:
+            d["sampling"].pop("scenario_ranges")
         d.pop("name")
         d.pop("workers")
         d.pop("cycle")  # the resolved cycle's content hash stands in the identity instead

@@ -92,3 +92,20 @@ def test_ranges_hold_at_construction_whatever_path_builds_a_configuration(build,
     checked against the same declarations."""
     with pytest.raises(ConfigError, match=key.replace("[", r"\[").replace("]", r"\]")):
         build()
+
+
+def test_an_array_of_tables_loads_checks_and_prints_as_toml():
+    """A tables() field (the study's per-scenario weight ranges) reads [[...]] tables, names a bad
+    entry's key, and acstudy config prints it as TOML that loads back to the same value."""
+    import tomllib
+    from plant.configuration import from_mapping, to_toml
+    from study.settings import ScenarioRange, StudyConfig
+    study = StudyConfig()
+    assert study.sampling.scenario_ranges == (ScenarioRange("full-setpoint", "k_w", 1.0, 177.828, "log"),)
+    text = to_toml(study)
+    assert "[[sampling.scenario_ranges]]" in text
+    assert from_mapping(StudyConfig, tomllib.loads(text)) == study
+    with pytest.raises(ConfigError, match=r"sampling\.scenario_ranges\[0\]\.high"):
+        from_mapping(StudyConfig, {"sampling": {"scenario_ranges": [{"scenario": "full", "high": -1.0}]}})
+    with pytest.raises(ConfigError, match=r"expected a list of tables \(\[\[sampling\.scenario_ranges\]\]\)"):
+        from_mapping(StudyConfig, {"sampling": {"scenario_ranges": 3}})

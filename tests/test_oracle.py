@@ -85,8 +85,8 @@ def test_oracle_run_and_realized_cost_are_consistent():
 
 
 def test_realized_cost_prices_set_point_moves_at_the_scenario_s_weights():
-    """A full-setpoint run's cost counts its set-point moves at K_ds per unit of K_W, as the QP
-    does, and takes full-setpoint's default K_Tair (weights.k_tair_with_setpoint)."""
+    """A full-setpoint run's cost counts its set-point moves at K_ds per unit of K_Tair (or of
+    K_W), as the QP does, and takes full-setpoint's default K_Tair (weights.k_tair_with_setpoint)."""
     cfg = short(30)
     traj = run_one(cfg, "full-setpoint")
     moved = dataclasses.replace(traj, signals={**traj.signals})
@@ -100,15 +100,16 @@ def test_realized_cost_prices_set_point_moves_at_the_scenario_s_weights():
     assert make_controller(cfg, "full-setpoint").config.weights.k_tair == w.k_tair_with_setpoint
     assert make_controller(cfg, "full-setpoint", parameters={"k_tair": 7.0}).config.weights.k_tair == 7.0
     assert make_controller(cfg, "full").config.weights.k_tair == w.k_tair
-    k_w = 2.5 * w.move_weight_reference_k_w          # the set-point's move weight counts per K_W
-    extra = (realized_cost(cfg, moved, {"k_w": k_w}, scenario="full-setpoint")
-             - realized_cost(cfg, flat, {"k_w": k_w}, scenario="full-setpoint"))
-    assert extra == pytest.approx(w.k_dsetpoint * 2.5 * 2 * 0.5 ** 2, rel=1e-9)
-    per_k_tair = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, weights=dataclasses.replace(
-        w, setpoint_move_weight_reference_k_tair=300.0)))   # or per K_Tair, as in the QP
-    extra = (realized_cost(per_k_tair, moved, {"k_w": k_w, "k_tair": 60.0}, scenario="full-setpoint")
-             - realized_cost(per_k_tair, flat, {"k_w": k_w, "k_tair": 60.0}, scenario="full-setpoint"))
+    k_w = 2.5 * w.move_weight_reference_k_w
+    assert w.setpoint_move_weight_reference_k_tair == 300.0   # the default: per K_Tair, as in the QP
+    extra = (realized_cost(cfg, moved, {"k_w": k_w, "k_tair": 60.0}, scenario="full-setpoint")
+             - realized_cost(cfg, flat, {"k_w": k_w, "k_tair": 60.0}, scenario="full-setpoint"))
     assert extra == pytest.approx(w.k_dsetpoint * 0.2 * 2 * 0.5 ** 2, rel=1e-9)
+    per_k_w = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, weights=dataclasses.replace(
+        w, setpoint_move_weight_reference_k_tair=0.0)))   # or per K_W, as the fan's
+    extra = (realized_cost(per_k_w, moved, {"k_w": k_w}, scenario="full-setpoint")
+             - realized_cost(per_k_w, flat, {"k_w": k_w}, scenario="full-setpoint"))
+    assert extra == pytest.approx(w.k_dsetpoint * 2.5 * 2 * 0.5 ** 2, rel=1e-9)
     tracking = realized_cost(cfg, flat, {"k_w": 0.0, "k_dpic": 0.0}, scenario="full-setpoint")
     assert tracking == pytest.approx(w.k_tair_with_setpoint / w.k_tair
                                      * realized_cost(cfg, flat, {"k_w": 0.0, "k_dpic": 0.0}, scenario="full"), rel=1e-12)

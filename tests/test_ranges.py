@@ -79,23 +79,88 @@ def test_acstudy_ranges_writes_a_sampling_fragment_a_study_loads(tmp_path):
     refused(["ranges", "--scenarios", "thermostat"], "--scenarios", "thermostat")
 
 
-def test_the_command_says_how_much_of_k_ws_union_range_lies_past_a_scenarios_edge(monkeypatch):
-    """One [sampling] serves every scenario: where one scenario's K_W edge is below the written
-    end, the share of the range (in its scale) past that edge is printed; none where they agree."""
+def test_the_papers_scenarios_share_a_range_and_full_setpoint_writes_its_own_edges(monkeypatch, tmp_path):
+    """eq. 37 serves both of the paper's scenarios, so they share the union of their ranges;
+    full-setpoint's differing edges are written as [sampling.full-setpoint.<weight>] and a study
+    loads them, the paper's two keeping the shared ranges."""
     import study.analyses.ranges as ranges
-    sweeps = [Sweep("clutch-only", "k_w", {}, high=100.0), Sweep("full", "k_w", {}, high=75.0),
-              Sweep("full", "k_tair", {}, high=10.0)]
-    union = RangeResult(sweeps, {"k_w": (1.0, 100.0, "log"), "k_tair": (1.0, 1e5, "log")}, [])
-    [(scenario, own, share)] = union.past_edge()
-    assert (scenario, own) == ("full", 75.0) and share == pytest.approx(math.log(100 / 75) / math.log(100))
-    linear = RangeResult(sweeps[:2], {"k_w": (1.0, 100.0, "linear")}, [])
-    assert linear.past_edge()[0][2] == pytest.approx(25 / 99)
-    assert RangeResult(sweeps[:1], {"k_w": (1.0, 100.0, "log")}, []).past_edge() == []
-    monkeypatch.setattr(ranges, "assess_ranges", lambda *args, **kwargs: union)
-    result = runner.invoke(app, ["ranges", "--workers", "1"])
-    assert result.exit_code == 0, result.output
-    assert ("note: k_w's range ends at 100, the union over the scenarios; full stops air-conditioning "
-            "past 75 at the held weights, so 6 % of the range (log) lies past its edge") in result.stdout
+    sweeps = [Sweep("clutch-only", "k_w", {}, high=56.0), Sweep("full", "k_w", {}, high=40.0),
+              Sweep("full-setpoint", "k_w", {}, high=178.0)]
+    result = RangeResult(sweeps, {"k_w": (1.0, 56.0, "log"), "k_dsetpoint": (1.0, 1e6, "log")}, [],
+                         {"clutch-only": {"k_w": (1.0, 56.0, "log")}, "full": {"k_w": (1.0, 40.0, "log")},
+                          "full-setpoint": {"k_w": (1.0, 178.0, "log"), "k_dsetpoint": (1.0, 1e6, "log")}},
+                         ("clutch-only", "full"))
+    assert result.own() == {"full-setpoint": {"k_w": (1.0, 178.0, "log")}}   # full's narrower edge is shared
+    fragment = result.fragment()
+    assert "[sampling.full-setpoint.k_w]\nlow = 1\nhigh = 178" in fragment
+    assert "[sampling.full.k_w]" not in fragment and "[sampling.full-setpoint.k_dsetpoint]" not in fragment
+    monkeypatch.setattr(ranges, "assess_ranges", lambda *args, **kwargs: result)
+    written = tmp_path / "cfg" / "calibration" / "external.toml"
+    written.parent.mkdir(parents=True)
+    cli = runner.invoke(app, ["ranges", "--workers", "1", "--output", str(written)])
+    assert cli.exit_code == 0, cli.output
+    sampling = load_config(tmp_path / "cfg").study.sampling
+    assert sampling.range_for("full-setpoint", "k_w").high == 178.0
+    assert sampling.range_for("full", "k_w").high == sampling.k_w.high == 56.0
+
+
+def test_each_scenario_samples_the_same_unit_draw_over_its_own_range(tmp_path):
+    """A task's weight is its sample's unit-cube coordinate over its scenario's range: the same
+    draw, so full-setpoint sample i sits where full sample i does, in its own range's scale."""
+    from study.batch.run import plan_tasks
+    from study.batch.sampling import draw_samples
+    (tmp_path / "study.toml").write_text('scenarios = ["full", "full-setpoint"]\n\n[sampling]\nn_samples = 7\n\n'
+                                         '[sampling.full-setpoint.k_w]\nlow = 2.0\nhigh = 200.0\nscale = "log"\n')
+    cfg = load_config(tmp_path)
+    samples = draw_samples(cfg.study.sampling, cfg.study.sampled_weights())
+    tasks = {(t.scenario, t.sample_id): t.parameters for t in plan_tasks(cfg, samples)}
+    shared = cfg.study.sampling.k_w
+    for row in samples.itertuples():
+        assert tasks["full", row.sample_id]["k_w"] == row.k_w
+        assert tasks["full-setpoint", row.sample_id]["k_w"] == pytest.approx(2.0 * 100 ** row.unit_k_w, rel=1e-12)
+        assert tasks["full-setpoint", row.sample_id]["k_tair"] == row.k_tair   # no own range: the shared one
+    assert shared.high == pytest.approx(56.2341) and "full-setpoint k_w" in cfg.sampling_source
+
+
+def test_study_toml_overrides_the_calibrations_scenario_ranges_weight_by_weight(tmp_path):
+    """study.toml's [sampling.<weight>] replaces the calibration's ranges of that weight for every
+    scenario (its scenario tables too); its [sampling.<scenario>.<weight>] replaces one."""
+    from study.report.html import sampling_text
+    shipped = load_config(None).study.sampling
+    assert shipped.range_for("full-setpoint", "k_w").high == pytest.approx(177.828)
+    assert "; full-setpoint samples its own K_W 1–177.828 (log), from" in sampling_text(load_config(None))
+    (tmp_path / "study.toml").write_text('[sampling.k_w]\nlow = 1.0\nhigh = 30.0\nscale = "log"\n')
+    named = load_config(tmp_path).study.sampling
+    assert named.range_for("full-setpoint", "k_w").high == named.range_for("full", "k_w").high == 30.0
+    (tmp_path / "study.toml").write_text('[sampling.full-setpoint.k_tair]\nlow = 1.0\nhigh = 10.0\n')
+    own = load_config(tmp_path).study.sampling
+    assert own.range_for("full-setpoint", "k_tair") == own.range_for("full-setpoint", "k_tair").__class__(1.0, 10.0, "linear")
+    assert own.range_for("full-setpoint", "k_w").high == pytest.approx(177.828)   # the calibration's still
+    assert own.range_for("full", "k_tair") == shipped.k_tair
+    # a study without full-setpoint neither samples nor hashes the calibration's table of it
+    (tmp_path / "study.toml").write_text('scenarios = ["full"]\n')
+    assert load_config(tmp_path).study.sampling.scenario_ranges == ()
+    record = load_config(None)
+    from study.config import ResolvedConfig
+    assert ResolvedConfig.from_record(record.as_dict()).study == record.study   # the record's list form
+
+
+@pytest.mark.parametrize("text, fragments", [
+    ('[sampling.full.k_dsetpoint]\nlow = 1.0\nhigh = 10.0\n', ("sampling.full.k_dsetpoint", "samples no k_dsetpoint")),
+    ('[sampling.thermostat.k_w]\nlow = 1.0\nhigh = 10.0\n', ("sampling.thermostat.k_w", "not an SLMPC scenario")),
+    ('[sampling.full-setpoint.k_x]\nlow = 1.0\nhigh = 10.0\n', ("sampling.full-setpoint.k_x", "k_dpic")),
+    ('[sampling.full-setpoint.k_w]\nlow = 10.0\nhigh = 1.0\n', ("high > low",)),
+    ('[sampling.full-setpoint.k_w]\nlow = 1.0\nhigh = 1e7\n', ("sampling.full-setpoint.k_w", "allowed")),
+    ('[sampling.full-setpoint]\nk_w = 3\n', ("sampling.full-setpoint.k_w", "must be a table")),
+    ('[sampling]\nfull-setpoint = 3\n', ("sampling.full-setpoint", "table of weight ranges")),
+])
+def test_a_bad_scenario_range_is_refused_naming_its_key(tmp_path, text, fragments):
+    (tmp_path / "study.toml").write_text(text)
+    with pytest.raises(ConfigError) as error:
+        load_config(tmp_path)
+    assert "study.toml" in str(error.value), str(error.value)
+    for fragment in fragments:
+        assert fragment in str(error.value), str(error.value)
 
 
 @pytest.mark.cycle
@@ -108,12 +173,16 @@ def test_each_presets_calibration_is_what_the_assessment_finds_on_it(preset):
     cfg = load_config(None, preset=preset)
     assert cfg.sampling_source.startswith(f"the calibration of preset {preset}")
     result = assess_ranges(cfg, workers=2)
-    for weight, (low, high, scale) in result.ranges.items():
-        calibrated = getattr(cfg.study.sampling, weight)
-        assert (calibrated.low, calibrated.scale) == (low, scale), weight
-        assert calibrated.high == pytest.approx(high, rel=1e-5), weight
-        if preset == "external":
-            assert getattr(ResolvedConfig().study.sampling, weight) == calibrated, weight
+    own = result.own()
+    assert set(own) <= {"full-setpoint"}   # the paper's two share theirs
+    for scenario in result.scenario_ranges:
+        for weight in result.scenario_ranges[scenario]:
+            low, high, scale = own.get(scenario, {}).get(weight, result.ranges[weight])
+            calibrated = cfg.study.sampling.range_for(scenario, weight)
+            assert (calibrated.low, calibrated.scale) == (low, scale), (scenario, weight)
+            assert calibrated.high == pytest.approx(high, rel=1e-5), (scenario, weight)
+    if preset == "external":
+        assert ResolvedConfig().study.sampling == cfg.study.sampling
 
 
 def test_a_study_samples_its_first_presets_calibration_unless_study_toml_names_a_range(tmp_path):
@@ -167,7 +236,7 @@ def test_a_calibration_without_the_setpoint_weight_takes_it_from_the_shipped_one
 
 
 def test_a_sampled_range_the_controller_refuses_is_refused_when_the_configuration_loads(tmp_path):
-    (tmp_path / "study.toml").write_text('[sampling.k_dsetpoint]\nlow = 2e6\nhigh = 5e6\nscale = "log"\n')
+    (tmp_path / "study.toml").write_text('[sampling.k_dsetpoint]\nlow = 2e6\nhigh = 5e8\nscale = "log"\n')
     with pytest.raises(ConfigError) as error:
         load_config(tmp_path)
-    assert "study.toml" in str(error.value) and "sampling.k_dsetpoint" in str(error.value) and "1e+06" in str(error.value)
+    assert "study.toml" in str(error.value) and "sampling.k_dsetpoint" in str(error.value) and "1e+08" in str(error.value)

@@ -33,8 +33,13 @@ each held at the centres of the ranges just found, do not settle: scaling all th
 one factor scales the whole cost but the pressure slacks' penalty (the move weights follow K_W),
 so the optimum follows their ratios and each end grows with the others' centres (measured on the
 default configuration: a second pass moves K_W's end from 56.2 to 1778 and K_dpi_c's from
-3.16 to 10). Scenarios: every SLMPC scenario of the study; the ranges written are the union
-over them (one ``[sampling]`` serves every scenario).
+3.16 to 10). Scenarios: every SLMPC scenario of the study. The paper's two (clutch-only, full: the
+weights of eq. 37 alone) share one range of each weight, the union over them, as eq. 37 serves
+both (``[sampling.<weight>]``). A scenario with a weight beyond eq. 37 (full-setpoint) samples its
+own ranges where they differ (``[sampling.<scenario>.<weight>]``, the same unit-cube draw over
+its own range: study.weight_ranges), so its edges no longer widen the paper's scenarios' ranges:
+on external, full-setpoint stops air-conditioning only past K_W 178, where clutch-only and full
+stop past 56.2. Without a paper scenario the union is over the scenarios assessed.
 
 The procedure calibrates the ranges, not the QP's signal scales: the scales carry a physical
 meaning of their own (docs/controllers.md, "Weight scaling") and a range is what a user samples,
@@ -43,6 +48,7 @@ so the calibration is visible where it is used.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -52,14 +58,13 @@ from study import families
 from study.config import ResolvedConfig
 from study.loop.build import run_one, score
 from study.paper import EQ37_RANGES
-from study.settings import SAMPLED_WEIGHTS, SETPOINT_WEIGHT, studied_weights
+from study.settings import PAPER_WEIGHTS, SAMPLED_WEIGHTS, SETPOINT_WEIGHT, studied_weights
 
 #: The metric each frequency-type criterion watches.
 FREQUENCY_METRIC = {"k_dpic": "clutch_changes_per_min", SETPOINT_WEIGHT: "setpoint_reversals_per_min"}
-#: Grid: from the range's lower end in steps of 10^(1/2) up to ``GRID_CAP`` (the weights' own
-#: configuration bound is 1e6 for K_Tair and K_W).
+#: Grid: from the range's lower end in steps of 10^(1/2) up to the weight's own configuration
+#: bound (:func:`grid_cap`: 1e6 for K_Tair, K_W and K_dpi_c, 1e8 for K_dsetpoint).
 GRID_STEPS_PER_DECADE = 2
-GRID_CAP = 1e6
 #: "No significant change" in RMSE: within 1 % (the study prints RMSEs to 0.01 K at ~4 K).
 RMSE_TOLERANCE = 0.01
 #: Bisections (in log) refining each end between its bracketing grid values.
@@ -83,12 +88,18 @@ class Sweep:
     reached_cap: bool = False
 
 
-def grid(low: float) -> list[float]:
-    """``low`` times 10^(i / GRID_STEPS_PER_DECADE) up to ``GRID_CAP``."""
+def grid_cap(weight: str) -> float:
+    """The largest value the controller takes for ``weight`` (mpc.toml ``[weights]``)."""
+    from mpc.parameters import Weights
+    return next(f.metadata["hi"] for f in dataclasses.fields(Weights) if f.name == weight)
+
+
+def grid(low: float, cap: float = 1e6) -> list[float]:
+    """``low`` times 10^(i / GRID_STEPS_PER_DECADE) up to ``cap``."""
     values, i = [], 0
     while True:
         value = low * 10 ** (i / GRID_STEPS_PER_DECADE)
-        if value > GRID_CAP * (1 + 1e-9):
+        if value > cap * (1 + 1e-9):
             return values
         values.append(float(value))
         i += 1
@@ -130,7 +141,7 @@ class Assessment:
     def sweep(self, scenario: str, weight: str, held: dict[str, float], low: float) -> Sweep:
         """The grid sweep of ``weight`` and its refined upper end."""
         s = Sweep(scenario, weight, held)
-        values = grid(low)
+        values = grid(low, grid_cap(weight))
         metrics = self.run_many(scenario, [{**held, weight: v} for v in values])
         s.values, s.metrics = values, metrics
         tolerance = self.tolerance(weight)
@@ -188,31 +199,40 @@ def _scored(config: ResolvedConfig, scenario: str, weights: dict) -> dict:
 
 @dataclass
 class RangeResult:
-    """The sweeps and the ranges they give (union over scenarios), each (low, high, scale)."""
+    """The sweeps and the ranges they give, each (low, high, scale): ``ranges`` the shared ones
+    (the union over the ``shared_by`` scenarios), ``scenario_ranges`` each scenario's own."""
     sweeps: list[Sweep]                 # the last round's
     ranges: dict[str, tuple[float, float, str]]
-    rounds: list[dict[str, float]]      # each round's high ends
+    rounds: list[dict[str, float]]      # each round's shared high ends
+    scenario_ranges: dict[str, dict[str, tuple[float, float, str]]] = field(default_factory=dict)
+    shared_by: tuple[str, ...] = ()
 
-    def past_edge(self) -> list[tuple[str, float, float]]:
-        """(scenario, its own K_W end, the share of the written K_W range above that end, in the
-        range's scale) for each scenario whose edge (where it stops air-conditioning at the held
-        weights) lies below the written end: one ``[sampling]`` serves every scenario, so the
-        union reaches past the others' edges."""
-        if "k_w" not in self.ranges:
-            return []
-        low, high, scale = self.ranges["k_w"]
-        f = math.log if scale == "log" else float
-        return [(s.scenario, s.high, (f(high) - f(s.high)) / (f(high) - f(low)))
-                for s in self.sweeps if s.weight == "k_w" and s.high < high * (1 - 1e-9)]
+    def own(self) -> dict[str, dict[str, tuple[float, float, str]]]:
+        """The ranges of each scenario outside ``shared_by`` that differ from the shared ones (what
+        its ``[sampling.<scenario>.<weight>]`` tables say): it samples up to its own edges."""
+        return {scenario: differ for scenario, ranges in self.scenario_ranges.items() if scenario not in self.shared_by
+                if (differ := {w: r for w, r in ranges.items() if not _same(r, self.ranges[w])})}
 
     def fragment(self, where: str = "this configuration") -> str:
         """The ``[sampling]`` tables for study.toml, or for a configuration directory's
-        ``calibration/<preset>.toml`` (``where``: what was assessed, in words)."""
+        ``calibration/<preset>.toml`` (``where``: what was assessed, in words): the union's, then
+        each scenario's own where it differs."""
         lines = [f"# acstudy ranges: the paper's 4.1 sensitivity assessment on {where}"]
-        for weight in self.ranges:
-            low, high, scale = self.ranges[weight]
-            lines += ["", f"[sampling.{weight}]", f"low = {low:.6g}", f"high = {high:.6g}", f'scale = "{scale}"']
+        tables = [(weight, r) for weight, r in self.ranges.items()]
+        tables += [(f"{scenario}.{weight}", r) for scenario, ranges in self.own().items() for weight, r in ranges.items()]
+        for key, (low, high, scale) in tables:
+            lines += ["", f"[sampling.{key}]", f"low = {low:.6g}", f"high = {high:.6g}", f'scale = "{scale}"']
         return "\n".join(lines) + "\n"
+
+
+def _same(a: tuple[float, float, str], b: tuple[float, float, str]) -> bool:
+    """Two ranges that print alike (6 significant digits, as the fragment writes them)."""
+    return all(f"{x:.6g}" == f"{y:.6g}" for x, y in zip(a[:2], b[:2])) and a[2] == b[2]
+
+
+def range_of(low: float, high: float) -> tuple[float, float, str]:
+    """(low, high, scale) of a range: log where it spans more than ``LOG_SCALE_SPAN``."""
+    return low, high, "log" if high > LOG_SCALE_SPAN * low else "linear"
 
 
 def assess_ranges(config: ResolvedConfig, scenarios: list[str] | None = None, workers: int = 1,
@@ -230,22 +250,34 @@ def assess_ranges(config: ResolvedConfig, scenarios: list[str] | None = None, wo
     weights = [w for w in SAMPLED_WEIGHTS if any(w in studied[s] for s in scenarios)]
     lows = {w: getattr(sampling, w).low for w in weights}
     highs = {w: EQ37_RANGES[w][1] if w in EQ37_RANGES else getattr(sampling, w).high for w in weights}
-    centre = {w: math.sqrt(low * high) for w, (low, high) in EQ37_RANGES.items()}   # the first pass's
+    # The paper's scenarios share one range of each weight, as eq. 37 serves both of the
+    # paper's; a scenario with a weight beyond eq. 37 (full-setpoint) has its own.
+    shared_by = tuple(s for s in scenarios if set(studied[s]) <= set(PAPER_WEIGHTS)) or tuple(scenarios)
+
+    def sharing(weight, own):   # the shared scenarios that study the weight
+        return [s for s in shared_by if weight in own[s]]
+
+    first = {w: math.sqrt(low * high) for w, (low, high) in EQ37_RANGES.items()}   # the first pass's
+    centre = {s: first for s in scenarios}
     assessment = Assessment(config, workers, progress)
-    sweeps, history = [], []
+    sweeps, history, own = [], [], {}
     for round_ in range(rounds):
-        sweeps = [assessment.sweep(scenario, weight, {w: v for w, v in centre.items() if w != weight and w in studied[scenario]},
+        sweeps = [assessment.sweep(scenario, weight, {w: v for w, v in centre[scenario].items() if w != weight and w in studied[scenario]},
                                    lows[weight])
                   for scenario in scenarios for weight in studied[scenario]]
-        new = {}
-        for weight in weights:
-            high = max(s.high for s in sweeps if s.weight == weight)
-            new[weight] = max(high, lows[weight] * 10 ** (1 / GRID_STEPS_PER_DECADE))   # a range, even if flat
+        # a range, even if flat: at least one grid step
+        own = {s.scenario: {} for s in sweeps}
+        for s in sweeps:
+            own[s.scenario][s.weight] = max(s.high, lows[s.weight] * 10 ** (1 / GRID_STEPS_PER_DECADE))
+        new = {weight: max(own[s][weight] for s in (sharing(weight, own) or scenarios) if weight in own[s])
+               for weight in weights}
         history.append(dict(new))
         settled = all(max(new[w], highs[w]) / min(new[w], highs[w]) <= SETTLED_RATIO for w in weights)
         highs = new
-        centre = {w: math.sqrt(lows[w] * highs[w]) for w in weights}
+        # each scenario's next pass holds the others at the centres of the ranges it samples
+        centre = {s: {w: math.sqrt(lows[w] * (highs[w] if s in shared_by else high)) for w, high in own[s].items()}
+                  for s in scenarios}
         if settled and round_ > 0:
             break
-    ranges = {w: (lows[w], highs[w], "log" if highs[w] > LOG_SCALE_SPAN * lows[w] else "linear") for w in weights}
-    return RangeResult(sweeps, ranges, history)
+    return RangeResult(sweeps, {w: range_of(lows[w], highs[w]) for w in weights}, history,
+                       {s: {w: range_of(lows[w], high) for w, high in own[s].items()} for s in scenarios}, shared_by)

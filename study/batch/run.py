@@ -23,7 +23,7 @@ from study.batch.executors import (WorkerDied, check_local_workers, dask_client,
                              isolated_results, local_results)
 from study import families
 from study.loop.build import PARAMETER_COLUMNS, run_one, score, settled_offset_k
-from study.batch.sampling import draw_peer_points, draw_samples
+from study.batch.sampling import draw_peer_points, draw_samples, scale
 from study.batch.files import EncodedTask, StudyError, encode_task, samples_sha256, trajectory_table
 from study.batch.store import StudyStore
 from study.batch.task import Task
@@ -44,9 +44,12 @@ def plan_tasks(config: ResolvedConfig, samples: pd.DataFrame) -> list[Task]:
                     tasks.append(Task(f"{preset}.{scenario}-{i:03d}", preset, scenario, "-", i, point,
                                       family.module))
                 continue
+            # each sample's unit-cube point over this scenario's own range of each weight
+            scaled = {name: scale(samples[f"unit_{name}"].to_numpy(), config.study.sampling.range_for(scenario, name))
+                      for name in family.parameters}
             for clutch in config.study.clutch_treatments:
-                for row in samples.itertuples():
-                    weights = {name: float(getattr(row, name)) for name in family.parameters}
+                for i, row in enumerate(samples.itertuples()):
+                    weights = {name: float(values[i]) for name, values in scaled.items()}
                     tasks.append(Task(f"{preset}.{scenario}-{clutch}-{int(row.sample_id):04d}", preset,
                                       scenario, clutch, int(row.sample_id), weights, family.module))
     return tasks

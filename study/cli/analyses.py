@@ -289,10 +289,6 @@ def ranges(
             typer.echo(f"  {v:>10.4g} {m['rmse_c']:>6.2f} {m['rmse_settled_c']:>8.2f} {m['energy_total_kj']:>8.1f} "
                        f"{m['clutch_changes_per_min']:>6.2f} {m['clutch_engaged_fraction']:>8.2f}"
                        + (f" {m['setpoint_reversals_per_min']:>9.2f}" if setpoint else ""))
-    for scenario, own, share in result.past_edge():
-        typer.echo(f"note: k_w's range ends at {result.ranges['k_w'][1]:.4g}, the union over the scenarios; "
-                   f"{scenario} stops air-conditioning past {own:.4g} at the held weights, so {100 * share:.0f} % "
-                   f"of the range ({result.ranges['k_w'][2]}) lies past its edge")
     fragment = result.fragment(f"{resolved.cycle.name}, preset {resolved.preset}, "
                                f"{', '.join(sorted({s.scenario for s in result.sweeps}))}")
     typer.echo(fragment)

@@ -181,7 +181,10 @@ def sampling_text(config: ResolvedConfig) -> str:
     if SETPOINT_WEIGHT in config.study.sampled_weights():
         studied.append(("full-setpoint's K_Δs", sampling.k_dsetpoint))
     ranges = ", ".join(f"{label} {r.low:g}–{r.high:g} ({r.scale})" for label, r in studied)
-    return (f"{sampling.n_samples} Latin Hypercube samples (seed {sampling.seed}) of {ranges}, from "
+    labels = {"k_dpic": "K_Δπc", "k_tair": "K_Tair", "k_w": "K_W", SETPOINT_WEIGHT: "K_Δs"}
+    own = "".join(f"; {r.scenario} samples its own {labels[r.weight]} {r.low:g}–{r.high:g} ({r.scale})"
+                  for r in sampling.scenario_ranges)
+    return (f"{sampling.n_samples} Latin Hypercube samples (seed {sampling.seed}) of {ranges}{own}, from "
             f"{config.sampling_source or 'the embedded defaults'}")
 
 
