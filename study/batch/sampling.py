@@ -5,7 +5,11 @@ One seeded draw of ``scipy.stats.qmc.LatinHypercube`` in the unit cube of the pa
 weights, and one of its own for ``k_dsetpoint`` (seed + :data:`SETPOINT_WEIGHT_SEED_OFFSET`): the
 four columns are still a Latin Hypercube (each column one point per stratum, in an independent
 random order), and the paper's three are the same draw whether or not a study runs full-setpoint.
-Each is stored twice: the unit-cube coordinates and the weight scaled to its range (linear or log).
+Each is stored twice: the unit-cube coordinates and the weight scaled to its shared range
+(``[sampling.<weight>]``, linear or log). A scenario with a range of its own
+(``[sampling.<scenario>.<weight>]``, :mod:`study.weight_ranges`) maps the same unit-cube
+coordinates onto it when the study plans its tasks (``study.batch.run.plan_tasks``), so every
+task row holds the weights it ran with.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ Layout of ``outputs/<name>/``::
     study.lock                  who holds the lock now (pid, host, command); empty when free
     runs.jsonl                  one line per run; a damaged one is set aside as runs.jsonl.damaged-<n>
     study.json                  resolved configuration, its hash and the samples' SHA-256
-    samples.parquet             LHS samples: unit-cube coordinates and scaled weights
+    samples.parquet             LHS samples: unit-cube coordinates, weights on the shared ranges
     tasks/<task_id>.parquet     one result row per finished task (present and intact = done)
     tune/<task_id>.parquet      the same for the searches in tune.json (acstudy tune; tune/<search>.consolidated)
     tune.json                   the searches run in this folder (study.batch.tune)
