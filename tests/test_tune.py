@@ -162,6 +162,18 @@ def test_a_peer_is_searched_over_its_own_ranges_with_its_band_where_the_air_sett
     assert shift.between(0.0, 9.0).all() and (rows.centre_offset_k - shift).between(-1.0, 1.0).all()
 
 
+def test_an_slmpc_is_searched_over_the_ranges_the_study_samples_for_it():
+    """Full-setpoint's own K_W range ([sampling.full-setpoint.k_w]), full's the shared one."""
+    from study.batch.tune import Search, search_space
+    from study.config import load_config
+    cfg = load_config(None)
+    own, _ = search_space(cfg, Search("full-setpoint", "external"))
+    shared, _ = search_space(cfg, Search("full", "external"))
+    assert own["k_w"].high == cfg.study.sampling.range_for("full-setpoint", "k_w").high > shared["k_w"].high
+    assert shared["k_w"].high == cfg.study.sampling.k_w.high and own["k_w"].log
+    assert own["k_dsetpoint"].high == cfg.study.sampling.k_dsetpoint.high and "k_dsetpoint" not in shared
+
+
 def test_a_longer_budget_extends_a_search_and_a_stored_trial_of_other_parameters_runs_again(tmp_path):
     cfg, out = tune_config(tmp_path), tmp_path / "study"
     assert tune(cfg, out, "--budget", "4").exit_code == 0

@@ -80,12 +80,13 @@ class Search:
 
 def search_space(config: ResolvedConfig, search: Search) -> tuple[dict, dict]:
     """The optuna distributions of the family's searched parameters, and those it holds fixed (a
-    range of zero width). SLMPC: the weights it studies over the configuration's ``[sampling]``
-    ranges (log where sampled in log); a built-in peer: its ``[peers.lhs]`` parameters."""
+    range of zero width). SLMPC: the weights it studies over the ranges the study samples them
+    over for this scenario (``Sampling.range_for``: its own or the shared ``[sampling]``; log
+    where sampled in log); a built-in peer: its ``[peers.lhs]`` parameters."""
     from optuna.distributions import FloatDistribution
     family = families.family(search.scenario)
     if family.is_mpc:
-        ranges = {name: getattr(config.study.sampling, name) for name in family.parameters}
+        ranges = {name: config.study.sampling.range_for(search.scenario, name) for name in family.parameters}
         return {name: FloatDistribution(r.low, r.high, log=r.scale == "log") for name, r in ranges.items()}, {}
     if not family.drawn:
         raise StudyError(f"--scenario {search.scenario!r}: tune searches the SLMPC scenarios "
