@@ -126,6 +126,47 @@ def test_oracle_command_prints_both_and_refuses_a_run_past_the_cycle():
     assert result.exit_code == 2 and "--run-length = 700 s runs past the end" in result.output
 
 
+def test_a_rollout_that_leaves_the_plants_physics_is_a_failed_step_that_holds_the_last_input(monkeypatch):
+    """Where a rollout of the plant's copy leaves its physics (an evaporator run dry), the oracle
+    has no prediction: that step fails and holds the last commanded inputs, the plant's state is
+    restored, and the run goes on; acstudy oracle says how many steps failed, and a closed loop
+    whose own plant leaves its physics is one line and exit 1, not a traceback."""
+    from typer.testing import CliRunner
+    from plant.errors import NonPhysicalStateError
+    from study.cli import app
+    from study.loop.build import score
+    import study.analyses.oracle as oracle
+    rolled = oracle.OracleController._rollout
+
+    def dry_at_step_5(self, start_state, start_time, inputs):
+        if self.k == 5:
+            self.plant.state[0] = -1.0       # the copy ends elsewhere: it must be restored
+            raise NonPhysicalStateError("evaporator left the two-phase region: void fraction 1.000")
+        return rolled(self, start_state, start_time, inputs)
+
+    monkeypatch.setattr(oracle.OracleController, "_rollout", dry_at_step_5)
+    cfg = short(10)
+    traj = oracle_run(cfg, "full")
+    failed = np.asarray(traj.signals["qp_failed"], dtype=bool)
+    assert failed.tolist() == [k == 5 for k in range(len(failed))]
+    assert "oracle rollout left the plant's physics" in str(traj.signals["solver_status"][5])
+    commands = {name: np.asarray(traj.signals[name]) for name in ("fan_speed_command", "ags_command")}
+    assert all(c[5] == c[4] for c in commands.values())   # held
+    assert np.isfinite(np.asarray(traj.signals["condenser_pressure_kpa"])).all()   # the state restored
+    assert score(cfg, traj)["qp_failures"] == 1
+    result = CliRunner().invoke(app, ["oracle", "--controller", "full", "--run-length", "10"])
+    assert result.exit_code == 0, result.output
+    assert "note: at 1 step(s) of the oracle run a rollout of the plant left its physics" in result.output
+
+    def plant_leaves(*args, **kwargs):
+        raise NonPhysicalStateError("evaporator left the two-phase region: void fraction 1.000")
+
+    monkeypatch.setattr(oracle, "closed_loop", plant_leaves)
+    result = CliRunner().invoke(app, ["oracle", "--controller", "full", "--run-length", "10"])
+    assert result.exit_code == 1 and "error: the plant left its physics: evaporator left" in result.output
+    assert "Traceback" not in result.output
+
+
 def test_the_oracle_prices_clutch_patterns_by_the_plants_own_rollouts():
     """clutch = "patterns" in the oracle: each decision is the cheapest pattern under the plant's
     own rollouts (it declutches at a large K_W, keeps the dwell), and an unknown treatment is

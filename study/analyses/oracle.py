@@ -8,7 +8,10 @@ move variable with that move perturbed (the clutch flipped; fan, AGS and, for fu
 set-point fraction by ``ORACLE_STEP``). The differences give the prediction as affine maps of the moves, exactly the
 form the SLMPC's linearized model gives, and the same :class:`mpc.qp.QPBuilder` turns it into
 the same QP, solved and rounded the same way. The gap between the SLMPC and the oracle on the
-same weights is what a better prediction model could still win on this plant.
+same weights is what a better prediction model could still win on this plant. A step where one
+of these rollouts leaves the plant's physics (for example an evaporator run dry: the plant covers
+two-phase coils only) has no prediction: the oracle holds its last input there, a failed step, as
+the SLMPC does on a failed solve, and ``acstudy oracle`` says how many there were.
 
 On the same weights the oracle lands elsewhere on the trade-off (with a perfect model the same
 cost buys comfort: docs/results.md), so its energy alone is no bound at a comfort level.
@@ -27,8 +30,9 @@ from typing import Callable
 import numpy as np
 from joblib import Parallel, delayed
 
-from mpc.controller import CLUTCH, SLMPCController
+from mpc.controller import CLUTCH, SETPOINT, SLMPCController
 from plant.interface import Commands, Measurements, StepStatus
+from plant.errors import NonPhysicalStateError
 from plant.vehicle import T_SENSOR, VehiclePlant
 from study import families
 from study.config import ResolvedConfig
@@ -59,7 +63,9 @@ class OracleController:
 
     def _rollout(self, start_state, start_time, inputs: np.ndarray) -> np.ndarray:
         """Plant outputs over the horizon for an input sequence (n_p, 4: clutch, fan, AGS and
-        set-point fraction): rows [T_sensed K, W_total W, p_c kPa, p_e kPa] at steps 1..n_p."""
+        set-point fraction) from this step's second of the cycle: rows [T_sensed K, W_total W, p_c kPa, p_e kPa]
+        at steps 1..n_p. Raises :class:`plant.errors.NonPhysicalStateError` where the plant's
+        copy leaves its physics (the caller restores the plant's state)."""
         plant = self.plant
         setpoint_k = self.slmpc.config.constraints.setpoint_offset_max_k
         plant.state = list(start_state)
@@ -77,29 +83,59 @@ class OracleController:
         return out
 
     def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
-        started = time.perf_counter()
-        qp, u_op = self.plan(m)
+        try:
+            return self._step(m, time.perf_counter())
+        finally:
+            self.k += 1
+
+    def _step(self, m: Measurements, started: float) -> tuple[Commands, StepStatus]:
+        try:
+            qp, u_op = self.plan(m)
+        except NonPhysicalStateError as exc:
+            return self._hold(m, started, f"oracle rollout left the plant's physics: {exc}")
         commands, status = self.slmpc.apply(qp, u_op, started)
         patterns = self.slmpc._patterns
         if patterns is not None:   # the clutch priced by the plant's own rollouts
             saved, saved_time = list(self.plant.state), self.plant.time_s
-            clutch = patterns.choose(lambda inputs: self._rollout(saved, saved_time, inputs)[:, :2],
-                                     self.slmpc.last_applied, int(round(u_op[CLUTCH])))
-            self.plant.state, self.plant.time_s = saved, saved_time
+            try:
+                clutch = patterns.choose(lambda inputs: self._rollout(saved, saved_time, inputs)[:, :2],
+                                         self.slmpc.last_applied, int(round(u_op[CLUTCH])))
+            except NonPhysicalStateError:   # a pattern the plant cannot follow: keep the QP's clutch
+                clutch = commands.clutch_command
+            finally:
+                self.plant.state, self.plant.time_s = saved, saved_time
             self.slmpc.last_applied[CLUTCH] = float(clutch)
             commands = commands._replace(clutch_command=clutch)
-        self.k += 1
         return commands, status
+
+    def _hold(self, m: Measurements, started: float, status: str) -> tuple[Commands, StepStatus]:
+        """A step whose prediction could not be rolled out (an input sequence takes the plant's
+        copy out of its physics): a failed step, as a failed solve is for the SLMPC
+        (:meth:`mpc.controller.SLMPCController.apply`): the last commanded inputs held, the
+        baseline logic's for the others."""
+        ctl = self.slmpc
+        u = ctl.operating_point(m).tolist()
+        ctl.last_applied, ctl.last_solution = np.array(u), None
+        offset_k = u[SETPOINT] * ctl.config.constraints.setpoint_offset_max_k
+        return (Commands(int(u[CLUTCH]), u[1], u[2], offset_k),
+                StepStatus(status, True, 0.0, time.perf_counter() - started, float("nan")))
 
     def plan(self, m: Measurements):
         """This step's QP with the prediction from plant rollouts, and the operating input."""
+        u_op = self.slmpc.operating_point(m)
+        x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
+        saved, saved_time = list(self.plant.state), self.plant.time_s
+        try:
+            return self._planned(m, u_op, x_op, saved, saved_time), u_op
+        finally:
+            self.plant.state, self.plant.time_s = saved, saved_time
+
+    def _planned(self, m: Measurements, u_op, x_op, saved, saved_time):
+        """:meth:`plan`'s QP from the rollouts (the plant's state left where they end)."""
         ctl = self.slmpc
         layout = ctl.layout
-        u_op = ctl.operating_point(m)
-        x_op = np.array([m.condenser_pressure_kpa, m.evaporator_pressure_kpa])
         n_p, nz = layout.prediction_steps, layout.n_z
         moves = ctl.moves                                    # (n_p, 3, n_z)
-        saved, saved_time = list(self.plant.state), self.plant.time_s
         held = np.repeat(u_op[None, :], n_p, axis=0)
         nominal = self._rollout(saved, saved_time, held)
         # Outputs y_i are read at the end of step i-1's input, the states at the end of step i:
@@ -116,8 +152,7 @@ class OracleController:
             rolled = self._rollout(saved, saved_time, inputs)
             X[:, :, j] = (rolled[:, 2:] - nominal[:, 2:]) / step
             Y[:, :, j] = (rolled[:, :2] - nominal[:, :2]) / step
-        self.plant.state, self.plant.time_s = saved, saved_time
-        return ctl.builder.build_from_prediction(X, Y, x_op, u_op, ctl.reference_k), u_op
+        return ctl.builder.build_from_prediction(X, Y, x_op, u_op, ctl.reference_k)
 
 
 def oracle_run(config: ResolvedConfig, scenario: str, parameters: dict | None = None,

@@ -12,6 +12,7 @@ from typing import Annotated, Optional
 import typer
 
 from plant.configuration import ConfigError
+from plant.errors import NonPhysicalStateError
 from study import families
 from study.cli.common import (ConfigOpt, CycleOpt, KDpicOpt, KDsetpointOpt, KTairOpt, KWOpt, PlantMapOpt, PlantOpt,
                               PresetOpt, WorkersOpt, check_workers, check_writable_folder, fail, load_inputs,
@@ -69,6 +70,8 @@ def oracle(
                 "oracle": oracle_run(resolved, controller.value, weights, clutch=clutch.value)}
     except ConfigError as exc:
         fail(str(exc))
+    except NonPhysicalStateError as exc:
+        fail(f"the plant left its physics: {exc}", code=1)
     typer.echo(f"{controller.value}/{clutch.value} on {resolved.cycle.name} ({resolved.run_length_s():.0f} s), preset "
                f"{resolved.preset}, weights {plain_values(weights) or 'default'}")
     typer.echo(f"{'':8} {'cost':>10} {'W_T kJ':>9} {'RMSE':>6} {'settled':>8} {'n/min':>6}")
@@ -80,6 +83,12 @@ def oracle(
         typer.echo(f"{label:8} {costs[label]:>10.2f} {m['energy_total_kj']:>9.1f} {m['rmse_c']:>6.2f} "
                    f"{settled:>8} {m['clutch_changes_per_min']:>6.2f}")
     typer.echo(f"the SLMPC's realized cost is {100 * (costs['SLMPC'] / costs['oracle'] - 1):+.1f} % against the oracle's")
+    for label, m in scored.items():
+        if m["qp_failures"]:
+            what = ("a rollout of the plant left its physics or the QP failed" if label == "oracle"
+                    else "the QP failed")
+            typer.echo(f"note: at {m['qp_failures']} step(s) of the {label} run {what}; it held its last "
+                       "commanded input there")
     if match_comfort is not None:
         _oracle_at_comfort(resolved, controller.value, clutch.value, weights, match_comfort, scored, workers)
     warn_short_run(resolved)
