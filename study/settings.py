@@ -83,11 +83,11 @@ class Sampling:
     n_samples: int = param(300, "-", lo=1, hi=100000, source="paper 4.1: 300 LHS samples")
     seed: int = param(20240613, "-", lo=0, hi=2**32 - 1, source="fixed seed: same samples every run")
     # A study samples its first preset's calibration (study/calibration/<preset>.toml, see
-    # study.config.calibrated) where study.toml names no range; these defaults are external's.
-    # acstudy ranges on the default configuration (SC03, external; clutch-only, full and
-    # full-setpoint, the union): at eq. 37's centres the clutch frequency does not change with
-    # K_dpi_c from 1 on (the range is then the grid's one step, to 3.16), K_Tair's RMSE stops
-    # changing at 1e5 (clutch-only: 7499), the compressor is off beyond K_W 56.2 (every scenario).
+    # study.weight_ranges) where study.toml names no range; these defaults are external's.
+    # acstudy ranges on the default configuration (SC03, external; the union over clutch-only and
+    # full): at eq. 37's centres the clutch frequency does not change with K_dpi_c from 1 on (the
+    # range is then the grid's one step, to 3.16), K_Tair's RMSE stops changing at 1e5
+    # (clutch-only: 7499), the compressor is off beyond K_W 56.2 (both; full-setpoint: 178).
     k_dpic: WeightRange = section(lambda: WeightRange(1.0, 3.16228, "linear"))
     k_tair: WeightRange = section(lambda: WeightRange(1.0, 100000.0, "log"))
     k_w: WeightRange = section(lambda: WeightRange(1.0, 56.2341, "log"))
