@@ -105,7 +105,8 @@ def section(cls: type) -> Any:
 
 def tables(cls: type, default: tuple = (), source: str = "") -> Any:
     """Declare a list of configuration tables of ``cls`` (TOML's array of tables,
-    ``[[section.name]]``); each table is checked as ``cls`` checks itself."""
+    ``[[section.name]]``); each table names every key of ``cls`` and is checked as ``cls``
+    checks itself."""
     return dataclasses.field(default_factory=lambda: tuple(default), metadata={"tables": cls, "source": source})
 
 
@@ -183,6 +184,11 @@ def from_mapping(cls: type, mapping: dict, *, file: str = "<defaults>", prefix: 
             inner = typing.get_args(kind)[0]
             if not isinstance(value, list):
                 raise ConfigError(f"{where}: expected a list of tables ([[{prefix}{name}]]), got {plain(value)}")
+            for i, item in enumerate(value):   # an entry has no defaults to fall back on
+                missing = [f.name for f in dataclasses.fields(inner) if isinstance(item, dict) and f.name not in item]
+                if missing:
+                    raise ConfigError(f"{file}: key '{prefix}{name}[{i}]': missing {', '.join(missing)}; "
+                                      "each table of this list names every key")
             values[name] = tuple(from_mapping(inner, item, file=file, prefix=f"{prefix}{name}[{i}].")
                                  for i, item in enumerate(value))
             continue
@@ -201,8 +207,9 @@ def from_mapping(cls: type, mapping: dict, *, file: str = "<defaults>", prefix: 
         if str(exc).startswith(f"{file}: "):
             raise
         raise ConfigError(f"{file}: {exc}") from None
-    except (TypeError, ValueError) as exc:  # cross-field checks in __post_init__
-        raise ConfigError(f"{file}: {exc}") from exc
+    except (TypeError, ValueError) as exc:  # cross-field checks in __post_init__: name the table
+        table = f"key '{prefix.rstrip('.')}': " if prefix and "key '" not in str(exc) else ""
+        raise ConfigError(f"{file}: {table}{exc}") from exc
     return obj
 
 

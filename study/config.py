@@ -22,7 +22,7 @@ from plant.fmu_map import THETA_MEASUREMENTS, FMUSource
 from plant.parameters import PlantConfig
 from plant.presets import DEFAULT_PRESET, preset_config
 from study import families
-from study.settings import StudyConfig
+from study.settings import SETPOINT_WEIGHT, StudyConfig
 from study.weight_ranges import calibrated, split_sampling
 
 SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml", "controllers.toml")
@@ -132,7 +132,11 @@ class ResolvedConfig:
             plants = {name: from_mapping(PlantConfig, table, file=source, prefix=f"plants.{name}.")
                       for name, table in record["plants"].items()}
             mpc = from_mapping(MPCConfig, record["mpc"], file=source, prefix="mpc.")
-            study = from_mapping(StudyConfig, record["study"], file=source, prefix="study.")
+            study_table = record["study"]
+            if "scenario_ranges" not in study_table.get("sampling", {"scenario_ranges": []}):
+                # a record from before scenarios had ranges of their own: none, not today's defaults
+                study_table = {**study_table, "sampling": {**study_table["sampling"], "scenario_ranges": []}}
+            study = from_mapping(StudyConfig, study_table, file=source, prefix="study.")
             recorded_cycle = record["cycle"]
             drive_cycle = cycle if cycle is not None else resolve_cycle(recorded_cycle["name"])
         except (KeyError, TypeError, AttributeError) as exc:
@@ -150,10 +154,15 @@ class ResolvedConfig:
         """Hash of what determines a study's results: plant (each preset) and controller
         configuration, the drive cycle's content, the study's sampling, scenarios and peers (not
         the worker count or output name, nor full-setpoint's default K_Tair, which no study task
-        reads; a single run's record names the weights it ran with)."""
+        reads, nor how its set-point move weight counts where no scenario commands the set-point;
+        a single run's record names the weights it ran with)."""
         identity = self._identity()
         # Every study task gives its SLMPC's K_Tair (a sample), so this default is read by none.
         identity["mpc"]["weights"].pop("k_tair_with_setpoint")
+        if SETPOINT_WEIGHT not in self.study.sampled_weights():
+            # Only a set-point scenario reads it: elsewhere it counts at 0, its default before
+            # full-setpoint's move weight counted per K_Tair, so those studies' folders stay valid.
+            identity["mpc"]["weights"]["setpoint_move_weight_reference_k_tair"] = 0.0
         return config_hash({**identity, "study": self.study.result_defining(), "cycle": self.cycle.identity()})
 
 

@@ -72,7 +72,18 @@ class ScenarioRange:
     scale: str = param("linear", "-", choices=("linear", "log"), source="as [sampling.<weight>] scale")
 
     def __post_init__(self):
-        self.weight_range()   # high > low, a log range above 0
+        key = f"key 'sampling.{self.scenario}.{self.weight}'"
+        try:
+            self.weight_range()   # high > low, a log range above 0
+            studied = studied_weights(self.scenario)
+        except ConfigError as exc:
+            raise ConfigError(f"{key}: {exc}") from None
+        except ValueError as exc:
+            raise ConfigError(f"{key}: {exc}") from None
+        if self.weight not in studied:
+            raise ConfigError(f"{key}: {self.scenario!r} samples no {self.weight}; " + (
+                f"it samples {', '.join(studied)}" if studied else
+                f"it is not an SLMPC scenario ({', '.join(families.mpc_names())} or package.module:Class)"))
 
     def weight_range(self) -> "WeightRange":
         return WeightRange(self.low, self.high, self.scale)
@@ -102,19 +113,10 @@ class Sampling:
 
     def __post_init__(self):
         seen = set()
-        for r in self.scenario_ranges:
-            key = f"key 'sampling.{r.scenario}.{r.weight}'"
+        for r in self.scenario_ranges:   # each checked itself (ScenarioRange)
             if (r.scenario, r.weight) in seen:
-                raise ValueError(f"{key} is given twice")
+                raise ConfigError(f"key 'sampling.{r.scenario}.{r.weight}' is given twice")
             seen.add((r.scenario, r.weight))
-            try:
-                studied = studied_weights(r.scenario)
-            except ConfigError as exc:
-                raise ConfigError(f"{key}: {exc}") from None
-            if r.weight not in studied:
-                raise ConfigError(f"{key}: {r.scenario!r} samples no {r.weight}; " + (
-                    f"it samples {', '.join(studied)}" if studied else
-                    f"it is not an SLMPC scenario ({', '.join(families.mpc_names())} or package.module:Class)"))
 
     def range_for(self, scenario: str, weight: str) -> WeightRange:
         """The range ``scenario`` samples ``weight`` over: its own, else the shared one."""

@@ -18,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from plant.configuration import ConfigError, from_mapping, load_toml
+from plant.configuration import ConfigError, did_you_mean, from_mapping, load_toml
 from study.settings import SAMPLED_WEIGHTS, Sampling, ScenarioRange, StudyConfig, WeightRange
 from study import families
 
@@ -26,9 +26,14 @@ from study import families
 SHIPPED_CALIBRATION = Path(__file__).resolve().parent / "calibration"
 
 
-def is_scenario_key(key: str) -> bool:
-    """A key of ``[sampling]`` that names a scenario's own table (a family, or package.module:Class)."""
-    return key in families.FAMILIES or ":" in key
+def is_scenario_key(key: str, value) -> bool:
+    """A key of ``[sampling]`` that names a scenario's own table: a family, package.module:Class,
+    or any other table that is not one of :class:`Sampling`'s keys nor close to a weight's name
+    (a misspelt scenario is then refused with the family names, a misspelt weight with the keys)."""
+    if key in families.FAMILIES or ":" in key:
+        return True
+    return (isinstance(value, dict) and key not in {f.name for f in dataclasses.fields(Sampling)}
+            and not did_you_mean(key, SAMPLED_WEIGHTS))
 
 
 def split_sampling(table, file: str) -> tuple[dict, tuple[ScenarioRange, ...]]:
@@ -38,7 +43,7 @@ def split_sampling(table, file: str) -> tuple[dict, tuple[ScenarioRange, ...]]:
         return table, ()
     shared, own = {}, []
     for key, value in table.items():
-        if not is_scenario_key(key):
+        if not is_scenario_key(key, value):
             shared[key] = value
             continue
         if not isinstance(value, dict):
@@ -48,11 +53,13 @@ def split_sampling(table, file: str) -> tuple[dict, tuple[ScenarioRange, ...]]:
             where = f"sampling.{key}.{weight}"
             if weight not in SAMPLED_WEIGHTS:
                 raise ConfigError(f"{file}: unknown key '{where}'; allowed weights here: {', '.join(SAMPLED_WEIGHTS)}")
-            r = from_mapping(WeightRange, limits, file=file, prefix=f"{where}.")
-            try:
-                own.append(ScenarioRange(key, weight, r.low, r.high, r.scale))
-            except ConfigError as exc:
-                raise ConfigError(f"{file}: {exc}") from None
+            if not isinstance(limits, dict):
+                raise ConfigError(f"{file}: key '{where}' must be a table (low, high, scale)")
+            unknown = sorted(set(limits) - {f.name for f in dataclasses.fields(WeightRange)})
+            if unknown:
+                raise ConfigError(f"{file}: unknown key '{where}.{unknown[0]}'; allowed keys here: high, low, scale")
+            own.append(from_mapping(ScenarioRange, {"scenario": key, "weight": weight, **limits}, file=file,
+                                    prefix=f"{where}."))
     return shared, tuple(own)
 
 
@@ -64,10 +71,15 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
     sampled = study.sampled_weights()
     named = set(shared_table or {}) & set(SAMPLED_WEIGHTS)
     pairs = {(r.scenario, r.weight) for r in own}
+    for r in own:
+        if r.scenario not in study.scenarios:
+            raise ConfigError(f"{study_file}: key 'sampling.{r.scenario}.{r.weight}': the study does not run "
+                              f"{r.scenario!r} (scenarios = {list(study.scenarios)}); add it there or remove the table")
     preset = study.presets[0]
     shipped = SHIPPED_CALIBRATION / f"{preset}.toml"
     folder = Path(directory) / "calibration" / f"{preset}.toml" if directory is not None else None
-    files = [p for p in (folder, shipped) if p is not None and p.is_file()] if not set(sampled) <= named else []
+    available = [p for p in (folder, shipped) if p is not None and p.is_file()]
+    files = available if not set(sampled) <= named else []
     sampling, taken_from = study.sampling, {}
     scenario_ranges = {w: [r for r in Sampling().scenario_ranges if r.weight == w] for w in sampled if w not in named}
     for path in files:
@@ -78,6 +90,11 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
             raise ConfigError(f"{path}: expected only " + ", ".join(f"[sampling.{w}]" for w in SAMPLED_WEIGHTS)
                               + " and [sampling.<scenario>.<weight>] tables, as 'acstudy ranges --output' writes"
                               + (f"; found {unknown[0]!r}" if unknown else ""))
+        orphans = sorted({r.weight for r in file_own} - set(ranges))
+        if orphans:
+            raise ConfigError(f"{path}: key 'sampling.{next(r.scenario for r in file_own if r.weight == orphans[0])}."
+                              f"{orphans[0]}': a scenario's own range needs the shared [sampling.{orphans[0]}] in the "
+                              "same file (what the other scenarios sample), as 'acstudy ranges --output' writes")
         taken = {w: ranges[w] for w in sampled if w in ranges and w not in named and w not in taken_from}
         if taken:
             sampling = from_mapping(Sampling, taken, file=str(path), prefix="sampling.", base=sampling)
@@ -85,6 +102,10 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
             scenario_ranges.update({w: [r for r in file_own if r.weight == w] for w in taken})
     calibration = [r for rs in scenario_ranges.values() for r in rs
                    if (r.scenario, r.weight) not in pairs and r.scenario in study.scenarios]
+    # study.toml's [sampling.<weight>] serves every scenario: say whose own range it replaces
+    replaced = sorted({(r.scenario, r.weight) for r in Sampling().scenario_ranges + tuple(
+        r for path in available for r in split_sampling(load_toml(path).get("sampling"), str(path))[1])
+        if r.weight in named and r.weight in sampled and r.scenario in study.scenarios and (r.scenario, r.weight) not in pairs})
     order = {s: i for i, s in enumerate(study.scenarios)}
     chosen = sorted(own + tuple(calibration), key=lambda r: (order.get(r.scenario, len(order)), SAMPLED_WEIGHTS.index(r.weight)))
     try:
@@ -96,9 +117,11 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
     check_weight_bounds(sampling, sampled, files_of,
                         {(r.scenario, r.weight): str(study_file if (r.scenario, r.weight) in pairs else taken_from.get(r.weight, study_file))
                          for r in chosen})
+    note = "".join(f" (its [sampling.{w}] also replaces {scenario}'s own range of the calibration)"
+                   for scenario, w in replaced)
     if set(sampled) <= named:
-        return study, f"{study_file} [sampling]"
-    if not taken_from and not [p for p in (folder, shipped) if p is not None and p.is_file()]:
+        return study, f"{study_file} [sampling]{note}"
+    if not taken_from and not available:
         return study, f"the embedded defaults (no calibration of preset {preset!r}: acstudy ranges makes one)"
     parts = [f"the calibration of preset {preset} ({path.name}{', shipped' if path == shipped and folder in files else ''}, "
              f"acstudy ranges)" + ("" if len(set(taken_from.values())) == 1 else
@@ -107,7 +130,7 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
     source = " and ".join(parts) or "the embedded defaults"
     if named or pairs:
         source += f", and {study_file} for {', '.join(sorted(named & set(sampled)) + sorted(f'{s} {w}' for s, w in pairs))}"
-    return study, source
+    return study, source + note
 
 
 def check_weight_bounds(sampling: Sampling, weights, files: dict[str, str],

@@ -105,7 +105,10 @@ def test_an_array_of_tables_loads_checks_and_prints_as_toml():
     text = to_toml(study)
     assert "[[sampling.scenario_ranges]]" in text
     assert from_mapping(StudyConfig, tomllib.loads(text)) == study
+    entry = {"scenario": "full", "weight": "k_w", "low": 1.0, "high": -1.0, "scale": "log"}
     with pytest.raises(ConfigError, match=r"sampling\.scenario_ranges\[0\]\.high"):
-        from_mapping(StudyConfig, {"sampling": {"scenario_ranges": [{"scenario": "full", "high": -1.0}]}})
+        from_mapping(StudyConfig, {"sampling": {"scenario_ranges": [entry]}})
+    with pytest.raises(ConfigError, match=r"sampling\.scenario_ranges\[0\]': missing scenario, weight;"):
+        from_mapping(StudyConfig, {"sampling": {"scenario_ranges": [{"low": 1.0, "high": 5.0, "scale": "log"}]}})
     with pytest.raises(ConfigError, match=r"expected a list of tables \(\[\[sampling\.scenario_ranges\]\]\)"):
         from_mapping(StudyConfig, {"sampling": {"scenario_ranges": 3}})

@@ -144,15 +144,21 @@ def test_a_rollout_that_leaves_the_plants_physics_is_a_failed_step_that_holds_th
             raise NonPhysicalStateError("evaporator left the two-phase region: void fraction 1.000")
         return rolled(self, start_state, start_time, inputs)
 
-    monkeypatch.setattr(oracle.OracleController, "_rollout", dry_at_step_5)
     cfg = short(10)
+    plain = oracle_run(cfg, "full")
+    monkeypatch.setattr(oracle.OracleController, "_rollout", dry_at_step_5)
     traj = oracle_run(cfg, "full")
     failed = np.asarray(traj.signals["qp_failed"], dtype=bool)
     assert failed.tolist() == [k == 5 for k in range(len(failed))]
     assert "oracle rollout left the plant's physics" in str(traj.signals["solver_status"][5])
     commands = {name: np.asarray(traj.signals[name]) for name in ("fan_speed_command", "ags_command")}
     assert all(c[5] == c[4] for c in commands.values())   # held
-    assert np.isfinite(np.asarray(traj.signals["condenser_pressure_kpa"])).all()   # the state restored
+    # the plant's state restored: up to the held step the run is the unbroken one, and after it
+    # the held inputs (in the pull-down, the ones the plan would choose) leave the pressure within
+    # a few kPa of it, not where the broken copy ended
+    pressure, unbroken = (np.asarray(t.signals["condenser_pressure_kpa"]) for t in (traj, plain))
+    assert np.array_equal(pressure[:6], unbroken[:6])
+    assert np.abs(pressure - unbroken).max() < 20.0
     assert score(cfg, traj)["qp_failures"] == 1
     result = CliRunner().invoke(app, ["oracle", "--controller", "full", "--run-length", "10"])
     assert result.exit_code == 0, result.output

@@ -104,6 +104,28 @@ def test_the_papers_scenarios_share_a_range_and_full_setpoint_writes_its_own_edg
     assert sampling.range_for("full", "k_w").high == sampling.k_w.high == 56.0
 
 
+def test_the_assessment_shares_the_papers_scenarios_union_and_gives_full_setpoint_its_own(monkeypatch):
+    """assess_ranges itself (its sweeps faked): the shared end of a weight is the larger of
+    clutch-only's and full's, whatever full-setpoint's; full-setpoint's own differing ends are
+    its scenario ranges; K_dsetpoint, which only full-setpoint studies, is shared as its own."""
+    from study.analyses import ranges
+    ends = {("clutch-only", "k_w"): 56.0, ("full", "k_w"): 40.0, ("full-setpoint", "k_w"): 178.0,
+            ("clutch-only", "k_tair"): 7.5e3, ("full", "k_tair"): 1e5, ("full-setpoint", "k_tair"): 1e4,
+            ("full-setpoint", "k_dsetpoint"): 1.8e6}
+
+    def sweep(self, scenario, weight, held, low):
+        return Sweep(scenario, weight, held, high=ends.get((scenario, weight), 1.0))
+
+    monkeypatch.setattr(ranges.Assessment, "sweep", sweep)
+    result = assess_ranges(load_config(None), ["clutch-only", "full", "full-setpoint"])
+    assert result.shared_by == ("clutch-only", "full")
+    assert result.ranges["k_w"][1] == 56.0 and result.ranges["k_tair"][1] == 1e5
+    assert result.ranges["k_dsetpoint"][1] == 1.8e6
+    assert result.own() == {"full-setpoint": {"k_w": (1.0, 178.0, "log"), "k_tair": (1.0, 1e4, "log")}}
+    alone = assess_ranges(load_config(None), ["full-setpoint"])   # no paper scenario: its own are shared
+    assert alone.ranges["k_w"][1] == 178.0 and alone.own() == {}
+
+
 def test_each_scenario_samples_the_same_unit_draw_over_its_own_range(tmp_path):
     """A task's weight is its sample's unit-cube coordinate over its scenario's range: the same
     draw, so full-setpoint sample i sits where full sample i does, in its own range's scale."""
@@ -143,13 +165,22 @@ def test_study_toml_overrides_the_calibrations_scenario_ranges_weight_by_weight(
     record = load_config(None)
     from study.config import ResolvedConfig
     assert ResolvedConfig.from_record(record.as_dict()).study == record.study   # the record's list form
+    old = record.as_dict()   # a record from before scenarios had ranges of their own sampled none
+    del old["study"]["sampling"]["scenario_ranges"]
+    assert ResolvedConfig.from_record(old).study.sampling.scenario_ranges == ()
 
 
 @pytest.mark.parametrize("text, fragments", [
     ('[sampling.full.k_dsetpoint]\nlow = 1.0\nhigh = 10.0\n', ("sampling.full.k_dsetpoint", "samples no k_dsetpoint")),
     ('[sampling.thermostat.k_w]\nlow = 1.0\nhigh = 10.0\n', ("sampling.thermostat.k_w", "not an SLMPC scenario")),
+    ('[sampling.full-setpiont.k_w]\nlow = 1.0\nhigh = 10.0\n', ("sampling.full-setpiont.k_w", "did you mean 'full-setpoint'")),
     ('[sampling.full-setpoint.k_x]\nlow = 1.0\nhigh = 10.0\n', ("sampling.full-setpoint.k_x", "k_dpic")),
-    ('[sampling.full-setpoint.k_w]\nlow = 10.0\nhigh = 1.0\n', ("high > low",)),
+    ('[sampling.full-setpoint.k_w]\nlow = 10.0\nhigh = 1.0\n', ("sampling.full-setpoint.k_w", "high > low")),
+    ('[sampling.full-setpoint.k_w]\nlow = 0.0\nhigh = 1.0\nscale = "log"\n', ("sampling.full-setpoint.k_w", "low > 0")),
+    ('scenarios = ["full"]\n[sampling.full-setpoint.k_w]\nlow = 1.0\nhigh = 10.0\n',
+     ("sampling.full-setpoint.k_w", "the study does not run 'full-setpoint'")),
+    ('[sampling.full-setpoint.k_w]\nlow = 1.0\nhigh = 10.0\n[[sampling.scenario_ranges]]\nscenario = "full-setpoint"\n'
+     'weight = "k_w"\nlow = 1.0\nhigh = 10.0\nscale = "log"\n', ("sampling.full-setpoint.k_w' is given twice",)),
     ('[sampling.full-setpoint.k_w]\nlow = 1.0\nhigh = 1e7\n', ("sampling.full-setpoint.k_w", "allowed")),
     ('[sampling.full-setpoint]\nk_w = 3\n', ("sampling.full-setpoint.k_w", "must be a table")),
     ('[sampling]\nfull-setpoint = 3\n', ("sampling.full-setpoint", "table of weight ranges")),
@@ -161,6 +192,29 @@ def test_a_bad_scenario_range_is_refused_naming_its_key(tmp_path, text, fragment
     assert "study.toml" in str(error.value), str(error.value)
     for fragment in fragments:
         assert fragment in str(error.value), str(error.value)
+
+
+@pytest.mark.parametrize("text, fragments", [
+    ('[sampling.full-setpoint.k_w]\nlow = 1.0\nhigh = 100.0\n', ("sampling.full-setpoint.k_w", "needs the shared [sampling.k_w]")),
+    ('[sampling.k_dsetpoint]\nlow = 1.0\nhigh = 10.0\n[sampling.full.k_dsetpoint]\nlow = 1.0\nhigh = 10.0\n',
+     ("sampling.full.k_dsetpoint", "samples no k_dsetpoint")),
+])
+def test_a_bad_calibration_file_is_refused_naming_that_file(tmp_path, text, fragments):
+    (tmp_path / "study.toml").write_text("")
+    (tmp_path / "calibration").mkdir()
+    (tmp_path / "calibration" / "external.toml").write_text(text)
+    with pytest.raises(ConfigError) as error:
+        load_config(tmp_path)
+    assert str(error.value).startswith(str(tmp_path / "calibration" / "external.toml")), str(error.value)
+    for fragment in fragments:
+        assert fragment in str(error.value), str(error.value)
+
+
+def test_a_shared_range_in_study_toml_says_whose_own_range_it_replaces(tmp_path):
+    (tmp_path / "study.toml").write_text('[sampling.k_w]\nlow = 1.0\nhigh = 56.2341\nscale = "log"\n')
+    cfg = load_config(tmp_path)
+    assert cfg.study.sampling.range_for("full-setpoint", "k_w") == cfg.study.sampling.k_w
+    assert "its [sampling.k_w] also replaces full-setpoint's own range of the calibration" in cfg.sampling_source
 
 
 @pytest.mark.cycle

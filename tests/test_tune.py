@@ -164,6 +164,8 @@ def test_a_peer_is_searched_over_its_own_ranges_with_its_band_where_the_air_sett
 
 def test_an_slmpc_is_searched_over_the_ranges_the_study_samples_for_it():
     """Full-setpoint's own K_W range ([sampling.full-setpoint.k_w]), full's the shared one."""
+    import dataclasses
+    from study.batch.files import StudyError
     from study.batch.tune import Search, search_space
     from study.config import load_config
     cfg = load_config(None)
@@ -172,6 +174,9 @@ def test_an_slmpc_is_searched_over_the_ranges_the_study_samples_for_it():
     assert own["k_w"].high == cfg.study.sampling.range_for("full-setpoint", "k_w").high > shared["k_w"].high
     assert shared["k_w"].high == cfg.study.sampling.k_w.high and own["k_w"].log
     assert own["k_dsetpoint"].high == cfg.study.sampling.k_dsetpoint.high and "k_dsetpoint" not in shared
+    with pytest.raises(StudyError, match="the study does not run it"):   # an SLMPC the store's identity leaves out
+        search_space(dataclasses.replace(cfg, study=dataclasses.replace(cfg.study, scenarios=("full",))),
+                     Search("full-setpoint", "external"))
 
 
 def test_a_longer_budget_extends_a_search_and_a_stored_trial_of_other_parameters_runs_again(tmp_path):

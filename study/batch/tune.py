@@ -86,6 +86,10 @@ def search_space(config: ResolvedConfig, search: Search) -> tuple[dict, dict]:
     from optuna.distributions import FloatDistribution
     family = families.family(search.scenario)
     if family.is_mpc:
+        if search.scenario not in config.study.scenarios:   # its ranges and settings: in the identity only if run
+            raise StudyError(f"--scenario {search.scenario!r}: the study does not run it (scenarios = "
+                             f"{list(config.study.scenarios)}), so the study folder's identity covers neither its "
+                             "weight ranges nor its settings; add it to study.toml's scenarios")
         ranges = {name: config.study.sampling.range_for(search.scenario, name) for name in family.parameters}
         return {name: FloatDistribution(r.low, r.high, log=r.scale == "log") for name, r in ranges.items()}, {}
     if not family.drawn:
