@@ -63,6 +63,24 @@ def split_sampling(table, file: str) -> tuple[dict, tuple[ScenarioRange, ...]]:
     return shared, tuple(own)
 
 
+def calibration_file(path: Path) -> tuple[dict, tuple[ScenarioRange, ...]]:
+    """A calibration file's shared ranges (``[sampling.<weight>]`` tables, as parsed) and its
+    scenarios' own, checked: nothing else, and no scenario range without its weight's shared one."""
+    table = load_toml(path)
+    ranges, own = split_sampling(table.get("sampling"), str(path))
+    unknown = sorted(set(table) - {"sampling"}) or sorted(set(ranges or {}) - set(SAMPLED_WEIGHTS))
+    if unknown or not isinstance(ranges, dict):
+        raise ConfigError(f"{path}: expected only " + ", ".join(f"[sampling.{w}]" for w in SAMPLED_WEIGHTS)
+                          + " and [sampling.<scenario>.<weight>] tables, as 'acstudy ranges --output' writes"
+                          + (f"; found {unknown[0]!r}" if unknown else ""))
+    for r in own:
+        if r.weight not in ranges:
+            raise ConfigError(f"{path}: key 'sampling.{r.scenario}.{r.weight}': a scenario's own range needs the "
+                              f"shared [sampling.{r.weight}] in the same file (what the other scenarios sample), "
+                              "as 'acstudy ranges --output' writes")
+    return ranges, own
+
+
 def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...], directory: Path | None,
                study_file: str) -> tuple[StudyConfig, str]:
     """The study with its weight ranges (module docstring), from study.toml's ``[sampling]``
@@ -83,18 +101,7 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
     sampling, taken_from = study.sampling, {}
     scenario_ranges = {w: [r for r in Sampling().scenario_ranges if r.weight == w] for w in sampled if w not in named}
     for path in files:
-        table = load_toml(path)
-        ranges, file_own = split_sampling(table.get("sampling"), str(path))
-        unknown = sorted(set(table) - {"sampling"}) or sorted(set(ranges or {}) - set(SAMPLED_WEIGHTS))
-        if unknown or not isinstance(ranges, dict):
-            raise ConfigError(f"{path}: expected only " + ", ".join(f"[sampling.{w}]" for w in SAMPLED_WEIGHTS)
-                              + " and [sampling.<scenario>.<weight>] tables, as 'acstudy ranges --output' writes"
-                              + (f"; found {unknown[0]!r}" if unknown else ""))
-        orphans = sorted({r.weight for r in file_own} - set(ranges))
-        if orphans:
-            raise ConfigError(f"{path}: key 'sampling.{next(r.scenario for r in file_own if r.weight == orphans[0])}."
-                              f"{orphans[0]}': a scenario's own range needs the shared [sampling.{orphans[0]}] in the "
-                              "same file (what the other scenarios sample), as 'acstudy ranges --output' writes")
+        ranges, file_own = calibration_file(path)
         taken = {w: ranges[w] for w in sampled if w in ranges and w not in named and w not in taken_from}
         if taken:
             sampling = from_mapping(Sampling, taken, file=str(path), prefix="sampling.", base=sampling)
@@ -104,7 +111,7 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
                    if (r.scenario, r.weight) not in pairs and r.scenario in study.scenarios]
     # study.toml's [sampling.<weight>] serves every scenario: say whose own range it replaces
     replaced = sorted({(r.scenario, r.weight) for r in Sampling().scenario_ranges + tuple(
-        r for path in available for r in split_sampling(load_toml(path).get("sampling"), str(path))[1])
+        r for path in available for r in calibration_file(path)[1])
         if r.weight in named and r.weight in sampled and r.scenario in study.scenarios and (r.scenario, r.weight) not in pairs})
     order = {s: i for i, s in enumerate(study.scenarios)}
     chosen = sorted(own + tuple(calibration), key=lambda r: (order.get(r.scenario, len(order)), SAMPLED_WEIGHTS.index(r.weight)))
