@@ -115,6 +115,8 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
         if r.weight in named and r.weight in sampled and r.scenario in study.scenarios and (r.scenario, r.weight) not in pairs})
     order = {s: i for i, s in enumerate(study.scenarios)}
     chosen = sorted(own + tuple(calibration), key=lambda r: (order.get(r.scenario, len(order)), SAMPLED_WEIGHTS.index(r.weight)))
+    # a scenario's range equal to the shared one samples the same weights: neither kept nor hashed
+    chosen = [r for r in chosen if r.weight not in sampled or r.weight_range() != getattr(sampling, r.weight)]
     try:
         sampling = dataclasses.replace(sampling, scenario_ranges=tuple(chosen))
     except ConfigError as exc:

@@ -159,6 +159,12 @@ def test_study_toml_overrides_the_calibrations_scenario_ranges_weight_by_weight(
     assert own.range_for("full-setpoint", "k_tair") == own.range_for("full-setpoint", "k_tair").__class__(1.0, 10.0, "linear")
     assert own.range_for("full-setpoint", "k_w").high == pytest.approx(177.828)   # the calibration's still
     assert own.range_for("full", "k_tair") == shipped.k_tair
+    # a scenario's range equal to the shared one is the shared one: not kept, not hashed
+    (tmp_path / "study.toml").write_text('[sampling.full-setpoint.k_w]\nlow = 1.0\nhigh = 56.2341\nscale = "log"\n')
+    same = load_config(tmp_path)
+    assert same.study.sampling.scenario_ranges == ()
+    (tmp_path / "study.toml").write_text('[sampling.k_w]\nlow = 1.0\nhigh = 56.2341\nscale = "log"\n')
+    assert same.hash() == load_config(tmp_path).hash()
     # a study without full-setpoint neither samples nor hashes the calibration's table of it
     (tmp_path / "study.toml").write_text('scenarios = ["full"]\n')
     assert load_config(tmp_path).study.sampling.scenario_ranges == ()
