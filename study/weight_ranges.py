@@ -11,6 +11,10 @@ Which range a scenario samples a weight over, first found first taken:
    configuration directory's ``calibration/<preset>.toml`` if it has the weight, else the shipped
    ``study/calibration/<preset>.toml``, else the embedded defaults (external's). A weight's
    shared and scenario ranges come from one file together.
+
+A scenario table must name a scenario the study runs (study.toml) or come with its weight's
+shared table (a calibration file); one equal to the shared range is dropped, so it changes
+neither the report nor the study's identity.
 """
 
 from __future__ import annotations
