@@ -284,7 +284,7 @@ def check_study_scenarios(resolved: ResolvedConfig) -> None:
     for scenario in resolved.study.scenarios:
         check_plant_runs(resolved, scenario)
     shifting = [s for s in resolved.study.scenarios if families.family(s).is_mpc
-                and "displacement_setpoint_offset_k" in families.family(s).inputs]
+                and families.family(s).commands_setpoint]
     for name in resolved.plants:
         if shifting and resolved.mpc_for(name).model.structure != "plant":
             raise ConfigError(

@@ -92,6 +92,11 @@ class Family:
     #: otherwise :meth:`check` does, from :attr:`parameters`.
     builder_checks_ranges: bool = False
 
+    @property
+    def commands_setpoint(self) -> bool:
+        """Whether it commands the displacement set-point (full-setpoint, the set-point peers)."""
+        return "displacement_setpoint_offset_k" in self.inputs
+
     def study_points(self, config, preset: str) -> list[dict]:
         return self.points(config, preset) if self.points is not None else [dict(config.controllers.get(self.name, {}))]
 

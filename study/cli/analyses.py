@@ -212,7 +212,7 @@ def sweep(
     held = {k: v for k, v in parameters_in_effect(resolved, controller, base).items() if k != weight}
     typer.echo(f"{controller}/{clutch.value} on {resolved.cycle.name}, preset {resolved.preset}, "
                f"sweeping {weight} with {plain_values(held) or 'defaults'}")
-    setpoint = "displacement_setpoint_offset_k" in family.inputs   # and its mean offset and reversals
+    setpoint = family.commands_setpoint   # and its mean offset and reversals
     typer.echo(f"{weight:>10} {'RMSE [°C]':>10} {'settled':>8} {'W_T [kJ]':>9} {'n_dpic/min':>11} {'engaged':>8} {'fan kJ':>7} {'drag kJ':>8}"
                + (f" {'offset K':>9} {'s rev/min':>10}" if setpoint else ""))
     for v, r in zip(points, results):
@@ -282,7 +282,7 @@ def ranges(
         held = ", ".join(f"{k} = {v:.3g}" for k, v in s.held.items())
         end = "the grid's end (still changing)" if s.reached_cap else f"{s.high:.4g}"
         typer.echo(f"{s.scenario}: {s.weight} swept ({held}): high end {end}")
-        setpoint = "displacement_setpoint_offset_k" in families.family(s.scenario).inputs   # its reversals a minute
+        setpoint = families.family(s.scenario).commands_setpoint   # its reversals a minute
         typer.echo(f"  {'value':>10} {'RMSE':>6} {'settled':>8} {'W_T kJ':>8} {'n/min':>6} {'engaged':>8}"
                    + (f" {'s rev/min':>9}" if setpoint else ""))
         for v, m in zip(s.values, s.metrics):
