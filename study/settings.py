@@ -76,9 +76,7 @@ class ScenarioRange:
         try:
             self.weight_range()   # high > low, a log range above 0
             studied = studied_weights(self.scenario)
-        except ConfigError as exc:
-            raise ConfigError(f"{key}: {exc}") from None
-        except ValueError as exc:
+        except ValueError as exc:   # ConfigError too
             raise ConfigError(f"{key}: {exc}") from None
         if self.weight not in studied:
             raise ConfigError(f"{key}: {self.scenario!r} samples no {self.weight}; " + (
