@@ -79,14 +79,19 @@ def _declared_fields(cls: type) -> tuple:
     return tuple(out)
 
 
+@functools.cache
+def _table_fields(cls: type) -> tuple:
+    """(name, table class) of each :func:`tables` field of ``cls``."""
+    return tuple((f.name, f.metadata["tables"]) for f in dataclasses.fields(cls) if f.metadata.get("tables"))
+
+
 def check_declared(obj: Any) -> None:
     """Every declared field of configuration ``obj`` against its declaration (see
     :func:`configuration`)."""
-    for f in dataclasses.fields(obj):
-        cls = f.metadata.get("tables")
-        if cls is not None and not (isinstance(getattr(obj, f.name), tuple)
-                                    and all(isinstance(t, cls) for t in getattr(obj, f.name))):
-            raise ConfigError(f"key '{f.name}': expected a list of {cls.__name__} tables, got {plain(getattr(obj, f.name))}")
+    for name, cls in _table_fields(type(obj)):
+        value = getattr(obj, name)
+        if not (isinstance(value, tuple) and all(isinstance(t, cls) for t in value)):
+            raise ConfigError(f"key '{name}': expected a list of {cls.__name__} tables, got {plain(value)}")
     for name, kind, inner, meta in _declared_fields(type(obj)):
         value = getattr(obj, name)
         if inner is not None:
