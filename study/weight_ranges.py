@@ -101,11 +101,12 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
     shipped = SHIPPED_CALIBRATION / f"{preset}.toml"
     folder = Path(directory) / "calibration" / f"{preset}.toml" if directory is not None else None
     available = [p for p in (folder, shipped) if p is not None and p.is_file()]
+    parsed = {path: calibration_file(path) for path in available}   # each read and checked once
     files = available if not set(sampled) <= named else []
     sampling, taken_from = study.sampling, {}
     scenario_ranges = {w: [r for r in Sampling().scenario_ranges if r.weight == w] for w in sampled if w not in named}
     for path in files:
-        ranges, file_own = calibration_file(path)
+        ranges, file_own = parsed[path]
         taken = {w: ranges[w] for w in sampled if w in ranges and w not in named and w not in taken_from}
         if taken:
             sampling = from_mapping(Sampling, taken, file=str(path), prefix="sampling.", base=sampling)
@@ -115,7 +116,7 @@ def calibrated(study: StudyConfig, shared_table, own: tuple[ScenarioRange, ...],
                    if (r.scenario, r.weight) not in pairs and r.scenario in study.scenarios]
     # study.toml's [sampling.<weight>] serves every scenario: say whose own range it replaces
     replaced = sorted({(r.scenario, r.weight) for r in Sampling().scenario_ranges + tuple(
-        r for path in available for r in calibration_file(path)[1])
+        r for _, scenario_own in parsed.values() for r in scenario_own)
         if r.weight in named and r.weight in sampled and r.scenario in study.scenarios and (r.scenario, r.weight) not in pairs})
     order = {s: i for i, s in enumerate(study.scenarios)}
     chosen = sorted(own + tuple(calibration), key=lambda r: (order.get(r.scenario, len(order)), SAMPLED_WEIGHTS.index(r.weight)))
