@@ -231,9 +231,11 @@ class SLMPCController:
             self.displacement.update(self._x_op, self.config.horizon.sample_time_s, u[SETPOINT])
             self._x_op = None
         elapsed = time.perf_counter() - started
-        offset_k = u[SETPOINT] * self.config.constraints.setpoint_offset_max_k
-        return (Commands(int(u[0]), u[1], u[2], offset_k),
-                StepStatus(status, not ok, slack, elapsed, relaxed))
+        return self.commands(u), StepStatus(status, not ok, slack, elapsed, relaxed)
+
+    def commands(self, u: list[float]) -> Commands:
+        """The commands of input levels u (clutch, fan, AGS, set-point fraction of its range)."""
+        return Commands(int(u[0]), u[1], u[2], u[SETPOINT] * self.config.constraints.setpoint_offset_max_k)
 
     def _solve_exact(self, qp, u_op):
         """Enumerate clutch patterns over the control horizon; keep the cheapest feasible.

@@ -30,7 +30,7 @@ from typing import Callable
 import numpy as np
 from joblib import Parallel, delayed
 
-from mpc.controller import CLUTCH, SETPOINT, SLMPCController
+from mpc.controller import CLUTCH, SLMPCController
 from plant.interface import Commands, Measurements, StepStatus
 from plant.errors import NonPhysicalStateError
 from plant.vehicle import T_SENSOR, VehiclePlant
@@ -116,9 +116,7 @@ class OracleController:
         ctl = self.slmpc
         u = ctl.operating_point(m).tolist()
         ctl.last_applied, ctl.last_solution = np.array(u), None
-        offset_k = u[SETPOINT] * ctl.config.constraints.setpoint_offset_max_k
-        return (Commands(int(u[CLUTCH]), u[1], u[2], offset_k),
-                StepStatus(status, True, 0.0, time.perf_counter() - started, float("nan")))
+        return ctl.commands(u), StepStatus(status, True, 0.0, time.perf_counter() - started, float("nan"))
 
     def plan(self, m: Measurements):
         """This step's QP with the prediction from plant rollouts, and the operating input."""
