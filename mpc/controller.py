@@ -125,27 +125,34 @@ class SLMPCController:
         started = time.perf_counter()
         u_op = self.operating_point(m)
         h = self.config.horizon
-        if self.preview is None and (h.free_response == "linear" or self.structured):
+        nonlinear = self.structured and h.free_response == "nonlinear"
+        if nonlinear or (self.preview is None and h.free_response == "linear"):
             # The state estimate, Jacobians, (with the nonlinear free response) the rollouts and
             # the QP in one compiled call (its time is the qp_build phase; linearize is the
-            # operating point and the measurement array).
+            # operating point and the measurement array). A speed preview enters the rollouts
+            # themselves: each predicted step's speed in theta and its flow per unit stroke.
             measured = np.array(m, dtype=float)
             linearized = time.perf_counter()
             integrator = self.displacement.integrator if self.structured else 0.0
-            if h.free_response == "linear":
+            if nonlinear:
+                speeds, flow_scales = self.previewed_speeds(m), None
+                if speeds is not None:
+                    flow_scales = self.model.flow_scales(speeds, m.vehicle_speed_mps)
+                qp, x_op = self.builder.build_rollout(self.model, measured, integrator, u_op, self.reference_k,
+                                                      h.output_bias_correction, h.clutch_response == "rollout",
+                                                      speeds, flow_scales)
+            else:
                 qp, x_op = self.builder.build_measured(self.model, measured, integrator, u_op, self.reference_k,
                                                        h.output_bias_correction)
-            else:
-                qp, x_op = self.builder.build_rollout(self.model, measured, integrator, u_op, self.reference_k,
-                                                      h.output_bias_correction, h.clutch_response == "rollout")
             if self.structured:
                 self._x_op = x_op   # the estimate integrates this step's error once the set-point is chosen
             self.phase_times["linearize"].append(linearized - started)
             self.phase_times["qp_build"].append(time.perf_counter() - linearized)
             return qp, u_op
-        # The paper's model with a nonlinear free response, or a speed preview: the model at the measured state, theta
-        # held (the structured model's wall and displacement integrator estimated), as a rollout
-        # starts from it, then the staged build.
+        # The paper's model with a nonlinear free response, or a linear free response with a
+        # speed preview (added through the linearization's speed partials): the model at the
+        # measured state, theta held (the structured model's wall and displacement integrator
+        # estimated), as a rollout starts from it, then the staged build.
         start = rollout_start(self.model, m, self.displacement.integrator if self.structured else None,
                               u_op, False)
         x_op = start.x0
@@ -170,13 +177,17 @@ class SLMPCController:
         self.phase_times["qp_build"].append(time.perf_counter() - linearized)
         return qp, u_op
 
-    def speed_deviation(self, m: Measurements) -> np.ndarray | None:
-        """Previewed v_{k+i} - v_k over the horizon (the cycle's last speed held past its end)."""
+    def previewed_speeds(self, m: Measurements) -> np.ndarray | None:
+        """Previewed v_{k+i}, i = 0..n_p-1 [m/s] (the cycle's last speed held past its end)."""
         if self.preview is None:
             return None
         k = int(round(m.time_s))
-        idx = np.minimum(np.arange(k, k + self.layout.prediction_steps), len(self.preview) - 1)
-        return self.preview[idx] - m.vehicle_speed_mps
+        return self.preview[np.minimum(np.arange(k, k + self.layout.prediction_steps), len(self.preview) - 1)]
+
+    def speed_deviation(self, m: Measurements) -> np.ndarray | None:
+        """Previewed v_{k+i} - v_k over the horizon."""
+        speeds = self.previewed_speeds(m)
+        return None if speeds is None else speeds - m.vehicle_speed_mps
 
     def step(self, m: Measurements) -> tuple[Commands, StepStatus]:
         started = time.perf_counter()

@@ -26,7 +26,7 @@ class Horizon:
     output_bias_correction: bool = param(True, "-", source="offset-free feedback: measured minus modelled y held over the horizon; false = the paper's literal model outputs")
     move_blocks: tuple[int, ...] = param((1, 2, 4, 8, 15, 30), "steps", lo=1, hi=1000, source="move blocking: 1-s moves first, doubling blocks after, six moves over 60 s (the QP stays 6 moves per input); empty = control_steps single-step moves (the paper's)")
     pressure_check_every_steps: int = param(5, "steps", lo=1, hi=100, source="soft pressure bounds (31) on every 5th predicted step (and the first 5 and the last): the pressures move over tens of seconds; 1 = every step (the paper's)")
-    speed_preview: bool = param(False, "-", source="predict with the drive cycle's future speeds (a navigation-style preview: condenser air flow, fan and drag); off: the measured speed held, as the paper")
+    speed_preview: bool = param(False, "-", source="predict with the drive cycle's future speeds (a navigation-style forecast): with the structured model's nonlinear free response each predicted step's speed (condenser air flow, fan, drag) and its flow per unit stroke from model.compressor_speed_map_* enter the rollouts; otherwise the linearization's speed effect; off: the measured speed held, as the paper (docs/controllers.md 'Speed preview')")
     free_response: str = param("nonlinear", "-", choices=("linear", "nonlinear"), source="'nonlinear': the inputs-held response from a nonlinear rollout of the model (mpc/rollout.py), the moves' effect from the linearization (with clutch_response 'rollout', the clutch's from a second rollout); 'linear': the whole prediction from the linearization at step k (successive linearization, the paper's: worse than persistence beyond 30 steps, acstudy identify)")
     clutch_response: str = param("rollout", "-", choices=("linear", "rollout"), source="the clutch moves' effect: 'rollout' (with free_response = 'nonlinear'): a second rollout of the model with the clutch switched over the whole horizon, less the free response, shifted to each clutch move's time: a switch of the clutch is no small deviation, and its linear effect is what made the prediction worse than persistence beyond 30 steps; 'linear': from the linearization at step k (the paper's; docs/controllers.md 'Free response')")
     reference_horizon_steps: int = param(10, "steps", lo=1, hi=1000, source="stage weights count per this many steps (the paper's n_p = 10), so a weight keeps its meaning against the per-move weights at any horizon")
@@ -154,11 +154,20 @@ class PredictionModel:
     displacement_suction_setpoint_kpa: float = param(300.0, "kPa", lo=100, hi=800, source="'plant' structure, suction control: V5-type valve set-point ~29 psig")
     displacement_suction_proportional_gain_per_kpa: float = param(0.02, "1/kPa", lo=0, hi=1, source="'plant' structure, suction control: full stroke over ~50 kPa")
     displacement_suction_integral_gain_per_kpa_s: float = param(0.002, "1/(kPa s)", lo=0, hi=1, source="'plant' structure, suction control: ~10 s integral time")
+    compressor_speed_map_vehicle_speeds_mps: tuple[float, ...] = param((), "m/s", lo=0, hi=100, source="'plant' structure with horizon.speed_preview: the vehicle speeds of the compressor-speed map (increasing), identified by acstudy identify from the measured flow per unit stroke (the engine drives the compressor, and idles at standstill); empty: the flow per unit stroke held over the horizon")
+    compressor_speed_map_rpm: tuple[float, ...] = param((), "rpm", lo=1, hi=20000, source="the compressor speeds of the map at those vehicle speeds (the median of the speed the controller infers, 2 pi mu / (rho_g V_swept), over each speed bin of the identification run); a previewed step's flow per unit stroke is the measured one times map(v_{k+i}) / map(v_k)")
 
     def __post_init__(self):
         # The structured model divides by both (mpc/structured.py: the state estimate's flow per
         # unit stroke, the coil wall's rate); compiled with IEEE division, a zero would not raise
         # but fill every prediction with inf and nan.
+        speeds, rpm = self.compressor_speed_map_vehicle_speeds_mps, self.compressor_speed_map_rpm
+        if len(speeds) != len(rpm):
+            raise ValueError("keys 'model.compressor_speed_map_vehicle_speeds_mps' and 'model.compressor_speed_map_rpm' "
+                             f"must have the same length; got {len(speeds)} and {len(rpm)}")
+        if any(b <= a for a, b in zip(speeds, speeds[1:])):
+            raise ValueError("key 'model.compressor_speed_map_vehicle_speeds_mps' must increase; got "
+                             f"{list(speeds)}")
         if self.structure == "plant":
             for key in ("displacement_min_fraction", "evaporator_wall_heat_capacity_j_per_k"):
                 if getattr(self, key) <= 0.0:

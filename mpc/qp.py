@@ -85,6 +85,10 @@ def predict(a_d, b_d, drift, lin: Linearization, layout: Layout, moves: np.ndarr
     return X, Y
 
 
+#: No speed preview in a compiled rollout step: theta and mu held.
+_NO_PREVIEW = np.zeros(0)
+
+
 class QPData(NamedTuple):
     """Dense QP: minimise 1/2 z'Pz + q'z s.t. l <= A z <= u (plus the constant of the cost).
     A named tuple: one is built every controller step."""
@@ -235,19 +239,26 @@ class QPBuilder:
         return QPData(*out, constant), x_op
 
     def build_rollout(self, model, measured: np.ndarray, integrator: float, u_op: np.ndarray,
-                      reference_k: float, bias_correction: bool, clutch_rollout: bool) -> tuple[QPData, np.ndarray]:
-        """This step's QP and x_op with the structured model's nonlinear free response and no
-        preview (``horizon.free_response = "nonlinear"``; ``clutch_rollout``: the clutch's effect
-        from a switched rollout, ``horizon.clutch_response = "rollout"``) in one compiled call,
+                      reference_k: float, bias_correction: bool, clutch_rollout: bool,
+                      speeds_mps: np.ndarray | None = None,
+                      flow_scales: np.ndarray | None = None) -> tuple[QPData, np.ndarray]:
+        """This step's QP and x_op with the structured model's nonlinear free response
+        (``horizon.free_response = "nonlinear"``; ``clutch_rollout``: the clutch's effect from a
+        switched rollout, ``horizon.clutch_response = "rollout"``) in one compiled call,
         :func:`mpc.rollout.rollout_qp_step`: the same QP as :func:`mpc.rollout.rollout_start`,
-        the rollouts and then :meth:`build`."""
+        the rollouts and then :meth:`build`. ``speeds_mps`` and ``flow_scales`` (n_p,): a speed
+        preview, each predicted step's vehicle speed and factor on the flow per unit stroke in
+        the rollouts (:attr:`mpc.rollout.RolloutStart.speeds`); None: theta and mu held."""
         columns, times = ((self._clutch_columns, self._clutch_times) if clutch_rollout else
                           (self._no_clutch_moves, self._no_clutch_moves))
+        if speeds_mps is None:
+            speeds_mps = flow_scales = _NO_PREVIEW
         out = self._new_qp_arrays()
         x_op, constant = rollout_qp_step(model.parameters, model.fit_table, measured, float(integrator),
                                          np.asarray(u_op, dtype=float), bias_correction, columns, times,
-                                         self._rollout_substeps, *self._prediction, float(reference_k),
-                                         *self._assembly, *out)
+                                         self._rollout_substeps, np.ascontiguousarray(speeds_mps, dtype=float),
+                                         np.ascontiguousarray(flow_scales, dtype=float),
+                                         *self._prediction, float(reference_k), *self._assembly, *out)
         return QPData(*out, constant), x_op
 
     def build_from_prediction(self, X: np.ndarray, Y: np.ndarray, x_op, u_op,

@@ -11,7 +11,7 @@ it (simulation error), and the MPC can take its free response from it
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -43,6 +43,10 @@ class RolloutStart:
     evaluate: Callable[[np.ndarray, np.ndarray], Linearization]
     output_bias: np.ndarray    # measured minus modelled y at k (zero without bias correction)
     compiled: tuple | None = None
+    #: A speed preview (structured model only): step i's vehicle speed [m/s] and factor on the
+    #: flow per unit stroke, each (n,) for rollouts of up to n steps; empty: theta and mu held.
+    speeds: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    flow_scales: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 #: A rollout whose states or outputs stop being finite is taken again with this many times the
@@ -52,26 +56,32 @@ class RolloutStart:
 #: step (the one failed QP of the 536,000 in that study); the same rollout at 0.05 s stays finite.
 REFINE_FACTOR = 4
 REFINEMENTS = 3
+#: theta's vehicle speed entry (eq. 8's v).
+SPEED = 5
 
 
 @njit(cache=True, error_model="numpy")
-def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps):
+def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds, flow_scales):
     """:func:`rollout` of the structured model (:func:`mpc.structured.evaluate`) in one call:
-    at ``substeps`` Euler sub-steps a step, refined (:data:`REFINE_FACTOR`) where it diverges."""
-    states, outputs = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps)
+    at ``substeps`` Euler sub-steps a step, refined (:data:`REFINE_FACTOR`) where it diverges.
+    ``speeds`` and ``flow_scales`` (n,), where not empty: step i's vehicle speed [m/s] (theta's)
+    and the factor on the flow per unit stroke mu (a speed preview); empty: theta and mu held."""
+    states, outputs = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps,
+                                     speeds, flow_scales)
     for _ in range(REFINEMENTS):
         if np.isfinite(states).all() and np.isfinite(outputs).all():
             break
         substeps *= REFINE_FACTOR
-        states, outputs = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps)
+        states, outputs = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps,
+                                         speeds, flow_scales)
     return states, outputs
 
 
 @njit(cache=True, error_model="numpy")
-def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps):
+def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds, flow_scales):
     """The arithmetic of :func:`mpc.structured.evaluate`'s f and g, with what depends on the
-    inputs and theta alone (:func:`mpc.structured.held_terms`) taken once per command and no
-    array built per sub-step."""
+    inputs and theta alone (:func:`mpc.structured.held_terms`) taken once per command (and per
+    previewed speed) and no array built per sub-step."""
     n = commands.shape[0]
     h = sample_time_s / substeps
     x = x0.copy()
@@ -81,23 +91,30 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
         return states, outputs
     u = np.zeros(4)
     kernels.copy_into(u, commands[0])
-    held = held_terms(p, fits, u, theta, mu, p_meas)
+    previewed = speeds.shape[0] > 0
+    theta_i, mu_i = theta.copy(), mu
+    if previewed:
+        theta_i[SPEED], mu_i = speeds[0], mu * flow_scales[0]
+    held = held_terms(p, fits, u, theta_i, mu_i, p_meas)
     for i in range(n):
         changed = False
         for j in range(commands.shape[1] if i > 0 else 0):   # step 0's are taken above
             changed |= commands[i, j] != commands[i - 1, j]
+        if previewed and i > 0 and (speeds[i] != speeds[i - 1] or flow_scales[i] != flow_scales[i - 1]):
+            theta_i[SPEED], mu_i = speeds[i], mu * flow_scales[i]
+            changed = True
         if changed:
             kernels.copy_into(u, commands[i])
-            held = held_terms(p, fits, u, theta, mu, p_meas)
+            held = held_terms(p, fits, u, theta_i, mu_i, p_meas)
         for _ in range(substeps):   # x + h f, in place
-            f0, f1, f2, f3, f4 = state_terms(p, fits, x, u, theta, mu, held)[0]
+            f0, f1, f2, f3, f4 = state_terms(p, fits, x, u, theta_i, mu_i, held)[0]
             x[0] += h * f0
             x[1] += h * f1
             x[2] += h * f2
             x[3] += h * f3
             x[4] += h * f4
         kernels.copy_into(states[i], x)
-        m_e = engaged_flow(p, fits, x, mu, held, math.log(x[PE]))[5]
+        m_e = engaged_flow(p, fits, x, mu_i, held, math.log(x[PE]))[5]
         outputs[i, 0] = x[TS] + bias[0]
         dh_s = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])[0]
         outputs[i, 1] = total_power_w(p, u[0], m_e, dh_s, held) + bias[1]
@@ -144,9 +161,17 @@ def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
     n = len(commands)
     substeps = rollout_substeps(sample_time_s, substep_s)
     if start.compiled is not None:
+        previewed = len(start.speeds) > 0
+        if previewed and len(start.speeds) < n:
+            raise ValueError(f"a previewed rollout of {n} steps needs {n} speeds, not {len(start.speeds)}")
         return compiled_rollout(*start.compiled, np.asarray(start.x0, dtype=float),
                                 np.ascontiguousarray(commands, dtype=float),
-                                np.asarray(start.output_bias, dtype=float), float(sample_time_s), substeps)
+                                np.asarray(start.output_bias, dtype=float), float(sample_time_s), substeps,
+                                np.ascontiguousarray(start.speeds[:n] if previewed else start.speeds, dtype=float),
+                                np.ascontiguousarray(start.flow_scales[:n] if previewed else start.flow_scales,
+                                                     dtype=float))
+    if len(start.speeds) > 0:
+        raise ValueError("a speed-previewed rollout needs the structured model (model.structure = 'plant')")
     for _ in range(REFINEMENTS + 1):
         h = sample_time_s / substeps
         x = np.array(start.x0, dtype=float)
@@ -189,9 +214,10 @@ def clutch_switched(held):
 
 @njit(cache=True, error_model="numpy")
 def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch_columns, clutch_times,
-                    substeps, *step):
+                    substeps, speeds, flow_scales, *step):
     """A controller step's QP with the structured model's nonlinear free response in one call
-    (``horizon.free_response = "nonlinear"``, no preview): the state estimate, the model and its
+    (``horizon.free_response = "nonlinear"``; ``speeds`` and ``flow_scales`` a speed preview of
+    the rollouts, as :func:`compiled_rollout`'s, or empty): the state estimate, the model and its
     Jacobians at (x, u_op), the output bias, the rollout with u_op held, the moves' linear effect
     with the rollout as the constant column, and - where ``clutch_columns`` (the clutch moves'
     columns of z, at move steps ``clutch_times``) is not empty - each clutch move's columns from a
@@ -213,7 +239,8 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
     held = np.empty((n_p, u_op.shape[0]))
     for i in range(n_p):
         kernels.copy_into(held[i], u_op)
-    free_x, free_y = compiled_rollout(p, fits, theta, mu, p_meas, x, held, bias, pred.sample_time_s, substeps)
+    free_x, free_y = compiled_rollout(p, fits, theta, mu, p_meas, x, held, bias, pred.sample_time_s, substeps,
+                                      speeds, flow_scales)
     a_d, b_d, _drift = kernels.discretize(a, b, f, pred.sample_time_s, pred.exact)
     kernels.predict(a_d, b_d, np.zeros(f.shape[0]), c, d, g, pred.inputs, pred.response_index, pred.moves,
                     x_buf, y_buf)
@@ -224,7 +251,7 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
     if clutch_columns.shape[0] > 0:   # the arithmetic of clutch_switch_effect, then its placing
         switched, size = clutch_switched(held)
         switched_x, switched_y = compiled_rollout(p, fits, theta, mu, p_meas, x, switched, bias,
-                                                  pred.sample_time_s, substeps)
+                                                  pred.sample_time_s, substeps, speeds, flow_scales)
         kernels.place_clutch_effect(x_buf, y_buf, (switched_x - free_x) / size, (switched_y - free_y) / size,
                                     clutch_columns, clutch_times)
     return x, kernels.assemble(x_buf, y_buf, x[:2].copy(), u_op, record.reference_k, record.assembly, record.out)

@@ -64,8 +64,15 @@ def parasitic_power_w(p, flow_per_stroke, suction_vapour_density):
     energy): P = P_coil + tau omega. The speed comes from the flow per unit stroke at the
     measured suction state, mu = V_swept rho_g n, with V_swept the displacement times the
     volumetric efficiency: omega = 2 pi mu / (rho_g V_swept) [rad/s]."""
-    omega = 2.0 * np.pi * flow_per_stroke / (suction_vapour_density * p[SP_SWEPT_VOLUME_M3])
-    return p[SP_COIL_POWER_W] + p[SP_DRAG_TORQUE_N_M] * omega
+    return p[SP_COIL_POWER_W] + p[SP_DRAG_TORQUE_N_M] * compressor_speed_rad_per_s(p, flow_per_stroke,
+                                                                                 suction_vapour_density)
+
+
+@njit(cache=True, error_model="numpy")
+def compressor_speed_rad_per_s(p, flow_per_stroke, suction_vapour_density):
+    """The compressor's speed from its flow per unit stroke at the suction state:
+    mu = V_swept rho_g n, so omega = 2 pi mu / (rho_g V_swept) [rad/s]."""
+    return 2.0 * np.pi * flow_per_stroke / (suction_vapour_density * p[SP_SWEPT_VOLUME_M3])
 
 
 # --- the vehicle's displacement control law (compiled) -----------------------------------------

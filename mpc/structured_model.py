@@ -112,6 +112,16 @@ class StructuredModel:
         return measured_state(self.parameters, self.fit_table, np.array(measurements, dtype=float),
                               float(integrator), float(setpoint_fraction))
 
+    def flow_scales(self, speeds_mps: np.ndarray, measured_speed_mps: float) -> np.ndarray:
+        """A previewed step's factor on the measured flow per unit stroke: the compressor-speed
+        map at its speed over the map at the measured speed (ones where the map is empty)."""
+        m = self.params
+        speeds = np.asarray(speeds_mps, dtype=float)
+        if not m.compressor_speed_map_rpm:
+            return np.ones_like(speeds)
+        grid, rpm = m.compressor_speed_map_vehicle_speeds_mps, m.compressor_speed_map_rpm
+        return np.interp(speeds, grid, rpm) / np.interp(measured_speed_mps, grid, rpm)
+
     # --- dynamics ------------------------------------------------------------------------------
 
     def evaluate(self, x, u, theta, flow_per_stroke: float, measured_evaporator_pressure_kpa: float) -> Linearization:

@@ -26,6 +26,8 @@ from study.settings import SETPOINT_WEIGHT, StudyConfig
 from study.weight_ranges import calibrated, split_sampling
 
 SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml", "controllers.toml")
+#: The prediction model's keys only a speed preview reads (``horizon.speed_preview``).
+PREVIEW_MODEL_KEYS = ("compressor_speed_map_vehicle_speeds_mps", "compressor_speed_map_rpm")
 #: Where the identified models shipped with acstudy live (``acstudy identify`` output).
 SHIPPED_IDENTIFIED = Path(mpc_package.__file__).resolve().parent / "identified"
 
@@ -155,7 +157,8 @@ class ResolvedConfig:
         configuration, the drive cycle's content, the study's sampling, scenarios and peers (not
         the worker count or output name, nor full-setpoint's default K_Tair, which no study task
         reads, nor how its set-point move weight counts where no scenario commands the set-point;
-        a single run's record names the weights it ran with)."""
+        a single run's record names the weights it ran with, nor the compressor-speed map where
+        nothing previews the speed)."""
         identity = self._identity()
         # Every study task gives its SLMPC's K_Tair (a sample), so this default is read by none.
         identity["mpc"]["weights"].pop("k_tair_with_setpoint")
@@ -163,6 +166,15 @@ class ResolvedConfig:
             # Only a set-point scenario reads it: elsewhere it counts at 0, its default before
             # full-setpoint's move weight counted per K_Tair, so those studies' folders stay valid.
             identity["mpc"]["weights"]["setpoint_move_weight_reference_k_tair"] = 0.0
+        if not self.mpc.horizon.speed_preview:
+            # Only a speed preview reads the compressor-speed map: without one, a study's folder
+            # keeps the hash it had before identify wrote the map.
+            for key in PREVIEW_MODEL_KEYS:
+                identity["mpc"]["model"].pop(key)
+            if "identified_models" in identity:   # copies: the configuration's own tables stay whole
+                identity["identified_models"] = {
+                    preset: {k: v for k, v in table.items() if k not in PREVIEW_MODEL_KEYS}
+                    for preset, table in identity["identified_models"].items()}
         return config_hash({**identity, "study": self.study.result_defining(), "cycle": self.cycle.identity()})
 
 

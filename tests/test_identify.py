@@ -328,3 +328,24 @@ def test_identify_fits_on_several_ambients_at_once(tmp_path):
     refused = CliRunner().invoke(app, ["identify", "--ambients", "25,99", "--output", str(tmp_path / "o")])
     assert refused.exit_code == 2 and "--ambients '99': out of range" in refused.output
     assert not (tmp_path / "o").exists()
+
+
+def test_the_identified_map_follows_the_plants_compressor_speed(udds):
+    """compressor_speed_map on the UDDS excitation: the speed the controller infers from its
+    measurements (the flow per unit stroke over suction density and swept volume) lies within
+    15 % of the plant's own compressor speed at each of the map's speeds, idle at standstill;
+    and it is what the shipped model holds."""
+    from plant.vehicle import VehiclePlant
+    from study.analyses.identify import compressor_speed_map
+    config, record = udds
+    plant_config = config.plants["external"]
+    shipped = tomllib.loads((SHIPPED_IDENTIFIED / "external.toml").read_text())["model"]
+    mpc = with_model(structured_config(config.mpc, plant_config),
+                     {k: v for k, v in shipped.items() if k in FREE_PARAMETERS})
+    speeds, rpm = compressor_speed_map(mpc, plant_config, record, np.arange(60, int(0.6 * len(record))))
+    assert speeds[0] < 0.5 and len(speeds) >= 8
+    plant = VehiclePlant(plant_config)
+    for v, n in zip(speeds, rpm):
+        assert n == pytest.approx(plant.conditions(v).compressor_speed_rpm, rel=0.15), v
+    np.testing.assert_allclose(speeds, shipped["compressor_speed_map_vehicle_speeds_mps"], rtol=1e-12)
+    np.testing.assert_allclose(rpm, shipped["compressor_speed_map_rpm"], rtol=1e-6)

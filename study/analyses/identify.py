@@ -35,10 +35,10 @@ import pandas as pd
 from mpc.parameters import MPCConfig
 from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.parameters import PlantConfig
-from study.analyses.prediction_errors import (REPORT_HORIZONS, Record, error_table,
-                                             linearized_predictions, observed, parasitic_match, persistence,
-                                             predictions, recorded_run)
-from study.config import ResolvedConfig
+from study.analyses.prediction_errors import (REPORT_HORIZONS, Record, build_model, error_table,
+                                             integrator_estimates, linearized_predictions, observed,
+                                             parasitic_match, persistence, predictions, recorded_run)
+from study.config import PREVIEW_MODEL_KEYS, ResolvedConfig
 
 KELVIN = 273.15
 #: The error table's labels of the identified model's predictions as the QP takes them, by
@@ -69,6 +69,11 @@ DIVERGED_RESIDUAL = 100.0
 #: Each free parameter stays within [nominal / FIT_RANGE, nominal x FIT_RANGE] (and its
 #: configuration bounds): a fit that needs more says the structure is wrong, and is reported.
 FIT_RANGE = 5.0
+#: The compressor-speed map's vehicle-speed bins [m/s]: standstill (the engine idles) below
+#: 0.5 m/s, then 2 m/s wide up to 40.5 m/s. A bin of fewer than MAP_MIN_STEPS engaged steps is
+#: left out; np.interp holds the map's end values beyond its first and last speeds.
+MAP_BIN_EDGES_MPS = (0.0, 0.5) + tuple(2.5 + 2.0 * i for i in range(20))
+MAP_MIN_STEPS = 10
 
 
 @dataclass(frozen=True)
@@ -194,11 +199,45 @@ def fit(mpc: MPCConfig, plant_config: PlantConfig, record: Record, starts: np.nd
     return dict(zip(free, (nominal * np.exp(result.x)).tolist())), result, (lo, hi), cost_nominal
 
 
+def compressor_speed_map(mpc: MPCConfig, plant_config: PlantConfig, record: Record,
+                         steps: np.ndarray) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The compressor-speed map (``[model] compressor_speed_map_*``) from the record's ``steps``:
+    at each step whose clutch was engaged over the two steps before, the speed the controller
+    infers, 60 omega / (2 pi) with omega =
+    2 pi mu / (rho_g(p_e) V_swept) and mu = theta_1 / D_hat its state estimate's flow per unit stroke
+    (:func:`mpc.structured.compressor_speed_rad_per_s`); per bin of :data:`MAP_BIN_EDGES_MPS`
+    the median speed [rpm] at the bin's median vehicle speed [m/s]."""
+    from mpc.fits import FIT_EVAPORATOR_VAPOUR_DENSITY, log_log_cubic
+    from mpc.structured import compressor_speed_rad_per_s
+    model = build_model(mpc, plant_config)
+    integrators = integrator_estimates(model, record, mpc.horizon.sample_time_s)
+    clutch = record.commands[:, 0]
+    vehicle, compressor = [], []
+    for k in np.asarray(steps, dtype=int):
+        m = record.measurements[k]
+        # Engaged for two steps: with the clutch open the law's copy strokes on unchecked (on
+        # UDDS excitation it infers 20 % more speed there than engaged, external preset).
+        if k < 2 or clutch[k - 1] < 1.0 or clutch[k - 2] < 1.0 or m.refrigerant_flow_kg_per_s <= 0.0:
+            continue
+        _, mu = model.estimate(m, integrators[k])
+        rho = log_log_cubic(model.fit_table[FIT_EVAPORATOR_VAPOUR_DENSITY], m.evaporator_pressure_kpa)[0]
+        vehicle.append(m.vehicle_speed_mps)
+        compressor.append(compressor_speed_rad_per_s(model.parameters, mu, rho) * 60.0 / (2.0 * math.pi))
+    vehicle, compressor = np.array(vehicle), np.array(compressor)
+    speeds, rpm = [], []
+    for lo, hi in zip(MAP_BIN_EDGES_MPS[:-1], MAP_BIN_EDGES_MPS[1:]):
+        inside = (vehicle >= lo) & (vehicle < hi)
+        if inside.sum() >= MAP_MIN_STEPS:
+            speeds.append(float(np.median(vehicle[inside])))
+            rpm.append(float(np.median(compressor[inside])))
+    return tuple(speeds), tuple(rpm)
+
+
 @dataclass
 class Identification:
     preset: str
     cycle: str
-    model: dict[str, object]    # the fitted [model] table (structure, calibration, free values)
+    model: dict[str, object]    # the fitted [model] table (structure, calibration, free values, speed map)
     errors: pd.DataFrame        # held-out RMS errors, one row per predictor and horizon
     at_bounds: list[str]        # free parameters that ended on a bound of their range
     train_windows: int
@@ -290,6 +329,16 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
               "displacement_suction_integral_gain_per_kpa_s", "compressor_displacement_cm3",
               "compressor_volumetric_efficiency", "compressor_drag_torque_n_m", "clutch_coil_power_w")}
     model.update(values)
+    training_steps = np.concatenate([offset + np.arange(settle, int(train_share * length)) for offset, length in spans])
+    speed_map = dict(zip(PREVIEW_MODEL_KEYS, compressor_speed_map(after, plant_config, record, training_steps)))
+    model.update(speed_map)
+    # The speed preview's prediction: the recorded speeds in the rollouts, the flow per unit
+    # stroke held, then following the map.
+    no_map = with_model(after, {key: () for key in PREVIEW_MODEL_KEYS})
+    rows += error_table(predictions(no_map, plant_config, record, test, longest, speed_preview=True), actual,
+                        "identified, speed previewed")
+    rows += error_table(predictions(with_model(after, speed_map), plant_config, record, test, longest,
+                                    speed_preview=True), actual, "identified, speed and compressor map previewed")
     cycle = config.cycle.name + (f" at {', '.join(f'{t:g}' for t in ambients_c)} degC" if ambients_c else "")
     return Identification(preset, cycle, model, pd.DataFrame(rows), at_bounds,
                           len(train), len(test), 2 * cost_nominal, 2 * float(result.cost),
@@ -304,5 +353,10 @@ def model_toml(ident: Identification, command: str) -> str:
              f"# Scaled cost {ident.cost_before:.6g} with the nominal values, {ident.cost_after:.6g} identified.",
              "[model]"]
     for k, v in ident.model.items():
-        lines.append(f'{k} = "{v}"' if isinstance(v, str) else f"{k} = {float(v)!r}")
+        if isinstance(v, str):
+            lines.append(f'{k} = "{v}"')
+        elif isinstance(v, tuple):
+            lines.append(f"{k} = [{', '.join(repr(float(x)) for x in v)}]")
+        else:
+            lines.append(f"{k} = {float(v)!r}")
     return "\n".join(lines) + "\n"

@@ -128,18 +128,24 @@ def integrator_estimates(model, record: Record, sample_time_s: float) -> list[fl
 
 
 def predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record, starts: np.ndarray,
-                horizon: int) -> np.ndarray:
+                horizon: int, speed_preview: bool = False) -> np.ndarray:
     """Rollouts from each start: array (starts, horizon, 4) of [T_eao sensed K, W_total W, p_c
-    kPa, p_e kPa] at steps k+1 .. k+horizon (NaN past the record's end)."""
+    kPa, p_e kPa] at steps k+1 .. k+horizon (NaN past the record's end). ``speed_preview``
+    (structured model): the recorded speeds previewed, with the flow per unit stroke following
+    the model's compressor-speed map (held where it has none), as the MPC's preview takes them."""
     model = build_model(mpc, plant_config)
     dt = mpc.horizon.sample_time_s
     integrators = integrator_estimates(model, record, dt)
+    speeds = np.array([m.vehicle_speed_mps for m in record.measurements])
     out = np.full((len(starts), horizon, 4), np.nan)
     for row, k in zip(out, starts):
         k = int(k)
         n = min(horizon, len(record) - 1 - k)
         start = rollout_start(model, record.measurements[k], integrators[k],
                               record.commands[max(k - 1, 0)], mpc.horizon.output_bias_correction)
+        if speed_preview:
+            start.speeds = speeds[k:k + n]
+            start.flow_scales = model.flow_scales(start.speeds, speeds[k])
         states, outputs = rollout(start, record.commands[k:k + n], dt)
         row[:n, :2] = outputs
         row[:n, 2:] = states[:, :2]

@@ -221,6 +221,16 @@ def identify(
             typer.echo(f"  engaged compressor's drag over the {d['steps']} fully engaged steps: model {d['model_kj']:.1f} kJ, "
                        f"plant {d['plant_kj']:.1f} kJ ({d['energy_error_pct']:+.1f} %; median step error "
                        f"{d['median_step_error_pct']:.1f} %; the plant's {d['plant_min_w']:.0f}-{d['plant_max_w']:.0f} W)")
+        e = result.errors.set_index(["predictor", "steps"])[list(ERROR_COLUMNS[:2])]
+        held, mapped = (e.loc[p] for p in ("identified, speed previewed", "identified, speed and compressor map previewed"))
+        typer.echo("  with the speeds previewed (horizon.speed_preview), RMS errors at 30 / 60 steps, the flow per "
+                   "unit stroke held -> following the compressor map: " + "; ".join(
+                       f"{c} {held.at[30, c]:.2f} / {held.at[60, c]:.2f} -> {mapped.at[30, c]:.2f} / {mapped.at[60, c]:.2f}"
+                       for c in ERROR_COLUMNS[:2]))
+        speeds, rpm = (result.model["compressor_speed_map_vehicle_speeds_mps"],
+                       result.model["compressor_speed_map_rpm"])
+        typer.echo("  compressor speed the controller infers, by vehicle speed (the speed preview's map): " +
+                   ", ".join(f"{v:.1f} m/s {n:.0f} rpm" for v, n in zip(speeds, rpm)))
         if result.at_bounds:
             typer.echo(f"  warning: ended on a bound of its fit range: {', '.join(result.at_bounds)}")
         command = f"acstudy identify --preset {name} --cycle {cycle}" + (f" --ambients {ambients}" if ambients else "")
