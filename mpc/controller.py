@@ -28,7 +28,7 @@ from mpc.clutch_patterns import ClutchPatterns
 from mpc.model import PredictionModel
 from mpc.structured_model import DisplacementEstimate, StructuredModel
 from mpc.parameters import CLUTCH_TREATMENTS, MPCConfig
-from mpc.rollout import clutch_switch_effect, rollout, rollout_start
+from mpc.rollout import clutch_switch_effect, move_effects, rollout, rollout_start
 from mpc import kernels
 from mpc.layout import CLUTCH, SCENARIO_INPUTS, SETPOINT
 from mpc.qp import QPBuilder, discretize, minimal_slack, objective
@@ -164,15 +164,17 @@ class SLMPCController:
         if h.output_bias_correction:
             bias = (m.evaporator_air_out_k - lin.g[0], m.total_power_w - lin.g[1])
         a_d, b_d, drift = discretize(lin, h.sample_time_s, h.discretization)
-        free = clutch_effect = None
+        free = clutch_effect = effects = None
         if h.free_response == "nonlinear":
             start.output_bias = np.asarray(bias, dtype=float)
             held = np.tile(u_op, (self.layout.prediction_steps, 1))
             free = rollout(start, held, h.sample_time_s)
             if h.clutch_response == "rollout" and CLUTCH in self.layout.inputs:
                 clutch_effect = clutch_switch_effect(start, held, free, h.sample_time_s)
+            effects = move_effects(start, held, free, h.sample_time_s, self.builder.move_inputs,
+                                   self.builder.move_times)
         qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
-                                self.speed_deviation(m), free, clutch_effect)
+                                self.speed_deviation(m), free, clutch_effect, effects)
         self.phase_times["linearize"].append(linearized - started)
         self.phase_times["qp_build"].append(time.perf_counter() - linearized)
         return qp, u_op

@@ -29,6 +29,7 @@ class Horizon:
     speed_preview: bool = param(False, "-", source="predict with the drive cycle's future speeds (a navigation-style forecast): with the structured model's nonlinear free response each predicted step's speed (condenser air flow, fan, drag) and its flow per unit stroke from model.compressor_speed_map_* enter the rollouts; otherwise the linearization's speed effect; off: the measured speed held, as the paper (docs/controllers.md 'Speed preview')")
     free_response: str = param("nonlinear", "-", choices=("linear", "nonlinear"), source="'nonlinear': the inputs-held response from a nonlinear rollout of the model (mpc/rollout.py), the moves' effect from the linearization (with clutch_response 'rollout', the clutch's from a second rollout); 'linear': the whole prediction from the linearization at step k (successive linearization, the paper's: worse than persistence beyond 30 steps, acstudy identify)")
     clutch_response: str = param("rollout", "-", choices=("linear", "rollout"), source="the clutch moves' effect: 'rollout' (with free_response = 'nonlinear'): a second rollout of the model with the clutch switched over the whole horizon, less the free response, shifted to each clutch move's time: a switch of the clutch is no small deviation, and its linear effect is what made the prediction worse than persistence beyond 30 steps; 'linear': from the linearization at step k (the paper's; docs/controllers.md 'Free response')")
+    move_response: str = param("linear", "-", choices=("linear", "rollout"), source="the continuous inputs' moves' effect (fan, AGS, set-point): 'linear': from the linearization at step k (the paper's); 'rollout' (with free_response = 'nonlinear'): for each move a rollout of the model with that input raised by mpc.rollout.MOVE_SECANT from the move's step on, less the free response, over it: the effect along the predicted trajectory, where the compressor's speed, the pressures and the displacement law's saturation differ from step k's (6 rollouts a continuous input a step; docs/controllers.md 'Move response')")
     reference_horizon_steps: int = param(10, "steps", lo=1, hi=1000, source="stage weights count per this many steps (the paper's n_p = 10), so a weight keeps its meaning against the per-move weights at any horizon")
 
     def __post_init__(self):
@@ -38,6 +39,9 @@ class Horizon:
                                  f"the prediction horizon ({self.prediction_steps} steps)")
         elif self.control_steps > self.prediction_steps:
             raise ValueError("key 'horizon.control_steps' must not exceed 'horizon.prediction_steps'")
+        if self.move_response == "rollout" and self.free_response != "nonlinear":
+            raise ValueError("key 'horizon.move_response' = 'rollout' needs 'horizon.free_response' = 'nonlinear' "
+                             "(each move's rollout is taken against the nonlinear free response)")
         if self.clutch_response == "rollout" and self.free_response != "nonlinear":
             raise ValueError("key 'horizon.clutch_response' = 'rollout' needs 'horizon.free_response' = 'nonlinear' "
                              "(the switched rollout is taken against the nonlinear free response)")

@@ -32,7 +32,7 @@ from mpc.layout import CLUTCH, Layout
 from mpc.linearization import Linearization
 from mpc.parameters import MPCConfig
 from mpc.qp_records import Assembly, Prediction, QPArrays
-from mpc.rollout import rollout_qp_step, rollout_substeps
+from mpc.rollout import place_move_effect, rollout_qp_step, rollout_substeps
 
 def discretize(lin: Linearization, sample_time_s: float, method: str):
     """A_d, B_d and the drift d per step of the deviation model (eqs. 3-5, or A9).
@@ -186,18 +186,26 @@ class QPBuilder:
         self._clutch_columns = np.array([layout.move_index(j, CLUTCH) for j in clutch_moves], dtype=np.int64)
         self._clutch_times = np.array([layout.move_times[j] for j in clutch_moves], dtype=np.int64)
         self._no_clutch_moves = np.zeros(0, dtype=np.int64)
+        # The continuous inputs' moves whose effect a rollout gives (horizon.move_response):
+        # their columns of z, inputs and steps, none with the linear response.
+        rolled = [(layout.move_index(j, k), k, layout.move_times[j]) for k in layout.inputs if k != CLUTCH
+                  for j in range(len(layout.move_times))] if h.move_response == "rollout" else []
+        self.move_columns, self.move_inputs, self.move_times = (
+            np.array([entry[i] for entry in rolled], dtype=np.int64) for i in range(3))
         self._rollout_substeps = rollout_substeps(h.sample_time_s)
 
     def build(self, lin: Linearization, x_op, u_op, reference_k: float, a_d, b_d, drift,
               output_bias=(0.0, 0.0), speed_deviation: np.ndarray | None = None,
               free_response: tuple[np.ndarray, np.ndarray] | None = None,
-              clutch_effect: tuple[np.ndarray, np.ndarray] | None = None) -> QPData:
+              clutch_effect: tuple[np.ndarray, np.ndarray] | None = None,
+              move_effects: list[tuple[np.ndarray, np.ndarray]] | None = None) -> QPData:
         """This step's QP. ``output_bias`` (measured minus modelled y) is added to every
         predicted output: constant-output-disturbance feedback, offset-free tracking.
         ``speed_deviation`` (n_p,): a previewed v_{k+i} - v_k, or None for speed held.
         ``free_response``: states (n_p, n_x) and outputs (n_p, 2), bias included, of a nonlinear
         rollout with u_op held; it replaces the linearization's drift and g in the constant
-        column (the moves keep their linear effect)."""
+        column (the moves keep their linear effect, but the clutch's where ``clutch_effect`` is
+        given and each of :attr:`move_columns` from ``move_effects``, :func:`mpc.rollout.move_effects`)."""
         if free_response is None:
             X, Y = predict(a_d, b_d, drift, lin, self.layout, self.moves)
         else:
@@ -208,6 +216,9 @@ class QPBuilder:
             output_bias = (0.0, 0.0)
         if clutch_effect is not None:
             self.replace_clutch_columns(X, Y, *clutch_effect)
+        for column, (state_effect, output_effect) in zip(self.move_columns, move_effects or ()):
+            place_move_effect(X, Y, np.ascontiguousarray(state_effect, dtype=float),
+                              np.ascontiguousarray(output_effect, dtype=float), int(column))
         if speed_deviation is not None:
             h = self.config.horizon
             add_speed_preview(X, Y, a_d, discretize_speed(lin, h.sample_time_s, h.discretization),
@@ -256,7 +267,8 @@ class QPBuilder:
         out = self._new_qp_arrays()
         x_op, constant = rollout_qp_step(model.parameters, model.fit_table, measured, float(integrator),
                                          np.asarray(u_op, dtype=float), bias_correction, columns, times,
-                                         self._rollout_substeps, np.ascontiguousarray(speeds_mps, dtype=float),
+                                         self._rollout_substeps, self.move_columns, self.move_inputs,
+                                         self.move_times, np.ascontiguousarray(speeds_mps, dtype=float),
                                          np.ascontiguousarray(flow_scales, dtype=float),
                                          *self._prediction, float(reference_k), *self._assembly, *out)
         return QPData(*out, constant), x_op

@@ -58,6 +58,11 @@ REFINE_FACTOR = 4
 REFINEMENTS = 3
 #: theta's vehicle speed entry (eq. 8's v).
 SPEED = 5
+#: The secant of a continuous input's move response (``horizon.move_response = "rollout"``): a
+#: rollout with the input raised by this much of its range (towards the inside at its top) from
+#: the move's step on. 0.01 is 1 % of fan speed or AGS opening and 0.09 K of set-point offset,
+#: small against the displacement law's proportional band (10 K of outlet air for full stroke).
+MOVE_SECANT = 0.01
 
 
 @njit(cache=True, error_model="numpy")
@@ -212,16 +217,53 @@ def clutch_switched(held):
     return switched, size
 
 
+def move_effects(start: RolloutStart, held: np.ndarray, free: tuple[np.ndarray, np.ndarray], sample_time_s: float,
+                 inputs: np.ndarray, times: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each continuous input's move's effect per unit move (``horizon.move_response = "rollout"``):
+    for move j, a rollout under ``held`` with input ``inputs[j]`` raised from step ``times[j]`` on
+    (:func:`moved`), less the free response ``free``, over the raise. Rows before the move are 0."""
+    effects = []
+    for k, t in zip(inputs, times):
+        raised, size = moved(np.ascontiguousarray(held, dtype=float), int(k), int(t))
+        states, outputs = rollout(start, raised, sample_time_s)
+        effects.append(((states - free[0]) / size, (outputs - free[1]) / size))
+    return effects
+
+
+@njit(cache=True, error_model="numpy")
+def moved(held, k, t):
+    """``held`` (n, inputs) with input ``k`` raised by :data:`MOVE_SECANT` from step ``t`` on (lowered
+    where that would pass 1), and the raise's signed size."""
+    raised = held.copy()
+    size = MOVE_SECANT if held[0, k] + MOVE_SECANT <= 1.0 else -MOVE_SECANT
+    for i in range(t, raised.shape[0]):
+        raised[i, k] += size
+    return raised, size
+
+
+@njit(cache=True, error_model="numpy")
+def place_move_effect(x_out, y_out, state_effect, output_effect, column):
+    """One move's column of a prediction X (n_p, n_kept, n_z + 1) and Y (n_p, 2, n_z + 1): its
+    effect per unit move ``state_effect`` (n_p, >= n_kept), ``output_effect`` (n_p, 2)."""
+    for i in range(x_out.shape[0]):
+        for r in range(x_out.shape[1]):
+            x_out[i, r, column] = state_effect[i, r]
+        for r in range(2):
+            y_out[i, r, column] = output_effect[i, r]
+
+
 @njit(cache=True, error_model="numpy")
 def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch_columns, clutch_times,
-                    substeps, speeds, flow_scales, *step):
+                    substeps, move_columns, move_inputs, move_times, speeds, flow_scales, *step):
     """A controller step's QP with the structured model's nonlinear free response in one call
     (``horizon.free_response = "nonlinear"``; ``speeds`` and ``flow_scales`` a speed preview of
     the rollouts, as :func:`compiled_rollout`'s, or empty): the state estimate, the model and its
     Jacobians at (x, u_op), the output bias, the rollout with u_op held, the moves' linear effect
     with the rollout as the constant column, and - where ``clutch_columns`` (the clutch moves'
     columns of z, at move steps ``clutch_times``) is not empty - each clutch move's columns from a
-    rollout with the clutch switched (``horizon.clutch_response = "rollout"``); then the assembly.
+    rollout with the clutch switched (``horizon.clutch_response = "rollout"``), and each column in
+    ``move_columns`` (continuous input ``move_inputs``' move at step ``move_times``) from a rollout
+    with that move made (``horizon.move_response = "rollout"``, :func:`move_effects`); then the assembly.
     The arithmetic of :func:`rollout_start`, :func:`rollout`, :func:`clutch_switch_effect` and
     :meth:`mpc.qp.QPBuilder.build` one by one, in the same order. ``step`` is a spread
     :class:`mpc.qp_records.QPStep`. Returns the state x_op and the cost constant."""
@@ -254,4 +296,9 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
                                                   pred.sample_time_s, substeps, speeds, flow_scales)
         kernels.place_clutch_effect(x_buf, y_buf, (switched_x - free_x) / size, (switched_y - free_y) / size,
                                     clutch_columns, clutch_times)
+    for j in range(move_columns.shape[0]):   # the arithmetic of move_effects, then its placing
+        raised, size = moved(held, move_inputs[j], move_times[j])
+        moved_x, moved_y = compiled_rollout(p, fits, theta, mu, p_meas, x, raised, bias, pred.sample_time_s,
+                                            substeps, speeds, flow_scales)
+        place_move_effect(x_buf, y_buf, (moved_x - free_x) / size, (moved_y - free_y) / size, move_columns[j])
     return x, kernels.assemble(x_buf, y_buf, x[:2].copy(), u_op, record.reference_k, record.assembly, record.out)

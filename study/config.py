@@ -158,7 +158,7 @@ class ResolvedConfig:
         the worker count or output name, nor full-setpoint's default K_Tair, which no study task
         reads, nor how its set-point move weight counts where no scenario commands the set-point;
         a single run's record names the weights it ran with, nor the compressor-speed map where
-        nothing previews the speed)."""
+        nothing previews the speed, nor the moves' response at its old, linear one)."""
         identity = self._identity()
         # Every study task gives its SLMPC's K_Tair (a sample), so this default is read by none.
         identity["mpc"]["weights"].pop("k_tair_with_setpoint")
@@ -166,6 +166,9 @@ class ResolvedConfig:
             # Only a set-point scenario reads it: elsewhere it counts at 0, its default before
             # full-setpoint's move weight counted per K_Tair, so those studies' folders stay valid.
             identity["mpc"]["weights"]["setpoint_move_weight_reference_k_tair"] = 0.0
+        if self.mpc.horizon.move_response == "linear":
+            # The moves' effect as it was before the key existed: study folders keep their hash.
+            identity["mpc"]["horizon"].pop("move_response")
         if not self.mpc.horizon.speed_preview:
             # Only a speed preview reads the compressor-speed map: without one, a study's folder
             # keeps the hash it had before identify wrote the map.

@@ -121,8 +121,9 @@ def test_identify_command_writes_a_model_the_mpc_loads(tmp_path):
     result = CliRunner().invoke(app, ["identify", "--evaluations", "1", "--output", str(out)])
     assert result.exit_code == 0, result.output
     assert "below persistence" in result.output and "held-out windows" in result.output
-    assert ("the QP's prediction (horizon.free_response = 'nonlinear', clutch_response = 'rollout': "
-            "'identified, nonlinear free response + clutch rollout') against persistence" in result.output)
+    assert ("the QP's prediction (horizon.free_response = 'nonlinear', clutch_response = 'rollout', move_response = "
+            "'linear': 'identified, nonlinear free response + clutch rollout') against persistence" in result.output)
+    assert "following the compressor map: t_eao_rms_k" in result.output
     assert "engaged compressor's drag over the" in result.output
     (tmp_path / "cfg" / "mpc.toml").write_text('[horizon]\ndiscretization = "zoh"\n[model]\nidentified = true\n')
     config = load_config(tmp_path / "cfg")

@@ -42,11 +42,13 @@ from study.config import PREVIEW_MODEL_KEYS, ResolvedConfig
 
 KELVIN = 273.15
 #: The error table's labels of the identified model's predictions as the QP takes them, by
-#: (horizon.free_response, horizon.clutch_response): linearized once at k; the nonlinear free
-#: response with the moves' linear effect; and with the clutch's effect from a switched rollout.
-QP_PREDICTORS = {("linear", "linear"): "identified, linearized",
-                 ("nonlinear", "linear"): "identified, nonlinear free response",
-                 ("nonlinear", "rollout"): "identified, nonlinear free response + clutch rollout"}
+#: (horizon.free_response, horizon.clutch_response, horizon.move_response): linearized once at
+#: k; the nonlinear free response with the moves' linear effect; with the clutch's effect from a
+#: switched rollout; and with each fan and AGS move's from a rollout of its own.
+QP_PREDICTORS = {("linear", "linear", "linear"): "identified, linearized",
+                 ("nonlinear", "linear", "linear"): "identified, nonlinear free response",
+                 ("nonlinear", "rollout", "linear"): "identified, nonlinear free response + clutch rollout",
+                 ("nonlinear", "rollout", "rollout"): "identified, nonlinear free response + clutch and move rollouts"}
 #: Residual scales of the fit: 1 K of outlet air against 200 W of power (roughly the baseline's
 #: fluctuation over a settled minute), so both outputs count alike.
 FIT_SCALES = (1.0, 200.0)
@@ -318,8 +320,9 @@ def identify(config: ResolvedConfig, preset: str | None = None, *, horizon: int 
         rows += error_table(predictions(mpc, plant_config, record, test, longest), actual, label)
     rows += error_table(linearized_predictions(paper, plant_config, record, test, longest), actual,
                         "paper, linearized")
-    for (free_response, clutch_response), label in QP_PREDICTORS.items():
-        predicted = linearized_predictions(after, plant_config, record, test, longest, free_response, clutch_response)
+    for (free_response, clutch_response, move_response), label in QP_PREDICTORS.items():
+        predicted = linearized_predictions(after, plant_config, record, test, longest, free_response, clutch_response,
+                                           move_response)
         rows += error_table(predicted, actual, label)
     at_bounds = [k for k, r, a, b in zip(FREE_PARAMETERS, result.x, lo, hi) if min(r - a, b - r) < 1e-3]
     model = {k: getattr(after.model, k) for k in

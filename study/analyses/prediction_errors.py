@@ -14,7 +14,7 @@ import numpy as np
 from mpc.layout import CLUTCH
 from mpc.model import PredictionModel
 from mpc.parameters import MPCConfig
-from mpc.rollout import clutch_switch_effect, rollout, rollout_start
+from mpc.rollout import clutch_switch_effect, move_effects, rollout, rollout_start
 from mpc.structured_model import DisplacementEstimate, StructuredModel
 from plant.interface import Measurements
 from plant.parameters import PlantConfig
@@ -25,6 +25,9 @@ from study.loop.closed_loop import closed_loop
 KELVIN = 273.15
 #: Prediction horizons [steps] whose errors are reported.
 REPORT_HORIZONS = (1, 10, 30, 60)
+#: The recorded commands' continuous inputs (fan, AGS; the set-point stays at its base):
+#: ``move_response = "rollout"`` gives each of their moves a rollout of its own.
+ROLLED_INPUTS = (1, 2)
 #: Outputs of the error table, in the order of the prediction arrays' last axis.
 ERROR_COLUMNS = ("t_eao_rms_k", "power_rms_w", "condenser_pressure_rms_kpa", "evaporator_pressure_rms_kpa")
 
@@ -154,13 +157,15 @@ def predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record, start
 
 def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Record,
                            starts: np.ndarray, horizon: int, free_response: str = "linear",
-                           clutch_response: str = "linear") -> np.ndarray:
+                           clutch_response: str = "linear", move_response: str = "linear") -> np.ndarray:
     """The MPC's own prediction: one linearization at k, discretized, propagated under the
     recorded moves (``free_response = "linear"``, the default's); with ``"nonlinear"`` the
     inputs-held part is the model's nonlinear rollout and the moves keep their linear effect, as
     :meth:`mpc.qp.QPBuilder.build` takes it; with ``clutch_response = "rollout"`` as well, the
     clutch's moves take the effect of a rollout with the clutch switched at k, shifted to each
-    move (:meth:`mpc.qp.QPBuilder.replace_clutch_columns`). Same layout as :func:`predictions`."""
+    move (:meth:`mpc.qp.QPBuilder.replace_clutch_columns`); with ``move_response = "rollout"`` too,
+    each recorded move of fan and AGS takes the effect of a rollout with that move made at its
+    step (:func:`mpc.rollout.move_effects`). Same layout as :func:`predictions`."""
     from mpc.qp import discretize
     model = build_model(mpc, plant_config)
     h = mpc.horizon
@@ -184,12 +189,21 @@ def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Re
             effect_x, effect_y = clutch_switch_effect(start, held, (free_x, free_y), h.sample_time_s)
             clutch = record.commands[k:k + n, CLUTCH] - u_op[CLUTCH]
             clutch_moves = np.diff(clutch, prepend=0.0)
+        rolled = []   # (input, step, size) of each recorded continuous move with a rollout of its own
+        if nonlinear and move_response == "rollout":
+            steps = np.diff(record.commands[k:k + n] - u_op, axis=0, prepend=0.0)
+            rolled = [(j, t, steps[t, j]) for j in ROLLED_INPUTS for t in range(n) if steps[t, j] != 0.0]
+            effects = move_effects(start, held, (free_x, free_y), h.sample_time_s,
+                                   np.array([j for j, _, _ in rolled]), np.array([t for _, t, _ in rolled]))
         dx = np.zeros(len(start.x0))
         for i in range(n):
             du = record.commands[k + i] - u_op
-            if secant:
+            if secant or rolled:
                 du = du.copy()
+            if secant:
                 du[CLUTCH] = 0.0   # its effect comes from the switched rollout
+            if rolled:
+                du[list(ROLLED_INPUTS)] = 0.0   # theirs from their own rollouts
             dx = a_d @ dx + b_d @ du + drift
             if nonlinear:
                 row[i, :2] = free_y[i] + lin.C @ dx + lin.D @ du
@@ -198,6 +212,9 @@ def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Re
                     moved = clutch_moves[:i + 1][::-1]   # the move at k + i - j acts j steps on
                     row[i, :2] += moved @ effect_y[:i + 1]
                     row[i, 2:] += moved @ effect_x[:i + 1, :2]
+                for (_, _, size), (effect_states, effect_outputs) in zip(rolled, effects if rolled else ()):
+                    row[i, :2] += size * effect_outputs[i]
+                    row[i, 2:] += size * effect_states[i, :2]
             else:
                 row[i, :2] = lin.g + lin.C @ dx + lin.D @ du + start.output_bias
                 row[i, 2:] = start.x0[:2] + dx[:2]

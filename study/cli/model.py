@@ -209,9 +209,10 @@ def identify(
                 typer.echo(f"  {column} at {steps} steps: {100 * result.improvement('identified', 'persistence', column, steps):.1f} % "
                            f"below persistence, {100 * result.improvement('identified', 'paper', column, steps):.1f} % below the paper model")
         h = resolved.mpc.horizon
-        qp = QP_PREDICTORS[h.free_response, h.clutch_response]
+        qp = QP_PREDICTORS.get((h.free_response, h.clutch_response, h.move_response),
+                               QP_PREDICTORS[h.free_response, h.clutch_response, "linear"])
         typer.echo(f"  the QP's prediction (horizon.free_response = {h.free_response!r}, clutch_response = "
-                   f"{h.clutch_response!r}: '{qp}') against persistence:")
+                   f"{h.clutch_response!r}, move_response = {h.move_response!r}: '{qp}') against persistence:")
         for column in ERROR_COLUMNS[:2]:
             typer.echo(f"    {column}: " + ", ".join(
                 f"{100 * result.improvement(qp, 'persistence', column, steps):+.1f} % at {steps} steps"
