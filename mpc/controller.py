@@ -70,6 +70,9 @@ class SLMPCController:
             raise ValueError(f"scenario {scenario!r} commands the displacement set-point, which only the "
                              "structured model predicts: set model.structure = 'plant' (or "
                              "model.identified = true) and horizon.discretization = 'zoh'")
+        if config.horizon.move_response == "rollout" and not self.structured:
+            raise ValueError("key 'horizon.move_response' = 'rollout' takes the moves' effects along the "
+                             "structured model's rollout: set model.structure = 'plant'")
         if self.structured:
             self.model = StructuredModel(config, refrigerant, self.reference_k)
             if config.horizon.discretization != "zoh":
@@ -171,8 +174,8 @@ class SLMPCController:
             free = rollout(start, held, h.sample_time_s)
             if h.clutch_response == "rollout" and CLUTCH in self.layout.inputs:
                 clutch_effect = clutch_switch_effect(start, held, free, h.sample_time_s)
-            effects = move_effects(start, held, free, h.sample_time_s, self.builder.move_inputs,
-                                   self.builder.move_times)
+            if len(self.builder.move_inputs):
+                effects = move_effects(start, held, h.sample_time_s, self.builder.move_inputs, self.builder.move_times)
         qp = self.builder.build(lin, x_op, u_op, self.reference_k, a_d, b_d, drift, bias,
                                 self.speed_deviation(m), free, clutch_effect, effects)
         self.phase_times["linearize"].append(linearized - started)

@@ -23,6 +23,7 @@ from mpc.linearization import Linearization
 from mpc.model import M_AIR_OUT, M_PE, M_POWER, M_THETA, PredictionModel
 from mpc.qp_records import step_record
 from mpc.fits import FIT_ISENTROPIC_RISE, isentropic_rise_fit
+from mpc.sensitivity import SPEED, place_move_effect, tangent_rollout
 from mpc.structured import PC, PE, TS, engaged_flow, held_terms, measured_state, state_terms, total_power_w
 from mpc.structured import evaluate as structured_evaluate
 from mpc.structured_model import StructuredModel
@@ -56,13 +57,6 @@ class RolloutStart:
 #: step (the one failed QP of the 536,000 in that study); the same rollout at 0.05 s stays finite.
 REFINE_FACTOR = 4
 REFINEMENTS = 3
-#: theta's vehicle speed entry (eq. 8's v).
-SPEED = 5
-#: The secant of a continuous input's move response (``horizon.move_response = "rollout"``): a
-#: rollout with the input raised by this much of its range (towards the inside at its top) from
-#: the move's step on. 0.01 is 1 % of fan speed or AGS opening and 0.09 K of set-point offset,
-#: small against the displacement law's proportional band (10 K of outlet air for full stroke).
-MOVE_SECANT = 0.01
 
 
 @njit(cache=True, error_model="numpy")
@@ -217,39 +211,39 @@ def clutch_switched(held):
     return switched, size
 
 
-def move_effects(start: RolloutStart, held: np.ndarray, free: tuple[np.ndarray, np.ndarray], sample_time_s: float,
-                 inputs: np.ndarray, times: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Each continuous input's move's effect per unit move (``horizon.move_response = "rollout"``):
-    for move j, a rollout under ``held`` with input ``inputs[j]`` raised from step ``times[j]`` on
-    (:func:`moved`), less the free response ``free``, over the raise. Rows before the move are 0."""
-    effects = []
-    for k, t in zip(inputs, times):
-        raised, size = moved(np.ascontiguousarray(held, dtype=float), int(k), int(t))
-        states, outputs = rollout(start, raised, sample_time_s)
-        effects.append(((states - free[0]) / size, (outputs - free[1]) / size))
-    return effects
+def move_effects(start: RolloutStart, held: np.ndarray, sample_time_s: float, inputs: np.ndarray,
+                 times: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Each continuous input's move's effect per unit move along the rollout under ``held``
+    (``horizon.move_response = "rollout"``): move j raises input ``inputs[j]`` from step ``times[j]``
+    on, and its effect on the pressures (n, 2) and outputs (n, 2) is the model's sensitivity along
+    the rollout (:func:`compiled_tangent`; structured model only). Rows before the move are 0."""
+    if start.compiled is None:
+        raise ValueError("horizon.move_response = 'rollout' needs the structured model (model.structure = 'plant')")
+    n = len(held)
+    previewed = len(start.speeds) > 0
+    _, _, d_states, d_outputs = compiled_tangent(
+        *start.compiled, np.asarray(start.x0, dtype=float), np.ascontiguousarray(held, dtype=float),
+        np.asarray(start.output_bias, dtype=float), float(sample_time_s), rollout_substeps(sample_time_s),
+        np.ascontiguousarray(start.speeds[:n] if previewed else start.speeds, dtype=float),
+        np.ascontiguousarray(start.flow_scales[:n] if previewed else start.flow_scales, dtype=float),
+        np.asarray(inputs, dtype=np.int64), np.asarray(times, dtype=np.int64))
+    return [(d_states[:, :, j], d_outputs[:, :, j]) for j in range(len(inputs))]
 
 
 @njit(cache=True, error_model="numpy")
-def moved(held, k, t):
-    """``held`` (n, inputs) with input ``k`` raised by :data:`MOVE_SECANT` from step ``t`` on (lowered
-    where that would pass 1), and the raise's signed size."""
-    raised = held.copy()
-    size = MOVE_SECANT if held[0, k] + MOVE_SECANT <= 1.0 else -MOVE_SECANT
-    for i in range(t, raised.shape[0]):
-        raised[i, k] += size
-    return raised, size
-
-
-@njit(cache=True, error_model="numpy")
-def place_move_effect(x_out, y_out, state_effect, output_effect, column):
-    """One move's column of a prediction X (n_p, n_kept, n_z + 1) and Y (n_p, 2, n_z + 1): its
-    effect per unit move ``state_effect`` (n_p, >= n_kept), ``output_effect`` (n_p, 2)."""
-    for i in range(x_out.shape[0]):
-        for r in range(x_out.shape[1]):
-            x_out[i, r, column] = state_effect[i, r]
-        for r in range(2):
-            y_out[i, r, column] = output_effect[i, r]
+def compiled_tangent(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds, flow_scales,
+                     move_inputs, move_times):
+    """:func:`compiled_rollout`'s states and outputs (to the bit, refined alike) and, along them,
+    each move's effect per unit move (:func:`mpc.sensitivity.tangent_rollout`)."""
+    out = tangent_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds,
+                          flow_scales, move_inputs, move_times)
+    for _ in range(REFINEMENTS):
+        if np.isfinite(out[0]).all() and np.isfinite(out[1]).all():
+            break
+        substeps *= REFINE_FACTOR
+        out = tangent_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds,
+                              flow_scales, move_inputs, move_times)
+    return out
 
 
 @njit(cache=True, error_model="numpy")
@@ -263,7 +257,7 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
     columns of z, at move steps ``clutch_times``) is not empty - each clutch move's columns from a
     rollout with the clutch switched (``horizon.clutch_response = "rollout"``), and each column in
     ``move_columns`` (continuous input ``move_inputs``' move at step ``move_times``) from a rollout
-    with that move made (``horizon.move_response = "rollout"``, :func:`move_effects`); then the assembly.
+    along the free rollout (``horizon.move_response = "rollout"``, :func:`move_effects`); then the assembly.
     The arithmetic of :func:`rollout_start`, :func:`rollout`, :func:`clutch_switch_effect` and
     :meth:`mpc.qp.QPBuilder.build` one by one, in the same order. ``step`` is a spread
     :class:`mpc.qp_records.QPStep`. Returns the state x_op and the cost constant."""
@@ -281,8 +275,14 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
     held = np.empty((n_p, u_op.shape[0]))
     for i in range(n_p):
         kernels.copy_into(held[i], u_op)
-    free_x, free_y = compiled_rollout(p, fits, theta, mu, p_meas, x, held, bias, pred.sample_time_s, substeps,
-                                      speeds, flow_scales)
+    if move_columns.shape[0] > 0:   # the free rollout and each move's effect along it
+        free_x, free_y, d_states, d_outputs = compiled_tangent(p, fits, theta, mu, p_meas, x, held, bias,
+                                                               pred.sample_time_s, substeps, speeds, flow_scales,
+                                                               move_inputs, move_times)
+    else:
+        free_x, free_y = compiled_rollout(p, fits, theta, mu, p_meas, x, held, bias, pred.sample_time_s, substeps,
+                                          speeds, flow_scales)
+        d_states = d_outputs = np.zeros((n_p, 2, 0))
     a_d, b_d, _drift = kernels.discretize(a, b, f, pred.sample_time_s, pred.exact)
     kernels.predict(a_d, b_d, np.zeros(f.shape[0]), c, d, g, pred.inputs, pred.response_index, pred.moves,
                     x_buf, y_buf)
@@ -296,9 +296,6 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
                                                   pred.sample_time_s, substeps, speeds, flow_scales)
         kernels.place_clutch_effect(x_buf, y_buf, (switched_x - free_x) / size, (switched_y - free_y) / size,
                                     clutch_columns, clutch_times)
-    for j in range(move_columns.shape[0]):   # the arithmetic of move_effects, then its placing
-        raised, size = moved(held, move_inputs[j], move_times[j])
-        moved_x, moved_y = compiled_rollout(p, fits, theta, mu, p_meas, x, raised, bias, pred.sample_time_s,
-                                            substeps, speeds, flow_scales)
-        place_move_effect(x_buf, y_buf, (moved_x - free_x) / size, (moved_y - free_y) / size, move_columns[j])
+    for j in range(move_columns.shape[0]):   # each move's tangent (move_effects), placed
+        place_move_effect(x_buf, y_buf, d_states[:, :, j], d_outputs[:, :, j], move_columns[j])
     return x, kernels.assemble(x_buf, y_buf, x[:2].copy(), u_op, record.reference_k, record.assembly, record.out)

@@ -227,41 +227,26 @@ def total_power_w(p, pi_c, m_e, dh_s, held):
 
 
 @njit(cache=True, error_model="numpy")
-def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa, jacobians=True):
-    """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10), E and F (speed), at
-    (x, u = [pi_c, N_hat, X, s], theta). ``jacobians=False`` (f and g only) returns empty arrays
-    in their place, the same f and g."""
-    held = held_terms(p, fits, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa)
-    q_c, g_c, dg_c, g_e, eps, _p_set, _offset, de_ds, _rho_meas, parasitic, _w_fan, drag_k, _drag = held
-    rates, terms = state_terms(p, fits, x, u, theta, flow_per_stroke, held)
+def state_jacobians_into(p, x, u, theta, held, terms, integrating, A, B):
+    """A = df/dx and B = df/du of :func:`evaluate` at (x, u) into zeroed A (5, 5) and B (5, 4),
+    from :func:`held_terms`' ``held`` and :func:`state_terms`' ``terms``; ``integrating``: the
+    integrator runs there (dI/dt != 0). Returns dm_e/dx, which the output Jacobians read."""
+    g_c, dg_c, g_e, eps, de_ds = held[1], held[2], held[3], held[4], held[7]
     d_stroke, inside, mu, dmu, m_e, flow, t_c, dt_c, h_l, dh_l, cap_c, dcap_c, num_c, dt_e, cap_e, dcap_e, num_e = terms
-    p_c, p_e = x[PC], x[PE]
     pi_c, fan, ags, v = u[0], u[1], u[2], theta[5]
     t_in_c, h_in_c, h_in_comp = theta[2], theta[4], theta[6]
-    suction = p[SP_SUCTION] != 0.0
     kp, ki = p[SP_PROPORTIONAL_GAIN], p[SP_INTEGRAL_GAIN]
     dq_dfan = Q_C_FAN + Q_C_AGS_FAN * ags
     dq_dags = Q_C_AGS_FAN * fan + Q_C_AGS_SPEED * v
     ua_r, c_w, tau = p[SP_REFRIGERANT_UA], p[SP_WALL_HEAT_CAPACITY], p[SP_SENSOR_TIME_CONSTANT]
-    dh_s, ddh_pc, ddh_pe = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], p_c, p_e)
-    f = np.array(rates)
-    g = np.array([x[TS], total_power_w(p, pi_c, m_e, dh_s, held)])
-    if not jacobians:
-        none = np.empty((0, 0))
-        return f, g, none, none, none, none, np.empty(0), np.empty(0)
-    eta = p[SP_COMPRESSOR_EFFICIENCY]
-    fan_pressure, fan_efficiency = p[SP_FAN_PRESSURE_PA], p[SP_FAN_EFFICIENCY]
-
-    # The Jacobians.
     dm_e = np.zeros(N_STATES)          # d m_e / d x
     dm_e[PE] = d_stroke * dmu
     de = np.zeros(N_STATES)            # d e / d x
-    de[PE if suction else TS] = 1.0
+    de[PE if p[SP_SUCTION] != 0.0 else TS] = 1.0
     dm_e += mu * inside * (kp * de)
     dm_e[INTEGRATOR] += mu * inside
 
     # Rows entry by entry (mpc.kernels.copy_into says why).
-    A = np.zeros((N_STATES, N_STATES))
     for j in range(N_STATES):
         A[PC, j] = (h_in_c - h_l) * pi_c * dm_e[j] / cap_c
         A[PE, j] = (h_l - h_in_comp) * pi_c * dm_e[j] / cap_e
@@ -273,11 +258,10 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     A[TW, TW] = (-g_e - ua_r) / c_w
     A[TS, TW] = (1.0 - eps) / tau
     A[TS, TS] = -1.0 / tau
-    if f[INTEGRATOR] != 0.0:  # d(dI/dt)/dx = K_i de/dx while the integrator runs
+    if integrating:  # d(dI/dt)/dx = K_i de/dx while the integrator runs
         for j in range(N_STATES):
             A[INTEGRATOR, j] = ki * de[j]
 
-    B = np.zeros((N_STATES, 4))
     dm_ds = mu * inside * kp * de_ds    # d m_e / d s: the law strokes against the new set-point
     B[PC, 0] = m_e * (h_in_c - h_l) / cap_c
     B[PC, 1] = -dg_c * dq_dfan * (t_c - t_in_c) / cap_c
@@ -285,21 +269,60 @@ def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure
     B[PE, 0] = m_e * (h_l - h_in_comp) / cap_e
     B[PC, 3] = (h_in_c - h_l) * pi_c * dm_ds / cap_c
     B[PE, 3] = (h_l - h_in_comp) * pi_c * dm_ds / cap_e
-    if f[INTEGRATOR] != 0.0:
+    if integrating:
         B[INTEGRATOR, 3] = ki * de_ds
+    return dm_e
 
-    C = np.zeros((2, N_STATES))
+
+@njit(cache=True, error_model="numpy")
+def output_jacobians_into(p, u, theta, held, terms, dm_e, isentropic, C, D):
+    """C = dg/dx and D = dg/du of :func:`evaluate` into zeroed C (2, 5) and D (2, 4), with
+    ``dm_e`` from :func:`state_jacobians_into` and ``isentropic`` the isentropic rise and its
+    partials (:func:`mpc.fits.isentropic_rise_fit`)."""
+    q_c, de_ds, parasitic, drag_k = held[0], held[7], held[9], held[11]
+    inside, mu, m_e = terms[1], terms[2], terms[4]
+    pi_c, fan, ags, v = u[0], u[1], u[2], theta[5]
+    dh_s, ddh_pc, ddh_pe = isentropic
+    eta, kp = p[SP_COMPRESSOR_EFFICIENCY], p[SP_PROPORTIONAL_GAIN]
+    fan_pressure, fan_efficiency = p[SP_FAN_PRESSURE_PA], p[SP_FAN_EFFICIENCY]
+    dq_dfan = Q_C_FAN + Q_C_AGS_FAN * ags
+    dq_dags = Q_C_AGS_FAN * fan + Q_C_AGS_SPEED * v
+    dm_ds = mu * inside * kp * de_ds
     C[0, TS] = 1.0
     for j in range(N_STATES):
         C[1, j] = pi_c * dh_s * dm_e[j] / eta
     C[1, PC] += pi_c * m_e * ddh_pc / eta
     C[1, PE] += pi_c * m_e * ddh_pe / eta
     fan_power_per_fan = (dq_dfan * fan * fan + 2.0 * q_c * fan) * fan_pressure / fan_efficiency
-    D = np.zeros((2, 4))
     D[1, 3] = pi_c * dh_s * dm_ds / eta
     D[1, 0] = m_e * dh_s / eta + parasitic
     D[1, 1] = fan_power_per_fan + drag_k * dq_dfan
     D[1, 2] = dq_dags * fan_pressure * fan * fan / fan_efficiency + drag_k * dq_dags
+
+
+@njit(cache=True, error_model="numpy")
+def evaluate(p, fits, x, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa, jacobians=True):
+    """f = dx/dt, g = y and the analytic Jacobians A, B, C, D (eq. 10), E and F (speed), at
+    (x, u = [pi_c, N_hat, X, s], theta). ``jacobians=False`` (f and g only) returns empty arrays
+    in their place, the same f and g."""
+    held = held_terms(p, fits, u, theta, flow_per_stroke, measured_evaporator_pressure_kpa)
+    dg_c = held[2]
+    rates, terms = state_terms(p, fits, x, u, theta, flow_per_stroke, held)
+    m_e, t_c, cap_c = terms[4], terms[6], terms[10]
+    p_c, p_e = x[PC], x[PE]
+    pi_c, fan, ags, v = u[0], u[1], u[2], theta[5]
+    t_in_c = theta[2]
+    dh_s, ddh_pc, ddh_pe = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], p_c, p_e)
+    f = np.array(rates)
+    g = np.array([x[TS], total_power_w(p, pi_c, m_e, dh_s, held)])
+    if not jacobians:
+        none = np.empty((0, 0))
+        return f, g, none, none, none, none, np.empty(0), np.empty(0)
+    A, B = np.zeros((N_STATES, N_STATES)), np.zeros((N_STATES, 4))
+    C, D = np.zeros((2, N_STATES)), np.zeros((2, 4))
+    dm_e = state_jacobians_into(p, x, u, theta, held, terms, f[INTEGRATOR] != 0.0, A, B)
+    output_jacobians_into(p, u, theta, held, terms, dm_e, (dh_s, ddh_pc, ddh_pe), C, D)
+    fan_pressure, fan_efficiency = p[SP_FAN_PRESSURE_PA], p[SP_FAN_EFFICIENCY]
     d_pc, d_power = speed_partials(p[SP_AIR_DENSITY], p[SP_MOMENTUM_LOSS], fan_pressure, fan_efficiency,
                                    v, fan, ags, dg_c, t_c, t_in_c, cap_c)
     e_v = np.zeros(N_STATES)

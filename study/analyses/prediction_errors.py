@@ -193,8 +193,8 @@ def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Re
         if nonlinear and move_response == "rollout":
             steps = np.diff(record.commands[k:k + n] - u_op, axis=0, prepend=0.0)
             rolled = [(j, t, steps[t, j]) for j in ROLLED_INPUTS for t in range(n) if steps[t, j] != 0.0]
-            effects = move_effects(start, held, (free_x, free_y), h.sample_time_s,
-                                   np.array([j for j, _, _ in rolled]), np.array([t for _, t, _ in rolled]))
+            effects = move_effects(start, held, h.sample_time_s, np.array([j for j, _, _ in rolled], dtype=np.int64),
+                                   np.array([t for _, t, _ in rolled], dtype=np.int64))
         dx = np.zeros(len(start.x0))
         for i in range(n):
             du = record.commands[k + i] - u_op
