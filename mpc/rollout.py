@@ -23,8 +23,8 @@ from mpc.linearization import Linearization
 from mpc.model import M_AIR_OUT, M_PE, M_POWER, M_THETA, PredictionModel
 from mpc.qp_records import step_record
 from mpc.fits import FIT_ISENTROPIC_RISE, isentropic_rise_fit
-from mpc.sensitivity import SPEED, place_move_effect, tangent_rollout
-from mpc.structured import PC, PE, TS, engaged_flow, held_terms, measured_state, state_terms, total_power_w
+from mpc.sensitivity import first_step, next_step, place_move_effect, tangent_rollout
+from mpc.structured import PC, PE, TS, engaged_flow, measured_state, state_terms, total_power_w
 from mpc.structured import evaluate as structured_evaluate
 from mpc.structured_model import StructuredModel
 
@@ -88,23 +88,10 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
     outputs = np.empty((n, 2))
     if n == 0:   # no command to hold (and no first row to read)
         return states, outputs
-    u = np.zeros(4)
-    kernels.copy_into(u, commands[0])
-    previewed = speeds.shape[0] > 0
-    theta_i, mu_i = theta.copy(), mu
-    if previewed:
-        theta_i[SPEED], mu_i = speeds[0], mu * flow_scales[0]
-    held = held_terms(p, fits, u, theta_i, mu_i, p_meas)
+    u, theta_i, mu_i, held = first_step(p, fits, commands, theta, mu, p_meas, speeds, flow_scales)
     for i in range(n):
-        changed = False
-        for j in range(commands.shape[1] if i > 0 else 0):   # step 0's are taken above
-            changed |= commands[i, j] != commands[i - 1, j]
-        if previewed and i > 0 and (speeds[i] != speeds[i - 1] or flow_scales[i] != flow_scales[i - 1]):
-            theta_i[SPEED], mu_i = speeds[i], mu * flow_scales[i]
-            changed = True
-        if changed:
-            kernels.copy_into(u, commands[i])
-            held = held_terms(p, fits, u, theta_i, mu_i, p_meas)
+        if i > 0:
+            mu_i, held = next_step(p, fits, commands, i, u, theta_i, mu, mu_i, p_meas, speeds, flow_scales, held)
         for _ in range(substeps):   # x + h f, in place
             f0, f1, f2, f3, f4 = state_terms(p, fits, x, u, theta_i, mu_i, held)[0]
             x[0] += h * f0

@@ -21,6 +21,34 @@ SPEED = 5
 
 
 @njit(cache=True, error_model="numpy")
+def first_step(p, fits, commands, theta, mu, p_meas, speeds, flow_scales):
+    """A rollout's first step: its inputs u, theta and the flow per unit stroke mu (with a
+    preview, the first previewed speed and flow scale) and what they fix (:func:`held_terms`)."""
+    u = np.zeros(4)
+    kernels.copy_into(u, commands[0])
+    theta_i, mu_i = theta.copy(), mu
+    if speeds.shape[0] > 0:
+        theta_i[SPEED], mu_i = speeds[0], mu * flow_scales[0]
+    return u, theta_i, mu_i, held_terms(p, fits, u, theta_i, mu_i, p_meas)
+
+
+@njit(cache=True, error_model="numpy")
+def next_step(p, fits, commands, i, u, theta_i, mu, mu_i, p_meas, speeds, flow_scales, held):
+    """Step i > 0 of a rollout: ``u`` and ``theta_i`` set in place to its command and previewed
+    speed, and its mu and held terms, taken again only where the command or the speed changed."""
+    changed = False
+    for j in range(commands.shape[1]):
+        changed |= commands[i, j] != commands[i - 1, j]
+    if speeds.shape[0] > 0 and (speeds[i] != speeds[i - 1] or flow_scales[i] != flow_scales[i - 1]):
+        theta_i[SPEED], mu_i = speeds[i], mu * flow_scales[i]
+        changed = True
+    if changed:
+        kernels.copy_into(u, commands[i])
+        held = held_terms(p, fits, u, theta_i, mu_i, p_meas)
+    return mu_i, held
+
+
+@njit(cache=True, error_model="numpy")
 def lu_factor(m, pivots):
     """In-place LU factorization with partial pivoting of a small square ``m`` (rows swapped as
     ``pivots`` records): a 5 x 5 each sub-step, where LAPACK's call costs more than the arithmetic."""
@@ -87,23 +115,10 @@ def tangent_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_
     lu, pivots = np.empty((N_STATES, N_STATES)), np.empty(N_STATES, dtype=np.int64)
     a, b = np.zeros((N_STATES, N_STATES)), np.zeros((N_STATES, 4))
     c, d = np.zeros((2, N_STATES)), np.zeros((2, 4))
-    u = np.zeros(4)
-    kernels.copy_into(u, commands[0])
-    previewed = speeds.shape[0] > 0
-    theta_i, mu_i = theta.copy(), mu
-    if previewed:
-        theta_i[SPEED], mu_i = speeds[0], mu * flow_scales[0]
-    held = held_terms(p, fits, u, theta_i, mu_i, p_meas)
+    u, theta_i, mu_i, held = first_step(p, fits, commands, theta, mu, p_meas, speeds, flow_scales)
     for i in range(n):
-        changed = False
-        for j in range(commands.shape[1] if i > 0 else 0):   # step 0's are taken above
-            changed |= commands[i, j] != commands[i - 1, j]
-        if previewed and i > 0 and (speeds[i] != speeds[i - 1] or flow_scales[i] != flow_scales[i - 1]):
-            theta_i[SPEED], mu_i = speeds[i], mu * flow_scales[i]
-            changed = True
-        if changed:
-            kernels.copy_into(u, commands[i])
-            held = held_terms(p, fits, u, theta_i, mu_i, p_meas)
+        if i > 0:
+            mu_i, held = next_step(p, fits, commands, i, u, theta_i, mu, mu_i, p_meas, speeds, flow_scales, held)
         for _ in range(substeps):
             rates, terms = state_terms(p, fits, x, u, theta_i, mu_i, held)
             a[:], b[:] = 0.0, 0.0
