@@ -10,7 +10,6 @@ it (simulation error), and the MPC can take its free response from it
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -22,9 +21,8 @@ from mpc.layout import CLUTCH
 from mpc.linearization import Linearization
 from mpc.model import M_AIR_OUT, M_PE, M_POWER, M_THETA, PredictionModel
 from mpc.qp_records import step_record
-from mpc.fits import FIT_ISENTROPIC_RISE, isentropic_rise_fit
-from mpc.sensitivity import first_step, next_step, place_move_effect, tangent_rollout
-from mpc.structured import PC, PE, TS, engaged_flow, measured_state, state_terms, total_power_w
+from mpc.sensitivity import advance, first_step, next_step, place_move_effect, record_step, tangent_rollout
+from mpc.structured import measured_state, state_terms
 from mpc.structured import evaluate as structured_evaluate
 from mpc.structured_model import StructuredModel
 
@@ -93,17 +91,8 @@ def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s
         if i > 0:
             mu_i, held = next_step(p, fits, commands, i, u, theta_i, mu, mu_i, p_meas, speeds, flow_scales, held)
         for _ in range(substeps):   # x + h f, in place
-            f0, f1, f2, f3, f4 = state_terms(p, fits, x, u, theta_i, mu_i, held)[0]
-            x[0] += h * f0
-            x[1] += h * f1
-            x[2] += h * f2
-            x[3] += h * f3
-            x[4] += h * f4
-        kernels.copy_into(states[i], x)
-        m_e = engaged_flow(p, fits, x, mu_i, held, math.log(x[PE]))[5]
-        outputs[i, 0] = x[TS] + bias[0]
-        dh_s = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])[0]
-        outputs[i, 1] = total_power_w(p, u[0], m_e, dh_s, held) + bias[1]
+            advance(x, h, state_terms(p, fits, x, u, theta_i, mu_i, held)[0])
+        record_step(p, fits, x, u, mu_i, held, bias, states[i], outputs[i])
     return states, outputs
 
 

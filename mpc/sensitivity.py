@@ -49,6 +49,29 @@ def next_step(p, fits, commands, i, u, theta_i, mu, mu_i, p_meas, speeds, flow_s
 
 
 @njit(cache=True, error_model="numpy")
+def advance(x, h, rates):
+    """One Euler sub-step in place: x + h f."""
+    f0, f1, f2, f3, f4 = rates
+    x[0] += h * f0
+    x[1] += h * f1
+    x[2] += h * f2
+    x[3] += h * f3
+    x[4] += h * f4
+
+
+@njit(cache=True, error_model="numpy")
+def record_step(p, fits, x, u, mu_i, held, bias, state_row, output_row):
+    """A rollout step's end: the state, and the outputs g(x, u) + bias the sensors would report
+    then. Returns the isentropic rise and its partials there (:func:`mpc.fits.isentropic_rise_fit`)."""
+    kernels.copy_into(state_row, x)
+    m_e = engaged_flow(p, fits, x, mu_i, held, math.log(x[PE]))[5]
+    output_row[0] = x[TS] + bias[0]
+    isentropic = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])
+    output_row[1] = total_power_w(p, u[0], m_e, isentropic[0], held) + bias[1]
+    return isentropic
+
+
+@njit(cache=True, error_model="numpy")
 def lu_factor(m, pivots):
     """In-place LU factorization with partial pivoting of a small square ``m`` (rows swapped as
     ``pivots`` records): a 5 x 5 each sub-step, where LAPACK's call costs more than the arithmetic."""
@@ -132,17 +155,8 @@ def tangent_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_
                     for r in range(N_STATES):
                         sens[r, j] += h * b[r, move_inputs[j]]
             lu_solve(lu, pivots, sens)
-            f0, f1, f2, f3, f4 = rates   # x + h f, in place, as _euler_rollout
-            x[0] += h * f0
-            x[1] += h * f1
-            x[2] += h * f2
-            x[3] += h * f3
-            x[4] += h * f4
-        kernels.copy_into(states[i], x)
-        m_e = engaged_flow(p, fits, x, mu_i, held, math.log(x[PE]))[5]
-        outputs[i, 0] = x[TS] + bias[0]
-        isentropic = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])
-        outputs[i, 1] = total_power_w(p, u[0], m_e, isentropic[0], held) + bias[1]
+            advance(x, h, rates)   # as _euler_rollout
+        isentropic = record_step(p, fits, x, u, mu_i, held, bias, states[i], outputs[i])
         if moves > 0:   # the outputs' tangent at the step's end, g(x_{i+1}, u_i)
             rates, terms = state_terms(p, fits, x, u, theta_i, mu_i, held)
             a[:], b[:], c[:], d[:] = 0.0, 0.0, 0.0, 0.0
