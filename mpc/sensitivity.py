@@ -74,7 +74,7 @@ def record_step(p, fits, x, u, mu_i, held, bias, state_row, output_row):
 @njit(cache=True, error_model="numpy")
 def lu_factor(m, pivots):
     """In-place LU factorization with partial pivoting of a small square ``m`` (rows swapped as
-    ``pivots`` records): a 5 x 5 each sub-step, where LAPACK's call costs more than the arithmetic."""
+    ``pivots`` records), the 5 x 5 of each sub-step, in the compiled loop rather than a library call."""
     n = m.shape[0]
     for c in range(n):
         best = c
