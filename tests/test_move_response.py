@@ -67,7 +67,7 @@ def test_the_sensitivity_stays_bounded_where_the_rollout_chatters():
     rollout chatters between the stroke's clamps. There forward-Euler sensitivities grew to
     2.6e12 W per unit set-point, and a 0.01 finite difference of the rollouts gives 1e6-7e6 W per
     unit input, 400-3400 times the continuous model's (0.02-s rollouts: 1.9-2.7 kW). The
-    backward-Euler sensitivity stays finite and under 1e5 W per unit input; it is still 3-22
+    backward-Euler sensitivity stays finite and under 1e5 W per unit input; it is still 2.5-22
     times the continuous model's there (docs/controllers.md 'Move response')."""
     from mpc.structured_model import StructuredModel
     cfg, plant, measurements = baseline_measurements(200, "mechanical")
@@ -144,7 +144,7 @@ def test_the_set_point_moves_effect_follows_the_trajectory_not_step_k():
     for _ in range(60):
         dx = a_d @ dx + b_d[:, SETPOINT]
         linear.append(lin.C[1] @ dx + lin.D[1, SETPOINT])
-    assert effect[45, 1] < 1.3 * linear[45] < 0.0, (effect[45, 1], linear[45])   # measured: 1.47x
+    assert effect[45, 1] < 1.3 * linear[45] < 0.0, (effect[45, 1], linear[45])   # measured: 1.44x
 
 
 def test_move_response_rollout_needs_the_nonlinear_free_response():
