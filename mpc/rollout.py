@@ -10,6 +10,7 @@ it (simulation error), and the MPC can take its free response from it
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -21,8 +22,10 @@ from mpc.layout import CLUTCH
 from mpc.linearization import Linearization
 from mpc.model import M_AIR_OUT, M_PE, M_POWER, M_THETA, PredictionModel
 from mpc.qp_records import step_record
-from mpc.sensitivity import advance, first_step, next_step, place_move_effect, record_step, tangent_rollout
-from mpc.structured import measured_state, state_terms
+from mpc.fits import FIT_ISENTROPIC_RISE, isentropic_rise_fit
+from mpc.sensitivity import place_move_effect, sensitivity_outputs, sensitivity_substep, sensitivity_work
+from mpc.structured import (INTEGRATOR, PC, PE, TS, engaged_flow, held_terms, measured_state, state_terms,
+                            total_power_w)
 from mpc.structured import evaluate as structured_evaluate
 from mpc.structured_model import StructuredModel
 
@@ -55,45 +58,88 @@ class RolloutStart:
 #: step (the one failed QP of the 536,000 in that study); the same rollout at 0.05 s stays finite.
 REFINE_FACTOR = 4
 REFINEMENTS = 3
+#: theta's vehicle speed entry (eq. 8's v), which a speed preview sets step by step.
+SPEED = 5
+#: No move's sensitivity: a plain rollout.
+_NO_MOVES = np.zeros(0, dtype=np.int64)
 
 
 @njit(cache=True, error_model="numpy")
-def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds, flow_scales):
+def compiled_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds, flow_scales,
+                     move_inputs, move_times):
     """:func:`rollout` of the structured model (:func:`mpc.structured.evaluate`) in one call:
     at ``substeps`` Euler sub-steps a step, refined (:data:`REFINE_FACTOR`) where it diverges.
     ``speeds`` and ``flow_scales`` (n,), where not empty: step i's vehicle speed [m/s] (theta's)
-    and the factor on the flow per unit stroke mu (a speed preview); empty: theta and mu held."""
-    states, outputs = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps,
-                                     speeds, flow_scales)
+    and the factor on the flow per unit stroke mu (a speed preview); empty: theta and mu held.
+    ``move_inputs`` and ``move_times`` (moves,): continuous inputs raised from those steps on,
+    whose effect per unit move along the rollout is taken beside it (:mod:`mpc.sensitivity`,
+    ``horizon.move_response = "rollout"``); empty: none. Returns the states (n, 5), the outputs
+    (n, 2) and the moves' effects on the pressures and on the outputs (n, 2, moves) each."""
+    out = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds,
+                         flow_scales, move_inputs, move_times)
     for _ in range(REFINEMENTS):
-        if np.isfinite(states).all() and np.isfinite(outputs).all():
+        if np.isfinite(out[0]).all() and np.isfinite(out[1]).all():
             break
         substeps *= REFINE_FACTOR
-        states, outputs = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps,
-                                         speeds, flow_scales)
-    return states, outputs
+        out = _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds,
+                             flow_scales, move_inputs, move_times)
+    return out
 
 
 @njit(cache=True, error_model="numpy")
-def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds, flow_scales):
+def _euler_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds, flow_scales,
+                   move_inputs, move_times):
     """The arithmetic of :func:`mpc.structured.evaluate`'s f and g, with what depends on the
     inputs and theta alone (:func:`mpc.structured.held_terms`) taken once per command (and per
-    previewed speed) and no array built per sub-step."""
-    n = commands.shape[0]
+    previewed speed) and no array built per sub-step; and each move's sensitivity beside it
+    (:func:`mpc.sensitivity.sensitivity_substep`, :func:`mpc.sensitivity.sensitivity_outputs`)."""
+    n, moves = commands.shape[0], move_inputs.shape[0]
     h = sample_time_s / substeps
     x = x0.copy()
     states = np.empty((n, x.shape[0]))
     outputs = np.empty((n, 2))
+    d_states = np.zeros((n, 2, moves))
+    d_outputs = np.zeros((n, 2, moves))
     if n == 0:   # no command to hold (and no first row to read)
-        return states, outputs
-    u, theta_i, mu_i, held = first_step(p, fits, commands, theta, mu, p_meas, speeds, flow_scales)
+        return states, outputs, d_states, d_outputs
+    sens, lu, pivots, a, b, c, d = sensitivity_work(moves)
+    u = np.zeros(4)
+    kernels.copy_into(u, commands[0])
+    previewed = speeds.shape[0] > 0
+    theta_i, mu_i = theta.copy(), mu
+    if previewed:
+        theta_i[SPEED], mu_i = speeds[0], mu * flow_scales[0]
+    held = held_terms(p, fits, u, theta_i, mu_i, p_meas)
     for i in range(n):
-        if i > 0:
-            mu_i, held = next_step(p, fits, commands, i, u, theta_i, mu, mu_i, p_meas, speeds, flow_scales, held)
+        changed = False
+        for j in range(commands.shape[1] if i > 0 else 0):   # step 0's are taken above
+            changed |= commands[i, j] != commands[i - 1, j]
+        if previewed and i > 0 and (speeds[i] != speeds[i - 1] or flow_scales[i] != flow_scales[i - 1]):
+            theta_i[SPEED], mu_i = speeds[i], mu * flow_scales[i]
+            changed = True
+        if changed:
+            kernels.copy_into(u, commands[i])
+            held = held_terms(p, fits, u, theta_i, mu_i, p_meas)
         for _ in range(substeps):   # x + h f, in place
-            advance(x, h, state_terms(p, fits, x, u, theta_i, mu_i, held)[0])
-        record_step(p, fits, x, u, mu_i, held, bias, states[i], outputs[i])
-    return states, outputs
+            rates, terms = state_terms(p, fits, x, u, theta_i, mu_i, held)
+            if moves > 0:
+                sensitivity_substep(p, x, u, theta_i, held, terms, rates[INTEGRATOR] != 0.0, h, i, move_inputs,
+                                    move_times, sens, lu, pivots, a, b)
+            f0, f1, f2, f3, f4 = rates
+            x[0] += h * f0
+            x[1] += h * f1
+            x[2] += h * f2
+            x[3] += h * f3
+            x[4] += h * f4
+        kernels.copy_into(states[i], x)
+        m_e = engaged_flow(p, fits, x, mu_i, held, math.log(x[PE]))[5]
+        outputs[i, 0] = x[TS] + bias[0]
+        isentropic = isentropic_rise_fit(fits[FIT_ISENTROPIC_RISE], x[PC], x[PE])
+        outputs[i, 1] = total_power_w(p, u[0], m_e, isentropic[0], held) + bias[1]
+        if moves > 0:   # the effects at the step's end, g(x_{i+1}, u_i)
+            sensitivity_outputs(p, fits, x, u, theta_i, mu_i, held, isentropic, i, move_inputs, move_times, sens, a,
+                                b, c, d, d_states, d_outputs)
+    return states, outputs, d_states, d_outputs
 
 
 def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float | None,
@@ -122,6 +168,16 @@ def rollout_start(model: PredictionModel | StructuredModel, m, integrator: float
     return RolloutStart(x0, evaluate, bias, compiled)
 
 
+def _previewed(start: RolloutStart, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The start's previewed speeds and flow scales for a rollout of n steps (empty: none)."""
+    if len(start.speeds) == 0:
+        return start.speeds, start.flow_scales
+    if len(start.speeds) < n:
+        raise ValueError(f"a previewed rollout of {n} steps needs {n} speeds, not {len(start.speeds)}")
+    return (np.ascontiguousarray(start.speeds[:n], dtype=float),
+            np.ascontiguousarray(start.flow_scales[:n], dtype=float))
+
+
 def rollout_substeps(sample_time_s: float, substep_s: float = ROLLOUT_SUBSTEP_S) -> int:
     """Euler sub-steps of a rollout per sample of ``sample_time_s``, each about ``substep_s``."""
     return max(1, int(round(sample_time_s / substep_s)))
@@ -136,15 +192,10 @@ def rollout(start: RolloutStart, commands: np.ndarray, sample_time_s: float,
     n = len(commands)
     substeps = rollout_substeps(sample_time_s, substep_s)
     if start.compiled is not None:
-        previewed = len(start.speeds) > 0
-        if previewed and len(start.speeds) < n:
-            raise ValueError(f"a previewed rollout of {n} steps needs {n} speeds, not {len(start.speeds)}")
         return compiled_rollout(*start.compiled, np.asarray(start.x0, dtype=float),
                                 np.ascontiguousarray(commands, dtype=float),
                                 np.asarray(start.output_bias, dtype=float), float(sample_time_s), substeps,
-                                np.ascontiguousarray(start.speeds[:n] if previewed else start.speeds, dtype=float),
-                                np.ascontiguousarray(start.flow_scales[:n] if previewed else start.flow_scales,
-                                                     dtype=float))
+                                *_previewed(start, n), _NO_MOVES, _NO_MOVES)[:2]
     if len(start.speeds) > 0:
         raise ValueError("a speed-previewed rollout needs the structured model (model.structure = 'plant')")
     for _ in range(REFINEMENTS + 1):
@@ -192,34 +243,14 @@ def move_effects(start: RolloutStart, held: np.ndarray, sample_time_s: float, in
     """Each continuous input's move's effect per unit move along the rollout under ``held``
     (``horizon.move_response = "rollout"``): move j raises input ``inputs[j]`` from step ``times[j]``
     on, and its effect on the pressures (n, 2) and outputs (n, 2) is the model's sensitivity along
-    the rollout (:func:`compiled_tangent`; structured model only). Rows before the move are 0."""
+    the rollout (:func:`compiled_rollout`; structured model only). Rows before the move are 0."""
     if start.compiled is None:
         raise ValueError("horizon.move_response = 'rollout' needs the structured model (model.structure = 'plant')")
-    n = len(held)
-    previewed = len(start.speeds) > 0
-    _, _, d_states, d_outputs = compiled_tangent(
+    _, _, d_states, d_outputs = compiled_rollout(
         *start.compiled, np.asarray(start.x0, dtype=float), np.ascontiguousarray(held, dtype=float),
         np.asarray(start.output_bias, dtype=float), float(sample_time_s), rollout_substeps(sample_time_s),
-        np.ascontiguousarray(start.speeds[:n] if previewed else start.speeds, dtype=float),
-        np.ascontiguousarray(start.flow_scales[:n] if previewed else start.flow_scales, dtype=float),
-        np.asarray(inputs, dtype=np.int64), np.asarray(times, dtype=np.int64))
+        *_previewed(start, len(held)), np.asarray(inputs, dtype=np.int64), np.asarray(times, dtype=np.int64))
     return [(d_states[:, :, j], d_outputs[:, :, j]) for j in range(len(inputs))]
-
-
-@njit(cache=True, error_model="numpy")
-def compiled_tangent(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds, flow_scales,
-                     move_inputs, move_times):
-    """:func:`compiled_rollout`'s states and outputs (to the bit, refined alike) and, along them,
-    each move's effect per unit move (:func:`mpc.sensitivity.tangent_rollout`)."""
-    out = tangent_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds,
-                          flow_scales, move_inputs, move_times)
-    for _ in range(REFINEMENTS):
-        if np.isfinite(out[0]).all() and np.isfinite(out[1]).all():
-            break
-        substeps *= REFINE_FACTOR
-        out = tangent_rollout(p, fits, theta, mu, p_meas, x0, commands, bias, sample_time_s, substeps, speeds,
-                              flow_scales, move_inputs, move_times)
-    return out
 
 
 @njit(cache=True, error_model="numpy")
@@ -232,8 +263,9 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
     with the rollout as the constant column, and - where ``clutch_columns`` (the clutch moves'
     columns of z, at move steps ``clutch_times``) is not empty - each clutch move's columns from a
     rollout with the clutch switched (``horizon.clutch_response = "rollout"``), and each column in
-    ``move_columns`` (continuous input ``move_inputs``' move at step ``move_times``) from a rollout
-    along the free rollout (``horizon.move_response = "rollout"``, :func:`move_effects`); then the assembly.
+    ``move_columns`` (continuous input ``move_inputs``' move at step ``move_times``) from its
+    sensitivity along the free rollout (``horizon.move_response = "rollout"``, :func:`move_effects`);
+    then the assembly.
     The arithmetic of :func:`rollout_start`, :func:`rollout`, :func:`clutch_switch_effect` and
     :meth:`mpc.qp.QPBuilder.build` one by one, in the same order. ``step`` is a spread
     :class:`mpc.qp_records.QPStep`. Returns the state x_op and the cost constant."""
@@ -251,14 +283,9 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
     held = np.empty((n_p, u_op.shape[0]))
     for i in range(n_p):
         kernels.copy_into(held[i], u_op)
-    if move_columns.shape[0] > 0:   # the free rollout and each move's effect along it
-        free_x, free_y, d_states, d_outputs = compiled_tangent(p, fits, theta, mu, p_meas, x, held, bias,
-                                                               pred.sample_time_s, substeps, speeds, flow_scales,
-                                                               move_inputs, move_times)
-    else:
-        free_x, free_y = compiled_rollout(p, fits, theta, mu, p_meas, x, held, bias, pred.sample_time_s, substeps,
-                                          speeds, flow_scales)
-        d_states = d_outputs = np.zeros((n_p, 2, 0))
+    free_x, free_y, d_states, d_outputs = compiled_rollout(p, fits, theta, mu, p_meas, x, held, bias,
+                                                           pred.sample_time_s, substeps, speeds, flow_scales,
+                                                           move_inputs, move_times)
     a_d, b_d, _drift = kernels.discretize(a, b, f, pred.sample_time_s, pred.exact)
     kernels.predict(a_d, b_d, np.zeros(f.shape[0]), c, d, g, pred.inputs, pred.response_index, pred.moves,
                     x_buf, y_buf)
@@ -269,9 +296,10 @@ def rollout_qp_step(p, fits, measured, integrator, u_op, bias_correction, clutch
     if clutch_columns.shape[0] > 0:   # the arithmetic of clutch_switch_effect, then its placing
         switched, size = clutch_switched(held)
         switched_x, switched_y = compiled_rollout(p, fits, theta, mu, p_meas, x, switched, bias,
-                                                  pred.sample_time_s, substeps, speeds, flow_scales)
+                                                  pred.sample_time_s, substeps, speeds, flow_scales,
+                                                  move_inputs[:0], move_times[:0])[:2]
         kernels.place_clutch_effect(x_buf, y_buf, (switched_x - free_x) / size, (switched_y - free_y) / size,
                                     clutch_columns, clutch_times)
-    for j in range(move_columns.shape[0]):   # each move's tangent (move_effects), placed
+    for j in range(move_columns.shape[0]):   # each move's effect along the rollout (move_effects), placed
         place_move_effect(x_buf, y_buf, d_states[:, :, j], d_outputs[:, :, j], move_columns[j])
     return x, kernels.assemble(x_buf, y_buf, x[:2].copy(), u_op, record.reference_k, record.assembly, record.out)

@@ -68,7 +68,7 @@ def test_a_rollout_that_leaves_the_physics_is_refined_until_it_stays_finite():
     non-finite within its first step; the rollout is taken again at 0.05 s, and the interpreted
     loop does the same."""
     import dataclasses
-    from mpc.rollout import REFINE_FACTOR, _euler_rollout
+    from mpc.rollout import _NO_MOVES, REFINE_FACTOR, _euler_rollout
     from study.config import load_config
     from study.loop.build import make_controller, make_plant
     cfg = load_config(None, preset="mechanical")
@@ -87,12 +87,13 @@ def test_a_rollout_that_leaves_the_physics_is_refined_until_it_stays_finite():
     u_op = ctl.operating_point(m)
     start = rollout_start(ctl.model, m, ctl.displacement.integrator, u_op, True)
     held = np.tile(u_op, (60, 1))
-    coarse = _euler_rollout(*start.compiled, start.x0, held, start.output_bias, 1.0, 5, start.speeds, start.flow_scales)
+    coarse = _euler_rollout(*start.compiled, start.x0, held, start.output_bias, 1.0, 5, start.speeds, start.flow_scales,
+                            _NO_MOVES, _NO_MOVES)
     assert not np.isfinite(coarse[0]).all()
     states, outputs = rollout(start, held, 1.0)
     assert np.isfinite(states).all() and np.isfinite(outputs).all()
     fine = _euler_rollout(*start.compiled, start.x0, held, start.output_bias, 1.0, 5 * REFINE_FACTOR,
-                          start.speeds, start.flow_scales)
+                          start.speeds, start.flow_scales, _NO_MOVES, _NO_MOVES)
     np.testing.assert_array_equal(states, fine[0])
     interpreted = rollout(dataclasses.replace(start, compiled=None), held, 1.0)
     np.testing.assert_allclose(interpreted[0], states, rtol=1e-12)

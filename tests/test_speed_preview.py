@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mpc.parameters import MPCConfig
-from mpc.rollout import RolloutStart, clutch_switch_effect, rollout, rollout_start
+from mpc.rollout import RolloutStart, clutch_switch_effect, move_effects, rollout, rollout_start
 from mpc.structured_model import StructuredModel
 from plant.configuration import ConfigError, from_mapping
 from study.config import ResolvedConfig, load_config
@@ -75,8 +75,11 @@ def test_previewing_the_measured_speed_is_the_held_rollout():
                                             flow_scales=model.flow_scales(np.full(30, v), v)), commands, 1.0)
     np.testing.assert_array_equal(held[0], previewed[0])
     np.testing.assert_array_equal(held[1], previewed[1])
+    short = dataclasses.replace(start, speeds=np.full(10, v), flow_scales=np.ones(10))
     with pytest.raises(ValueError, match="needs 30 speeds"):
-        rollout(dataclasses.replace(start, speeds=np.full(10, v), flow_scales=np.ones(10)), commands, 1.0)
+        rollout(short, commands, 1.0)
+    with pytest.raises(ValueError, match="needs 30 speeds"):   # the moves' effects read the same preview
+        move_effects(short, commands, 1.0, np.array([1]), np.array([0]))
 
 
 def test_flow_scales_are_the_map_at_each_speed_over_the_map_at_the_measured_one():
