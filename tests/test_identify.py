@@ -350,3 +350,15 @@ def test_the_identified_map_follows_the_plants_compressor_speed(udds):
         assert n == pytest.approx(plant.conditions(v).compressor_speed_rpm, rel=0.15), v
     np.testing.assert_allclose(speeds, shipped["compressor_speed_map_vehicle_speeds_mps"], rtol=1e-12)
     np.testing.assert_allclose(rpm, shipped["compressor_speed_map_rpm"], rtol=1e-6)
+
+
+def test_identify_says_when_the_qps_prediction_is_not_in_its_table(tmp_path):
+    """A formulation the error table has no row for (the moves along the rollout without the
+    clutch's rollout) is said so, not reported under another predictor's name."""
+    (tmp_path / "mpc.toml").write_text('[horizon]\nclutch_response = "linear"\nmove_response = "rollout"\n')
+    result = CliRunner().invoke(app, ["identify", "--evaluations", "1", "--config", str(tmp_path),
+                                      "--output", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert ("the QP's prediction (horizon.free_response = 'nonlinear', clutch_response = 'linear', move_response = "
+            "'rollout') is not among the predictors above" in result.output)
+    assert "against persistence:" not in result.output

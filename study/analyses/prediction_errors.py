@@ -189,7 +189,7 @@ def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Re
             effect_x, effect_y = clutch_switch_effect(start, held, (free_x, free_y), h.sample_time_s)
             clutch = record.commands[k:k + n, CLUTCH] - u_op[CLUTCH]
             clutch_moves = np.diff(clutch, prepend=0.0)
-        rolled = []   # (input, step, size) of each recorded continuous move with a rollout of its own
+        rolled, effects = [], []   # (input, step, size) of each recorded fan and AGS move, and its effect
         if nonlinear and move_response == "rollout":
             steps = np.diff(record.commands[k:k + n] - u_op, axis=0, prepend=0.0)
             rolled = [(j, t, steps[t, j]) for j in ROLLED_INPUTS for t in range(n) if steps[t, j] != 0.0]
@@ -212,7 +212,7 @@ def linearized_predictions(mpc: MPCConfig, plant_config: PlantConfig, record: Re
                     moved = clutch_moves[:i + 1][::-1]   # the move at k + i - j acts j steps on
                     row[i, :2] += moved @ effect_y[:i + 1]
                     row[i, 2:] += moved @ effect_x[:i + 1, :2]
-                for (_, _, size), (effect_states, effect_outputs) in zip(rolled, effects if rolled else ()):
+                for (_, _, size), (effect_states, effect_outputs) in zip(rolled, effects):
                     row[i, :2] += size * effect_outputs[i]
                     row[i, 2:] += size * effect_states[i, :2]
             else:

@@ -209,14 +209,17 @@ def identify(
                 typer.echo(f"  {column} at {steps} steps: {100 * result.improvement('identified', 'persistence', column, steps):.1f} % "
                            f"below persistence, {100 * result.improvement('identified', 'paper', column, steps):.1f} % below the paper model")
         h = resolved.mpc.horizon
-        qp = QP_PREDICTORS.get((h.free_response, h.clutch_response, h.move_response),
-                               QP_PREDICTORS[h.free_response, h.clutch_response, "linear"])
-        typer.echo(f"  the QP's prediction (horizon.free_response = {h.free_response!r}, clutch_response = "
-                   f"{h.clutch_response!r}, move_response = {h.move_response!r}: '{qp}') against persistence:")
-        for column in ERROR_COLUMNS[:2]:
-            typer.echo(f"    {column}: " + ", ".join(
-                f"{100 * result.improvement(qp, 'persistence', column, steps):+.1f} % at {steps} steps"
-                for steps in (10, 30, 60)) + " (negative: worse than persistence)")
+        formulation = (f"horizon.free_response = {h.free_response!r}, clutch_response = {h.clutch_response!r}, "
+                       f"move_response = {h.move_response!r}")
+        qp = QP_PREDICTORS.get((h.free_response, h.clutch_response, h.move_response))
+        if qp is None:
+            typer.echo(f"  the QP's prediction ({formulation}) is not among the predictors above")
+        else:
+            typer.echo(f"  the QP's prediction ({formulation}: '{qp}') against persistence:")
+            for column in ERROR_COLUMNS[:2]:
+                typer.echo(f"    {column}: " + ", ".join(
+                    f"{100 * result.improvement(qp, 'persistence', column, steps):+.1f} % at {steps} steps"
+                    for steps in (10, 30, 60)) + " (negative: worse than persistence)")
         d = result.parasitic
         if d:
             typer.echo(f"  engaged compressor's drag over the {d['steps']} fully engaged steps: model {d['model_kj']:.1f} kJ, "
