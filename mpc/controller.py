@@ -105,6 +105,8 @@ class SLMPCController:
         self.last_solution = None
         self.displacement = DisplacementEstimate(self.model) if self.structured else None
         self._x_op = None   # the structured state of the step being built, until it is applied
+        #: sum-up rounding's carry: the relaxed clutch's on-time not yet applied (steps)
+        self._rounding_carry = 0.0
         if self._patterns is not None:
             self._patterns.reset()
         #: seconds per step of each phase (``acstudy bench`` reports their medians)
@@ -236,7 +238,10 @@ class SLMPCController:
             for k, first_move in self._first_moves:
                 u[k] = min(max(u[k] + moves[first_move], 0.0), 1.0)
             relaxed = u[CLUTCH]
-            u[CLUTCH] = 1.0 if u[CLUTCH] >= self.config.solver.rounding_threshold else 0.0
+            level = relaxed + self._rounding_carry
+            u[CLUTCH] = 1.0 if level >= self.config.solver.rounding_threshold else 0.0
+            if self.config.solver.clutch_rounding == "sum-up":
+                self._rounding_carry = level - u[CLUTCH]   # in [t - 1, t): bounded
             slack = max(0.0, *(moves[c] for c in self._slack_columns)) * self.config.scaling.pressure_scale_kpa
         else:  # hold the last applied commanded inputs; baseline logic keeps the others
             slack = 0.0

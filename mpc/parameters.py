@@ -119,6 +119,7 @@ class Solver:
     max_iter: int = param(4000, "-", lo=10, hi=1000000, source="OSQP iteration cap")
     polishing: bool = param(True, "-", source="OSQP solution polishing (active-set refinement)")
     rounding_threshold: float = param(0.5, "-", lo=0, hi=1, source="paper 2.3 / Appendix B: round the relaxed clutch at 0.5")
+    clutch_rounding: str = param("threshold", "-", choices=("threshold", "sum-up"), source="how the relaxed clutch becomes on/off: 'threshold' rounds each step's first move at rounding_threshold (paper 2.3 / Appendix B); 'sum-up' rounds it with memory, carrying what rounding gave or took into the next step (sum-up rounding, Sager, Bock and Diehl, Math. Program. 133, 2012), so the clutch's on-time follows the relaxed clutch's within half a step")
 
 
 @configuration

@@ -28,6 +28,9 @@ from study.weight_ranges import calibrated, split_sampling
 SECTION_FILES = ("plant.toml", "mpc.toml", "study.toml", "controllers.toml")
 #: The prediction model's keys only a speed preview reads (``horizon.speed_preview``).
 PREVIEW_MODEL_KEYS = ("compressor_speed_map_vehicle_speeds_mps", "compressor_speed_map_rpm")
+#: MPC keys added after studies were stored, each with the value that reproduces what came before
+#: it: at that value a key stays out of the hash, so those studies' folders keep theirs.
+MPC_KEYS_ABSENT_AT = {("horizon", "move_response"): "linear", ("solver", "clutch_rounding"): "threshold"}
 #: Where the identified models shipped with acstudy live (``acstudy identify`` output).
 SHIPPED_IDENTIFIED = Path(mpc_package.__file__).resolve().parent / "identified"
 
@@ -158,7 +161,7 @@ class ResolvedConfig:
         the worker count or output name, nor full-setpoint's default K_Tair, which no study task
         reads, nor how its set-point move weight counts where no scenario commands the set-point;
         a single run's record names the weights it ran with, nor the compressor-speed map where
-        nothing previews the speed, nor the moves' response at its old, linear one)."""
+        nothing previews the speed, nor a key added since at the value that was its behaviour before, MPC_KEYS_ABSENT_AT)."""
         identity = self._identity()
         # Every study task gives its SLMPC's K_Tair (a sample), so this default is read by none.
         identity["mpc"]["weights"].pop("k_tair_with_setpoint")
@@ -166,9 +169,9 @@ class ResolvedConfig:
             # Only a set-point scenario reads it: elsewhere it counts at 0, its default before
             # full-setpoint's move weight counted per K_Tair, so those studies' folders stay valid.
             identity["mpc"]["weights"]["setpoint_move_weight_reference_k_tair"] = 0.0
-        if self.mpc.horizon.move_response == "linear":
-            # The moves' effect as it was before the key existed: study folders keep their hash.
-            identity["mpc"]["horizon"].pop("move_response")
+        for (section, key), before in MPC_KEYS_ABSENT_AT.items():
+            if identity["mpc"][section][key] == before:
+                identity["mpc"][section].pop(key)
         if not self.mpc.horizon.speed_preview:
             # Only a speed preview reads the compressor-speed map: without one, a study's folder
             # keeps the hash it had before identify wrote the map.

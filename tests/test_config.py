@@ -112,3 +112,17 @@ def test_an_array_of_tables_loads_checks_and_prints_as_toml():
         from_mapping(StudyConfig, {"sampling": {"scenario_ranges": [{"low": 1.0, "high": 5.0, "scale": "log"}]}})
     with pytest.raises(ConfigError, match=r"expected a list of tables \(\[\[sampling\.scenario_ranges\]\]\)"):
         from_mapping(StudyConfig, {"sampling": {"scenario_ranges": 3}})
+
+
+@pytest.mark.parametrize("section, key, other", [("horizon", "move_response", "rollout"),
+                                                 ("solver", "clutch_rounding", "sum-up")])
+def test_a_key_added_since_keeps_a_studys_hash_at_its_old_behaviour(tmp_path, section, key, other):
+    """MPC_KEYS_ABSENT_AT: at the value that reproduces what came before the key, a stored
+    study's folder keeps its hash; any other value is another study."""
+    from study.config import MPC_KEYS_ABSENT_AT
+    before = MPC_KEYS_ABSENT_AT[(section, key)]
+    plain = load_config(None)
+    (tmp_path / "mpc.toml").write_text(f'[{section}]\n{key} = "{before}"\n')
+    assert load_config(tmp_path).hash() == plain.hash()
+    (tmp_path / "mpc.toml").write_text(f'[{section}]\n{key} = "{other}"\n')
+    assert load_config(tmp_path).hash() != plain.hash()

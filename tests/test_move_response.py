@@ -153,14 +153,6 @@ def test_move_response_rollout_needs_the_nonlinear_free_response():
                                              "clutch_response": "linear"}}, file="mpc.toml")
 
 
-def test_the_linear_move_response_keeps_a_studys_hash(tmp_path):
-    plain = load_config(None)
-    (tmp_path / "mpc.toml").write_text('[horizon]\nmove_response = "linear"\n')
-    assert load_config(tmp_path).hash() == plain.hash()
-    (tmp_path / "mpc.toml").write_text('[horizon]\nmove_response = "rollout"\n')
-    assert load_config(tmp_path).hash() != plain.hash()
-
-
 def test_the_preview_configuration_previews_along_the_trajectory(tmp_path):
     """configs/preview: the speeds previewed and every move's effect from its own rollout; a
     short full-setpoint run on it solves every QP and records the configuration it ran with."""

@@ -804,3 +804,19 @@ def test_pattern_clutch_takes_the_cheapest_rollout_priced_pattern_and_keeps_its_
     changes = np.flatnonzero(np.diff(applied)) + 1
     assert len(changes) >= 2 and checked >= 10
     assert np.all(np.diff(changes) >= mpc.clutch_patterns.dwell_s)
+
+
+def test_sum_up_rounding_applies_the_relaxed_clutchs_on_time_within_half_a_step():
+    """Sum-up rounding (solver.clutch_rounding = 'sum-up'): after every step the applied clutch's
+    on-time differs from the relaxed clutch's by less than half a step (the carry's bound), where
+    rounding each step at 0.5 loses the relaxed clutch's partial on-time (here it never declutches
+    although the relaxed clutch lies below 1 in most steps)."""
+    weights = {"k_tair": 19.6, "k_w": 7.66, "k_dpic": 2.83}   # a study sample in the flat middle
+    paper = run_mpc("clutch-only", weights=weights, seconds=200).to_frame()
+    summed = run_mpc("clutch-only", mpc_overrides={"solver": {"clutch_rounding": "sum-up"}},
+                     weights=weights, seconds=200).to_frame()
+    assert (paper.relaxed_clutch < 0.95).mean() > 0.3 and (paper.clutch_command == 1.0).all()
+    assert summed.qp_failed.sum() == 0
+    deficit = np.cumsum(summed.relaxed_clutch.to_numpy() - summed.clutch_command.to_numpy())
+    assert np.all(deficit >= -0.5) and np.all(deficit < 0.5)
+    assert summed.clutch_command.diff().abs().sum() > 10   # the partial on-time is applied
