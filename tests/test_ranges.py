@@ -1,6 +1,7 @@
 """The paper's 4.1 sensitivity assessment: the ranges where each weight still changes the loop."""
 
 import math
+from pathlib import Path
 
 import pytest
 
@@ -223,15 +224,22 @@ def test_a_shared_range_in_study_toml_says_whose_own_range_it_replaces(tmp_path)
     assert "its [sampling.k_w] also replaces full-setpoint's own range of the calibration" in cfg.sampling_source
 
 
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+
+
 @pytest.mark.cycle
+@pytest.mark.parametrize("folder", [None, CONFIGS / "sum-up"], ids=["shipped", "sum-up"])
 @pytest.mark.parametrize("preset", ["external", "mechanical", "paper-baseline"])
-def test_each_presets_calibration_is_what_the_assessment_finds_on_it(preset):
+def test_each_presets_calibration_is_what_the_assessment_finds_on_it(preset, folder):
     """study/calibration/<preset>.toml is the command's output on that preset (SC03, the study's
     three SLMPC scenarios), and a study of the preset samples it; external's is also the
-    embedded [sampling] default."""
+    embedded [sampling] default. configs/sum-up's own calibration/<preset>.toml is the command's
+    output on that configuration (its rounding calibrates other ranges)."""
     from study.config import ResolvedConfig, load_config
-    cfg = load_config(None, preset=preset)
+    cfg = load_config(folder, preset=preset)
     assert cfg.sampling_source.startswith(f"the calibration of preset {preset}")
+    if folder is not None:
+        assert cfg.mpc.solver.clutch_rounding == "sum-up" and f"{preset}.toml, " in cfg.sampling_source
     result = assess_ranges(cfg, workers=2)
     own = result.own()
     assert set(own) <= {"full-setpoint"}   # the paper's two share theirs
@@ -241,7 +249,7 @@ def test_each_presets_calibration_is_what_the_assessment_finds_on_it(preset):
             calibrated = cfg.study.sampling.range_for(scenario, weight)
             assert (calibrated.low, calibrated.scale) == (low, scale), (scenario, weight)
             assert calibrated.high == pytest.approx(high, rel=1e-5), (scenario, weight)
-    if preset == "external":
+    if preset == "external" and folder is None:
         assert ResolvedConfig().study.sampling == cfg.study.sampling
 
 
