@@ -55,6 +55,28 @@ def test_summary_names_the_winner_of_every_budget():
     assert "at 2 of 5 whole-cycle and" in text   # clutch-only wins +0.1 and +1 K, the peers the rest
 
 
+def test_summary_holds_the_slmpc_that_saves_most_to_the_best_peers_clutch_rate():
+    """Where the SLMPC that saves most at the baseline's comfort cycles the clutch more often than
+    the best peer there, the findings also name the best SLMPC within the peer's clutch rate."""
+    extra = pd.DataFrame([
+        {**rows().iloc[1].to_dict(), "task_id": "t3", "rmse_c": 4.39, "rmse_settled_c": 1.30, "energy_total_kj": 1320.0,
+         "clutch_changes_per_min": 10.0},
+        {**rows().iloc[4].to_dict(), "task_id": "m3", "rmse_c": 4.38, "rmse_settled_c": 1.30, "energy_total_kj": 1280.0,
+         "clutch_changes_per_min": 30.0},
+        {**rows().iloc[4].to_dict(), "task_id": "m4", "rmse_c": 4.39, "rmse_settled_c": 1.30, "energy_total_kj": 1330.0,
+         "clutch_changes_per_min": 5.0}])
+    frame = mark_fronts(pd.concat([rows(), extra], ignore_index=True))
+    found = PresetFindings("external", frame.iloc[0], frame, pd.DataFrame(), equal_comfort(frame, frame.iloc[0]),
+                           pd.DataFrame(), pd.DataFrame())
+    text = " ".join(summary_sentences(found, "SC03"))
+    assert "clutch-only saves 5.2 % at 30.0 clutch changes a minute (1280.0 kJ, m3)" in text
+    assert ("Within the thermostat's 10.0 clutch changes a minute, the best SLMPC at that comfort is "
+            "clutch-only, which saves 1.5 % at 5.0 clutch changes a minute (m4); the paper's full uses 3.7 % "
+            "more at 0.0 clutch changes a minute.") in text
+    at = baseline_comfort(frame, frame.iloc[0], max_clutch_per_min=10.0)
+    assert set(at.task_id) == {"t3", "m4", "f1"}
+
+
 def test_baseline_comfort_needs_both_rmses():
     frame = rows()
     frame.loc[frame.task_id == "m1", "rmse_c"] = 4.40     # whole-cycle at the baseline's ...

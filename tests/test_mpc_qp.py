@@ -820,3 +820,12 @@ def test_sum_up_rounding_applies_the_relaxed_clutchs_on_time_within_half_a_step(
     deficit = np.cumsum(summed.relaxed_clutch.to_numpy() - summed.clutch_command.to_numpy())
     assert np.all(deficit >= -0.5) and np.all(deficit < 0.5)
     assert summed.clutch_command.diff().abs().sum() > 10   # the partial on-time is applied
+
+
+def test_the_report_says_how_the_clutch_was_rounded():
+    from pathlib import Path
+    from study.config import load_config
+    from study.report.html import clutch_text
+    assert clutch_text(load_config(None)) == "the relaxed QP's clutch rounded at 0.5 each step (the paper's)"
+    folder = Path(__file__).resolve().parents[1] / "configs" / "sum-up"
+    assert clutch_text(load_config(folder)) == "the relaxed QP's clutch rounded with memory (sum-up rounding)"

@@ -312,12 +312,15 @@ def winners(table: pd.DataFrame, kind: str) -> list[tuple[float, str, float, flo
     return out
 
 
-def baseline_comfort(runs: pd.DataFrame, baseline: pd.Series) -> pd.DataFrame:
+def baseline_comfort(runs: pd.DataFrame, baseline: pd.Series,
+                     max_clutch_per_min: float = math.inf) -> pd.DataFrame:
     """Per family but the baseline: the lowest-W_T run at the baseline's comfort, both its
     whole-cycle and its settled RMSE at most the baseline's (the settled one only where the run
     has a settled window), with its saving and clutch frequency. Sorted by saving, best first.
+    ``max_clutch_per_min``: only runs changing the clutch at most this often.
     :func:`within_comfort` is the same rule for one run."""
     within = runs.rmse_c <= float(baseline.rmse_c) + COMFORT_SLACK_K
+    within &= runs.clutch_changes_per_min <= max_clutch_per_min
     if pd.notna(baseline.rmse_settled_c):
         within &= runs.rmse_settled_c <= float(baseline.rmse_settled_c) + COMFORT_SLACK_K
     rows = []

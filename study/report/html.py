@@ -188,6 +188,16 @@ def sampling_text(config: ResolvedConfig) -> str:
             f"{config.sampling_source or 'the embedded defaults'}")
 
 
+def clutch_text(config: ResolvedConfig) -> str:
+    """How the study's SLMPCs decide the clutch (``clutch_treatments``, ``solver.clutch_rounding``)."""
+    relaxed = ("the relaxed QP's clutch rounded with memory (sum-up rounding)"
+               if config.mpc.solver.clutch_rounding == "sum-up" else
+               f"the relaxed QP's clutch rounded at {config.mpc.solver.rounding_threshold:g} each step (the paper's)")
+    told = {"relaxed": relaxed, "exact": "exact enumeration of the clutch patterns over the moves",
+            "patterns": "a few clutch patterns priced by rollouts"}
+    return "; ".join(told[t] for t in config.study.clutch_treatments)
+
+
 def peers_text(config: ResolvedConfig) -> str:
     """How the rule-based peers were run (``[peers] sampling``), in one line."""
     if all(families.family(name).is_mpc for name in config.study.scenarios):
@@ -223,7 +233,7 @@ def render(config: ResolvedConfig, store: StudyStore, data: ReportData) -> tuple
     text = TEMPLATES.get_template("report.html.j2").render(
         name=config.study.name, plotly_asset=PLOTLY_ASSET, fmu=fmu,
         settled_from_s=f"{config.study.settled_from_s:.0f}", partial=partial, run=run,
-        table1=table_view(table1_by_metric(tables["table1"])), cycle=s["cycle"], sampling=sampling_text(config),
+        table1=table_view(table1_by_metric(tables["table1"])), cycle=s["cycle"], sampling=sampling_text(config), clutch=clutch_text(config),
         peers=peers_text(config),
         table1_note=None if config.cycle.sha256 == sc03().sha256 else (
             f"The paper's baseline ran SC03; ours ran {s['cycle']}, another drive: the columns are not "

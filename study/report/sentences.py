@@ -52,6 +52,8 @@ def summary_sentences(found: PresetFindings, cycle_name: str) -> list[str]:
                 f"no family saves energy: the closest, {top.family}, {_saving(top.saving_pct, top.clutch_changes_per_min)}")
         text.append(f"At the baseline's comfort (both RMSEs at most the baseline's), {lead} ({top.energy_total_kj:.1f} kJ, "
                     f"{top.task_id})" + ("; " + "; ".join(others) if others else "") + ".")
+        if len(peers) and not families.is_peer(top.family) and top.clutch_changes_per_min > peers.iloc[0].clutch_changes_per_min:
+            text[-1] += " " + _within_peer_rate(found, b, peers.iloc[0])   # one paragraph: the report shows two
     else:
         text.append("No run of any family keeps the baseline's comfort (both RMSEs at most the baseline's).")
     for kind, label in (("whole", "whole-cycle"), ("settled", "settled")):
@@ -66,6 +68,22 @@ def summary_sentences(found: PresetFindings, cycle_name: str) -> list[str]:
         text.append(f"Lowest energy within the {label} RMSE budgets: {'; '.join(parts)}.")
     tally = slmpc_tally(found)
     return text + ([tally] if tally else [])
+
+
+def _within_peer_rate(found: PresetFindings, b, peer) -> str:
+    """The SLMPCs at the baseline's comfort held to the best peer's clutch rate: the clutch wear
+    the peer's saving costs (the SLMPC that saves most cycles more often)."""
+    rate = peer.clutch_changes_per_min
+    held = baseline_comfort(found.runs, b, max_clutch_per_min=rate)
+    slmpc = held[~held.family.map(families.is_peer).astype(bool)]
+    head = f"Within the {peer.family}'s {rate:.1f} clutch changes a minute, "
+    if slmpc.empty:
+        return head + "no SLMPC sample keeps the baseline's comfort."
+    s = slmpc.iloc[0]
+    paper = [f"the paper's {r.family} {_saving(r.saving_pct, r.clutch_changes_per_min)}"
+             for r in slmpc.itertuples() if r.family in ("full", "clutch-only") and r.family != s.family]
+    return (head + f"the best SLMPC at that comfort is {s.family}, which {_saving(s.saving_pct, s.clutch_changes_per_min)} "
+            f"({s.task_id})" + "".join(f"; {p}" for p in paper) + ".")
 
 
 def slmpc_tally(found: PresetFindings) -> str:
