@@ -116,13 +116,24 @@ def test_an_array_of_tables_loads_checks_and_prints_as_toml():
 
 @pytest.mark.parametrize("section, key, other", [("horizon", "move_response", "rollout"),
                                                  ("solver", "clutch_rounding", "sum-up")])
-def test_a_key_added_since_keeps_a_studys_hash_at_its_old_behaviour(tmp_path, section, key, other):
-    """MPC_KEYS_ABSENT_AT: at the value that reproduces what came before the key, a stored
-    study's folder keeps its hash; any other value is another study."""
-    from study.config import MPC_KEYS_ABSENT_AT
-    before = MPC_KEYS_ABSENT_AT[(section, key)]
-    plain = load_config(None)
+def test_a_key_added_since_keeps_a_studys_hash_at_its_old_behaviour(tmp_path, monkeypatch, section, key, other):
+    """MPC_KEYS_ABSENT_AT: at the value that reproduces what came before the key, the hash is the
+    one of the identity without the key (a stored study's folder keeps its hash); any other value
+    is another study."""
+    import study.config as config_module
+    before = config_module.MPC_KEYS_ABSENT_AT[(section, key)]
     (tmp_path / "mpc.toml").write_text(f'[{section}]\n{key} = "{before}"\n')
-    assert load_config(tmp_path).hash() == plain.hash()
+    cfg = load_config(tmp_path)
+    kept = cfg.hash()
     (tmp_path / "mpc.toml").write_text(f'[{section}]\n{key} = "{other}"\n')
-    assert load_config(tmp_path).hash() != plain.hash()
+    assert load_config(tmp_path).hash() != kept
+    identity = ResolvedConfig._identity
+
+    def without_the_key(self):
+        table = identity(self)
+        table["mpc"][section].pop(key)
+        return table
+    monkeypatch.setattr(ResolvedConfig, "_identity", without_the_key)
+    others = {k: v for k, v in config_module.MPC_KEYS_ABSENT_AT.items() if k != (section, key)}
+    monkeypatch.setattr(config_module, "MPC_KEYS_ABSENT_AT", others)
+    assert cfg.hash() == kept

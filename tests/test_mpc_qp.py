@@ -312,6 +312,11 @@ def test_raising_k_dpic_lowers_clutch_frequency():
     freq = [metrics(run_mpc("clutch-only", weights={"k_tair": 10, "k_w": 10, "k_dpic": k}))["clutch_changes_per_min"]
             for k in (1.0, 100.0)]
     assert freq[0] > 0.0 and freq[1] == 0.0
+    # Sum-up rounding: the frequency falls along K_dpic over decades, to none.
+    freq = [metrics(run_mpc("clutch-only", mpc_overrides={"solver": {"clutch_rounding": "sum-up"}},
+                            weights={"k_tair": 10, "k_w": 10, "k_dpic": k}))["clutch_changes_per_min"]
+            for k in (1.0, 100.0, 1e4, 1e6)]
+    assert freq[0] > freq[1] > freq[2] > freq[3] and freq[3] < 1.0
 
 
 def test_condensed_prediction_equals_stepping_the_linear_model():
