@@ -57,7 +57,7 @@ class Weights:
     """Eq. (33). K_Tair, K_W and K_dpic are the study's three; the rest are 1 as in the paper."""
     k_tair: float = param(10.0, "-", lo=0, hi=1e6, source="K_Tair on ((T_air,out,e - T_ref) / temperature_scale)^2; default inside eq. 37")
     k_w: float = param(10.0, "-", lo=0, hi=1e6, source="K_W on (W_total / power_scale)^2 (reference 0)")
-    k_dpic: float = param(100.0, "-", lo=0, hi=1e7, source="K_dpi_c on the clutch move")
+    k_dpic: float = param(1e6, "-", lo=0, hi=1e7, source="K_dpi_c on the clutch move; the default is the smallest of 100, 316, 1000, ..., 1e6 (half decades) at which, at the default weights, full and full-setpoint keep the fan within 4 and the AGS within 1 direction changes a minute after pull-down on SC03 and full uses no more energy than the baseline within its settled RMSE + 0.2 K on SC03, UDDS, HWFET, US06 and SC03 at 25 and 43 degC (docs/controllers.md 'Default weights'); with the paper's rounding 100 (inside eq. 37, configs/paper)")
     k_pc: float = param(0.0, "1/MPa^2", lo=0, hi=1e6, source="0: the state reference is the linearization point, so the term only resists any change; the pressure bounds (31) stay as soft constraints (paper: 1; docs/controllers.md 'Cost terms')")
     k_pe: float = param(0.0, "1/MPa^2", lo=0, hi=1e6, source="0, as k_pc (paper: 1)")
     k_pic: float = param(0.0, "-", lo=0, hi=1e6, source="0: with reference 0 it pulls the clutch open; the energy term already prices an engaged compressor (paper: 1)")
@@ -119,7 +119,7 @@ class Solver:
     max_iter: int = param(4000, "-", lo=10, hi=1000000, source="OSQP iteration cap")
     polishing: bool = param(True, "-", source="OSQP solution polishing (active-set refinement)")
     rounding_threshold: float = param(0.5, "-", lo=0, hi=1, source="paper 2.3 / Appendix B: round the relaxed clutch at 0.5")
-    clutch_rounding: str = param("threshold", "-", choices=("threshold", "sum-up"), source="how the relaxed clutch becomes on/off: 'threshold' rounds each step's first move at rounding_threshold (paper 2.3 / Appendix B); 'sum-up' rounds it with memory, carrying what rounding gave or took into the next step (sum-up rounding, Sager, Bock and Diehl, Math. Program. 133, 2012), so the clutch's on-time follows the relaxed clutch's within half a step")
+    clutch_rounding: str = param("sum-up", "-", choices=("threshold", "sum-up"), source="how the relaxed clutch becomes on/off: 'threshold' rounds each step's first move at rounding_threshold (paper 2.3 / Appendix B, configs/paper); 'sum-up' (the default) rounds it with memory, carrying what rounding gave or took into the next step (sum-up rounding, Sager, Bock and Diehl, Math. Program. 133, 2012), so the clutch's on-time follows the relaxed clutch's within half a step")
 
 
 @configuration

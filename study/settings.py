@@ -94,20 +94,20 @@ class Sampling:
     # A study samples its first preset's calibration (study/calibration/<preset>.toml, see
     # study.weight_ranges) where study.toml names no range; these defaults are external's.
     # acstudy ranges on the default configuration (SC03, external; the union over clutch-only and
-    # full): at eq. 37's centres the clutch frequency does not change with K_dpi_c from 1 on (the
-    # range is then the grid's one step, to 3.16), K_Tair's RMSE stops changing at 1e5
-    # (clutch-only: 7499), the compressor is off beyond K_W 56.2 (both; full-setpoint: 178).
-    k_dpic: WeightRange = section(lambda: WeightRange(1.0, 3.16228, "linear"))
+    # full; the clutch rounded with memory): the clutch frequency falls along K_dpi_c until 7.5e4,
+    # K_Tair's RMSE stops changing at 1e5 (clutch-only: 42.2), the compressor no longer
+    # air-conditions beyond K_W 75 (all three scenarios).
+    k_dpic: WeightRange = section(lambda: WeightRange(1.0, 74989.4, "log"))
     k_tair: WeightRange = section(lambda: WeightRange(1.0, 100000.0, "log"))
-    k_w: WeightRange = section(lambda: WeightRange(1.0, 56.2341, "log"))
+    k_w: WeightRange = section(lambda: WeightRange(1.0, 74.9894, "log"))
     # full-setpoint's fourth weight, the set-point's move weight (beyond the paper), raised as
     # K_dpi_c is: until the set-point's settled direction changes stop changing (at eq. 37's
-    # centres: 0 a minute from 1.78e6 on). Drawn as a column of its own (study.batch.sampling).
-    k_dsetpoint: WeightRange = section(lambda: WeightRange(1.0, 1.77828e6, "log"))
+    # centres: within 0.35 a minute from 1.33e6 on). Drawn as a column of its own (study.batch.sampling).
+    k_dsetpoint: WeightRange = section(lambda: WeightRange(1.0, 1.33352e6, "log"))
     # The ranges above are those the paper's two scenarios share (the union over them, as eq. 37
-    # serves both); full-setpoint samples its own where its edges differ (on external it stops
-    # air-conditioning past K_W 178, they past 56.2): [sampling.<scenario>.<weight>].
-    scenario_ranges: tuple[ScenarioRange, ...] = tables(ScenarioRange, (ScenarioRange("full-setpoint", "k_w", 1.0, 177.828, "log"),), source="an SLMPC scenario's own range of a weight, [sampling.<scenario>.<weight>] (acstudy ranges writes one where a scenario beyond eq. 37, full-setpoint, has an edge of its own); a weight no table names for a scenario takes [sampling.<weight>]")
+    # serves both); full-setpoint samples its own where its edges differ (on external its clutch
+    # frequency stops changing at K_dpi_c 422): [sampling.<scenario>.<weight>].
+    scenario_ranges: tuple[ScenarioRange, ...] = tables(ScenarioRange, (ScenarioRange("full-setpoint", "k_dpic", 1.0, 421.697, "log"),), source="an SLMPC scenario's own range of a weight, [sampling.<scenario>.<weight>] (acstudy ranges writes one where a scenario beyond eq. 37, full-setpoint, has an edge of its own); a weight no table names for a scenario takes [sampling.<weight>]")
 
     def __post_init__(self):
         seen = set()

@@ -64,7 +64,7 @@ def test_a_clutch_rollout_needs_the_nonlinear_free_response():
 
 def test_a_rollout_that_leaves_the_physics_is_refined_until_it_stays_finite():
     """Engaging into a warm coil (mechanical, a full-setpoint sample at K_Tair 1.4, t = 312 s of
-    SC03, its set-point move weight per K_W as when it was found) sends the 0.2-s Euler rollout
+    SC03, its set-point move weight per K_W and the clutch rounded as when it was found) sends the 0.2-s Euler rollout
     non-finite within its first step; the rollout is taken again at 0.05 s, and the interpreted
     loop does the same."""
     import dataclasses
@@ -73,7 +73,8 @@ def test_a_rollout_that_leaves_the_physics_is_refined_until_it_stays_finite():
     from study.loop.build import make_controller, make_plant
     cfg = load_config(None, preset="mechanical")
     per_k_w = dataclasses.replace(cfg.mpc.weights, setpoint_move_weight_reference_k_tair=0.0)
-    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, weights=per_k_w))
+    threshold = dataclasses.replace(cfg.mpc.solver, clutch_rounding="threshold")   # the loop it was found on
+    cfg = dataclasses.replace(cfg, mpc=dataclasses.replace(cfg.mpc, weights=per_k_w, solver=threshold))
     weights = {"k_tair": 1.3977193310466536, "k_w": 12.674353788669032, "k_dpic": 2.788440286324721}
     ctl = make_controller(cfg, "full-setpoint", "relaxed", weights, "mechanical")
     plant = make_plant(cfg, "mechanical")

@@ -101,7 +101,7 @@ def test_an_array_of_tables_loads_checks_and_prints_as_toml():
     from plant.configuration import from_mapping, to_toml
     from study.settings import ScenarioRange, StudyConfig
     study = StudyConfig()
-    assert study.sampling.scenario_ranges == (ScenarioRange("full-setpoint", "k_w", 1.0, 177.828, "log"),)
+    assert study.sampling.scenario_ranges == (ScenarioRange("full-setpoint", "k_dpic", 1.0, 421.697, "log"),)
     text = to_toml(study)
     assert "[[sampling.scenario_ranges]]" in text
     assert from_mapping(StudyConfig, tomllib.loads(text)) == study

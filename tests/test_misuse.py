@@ -147,7 +147,7 @@ def test_a_printed_simulate_record_reruns_exactly(tmp_path, args):
     assert configuration["mpc"]["weights"]["k_dfan"] == 777.0
     assert configuration["plants"]["external"]["cabin"]["glazing_area_m2"] == 2.6125
     if record["controller"] == "full":  # every studied weight in effect, the given one at full precision
-        assert record["parameters"] == {"k_tair": 10.0, "k_w": 12.345678901234567, "k_dpic": 100.0}
+        assert record["parameters"] == {"k_tair": 10.0, "k_w": 12.345678901234567, "k_dpic": 1e6}
     else:
         assert record["parameters"] == {"upper_band_k": 0.3, "lower_band_k": 0.0, "min_on_s": 0.0, "min_off_s": 0.0,
                                         "centre_offset_k": 0.0}

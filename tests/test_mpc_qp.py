@@ -304,15 +304,17 @@ def test_failed_solves_hold_the_last_input_and_are_counted():
 def test_raising_k_dpic_lowers_clutch_frequency():
     from study.loop.closed_loop import metrics
     paper = {"horizon": {"prediction_steps": 10, "control_steps": 2, "move_blocks": [],
-                         "pressure_check_every_steps": 1}}
+                         "pressure_check_every_steps": 1}, "solver": {"clutch_rounding": "threshold"}}
     freq = [metrics(run_mpc("clutch-only", mpc_overrides=paper, weights={"k_tair": 25, "k_w": 25, "k_dpic": k}))["clutch_changes_per_min"]
             for k in (1.0, 30.0, 1000.0)]
     assert freq[0] > freq[1] > freq[2]
-    # The default 60-step horizon and prediction: the clutch cycles at a small K_dpic and not at a large one.
-    freq = [metrics(run_mpc("clutch-only", weights={"k_tair": 10, "k_w": 10, "k_dpic": k}))["clutch_changes_per_min"]
+    # The paper's rounding on the default 60-step horizon and prediction: the clutch cycles at a
+    # small K_dpic and not at a large one.
+    freq = [metrics(run_mpc("clutch-only", mpc_overrides={"solver": {"clutch_rounding": "threshold"}},
+                            weights={"k_tair": 10, "k_w": 10, "k_dpic": k}))["clutch_changes_per_min"]
             for k in (1.0, 100.0)]
     assert freq[0] > 0.0 and freq[1] == 0.0
-    # Sum-up rounding: the frequency falls along K_dpic over decades, to none.
+    # Sum-up rounding (the default): the frequency falls along K_dpic over decades, to none.
     freq = [metrics(run_mpc("clutch-only", mpc_overrides={"solver": {"clutch_rounding": "sum-up"}},
                             weights={"k_tair": 10, "k_w": 10, "k_dpic": k}))["clutch_changes_per_min"]
             for k in (1.0, 100.0, 1e4, 1e6)]
@@ -412,9 +414,11 @@ def test_daqp_backend_gives_osqps_solutions(formulation):
 @pytest.mark.parametrize("scenario", ["full", "clutch-only"])
 def test_osqp_stays_a_checked_path_beside_the_default_daqp(scenario):
     """DAQP is the default solver; OSQP, the reference it is checked against, runs the same SC03
-    closed loop to the same metrics. Measured: the worst relative difference over every metric is
-    1.2e-11 (the largest pressure slack, a roundoff-level value), 0 in energy, RMSE and clutch
-    changes to 1e-12; the tolerance is 1e-9 relative, 1e-9 absolute for values near zero."""
+    closed loop to the same metrics. Measured at the default weights (K_dpi_c 1e6, which weighs the
+    clutch's move some 500 times the fan's): the worst relative difference is 1.0e-7, in the AGS's
+    travel (OSQP's 1e-6 tolerance on a stiffer QP; 1.2e-11 at K_dpi_c 100), 1.3e-8 in the fan's
+    energy, 5e-11 in the total, none in clutch changes. The tolerance: 1e-6 relative (OSQP's own
+    eps), 1e-9 absolute for values near zero."""
     from study.config import ResolvedConfig
     from study.loop.build import run_one
     from study.loop.closed_loop import metrics
@@ -427,7 +431,7 @@ def test_osqp_stays_a_checked_path_beside_the_default_daqp(scenario):
     for key, value in daqp.items():
         if key in ("wall_time_s", "controller_time_median_ms", "controller_time_p95_ms"):
             continue  # wall-clock figures, not results
-        assert osqp[key] == pytest.approx(value, rel=1e-9, abs=1e-9, nan_ok=True), key
+        assert osqp[key] == pytest.approx(value, rel=1e-6, abs=1e-9, nan_ok=True), key
 
 
 @pytest.mark.parametrize("scenario", ["full", "full-setpoint"])
@@ -776,7 +780,7 @@ def test_pattern_clutch_takes_the_cheapest_rollout_priced_pattern_and_keeps_its_
     from plant.vehicle import VehiclePlant
     from study.config import ResolvedConfig
     cfg = ResolvedConfig()
-    mpc = from_mapping(MPCConfig, {"weights": {"k_w": 70.0}}, base=cfg.mpc_for())
+    mpc = from_mapping(MPCConfig, {"weights": {"k_w": 70.0, "k_dpic": 100.0}}, base=cfg.mpc_for())
     ctl = SLMPCController(mpc, scenario="full", clutch="patterns", reference_c=4.0, refrigerant="R134a",
                           baseline_logic=BaselineLogic())
     plant = VehiclePlant(cfg.plant)
@@ -812,14 +816,14 @@ def test_pattern_clutch_takes_the_cheapest_rollout_priced_pattern_and_keeps_its_
 
 
 def test_sum_up_rounding_applies_the_relaxed_clutchs_on_time_within_half_a_step():
-    """Sum-up rounding (solver.clutch_rounding = 'sum-up'): after every step the applied clutch's
+    """Sum-up rounding (solver.clutch_rounding = 'sum-up', the default): after every step the applied clutch's
     on-time differs from the relaxed clutch's by less than half a step (the carry's bound), where
     rounding each step at 0.5 loses the relaxed clutch's partial on-time (here it never declutches
     although the relaxed clutch lies below 1 in most steps)."""
     weights = {"k_tair": 19.6, "k_w": 7.66, "k_dpic": 2.83}   # a study sample in the flat middle
-    paper = run_mpc("clutch-only", weights=weights, seconds=200).to_frame()
-    summed = run_mpc("clutch-only", mpc_overrides={"solver": {"clutch_rounding": "sum-up"}},
-                     weights=weights, seconds=200).to_frame()
+    paper = run_mpc("clutch-only", mpc_overrides={"solver": {"clutch_rounding": "threshold"}},
+                    weights=weights, seconds=200).to_frame()
+    summed = run_mpc("clutch-only", weights=weights, seconds=200).to_frame()   # the default
     assert (paper.relaxed_clutch < 0.95).mean() > 0.3 and (paper.clutch_command == 1.0).all()
     assert summed.qp_failed.sum() == 0
     deficit = np.cumsum(summed.relaxed_clutch.to_numpy() - summed.clutch_command.to_numpy())
@@ -831,6 +835,6 @@ def test_the_report_says_how_the_clutch_was_rounded():
     from pathlib import Path
     from study.config import load_config
     from study.report.html import clutch_text
-    assert clutch_text(load_config(None)) == "the relaxed QP's clutch rounded at 0.5 each step (the paper's)"
-    folder = Path(__file__).resolve().parents[1] / "configs" / "sum-up"
-    assert clutch_text(load_config(folder)) == "the relaxed QP's clutch rounded with memory (sum-up rounding)"
+    assert clutch_text(load_config(None)) == "the relaxed QP's clutch rounded with memory (sum-up rounding)"
+    folder = Path(__file__).resolve().parents[1] / "configs" / "paper"
+    assert clutch_text(load_config(folder)) == "the relaxed QP's clutch rounded at 0.5 each step (the paper's)"

@@ -178,7 +178,7 @@ def test_the_oracle_prices_clutch_patterns_by_the_plants_own_rollouts():
     own rollouts (it declutches at a large K_W, keeps the dwell), and an unknown treatment is
     refused."""
     cfg = short(120)
-    traj = oracle_run(cfg, "full", {"k_w": 400.0}, clutch="patterns")
+    traj = oracle_run(cfg, "full", {"k_w": 400.0, "k_dpic": 100.0}, clutch="patterns")
     clutch = np.asarray(traj.signals["clutch_command"])
     changes = np.flatnonzero(np.diff(clutch)) + 1
     assert len(changes) >= 1 and clutch.min() == 0

@@ -1,7 +1,6 @@
 """The paper's 4.1 sensitivity assessment: the ranges where each weight still changes the loop."""
 
 import math
-from pathlib import Path
 
 import pytest
 
@@ -142,7 +141,7 @@ def test_each_scenario_samples_the_same_unit_draw_over_its_own_range(tmp_path):
         assert tasks["full", row.sample_id]["k_w"] == row.k_w
         assert tasks["full-setpoint", row.sample_id]["k_w"] == pytest.approx(2.0 * 100 ** row.unit_k_w, rel=1e-12)
         assert tasks["full-setpoint", row.sample_id]["k_tair"] == row.k_tair   # no own range: the shared one
-    assert shared.high == pytest.approx(56.2341) and "full-setpoint k_w" in cfg.sampling_source
+    assert shared.high == pytest.approx(74.9894) and "full-setpoint k_w" in cfg.sampling_source
 
 
 def test_study_toml_overrides_the_calibrations_scenario_ranges_weight_by_weight(tmp_path):
@@ -150,21 +149,21 @@ def test_study_toml_overrides_the_calibrations_scenario_ranges_weight_by_weight(
     scenario (its scenario tables too); its [sampling.<scenario>.<weight>] replaces one."""
     from study.report.html import sampling_text
     shipped = load_config(None).study.sampling
-    assert shipped.range_for("full-setpoint", "k_w").high == pytest.approx(177.828)
-    assert "; full-setpoint samples its own K_W 1–177.828 (log), from" in sampling_text(load_config(None))
-    (tmp_path / "study.toml").write_text('[sampling.k_w]\nlow = 1.0\nhigh = 30.0\nscale = "log"\n')
+    assert shipped.range_for("full-setpoint", "k_dpic").high == pytest.approx(421.697)
+    assert "; full-setpoint samples its own K_Δπc 1–421.697 (log), from" in sampling_text(load_config(None))
+    (tmp_path / "study.toml").write_text('[sampling.k_dpic]\nlow = 1.0\nhigh = 30.0\nscale = "log"\n')
     named = load_config(tmp_path).study.sampling
-    assert named.range_for("full-setpoint", "k_w").high == named.range_for("full", "k_w").high == 30.0
+    assert named.range_for("full-setpoint", "k_dpic").high == named.range_for("full", "k_dpic").high == 30.0
     (tmp_path / "study.toml").write_text('[sampling.full-setpoint.k_tair]\nlow = 1.0\nhigh = 10.0\n')
     own = load_config(tmp_path).study.sampling
     assert own.range_for("full-setpoint", "k_tair") == own.range_for("full-setpoint", "k_tair").__class__(1.0, 10.0, "linear")
-    assert own.range_for("full-setpoint", "k_w").high == pytest.approx(177.828)   # the calibration's still
+    assert own.range_for("full-setpoint", "k_dpic").high == pytest.approx(421.697)   # the calibration's still
     assert own.range_for("full", "k_tair") == shipped.k_tair
     # a scenario's range equal to the shared one is the shared one: not kept, not hashed
-    (tmp_path / "study.toml").write_text('[sampling.full-setpoint.k_w]\nlow = 1.0\nhigh = 56.2341\nscale = "log"\n')
+    (tmp_path / "study.toml").write_text('[sampling.full-setpoint.k_dpic]\nlow = 1.0\nhigh = 74989.4\nscale = "log"\n')
     same = load_config(tmp_path)
     assert same.study.sampling.scenario_ranges == ()
-    (tmp_path / "study.toml").write_text('[sampling.k_w]\nlow = 1.0\nhigh = 56.2341\nscale = "log"\n')
+    (tmp_path / "study.toml").write_text('[sampling.k_dpic]\nlow = 1.0\nhigh = 74989.4\nscale = "log"\n')
     assert same.hash() == load_config(tmp_path).hash()
     # a study without full-setpoint neither samples nor hashes the calibration's table of it
     (tmp_path / "study.toml").write_text('scenarios = ["full"]\n')
@@ -218,28 +217,21 @@ def test_a_bad_calibration_file_is_refused_naming_that_file(tmp_path, text, frag
 
 
 def test_a_shared_range_in_study_toml_says_whose_own_range_it_replaces(tmp_path):
-    (tmp_path / "study.toml").write_text('[sampling.k_w]\nlow = 1.0\nhigh = 56.2341\nscale = "log"\n')
+    (tmp_path / "study.toml").write_text('[sampling.k_dpic]\nlow = 1.0\nhigh = 74989.4\nscale = "log"\n')
     cfg = load_config(tmp_path)
-    assert cfg.study.sampling.range_for("full-setpoint", "k_w") == cfg.study.sampling.k_w
-    assert "its [sampling.k_w] also replaces full-setpoint's own range of the calibration" in cfg.sampling_source
-
-
-CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+    assert cfg.study.sampling.range_for("full-setpoint", "k_dpic") == cfg.study.sampling.k_dpic
+    assert "its [sampling.k_dpic] also replaces full-setpoint's own range of the calibration" in cfg.sampling_source
 
 
 @pytest.mark.cycle
-@pytest.mark.parametrize("folder", [None, CONFIGS / "sum-up"], ids=["shipped", "sum-up"])
 @pytest.mark.parametrize("preset", ["external", "mechanical", "paper-baseline"])
-def test_each_presets_calibration_is_what_the_assessment_finds_on_it(preset, folder):
+def test_each_presets_calibration_is_what_the_assessment_finds_on_it(preset):
     """study/calibration/<preset>.toml is the command's output on that preset (SC03, the study's
     three SLMPC scenarios), and a study of the preset samples it; external's is also the
-    embedded [sampling] default. configs/sum-up's own calibration/<preset>.toml is the command's
-    output on that configuration (its rounding calibrates other ranges)."""
+    embedded [sampling] default."""
     from study.config import ResolvedConfig, load_config
-    cfg = load_config(folder, preset=preset)
+    cfg = load_config(None, preset=preset)
     assert cfg.sampling_source.startswith(f"the calibration of preset {preset}")
-    if folder is not None:
-        assert cfg.mpc.solver.clutch_rounding == "sum-up" and f"{preset}.toml, " in cfg.sampling_source
     result = assess_ranges(cfg, workers=2)
     own = result.own()
     assert set(own) <= {"full-setpoint"}   # the paper's two share theirs
@@ -249,14 +241,14 @@ def test_each_presets_calibration_is_what_the_assessment_finds_on_it(preset, fol
             calibrated = cfg.study.sampling.range_for(scenario, weight)
             assert (calibrated.low, calibrated.scale) == (low, scale), (scenario, weight)
             assert calibrated.high == pytest.approx(high, rel=1e-5), (scenario, weight)
-    if preset == "external" and folder is None:
+    if preset == "external":
         assert ResolvedConfig().study.sampling == cfg.study.sampling
 
 
 def test_a_study_samples_its_first_presets_calibration_unless_study_toml_names_a_range(tmp_path):
     from study.config import load_config
     mechanical = load_config(None, preset="mechanical").study.sampling
-    assert mechanical.k_w.high == 100.0 and load_config(None).study.sampling.k_w.high == pytest.approx(56.2341)
+    assert mechanical.k_w.high == 100.0 and load_config(None).study.sampling.k_w.high == pytest.approx(74.9894)
     (tmp_path / "study.toml").write_text('presets = ["mechanical"]\n[sampling.k_w]\nlow = 2.0\nhigh = 20.0\n')
     named = load_config(tmp_path)
     assert (named.study.sampling.k_w.low, named.study.sampling.k_w.high) == (2.0, 20.0)

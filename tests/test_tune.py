@@ -163,7 +163,7 @@ def test_a_peer_is_searched_over_its_own_ranges_with_its_band_where_the_air_sett
 
 
 def test_an_slmpc_is_searched_over_the_ranges_the_study_samples_for_it():
-    """Full-setpoint's own K_W range ([sampling.full-setpoint.k_w]), full's the shared one."""
+    """Full-setpoint's own K_dpi_c range ([sampling.full-setpoint.k_dpic]), full's the shared one."""
     import dataclasses
     from study.batch.files import StudyError
     from study.batch.tune import Search, search_space
@@ -171,8 +171,9 @@ def test_an_slmpc_is_searched_over_the_ranges_the_study_samples_for_it():
     cfg = load_config(None)
     own, _ = search_space(cfg, Search("full-setpoint", "external"))
     shared, _ = search_space(cfg, Search("full", "external"))
-    assert own["k_w"].high == cfg.study.sampling.range_for("full-setpoint", "k_w").high > shared["k_w"].high
-    assert shared["k_w"].high == cfg.study.sampling.k_w.high and own["k_w"].log
+    assert own["k_dpic"].high == cfg.study.sampling.range_for("full-setpoint", "k_dpic").high < shared["k_dpic"].high
+    assert shared["k_dpic"].high == cfg.study.sampling.k_dpic.high and own["k_dpic"].log
+    assert own["k_w"].high == shared["k_w"].high
     assert own["k_dsetpoint"].high == cfg.study.sampling.k_dsetpoint.high and "k_dsetpoint" not in shared
     with pytest.raises(StudyError, match="the study does not run it"):   # an SLMPC the store's identity leaves out
         search_space(dataclasses.replace(cfg, study=dataclasses.replace(cfg.study, scenarios=("full",))),
