@@ -6,8 +6,10 @@ Each step: linearize the prediction model at the measured state and the last app
 
 Scenarios (3.4.5): ``clutch-only`` commands pi_c while fan and AGS follow the vehicle's baseline
 logic (held over the horizon as known inputs); ``full`` commands all three.
-Clutch: ``relaxed`` solves with pi_c in [0, 1] and rounds at 0.5 (2.3, Appendix B) - the
-applied, rounded value is the next step's u_{k-1}; ``exact`` enumerates the 2^Nc clutch
+Clutch: ``relaxed`` solves with pi_c in [0, 1] and rounds its first move (``solver.clutch_rounding``:
+with memory by default, the carry of what each rounding gave or took entering the next step;
+``"threshold"`` rounds each step at 0.5 alone, 2.3, Appendix B) - the applied, rounded value is
+the next step's u_{k-1}; ``exact`` enumerates the 2^Nc clutch
 patterns over the control horizon, each a convex QP in the continuous inputs, and keeps the
 cheapest.
 
@@ -297,7 +299,8 @@ class SLMPCController:
     # --- analysis helpers (tests, reports) -------------------------------------------------
 
     def rounded_objective(self, qp, z) -> float:
-        """Cost of the relaxed solution with its clutch moves rounded (slack re-minimised)."""
+        """Cost of the relaxed solution with its clutch moves rounded each at the threshold, the
+        paper's rounding without a carry (slack re-minimised)."""
         zr = z.copy()
         u_op = -qp.l[self.layout.move_index(0, CLUTCH)]  # that row's lower bound is -u_op
         relaxed_level = rounded_prev = u_op

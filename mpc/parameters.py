@@ -113,7 +113,7 @@ class Constraints:
 
 @configuration
 class Solver:
-    backend: str = param("daqp", "-", choices=("osqp", "daqp"), source="QP solver: DAQP (dense dual active set, the default: exact active-set solutions, ~4x faster controller steps on these small dense QPs, docs/speed.md) or OSQP (operator splitting with polishing, the checked alternative; the same solutions to ~1e-9 in the study metrics, tests/test_mpc_qp.py)")
+    backend: str = param("daqp", "-", choices=("osqp", "daqp"), source="QP solver: DAQP (dense dual active set, the default: exact active-set solutions, ~4x faster controller steps on these small dense QPs, docs/speed.md) or OSQP (operator splitting with polishing, the checked alternative; the same solutions to OSQP's 1e-6 tolerance in the closed-loop metrics, tests/test_mpc_qp.py)")
     eps_abs: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP absolute tolerance (polishing refines active solutions further)")
     eps_rel: float = param(1e-6, "-", lo=1e-12, hi=1e-1, source="OSQP relative tolerance")
     max_iter: int = param(4000, "-", lo=10, hi=1000000, source="OSQP iteration cap")
@@ -180,7 +180,8 @@ class PredictionModel:
                                      f"(the structured model divides by it); got {getattr(self, key)}")
 
 
-#: How the SLMPC decides the clutch: the relaxed QP rounded at 0.5 (the paper's), the exact
+#: How the SLMPC decides the clutch: the relaxed QP rounded (solver.clutch_rounding: with memory by
+#: default, at 0.5 each step as the paper does), the exact
 #: enumeration of its patterns over the moves, or patterns priced by nonlinear rollouts
 #: (mpc.clutch_patterns). The controller, the study's settings and the CLI read this.
 CLUTCH_TREATMENTS = ("relaxed", "exact", "patterns")

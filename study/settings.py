@@ -206,7 +206,7 @@ class StudyConfig:
     held_out_cycles: tuple[str, ...] = param(HELD_OUT_CYCLES, "-", choices=tuple(BUNDLED_CYCLES), source="held-out scoring: each family's equal-comfort winners, chosen on the study's cycle, run again on these bundled cycles (the study's own is skipped); [] for none")
     settled_from_s: float = param(SETTLED_FROM_S, "s", lo=0, hi=1e5, source="settled comfort is scored from this fixed time on (the first minute is the pull-down)")
     warm_band_k: float = param(WARM_BAND_K, "K", lo=0, hi=50, source="'seconds warm' counts settled samples above T_ref + this")
-    clutch_treatments: tuple[str, ...] = param(("relaxed",), "-", choices=CLUTCH_TREATMENTS, source="the paper's relaxed-and-rounded clutch; 'exact' enumerates clutch patterns over the moves; 'patterns' prices a few clutch patterns over the horizon by nonlinear rollouts (mpc.clutch_patterns)")
+    clutch_treatments: tuple[str, ...] = param(("relaxed",), "-", choices=CLUTCH_TREATMENTS, source="the relaxed QP's clutch, rounded as solver.clutch_rounding says (with memory by default; configs/paper rounds it at 0.5 each step, as the paper does); 'exact' enumerates clutch patterns over the moves; 'patterns' prices a few clutch patterns over the horizon by nonlinear rollouts (mpc.clutch_patterns)")
     workers: int = param(2, "-", lo=1, hi=512, source="joblib workers (this machine has 2 cores)")
     poi_clutch_frequencies_per_min: tuple[float, ...] = param((0.0, 0.2, 1.01, 2.03, 10.7, 16.2), "1/min", lo=0, hi=1000, source="paper Table 2")
     poi_tolerance_per_min: float = param(0.35, "1/min", lo=0, hi=100, source="a run is 'at' a POI frequency within this (about 3 clutch changes in 596 s)")

@@ -31,15 +31,14 @@ is the sample a range is built around), whatever the configuration samples, so t
 reproduces the default ranges it produced; one pass, as the paper's. More passes (``rounds``),
 each held at the centres of the ranges just found, do not settle: scaling all three weights by
 one factor scales the whole cost but the pressure slacks' penalty (the move weights follow K_W),
-so the optimum follows their ratios and each end grows with the others' centres (measured on the
-default configuration: a second pass moves K_W's end from 56.2 to 1778 and K_dpi_c's from
+so the optimum follows their ratios and each end grows with the others' centres (measured with
+the paper's rounding: a second pass moved K_W's end from 56.2 to 1778 and K_dpi_c's from
 3.16 to 10). Scenarios: every SLMPC scenario of the study. The paper's two (clutch-only, full: the
 weights of eq. 37 alone) share one range of each weight, the union over them, as eq. 37 serves
 both (``[sampling.<weight>]``). A scenario with a weight beyond eq. 37 (full-setpoint) samples its
 own ranges where they differ (``[sampling.<scenario>.<weight>]``, the same unit-cube draw over
 its own range: study.weight_ranges), so its edges no longer widen the paper's scenarios' ranges:
-on external, full-setpoint stops air-conditioning only past K_W 178, where clutch-only and full
-stop past 56.2. Without a paper scenario the union is over the scenarios assessed.
+on external, full-setpoint's clutch stops changing at K_dpi_c 422, where the others' stops at 7.5e4. Without a paper scenario the union is over the scenarios assessed.
 
 The procedure calibrates the ranges, not the QP's signal scales: the scales carry a physical
 meaning of their own (docs/controllers.md, "Weight scaling") and a range is what a user samples,
