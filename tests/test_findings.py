@@ -77,6 +77,32 @@ def test_summary_holds_the_slmpc_that_saves_most_to_the_best_peers_clutch_rate()
     assert set(at.task_id) == {"t3", "m4", "f1"}
 
 
+def test_the_clutch_rate_frontier_holds_each_family_to_each_rate_at_the_baseline_comfort():
+    """clutch_rate_frontier: per cap (then any rate) each family's lowest W_T at the baseline's
+    comfort among runs changing the clutch at most that often; the page marks each cap's best."""
+    from study.report.findings import clutch_rate_frontier
+    from study.report.tables import rate_frontier_view
+    frame = pd.concat([rows(), pd.DataFrame([
+        {**rows().iloc[4].to_dict(), "task_id": "m3", "rmse_c": 4.38, "rmse_settled_c": 1.30, "energy_total_kj": 1280.0,
+         "clutch_changes_per_min": 30.0},
+        {**rows().iloc[4].to_dict(), "task_id": "m4", "rmse_c": 4.39, "rmse_settled_c": 1.30, "energy_total_kj": 1330.0,
+         "clutch_changes_per_min": 5.0},
+        {**rows().iloc[1].to_dict(), "task_id": "t3", "rmse_c": 4.39, "rmse_settled_c": 1.30, "energy_total_kj": 1320.0,
+         "clutch_changes_per_min": 10.0}])], ignore_index=True)
+    table = clutch_rate_frontier(frame, frame.iloc[0], (0.0, 5.0, 10.0))
+    pick = {(r.max_clutch_per_min, r.family): r.task_id for r in table.itertuples()}
+    assert pick == {(0.0, "full"): "f1", (5.0, "clutch-only"): "m4", (5.0, "full"): "f1",
+                    (10.0, "clutch-only"): "m4", (10.0, "thermostat"): "t3", (10.0, "full"): "f1",
+                    (math.inf, "clutch-only"): "m3", (math.inf, "thermostat"): "t3", (math.inf, "full"): "f1"}
+    found = PresetFindings("external", frame.iloc[0], frame, pd.DataFrame(), pd.DataFrame(), pd.DataFrame(),
+                           pd.DataFrame(), rate_frontier=table)
+    view = rate_frontier_view(found)
+    assert view["headings"] == ["controller family", "≤ 0 /min", "≤ 5 /min", "≤ 10 /min", "any rate"]
+    cells = {row[0][1]: row[1:] for row in view["rows"]}
+    assert cells["thermostat"][0] == ("none", "none") and cells["thermostat"][2][0] == "win"   # 2.2 % beats 1.5 %
+    assert cells["clutch-only"][3][0] == "win" and cells["full"][0][0] == "win"
+
+
 def test_baseline_comfort_needs_both_rmses():
     frame = rows()
     frame.loc[frame.task_id == "m1", "rmse_c"] = 4.40     # whole-cycle at the baseline's ...

@@ -81,6 +81,8 @@ class PresetFindings:
     spread: pd.DataFrame = field(default_factory=pd.DataFrame)
     #: the searches of this preset (study.report.tuning.Tuned), when the folder holds any
     tuned: list = field(default_factory=list)
+    #: the best run at the baseline's comfort within each clutch rate (:func:`clutch_rate_frontier`)
+    rate_frontier: pd.DataFrame = field(default_factory=pd.DataFrame)
 
 
 def mark_fronts(runs: pd.DataFrame) -> pd.DataFrame:
@@ -218,7 +220,24 @@ def preset_findings(preset: str, ok: pd.DataFrame, study) -> PresetFindings:
                           equal_comfort(runs, baseline),
                           points_of_interest(mpc, baseline, freq, tol) if len(mpc) else pd.DataFrame(),
                           points_of_interest(usable, baseline, freq, tol) if len(usable) else pd.DataFrame(),
-                          references, spread=sample_spread(runs, baseline, study.hypervolume_reference_rmse_c))
+                          references, spread=sample_spread(runs, baseline, study.hypervolume_reference_rmse_c),
+                          rate_frontier=clutch_rate_frontier(runs, baseline, freq))
+
+
+def clutch_rate_frontier(runs: pd.DataFrame, baseline: pd.Series, rates_per_min) -> pd.DataFrame:
+    """Per clutch rate (each of ``rates_per_min``, the paper's POI frequencies, then any) and family:
+    the lowest-W_T run at the baseline's comfort (:func:`baseline_comfort`) that changes the clutch
+    at most that often, so a family's saving is read beside the clutch wear it costs."""
+    rows = []
+    for rate in (*rates_per_min, math.inf):
+        best = baseline_comfort(runs, baseline, max_clutch_per_min=rate + RATE_SLACK_PER_MIN)
+        rows += [{"max_clutch_per_min": rate, **row} for row in best.to_dict("records")]
+    return pd.DataFrame(rows)
+
+
+#: A run's clutch frequency within this of a cap counts as at most the cap [1/min]: the paper
+#: gives its rates to 0.01 a minute, and 2 changes in SC03's 596 s are 0.2013 a minute.
+RATE_SLACK_PER_MIN = 0.005
 
 
 #: A sample "equals the baseline" within this energy [kJ] (the study's spread criterion).

@@ -30,7 +30,7 @@ from study.report.sentences import held_out_sentences, paper_sentences, slmpc_ta
 from study.report.tuning import convergence_figure, convergence_table, front_figure, tuned
 from study.report.figures import figure4, timeseries_figure
 from study.report.tables import (POI_COLUMNS, PAPER_COLUMNS, csv_tables, equal_comfort_view, held_out_view,
-                                 table1_by_metric, table_view, winners_view)
+                                 rate_frontier_view, table1_by_metric, table_view, winners_view)
 from study.batch.files import StudyError
 from study.batch.store import StudyStore
 
@@ -145,6 +145,7 @@ def _preset_section(config: ResolvedConfig, store: StudyStore, data: ReportData,
         "name": preset,
         "equal_comfort": [(label, equal_comfort_view(found, kind))
                           for kind, label in (("whole", "whole-cycle RMSE (the paper's)"), ("settled", "settled RMSE"))],
+        "rate_frontier": rate_frontier_view(found),
         "sentences": summary_sentences(found, data.summary["cycle"]),
         "tally": slmpc_tally(found),
         "held_out_sentences": held_out_sentences(found),

@@ -87,6 +87,27 @@ def equal_comfort_view(found: PresetFindings, kind: str) -> dict:
     return {"headings": headings, "rows": rows}
 
 
+def rate_frontier_view(found: PresetFindings) -> dict:
+    """Family x clutch-rate cap at the baseline's comfort: 'ΔW_T % · n/min' of the best run within
+    the cap, each cap's winner marked ``win`` ('none': no run of the family keeps that comfort)."""
+    t = found.rate_frontier
+    if t.empty:
+        return {"headings": [], "rows": []}
+    caps = list(dict.fromkeys(t.max_clutch_per_min))
+    present = [f for f in families.labels() if f in set(t.family)]
+    headings = ["controller family"] + [f"≤ {c:g} /min" if c != float("inf") else "any rate" for c in caps]
+    best = {c: t[t.max_clutch_per_min == c].sort_values("saving_pct", ascending=False).family.iloc[0] for c in caps}
+    rows = []
+    for family in present:
+        cells = [("name", family)]
+        for cap in caps:
+            r = t[(t.max_clutch_per_min == cap) & (t.family == family)]
+            cells.append(("none", "none") if r.empty else
+                         ("win" if best[cap] == family else "", _compact(r.iloc[0].saving_pct, r.iloc[0].clutch_changes_per_min)))
+        rows.append(cells)
+    return {"headings": headings, "rows": rows}
+
+
 def winners_view(found: PresetFindings) -> dict:
     """Budget x RMSE kind: the family with the lowest energy within it, 'family ΔW_T % · n/min'."""
     t = found.equal_comfort
@@ -175,6 +196,7 @@ def csv_tables(data: ReportData) -> dict[str, pd.DataFrame]:
             "pareto_hypervolume": stack(lambda f: f.hypervolume),
             "held_out": stack(lambda f: f.held_out),
             "spread": stack(lambda f: f.spread),
+            "clutch_rate_frontier": stack(lambda f: f.rate_frontier),
             "tune_convergence": stack(lambda f: curves_table(f.tuned)),
             "fuel_economy": fuel_table(data)}
 
