@@ -36,8 +36,9 @@ from mpc.parameters import MPCConfig
 from plant.interface import NO_SOLVE, Commands, Measurements, StepStatus
 from plant.parameters import PlantConfig
 from study.analyses.prediction_errors import (REPORT_HORIZONS, Record, build_model, error_table,
-                                             integrator_estimates, linearized_predictions, observed,
-                                             parasitic_match, persistence, predictions, recorded_run)
+                                             inferred_flow_and_density, integrator_estimates,
+                                             linearized_predictions, observed, parasitic_match, persistence,
+                                             predictions, recorded_run)
 from study.config import PREVIEW_MODEL_KEYS, ResolvedConfig
 
 KELVIN = 273.15
@@ -209,7 +210,6 @@ def compressor_speed_map(mpc: MPCConfig, plant_config: PlantConfig, record: Reco
     2 pi mu / (rho_g(p_e) V_swept) and mu = theta_1 / D_hat its state estimate's flow per unit stroke
     (:func:`mpc.structured.compressor_speed_rad_per_s`); per bin of :data:`MAP_BIN_EDGES_MPS`
     the median speed [rpm] at the bin's median vehicle speed [m/s]."""
-    from mpc.fits import FIT_EVAPORATOR_VAPOUR_DENSITY, log_log_cubic
     from mpc.structured import compressor_speed_rad_per_s
     model = build_model(mpc, plant_config)
     integrators = integrator_estimates(model, record, mpc.horizon.sample_time_s)
@@ -221,10 +221,9 @@ def compressor_speed_map(mpc: MPCConfig, plant_config: PlantConfig, record: Reco
         # UDDS excitation it infers 20 % more speed there than engaged, external preset).
         if k < 2 or clutch[k - 1] < 1.0 or clutch[k - 2] < 1.0 or m.refrigerant_flow_kg_per_s <= 0.0:
             continue
-        _, mu = model.estimate(m, integrators[k])
-        rho = log_log_cubic(model.fit_table[FIT_EVAPORATOR_VAPOUR_DENSITY], m.evaporator_pressure_kpa)[0]
         vehicle.append(m.vehicle_speed_mps)
-        compressor.append(compressor_speed_rad_per_s(model.parameters, mu, rho) * 60.0 / (2.0 * math.pi))
+        compressor.append(compressor_speed_rad_per_s(model.parameters, *inferred_flow_and_density(model, m, integrators[k]))
+                          * 60.0 / (2.0 * math.pi))
     vehicle, compressor = np.array(vehicle), np.array(compressor)
     speeds, rpm = [], []
     for lo, hi in zip(MAP_BIN_EDGES_MPS[:-1], MAP_BIN_EDGES_MPS[1:]):

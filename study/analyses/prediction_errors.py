@@ -85,11 +85,19 @@ def recorded_run(config: ResolvedConfig, preset: str, controller) -> Record:
     return Record(recorder.measurements, commands, drag)
 
 
+def inferred_flow_and_density(model: StructuredModel, m: Measurements, integrator: float | None) -> tuple[float, float]:
+    """What the controller infers from measurement ``m`` (its displacement integrator at
+    ``integrator``): the flow per unit stroke mu of its state estimate [kg/s] and the suction
+    vapour density rho_g at the measured evaporator pressure [kg/m3]."""
+    from mpc.fits import FIT_EVAPORATOR_VAPOUR_DENSITY, log_log_cubic
+    _, mu = model.estimate(m, integrator)
+    return mu, log_log_cubic(model.fit_table[FIT_EVAPORATOR_VAPOUR_DENSITY], m.evaporator_pressure_kpa)[0]
+
+
 def parasitic_match(mpc: MPCConfig, plant_config: PlantConfig, record: Record) -> dict[str, float]:
     """The structured model's drag of an engaged compressor (:func:`mpc.structured.parasitic_power_w`
     at each measured state) against the plant's over ``record``'s fully engaged steps: the energy
     of each [kJ], the model's error on it [%] and the median error of a step [%]."""
-    from mpc.fits import FIT_EVAPORATOR_VAPOUR_DENSITY, log_log_cubic
     from mpc.structured import parasitic_power_w
     model = build_model(mpc, plant_config)
     plant = record.plant_parasitic_w
@@ -99,9 +107,7 @@ def parasitic_match(mpc: MPCConfig, plant_config: PlantConfig, record: Record) -
     modelled = np.full(len(record), np.nan)
     for k, m in enumerate(record.measurements):
         if math.isfinite(plant[k]):
-            _, mu = model.estimate(m, integrators[k])
-            rho = log_log_cubic(model.fit_table[FIT_EVAPORATOR_VAPOUR_DENSITY], m.evaporator_pressure_kpa)[0]
-            modelled[k] = parasitic_power_w(model.parameters, mu, rho)
+            modelled[k] = parasitic_power_w(model.parameters, *inferred_flow_and_density(model, m, integrators[k]))
     ok = np.isfinite(plant) & np.isfinite(modelled)
     model_kj, plant_kj = float(np.sum(modelled[ok])) / 1e3, float(np.sum(plant[ok])) / 1e3
     return {"steps": int(ok.sum()), "model_kj": model_kj, "plant_kj": plant_kj,
